@@ -1,0 +1,74 @@
+"""Data: the scenario schema, the simulator, real-data readers and the learning tasks."""
+
+from pathlib import Path
+
+from .kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_stats
+from .lcmat import read_lc_mat, write_lc_mat
+from .ngsim import read_ngsim, render_worlds_ngsim, write_ngsim_raw
+from .schema import ROLES, ScenarioSet, SchemaError
+from .simulator import SimConfig, simulate
+from .tasks import Batch, Normalizer, TaskConfig, TaskSet
+
+__all__ = [
+    "ROLES",
+    "ScenarioSet",
+    "SchemaError",
+    "SimConfig",
+    "simulate",
+    "read_ngsim",
+    "write_ngsim_raw",
+    "render_worlds_ngsim",
+    "read_lc_mat",
+    "write_lc_mat",
+    "read_kinematics_csv",
+    "read_kinematics_folder",
+    "real_i80_stats",
+    "TaskConfig",
+    "TaskSet",
+    "Batch",
+    "Normalizer",
+    "load_any",
+    "detect_format",
+]
+
+
+def detect_format(path) -> str:
+    """'scenarios' (folder of Parquet), 'kinematics' (CSV folder or file), 'mat' or 'ngsim'."""
+    p = Path(path)
+    if not p.exists():
+        raise SchemaError(f"{p}: no such file or folder")
+    if p.is_dir():
+        if (p / "frames.parquet").exists():
+            return "scenarios"
+        if list(p.glob("*.csv")):
+            return "kinematics"
+        raise SchemaError(
+            f"{p}: a folder, but neither a scenario set (frames.parquet, scenarios.parquet) nor "
+            "a folder of ego-kinematics CSV files"
+        )
+    if p.suffix.lower() == ".mat":
+        return "mat"
+    with open(p, encoding="utf-8", errors="replace") as fh:
+        first = fh.readline()
+    if first.startswith("veh_id") and "target_vel_x" in first:
+        return "kinematics"
+    if "Vehicle_ID" in first or len(first.split()) == 18:
+        return "ngsim"
+    raise SchemaError(
+        f"{p}: unknown format; expected a scenario-set folder, an LC_NGSIM .mat file, a raw NGSIM "
+        "trajectory file (18 whitespace columns or the CSV with a Vehicle_ID header) or an "
+        "ego-kinematics CSV (veh_id,target_vel_x,...)"
+    )
+
+
+def load_any(path, **kwargs) -> ScenarioSet:
+    """Read any supported data set into a :class:`ScenarioSet` (format detected)."""
+    fmt = detect_format(path)
+    if fmt == "scenarios":
+        return ScenarioSet.load(path)
+    if fmt == "mat":
+        return read_lc_mat(path, **kwargs)
+    if fmt == "ngsim":
+        return read_ngsim(path, **kwargs)[0]
+    p = Path(path)
+    return read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)

@@ -1,0 +1,166 @@
+"""Reader for ego-kinematics CSV files (the format of the shared real I-80 lane changes).
+
+Columns: ``veh_id`` (sequence number; the rows of one sequence are consecutive), ``target_vel_x``
+(lateral velocity, m/s, negative towards the left), ``target_vel_y`` (longitudinal velocity, m/s),
+``target_acc_x``, ``target_acc_y`` (m/s^2), optionally ``ref_heading`` and ``yaw_rate``.
+10 Hz; there are no positions, so they are integrated from the velocities (trapezoid rule,
+starting at 0).
+
+The result is an ego-only scenario set (every neighbour role is absent). For a lane change the
+crossing instant (t = 0) is taken where the integrated lateral position has covered half of its
+total shift; for lane keeping (``direction='none'``) at the middle of the sequence.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .schema import DT, ROLES, ScenarioSet, SchemaError, empty_role_rows
+
+__all__ = ["KINEMATICS_COLUMNS", "read_kinematics_csv", "read_kinematics_folder", "real_i80_stats"]
+
+KINEMATICS_COLUMNS = ("veh_id", "target_vel_x", "target_vel_y", "target_acc_x", "target_acc_y")
+
+
+def _load(path: Path) -> pd.DataFrame:
+    try:
+        df = pd.read_csv(path)
+    except Exception as e:
+        raise SchemaError(f"{path}: cannot read as CSV ({e})") from e
+    missing = [c for c in KINEMATICS_COLUMNS if c not in df.columns]
+    if missing:
+        raise SchemaError(
+            f"{path}: missing column(s) {missing}; an ego-kinematics CSV has "
+            f"{list(KINEMATICS_COLUMNS)}"
+        )
+    for c in KINEMATICS_COLUMNS:
+        vals = pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float)
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{path}: column '{c}' row {row + 2}: not a finite number")
+        df[c] = vals
+    vid = df["veh_id"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, vid[1:] != vid[:-1]])
+    if len(np.unique(vid)) != len(starts):
+        raise SchemaError(f"{path}: column 'veh_id': the rows of a sequence are not consecutive")
+    speed = np.abs(df["target_vel_y"].to_numpy())
+    if np.median(speed) > 60:
+        raise SchemaError(
+            f"{path}: column 'target_vel_y' has median {np.median(speed):.1f}: not m/s (ft/s?)"
+        )
+    return df
+
+
+def _direction_from_name(path: Path) -> str | None:
+    name = path.name.lower()
+    if name.startswith("left"):
+        return "left"
+    if name.startswith("right"):
+        return "right"
+    if name.startswith("lk"):
+        return "none"
+    return None
+
+
+def read_kinematics_csv(
+    path: str | os.PathLike,
+    direction: str | None = None,
+    site: str = "ngsim-i80",
+    source: str = "ngsim-i80-kinematics",
+) -> ScenarioSet:
+    """Read one ego-kinematics CSV as an ego-only :class:`ScenarioSet`.
+
+    ``direction`` (left/right/none) defaults to the file name's prefix (``leftlc``, ``rightlc``,
+    ``lk``), else to the sign of the lateral shift.
+    """
+    path = Path(path)
+    df = _load(path)
+    direction = direction or _direction_from_name(path)
+    frames, rows = [], []
+    stem = path.stem
+    for vid, g in df.groupby("veh_id", sort=False):
+        vx = g["target_vel_x"].to_numpy()
+        vy = g["target_vel_y"].to_numpy()
+        n = len(g)
+        if n < 10:
+            continue
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * DT)])
+        y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * DT)])
+        d = direction
+        shift = x[-1] - x[0]
+        if d is None:
+            d = "left" if shift < 0 else "right"
+        if d == "none" or abs(shift) < 0.5:
+            k0 = n // 2
+        else:
+            frac = (x - x[0]) / shift
+            k0 = int(np.flatnonzero(frac >= 0.5)[0])
+        fr = np.arange(n)
+        t = np.round((fr - k0) * DT, 6)
+        sid = f"{stem}-{int(vid)}"
+        ego = pd.DataFrame(
+            {
+                "scenario_id": sid,
+                "frame": fr,
+                "t": t,
+                "role": "ego",
+                "present": True,
+                "x": x,
+                "y": y,
+                "vx": vx,
+                "vy": vy,
+                "ax": g["target_acc_x"].to_numpy(),
+                "ay": g["target_acc_y"].to_numpy(),
+                "length": 4.6,
+                "width": 1.85,
+                "lane_id": -1,
+            }
+        )
+        frames.append(ego)
+        for role in ROLES[1:]:
+            frames.append(empty_role_rows(sid, fr, t, role))
+        rows.append(
+            {"scenario_id": sid, "direction": d, "source": source, "site": site, "split": ""}
+        )
+    if not rows:
+        raise SchemaError(f"{path}: no sequence of 10 frames or more")
+    meta = {
+        "reader": "kinematics",
+        "file": str(path),
+        "note": "ego-only; positions integrated from velocities; vehicle size assumed",
+    }
+    return ScenarioSet(pd.concat(frames, ignore_index=True), pd.DataFrame(rows), meta, str(path))
+
+
+def read_kinematics_folder(path: str | os.PathLike, lane_changes_only: bool = True) -> ScenarioSet:
+    """All ego-kinematics CSVs of a folder (lane keeping ``lk_*`` left out by default)."""
+    path = Path(path)
+    files = sorted(path.glob("*.csv"))
+    if lane_changes_only:
+        files = [f for f in files if _direction_from_name(f) in ("left", "right")]
+    if not files:
+        raise SchemaError(f"{path}: no ego-kinematics CSV files found")
+    sets = [read_kinematics_csv(f) for f in files]
+    out = ScenarioSet.concat(sets)
+    out.source = str(path)
+    out.meta = {"reader": "kinematics", "folder": str(path), "files": [f.name for f in files]}
+    return out
+
+
+def real_i80_stats(folder: str | os.PathLike) -> dict:
+    """Statistics of :mod:`arnp_pyro.data.stats` on the real lane-change CSVs of ``folder``."""
+    from .stats import summarise
+
+    folder = Path(folder)
+    seqs, speeds = [], []
+    for name in ("leftlc_i80.csv", "rightlc_i80.csv"):
+        df = _load(folder / name)
+        for _, g in df.groupby("veh_id", sort=False):
+            seqs.append(g["target_vel_x"].to_numpy())
+        speeds.append(df["target_vel_y"].to_numpy())
+    return summarise(seqs, np.concatenate(speeds))

@@ -1,0 +1,75 @@
+"""Lane-change statistics computed the same way on simulated and on real data.
+
+* peak absolute lateral speed (m/s) of each lane change;
+* 10 %-90 % lateral-shift duration (s): the time between the lateral position first covering
+  10 % and first covering 90 % of the total shift (positions integrated from ``vx`` at 10 Hz,
+  the shift measured between the means of the first and last 0.5 s);
+* longitudinal speed (m/s) over all frames.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["sequence_stats", "summarise", "compare_table"]
+
+QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
+
+
+def sequence_stats(vx: np.ndarray, dt: float = 0.1) -> tuple[float, float]:
+    """(peak |lateral speed|, 10-90 % shift duration) of one lane-change sequence."""
+    vx = np.asarray(vx, dtype=float)
+    x = np.concatenate([[0.0], np.cumsum(vx) * dt])
+    k = max(1, int(round(0.5 / dt)))
+    x0, x1 = x[:k].mean(), x[-k:].mean()
+    shift = x1 - x0
+    if abs(shift) < 1e-6:
+        return float(np.abs(vx).max()), float("nan")
+    frac = (x - x0) / shift
+    i10 = np.flatnonzero(frac >= 0.1)
+    i90 = np.flatnonzero(frac >= 0.9)
+    dur = (i90[0] - i10[0]) * dt if len(i10) and len(i90) else float("nan")
+    return float(np.abs(vx).max()), float(dur)
+
+
+def summarise(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
+    """Quantiles of the three statistics over a set of lane changes."""
+    peaks, durs = zip(*(sequence_stats(v, dt) for v in sequences_vx), strict=True)
+    peaks = np.asarray(peaks)
+    durs = np.asarray(durs)
+    durs = durs[np.isfinite(durs)]
+    speeds = np.asarray(speeds, dtype=float)
+
+    def q(a):
+        return {f"p{int(p * 100)}": float(np.quantile(a, p)) for p in QUANTILES}
+
+    return {
+        "n_sequences": len(sequences_vx),
+        "peak_lateral_speed": q(peaks),
+        "shift_duration_10_90": q(durs),
+        "longitudinal_speed": q(speeds),
+    }
+
+
+def compare_table(sim: dict, real: dict | None) -> str:
+    """Markdown table of simulated statistics beside real ones (p10/p25/p50/p75/p90)."""
+    names = {
+        "peak_lateral_speed": "peak |lateral speed| (m/s)",
+        "shift_duration_10_90": "10-90% lateral-shift duration (s)",
+        "longitudinal_speed": "longitudinal speed (m/s)",
+    }
+    lines = [
+        "| statistic | source | p10 | p25 | p50 | p75 | p90 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for key, label in names.items():
+        for src, d in (("simulated", sim), ("real", real)):
+            if d is None:
+                continue
+            v = d[key]
+            lines.append(
+                f"| {label} | {src} (n={d['n_sequences']}) | "
+                + " | ".join(f"{v[p]:.2f}" for p in ("p10", "p25", "p50", "p75", "p90"))
+                + " |"
+            )
+    return "\n".join(lines)
