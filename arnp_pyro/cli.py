@@ -147,17 +147,148 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--real", help="folder of the real I-80 kinematics CSVs")
     d.set_defaults(func=cmd_data_stats)
 
-    _add_model_commands(sub)
+    t = sub.add_parser("train", help="train a registered model into a run directory")
+    t.add_argument("--model", required=True, help="registry name (arnp, anp, np, rmin, ...)")
+    t.add_argument("--data", help="any readable data set; default: simulate --sim-scenarios")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--steps", type=int, default=3000)
+    t.add_argument("--batch-size", type=int, default=16)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--protocol", choices=["paper", "causal"], default="paper")
+    t.add_argument("--elbo", choices=["trace", "meanfield"], default="trace")
+    t.add_argument("--kl-anneal-steps", type=int, default=0)
+    t.add_argument("--patience", type=int, default=None)
+    t.add_argument("--model-config", help="JSON object of model config overrides")
+    t.add_argument("--sim-scenarios", type=int, default=300)
+    t.add_argument("--threads", type=int, default=None, help="torch threads (default: cores)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    pr = sub.add_parser("predict", help="predict with a trained run")
+    pr.add_argument("--run", required=True)
+    pr.add_argument("--data", help="data set (default: the run's own data, test split)")
+    pr.add_argument("--split", default="test", help="split to predict ('all' for every scenario)")
+    pr.add_argument("--out", required=True, help="Parquet file of predictions")
+    pr.add_argument("--samples", type=int, default=64)
+    pr.add_argument("--seed", type=int, default=0)
+    pr.set_defaults(func=cmd_predict)
     return p
 
 
-def _add_model_commands(sub) -> None:
-    """Training / prediction / evaluation commands (registered when their modules exist)."""
-    try:
-        from . import cli_models
-    except ImportError:  # pragma: no cover - during bootstrapping only
-        return
-    cli_models.register(sub)
+def _load_data(path, seed: int, n_sim: int, split_seed: int | None = None):
+    """A data set with a train/val/test split (assigned by scenario if it has none)."""
+    from .data import load_any, simulate
+
+    if path:
+        sset = load_any(path)
+    else:
+        sset = simulate(n_scenarios=n_sim, seed=seed, progress=True)
+    if not set(sset.scenarios["split"]) >= {"train", "val"}:
+        sset = sset.with_split(seed=seed if split_seed is None else split_seed)
+    return sset
+
+
+def cmd_train(a) -> int:
+    import torch
+
+    from arnp_pyro.data import TaskConfig, TaskSet
+    from arnp_pyro.inference import FitConfig, fit
+    from arnp_pyro.models import build
+
+    torch.set_num_threads(a.threads or torch.get_num_threads())
+    sset = _load_data(a.data, a.seed, a.sim_scenarios)
+    tc = TaskConfig(protocol=a.protocol)
+    train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
+    overrides = json.loads(a.model_config) if a.model_config else {}
+    model = build(a.model, overrides, seed=a.seed)
+    cfg = FitConfig(
+        steps=a.steps,
+        batch_size=a.batch_size,
+        lr=a.lr,
+        elbo=a.elbo,
+        kl_anneal_steps=a.kl_anneal_steps,
+        patience=a.patience,
+        seed=a.seed,
+    )
+    info = {
+        "data": a.data or f"simulate(n_scenarios={a.sim_scenarios}, seed={a.seed})",
+        "sim_scenarios": None if a.data else a.sim_scenarios,
+        "seed": a.seed,
+        "n_train": len(train),
+        "n_val": len(val),
+    }
+    r = fit(
+        model, train, val, cfg, run_dir=a.out, resume=a.resume, progress=not a.quiet, run_info=info
+    )
+    print(
+        json.dumps(
+            {
+                "run": a.out,
+                "step": r.step,
+                "best_val_nll": r.best_val_nll,
+                "steps_per_second": round(r.steps_per_second, 2),
+                "stopped_early": r.stopped_early,
+            },
+            indent=2,
+        )
+    )
+    return 0
+
+
+def cmd_predict(a) -> int:
+    import io
+
+    import pandas as pd
+
+    from arnp_pyro.data import TaskSet
+    from arnp_pyro.data.schema import atomic_write_bytes
+    from arnp_pyro.inference import load_run, log_likelihood, predict
+
+    model, tc, cfg = load_run(a.run)
+    if a.data:
+        sset = _load_data(a.data, cfg.get("seed", 0), 0)
+    elif cfg.get("sim_scenarios"):
+        sset = _load_data(None, cfg.get("seed", 0), cfg["sim_scenarios"])  # same seed, same data
+    else:
+        raise SystemExit("error: --data is needed (the run was not trained on simulated data)")
+    if a.split != "all":
+        sset = sset.split(a.split)
+    tasks = TaskSet(sset, tc)
+    rows = []
+    for i in range(0, len(tasks.eval_pairs), 256):
+        b = tasks.batch(tasks.eval_pairs[i : i + 256])
+        p = predict(model, b, a.samples, seed=a.seed + i)
+        ll = log_likelihood(model, b, prediction=p)
+        B, Nt = b.mask_t.shape
+        for j in range(B):
+            m = b.mask_t[j]
+            rows.append(
+                pd.DataFrame(
+                    {
+                        "scenario_id": b.scenario[j],
+                        "t0": float(b.t0[j]),
+                        "lead": b.lead[j][m].numpy(),
+                        "lat_mean": p.mean[j, m, 0].numpy(),
+                        "lon_mean": p.mean[j, m, 1].numpy(),
+                        "lat_std": p.std[j, m, 0].numpy(),
+                        "lon_std": p.std[j, m, 1].numpy(),
+                        "lat_true": b.yt[j, m, 0].numpy(),
+                        "lon_true": b.yt[j, m, 1].numpy(),
+                        "loglik": ll[j, m].numpy(),
+                    }
+                )
+            )
+    df = pd.concat(rows, ignore_index=True)
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    atomic_write_bytes(a.out, buf.getvalue())
+    print(
+        f"wrote {len(df)} predictions ({len(tasks.eval_pairs)} tasks) to {a.out}; "
+        f"mean NLL {-df['loglik'].mean():.3f} nats/point"
+    )
+    return 0
 
 
 def main(argv=None) -> int:

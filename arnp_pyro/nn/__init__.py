@@ -1,0 +1,16 @@
+"""Neural building blocks in plain torch (no Pyro calls): composed into the models."""
+
+from .attention import Attention
+from .decoders import GaussianDecoder
+from .encoders import DeterministicEncoder, LatentEncoder, WindowEncoder, masked_mean
+from .mlp import MLP
+
+__all__ = [
+    "MLP",
+    "Attention",
+    "WindowEncoder",
+    "LatentEncoder",
+    "DeterministicEncoder",
+    "GaussianDecoder",
+    "masked_mean",
+]

@@ -1,0 +1,69 @@
+"""Attention over a set of context points (Kim et al. 2019, Attentive Neural Processes).
+
+Kinds: ``uniform`` (the mean of the values: the NP's aggregation), ``laplace``
+(weights ``softmax(-|q - k|_1 / scale)``), ``dot`` (scaled dot product) and ``multihead``
+(``n_heads`` dot-product heads with learned projections, the ANP default).
+
+All kinds take a key mask: masked context points get no weight; a task whose context is empty
+gets a zero representation (never a NaN from a softmax over nothing).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+__all__ = ["Attention", "ATTENTION_KINDS"]
+
+ATTENTION_KINDS = ("uniform", "laplace", "dot", "multihead")
+
+
+def _masked_softmax(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    # logits [..., Nq, Nk], mask [..., 1, Nk] bool
+    logits = logits.masked_fill(~mask, float("-inf"))
+    w = torch.softmax(logits, dim=-1)
+    return torch.nan_to_num(w, nan=0.0)  # rows with no valid key -> all zeros
+
+
+class Attention(nn.Module):
+    def __init__(self, kind: str, dim_k: int, dim_v: int, n_heads: int = 8, scale: float = 1.0):
+        super().__init__()
+        if kind not in ATTENTION_KINDS:
+            raise ValueError(f"attention kind must be one of {ATTENTION_KINDS}, got {kind!r}")
+        self.kind = kind
+        self.scale = scale
+        if kind == "multihead":
+            if dim_v % n_heads:
+                raise ValueError(f"dim_v={dim_v} must be divisible by n_heads={n_heads}")
+            self.n_heads = n_heads
+            self.wq = nn.Linear(dim_k, dim_v, bias=False)
+            self.wk = nn.Linear(dim_k, dim_v, bias=False)
+            self.wv = nn.Linear(dim_v, dim_v, bias=False)
+            self.wo = nn.Linear(dim_v, dim_v)
+
+    def forward(self, q, k, v, mask=None):
+        """q [..., Nq, dk], k [..., Nk, dk], v [..., Nk, dv], mask [..., Nk] -> [..., Nq, dv]."""
+        if mask is None:
+            mask = torch.ones(k.shape[:-1], dtype=torch.bool, device=k.device)
+        m = mask[..., None, :]  # [..., 1, Nk]
+        if self.kind == "uniform":
+            w = m.to(v.dtype) / m.sum(-1, keepdim=True).clamp_min(1).to(v.dtype)  # [..., 1, Nk]
+            out = w @ v  # [..., 1, dv]
+            return out.expand(*out.shape[:-2], q.shape[-2], v.shape[-1])
+        if self.kind == "laplace":
+            logits = -torch.cdist(q, k, p=1) / self.scale  # [..., Nq, Nk]
+            return _masked_softmax(logits, m) @ v
+        if self.kind == "dot":
+            logits = q @ k.transpose(-1, -2) / math.sqrt(q.shape[-1])
+            return _masked_softmax(logits, m) @ v
+        # multihead
+        h = self.n_heads
+        qh = self.wq(q).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nq, dv/h]
+        kh = self.wk(k).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nk, dv/h]
+        vh = self.wv(v).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nk, dv/h]
+        logits = qh @ kh.transpose(-1, -2) / math.sqrt(qh.shape[-1])  # [..., h, Nq, Nk]
+        w = _masked_softmax(logits, m[..., None, :, :])
+        out = (w @ vh).transpose(-2, -3).flatten(-2)  # [..., Nq, dv]
+        return self.wo(out)

@@ -1,0 +1,40 @@
+"""Decoder p(y_T | h_T, r*, z): a Gaussian per target point."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn.functional import softplus
+
+from .mlp import MLP
+
+__all__ = ["GaussianDecoder"]
+
+
+class GaussianDecoder(nn.Module):
+    """MLP from the concatenated inputs to (loc, scale); ``scale = min_scale + softplus(.)``.
+
+    ``min_scale`` (default 0.01, in normalised output units) is the documented floor that keeps
+    the likelihood bounded when a model becomes overconfident.
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        y_dim: int = 2,
+        hidden=(128, 128),
+        min_scale: float = 0.01,
+        dropout: float = 0.0,
+    ):
+        super().__init__()
+        self.net = MLP(in_dim, tuple(hidden), 2 * y_dim, dropout=dropout)
+        self.min_scale = min_scale
+        self.y_dim = y_dim
+
+    def forward(self, *parts: torch.Tensor):
+        """parts broadcast to [..., Nt, *] and are concatenated -> loc, scale [..., Nt, d]."""
+        shape = torch.broadcast_shapes(*(p.shape[:-1] for p in parts))
+        x = torch.cat([p.expand(*shape, p.shape[-1]) for p in parts], -1)
+        out = self.net(x)
+        loc, raw = out[..., : self.y_dim], out[..., self.y_dim :]
+        return loc, self.min_scale + softplus(raw)

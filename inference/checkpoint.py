@@ -1,0 +1,125 @@
+"""Run directories and checkpoints.
+
+A run directory holds ``config.json`` (model name and config, task config, fit config, data, seed:
+the config saved beside each checkpoint), ``checkpoint.pt`` (the latest state), ``best.pt`` (the
+best validation NLL) and ``log.jsonl``. Checkpoints are written atomically (a temporary file, then
+a rename) and read with ``torch.load(..., weights_only=True)``: loading never runs code.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from pathlib import Path
+
+import torch
+
+from arnp_pyro import __version__
+from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.tasks import Normalizer, TaskConfig
+
+__all__ = [
+    "CheckpointError",
+    "save_checkpoint",
+    "load_checkpoint",
+    "write_run_config",
+    "read_run_config",
+    "load_run",
+    "FORMAT",
+]
+
+FORMAT = "arnp-pyro-checkpoint"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, damaged, or from another model or format version."""
+
+
+def save_checkpoint(path: str | os.PathLike, model, extra: dict) -> None:
+    state = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "model": model.name,
+        "model_config": model.config_dict(),
+        "normalizer": None if model.normalizer is None else model.normalizer.as_dict(),
+        "residual_scale": model.residual_scale,
+        "state_dict": model.state_dict(),
+        "closed_form": getattr(model, "closed_form_state", lambda: None)(),
+        **extra,
+    }
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no checkpoint")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({e})") from e
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an arnp-pyro checkpoint")
+    if state.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format version {state.get('format_version')}, this version of "
+            f"arnp-pyro reads {FORMAT_VERSION}"
+        )
+    if expect_model is not None and state["model"] != expect_model:
+        raise CheckpointError(
+            f"{path}: checkpoint of model {state['model']!r}, expected {expect_model!r}"
+        )
+    return state
+
+
+def restore_model(model, state: dict) -> None:
+    """Load weights, normaliser and residual scale of a checkpoint into ``model``."""
+    if state["model"] != model.name:
+        raise CheckpointError(f"checkpoint of model {state['model']!r} given to {model.name!r}")
+    if state["model_config"] != model.config_dict():
+        diff = {
+            k: (v, model.config_dict().get(k))
+            for k, v in state["model_config"].items()
+            if model.config_dict().get(k) != v
+        }
+        raise CheckpointError(f"checkpoint config differs from the model's: {diff}")
+    try:
+        model.load_state_dict(state["state_dict"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint weights do not fit {model.name}: {e}") from e
+    model.normalizer = Normalizer(**state["normalizer"]) if state["normalizer"] else None
+    model.residual_scale = state["residual_scale"]
+    if state.get("closed_form") is not None:
+        model.load_closed_form_state(state["closed_form"])
+
+
+def write_run_config(run_dir: str | os.PathLike, config: dict) -> None:
+    atomic_write_bytes(Path(run_dir) / "config.json", json.dumps(config, indent=2).encode())
+
+
+def read_run_config(run_dir: str | os.PathLike) -> dict:
+    p = Path(run_dir) / "config.json"
+    if not p.exists():
+        raise CheckpointError(f"{run_dir}: not a run directory (no config.json)")
+    return json.loads(p.read_text())  # data only: never executed
+
+
+def load_run(run_dir: str | os.PathLike, which: str = "best", device=None):
+    """(model, TaskConfig, run config) of a run directory; ``which`` is 'best' or 'last'."""
+    from arnp_pyro.models import build
+
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    name = "best.pt" if which == "best" and (run_dir / "best.pt").exists() else "checkpoint.pt"
+    state = load_checkpoint(run_dir / name, expect_model=cfg["model"])
+    model = build(cfg["model"], state["model_config"])
+    restore_model(model, state)
+    if device is not None:
+        model.to(device)
+    model.eval()
+    return model, TaskConfig(**cfg["task_config"]), cfg

@@ -1,0 +1,104 @@
+"""Predictions by ``pyro.infer.Predictive`` and per-point predictive log-likelihoods.
+
+Every model's Pyro model ends in the sites ``y_loc``, ``y_scale`` (the Gaussian components) and
+``y``. With the targets removed (``yt=None``, or Predictive would return the observations),
+``Predictive`` draws S samples of the latent path (z ~ q(z | s_C)) and of y; the predictive
+distribution is the equally weighted mixture of the S Gaussians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pyro
+import torch
+from pyro.infer import Predictive
+
+__all__ = ["Prediction", "predict", "log_likelihood", "mixture_log_prob"]
+
+
+@dataclass
+class Prediction:
+    """Predictions in metres (ego offset from its position at t0)."""
+
+    samples: torch.Tensor  # [S, B, Nt, d]
+    loc: torch.Tensor  # [S, B, Nt, d] mixture component means
+    scale: torch.Tensor  # [S, B, Nt, d] mixture component standard deviations
+    mask: torch.Tensor  # [B, Nt]
+
+    @property
+    def mean(self) -> torch.Tensor:  # [B, Nt, d]
+        return self.loc.mean(0)
+
+    @property
+    def std(self) -> torch.Tensor:  # [B, Nt, d] exact mixture standard deviation
+        second = (self.scale**2 + self.loc**2).mean(0)
+        return (second - self.mean**2).clamp_min(0).sqrt()
+
+
+def _normalised(model, batch):
+    if model.normalizer is None:
+        raise ValueError(f"{model.name}: no normaliser (the model has not been fitted)")
+    return model.normalizer.transform(batch)
+
+
+@torch.no_grad()
+def predict(model, batch, num_samples: int = 64, seed: int | None = None) -> Prediction:
+    """S samples of y_T for a (raw, un-normalised) batch, via ``pyro.infer.Predictive``."""
+    model.eval()
+    device = next(iter(model.buffers()), next(iter(model.parameters()), None))
+    if device is not None:
+        batch = batch.to(device.device)
+    nb = _normalised(model, batch).without_targets()
+
+    def seeded(*args, **kwargs):
+        # reseed at each run of the model: Predictive runs it once unvectorised to count its
+        # plates, and that run must not shift the stream (z would then depend on padding)
+        if seed is not None:
+            pyro.set_rng_seed(seed)
+        return model.model(*args, **kwargs)
+
+    with pyro.get_param_store().scope():  # never mix in parameters of other runs
+        enc = model.encode(nb)
+        pred = Predictive(
+            seeded, num_samples=num_samples, return_sites=("y", "y_loc", "y_scale"), parallel=True
+        )
+        out = pred(nb, enc)
+    s = model.normalizer.y_scale_t(nb.yc)  # [d]
+    shape = (num_samples, *nb.mask_t.shape, nb.yc.shape[-1])
+    return Prediction(
+        samples=out["y"].reshape(shape) * s,
+        loc=out["y_loc"].expand(shape) * s,
+        scale=out["y_scale"].expand(shape) * s,
+        mask=nb.mask_t,
+    )
+
+
+def mixture_log_prob(loc, scale, y) -> torch.Tensor:
+    """log of the equal-weight Gaussian mixture at y; loc/scale [S, B, Nt, d], y [B, Nt, d].
+
+    Returns [B, Nt] (the d coordinates are joint within each component).
+    """
+    lp = torch.distributions.Normal(loc, scale).log_prob(y).sum(-1)  # [S, B, Nt]
+    return torch.logsumexp(lp, 0) - math.log(loc.shape[0])
+
+
+@torch.no_grad()
+def log_likelihood(
+    model,
+    batch,
+    num_samples: int = 64,
+    seed: int | None = None,
+    prediction: Prediction | None = None,
+) -> torch.Tensor:
+    """Per-point predictive log-likelihood log p(y_t | C) in nats, y in metres, [B, Nt].
+
+    Estimated by log-mean-exp over S samples of z from q(z | s_C); padded points hold 0.
+    """
+    if batch.yt is None:
+        raise ValueError("log_likelihood needs the targets (batch.yt)")
+    pred = prediction or predict(model, batch, num_samples, seed)
+    yt = batch.yt.to(pred.loc.device)
+    ll = mixture_log_prob(pred.loc, pred.scale, yt)
+    return ll * pred.mask

@@ -1,0 +1,320 @@
+"""Training: SVI with Trace_ELBO and ClippedAdam, checkpoints, resumption.
+
+Loss scaling: the ELBO of a batch is divided by its number of valid target points, so the loss
+(and the learning rate) mean the same for any batch size: nats per target point.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import pyro
+import torch
+from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
+from pyro.optim import ClippedAdam
+
+from arnp_pyro.data.tasks import Normalizer, TaskSet
+
+from .checkpoint import (
+    load_checkpoint,
+    restore_model,
+    save_checkpoint,
+    write_run_config,
+)
+from .predict import log_likelihood
+
+__all__ = [
+    "FitConfig",
+    "FitResult",
+    "TrainingDiverged",
+    "fit",
+    "PerPointELBO",
+    "fit_residual_scale",
+]
+
+
+@dataclass
+class FitConfig:
+    steps: int = 3000
+    batch_size: int = 16
+    lr: float = 1e-3
+    lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
+    clip_norm: float = 10.0
+    elbo: str = "trace"  # "trace" (Trace_ELBO, MC KL) or "meanfield" (analytic KL)
+    num_particles: int = 1
+    kl_anneal_steps: int = 0  # KL weight rises linearly from 0 to 1 over these steps
+    val_every: int = 250
+    val_tasks: int = 256
+    val_samples: int = 16
+    patience: int | None = None  # validations without improvement before stopping
+    checkpoint_every: int = 250
+    log_every: int = 25
+    seed: int = 0
+    num_threads: int | None = None
+
+
+@dataclass
+class FitResult:
+    step: int
+    best_val_nll: float | None
+    history: list = field(default_factory=list)
+    stopped_early: bool = False
+    seconds: float = 0.0
+    steps_per_second: float = 0.0
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the last good checkpoint was kept."""
+
+
+class PerPointELBO:
+    """An ELBO divided by the number of valid target points of the batch (nats per point)."""
+
+    def __init__(self, elbo):
+        self.elbo = elbo
+
+    def __call__(self, model, guide, batch, enc=None):
+        n = batch.mask_t.sum().clamp_min(1).to(batch.xc.dtype)
+        return self.elbo.differentiable_loss(model, guide, batch, enc) / n
+
+
+def _make_elbo(cfg: FitConfig):
+    cls = {"trace": Trace_ELBO, "meanfield": TraceMeanField_ELBO}.get(cfg.elbo)
+    if cls is None:
+        raise ValueError(f"elbo must be 'trace' or 'meanfield', got {cfg.elbo!r}")
+    return cls(
+        num_particles=cfg.num_particles,
+        vectorize_particles=cfg.num_particles > 1,
+        max_plate_nesting=2,
+    )
+
+
+def _device(model):
+    p = next(iter(model.parameters()), None)
+    return p.device if p is not None else torch.device("cpu")
+
+
+def validation_nll(model, val: TaskSet, n_tasks: int, samples: int, seed: int = 0) -> float:
+    """Mean per-point predictive NLL (nats, metres) on a fixed subset of validation tasks."""
+    pairs = val.eval_pairs[:: max(1, len(val.eval_pairs) // n_tasks)][:n_tasks]
+    with torch.random.fork_rng(devices=[]):  # leave the training RNG stream untouched
+        torch.manual_seed(seed)
+        tot, cnt = 0.0, 0
+        for i in range(0, len(pairs), 128):
+            b = val.batch(pairs[i : i + 128])
+            ll = log_likelihood(model, b, samples)
+            tot += float(-ll.sum())
+            cnt += int(b.mask_t.sum())
+    model.train()
+    return tot / max(cnt, 1)
+
+
+@torch.no_grad()
+def fit_residual_scale(model, tasks: TaskSet, n_tasks: int = 512) -> None:
+    """The residual rule: per-horizon, per-axis RMS of the prediction errors on ``tasks``."""
+    from .predict import predict
+
+    model.residual_scale = None
+    pairs = tasks.eval_pairs[:: max(1, len(tasks.eval_pairs) // n_tasks)][:n_tasks]
+    sq, cnt = 0.0, 0.0
+    for i in range(0, len(pairs), 128):
+        b = tasks.batch(pairs[i : i + 128])
+        p = predict(model, b, num_samples=1)
+        s = model.normalizer.y_scale_t(p.loc)
+        err = (p.mean - b.yt.to(p.loc.device)) / s  # normalised units [B, Nt, d]
+        m = p.mask[..., None].to(err.dtype)
+        sq = sq + (err**2 * m).sum(0)
+        cnt = cnt + m.sum(0)
+    model.residual_scale = (sq / cnt.clamp_min(1)).sqrt().clamp_min(1e-3).cpu()  # [Nt, d]
+
+
+def fit(
+    model,
+    train: TaskSet,
+    val: TaskSet | None = None,
+    config: FitConfig | None = None,
+    run_dir=None,
+    resume: bool = False,
+    progress: bool = True,
+    run_info: dict | None = None,
+) -> FitResult:
+    """Train ``model`` on ``train`` (SVI + Trace_ELBO), checkpointing into ``run_dir``.
+
+    The Pyro param store is cleared first (module parameters are registered by ``pyro.module``).
+    ``resume=True`` continues from ``run_dir/checkpoint.pt``: the interrupted and resumed run
+    gives the same result as an uninterrupted one.
+    """
+    from tqdm.auto import tqdm
+
+    cfg = config or FitConfig()
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    run_dir = Path(run_dir) if run_dir is not None else None
+    pyro.clear_param_store()
+    pyro.set_rng_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if model.normalizer is None:
+        model.normalizer = Normalizer.fit(train, seed=cfg.seed)
+    norm = model.normalizer
+    if run_dir is not None:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_run_config(
+            run_dir,
+            {
+                "model": model.name,
+                "model_config": model.config_dict(),
+                "task_config": asdict(train.config),
+                "fit_config": asdict(cfg),
+                **(run_info or {}),
+            },
+        )
+    t_start = time.time()
+    if not model.trainable:  # closed-form models: fit, residual rule, save
+        model.fit_closed_form(train, norm)
+        if model.residual_predictive:
+            fit_residual_scale(model, val if val is not None else train)
+        best = validation_nll(model, val, cfg.val_tasks, cfg.val_samples) if val else None
+        if run_dir is not None:
+            extra = {"step": 0, "best_val_nll": best, "history": [], "fit_config": asdict(cfg)}
+            save_checkpoint(run_dir / "checkpoint.pt", model, extra)
+            save_checkpoint(run_dir / "best.pt", model, extra)
+        return FitResult(0, best, [], False, time.time() - t_start, 0.0)
+
+    optim = ClippedAdam({"lr": cfg.lr, "lrd": cfg.lr_decay, "clip_norm": cfg.clip_norm})
+    svi = SVI(model.model, model.guide, optim, loss=PerPointELBO(_make_elbo(cfg)))
+    device = _device(model)
+    start, best, bad_evals, history = 0, math.inf, 0, []
+    if resume:
+        if run_dir is None:
+            raise ValueError("resume=True needs run_dir")
+        state = load_checkpoint(run_dir / "checkpoint.pt", expect_model=model.name)
+        restore_model(model, state)
+        model.to(device)
+        pyro.clear_param_store()
+        pyro.module(model.name, model)  # register the restored weights
+        for k, v in state["param_store"].items():
+            if k in pyro.get_param_store():
+                pyro.get_param_store()[k].data.copy_(v.to(device))
+        optim.set_state(state["optim_state"])
+        gen.set_state(state["rng"]["batches"])
+        torch.set_rng_state(state["rng"]["torch"])
+        start, best = state["step"], state["best_val_nll"] if state["best_val_nll"] else math.inf
+        bad_evals, history = state["bad_evals"], state["history"]
+    log_f = open(run_dir / "log.jsonl", "a") if run_dir is not None else None
+
+    def checkpoint(step, name="checkpoint.pt"):
+        if run_dir is None:
+            return
+        ps = {k: v.detach().cpu() for k, v in pyro.get_param_store().items()}
+        save_checkpoint(
+            run_dir / name,
+            model,
+            {
+                "step": step,
+                "best_val_nll": None if math.isinf(best) else best,
+                "bad_evals": bad_evals,
+                "history": history,
+                "fit_config": asdict(cfg),
+                "optim_state": optim.get_state(),
+                "param_store": ps,
+                "rng": {"torch": torch.get_rng_state(), "batches": gen.get_state()},
+            },
+        )
+
+    model.train()
+    bar = tqdm(
+        range(start, cfg.steps),
+        initial=start,
+        total=cfg.steps,
+        disable=not progress,
+        desc=f"fit {model.name}",
+        unit="step",
+    )
+    stopped, step, run_loss, t_loop = False, start, 0.0, time.time()
+    try:
+        for step in bar:
+            batch = norm.transform(train.batch(train.sample_pairs(cfg.batch_size, gen))).to(device)
+            model.kl_beta = (
+                min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
+            )
+            enc = model.encode(batch)  # Φ once per step, shared by model and guide
+            try:
+                loss = svi.step(batch, enc)
+            except ValueError as e:  # distribution validation refusing NaN parameters
+                if "Expected parameter" not in str(e):
+                    raise
+                loss = float("nan")
+            if not math.isfinite(loss):
+                raise TrainingDiverged(
+                    f"{model.name}: loss {loss} at step {step + 1}; the last good checkpoint "
+                    f"{run_dir / 'checkpoint.pt' if run_dir else '(none: no run_dir)'} is kept"
+                )
+            run_loss += loss
+            done = step + 1
+            if done % cfg.log_every == 0:
+                rec = {
+                    "step": done,
+                    "loss": run_loss / cfg.log_every,
+                    "kl_beta": model.kl_beta,
+                    "seconds": round(time.time() - t_start, 2),
+                }
+                run_loss = 0.0
+                bar.set_postfix(elbo_per_point=f"{-rec['loss']:.3f}")
+                if val is not None and done % cfg.val_every == 0:
+                    try:
+                        v = validation_nll(model, val, cfg.val_tasks, cfg.val_samples)
+                    except ValueError as e:
+                        if "Expected parameter" not in str(e):
+                            raise
+                        v = float("nan")
+                    if not math.isfinite(v):
+                        raise TrainingDiverged(
+                            f"{model.name}: validation NLL {v} at step {done}; the last good "
+                            f"checkpoint {run_dir / 'checkpoint.pt' if run_dir else '(none)'} "
+                            "is kept"
+                        )
+                    rec["val_nll"] = v
+                    if v < best - 1e-4:
+                        best, bad_evals = v, 0
+                        checkpoint(done, "best.pt")
+                    else:
+                        bad_evals += 1
+                history.append(rec)
+                if log_f:
+                    log_f.write(json.dumps(rec) + "\n")
+                    log_f.flush()
+            if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+                checkpoint(done)
+            if cfg.patience is not None and bad_evals >= cfg.patience:
+                stopped = True
+                checkpoint(done)
+                break
+    except KeyboardInterrupt:
+        bar.close()
+        if log_f:
+            log_f.close()
+        raise
+    bar.close()
+    if log_f:
+        log_f.close()
+    end = step + 1 if cfg.steps > start else start
+    if val is None and run_dir is not None and not (run_dir / "best.pt").exists():
+        checkpoint(end, "best.pt")
+    if model.residual_predictive:
+        if run_dir is not None and (run_dir / "best.pt").exists() and val is not None:
+            restore_model(model, load_checkpoint(run_dir / "best.pt"))
+        fit_residual_scale(model, val if val is not None else train)
+        checkpoint(end, "best.pt")
+    elapsed = time.time() - t_loop
+    return FitResult(
+        end,
+        None if math.isinf(best) else best,
+        history,
+        stopped,
+        time.time() - t_start,
+        (end - start) / max(elapsed, 1e-9),
+    )

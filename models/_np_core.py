@@ -1,0 +1,151 @@
+"""The neural-process family as one Pyro model/guide pair, configured by its parts.
+
+ARNP, ANP, NP and RMIN differ only in which parts they use:
+
+=====  ================  ==============  ========================  ==================
+model  window encoder Φ  latent path z   deterministic path        likelihood
+=====  ================  ==============  ========================  ==================
+ARNP   GRU/LSTM (eq. 1)  yes (eq. 2-5)   cross-attention r*        Gaussian
+ANP    none (frame t)    yes             cross-attention r*        Gaussian
+NP     none (frame t)    yes             none                      Gaussian
+RMIN   GRU/LSTM          none            mean aggregation (CNP)    MSE or Gaussian
+=====  ================  ==============  ========================  ==================
+
+Generative model (eq. 2): ``z ~ q(z | s_C)``, ``y_T ~ N(mu, sigma)(h_T, r*(H_C, Y_C, H_T), z)``;
+guide (eq. 3-5): ``z ~ q(z | s_T)`` with ``s_T = s(H_C ∪ H_T, Y_C ∪ Y_T)``. ``Trace_ELBO`` on
+this pair is eq. 5: ``E_q(z|s_T)[log p(Y_T | z, H_T, r*)] - KL(q(z|s_T) || q(z|s_C))``, the KL
+estimated by Monte Carlo (``TraceMeanField_ELBO`` computes it in closed form).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pyro
+import pyro.distributions as dist
+import torch
+from pyro import poutine
+
+from arnp_pyro.data.tasks import N_FEATURES
+from arnp_pyro.nn import DeterministicEncoder, GaussianDecoder, LatentEncoder, WindowEncoder
+
+from .base import ForecastModel
+
+__all__ = ["NPFamilyConfig", "NeuralProcessFamily"]
+
+
+@dataclass
+class NPFamilyConfig:
+    n_features: int = N_FEATURES
+    y_dim: int = 2
+    recurrent: bool = True
+    rnn_cell: str = "gru"
+    rnn_hidden: int = 64
+    rnn_layers: int = 1
+    latent: bool = True
+    latent_dim: int = 64
+    latent_self_attention: bool = False
+    deterministic: str | None = "multihead"  # None, "uniform", "laplace", "dot", "multihead"
+    det_self_attention: bool = False
+    hidden: tuple = (128, 128)
+    decoder_hidden: tuple = (128, 128)
+    n_heads: int = 8
+    min_scale: float = 0.01
+    likelihood: str = "gaussian"  # or "mse" (unit-variance Normal: the loss is MSE / 2)
+
+    def __post_init__(self):
+        self.hidden = tuple(self.hidden)
+        self.decoder_hidden = tuple(self.decoder_hidden)
+        if not self.latent and self.deterministic is None:
+            raise ValueError("a neural process needs a latent path, a deterministic path or both")
+        if self.likelihood not in ("gaussian", "mse"):
+            raise ValueError(f"likelihood must be 'gaussian' or 'mse', got {self.likelihood!r}")
+
+
+class NeuralProcessFamily(ForecastModel):
+    name = "np_family"
+    config_cls = NPFamilyConfig
+
+    def __init__(self, config: NPFamilyConfig | None = None, **kwargs):
+        config = config or self.config_cls(**kwargs)
+        super().__init__(config)
+        c = config
+        self.has_latent = c.latent
+        self.residual_predictive = c.likelihood == "mse"
+        if c.recurrent:
+            self.phi = WindowEncoder(c.n_features, c.rnn_hidden, c.rnn_cell, c.rnn_layers)
+            h_dim = c.rnn_hidden
+        else:
+            self.phi = None
+            h_dim = c.n_features
+        self.latent_encoder = (
+            LatentEncoder(
+                h_dim + c.y_dim, c.hidden, c.latent_dim, c.latent_self_attention, c.n_heads
+            )
+            if c.latent
+            else None
+        )
+        self.det_encoder = (
+            DeterministicEncoder(
+                h_dim, c.y_dim, c.hidden, c.deterministic, c.det_self_attention, c.n_heads
+            )
+            if c.deterministic
+            else None
+        )
+        dec_in = (
+            h_dim + (c.hidden[-1] if c.deterministic else 0) + (c.latent_dim if c.latent else 0)
+        )
+        self.decoder = GaussianDecoder(dec_in, c.y_dim, c.decoder_hidden, c.min_scale)
+        self.kl_beta = 1.0  # KL annealing weight, set by fit
+
+    # Φ (eq. 1), once per step, shared by model and guide
+    def encode(self, batch):
+        self.check_batch(batch)
+        if self.phi is None:  # NP / ANP: the current frame's features
+            return batch.xc[..., -1, :], batch.xt[..., -1, :]  # [B, Nc, F], [B, Nt, F]
+        B, Nc = batch.xc.shape[:2]
+        h = self.phi(torch.cat([batch.xc, batch.xt], dim=1))  # [B, Nc+Nt, H]
+        return h[:, :Nc], h[:, Nc:]  # [B, Nc, H], [B, Nt, H]
+
+    def _decode(self, batch, hc, ht, z):
+        parts = [ht]  # [B, Nt, H]
+        if self.det_encoder is not None:
+            parts.append(self.det_encoder(hc, batch.yc, ht, batch.mask_c))  # r* [B, Nt, D]
+        if z is not None:
+            parts.append(z)  # [..., B, 1, dz]
+        loc, scale = self.decoder(*parts)  # [..., B, Nt, d]
+        if self.config.likelihood == "mse":
+            scale = self.predictive_scale(loc)
+        return loc, scale
+
+    def model(self, batch, enc=None):
+        pyro.module(self.name, self)
+        hc, ht = self.encode(batch) if enc is None else enc
+        B = hc.shape[0]
+        with pyro.plate("tasks", B, dim=-2):
+            z = None
+            if self.latent_encoder is not None:
+                # eq. 2: the conditional prior q(z | s_C); s_∅ gives p(z) for an empty context
+                loc, scale = self.latent_encoder(hc, batch.yc, batch.mask_c)  # [B, 1, dz]
+                with poutine.scale(scale=self.kl_beta):  # KL annealing only
+                    z = pyro.sample("z", dist.Normal(loc, scale).to_event(1))  # [..., B, 1, dz]
+            # decoder p(y_T | h_T, r*_C, z)
+            loc_y, scale_y = self._decode(batch, hc, ht, z)
+            self.emit(batch, loc_y, scale_y)
+
+    def guide(self, batch, enc=None):
+        pyro.module(self.name, self)
+        if self.latent_encoder is None:
+            return
+        if batch.yt is None:
+            raise ValueError(f"{self.name}: the guide q(z | s_T) needs the targets (batch.yt)")
+        hc, ht = self.encode(batch) if enc is None else enc
+        B = hc.shape[0]
+        with pyro.plate("tasks", B, dim=-2):
+            # eq. 3-5: q(z | s_T), from context and targets together
+            h_all = torch.cat([hc, ht], 1)  # [B, Nc+Nt, H]
+            y_all = torch.cat([batch.yc, batch.yt], 1)  # [B, Nc+Nt, d]
+            m_all = torch.cat([batch.mask_c, batch.mask_t], 1)  # [B, Nc+Nt]
+            loc, scale = self.latent_encoder(h_all, y_all, m_all)  # [B, 1, dz]
+            with poutine.scale(scale=self.kl_beta):
+                pyro.sample("z", dist.Normal(loc, scale).to_event(1))

@@ -1,0 +1,108 @@
+"""The one interface of every registered model.
+
+A model is a ``torch.nn.Module`` with
+
+* ``encode(batch)``: the shared encoding of a batch (run once per step, given to both model and
+  guide), or ``None``;
+* ``model(batch, enc=None)`` and ``guide(batch, enc=None)``: a Pyro model/guide pair over the
+  *normalised* batch. Every model ends in the same likelihood block, :meth:`emit`: sites
+  ``y_loc`` and ``y_scale`` (deterministic, the Gaussian components) and ``y`` (the targets,
+  masked where padded), so ``pyro.infer.Predictive`` gives samples *and* the predictive mixture
+  of any model;
+* a config dataclass whose fields are the constructor's keyword arguments.
+
+Deterministic models (trained with MSE, or closed-form) get their predictive distribution by one
+documented rule: a Gaussian around their prediction with a per-horizon, per-axis standard
+deviation equal to the RMS of their residuals on validation tasks (``residual_scale``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, fields
+
+import pyro
+import pyro.distributions as dist
+import torch
+from torch import nn
+
+__all__ = ["ForecastModel", "config_from_dict"]
+
+
+def config_from_dict(cls, d: dict):
+    """Build a config dataclass from a dict (JSON lists become tuples; unknown keys refused)."""
+    names = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown config key(s) {unknown}")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return cls(**kw)
+
+
+class ForecastModel(nn.Module):
+    name = "base"
+    config_cls = None
+    #: trained by SVI (False: fitted in closed form by ``fit_closed_form``)
+    trainable = True
+    #: has a latent variable (a non-empty guide)
+    has_latent = False
+    #: uses a fitted residual scale as its predictive spread
+    residual_predictive = False
+
+    def __init__(self, config):
+        super().__init__()
+        self.config = config
+        self.normalizer = None  # arnp_pyro.data.Normalizer, set by fit
+        self.residual_scale: torch.Tensor | None = None  # [Nt, d], normalised units
+
+    # -- interface -------------------------------------------------------------------------
+    def encode(self, batch):
+        return None
+
+    def model(self, batch, enc=None):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def guide(self, batch, enc=None):
+        """Empty guide (no latent variable)."""
+        pyro.module(self.name, self)
+
+    def fit_closed_form(self, tasks, normalizer) -> None:  # pragma: no cover - closed form only
+        raise NotImplementedError
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)
+
+    # -- helpers ---------------------------------------------------------------------------
+    def check_batch(self, batch) -> None:
+        F = getattr(self.config, "n_features", None)
+        if F is not None and batch.xc.shape[-1] != F:
+            raise ValueError(
+                f"{self.name}: batch has {batch.xc.shape[-1]} features per frame, the model was "
+                f"built for {F}"
+            )
+        d = getattr(self.config, "y_dim", 2)
+        if batch.yc.shape[-1] != d:
+            raise ValueError(f"{self.name}: batch y has {batch.yc.shape[-1]} dims, expected {d}")
+        batch.check_finite()
+
+    def predictive_scale(self, loc: torch.Tensor) -> torch.Tensor:
+        """The residual rule's scale, broadcast to loc [..., B, Nt, d]."""
+        if self.residual_scale is None:
+            return torch.ones_like(loc)
+        s = self.residual_scale.to(device=loc.device, dtype=loc.dtype)  # [Nt, d]
+        Nt = loc.shape[-2]
+        if s.shape[0] < Nt:
+            raise ValueError(
+                f"{self.name}: residual scale fitted for {s.shape[0]} targets, got {Nt}"
+            )
+        return s[:Nt].expand_as(loc)
+
+    def emit(self, batch, loc: torch.Tensor, scale: torch.Tensor) -> None:
+        """The likelihood block shared by every model (inside the ``tasks`` plate).
+
+        loc, scale [..., B, Nt, d]; y [B, Nt, d] observed (training) or sampled (``yt=None``).
+        """
+        Nt = batch.mask_t.shape[-1]
+        with pyro.plate("targets", Nt, dim=-1):
+            pyro.deterministic("y_loc", loc, event_dim=1)
+            pyro.deterministic("y_scale", scale, event_dim=1)
+            pyro.sample("y", dist.Normal(loc, scale).to_event(1).mask(batch.mask_t), obs=batch.yt)

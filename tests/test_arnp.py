@@ -1,0 +1,217 @@
+"""ARNP as a Pyro model/guide pair: eq. 5, shapes, padding, gradients, bad input."""
+
+import pyro
+import pyro.distributions as dist
+import pytest
+import torch
+from arnp_pyro.inference import PerPointELBO, predict
+from arnp_pyro.models import build
+from arnp_pyro.models.base import ForecastModel
+from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
+from pyro.optim import ClippedAdam
+from torch.distributions import Normal, kl_divergence
+
+from arnp_pyro.data import Normalizer, TaskConfig, TaskSet
+from arnp_pyro.data.tasks import Batch
+
+SMALL = {
+    "rnn_hidden": 16,
+    "hidden": [32, 32],
+    "decoder_hidden": [32],
+    "latent_dim": 8,
+    "n_heads": 2,
+}
+
+
+@pytest.fixture(scope="module")
+def tasks(small_sim):
+    return TaskSet(small_sim, TaskConfig())
+
+
+@pytest.fixture
+def nbatch(tasks):
+    n = Normalizer.fit(tasks)
+    return n.transform(tasks.batch(tasks.eval_pairs[::23][:4]))
+
+
+def _eq5(m, b, n_samples):
+    """ELBO of eq. 5 written by hand with torch.distributions and kl_divergence."""
+    hc, ht = m.encode(b)
+    loc_c, sc_c = m.latent_encoder(hc, b.yc, b.mask_c)  # q(z | s_C)
+    loc_t, sc_t = m.latent_encoder(
+        torch.cat([hc, ht], 1), torch.cat([b.yc, b.yt], 1), torch.cat([b.mask_c, b.mask_t], 1)
+    )  # q(z | s_T)
+    z = Normal(loc_t, sc_t).sample((n_samples,))  # [S, B, 1, dz]
+    loc_y, sc_y = m._decode(b, hc, ht, z)  # [S, B, Nt, d]
+    ll = (Normal(loc_y, sc_y).log_prob(b.yt).sum(-1) * b.mask_t).sum(-1).mean(0)  # [B]
+    kl = kl_divergence(Normal(loc_t, sc_t), Normal(loc_c, sc_c)).sum(-1)[:, 0]  # [B]
+    return float((ll - kl).sum()), float(kl.sum())
+
+
+@torch.no_grad()
+def test_trace_elbo_is_equation_5(nbatch):
+    m = build("arnp", SMALL)
+    torch.manual_seed(0)
+    for p in m.latent_encoder.parameters():  # make the KL term large enough to matter
+        p.add_(0.3 * torch.randn_like(p))
+    ref, kl = _eq5(m, nbatch, 20000)
+    assert kl > 1.0
+    n = 20000
+    trace = -Trace_ELBO(num_particles=n, vectorize_particles=True, max_plate_nesting=2).loss(
+        m.model, m.guide, nbatch
+    )
+    mf = -TraceMeanField_ELBO(num_particles=n, vectorize_particles=True, max_plate_nesting=2).loss(
+        m.model, m.guide, nbatch
+    )
+    assert trace == pytest.approx(ref, rel=2e-3, abs=0.5)
+    assert mf == pytest.approx(ref, rel=2e-3, abs=0.5)
+
+
+class _Conjugate(ForecastModel):
+    """y_i ~ N(z, sigma), z ~ N(0, 1): the posterior is Normal in closed form."""
+
+    name = "conjugate"
+
+    def __init__(self, sigma):
+        super().__init__(None)
+        self.sigma = sigma
+        self.loc = torch.nn.Parameter(torch.zeros(1))
+        self.raw = torch.nn.Parameter(torch.zeros(1))
+
+    def model(self, batch, enc=None):
+        pyro.module(self.name, self)
+        with pyro.plate("tasks", batch.yc.shape[0], dim=-2):
+            z = pyro.sample("z", dist.Normal(torch.zeros(1, 1, 1), 1.0).to_event(1))
+            self.emit(
+                batch,
+                z.expand(*z.shape[:-2], batch.mask_t.shape[-1], 1),
+                torch.full_like(z, self.sigma).expand(*z.shape[:-2], batch.mask_t.shape[-1], 1),
+            )
+
+    def guide(self, batch, enc=None):
+        pyro.module(self.name, self)
+        with pyro.plate("tasks", batch.yc.shape[0], dim=-2):
+            pyro.sample(
+                "z",
+                dist.Normal(
+                    self.loc.view(1, 1, 1), torch.nn.functional.softplus(self.raw).view(1, 1, 1)
+                ).to_event(1),
+            )
+
+
+def test_svi_recovers_conjugate_posterior():
+    torch.manual_seed(1)
+    n, sigma = 12, 0.7
+    y = 1.3 + sigma * torch.randn(1, n, 1)
+    b = Batch(
+        xc=torch.zeros(1, 1, 1, 1),
+        yc=torch.zeros(1, 1, 1),
+        xt=torch.zeros(1, n, 1, 1),
+        yt=y,
+        mask_c=torch.ones(1, 1, dtype=torch.bool),
+        mask_t=torch.ones(1, n, dtype=torch.bool),
+        t0=torch.zeros(1),
+        lead=torch.zeros(1, n),
+    )
+    m = _Conjugate(sigma)
+    svi = SVI(
+        m.model,
+        m.guide,
+        ClippedAdam({"lr": 0.02, "lrd": 0.999}),
+        PerPointELBO(Trace_ELBO(num_particles=16, vectorize_particles=True, max_plate_nesting=2)),
+    )
+    for _ in range(2500):
+        svi.step(b)
+    prec = 1 + n / sigma**2
+    post_mean = float(y.sum() / sigma**2 / prec)
+    post_sd = prec**-0.5
+    assert float(m.loc.detach()) == pytest.approx(post_mean, abs=0.03)
+    assert float(torch.nn.functional.softplus(m.raw.detach())) == pytest.approx(post_sd, rel=0.1)
+
+
+def test_trace_shapes(nbatch):
+    m = build("arnp", SMALL)
+    tr = pyro.poutine.trace(m.guide).get_trace(nbatch)
+    tm = pyro.poutine.trace(pyro.poutine.replay(m.model, trace=tr)).get_trace(nbatch)
+    tm.compute_log_prob()
+    B, Nt = nbatch.mask_t.shape
+    assert tm.nodes["z"]["value"].shape == (B, 1, 8)
+    assert tm.nodes["y"]["fn"].batch_shape == (B, Nt)
+    assert tm.nodes["y"]["fn"].event_shape == (2,)
+    assert tm.nodes["z"]["fn"].event_shape == (8,)
+    shapes = tm.format_shapes()
+    assert "tasks" in shapes and "targets" in shapes
+
+
+def _pad(b: Batch, extra_c=5, extra_t=7) -> Batch:
+    def cat(x, k, fill):
+        pad = torch.full((x.shape[0], k, *x.shape[2:]), fill, dtype=x.dtype)
+        return torch.cat([x, pad], 1)
+
+    return Batch(
+        xc=cat(b.xc, extra_c, 3.0),
+        yc=cat(b.yc, extra_c, -9.0),
+        xt=cat(b.xt, extra_t, 2.0),
+        yt=cat(b.yt, extra_t, 7.0),
+        mask_c=cat(b.mask_c, extra_c, False),
+        mask_t=cat(b.mask_t, extra_t, False),
+        t0=b.t0,
+        lead=cat(b.lead, extra_t, 9.0),
+        scenario=b.scenario,
+    )
+
+
+@pytest.mark.parametrize("name", ["arnp", "anp", "np", "rmin"])
+def test_padding_has_no_effect(nbatch, name):
+    m = build(name, SMALL if name != "np" else {"hidden": [16, 32], "latent_dim": 8})
+    padded = _pad(nbatch)
+    Nt = nbatch.mask_t.shape[1]
+    elbo = Trace_ELBO(max_plate_nesting=2)
+    pyro.set_rng_seed(3)
+    a = elbo.loss(m.model, m.guide, nbatch)
+    pyro.set_rng_seed(3)
+    b = elbo.loss(m.model, m.guide, padded)
+    assert a == pytest.approx(b, rel=1e-5)
+    m.normalizer = Normalizer()
+    pa = predict(m, nbatch, 4, seed=5)
+    pb = predict(m, padded, 4, seed=5)
+    assert torch.allclose(pa.loc, pb.loc[:, :, :Nt], atol=1e-5)
+
+
+def test_gradients_reach_every_parameter(nbatch):
+    m = build("arnp", SMALL)
+    loss = PerPointELBO(Trace_ELBO(max_plate_nesting=2))(m.model, m.guide, nbatch, m.encode(nbatch))
+    loss.backward()
+    missing = [n for n, p in m.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert not missing, missing
+
+
+def test_empty_context_uses_the_prior(nbatch):
+    m = build("arnp", SMALL)
+    m.normalizer = Normalizer()
+    empty = Batch(**{**nbatch.__dict__, "mask_c": torch.zeros_like(nbatch.mask_c)})
+    p = predict(m, empty, 8, seed=0)
+    assert torch.isfinite(p.samples).all()
+    hc, _ = m.encode(empty)
+    loc, scale = m.latent_encoder(hc, empty.yc, empty.mask_c)
+    loc0, scale0 = m.latent_encoder(hc[:, :0], empty.yc[:, :0], empty.mask_c[:, :0])
+    assert torch.allclose(loc, loc0) and torch.allclose(scale, scale0)
+    loss = Trace_ELBO(max_plate_nesting=2).loss(m.model, m.guide, empty)
+    assert torch.isfinite(torch.tensor(loss))
+
+
+def test_bad_input_is_named(nbatch):
+    m = build("arnp", SMALL)
+    wrong = Batch(**{**nbatch.__dict__, "xc": nbatch.xc[..., :-1], "xt": nbatch.xt[..., :-1]})
+    with pytest.raises(ValueError, match="features per frame"):
+        m.encode(wrong)
+    nan = nbatch.xt.clone()
+    nan[0, 3, 2, 1] = float("nan")
+    with pytest.raises(
+        ValueError, match=r"batch.xt holds a non-finite value at index \[0, 3, 2, 1\]"
+    ):
+        m.encode(Batch(**{**nbatch.__dict__, "xt": nan}))
+    with pytest.raises(ValueError, match="does not match"):
+        Batch(**{**nbatch.__dict__, "yt": nbatch.yt[:, :3]})
+    with pytest.raises(ValueError, match="needs the targets"):
+        m.guide(nbatch.without_targets())

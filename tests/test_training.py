@@ -1,0 +1,174 @@
+"""fit / checkpoints / resume / predict, and learning measured against constant velocity."""
+
+import math
+
+import pytest
+import torch
+from arnp_pyro.inference import (
+    CheckpointError,
+    FitConfig,
+    TrainingDiverged,
+    fit,
+    load_run,
+    log_likelihood,
+    predict,
+)
+from arnp_pyro.inference.checkpoint import load_checkpoint, restore_model
+from arnp_pyro.models import build
+
+from arnp_pyro.data import TaskConfig, TaskSet, simulate
+
+SMALL = {
+    "rnn_hidden": 16,
+    "hidden": [32, 32],
+    "decoder_hidden": [32],
+    "latent_dim": 8,
+    "n_heads": 2,
+}
+
+
+@pytest.fixture(scope="module")
+def split_tasks(small_sim):
+    s = small_sim.with_split(seed=0)
+    return TaskSet(s.split("train")), TaskSet(s.split("val"))
+
+
+def _params(m):
+    return torch.cat([p.detach().flatten() for p in m.parameters()])
+
+
+def _fit(tasks, run_dir=None, steps=12, seed=0, resume=False, model=None, **kw):
+    tr, va = tasks
+    m = model or build("arnp", SMALL, seed=seed)
+    cfg = FitConfig(
+        steps=steps,
+        batch_size=4,
+        val_every=6,
+        log_every=3,
+        checkpoint_every=6,
+        val_tasks=8,
+        val_samples=4,
+        seed=seed,
+        kl_anneal_steps=5,
+        **kw,
+    )
+    r = fit(m, tr, va, cfg, run_dir=run_dir, resume=resume, progress=False)
+    return m, r
+
+
+def test_same_seed_same_numbers(split_tasks):
+    a, ra = _fit(split_tasks, seed=1)
+    b, rb = _fit(split_tasks, seed=1)
+    c, _ = _fit(split_tasks, seed=2)
+    assert torch.equal(_params(a), _params(b))
+    assert ra.history == [{**h, "seconds": h2["seconds"]} for h, h2 in zip(rb.history, ra.history)]
+    assert not torch.equal(_params(a), _params(c))
+
+
+def test_interrupted_and_resumed_equals_uninterrupted(split_tasks, tmp_path):
+    full, rfull = _fit(split_tasks, tmp_path / "full", steps=12)
+    _fit(split_tasks, tmp_path / "cut", steps=6)  # "interrupted" after its step-6 checkpoint
+    resumed, rres = _fit(split_tasks, tmp_path / "cut", steps=12, resume=True)
+    assert torch.equal(_params(full), _params(resumed))
+    assert rres.step == 12
+    assert [h["loss"] for h in rfull.history] == [h["loss"] for h in rres.history]
+
+
+def test_checkpoint_round_trip_identical_predictions(split_tasks, tmp_path):
+    m, _ = _fit(split_tasks, tmp_path / "run")
+    loaded, tcfg, cfg = load_run(tmp_path / "run", which="last")
+    assert cfg["model"] == "arnp" and cfg["model_config"]["rnn_hidden"] == 16
+    tr, va = split_tasks
+    b = va.batch(va.eval_pairs[:5])
+    p1 = predict(m, b, 8, seed=3)
+    p2 = predict(loaded, b, 8, seed=3)
+    assert torch.equal(p1.samples, p2.samples) and torch.equal(p1.loc, p2.loc)
+    assert (tmp_path / "run" / "config.json").exists() and (tmp_path / "run" / "best.pt").exists()
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 4
+
+
+def test_checkpoint_from_another_model_refused(split_tasks, tmp_path):
+    _fit(split_tasks, tmp_path / "run")
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    with pytest.raises(CheckpointError, match="'arnp' given to 'anp'"):
+        restore_model(build("anp", SMALL), state)
+    with pytest.raises(CheckpointError, match="expected 'rmin'"):
+        load_checkpoint(tmp_path / "run" / "checkpoint.pt", expect_model="rmin")
+    with pytest.raises(CheckpointError, match="config differs"):
+        restore_model(build("arnp", {**SMALL, "rnn_hidden": 8}), state)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+
+
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(split_tasks, tmp_path):
+    m = build("arnp", SMALL)
+    calls = {"n": 0}
+    orig = m.decoder.forward
+
+    def poisoned(*parts):
+        calls["n"] += 1
+        loc, scale = orig(*parts)
+        if calls["n"] > 12:  # after the step-6 checkpoint (and its validation)
+            loc = loc * float("nan")
+        return loc, scale
+
+    m.decoder.forward = poisoned
+    with pytest.raises(TrainingDiverged, match="at step"):
+        _fit(split_tasks, tmp_path / "run", model=m)
+    state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert state["step"] == 6
+    assert all(torch.isfinite(v).all() for v in state["state_dict"].values())
+
+
+def _cv_reference(train, test):
+    """Constant velocity (ego velocity at t0), Gaussian with per-horizon variance from train."""
+
+    def pred(b):
+        v = b.ego_state_t0[:, None, 2:4]  # [B, 1, 2]
+        return v * b.lead[..., None]  # [B, Nt, 2]
+
+    btr = train.batch(train.eval_pairs)
+    var = ((pred(btr) - btr.yt) ** 2).mean(0)  # [Nt, 2]
+    bte = test.batch(test.eval_pairs)
+    mu = pred(bte)
+    ll = torch.distributions.Normal(mu, var.sqrt()).log_prob(bte.yt).sum(-1)
+    return bte, mu, float(-ll.mean())
+
+
+@pytest.mark.slow
+def test_arnp_learns_better_than_constant_velocity(tmp_path):
+    torch.set_num_threads(2)
+    s = simulate(n_scenarios=60, seed=11).with_split(seed=0)
+    tc = TaskConfig(eval_t0_step_s=1.0)
+    tr, va, te = (TaskSet(s.split(k), tc) for k in ("train", "val", "test"))
+    m = build(
+        "arnp",
+        {
+            "rnn_hidden": 32,
+            "hidden": [64, 64],
+            "decoder_hidden": [64, 64],
+            "latent_dim": 32,
+            "n_heads": 4,
+        },
+    )
+    r = fit(
+        m,
+        tr,
+        va,
+        FitConfig(
+            steps=500, batch_size=16, lr=2e-3, val_every=50, log_every=25, val_tasks=128, seed=0
+        ),
+        run_dir=tmp_path / "run",
+        progress=False,
+    )
+    m, _, _ = load_run(tmp_path / "run")  # the best validation checkpoint
+    bte, cv_mu, cv_nll = _cv_reference(tr, te)
+    p = predict(m, bte, 32, seed=0)
+    nll = float(-log_likelihood(m, bte, prediction=p).mean())
+    k = 29  # 3 s ahead
+    lat = float((p.mean[:, k, 0] - bte.yt[:, k, 0]).abs().mean())
+    lat_cv = float((cv_mu[:, k, 0] - bte.yt[:, k, 0]).abs().mean())
+    assert math.isfinite(r.best_val_nll)
+    assert lat < lat_cv, (lat, lat_cv)
+    assert nll < cv_nll, (nll, cv_nll)
