@@ -123,7 +123,7 @@ def fit_residual_scale(model, tasks: TaskSet, n_tasks: int = 512) -> None:
     sq, cnt = 0.0, 0.0
     for i in range(0, len(pairs), 128):
         b = tasks.batch(pairs[i : i + 128])
-        p = predict(model, b, num_samples=1)
+        p = predict(model, b, num_samples=16, seed=0)
         s = model.normalizer.y_scale_t(p.loc)
         err = (p.mean - b.yt.to(p.loc.device)) / s  # normalised units [B, Nt, d]
         m = p.mask[..., None].to(err.dtype)

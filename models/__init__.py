@@ -6,10 +6,26 @@ import torch
 from .anp import ANP, ANPConfig
 from .arnp import ARNP, ARNPConfig
 from .base import ForecastModel, config_from_dict
+from .ca import CAConfig, ConstantAcceleration
+from .cv import ConstantVelocity, CVConfig
+from .lstm import LSTMConfig, LSTMForecaster
 from .neural_process import NP, NPConfig
+from .rkhs import RKHSConfig, RKHSRegressor
 from .rmin import RMIN, RMINConfig
 
-REGISTRY = {m.name: m for m in (ARNP, ANP, NP, RMIN)}
+REGISTRY = {
+    m.name: m
+    for m in (
+        ARNP,
+        ANP,
+        NP,
+        RMIN,
+        LSTMForecaster,
+        RKHSRegressor,
+        ConstantVelocity,
+        ConstantAcceleration,
+    )
+}
 
 
 def build(name: str, config: dict | None = None, seed: int | None = None) -> ForecastModel:
@@ -39,4 +55,12 @@ __all__ = [
     "NPConfig",
     "RMIN",
     "RMINConfig",
+    "LSTMForecaster",
+    "LSTMConfig",
+    "RKHSRegressor",
+    "RKHSConfig",
+    "ConstantVelocity",
+    "CVConfig",
+    "ConstantAcceleration",
+    "CAConfig",
 ]

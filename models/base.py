@@ -90,10 +90,8 @@ class ForecastModel(nn.Module):
             return torch.ones_like(loc)
         s = self.residual_scale.to(device=loc.device, dtype=loc.dtype)  # [Nt, d]
         Nt = loc.shape[-2]
-        if s.shape[0] < Nt:
-            raise ValueError(
-                f"{self.name}: residual scale fitted for {s.shape[0]} targets, got {Nt}"
-            )
+        if s.shape[0] < Nt:  # padded targets past the fitted horizon get its last spread
+            s = torch.cat([s, s[-1:].expand(Nt - s.shape[0], -1)])
         return s[:Nt].expand_as(loc)
 
     def emit(self, batch, loc: torch.Tensor, scale: torch.Tensor) -> None:

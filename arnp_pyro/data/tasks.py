@@ -343,6 +343,8 @@ class Normalizer:
         mean = torch.tensor(self.x_mean, dtype=x.dtype, device=x.device)
         std = torch.tensor(self.x_std, dtype=x.dtype, device=x.device)
         out = (x - mean) / std
+        if x.shape[-1] != N_FEATURES:  # generic regression tasks: plain standardisation
+            return out
         pres = torch.zeros_like(x[..., :1]).expand_as(x).clone()
         for r in range(len(NEIGHBOUR_ROLES) + 1):
             pres[..., r * 5 : r * 5 + 4] = x[..., r * 5 + 4 : r * 5 + 5]

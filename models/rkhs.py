@@ -1,0 +1,178 @@
+"""RKHS: non-parametric regression in a reproducing kernel Hilbert space (after Dong et al.).
+
+From interaction features of a task (the frame features at t0: neighbours' positions and
+velocities relative to the ego at t0; the ego's offsets over the last second; and the
+neighbours' states at 1, 2, 3 and 4 s ahead where the protocol allows them) to the ego offsets
+at *every* target frame, with a Gaussian (RBF) kernel. The solution is the Gaussian-process
+posterior (kernel ridge regression with its predictive variance): with the kernel normalised to
+k(x, x) = 1 and the regulariser lambda the noise-to-signal ratio,
+
+    mean(x) = k_x^T (K + lambda I)^-1 Y,
+    var_j(x) = a_j^2 (1 + lambda - k_x^T (K + lambda I)^-1 k_x),
+
+with the per-output amplitude a_j^2 at its maximum-likelihood value, then multiplied by the
+factor that maximises the likelihood of held-out training scenarios. Above ``max_exact``
+training tasks the subset-of-regressors (Nystrom) approximation with ``max_exact`` inducing
+points is used. The lengthscale (a multiple of the median pairwise distance) and lambda are
+chosen on held-out training scenarios.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pyro
+import torch
+
+from .base import ForecastModel
+
+__all__ = ["RKHSConfig", "RKHSRegressor"]
+
+
+@dataclass
+class RKHSConfig:
+    y_dim: int = 2
+    lengthscale_factors: tuple = (0.5, 1.0, 2.0)
+    lambdas: tuple = (1e-3, 1e-2, 1e-1, 1.0)
+    max_exact: int = 1500
+    max_train_tasks: int = 6000
+    future_leads_s: tuple = (1.0, 2.0, 3.0, 4.0)
+    history_s: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self):
+        self.lengthscale_factors = tuple(self.lengthscale_factors)
+        self.lambdas = tuple(self.lambdas)
+        self.future_leads_s = tuple(self.future_leads_s)
+
+
+def _rbf(a, b, ls):
+    return torch.exp(-0.5 * torch.cdist(a / ls, b / ls).pow(2))
+
+
+class RKHSRegressor(ForecastModel):
+    name = "rkhs"
+    config_cls = RKHSConfig
+    trainable = False
+
+    def __init__(self, config: RKHSConfig | None = None, **kwargs):
+        super().__init__(config or RKHSConfig(**kwargs))
+        self.register_buffer("_anchor", torch.zeros(1))
+        self.state = None  # dict of tensors once fitted
+
+    # -- features -------------------------------------------------------------------------
+    def features(self, batch) -> torch.Tensor:
+        """Interaction features of each task [B, p] (normalised batch)."""
+        c = self.config
+        dt = float(batch.lead[0, 0]) if batch.lead.numel() else 0.1
+        now = batch.xc[:, -1, -1, :]  # [B, F] frame features at t0
+        k = int(round(c.history_s / dt))
+        idx = [batch.yc.shape[1] - 1 - j for j in (k, k // 2) if batch.yc.shape[1] - 1 - j >= 0]
+        hist = batch.yc[:, idx].flatten(1) * batch.mask_c[:, idx].repeat_interleave(
+            batch.yc.shape[-1], 1
+        )  # [B, 2*len(idx)]
+        parts = [now, hist]
+        for lead in c.future_leads_s:
+            j = int(round(lead / dt)) - 1
+            if j < batch.xt.shape[1]:
+                parts.append(batch.xt[:, j, -1, :-1])  # [B, F-1] (time feature left out)
+        return torch.cat(parts, -1).double()
+
+    # -- closed-form fit --------------------------------------------------------------------
+    def _solve(self, X, Y, ls, lam, Z=None):
+        if Z is None:  # exact
+            K = _rbf(X, X, ls)
+            L = torch.linalg.cholesky(K + lam * torch.eye(len(X), dtype=X.dtype))
+            alpha = torch.cholesky_solve(Y, L)  # [n, o]
+            amp2 = (Y * alpha).sum(0) / len(X)  # [o] ML amplitude
+            return {"Z": X, "L": L, "alpha": alpha, "amp2": amp2, "exact": torch.tensor(1)}
+        Kzn = _rbf(Z, X, ls)  # [m, n]
+        Kzz = _rbf(Z, Z, ls)
+        A = Kzn @ Kzn.T + lam * Kzz + 1e-8 * torch.eye(len(Z), dtype=X.dtype)
+        L = torch.linalg.cholesky(A)
+        alpha = torch.cholesky_solve(Kzn @ Y, L)  # [m, o]
+        resid = Y - Kzn.T @ alpha
+        amp2 = (resid.pow(2).mean(0) / lam).clamp_min(1e-8)  # noise = amp2 * lam
+        return {"Z": Z, "L": L, "alpha": alpha, "amp2": amp2, "exact": torch.tensor(0)}
+
+    def _predict(self, Xs, st, ls, lam):
+        Ks = _rbf(Xs, st["Z"], ls)  # [b, m]
+        mean = Ks @ st["alpha"]  # [b, o]
+        v = torch.cholesky_solve(Ks.T, st["L"])  # [m, b]
+        q = (Ks * v.T).sum(-1)  # [b]
+        if int(st["exact"]):
+            var = st["amp2"] * (1 + lam - q)[:, None]
+        else:  # subset of regressors: var = noise * (1 + k^T A^-1 k)
+            var = st["amp2"] * lam * (1 + q)[:, None]
+        return mean, var.clamp_min(1e-10)
+
+    def fit_closed_form(self, tasks, normalizer) -> None:
+        c = self.config
+        g = torch.Generator().manual_seed(c.seed)
+        pairs = tasks.train_pairs
+        if len(pairs) > c.max_train_tasks:
+            pairs = [pairs[i] for i in torch.randperm(len(pairs), generator=g)[: c.max_train_tasks]]
+        feats, ys, scen = [], [], []
+        for i in range(0, len(pairs), 512):
+            b = normalizer.transform(tasks.batch(pairs[i : i + 512]))
+            feats.append(self.features(b))
+            ys.append(b.yt.flatten(1).double())
+            scen += [p[0] for p in pairs[i : i + 512]]
+        X, Y = torch.cat(feats), torch.cat(ys)
+        scen = torch.tensor(scen)
+        # hyper-parameters on held-out training scenarios (20 %)
+        ids = scen.unique()
+        held = ids[torch.randperm(len(ids), generator=g)[: max(1, len(ids) // 5)]]
+        ho = torch.isin(scen, held)
+        sub = torch.randperm(len(X), generator=g)[: min(len(X), 2000)]
+        med = torch.cdist(X[sub[:500]], X[sub[:500]]).median().clamp_min(1e-6)
+        best = None
+        for f in c.lengthscale_factors:
+            for lam in c.lambdas:
+                st = self._fit_with(X[~ho], Y[~ho], med * f, lam, g)
+                mean, var = self._predict(X[ho], st, med * f, lam)
+                # per-output variance factor at its held-out maximum-likelihood value
+                cj = ((Y[ho] - mean) ** 2 / var).mean(0).clamp_min(1e-6)  # [o]
+                v = var * cj
+                nll = float((0.5 * ((Y[ho] - mean) ** 2 / v + v.log())).mean())
+                if best is None or nll < best[0]:
+                    best = (nll, float(med * f), lam, cj)
+        _, ls, lam, cj = best
+        self.state = self._fit_with(X, Y, torch.tensor(ls, dtype=X.dtype), lam, g)
+        self.state["amp2"] = self.state["amp2"] * cj
+        self.state["ls"] = torch.tensor(ls, dtype=X.dtype)
+        self.state["lam"] = torch.tensor(lam, dtype=X.dtype)
+        self.state["n_out"] = torch.tensor(Y.shape[1])
+
+    def _fit_with(self, X, Y, ls, lam, g):
+        m = self.config.max_exact
+        Z = None if len(X) <= m else X[torch.randperm(len(X), generator=g)[:m]]
+        return self._solve(X, Y, ls, lam, Z)
+
+    def closed_form_state(self):
+        return self.state
+
+    def load_closed_form_state(self, state):
+        self.state = dict(state)
+
+    # -- Pyro model ---------------------------------------------------------------------------
+    def model(self, batch, enc=None):
+        pyro.module(self.name, self)
+        self.check_batch(batch)
+        B, Nt = batch.mask_t.shape
+        d = batch.yc.shape[-1]
+        if self.state is None:  # unfitted: the prior (zero mean, unit scale)
+            loc = batch.yc.new_zeros(B, Nt, d)
+            scale = torch.ones_like(loc)
+        else:
+            st = {k: v.to(batch.yc.device) for k, v in self.state.items()}
+            n_fit = int(st["n_out"]) // d  # target frames it was fitted for
+            mean, var = self._predict(self.features(batch), st, st["ls"], float(st["lam"]))
+            loc = mean.to(batch.yc.dtype).view(B, n_fit, d)
+            scale = var.sqrt().to(batch.yc.dtype).view(B, n_fit, d)
+            if Nt > n_fit:  # padded targets past the fitted horizon: repeat the last frame
+                loc = torch.cat([loc, loc[:, -1:].expand(B, Nt - n_fit, d)], 1)
+                scale = torch.cat([scale, scale[:, -1:].expand(B, Nt - n_fit, d)], 1)
+            loc, scale = loc[:, :Nt], scale[:, :Nt]
+        with pyro.plate("tasks", B, dim=-2):
+            self.emit(batch, loc, scale)

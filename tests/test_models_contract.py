@@ -1,0 +1,322 @@
+"""Contract tests over every registered model, and one targeted test per model."""
+
+import math
+
+import pyro
+import pytest
+import torch
+from arnp_pyro.inference import FitConfig, fit, load_run, log_likelihood, predict
+from arnp_pyro.models import REGISTRY, build
+from pyro.infer import SVI, Trace_ELBO
+from pyro.optim import ClippedAdam
+
+from arnp_pyro.data import Normalizer, TaskConfig, TaskSet
+from arnp_pyro.data.tasks import Batch
+
+SMALL = {
+    "arnp": {
+        "rnn_hidden": 16,
+        "hidden": [32, 32],
+        "decoder_hidden": [32],
+        "latent_dim": 8,
+        "n_heads": 2,
+    },
+    "anp": {"hidden": [32, 32], "decoder_hidden": [32], "latent_dim": 8, "n_heads": 2},
+    "np": {"hidden": [16, 32], "decoder_hidden": [32], "latent_dim": 8},
+    "rmin": {"rnn_hidden": 16, "hidden": [32, 32], "decoder_hidden": [32]},
+    "lstm": {"hidden": 16, "head_hidden": [16]},
+    "rkhs": {"lengthscale_factors": [1.0], "lambdas": [1e-2, 1e-1], "max_exact": 200},
+    "cv": {},
+    "ca": {},
+}
+ALL = sorted(REGISTRY)
+
+
+def test_registry_is_complete():
+    assert set(ALL) == {"arnp", "anp", "np", "rmin", "lstm", "rkhs", "cv", "ca"}
+    assert set(SMALL) == set(ALL)
+
+
+@pytest.fixture(scope="module")
+def split(small_sim):
+    s = small_sim.with_split(seed=1)
+    return TaskSet(s.split("train")), TaskSet(s.split("val")), TaskSet(s.split("test"))
+
+
+def _fitted(name, split, tmp=None, steps=30, seed=0):
+    tr, va, _ = split
+    m = build(name, SMALL[name], seed=seed)
+    fit(
+        m,
+        tr,
+        va,
+        FitConfig(
+            steps=steps,
+            batch_size=8,
+            lr=3e-3,
+            val_every=10,
+            log_every=5,
+            checkpoint_every=10,
+            val_tasks=16,
+            val_samples=4,
+            seed=seed,
+        ),
+        run_dir=tmp,
+        progress=False,
+    )
+    return m
+
+
+@pytest.fixture(scope="module")
+def fitted(split, tmp_path_factory):
+    out = {}
+    for name in ALL:
+        d = tmp_path_factory.mktemp(name)
+        out[name] = (_fitted(name, split, d / "run"), d / "run")
+    return out
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_shapes_and_finite_loglik(fitted, split, name):
+    m, _ = fitted[name]
+    b = split[2].batch(split[2].eval_pairs[:6])
+    p = predict(m, b, 5, seed=0)
+    B, Nt = b.mask_t.shape
+    assert p.samples.shape == (5, B, Nt, 2) and p.loc.shape == (5, B, Nt, 2)
+    assert p.mean.shape == (B, Nt, 2) and (p.std > 0).all()
+    ll = log_likelihood(m, b, prediction=p)
+    assert ll.shape == (B, Nt) and torch.isfinite(ll).all()
+
+
+def _pad(b: Batch, extra_c=4, extra_t=6) -> Batch:
+    def cat(x, k, fill):
+        pad = torch.full((x.shape[0], k, *x.shape[2:]), fill, dtype=x.dtype)
+        return torch.cat([x, pad], 1)
+
+    # padding goes *before* the context (time order: oldest first) and after the targets
+    def catc(x, k, fill):
+        pad = torch.full((x.shape[0], k, *x.shape[2:]), fill, dtype=x.dtype)
+        return torch.cat([pad, x], 1)
+
+    return Batch(
+        xc=catc(b.xc, extra_c, 0.0),
+        yc=catc(b.yc, extra_c, 0.0),
+        xt=cat(b.xt, extra_t, 2.0),
+        yt=cat(b.yt, extra_t, 7.0),
+        mask_c=catc(b.mask_c, extra_c, False),
+        mask_t=cat(b.mask_t, extra_t, False),
+        t0=b.t0,
+        lead=cat(b.lead, extra_t, 9.0),
+        scenario=b.scenario,
+        ego_state_t0=b.ego_state_t0,
+    )
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_padding_has_no_effect(fitted, split, name):
+    m, _ = fitted[name]
+    b = split[2].batch(split[2].eval_pairs[:4])
+    Nt = b.mask_t.shape[1]
+    pa = predict(m, b, 4, seed=1)
+    pb = predict(m, _pad(b), 4, seed=1)
+    if name == "lstm":  # the recurrent encoder reads the (masked) padded frames in order
+        pb = predict(m, _pad(b, extra_c=0), 4, seed=1)
+    assert torch.allclose(pa.loc, pb.loc[:, :, :Nt], atol=1e-4)
+    ll_a = log_likelihood(m, b, prediction=pa)
+    ll_b = log_likelihood(m, _pad(b) if name != "lstm" else _pad(b, extra_c=0), prediction=pb)
+    assert torch.allclose(ll_a, ll_b[:, :Nt], atol=1e-4)
+    assert (ll_b[:, Nt:] == 0).all()
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_empty_context_handled(fitted, split, name):
+    m, _ = fitted[name]
+    b = split[2].batch(split[2].eval_pairs[:3])
+    empty = Batch(
+        **{
+            **b.__dict__,
+            "mask_c": torch.zeros_like(b.mask_c),
+            "yc": torch.zeros_like(b.yc),
+            "xc": torch.zeros_like(b.xc),
+        }
+    )
+    p = predict(m, empty, 4, seed=0)
+    assert torch.isfinite(p.samples).all()
+    assert torch.isfinite(log_likelihood(m, empty, prediction=p)).all()
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_save_load_round_trip(fitted, split, name):
+    m, run = fitted[name]
+    loaded, tc, cfg = load_run(run, which="last")
+    assert cfg["model"] == name and type(loaded) is type(m)
+    b = split[2].batch(split[2].eval_pairs[:4])
+    m_last, _, _ = load_run(run, which="last")
+    p1 = predict(m_last, b, 4, seed=2)
+    p2 = predict(loaded, b, 4, seed=2)
+    assert torch.equal(p1.loc, p2.loc) and torch.equal(p1.scale, p2.scale)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_same_seed_same_result(split, name):
+    a = _fitted(name, split, steps=6, seed=3)
+    b = _fitted(name, split, steps=6, seed=3)
+    batch = split[2].batch(split[2].eval_pairs[:4])
+    assert torch.equal(predict(a, batch, 3, seed=0).loc, predict(b, batch, 3, seed=0).loc)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_learns_better_than_its_untrained_self(fitted, split, name):
+    tr, _, te = split
+    m, _ = fitted[name]
+    untrained = build(name, SMALL[name], seed=0)
+    untrained.normalizer = Normalizer.fit(tr)
+    b = te.batch(te.eval_pairs)
+    nll = float(-log_likelihood(m, b, 8, seed=0).mean())
+    nll0 = float(-log_likelihood(untrained, b, 8, seed=0).mean())
+    assert math.isfinite(nll) and nll < nll0, (nll, nll0)
+
+
+# ------------------------------------------------------------------ targeted tests per model
+@pytest.mark.parametrize("name", ["np", "rmin"])
+def test_mean_aggregation_ignores_context_order(fitted, split, name):
+    m, _ = fitted[name]
+    b = split[2].batch(split[2].eval_pairs[:3])
+    perm = torch.randperm(b.xc.shape[1], generator=torch.Generator().manual_seed(0))
+    shuffled = Batch(
+        **{**b.__dict__, "xc": b.xc[:, perm], "yc": b.yc[:, perm], "mask_c": b.mask_c[:, perm]}
+    )
+    assert torch.allclose(
+        predict(m, b, 4, seed=0).loc, predict(m, shuffled, 4, seed=0).loc, atol=1e-5
+    )
+
+
+def _sine_tasks(B, n, gen):
+    """1-D regression tasks: y = a sin(x + phase), x in [-3, 3]."""
+    x = torch.rand(B, n, 1, generator=gen) * 6 - 3
+    a = 1 + torch.rand(B, 1, 1, generator=gen)
+    ph = torch.rand(B, 1, 1, generator=gen) * 3
+    return x, a * torch.sin(x + ph)
+
+
+def test_anp_reproduces_a_single_context_point():
+    """The ANP machinery on plain tensor tasks: one context point is reproduced near its input."""
+    torch.manual_seed(0)
+    m = build(
+        "anp",
+        {
+            "n_features": 1,
+            "y_dim": 1,
+            "hidden": [64, 64],
+            "decoder_hidden": [64, 64],
+            "latent_dim": 16,
+            "n_heads": 4,
+            "min_scale": 0.01,
+        },
+    )
+    gen = torch.Generator().manual_seed(0)
+    svi = SVI(m.model, m.guide, ClippedAdam({"lr": 3e-3}), Trace_ELBO(max_plate_nesting=2))
+
+    def batch(nc, nt, B=32):
+        x, y = _sine_tasks(B, nc + nt, gen)
+        return Batch(
+            xc=x[:, :nc, None],
+            yc=y[:, :nc],
+            xt=x[:, nc:, None],
+            yt=y[:, nc:],
+            mask_c=torch.ones(B, nc, dtype=torch.bool),
+            mask_t=torch.ones(B, nt, dtype=torch.bool),
+            t0=torch.zeros(B),
+            lead=torch.zeros(B, nt),
+        )
+
+    for _ in range(1500):
+        nc = int(torch.randint(1, 10, (1,), generator=gen))
+        svi.step(batch(nc, 20))
+    b = batch(1, 1, B=64)
+    b = Batch(**{**b.__dict__, "xt": b.xc.clone(), "yt": b.yc.clone()})  # query the context x
+    m.normalizer = Normalizer(x_mean=[0.0], x_std=[1.0], y_scale=[1.0])
+    pyro.clear_param_store()
+    p = predict(m, b, 16, seed=0)
+    err = (p.mean - b.yt).abs().mean()
+    spread = b.yt.abs().mean()
+    assert err < 0.25 * spread, (float(err), float(spread))
+
+
+def test_rkhs_interpolates_training_points_at_small_regularisation(split):
+    tr, _, _ = split
+    m = build(
+        "rkhs",
+        {
+            "lengthscale_factors": [0.5],
+            "lambdas": [1e-8],
+            "max_exact": 5000,
+            "max_train_tasks": 150,
+        },
+    )
+    m.normalizer = Normalizer.fit(tr)
+    m.fit_closed_form(tr, m.normalizer)
+    # the training tasks it kept are the first max_train_tasks of a seeded permutation
+    g = torch.Generator().manual_seed(0)
+    pairs = [tr.train_pairs[i] for i in torch.randperm(len(tr.train_pairs), generator=g)[:150]]
+    b = tr.batch(pairs[:40])
+    p = predict(m, b, 2, seed=0)
+    assert (p.mean - b.yt).abs().max() < 1e-3
+    assert p.std.max() < 0.05
+
+
+def test_constant_velocity_is_exact_on_a_straight_constant_speed_track():
+    import numpy as np
+    import pandas as pd
+
+    from arnp_pyro.data import ScenarioSet
+    from arnp_pyro.data.schema import ROLES, empty_role_rows
+
+    t = np.round(np.arange(-100, 101) * 0.1, 6)
+    ego = pd.DataFrame(
+        {
+            "scenario_id": "s",
+            "frame": np.arange(201),
+            "t": t,
+            "role": "ego",
+            "present": True,
+            "x": 5.0 - 0.3 * t,
+            "y": 100 + 12.0 * t,
+            "vx": -0.3,
+            "vy": 12.0,
+            "ax": 0.0,
+            "ay": 0.0,
+            "length": 4.5,
+            "width": 1.8,
+            "lane_id": 2,
+        }
+    )
+    rows = [ego] + [empty_role_rows("s", np.arange(201), t, r) for r in ROLES[1:]]
+    s = ScenarioSet(
+        pd.concat(rows, ignore_index=True),
+        pd.DataFrame(
+            [{"scenario_id": "s", "direction": "left", "source": "test", "site": "", "split": ""}]
+        ),
+    )
+    ts = TaskSet(s, TaskConfig(protocol="causal"))
+    for cfg in ({"velocity": "state"}, {"velocity": "fit"}):
+        m = build("cv", cfg)
+        m.normalizer = Normalizer.fit(ts)
+        b = ts.batch(ts.eval_pairs)
+        err = (predict(m, b, 1).mean - b.yt).abs()[b.mask_t]
+        assert len(err) > 1000 and err.max() < 1e-3
+    ca = build("ca")
+    ca.normalizer = Normalizer.fit(ts)
+    # a quadratic fit through float32 positions of ~200 m: millimetre round-off
+    assert (predict(ca, b, 1).mean - b.yt).abs()[b.mask_t].max() < 1e-2
+
+
+def test_lstm_mc_dropout_spreads_and_no_dropout_does_not(fitted, split):
+    m, _ = fitted["lstm"]
+    b = split[2].batch(split[2].eval_pairs[:4])
+    p = predict(m, b, 16, seed=0)
+    assert p.loc.std(0).mean() > 1e-3  # different dropout masks per sample
+    m0 = build("lstm", {**SMALL["lstm"], "dropout": 0.0})
+    m0.normalizer = m.normalizer
+    p0 = predict(m0, b, 16, seed=0)
+    assert p0.loc.std(0).max() == 0
