@@ -20,7 +20,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/arnp simulate --n-scenarios 200 --seed 0 --stats --out $(OUT)/sim-i80
+	$(BIN)/arnp reproduce --quick --out $(OUT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider tests; rc=$$?; \

@@ -166,6 +166,29 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
+    r = sub.add_parser("reproduce", help="the main job: train and compare every model")
+    r.add_argument("--quick", action="store_true", help="small setting (< 5 min on 2 cores)")
+    r.add_argument("--out", required=True)
+    r.add_argument("--data", help="a data set instead of the simulator")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--models", help="comma-separated registry names (default: all)")
+    r.add_argument("--protocols", default="paper,causal")
+    r.add_argument("--steps", type=int, default=None)
+    r.add_argument("--n-scenarios", type=int, default=None)
+    r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
+    r.add_argument("--threads", type=int, default=None)
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_reproduce)
+
+    ev = sub.add_parser("evaluate", help="evaluate trained runs on any data set")
+    ev.add_argument("--runs", nargs="+", required=True)
+    ev.add_argument("--data", required=True)
+    ev.add_argument("--out", required=True)
+    ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
+    ev.add_argument("--samples", type=int, default=32)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.set_defaults(func=cmd_evaluate)
+
     pr = sub.add_parser("predict", help="predict with a trained run")
     pr.add_argument("--run", required=True)
     pr.add_argument("--data", help="data set (default: the run's own data, test split)")
@@ -234,6 +257,37 @@ def cmd_train(a) -> int:
             indent=2,
         )
     )
+    return 0
+
+
+def cmd_reproduce(a) -> int:
+    from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+
+    kw = {}
+    if a.models:
+        kw["models"] = tuple(a.models.split(","))
+    cfg = ReproduceConfig(
+        quick=a.quick,
+        seed=a.seed,
+        data=a.data,
+        steps=a.steps,
+        n_scenarios=a.n_scenarios,
+        protocols=tuple(a.protocols.split(",")),
+        reuse=not a.no_reuse,
+        threads=a.threads,
+        **kw,
+    )
+    m = reproduce(cfg, a.out, progress=not a.quiet)
+    print(Path(a.out, "report.md").read_text())
+    print(f"wrote {a.out}/report.md, {a.out}/metrics.json and {a.out}/figures/ in {m['seconds']} s")
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    from arnp_pyro.inference.reproduce import evaluate_runs
+
+    evaluate_runs(a.runs, a.data, a.out, a.samples, a.seed, a.split)
+    print(Path(a.out, "report.md").read_text())
     return 0
 
 

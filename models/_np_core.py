@@ -15,6 +15,15 @@ Generative model (eq. 2): ``z ~ q(z | s_C)``, ``y_T ~ N(mu, sigma)(h_T, r*(H_C, 
 guide (eq. 3-5): ``z ~ q(z | s_T)`` with ``s_T = s(H_C ∪ H_T, Y_C ∪ Y_T)``. ``Trace_ELBO`` on
 this pair is eq. 5: ``E_q(z|s_T)[log p(Y_T | z, H_T, r*)] - KL(q(z|s_T) || q(z|s_C))``, the KL
 estimated by Monte Carlo (``TraceMeanField_ELBO`` computes it in closed form).
+
+Mean function: by default (``mean_function='cv'``) the decoder's mean is added to the
+constant-velocity extrapolation of the context points (the least-squares velocity of the last
+0.5 s of y_C), so the networks learn the deviation from constant velocity. This is the one
+departure from the paper's equations (``mean_function='zero'`` restores them); every learned
+model (NP family, LSTM, RKHS) uses the same mean function, so comparisons stay like with like.
+Measured on 168 simulated training scenarios, 1500 steps, paper protocol: NLL 0.42 with it
+against 2.07 without, longitudinal RMSE at 4 s 1.7 m against 2.3 m, lateral RMSE at 4 s about
+the same (0.76 m against 0.73 m).
 """
 
 from __future__ import annotations
@@ -52,12 +61,18 @@ class NPFamilyConfig:
     n_heads: int = 8
     min_scale: float = 0.01
     likelihood: str = "gaussian"  # or "mse" (unit-variance Normal: the loss is MSE / 2)
+    # "cv": the decoder gives the deviation from the constant-velocity extrapolation of the
+    # context (a fixed mean function, shared by every learned model); "zero": the decoder gives
+    # y itself, as written in the paper
+    mean_function: str = "cv"
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
         self.decoder_hidden = tuple(self.decoder_hidden)
         if not self.latent and self.deterministic is None:
             raise ValueError("a neural process needs a latent path, a deterministic path or both")
+        if self.mean_function not in ("zero", "cv"):
+            raise ValueError(f"mean_function must be 'zero' or 'cv', got {self.mean_function!r}")
         if self.likelihood not in ("gaussian", "mse"):
             raise ValueError(f"likelihood must be 'gaussian' or 'mse', got {self.likelihood!r}")
 
@@ -114,6 +129,8 @@ class NeuralProcessFamily(ForecastModel):
         if z is not None:
             parts.append(z)  # [..., B, 1, dz]
         loc, scale = self.decoder(*parts)  # [..., B, Nt, d]
+        if self.config.mean_function == "cv":
+            loc = loc + self.context_velocity_extrapolation(batch)  # [B, Nt, d] broadcast
         if self.config.likelihood == "mse":
             scale = self.predictive_scale(loc)
         return loc, scale

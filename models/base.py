@@ -84,6 +84,28 @@ class ForecastModel(nn.Module):
             raise ValueError(f"{self.name}: batch y has {batch.yc.shape[-1]} dims, expected {d}")
         batch.check_finite()
 
+    @staticmethod
+    def context_velocity_extrapolation(batch, window_s: float = 0.5) -> torch.Tensor:
+        """The ego offsets a constant velocity would give, from the context alone, [B, Nt, d].
+
+        The velocity is the least-squares slope of the last ``window_s`` of valid context
+        offsets (0 for an empty context); units are those of ``batch.yc`` per second.
+        """
+        dt = float(batch.lead[0, 0]) if batch.lead.numel() and batch.lead[0, 0] > 0 else 0.1
+        k = max(2, int(round(window_s / dt)) + 1)
+        yc = batch.yc  # [B, Nc, d]
+        # rank of each valid context point counted from the newest (1 = t0); padding anywhere
+        rank = batch.mask_c.flip(1).cumsum(1).flip(1)  # [B, Nc]
+        w = (batch.mask_c & (rank <= k)).to(yc.dtype)[..., None]  # [B, Nc, 1]
+        tau = (-(rank - 1).to(yc.dtype) * dt)[..., None]  # [B, Nc, 1] seconds before t0
+        n = w.sum(1).clamp_min(1e-9)  # [B, 1]
+        tm = (w * tau).sum(1) / n  # [B, 1]
+        ym = (w * yc).sum(1) / n  # [B, d]
+        cov = (w * (tau - tm[:, None]) * (yc - ym[:, None])).sum(1)  # [B, d]
+        var = (w * (tau - tm[:, None]) ** 2).sum(1)  # [B, 1]
+        v = torch.where(var > 1e-12, cov / var.clamp_min(1e-12), torch.zeros_like(cov))
+        return v[:, None, :] * batch.lead[..., None].to(yc.dtype)  # [B, Nt, d]
+
     def predictive_scale(self, loc: torch.Tensor) -> torch.Tensor:
         """The residual rule's scale, broadcast to loc [..., B, Nt, d]."""
         if self.residual_scale is None:

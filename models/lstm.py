@@ -34,9 +34,12 @@ class LSTMConfig:
     layers: int = 1
     head_hidden: tuple = (64,)
     dropout: float = 0.1  # MC dropout rate on the decoder states (0 disables it)
+    mean_function: str = "cv"  # as in the NP family: "cv" (deviation from CV) or "zero"
 
     def __post_init__(self):
         self.head_hidden = tuple(self.head_hidden)
+        if self.mean_function not in ("zero", "cv"):
+            raise ValueError(f"mean_function must be 'zero' or 'cv', got {self.mean_function!r}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
@@ -76,6 +79,8 @@ class LSTMForecaster(ForecastModel):
             if mask is not None:
                 hs = hs * mask.to(hs.device) / (1 - self.config.dropout)  # [..., B, Nt, H]
             loc = self.head(hs)  # [..., B, Nt, d]
+            if self.config.mean_function == "cv":
+                loc = loc + self.context_velocity_extrapolation(batch)
             self.emit(batch, loc, self.predictive_scale(loc))
 
     def guide(self, batch, enc=None):

@@ -13,8 +13,9 @@ k(x, x) = 1 and the regulariser lambda the noise-to-signal ratio,
 with the per-output amplitude a_j^2 at its maximum-likelihood value, then multiplied by the
 factor that maximises the likelihood of held-out training scenarios. Above ``max_exact``
 training tasks the subset-of-regressors (Nystrom) approximation with ``max_exact`` inducing
-points is used. The lengthscale (a multiple of the median pairwise distance) and lambda are
-chosen on held-out training scenarios.
+points is used. As for every learned model, the regression target is the deviation from the
+constant-velocity extrapolation of the context (``mean_function='cv'``). The lengthscale (a
+multiple of the median pairwise distance) and lambda are chosen on held-out training scenarios.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ class RKHSConfig:
     future_leads_s: tuple = (1.0, 2.0, 3.0, 4.0)
     history_s: float = 1.0
     seed: int = 0
+    mean_function: str = "cv"  # regress the deviation from the context's CV extrapolation
 
     def __post_init__(self):
         self.lengthscale_factors = tuple(self.lengthscale_factors)
@@ -116,7 +118,7 @@ class RKHSRegressor(ForecastModel):
         for i in range(0, len(pairs), 512):
             b = normalizer.transform(tasks.batch(pairs[i : i + 512]))
             feats.append(self.features(b))
-            ys.append(b.yt.flatten(1).double())
+            ys.append((b.yt - self._mean(b)).flatten(1).double())
             scen += [p[0] for p in pairs[i : i + 512]]
         X, Y = torch.cat(feats), torch.cat(ys)
         scen = torch.tensor(scen)
@@ -149,6 +151,15 @@ class RKHSRegressor(ForecastModel):
         Z = None if len(X) <= m else X[torch.randperm(len(X), generator=g)[:m]]
         return self._solve(X, Y, ls, lam, Z)
 
+    def _mean(self, batch):
+        if self.config.mean_function == "cv":
+            return self.context_velocity_extrapolation(batch)
+        return torch.zeros_like(
+            batch.yt
+            if batch.yt is not None
+            else batch.lead[..., None].expand(*batch.lead.shape, batch.yc.shape[-1])
+        )
+
     def closed_form_state(self):
         return self.state
 
@@ -174,5 +185,7 @@ class RKHSRegressor(ForecastModel):
                 loc = torch.cat([loc, loc[:, -1:].expand(B, Nt - n_fit, d)], 1)
                 scale = torch.cat([scale, scale[:, -1:].expand(B, Nt - n_fit, d)], 1)
             loc, scale = loc[:, :Nt], scale[:, :Nt]
+            if self.config.mean_function == "cv":
+                loc = loc + self.context_velocity_extrapolation(batch)
         with pyro.plate("tasks", B, dim=-2):
             self.emit(batch, loc, scale)

@@ -179,8 +179,11 @@ def test_learns_better_than_its_untrained_self(fitted, split, name):
 
 # ------------------------------------------------------------------ targeted tests per model
 @pytest.mark.parametrize("name", ["np", "rmin"])
-def test_mean_aggregation_ignores_context_order(fitted, split, name):
-    m, _ = fitted[name]
+def test_mean_aggregation_ignores_context_order(split, name):
+    # the aggregation is a mean over context points (the CV mean function, which reads the
+    # context in time order, is switched off to isolate it)
+    m = build(name, {**SMALL[name], "mean_function": "zero"}, seed=0)
+    m.normalizer = Normalizer.fit(split[0])
     b = split[2].batch(split[2].eval_pairs[:3])
     perm = torch.randperm(b.xc.shape[1], generator=torch.Generator().manual_seed(0))
     shuffled = Batch(

@@ -53,22 +53,18 @@ def test_regimes_speeds():
     assert 4 < v80 < 11 and 11 < v101 < 18
 
 
-def _gap_behind_at_crossing(sset):
-    f = sset.frames[np.abs(sset.frames["t"]) < 1e-9]
-    gaps = []
-    for _, g in f.groupby("scenario_id"):
-        e = g[g["role"] == "ego"].iloc[0]
-        r = g[g["role"] == "target_following"].iloc[0]
-        if r["present"]:
-            gaps.append(e["y"] - e["length"] - r["y"])
-    return np.mean(gaps)
-
-
-def test_target_follower_reacts_courteous_opens_assertive_closes():
+def test_target_follower_reacts_courteous_yields_sooner_than_assertive():
     # the same drivers and platoons; only the target-lane follower's reaction differs
     courteous = simulate(n_scenarios=16, seed=3, p_courteous=1.0, p_assertive=0.0)
     assertive = simulate(n_scenarios=16, seed=3, p_courteous=0.0, p_assertive=1.0)
-    assert _gap_behind_at_crossing(courteous) > _gap_behind_at_crossing(assertive) + 1.0
+
+    def wait(s):  # seconds from the intention to the start of the manoeuvre
+        sc = s.scenarios
+        return float((sc["maneuver_start_t"] - sc["intention_t"]).mean())
+
+    sc = courteous.scenarios
+    assert (sc["intention_t"] <= sc["maneuver_start_t"]).all()
+    assert wait(courteous) + 1.0 < wait(assertive), (wait(courteous), wait(assertive))
 
 
 def test_noise_option_changes_positions_not_truth_statistics():

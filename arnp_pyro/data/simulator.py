@@ -12,13 +12,14 @@ Model
   Each lane's head vehicle tracks a lane speed profile with stop-and-go oscillations.
 * Decision: after the intention time the ego evaluates the gap it is beside with a MOBIL-style
   rule (Kesting, Treiber & Helbing 2007): safety (the new follower's braking must stay above
-  ``-b_safe``, both gaps above ``s_min``) and incentive
+  ``-b_safe`` for both the ego and its new follower, with ``b_safe`` growing while the driver
+  waits; both gaps above ``s_min``) and incentive
   ``a_e' - a_e + p (a_f' - a_f) > a_th - u(t)``,
   where the urgency ``u`` grows with time since the intention (the change is mandatory).
 * Reactions: a courteous target-lane follower yields once the ego signals (it treats the ego as a
-  relaxed leader), an assertive one closes the gap (shorter time headway); once the ego moves over
-  the follower brakes for it; the ego brakes for the tighter of its old and new leaders until it
-  crosses, then follows its new leader; the old follower closes up.
+  relaxed leader), an assertive one closes the gap (shorter time headway) for 5 s; once the ego
+  moves over the follower brakes for it; the ego brakes for the tighter of its old and new
+  leaders until it crosses, then follows its new leader; the old follower closes up.
 * Lateral motion: a minimum-jerk (quintic) profile of lognormal duration, from the ego's lateral
   position to the target lane centre plus an in-lane offset; every vehicle wanders in its lane
   (an Ornstein-Uhlenbeck lateral offset).
@@ -66,7 +67,7 @@ class Regime:
 
 
 REGIMES = {
-    "i80": Regime(6, (5.0, 10.0), (0.8, 0.8), (0.5, 2.5), (25.0, 70.0), "sim-i80"),
+    "i80": Regime(6, (4.5, 9.5), (0.8, 0.8), (0.5, 2.5), (25.0, 70.0), "sim-i80"),
     "us101": Regime(5, (11.5, 17.0), (0.8, 1.0), (0.2, 1.2), (30.0, 90.0), "sim-us101"),
 }
 
@@ -220,7 +221,7 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
 
     t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
     politeness = rng.uniform(0.0, 0.5)
-    b_safe = rng.uniform(2.0, 4.0)
+    b_safe = rng.uniform(1.0, 2.0)
     a_th, urgency_rate, s_min = 0.1, 0.12, 2.0
     duration = float(np.exp(np.log(cfg.lc_duration_median) + cfg.lc_duration_sigma * rng.normal()))
     duration = float(np.clip(duration, 3.0, 20.0))
@@ -240,7 +241,8 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
 
     def leader_of(i, members):
         """Nearest vehicle ahead of i among members (index or -1) and its gap, dv."""
-        ahead = members[(y[members] - length[members]) > y[i] - 1e-9]
+        # the nearest front ahead of i's front; an overlapping vehicle gives a negative gap
+        ahead = members[y[members] > y[i]]
         ahead = ahead[ahead != i]
         if len(ahead) == 0:
             return -1, np.inf, 0.0
@@ -309,7 +311,7 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
                         a[f],
                         _idm(v[f], v0[f], 0.5 * T[f], 0.5 * s0[f], amax[f], bcomf[f], gap_f, dv),
                     )
-                elif style == "assertive":
+                elif style == "assertive" and tk < t_int + 5.0:  # closes the gap for a while
                     lj, lgap, ldv = leader_of(f, target_members)
                     if lj >= 0:
                         a[f] = _idm(v[f], v0[f], 0.6 * T[f], s0[f], amax[f], bcomf[f], lgap, ldv)
@@ -337,7 +339,10 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
                     a_f_old = a[f]
                 else:
                     a_f_new = a_f_old = 0.0
-                safe = lgap > s_min and gap_f > s_min and a_f_new > -b_safe
+                # neither the ego nor its new follower may brake harder than b_safe, which
+                # grows as the driver waits (tighter gaps are accepted over time)
+                b_eff = b_safe + 0.1 * (tk - t_int)
+                safe = lgap > s_min and gap_f > s_min and a_f_new > -b_eff and a_new > -b_eff
                 incentive = a_new - a[ego] + politeness * (a_f_new - a_f_old)
                 if safe and incentive > a_th - urgency_rate * (tk - t_int):
                     started = k
@@ -375,6 +380,7 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
             "has_front": bool(has_front),
             "has_following": bool(has_follow),
             "truck_ego": bool(truck[ego]),
+            "intention_s": t_int,
         },
     )
 
@@ -470,6 +476,7 @@ def simulate(cfg: SimConfig | None = None, progress: bool = False, **kwargs) -> 
                 "lc_duration_s": world.duration,
                 "reaction": world.info["style"],
                 "maneuver_start_t": (world.start_step - world.crossing_step) * DT,
+                "intention_t": world.info["intention_s"] - world.crossing_step * DT,
             }
         )
     meta = {

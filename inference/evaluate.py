@@ -1,0 +1,134 @@
+"""Evaluation of any registered model on the forecasts of a task set, with recalibration."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .metrics import (
+    AXES,
+    COVERAGE_LEVELS,
+    horizon_index,
+    horizon_metrics,
+    pit_values,
+    quantile_calibration_error,
+    trajectory_metrics,
+)
+from .predict import predict
+from .recalibration import IsotonicCalibrator, apply_variance_scaling, fit_variance_scaling
+
+__all__ = ["Forecasts", "collect", "evaluate", "HORIZONS"]
+
+HORIZONS = (1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+@dataclass
+class Forecasts:
+    loc: torch.Tensor  # [S, B, Nt, d] metres
+    scale: torch.Tensor  # [S, B, Nt, d]
+    samples: torch.Tensor  # [S, B, Nt, d]
+    y: torch.Tensor  # [B, Nt, d]
+    mask: torch.Tensor  # [B, Nt]
+    lead: torch.Tensor  # [B, Nt]
+    scenario: list
+
+
+@torch.no_grad()
+def collect(
+    model,
+    tasks,
+    num_samples: int = 32,
+    seed: int = 0,
+    batch_size: int = 256,
+    pairs=None,
+    context_points: int | None = None,
+) -> Forecasts:
+    """Predict every evaluation task of ``tasks`` (CPU tensors in metres).
+
+    ``context_points`` keeps only the last k context frames (the few-shot protocol).
+    """
+    pairs = tasks.eval_pairs if pairs is None else pairs
+    parts = []
+    for i in range(0, len(pairs), batch_size):
+        b = tasks.batch(pairs[i : i + batch_size])
+        if context_points is not None:
+            keep = torch.zeros_like(b.mask_c)
+            if context_points > 0:
+                keep[:, -context_points:] = True
+            b.mask_c = b.mask_c & keep
+        p = predict(model, b, num_samples, seed=seed + i)
+        parts.append(
+            (p.loc.cpu(), p.scale.cpu(), p.samples.cpu(), b.yt, b.mask_t, b.lead, b.scenario)
+        )
+    cat = lambda k, dim: torch.cat([p[k] for p in parts], dim)  # noqa: E731
+    return Forecasts(
+        cat(0, 1),
+        cat(1, 1),
+        cat(2, 1),
+        cat(3, 0),
+        cat(4, 0),
+        cat(5, 0),
+        [s for p in parts for s in p[6]],
+    )
+
+
+def _calibration(f: Forecasts, horizons, loc=None, scale=None, iso=None) -> dict:
+    loc = f.loc if loc is None else loc
+    scale = f.scale if scale is None else scale
+    out = {}
+    for h in horizons:
+        j = horizon_index(f.lead, h)
+        if j is None or not f.mask[:, j].any():
+            continue
+        m = f.mask[:, j]
+        pit = pit_values(loc[:, m, j], scale[:, m, j], f.y[m, j]).numpy()  # [n, d]
+        r = {}
+        for a, axis in enumerate(AXES):
+            p = pit[:, a]
+            if iso is not None:
+                p = iso.transform((h, a), p)
+            for c in COVERAGE_LEVELS:
+                r[f"coverage_{int(c * 100)}_{axis}"] = float(np.mean(np.abs(p - 0.5) <= c / 2))
+            r[f"qce_{axis}"] = quantile_calibration_error(torch.as_tensor(p, dtype=torch.float))
+        out[h] = r
+    return out
+
+
+def evaluate(
+    model, test_tasks, val_tasks=None, num_samples: int = 32, seed: int = 0, horizons=HORIZONS
+) -> dict:
+    """Metrics per horizon, trajectory metrics and calibration before/after recalibration."""
+    f = collect(model, test_tasks, num_samples, seed)
+    res = {
+        "per_horizon": horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, horizons),
+        "trajectory": trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask),
+        "calibration": {"before": _calibration(f, horizons)},
+    }
+    if val_tasks is not None and len(val_tasks.eval_pairs):
+        fv = collect(model, val_tasks, num_samples, seed + 7919)
+        factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
+        lo, sc = apply_variance_scaling(f.loc, f.scale, factors)
+        after_var = horizon_metrics(lo, sc, f.samples, f.y, f.mask, f.lead, horizons)
+        iso = IsotonicCalibrator()
+        for h in horizons:
+            j = horizon_index(fv.lead, h)
+            if j is None:
+                continue
+            m = fv.mask[:, j]
+            pv = pit_values(fv.loc[:, m, j], fv.scale[:, m, j], fv.y[m, j]).numpy()
+            for a in range(len(AXES)):
+                iso.fit((h, a), pv[:, a])
+        res["calibration"]["variance_scaled"] = {
+            h: {k: v for k, v in r.items() if k.startswith(("coverage", "qce", "nll", "sharp"))}
+            for h, r in after_var.items()
+        }
+        res["calibration"]["isotonic"] = _calibration(f, horizons, iso=iso)
+        res["calibration"]["variance_factors"] = {
+            h: factors[horizon_index(f.lead, h)].tolist()
+            for h in horizons
+            if horizon_index(f.lead, h) is not None
+        }
+    res["_forecasts"] = f
+    return res

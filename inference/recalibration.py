@@ -1,0 +1,91 @@
+"""Recalibration fitted on validation forecasts, applied to test forecasts.
+
+* Variance scaling: per target frame and axis, the spread of the mixture around its mean is
+  multiplied by the factor c that minimises the validation NLL of that axis (grid search over
+  c in [0.1, 10], log-spaced): ``loc' = mean + c (loc - mean)``, ``scale' = c scale``.
+* Isotonic recalibration (Kuleshov, Fenner & Ermon 2018): per horizon and axis, the map
+  R(p) = P_val(PIT <= p), the isotonic regression of the empirical on the predicted CDF, fitted
+  by pool-adjacent-violators; test PIT values become R(PIT). It changes quantiles (coverage,
+  calibration error), not the densities, so no NLL is reported after it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+__all__ = ["fit_variance_scaling", "apply_variance_scaling", "IsotonicCalibrator", "pav"]
+
+
+def _axis_nll(loc, scale, y, mask):
+    """Per-frame mean NLL of each axis' mixture marginal: [S, B, Nt, d] -> [Nt, d]."""
+    lp = torch.distributions.Normal(loc, scale, validate_args=False).log_prob(y)  # [S,B,Nt,d]
+    lp = torch.logsumexp(lp, 0) - math.log(loc.shape[0])  # [B, Nt, d]
+    m = mask[..., None].to(lp.dtype)
+    return -(lp * m).sum(0) / m.sum(0).clamp_min(1)
+
+
+def fit_variance_scaling(loc, scale, y, mask, grid=None) -> torch.Tensor:
+    """Factors [Nt, d] minimising the validation NLL per target frame and axis."""
+    grid = torch.logspace(-1, 1, 61) if grid is None else torch.as_tensor(grid)
+    best_nll = None
+    best = torch.ones(loc.shape[-2:])
+    for c in grid:
+        lo, sc = apply_variance_scaling(loc, scale, torch.full(loc.shape[-2:], float(c)))
+        nll = _axis_nll(lo, sc, y, mask)
+        if best_nll is None:
+            best_nll = nll
+            best = torch.full_like(nll, float(c))
+        else:
+            better = nll < best_nll
+            best_nll = torch.where(better, nll, best_nll)
+            best = torch.where(better, torch.full_like(nll, float(c)), best)
+    return best
+
+
+def apply_variance_scaling(loc, scale, factors):
+    """Scale the mixture's spread around its mean by factors [Nt, d]."""
+    mean = loc.mean(0, keepdim=True)
+    f = factors.to(loc.dtype)
+    return mean + f * (loc - mean), scale * f
+
+
+def pav(y: np.ndarray) -> np.ndarray:
+    """Pool-adjacent-violators: the non-decreasing least-squares fit to the sequence y."""
+    vals, weights, sizes = [], [], []
+    for v in y:
+        vals.append(float(v))
+        weights.append(1.0)
+        sizes.append(1)
+        while len(vals) > 1 and vals[-2] > vals[-1]:
+            w = weights[-2] + weights[-1]
+            v2 = (vals[-2] * weights[-2] + vals[-1] * weights[-1]) / w
+            n = sizes[-2] + sizes[-1]
+            vals[-2:], weights[-2:], sizes[-2:] = [v2], [w], [n]
+    return np.repeat(vals, sizes)
+
+
+class IsotonicCalibrator:
+    """Isotonic map from predicted to observed CDF values, one per (horizon, axis) key."""
+
+    def __init__(self):
+        self.maps: dict = {}
+
+    def fit(self, key, pit_val) -> IsotonicCalibrator:
+        p = np.sort(np.asarray(pit_val, dtype=float))
+        if len(p) == 0:
+            return self
+        emp = np.arange(1, len(p) + 1) / len(p)
+        self.maps[key] = (
+            np.concatenate([[0.0], p, [1.0]]),
+            np.concatenate([[0.0], pav(emp), [1.0]]),
+        )
+        return self
+
+    def transform(self, key, pit) -> np.ndarray:
+        if key not in self.maps:
+            return np.asarray(pit)
+        x, yv = self.maps[key]
+        return np.interp(np.asarray(pit, dtype=float), x, yv)

@@ -1,0 +1,569 @@
+"""``arnp reproduce``: simulate (or read) data, train every registered model, evaluate all on the
+same held-out scenarios, and write ``report.md``, ``metrics.json`` and figures.
+
+``metrics.json`` schema (version 1; keys are stable):
+
+* ``schema_version``, ``created``, ``config`` (the run's settings), ``versions``, ``data``
+  (source, scenario counts per split, split seed);
+* ``protocols.<paper|causal>.models.<name>``:
+  ``per_horizon.<h>`` (h = "1".."5", seconds) with at least ``lateral_mean_error``,
+  ``lateral_error_std``, ``lateral_mae``, ``lateral_rmse``, ``nll`` (nats per point, joint over
+  both axes, metres), ``crps_lateral``, ``coverage_50``, ``coverage_90`` (lateral central
+  intervals) and ``n`` (forecasts); ``trajectory`` (``ade``, ``fde``, ``nll_per_point``,
+  ``energy_score_trajectory``); ``calibration`` (``before``, ``variance_scaled``, ``isotonic``);
+  ``training`` (``seconds``, ``steps``, ``steps_per_second``, ``reused``);
+* ``protocols.<p>.skipped``: reason, where a protocol could not run;
+* ``data_efficiency``: per model, per number of training scenarios, lateral RMSE at 3 s and NLL;
+* ``few_shot``: per model, per number of context points, lateral RMSE at 3 s and NLL.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from arnp_pyro import __version__
+from arnp_pyro.data import ScenarioSet, SchemaError, TaskConfig, TaskSet, load_any, simulate
+from arnp_pyro.data.schema import atomic_write_bytes
+
+from .checkpoint import load_run
+from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
+from .evaluate import collect, evaluate
+from .metrics import horizon_index
+from .svi import FitConfig, fit
+
+__all__ = ["ReproduceConfig", "reproduce", "write_report", "evaluate_runs"]
+
+
+def _all_models():
+    from arnp_pyro.models import REGISTRY
+
+    order = ["arnp", "anp", "np", "rmin", "lstm", "rkhs", "cv", "ca"]
+    return tuple([m for m in order if m in REGISTRY] + sorted(set(REGISTRY) - set(order)))
+
+
+@dataclass
+class ReproduceConfig:
+    quick: bool = False
+    seed: int = 0
+    data: str | None = None
+    n_scenarios: int | None = None  # default 1000 (quick: 200)
+    models: tuple = field(default_factory=_all_models)
+    protocols: tuple = ("paper", "causal")
+    steps: int | None = None  # default 3000 (quick: 250)
+    batch_size: int = 16
+    lr: float = 1e-3
+    num_samples: int | None = None  # default 32 (quick: 16)
+    eval_t0_step_s: float | None = None  # default 0.5 (quick: 1.0)
+    data_efficiency: tuple | None = None  # default (25, 50, 100, 200, 400, 700); quick (25, 100)
+    data_efficiency_models: tuple = ("arnp", "rmin", "cv")
+    data_efficiency_steps: int | None = None  # default 1500 (quick 150)
+    few_shot_points: tuple = (0, 1, 2, 5, 10, 20, 31)
+    few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
+    reuse: bool = True
+    threads: int | None = None
+
+    def resolved(self) -> ReproduceConfig:
+        q = self.quick
+        d = dict(asdict(self))
+        d["n_scenarios"] = self.n_scenarios or (200 if q else 1000)
+        d["steps"] = self.steps or (250 if q else 3000)
+        d["num_samples"] = self.num_samples or (16 if q else 32)
+        d["eval_t0_step_s"] = self.eval_t0_step_s or (1.0 if q else 0.5)
+        d["data_efficiency"] = self.data_efficiency or (
+            (25, 100) if q else (25, 50, 100, 200, 400, 700)
+        )
+        d["data_efficiency_steps"] = self.data_efficiency_steps or (150 if q else 1500)
+        if q and self.few_shot_points == ReproduceConfig.few_shot_points:
+            d["few_shot_points"] = (0, 2, 10, 31)
+        if q and self.data_efficiency_models == ReproduceConfig.data_efficiency_models:
+            d["data_efficiency_models"] = ("arnp", "cv")
+        return ReproduceConfig(**d)
+
+
+def _load_data(cfg: ReproduceConfig, out: Path) -> ScenarioSet:
+    if cfg.data:
+        sset = load_any(cfg.data)
+    else:
+        cache = out / "data" / f"sim-i80-n{cfg.n_scenarios}-s{cfg.seed}"
+        if cache.exists():
+            sset = ScenarioSet.load(cache)  # evaluation sets are generated once and cached
+        else:
+            sset = simulate(n_scenarios=cfg.n_scenarios, seed=cfg.seed, progress=True)
+            sset.save(cache)
+    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
+        sset = sset.with_split(seed=cfg.seed)
+    return sset
+
+
+def _fit_config(cfg: ReproduceConfig, steps: int) -> FitConfig:
+    every = max(10, min(250, steps // 6))
+    return FitConfig(
+        steps=steps,
+        batch_size=cfg.batch_size,
+        lr=cfg.lr,
+        val_every=every,
+        log_every=max(1, every // 2) if every % 2 == 0 else every,
+        checkpoint_every=every,
+        val_tasks=128,
+        val_samples=8,
+        seed=cfg.seed,
+    )
+
+
+def _train_or_reuse(
+    name,
+    run_dir: Path,
+    train,
+    val,
+    fcfg: FitConfig,
+    cfg: ReproduceConfig,
+    progress: bool,
+    model_overrides: dict | None = None,
+):
+    from arnp_pyro.models import build
+
+    cfg_file = run_dir / "config.json"
+    if cfg.reuse and (run_dir / "best.pt").exists() and cfg_file.exists():
+        saved = json.loads(cfg_file.read_text())
+        if saved.get("fit_config", {}).get("steps") == fcfg.steps and saved.get(
+            "task_config"
+        ) == asdict(train.config):
+            model, _, _ = load_run(run_dir)
+            return model, {
+                "reused": True,
+                "seconds": None,
+                "steps": fcfg.steps,
+                "steps_per_second": None,
+            }
+    model = build(name, model_overrides or {}, seed=cfg.seed)
+    t = time.time()
+    r = fit(
+        model,
+        train,
+        val,
+        fcfg,
+        run_dir=run_dir,
+        progress=progress,
+        run_info={"seed": cfg.seed, "n_train": len(train), "n_val": len(val)},
+    )
+    model, _, _ = load_run(run_dir)  # the best validation checkpoint
+    return model, {
+        "reused": False,
+        "seconds": round(time.time() - t, 1),
+        "steps": r.step,
+        "steps_per_second": round(r.steps_per_second, 2) if model.trainable else None,
+        "best_val_nll": r.best_val_nll,
+    }
+
+
+def _strip(res: dict) -> dict:
+    return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {
+            str(k if not isinstance(k, float) else f"{k:g}"): _jsonable(v) for k, v in o.items()
+        }
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and o != o:
+        return None
+    return o
+
+
+def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks) -> list[str]:
+    from arnp_pyro.plotting import (
+        plot_error_vs_horizon,
+        plot_fan_chart,
+        plot_reliability,
+        plot_sharpness_calibration,
+    )
+
+    figdir.mkdir(parents=True, exist_ok=True)
+    made = []
+    per_h = {m: {float(h): v for h, v in r["per_horizon"].items()} for m, r in results.items()}
+    p = figdir / f"{protocol}_error_vs_horizon.png"
+    plot_error_vs_horizon(per_h, p)
+    made.append(p.name)
+    cov, pts = {}, {}
+    for m, r in results.items():
+        hs = [h for h in (1.0, 2.0, 3.0, 4.0) if h in r["per_horizon"]]
+        cov[m] = {
+            lvl: sum(r["per_horizon"][h][f"coverage_{int(lvl * 100)}_lateral"] for h in hs)
+            / max(len(hs), 1)
+            for lvl in (0.5, 0.8, 0.9, 0.95)
+        }
+        if 3.0 in r["per_horizon"]:
+            pts[m] = (
+                r["per_horizon"][3.0]["qce_lateral"],
+                r["per_horizon"][3.0]["sharpness_90_lateral"],
+            )
+    p = figdir / f"{protocol}_coverage_vs_nominal.png"
+    plot_reliability(cov, p)
+    made.append(p.name)
+    if pts:
+        p = figdir / f"{protocol}_sharpness_vs_calibration.png"
+        plot_sharpness_calibration(pts, p)
+        made.append(p.name)
+    for m, f in forecasts.items():
+        dt = to_datatree(f.samples, f.y, f.mask, f.lead, horizons=(1.0, 2.0, 3.0, 4.0))
+        p = figdir / f"{protocol}_pit_ecdf_{m}.png"
+        try:
+            plot_pit_ecdf(dt, p, title=f"{m} ({protocol}): PIT Δ-ECDF with 99% envelope")
+            made.append(p.name)
+        except Exception as e:  # a plot must not lose the numbers
+            print(f"warning: PIT plot for {m} failed: {e}")
+    if "arnp" in forecasts:
+        f = forecasts["arnp"]
+        # the forecast nearest the crossing, from the first test scenario
+        b = tasks.batch(tasks.eval_pairs)
+        i = int(torch.argmin(b.t0.abs() + 100 * (~f.mask.all(1)).float()))
+        hist = b.yc[i][b.mask_c[i]]
+        mean, std = (
+            f.loc[:, i].mean(0),
+            ((f.scale[:, i] ** 2 + f.loc[:, i] ** 2).mean(0) - f.loc[:, i].mean(0) ** 2)
+            .clamp_min(0)
+            .sqrt(),
+        )
+        p = figdir / f"{protocol}_fan_chart_arnp.png"
+        plot_fan_chart(
+            hist,
+            f.y[i],
+            mean,
+            std,
+            p,
+            title=f"ARNP ({protocol}), {b.scenario[i]}, t0 = {float(b.t0[i]):.1f} s",
+        )
+        made.append(p.name)
+    return made
+
+
+def _curve_metrics(model, tasks, cfg, context_points=None) -> dict:
+    from .metrics import horizon_metrics
+
+    f = collect(model, tasks, cfg.num_samples, cfg.seed, context_points=context_points)
+    ph = horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, (3.0,))
+    from .metrics import trajectory_metrics
+
+    tr = trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask)
+    r3 = ph.get(3.0, {})
+    return {
+        "lateral_rmse_3s": r3.get("lateral_rmse"),
+        "nll_3s": r3.get("nll"),
+        "nll_per_point": tr["nll_per_point"],
+        "ade": tr["ade"],
+    }
+
+
+def reproduce(
+    cfg: ReproduceConfig | None = None, out_dir="reproduce_out", progress: bool = True
+) -> dict:
+    """The main job; returns the metrics dict also written to ``out_dir/metrics.json``."""
+    from tqdm.auto import tqdm
+
+    from arnp_pyro.plotting import plot_curve
+
+    cfg = (cfg or ReproduceConfig()).resolved()
+    torch.set_num_threads(cfg.threads or max(1, min(torch.get_num_threads(), 2)))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.time()
+    sset = _load_data(cfg, out)
+    counts = sset.scenarios["split"].value_counts().to_dict()
+    metrics = {
+        "schema_version": 1,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": _jsonable(asdict(cfg)),
+        "versions": {
+            "arnp-pyro": __version__,
+            "torch": torch.__version__,
+            "pyro-ppl": __import__("pyro").__version__,
+            **arviz_versions(),
+            "python": platform.python_version(),
+        },
+        "data": {
+            "source": cfg.data
+            or f"simulator (i80 regime, {cfg.n_scenarios} scenarios, seed {cfg.seed})",
+            "scenarios": counts,
+            "split_seed": cfg.seed,
+            "has_neighbours": sset.has_neighbours,
+        },
+        "protocols": {},
+    }
+    figs = {}
+    fcfg = _fit_config(cfg, cfg.steps)
+    jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
+    bar = tqdm(jobs, disable=not progress, desc="reproduce", unit="model")
+    trained = {}
+    for protocol in cfg.protocols:
+        metrics["protocols"][protocol] = {"models": {}}
+    for protocol, name in bar:
+        bar.set_postfix(protocol=protocol, model=name)
+        pm = metrics["protocols"][protocol]
+        if "skipped" in pm:
+            continue
+        tc = TaskConfig(protocol=protocol, eval_t0_step_s=cfg.eval_t0_step_s)
+        try:
+            tr, va, te = (TaskSet(sset.split(s), tc) for s in ("train", "val", "test"))
+        except SchemaError as e:
+            pm["skipped"] = str(e)
+            continue
+        model, info = _train_or_reuse(
+            name, out / "runs" / protocol / name, tr, va, fcfg, cfg, progress=False
+        )
+        res = evaluate(model, te, va, cfg.num_samples, cfg.seed)
+        trained[(protocol, name)] = (model, res.pop("_forecasts"), te)
+        pm["models"][name] = {**_jsonable(_strip(res)), "training": info}
+    bar.close()
+    figdir = out / "figures"
+    for protocol in cfg.protocols:
+        fc = {n: trained[(protocol, n)][1] for n in cfg.models if (protocol, n) in trained}
+        if not fc:
+            continue
+        res = {
+            n: {
+                "per_horizon": {
+                    float(h): v
+                    for h, v in metrics["protocols"][protocol]["models"][n]["per_horizon"].items()
+                }
+            }
+            for n in fc
+        }
+        te = next(iter(trained[(protocol, n)][2] for n in fc))
+        figs[protocol] = _figures(protocol, res, fc, figdir, te)
+    # the paper's other claims, measured
+    main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
+    if main_p is not None:
+        tc = TaskConfig(protocol=main_p, eval_t0_step_s=cfg.eval_t0_step_s)
+        train_set = sset.split("train")
+        te = TaskSet(sset.split("test"), tc)
+        va = TaskSet(sset.split("val"), tc)
+        ids = list(train_set.scenarios["scenario_id"])
+        de = {"protocol": main_p, "models": {}}
+        sizes = [n for n in cfg.data_efficiency if n <= len(ids)]
+        fde = _fit_config(cfg, cfg.data_efficiency_steps)
+        for name in [m for m in cfg.data_efficiency_models if m in cfg.models]:
+            de["models"][name] = {}
+            for n in tqdm(sizes, disable=not progress, desc=f"data efficiency {name}"):
+                tr_n = TaskSet(train_set.subset(ids[:n]), tc)
+                model, _ = _train_or_reuse(
+                    name,
+                    out / "runs" / "data_efficiency" / f"{name}-{n}",
+                    tr_n,
+                    va,
+                    fde,
+                    cfg,
+                    progress=False,
+                )
+                de["models"][name][str(n)] = _curve_metrics(model, te, cfg)
+        metrics["data_efficiency"] = de
+        fs = {"protocol": main_p, "models": {}}
+        for name in [m for m in cfg.few_shot_models if (main_p, m) in trained]:
+            model = trained[(main_p, name)][0]
+            fs["models"][name] = {
+                str(k): _curve_metrics(model, te, cfg, context_points=k)
+                for k in cfg.few_shot_points
+            }
+        metrics["few_shot"] = fs
+        figdir.mkdir(parents=True, exist_ok=True)
+        for key, block, xl in (
+            ("data_efficiency", de, "training scenarios"),
+            ("few_shot", fs, "context points"),
+        ):
+            for metric, yl in (
+                ("lateral_rmse_3s", "lateral RMSE at 3 s (m)"),
+                ("nll_per_point", "NLL (nats per point)"),
+            ):
+                curves = {
+                    m: ([int(k) for k in v], [v[k][metric] for k in v])
+                    for m, v in block["models"].items()
+                    if v
+                }
+                if curves:
+                    p = figdir / f"{key}_{metric}.png"
+                    plot_curve(curves, p, xl, yl, logx=key == "data_efficiency")
+                    figs.setdefault("curves", []).append(p.name)
+    metrics["seconds"] = round(time.time() - t_all, 1)
+    metrics["figures"] = figs
+    atomic_write_bytes(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2).encode())
+    write_report(metrics, out / "report.md")
+    return metrics
+
+
+def _fmt(v, nd=3):
+    return "—" if v is None else f"{v:.{nd}f}"
+
+
+def write_report(metrics: dict, path) -> None:
+    lines = ["# arnp-pyro: reproduction report", ""]
+    d = metrics["data"]
+    lines += [
+        f"Data: {d['source']}; scenarios per split {d['scenarios']}; split seed "
+        f"{d['split_seed']}. Created {metrics['created']}, {metrics['seconds']} s.",
+        "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in metrics["versions"].items()),
+        "",
+        "Configuration: `" + json.dumps(metrics["config"]) + "`",
+        "",
+    ]
+    hs = ["1", "2", "3", "4"]
+    for protocol, pm in metrics["protocols"].items():
+        lines += [f"## Protocol `{protocol}`", ""]
+        if "skipped" in pm:
+            lines += [f"Skipped: {pm['skipped']}", ""]
+            continue
+        lines += [
+            "### Table I layout: lateral error of the predictive mean (m), NLL",
+            "",
+            "mu: signed mean error (prediction - truth), sigma: its standard deviation; "
+            "NLL: nats per target point, both axes jointly, over all horizons (metres).",
+            "",
+            "| model | | 1s | 2s | 3s | 4s | NLL |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for name, r in pm["models"].items():
+            ph = r["per_horizon"]
+            nll = r["trajectory"]["nll_per_point"]
+            lines.append(
+                f"| {name} | mu | "
+                + " | ".join(_fmt(ph.get(h, {}).get("lateral_mean_error")) for h in hs)
+                + f" | {_fmt(nll)} |"
+            )
+            lines.append(
+                "| | sigma | "
+                + " | ".join(_fmt(ph.get(h, {}).get("lateral_error_std")) for h in hs)
+                + " | |"
+            )
+        lines += [
+            "",
+            "### Accuracy and calibration",
+            "",
+            "| model | lat RMSE 1/2/3/4 s (m) | lon RMSE 4 s (m) | NLL 3 s | CRPS lat 3 s | "
+            "cov50 lat 3 s | cov90 lat 3 s | ADE | FDE |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for name, r in pm["models"].items():
+            ph = r["per_horizon"]
+            t = r["trajectory"]
+            lines.append(
+                f"| {name} | "
+                + " / ".join(_fmt(ph.get(h, {}).get("lateral_rmse"), 2) for h in hs)
+                + f" | {_fmt(ph.get('4', {}).get('longitudinal_rmse'), 2)}"
+                + f" | {_fmt(ph.get('3', {}).get('nll'))} | "
+                f"{_fmt(ph.get('3', {}).get('crps_lateral'))} | "
+                f"{_fmt(ph.get('3', {}).get('coverage_50'), 2)} | "
+                f"{_fmt(ph.get('3', {}).get('coverage_90'), 2)} | {_fmt(t['ade'], 2)} | "
+                f"{_fmt(t['fde'], 2)} |"
+            )
+        lines += [
+            "",
+            "### Recalibration (fitted on validation, measured on test), lateral, 3 s",
+            "",
+            "| model | cov90 before | QCE before | cov90 var-scaled | QCE var-scaled | "
+            "NLL lat before | NLL lat var-scaled | cov90 isotonic | QCE isotonic |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for name, r in pm["models"].items():
+            c = r["calibration"]
+            b = c["before"].get("3", {})
+            v = c.get("variance_scaled", {}).get("3", {})
+            i = c.get("isotonic", {}).get("3", {})
+            ph = r["per_horizon"].get("3", {})
+            lines.append(
+                f"| {name} | {_fmt(b.get('coverage_90_lateral'), 2)} | "
+                f"{_fmt(b.get('qce_lateral'))} | {_fmt(v.get('coverage_90_lateral'), 2)} | "
+                f"{_fmt(v.get('qce_lateral'))} | {_fmt(ph.get('nll_lateral'))} | "
+                f"{_fmt(v.get('nll_lateral'))} | {_fmt(i.get('coverage_90_lateral'), 2)} | "
+                f"{_fmt(i.get('qce_lateral'))} |"
+            )
+        lines += [
+            "",
+            "### Training",
+            "",
+            "| model | seconds | steps | steps/s | reused |",
+            "|---|---|---|---|---|",
+        ]
+        for name, r in pm["models"].items():
+            t = r["training"]
+            lines.append(
+                f"| {name} | {t.get('seconds')} | {t.get('steps')} | "
+                f"{t.get('steps_per_second')} | {t.get('reused')} |"
+            )
+        lines.append("")
+    for key, title, xl in (
+        ("data_efficiency", "Data efficiency", "training scenarios"),
+        ("few_shot", "Few-shot adaptation", "context points"),
+    ):
+        block = metrics.get(key)
+        if not block:
+            continue
+        lines += [
+            f"## {title} (protocol `{block['protocol']}`)",
+            "",
+            f"| model | {xl} | lateral RMSE 3 s | NLL per point |",
+            "|---|---|---|---|",
+        ]
+        for m, v in block["models"].items():
+            for k, r in v.items():
+                lines.append(
+                    f"| {m} | {k} | {_fmt(r['lateral_rmse_3s'])} | {_fmt(r['nll_per_point'])} |"
+                )
+        lines.append("")
+    figs = [f for v in metrics.get("figures", {}).values() for f in v]
+    if figs:
+        lines += ["## Figures", ""] + [f"![{f}](figures/{f})" for f in figs] + [""]
+    atomic_write_bytes(path, "\n".join(lines).encode())
+
+
+def evaluate_runs(
+    runs: list, data, out_dir, num_samples: int = 32, seed: int = 0, split: str = "test"
+) -> dict:
+    """Evaluate existing run directories on any readable data set (``arnp evaluate``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sset = load_any(data)
+    if split != "all":
+        if not set(sset.scenarios["split"]) >= {split}:
+            sset = sset.with_split(seed=seed)
+        sset = sset.split(split)
+    metrics = {
+        "schema_version": 1,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": {"runs": [str(r) for r in runs], "data": str(data), "split": split},
+        "versions": {"arnp-pyro": __version__},
+        "protocols": {},
+        "data": {
+            "source": str(data),
+            "scenarios": {split: len(sset)},
+            "split_seed": seed,
+            "has_neighbours": sset.has_neighbours,
+        },
+    }
+    t = time.time()
+    for run in runs:
+        model, tc, cfg = load_run(run)
+        tc.eval_t0_step_s = 0.5
+        pm = metrics["protocols"].setdefault(tc.protocol, {"models": {}})
+        try:
+            tasks = TaskSet(sset, tc)
+        except SchemaError as e:
+            pm.setdefault("skipped_runs", {})[str(run)] = str(e)
+            continue
+        res = evaluate(model, tasks, None, num_samples, seed)
+        res.pop("_forecasts")
+        pm["models"][f"{cfg['model']}"] = {**_jsonable(res), "training": {"run": str(run)}}
+    metrics["seconds"] = round(time.time() - t, 1)
+    atomic_write_bytes(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2).encode())
+    write_report(metrics, out / "report.md")
+    return metrics
+
+
+# keep the name used by the horizon helpers importable from here
+_ = horizon_index

@@ -1,0 +1,124 @@
+"""Metrics and calibration diagnostics against known answers."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from arnp_pyro.inference.diagnostics import interval_summary, plot_pit_ecdf, to_datatree
+from arnp_pyro.inference.metrics import (
+    horizon_metrics,
+    mixture_quantile,
+    pit_values,
+    quantile_calibration_error,
+    trajectory_metrics,
+)
+from arnp_pyro.inference.recalibration import (
+    IsotonicCalibrator,
+    apply_variance_scaling,
+    fit_variance_scaling,
+    pav,
+)
+from scipy import stats
+
+B, NT, S = 1500, 40, 32
+
+
+def _gaussian_case(sd_truth=1.0, sd_pred=1.0, bias=0.0, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mu = torch.randn(B, NT, 2, generator=g) * 3  # [B, Nt, d] the predictive means
+    y = mu + sd_truth * torch.randn(B, NT, 2, generator=g)
+    loc = (mu + bias).expand(S, B, NT, 2)  # every component the same Gaussian
+    scale = torch.full_like(loc, sd_pred)
+    samples = loc + sd_pred * torch.randn(S, B, NT, 2, generator=g)
+    mask = torch.ones(B, NT, dtype=torch.bool)
+    lead = (torch.arange(1, NT + 1) * 0.1).expand(B, NT)
+    return loc, scale, samples, y, mask, lead
+
+
+def test_calibrated_gaussian_coverage_pit_and_crps():
+    loc, scale, samples, y, mask, lead = _gaussian_case()
+    m = horizon_metrics(loc, scale, samples, y, mask, lead, (1.0, 4.0))
+    for h in (1.0, 4.0):
+        r = m[h]
+        assert r["n"] == B
+        for c in (50, 80, 90, 95):
+            assert r[f"coverage_{c}_lateral"] == pytest.approx(c / 100, abs=0.025)
+        assert r["qce_lateral"] < 0.03
+        # CRPS of N(mu, 1) at y, closed form: E over z of z(2Phi(z)-1) + 2 phi(z) - 1/sqrt(pi)
+        z = (y[:, int(h * 10) - 1, 0] - loc[0, :, int(h * 10) - 1, 0]).numpy()
+        closed = np.mean(
+            z * (2 * stats.norm.cdf(z) - 1) + 2 * stats.norm.pdf(z) - 1 / np.sqrt(np.pi)
+        )
+        assert r["crps_lateral"] == pytest.approx(closed, rel=0.05)  # from 32 samples
+        assert r["nll_lateral"] == pytest.approx(0.5 * math.log(2 * math.pi) + 0.5, abs=0.05)
+        assert r["lateral_mean_error"] == pytest.approx(0.0, abs=0.1)
+        assert r["sharpness_90_lateral"] == pytest.approx(2 * 1.6449, rel=1e-3)
+    pit = pit_values(loc[:, :, 9], scale[:, :, 9], y[:, 9])[:, 0].numpy()
+    assert stats.kstest(pit, "uniform").pvalue > 0.01
+
+
+@pytest.mark.parametrize("sd_pred, direction", [(2.0, "over"), (0.5, "under")])
+def test_over_and_under_dispersion_flagged(sd_pred, direction):
+    loc, scale, samples, y, mask, lead = _gaussian_case(sd_pred=sd_pred)
+    r = horizon_metrics(loc, scale, samples, y, mask, lead, (2.0,))[2.0]
+    if direction == "over":
+        assert r["coverage_90_lateral"] > 0.98 and r["coverage_50_lateral"] > 0.7
+    else:
+        assert r["coverage_90_lateral"] < 0.65 and r["coverage_50_lateral"] < 0.35
+    assert r["qce_lateral"] > 0.08
+    # variance scaling fitted on one half repairs the other half
+    half = B // 2
+    f = fit_variance_scaling(loc[:, :half], scale[:, :half], y[:half], mask[:half])
+    assert float(f[19, 0]) == pytest.approx(1 / sd_pred, rel=0.1)
+    lo, sc = apply_variance_scaling(loc[:, half:], scale[:, half:], f)
+    r2 = horizon_metrics(lo, sc, samples[:, half:], y[half:], mask[half:], lead[half:], (2.0,))[2.0]
+    assert r2["coverage_90_lateral"] == pytest.approx(0.9, abs=0.03)
+    # isotonic recalibration of the PIT values as well
+    pit = pit_values(loc[:, :, 19], scale[:, :, 19], y[:, 19])[:, 0].numpy()
+    iso = IsotonicCalibrator().fit("k", pit[:half])
+    p2 = iso.transform("k", pit[half:])
+    assert np.mean(np.abs(p2 - 0.5) <= 0.45) == pytest.approx(0.9, abs=0.03)
+    assert quantile_calibration_error(torch.tensor(p2)) < 0.02
+
+
+def test_bias_shows_in_signed_mean_error():
+    loc, scale, samples, y, mask, lead = _gaussian_case(bias=0.7)
+    r = horizon_metrics(loc, scale, samples, y, mask, lead, (3.0,))[3.0]
+    assert r["lateral_mean_error"] == pytest.approx(0.7, abs=0.05)
+    assert r["lateral_error_std"] == pytest.approx(1.0, abs=0.05)
+    assert r["lateral_rmse"] == pytest.approx(math.sqrt(1 + 0.49), abs=0.05)
+
+
+def test_mixture_quantile_and_trajectory_metrics():
+    loc = torch.tensor([-1.0, 1.0]).view(2, 1, 1, 1).expand(2, 3, 5, 2)
+    scale = torch.full_like(loc, 0.5)
+    q = mixture_quantile(loc, scale, 0.5)
+    assert torch.allclose(q, torch.zeros_like(q), atol=1e-4)  # symmetric mixture
+    y = torch.zeros(3, 5, 2)
+    mask = torch.ones(3, 5, dtype=torch.bool)
+    mask[2, 3:] = False
+    t = trajectory_metrics(loc, scale, loc + 0.0, y, mask)
+    assert t["ade"] == pytest.approx(0.0, abs=1e-6) and t["fde"] == pytest.approx(0.0, abs=1e-6)
+    assert t["n_points"] == 13
+
+
+def test_pav_is_the_isotonic_least_squares_fit():
+    y = np.array([1.0, 3.0, 2.0, 4.0, 3.0, 3.0, 5.0])
+    f = pav(y)
+    assert np.all(np.diff(f) >= 0)
+    assert np.allclose(f, [1, 2.5, 2.5, 10 / 3, 10 / 3, 10 / 3, 5])
+
+
+def test_arviz_datatree_and_pit_plot(tmp_path):
+    loc, scale, samples, y, mask, lead = _gaussian_case()
+    mask = mask.clone()
+    mask[:10, 30:] = False  # padded targets are left out of the 4 s variable
+    dt = to_datatree(samples[:, :200], y[:200], mask[:200], lead[:200], (1.0, 4.0))
+    pp = dt.posterior_predictive
+    assert set(pp.data_vars) == {"lateral_1s", "longitudinal_1s", "lateral_4s", "longitudinal_4s"}
+    assert pp["lateral_1s"].shape == (1, S, 200) and pp["lateral_4s"].shape == (1, S, 190)
+    plot_pit_ecdf(dt, tmp_path / "pit.png", "test")
+    assert (tmp_path / "pit.png").stat().st_size > 10_000
+    widths = interval_summary(dt, 0.9)
+    assert widths["lateral_1s"]["eti_width"] == pytest.approx(2 * 1.6449, rel=0.1)
