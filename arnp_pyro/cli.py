@@ -177,6 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--n-scenarios", type=int, default=None)
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
     r.add_argument("--threads", type=int, default=None)
+    r.add_argument(
+        "--sim2real",
+        action="store_true",
+        help="with --data: also train on simulated data and adapt to the real set",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .diagnostics import interval_summary, to_datatree
 from .metrics import (
     AXES,
     COVERAGE_LEVELS,
@@ -130,5 +131,8 @@ def evaluate(
             for h in horizons
             if horizon_index(f.lead, h) is not None
         }
+    # ArviZ's 90 % equal-tailed and highest-density interval widths of the predictive samples
+    dt = to_datatree(f.samples, f.y, f.mask, f.lead, horizons=tuple(h for h in horizons if h < 5))
+    res["arviz_intervals_90"] = interval_summary(dt, 0.9)
     res["_forecasts"] = f
     return res

@@ -67,6 +67,10 @@ class ReproduceConfig:
     few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
     reuse: bool = True
     threads: int | None = None
+    sim2real: bool = False  # train on simulated (ego-only) data, test on the given real data
+    sim2real_model: str = "arnp"
+    sim2real_n_sim: int | None = None  # default 600 (quick 150)
+    sim2real_finetune_steps: int | None = None  # default 500 (quick 100)
 
     def resolved(self) -> ReproduceConfig:
         q = self.quick
@@ -79,6 +83,8 @@ class ReproduceConfig:
             (25, 100) if q else (25, 50, 100, 200, 400, 700)
         )
         d["data_efficiency_steps"] = self.data_efficiency_steps or (150 if q else 1500)
+        d["sim2real_n_sim"] = self.sim2real_n_sim or (150 if q else 600)
+        d["sim2real_finetune_steps"] = self.sim2real_finetune_steps or (100 if q else 500)
         if q and self.few_shot_points == ReproduceConfig.few_shot_points:
             d["few_shot_points"] = (0, 2, 10, 31)
         if q and self.data_efficiency_models == ReproduceConfig.data_efficiency_models:
@@ -390,6 +396,43 @@ def reproduce(
                     p = figdir / f"{key}_{metric}.png"
                     plot_curve(curves, p, xl, yl, logx=key == "data_efficiency")
                     figs.setdefault("curves", []).append(p.name)
+    if cfg.sim2real:
+        from arnp_pyro.plotting import plot_curve
+
+        from .sim2real import sim_to_real
+
+        sizes = (0, 5, 25, None) if cfg.quick else (0, 5, 10, 25, 50, None)
+        s2r = sim_to_real(
+            sset,
+            out,
+            cfg.sim2real_model,
+            cfg.sim2real_n_sim,
+            cfg.steps,
+            cfg.sim2real_finetune_steps,
+            sizes,
+            cfg.seed,
+            cfg.num_samples,
+            cfg.eval_t0_step_s,
+            progress,
+        )
+        metrics["sim_to_real"] = s2r
+        figdir.mkdir(parents=True, exist_ok=True)
+        for metric, yl in (("rmse3", "lateral RMSE at 3 s (m)"), ("nll", "NLL (nats per point)")):
+            curves = {}
+            for variant in ("sim", "sim+finetune", "real-only", "cv"):
+                xs, ys = [], []
+                for n, row in s2r["curves"].items():
+                    if variant in row:
+                        r = row[variant]
+                        xs.append(max(int(n), 1) if variant != "sim" else max(int(n), 1))
+                        ys.append(
+                            r["lateral_rmse"].get("3") if metric == "rmse3" else r["nll_per_point"]
+                        )
+                if xs:
+                    curves[variant] = (xs, ys)
+            p = figdir / f"sim_to_real_{metric}.png"
+            plot_curve(curves, p, "real training scenarios (0 plotted at 1)", yl, logx=True)
+            figs.setdefault("curves", []).append(p.name)
     metrics["seconds"] = round(time.time() - t_all, 1)
     metrics["figures"] = figs
     atomic_write_bytes(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2).encode())
@@ -514,6 +557,29 @@ def write_report(metrics: dict, path) -> None:
             for k, r in v.items():
                 lines.append(
                     f"| {m} | {k} | {_fmt(r['lateral_rmse_3s'])} | {_fmt(r['nll_per_point'])} |"
+                )
+        lines.append("")
+    s2r = metrics.get("sim_to_real")
+    if s2r:
+        lines += [
+            f"## Sim-to-real ({s2r['model']}, protocol `{s2r['protocol']}`)",
+            "",
+            f"Trained on {s2r['n_sim_scenarios']} simulated I-80-regime scenarios "
+            "(ego-only, like the real files), evaluated on the real test scenarios "
+            f"{s2r['real_scenarios']}.",
+            "",
+            "| real training scenarios | variant | lateral RMSE 1/2/3/4 s (m) | "
+            "cov90 3 s | NLL per point |",
+            "|---|---|---|---|---|",
+        ]
+        for n, row in s2r["curves"].items():
+            for variant, r in row.items():
+                if variant == "sim" and n != next(iter(s2r["curves"])):
+                    continue
+                lines.append(
+                    f"| {n} | {variant} | "
+                    + " / ".join(_fmt(r["lateral_rmse"].get(h), 2) for h in hs)
+                    + f" | {_fmt(r['coverage_90_3s'], 2)} | {_fmt(r['nll_per_point'])} |"
                 )
         lines.append("")
     figs = [f for v in metrics.get("figures", {}).values() for f in v]

@@ -4,15 +4,15 @@ import pyro
 import pyro.distributions as dist
 import pytest
 import torch
-from arnp_pyro.inference import PerPointELBO, predict
-from arnp_pyro.models import build
-from arnp_pyro.models.base import ForecastModel
 from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
 from pyro.optim import ClippedAdam
 from torch.distributions import Normal, kl_divergence
 
 from arnp_pyro.data import Normalizer, TaskConfig, TaskSet
 from arnp_pyro.data.tasks import Batch
+from arnp_pyro.inference import PerPointELBO, predict
+from arnp_pyro.models import build
+from arnp_pyro.models.base import ForecastModel
 
 SMALL = {
     "rnn_hidden": 16,

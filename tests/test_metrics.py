@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy import stats
+
 from arnp_pyro.inference.diagnostics import interval_summary, plot_pit_ecdf, to_datatree
 from arnp_pyro.inference.metrics import (
     horizon_metrics,
@@ -19,7 +21,6 @@ from arnp_pyro.inference.recalibration import (
     fit_variance_scaling,
     pav,
 )
-from scipy import stats
 
 B, NT, S = 1500, 40, 32
 

@@ -5,13 +5,13 @@ import math
 import pyro
 import pytest
 import torch
-from arnp_pyro.inference import FitConfig, fit, load_run, log_likelihood, predict
-from arnp_pyro.models import REGISTRY, build
 from pyro.infer import SVI, Trace_ELBO
 from pyro.optim import ClippedAdam
 
 from arnp_pyro.data import Normalizer, TaskConfig, TaskSet
 from arnp_pyro.data.tasks import Batch
+from arnp_pyro.inference import FitConfig, fit, load_run, log_likelihood, predict
+from arnp_pyro.models import REGISTRY, build
 
 SMALL = {
     "arnp": {

@@ -4,6 +4,8 @@ import math
 
 import pytest
 import torch
+
+from arnp_pyro.data import TaskConfig, TaskSet, simulate
 from arnp_pyro.inference import (
     CheckpointError,
     FitConfig,
@@ -15,8 +17,6 @@ from arnp_pyro.inference import (
 )
 from arnp_pyro.inference.checkpoint import load_checkpoint, restore_model
 from arnp_pyro.models import build
-
-from arnp_pyro.data import TaskConfig, TaskSet, simulate
 
 SMALL = {
     "rnn_hidden": 16,

@@ -270,6 +270,15 @@ class ScenarioSet:
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
         return ScenarioSet(self.frames, sc, meta, self.source)
 
+    def ego_only(self) -> ScenarioSet:
+        """The same scenarios with every neighbour marked absent (an ego-only data set)."""
+        f = self.frames.copy()
+        nb = (f["role"] != "ego").to_numpy()
+        f.loc[nb, "present"] = False
+        f.loc[nb, list(VALUE_COLUMNS)] = 0.0
+        f.loc[nb, "lane_id"] = -1
+        return ScenarioSet(f, self.scenarios, dict(self.meta, ego_only=True), self.source)
+
     def role_array(self, scenario_id: str, role: str, column: str) -> np.ndarray:
         f = self.frames
         m = (f["scenario_id"] == str(scenario_id)) & (f["role"] == role)

@@ -1,0 +1,148 @@
+"""Sim-to-real: train on simulated I-80 lane changes, evaluate on real ones, adapt with a few.
+
+The real I-80 files hold the ego's motion only, so the simulated training set is made ego-only
+too (:meth:`ScenarioSet.ego_only`) and the ``causal`` protocol is used: the same inputs in
+simulation and in reality. For each number N of real training scenarios (0, 5, 10, 25, 50, all):
+
+* ``sim`` : the simulator-trained model as it is, conditioned on each real forecast's own
+  context (context-only adaptation; it does not depend on N);
+* ``sim+finetune`` : that model after ``finetune_steps`` more SVI steps on the N real scenarios;
+* ``real-only`` : the same model trained from scratch on the N real scenarios;
+* ``cv`` : constant velocity with its spread fitted on the N real scenarios (on simulated
+  residuals for N = 0).
+
+All are evaluated on the same real test scenarios.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
+
+from .checkpoint import load_run
+from .evaluate import collect
+from .metrics import horizon_metrics, trajectory_metrics
+from .svi import FitConfig, fit
+
+__all__ = ["sim_to_real"]
+
+
+def _score(model, tasks, num_samples, seed) -> dict:
+    f = collect(model, tasks, num_samples, seed)
+    ph = horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, (1.0, 2.0, 3.0, 4.0))
+    tr = trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask)
+    return {
+        "lateral_rmse": {f"{h:g}": ph[h]["lateral_rmse"] for h in ph},
+        "lateral_mean_error": {f"{h:g}": ph[h]["lateral_mean_error"] for h in ph},
+        "coverage_90_3s": ph.get(3.0, {}).get("coverage_90"),
+        "nll_per_point": tr["nll_per_point"],
+        "n_forecasts": tr["n_tasks"],
+    }
+
+
+def sim_to_real(
+    real: ScenarioSet,
+    out_dir,
+    model_name: str = "arnp",
+    n_sim: int = 600,
+    steps: int = 3000,
+    finetune_steps: int = 500,
+    sizes=(0, 5, 10, 25, 50, None),
+    seed: int = 0,
+    num_samples: int = 32,
+    eval_t0_step_s: float = 0.5,
+    progress: bool = False,
+) -> dict:
+    from arnp_pyro.models import build
+
+    out = Path(out_dir)
+    tc = TaskConfig(protocol="causal", eval_t0_step_s=eval_t0_step_s)
+    if not set(real.scenarios["split"]) >= {"train", "val", "test"}:
+        real = real.with_split(seed=seed)
+    real_train = real.split("train")
+    real_val = TaskSet(real.split("val"), tc)
+    real_test = TaskSet(real.split("test"), tc)
+    cache = out / "data" / f"sim-i80-egoonly-n{n_sim}-s{seed}"
+    if cache.exists():
+        sim = ScenarioSet.load(cache)
+    else:
+        sim = simulate(n_scenarios=n_sim, seed=seed + 1, progress=progress).ego_only()
+        sim = sim.with_split(seed=seed)
+        sim.save(cache)
+    s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
+    every = max(10, min(250, steps // 6))
+    fcfg = FitConfig(
+        steps=steps,
+        val_every=every,
+        log_every=every,
+        checkpoint_every=every,
+        val_tasks=128,
+        val_samples=8,
+        seed=seed,
+    )
+    run = out / "runs" / "sim2real" / f"{model_name}-sim"
+    if (run / "best.pt").exists():
+        sim_model, _, _ = load_run(run)
+    else:
+        m = build(model_name, seed=seed)
+        fit(m, s_tr, s_va, fcfg, run_dir=run, progress=progress)
+        sim_model, _, _ = load_run(run)
+    cv_sim = build("cv")
+    fit(cv_sim, s_tr, s_va, FitConfig(seed=seed), progress=False)
+    ids = list(real_train.scenarios["scenario_id"])
+    res = {
+        "model": model_name,
+        "protocol": "causal",
+        "n_sim_scenarios": n_sim,
+        "real_scenarios": {k: int(v) for k, v in real.scenarios["split"].value_counts().items()},
+        "sim": _score(sim_model, real_test, num_samples, seed),
+        "curves": {},
+    }
+    ft_every = max(10, min(250, finetune_steps // 4))
+    for n in sizes:
+        n_eff = len(ids) if n is None else min(n, len(ids))
+        key = str(n_eff)
+        row = {"sim": res["sim"]}
+        if n_eff == 0:
+            row["cv"] = _score(cv_sim, real_test, num_samples, seed)
+            res["curves"][key] = row
+            continue
+        tr_n = TaskSet(real_train.subset(ids[:n_eff]), tc)
+        ft = copy.deepcopy(sim_model)  # keeps the simulator's normaliser
+        fit(
+            ft,
+            tr_n,
+            real_val,
+            FitConfig(
+                steps=finetune_steps,
+                lr=3e-4,
+                val_every=ft_every,
+                log_every=ft_every,
+                checkpoint_every=ft_every,
+                seed=seed,
+            ),
+            run_dir=out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}",
+            progress=progress,
+        )
+        ft, _, _ = load_run(out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}")
+        row["sim+finetune"] = _score(ft, real_test, num_samples, seed)
+        scratch = build(model_name, seed=seed)
+        fit(
+            scratch,
+            tr_n,
+            real_val,
+            FitConfig(
+                steps=steps, val_every=every, log_every=every, checkpoint_every=every, seed=seed
+            ),
+            run_dir=out / "runs" / "sim2real" / f"{model_name}-real-{n_eff}",
+            progress=progress,
+        )
+        scratch, _, _ = load_run(out / "runs" / "sim2real" / f"{model_name}-real-{n_eff}")
+        row["real-only"] = _score(scratch, real_test, num_samples, seed)
+        cv = build("cv")
+        fit(cv, tr_n, None, FitConfig(seed=seed), progress=False)
+        row["cv"] = _score(cv, real_test, num_samples, seed)
+        res["curves"][key] = row
+    return res

@@ -1,0 +1,40 @@
+"""A small run on the real I-80 lane changes (skipped when ../shared/data is absent)."""
+
+import pytest
+
+from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+
+
+def test_reproduce_on_real_kinematics_with_sim_to_real(real_folder, tmp_path):
+    cfg = ReproduceConfig(
+        quick=True,
+        data=str(real_folder),
+        steps=10,
+        models=("arnp", "cv"),
+        protocols=("paper", "causal"),
+        data_efficiency=(10,),
+        data_efficiency_models=("cv",),
+        data_efficiency_steps=5,
+        few_shot_points=(0, 10),
+        few_shot_models=("cv",),
+        num_samples=4,
+        sim2real=True,
+        sim2real_n_sim=16,
+        sim2real_finetune_steps=5,
+    )
+    m = reproduce(cfg, tmp_path / "out", progress=False)
+    paper = m["protocols"]["paper"]
+    assert "neighbours" in paper["skipped"] and not paper["models"]
+    causal = m["protocols"]["causal"]["models"]
+    assert set(causal) == {"arnp", "cv"}
+    assert sum(m["data"]["scenarios"].values()) == 165
+    # the constant-velocity floor on the real lane changes (README of the data: 0.13 m at 1 s,
+    # 0.46 m at 2 s on its own forecast grid)
+    cv = causal["cv"]["per_horizon"]
+    assert cv["1"]["lateral_rmse"] == pytest.approx(0.13, abs=0.05)
+    assert cv["2"]["lateral_rmse"] == pytest.approx(0.46, abs=0.12)
+    s2r = m["sim_to_real"]
+    assert set(s2r["curves"]) >= {"0", "5"}
+    assert {"sim+finetune", "real-only", "cv"} <= set(s2r["curves"]["5"])
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "Skipped:" in report and "Sim-to-real" in report

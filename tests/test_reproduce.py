@@ -1,0 +1,55 @@
+"""The main job end to end on a tiny setting: report, metrics.json schema, figures, reuse."""
+
+import json
+
+from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+
+REQUIRED = (
+    "lateral_mean_error",
+    "lateral_error_std",
+    "lateral_mae",
+    "lateral_rmse",
+    "nll",
+    "crps_lateral",
+    "coverage_50",
+    "coverage_90",
+    "n",
+)
+
+
+def test_reproduce_tiny(tmp_path):
+    cfg = ReproduceConfig(
+        quick=True,
+        n_scenarios=24,
+        steps=12,
+        models=("arnp", "cv"),
+        protocols=("paper", "causal"),
+        data_efficiency=(10,),
+        data_efficiency_models=("cv",),
+        data_efficiency_steps=5,
+        few_shot_points=(0, 5),
+        few_shot_models=("arnp",),
+        num_samples=4,
+        eval_t0_step_s=2.0,
+    )
+    m = reproduce(cfg, tmp_path / "out", progress=False)
+    on_disk = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert on_disk["schema_version"] == 1
+    for protocol in ("paper", "causal"):
+        models = on_disk["protocols"][protocol]["models"]
+        assert set(models) == {"arnp", "cv"}
+        for r in models.values():
+            for h in ("1", "2", "3", "4"):
+                assert all(k in r["per_horizon"][h] for k in REQUIRED)
+            assert r["calibration"]["before"] and r["calibration"]["isotonic"]
+    assert on_disk["few_shot"]["models"]["arnp"].keys() == {"0", "5"}
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "Table I layout" in report and "| arnp | mu |" in report
+    figs = list((tmp_path / "out" / "figures").glob("*.png"))
+    assert any("pit_ecdf_arnp" in f.name for f in figs) and len(figs) >= 8
+    # a second call reuses the trained runs and gives the same numbers
+    m2 = reproduce(cfg, tmp_path / "out", progress=False)
+    a = m["protocols"]["paper"]["models"]["arnp"]
+    b = m2["protocols"]["paper"]["models"]["arnp"]
+    assert b["training"]["reused"] is True
+    assert a["per_horizon"] == b["per_horizon"]
