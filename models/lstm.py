@@ -64,20 +64,20 @@ class LSTMForecaster(ForecastModel):
         hs, _ = self.decoder(batch.xt[..., -1, :], state)  # [B, Nt, H]
         return hs
 
-    def _dropout_mask(self, B):
+    def _dropout_mask(self, B, device):
         c = self.config
         if c.dropout <= 0:
             return None
-        keep = torch.full((B, 1, c.hidden), 1 - c.dropout)
+        keep = torch.full((B, 1, c.hidden), 1 - c.dropout, device=device)
         return pyro.sample("dropout", dist.Bernoulli(keep).to_event(1))  # [..., B, 1, H]
 
     def model(self, batch, enc=None):
         pyro.module(self.name, self)
         hs = self.encode(batch) if enc is None else enc  # [B, Nt, H]
         with pyro.plate("tasks", hs.shape[0], dim=-2):
-            mask = self._dropout_mask(hs.shape[0])
+            mask = self._dropout_mask(hs.shape[0], hs.device)
             if mask is not None:
-                hs = hs * mask.to(hs.device) / (1 - self.config.dropout)  # [..., B, Nt, H]
+                hs = hs * mask / (1 - self.config.dropout)  # [..., B, Nt, H]
             loc = self.head(hs)  # [..., B, Nt, d]
             if self.config.mean_function == "cv":
                 loc = loc + self.context_velocity_extrapolation(batch)
@@ -86,4 +86,4 @@ class LSTMForecaster(ForecastModel):
     def guide(self, batch, enc=None):
         pyro.module(self.name, self)
         with pyro.plate("tasks", batch.xc.shape[0], dim=-2):
-            self._dropout_mask(batch.xc.shape[0])  # the same Bernoulli: zero KL
+            self._dropout_mask(batch.xc.shape[0], batch.xc.device)  # same Bernoulli: zero KL

@@ -5,7 +5,7 @@ import pyro
 import pytest
 import torch
 
-torch.set_num_threads(2)
+torch.set_num_threads(int(os.environ.get("ARNP_TEST_THREADS", "2")))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 REAL_DATA = (

@@ -24,7 +24,7 @@ def test_reproduce_on_real_kinematics_with_sim_to_real(real_folder, tmp_path):
     )
     m = reproduce(cfg, tmp_path / "out", progress=False)
     paper = m["protocols"]["paper"]
-    assert "neighbours" in paper["skipped"] and not paper["models"]
+    assert "surrounding vehicles" in paper["skipped"] and not paper["models"]
     causal = m["protocols"]["causal"]["models"]
     assert set(causal) == {"arnp", "cv"}
     assert sum(m["data"]["scenarios"].values()) == 165
