@@ -278,6 +278,7 @@ def cmd_reproduce(a) -> int:
         steps=a.steps,
         n_scenarios=a.n_scenarios,
         protocols=tuple(a.protocols.split(",")),
+        sim2real=a.sim2real,
         reuse=not a.no_reuse,
         threads=a.threads,
         **kw,
