@@ -55,7 +55,8 @@ def test_calibrated_gaussian_coverage_pit_and_crps():
         assert r["nll_lateral"] == pytest.approx(0.5 * math.log(2 * math.pi) + 0.5, abs=0.05)
         assert r["lateral_mean_error"] == pytest.approx(0.0, abs=0.1)
         assert r["sharpness_90_lateral"] == pytest.approx(2 * 1.6449, rel=1e-3)
-    pit = pit_values(loc[:, :, 9], scale[:, :, 9], y[:, 9])[:, 0].numpy()
+    # PIT of every point (all horizons, both axes: 120000 independent values) is uniform
+    pit = pit_values(loc, scale, y).flatten().numpy()
     assert stats.kstest(pit, "uniform").pvalue > 0.01
 
 
