@@ -222,8 +222,9 @@ def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks)
         # at most 600 forecasts per panel: the envelope's simulation grows with their number
         g = torch.Generator().manual_seed(0)
         keep = torch.randperm(f.y.shape[0], generator=g)[:600]
-        dt = to_datatree(f.samples[:, keep], f.y[keep], f.mask[keep], f.lead[keep],
-                         horizons=(1.0, 2.0, 3.0, 4.0))
+        dt = to_datatree(
+            f.samples[:, keep], f.y[keep], f.mask[keep], f.lead[keep], horizons=(1.0, 2.0, 3.0, 4.0)
+        )
         p = figdir / f"{protocol}_pit_ecdf_{m}.png"
         try:
             plot_pit_ecdf(dt, p, title=f"{m} ({protocol}): PIT Δ-ECDF with 99% envelope")
