@@ -52,10 +52,10 @@ class ReproduceConfig:
     quick: bool = False
     seed: int = 0
     data: str | None = None
-    n_scenarios: int | None = None  # default 1000 (quick: 200)
+    n_scenarios: int | None = None  # default 1000 (quick: 160)
     models: tuple = field(default_factory=_all_models)
     protocols: tuple = ("paper", "causal")
-    steps: int | None = None  # default 3000 (quick: 250)
+    steps: int | None = None  # default 3000 (quick: 200)
     batch_size: int = 16
     lr: float = 1e-3
     num_samples: int | None = None  # default 32 (quick: 16)
@@ -75,8 +75,8 @@ class ReproduceConfig:
     def resolved(self) -> ReproduceConfig:
         q = self.quick
         d = dict(asdict(self))
-        d["n_scenarios"] = self.n_scenarios or (200 if q else 1000)
-        d["steps"] = self.steps or (250 if q else 3000)
+        d["n_scenarios"] = self.n_scenarios or (160 if q else 1000)
+        d["steps"] = self.steps or (200 if q else 3000)
         d["num_samples"] = self.num_samples or (16 if q else 32)
         d["eval_t0_step_s"] = self.eval_t0_step_s or (1.0 if q else 0.5)
         d["data_efficiency"] = self.data_efficiency or (
