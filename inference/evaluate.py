@@ -134,8 +134,13 @@ def evaluate(
     # ArviZ's 90 % equal-tailed and highest-density interval widths of the predictive samples
     # (on at most 500 forecasts, chosen with a fixed seed: the HDI search sorts every sample set)
     keep = torch.randperm(f.y.shape[0], generator=torch.Generator().manual_seed(seed))[:500]
-    dt = to_datatree(f.samples[:, keep], f.y[keep], f.mask[keep], f.lead[keep],
-                     horizons=tuple(h for h in horizons if h < 5))
+    dt = to_datatree(
+        f.samples[:, keep],
+        f.y[keep],
+        f.mask[keep],
+        f.lead[keep],
+        horizons=tuple(h for h in horizons if h < 5),
+    )
     res["arviz_intervals_90"] = interval_summary(dt, 0.9)
     res["_forecasts"] = f
     return res

@@ -132,6 +132,23 @@ def fit_residual_scale(model, tasks: TaskSet, n_tasks: int = 512) -> None:
     model.residual_scale = (sq / cnt.clamp_min(1)).sqrt().clamp_min(1e-3).cpu()  # [Nt, d]
 
 
+def _finite_or_diverge(compute, args, what: str, step: int, model, run_dir) -> float:
+    """Run ``compute``; a NaN/inf result, or distribution validation refusing NaN parameters,
+    stops training with :class:`TrainingDiverged` (the last good checkpoint is left alone)."""
+    try:
+        value = compute(*args)
+    except ValueError as e:
+        if "Expected parameter" not in str(e):
+            raise
+        value = float("nan")
+    if not math.isfinite(value):
+        kept = run_dir / "checkpoint.pt" if run_dir else "(none: no run_dir)"
+        raise TrainingDiverged(
+            f"{model.name}: {what} {value} at step {step}; the last good checkpoint {kept} is kept"
+        )
+    return value
+
+
 def fit(
     model,
     train: TaskSet,
@@ -242,17 +259,7 @@ def fit(
                 min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
             )
             enc = model.encode(batch)  # Φ once per step, shared by model and guide
-            try:
-                loss = svi.step(batch, enc)
-            except ValueError as e:  # distribution validation refusing NaN parameters
-                if "Expected parameter" not in str(e):
-                    raise
-                loss = float("nan")
-            if not math.isfinite(loss):
-                raise TrainingDiverged(
-                    f"{model.name}: loss {loss} at step {step + 1}; the last good checkpoint "
-                    f"{run_dir / 'checkpoint.pt' if run_dir else '(none: no run_dir)'} is kept"
-                )
+            loss = _finite_or_diverge(svi.step, (batch, enc), "loss", step + 1, model, run_dir)
             run_loss += loss
             done = step + 1
             if done % cfg.log_every == 0:
@@ -265,18 +272,14 @@ def fit(
                 run_loss = 0.0
                 bar.set_postfix(elbo_per_point=f"{-rec['loss']:.3f}")
                 if val is not None and done % cfg.val_every == 0:
-                    try:
-                        v = validation_nll(model, val, cfg.val_tasks, cfg.val_samples)
-                    except ValueError as e:
-                        if "Expected parameter" not in str(e):
-                            raise
-                        v = float("nan")
-                    if not math.isfinite(v):
-                        raise TrainingDiverged(
-                            f"{model.name}: validation NLL {v} at step {done}; the last good "
-                            f"checkpoint {run_dir / 'checkpoint.pt' if run_dir else '(none)'} "
-                            "is kept"
-                        )
+                    v = _finite_or_diverge(
+                        validation_nll,
+                        (model, val, cfg.val_tasks, cfg.val_samples),
+                        "validation NLL",
+                        done,
+                        model,
+                        run_dir,
+                    )
                     rec["val_nll"] = v
                     if v < best - 1e-4:
                         best, bad_evals = v, 0
