@@ -41,30 +41,28 @@ def cmd_simulate(a) -> int:
 
 
 def _print_stats(sset, real_arg=None) -> None:
-    from .data.kinematics import real_i80_stats
-    from .data.stats import compare_table, summarise
+    from .data.kinematics import real_i80_samples
+    from .data.stats import compare_table, ks_statistics, lane_change_samples, samples, summarise
 
-    e = sset.frames[sset.frames["role"] == "ego"]
-    seqs = []
-    for _, g in e.groupby("scenario_id", sort=False):
-        tt = g["t"].to_numpy()
-        seqs.append(g["vx"].to_numpy()[(tt >= -5.0) & (tt <= 5.0)])
-    sim = summarise(seqs, e["vy"].to_numpy())
+    sim_seqs, sim_speeds = lane_change_samples(sset)
     folder = _real_folder(real_arg)
-    real = real_i80_stats(folder) if folder else None
-    print(compare_table(sim, real))
+    real = real_i80_samples(folder) if folder else None
+    if sim_seqs:
+        print(compare_table(summarise(sim_seqs, sim_speeds), summarise(*real) if real else None))
     if real is None:
         print("(real I-80 statistics not shown: ../shared/data not found; pass --real FOLDER)")
-    print(f"directions: {sset.scenarios['direction'].value_counts().to_dict()}")
-    nb = sset.frames[sset.frames["role"] != "ego"]
-    print(
-        "neighbour presence (fraction of frames): "
-        + json.dumps(
-            {
-                k: round(float(v), 3)
-                for k, v in nb.groupby("role", observed=True)["present"].mean().items()
-            }
+    elif sim_seqs:
+        ks = ks_statistics(samples(sim_seqs, sim_speeds), samples(*real))
+        print(
+            "two-sample Kolmogorov-Smirnov statistic against the real I-80 changes: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in ks.items())
         )
+    print(f"kinds: {sset.kind_counts()}")
+    tr = sset.tracks
+    per = tr[~tr["is_ego"]].groupby("scenario_id")["agent_id"].nunique()
+    print(
+        f"other vehicles per scenario: median {float(per.median()) if len(per) else 0:.0f} "
+        f"(scenarios with none: {len(sset) - len(per)})"
     )
 
 
@@ -155,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, default=3000)
     t.add_argument("--batch-size", type=int, default=16)
     t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--protocol", choices=["paper", "causal"], default="paper")
+    t.add_argument("--protocol", choices=["causal", "paper"], default="causal")
     t.add_argument("--elbo", choices=["trace", "meanfield"], default="trace")
     t.add_argument("--kl-anneal-steps", type=int, default=0)
     t.add_argument("--patience", type=int, default=None)
@@ -172,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--data", help="a data set instead of the simulator")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--models", help="comma-separated registry names (default: all)")
-    r.add_argument("--protocols", default="paper,causal")
+    r.add_argument("--protocols", default="causal,paper")
     r.add_argument("--steps", type=int, default=None)
     r.add_argument("--n-scenarios", type=int, default=None)
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")

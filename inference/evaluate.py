@@ -20,9 +20,12 @@ from .metrics import (
 from .predict import predict
 from .recalibration import IsotonicCalibrator, apply_variance_scaling, fit_variance_scaling
 
-__all__ = ["Forecasts", "collect", "evaluate", "HORIZONS"]
+__all__ = ["Forecasts", "collect", "evaluate", "phase_metrics", "HORIZONS", "GROUPS"]
 
 HORIZONS = (1.0, 2.0, 3.0, 4.0, 5.0)
+#: forecast groups reported beside "all": the manoeuvre phases of
+#: :func:`arnp_pyro.data.tasks.phase_of`, and the crossing phase split by side
+GROUPS = ("crossing", "before", "after", "keep", "crossing_left", "crossing_right")
 
 
 @dataclass
@@ -34,6 +37,35 @@ class Forecasts:
     mask: torch.Tensor  # [B, Nt]
     lead: torch.Tensor  # [B, Nt]
     scenario: list
+    t0: torch.Tensor | None = None  # [B] s
+    phase: list | None = None  # [B] crossing / before / after / keep
+    kind: list | None = None  # [B] left / right / keep
+
+    def select(self, idx) -> Forecasts:
+        """The forecasts at positions ``idx`` (a list of ints)."""
+        i = torch.as_tensor(idx, dtype=torch.long)
+        pick = lambda v: None if v is None else [v[k] for k in idx]  # noqa: E731
+        return Forecasts(
+            self.loc[:, i],
+            self.scale[:, i],
+            self.samples[:, i],
+            self.y[i],
+            self.mask[i],
+            self.lead[i],
+            pick(self.scenario),
+            None if self.t0 is None else self.t0[i],
+            pick(self.phase),
+            pick(self.kind),
+        )
+
+    def group(self, name: str) -> list[int]:
+        """Positions of the forecasts of a group of :data:`GROUPS`."""
+        phase, _, side = name.partition("_")
+        return [
+            i
+            for i, (p, k) in enumerate(zip(self.phase, self.kind, strict=True))
+            if p == phase and (not side or k == side)
+        ]
 
 
 @torch.no_grad()
@@ -60,8 +92,20 @@ def collect(
                 keep[:, -context_points:] = True
             b.mask_c = b.mask_c & keep
         p = predict(model, b, num_samples, seed=seed + i)
+        chunk = pairs[i : i + batch_size]
         parts.append(
-            (p.loc.cpu(), p.scale.cpu(), p.samples.cpu(), b.yt, b.mask_t, b.lead, b.scenario)
+            (
+                p.loc.cpu(),
+                p.scale.cpu(),
+                p.samples.cpu(),
+                b.yt,
+                b.mask_t,
+                b.lead,
+                b.scenario,
+                b.t0,
+                tasks.phases(chunk),
+                tasks.kinds(chunk),
+            )
         )
     cat = lambda k, dim: torch.cat([p[k] for p in parts], dim)  # noqa: E731
     return Forecasts(
@@ -72,7 +116,27 @@ def collect(
         cat(4, 0),
         cat(5, 0),
         [s for p in parts for s in p[6]],
+        cat(7, 0),
+        [s for p in parts for s in p[8]],
+        [s for p in parts for s in p[9]],
     )
+
+
+def phase_metrics(f: Forecasts, horizons=HORIZONS) -> dict:
+    """Per-horizon and trajectory metrics of every non-empty group of :data:`GROUPS`."""
+    out = {}
+    for name in GROUPS:
+        idx = f.group(name)
+        if not idx:
+            continue
+        g = f.select(idx)
+        out[name] = {
+            "per_horizon": horizon_metrics(
+                g.loc, g.scale, g.samples, g.y, g.mask, g.lead, horizons
+            ),
+            "trajectory": trajectory_metrics(g.loc, g.scale, g.samples, g.y, g.mask),
+        }
+    return out
 
 
 def _calibration(f: Forecasts, horizons, loc=None, scale=None, iso=None) -> dict:
@@ -105,6 +169,7 @@ def evaluate(
     res = {
         "per_horizon": horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, horizons),
         "trajectory": trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask),
+        "per_phase": phase_metrics(f, horizons),
         "calibration": {"before": _calibration(f, horizons)},
     }
     if val_tasks is not None and len(val_tasks.eval_pairs):

@@ -1,7 +1,7 @@
 """``arnp reproduce``: simulate (or read) data, train every registered model, evaluate all on the
 same held-out scenarios, and write ``report.md``, ``metrics.json`` and figures.
 
-``metrics.json`` schema (version 1; keys are stable):
+``metrics.json`` schema (version 2; version 1's keys are kept, ``per_phase`` is new):
 
 * ``schema_version``, ``created``, ``config`` (the run's settings), ``versions``, ``data``
   (source, scenario counts per split, split seed);
@@ -12,6 +12,9 @@ same held-out scenarios, and write ``report.md``, ``metrics.json`` and figures.
   intervals) and ``n`` (forecasts); ``trajectory`` (``ade``, ``fde``, ``nll_per_point``,
   ``energy_score_trajectory``); ``calibration`` (``before``, ``variance_scaled``, ``isotonic``);
   ``training`` (``seconds``, ``steps``, ``steps_per_second``, ``reused``);
+  ``per_phase.<group>`` (``crossing``: t0 in [-horizon, 0) of a change, the paper's manoeuvre;
+  ``before``, ``after``, ``keep``, ``crossing_left``, ``crossing_right``) with ``per_horizon``
+  and ``trajectory`` as above;
 * ``protocols.<p>.skipped``: reason, where a protocol could not run;
 * ``data_efficiency``: per model, per number of training scenarios, lateral RMSE at 3 s and NLL;
 * ``few_shot``: per model, per number of context points, lateral RMSE at 3 s and NLL.
@@ -54,7 +57,7 @@ class ReproduceConfig:
     data: str | None = None
     n_scenarios: int | None = None  # default 1000 (quick: 160)
     models: tuple = field(default_factory=_all_models)
-    protocols: tuple = ("paper", "causal")
+    protocols: tuple = ("causal", "paper")
     steps: int | None = None  # default 3000 (quick: 200)
     batch_size: int = 16
     lr: float = 1e-3
@@ -96,7 +99,7 @@ def _load_data(cfg: ReproduceConfig, out: Path) -> ScenarioSet:
     if cfg.data:
         sset = load_any(cfg.data)
     else:
-        cache = out / "data" / f"sim-i80-n{cfg.n_scenarios}-s{cfg.seed}"
+        cache = out / "data" / f"sim-i80-v2-n{cfg.n_scenarios}-s{cfg.seed}"
         if cache.exists():
             sset = ScenarioSet.load(cache)  # evaluation sets are generated once and cached
         else:
@@ -289,7 +292,7 @@ def reproduce(
     sset = _load_data(cfg, out)
     counts = sset.scenarios["split"].value_counts().to_dict()
     metrics = {
-        "schema_version": 1,
+        "schema_version": 2,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": _jsonable(asdict(cfg)),
         "versions": {
@@ -305,6 +308,7 @@ def reproduce(
             "scenarios": counts,
             "split_seed": cfg.seed,
             "has_neighbours": sset.has_neighbours,
+            "kinds": sset.kind_counts(),
         },
         "protocols": {},
     }
@@ -449,6 +453,93 @@ def _fmt(v, nd=3):
     return "—" if v is None else f"{v:.{nd}f}"
 
 
+_GROUP_TITLES = {
+    "crossing": "crossing (t0 in [-4 s, 0 s) of a change)",
+    "before": "before (t0 < -4 s of a change)",
+    "after": "after (t0 >= 0 of a change)",
+    "keep": "lane keeping",
+    "crossing_left": "crossing, left changes",
+    "crossing_right": "crossing, right changes",
+}
+
+
+def _main_tables(metrics: dict, hs) -> list[str]:
+    """The main table: forecasts whose horizon contains the crossing, per protocol."""
+    lines = [
+        "## Main table: the manoeuvre (forecasts whose horizon contains the crossing)",
+        "",
+        "Lateral errors in metres (prediction minus truth), NLL in nats per target point (both "
+        "axes, all horizons), 90 % coverage of the central lateral interval at 3 s.",
+        "",
+    ]
+    for protocol, pm in metrics["protocols"].items():
+        if "skipped" in pm or not pm["models"]:
+            continue
+        first = next(iter(pm["models"].values()))
+        n = first.get("per_phase", {}).get("crossing", {}).get("trajectory", {}).get("n_tasks")
+        lines += [
+            f"**Protocol `{protocol}`** ({n} forecasts)",
+            "",
+            "| model | lat RMSE 1 s | 2 s | 3 s | 4 s | lat mean error 3 s / 4 s | NLL | "
+            "cov90 lat 3 s |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, r in pm["models"].items():
+            g = r.get("per_phase", {}).get("crossing")
+            if not g:
+                continue
+            ph = g["per_horizon"]
+            lines.append(
+                f"| {name} | "
+                + " | ".join(_fmt(ph.get(h, {}).get("lateral_rmse"), 2) for h in hs)
+                + f" | {_fmt(ph.get('3', {}).get('lateral_mean_error'), 2)} / "
+                f"{_fmt(ph.get('4', {}).get('lateral_mean_error'), 2)} | "
+                f"{_fmt(g['trajectory']['nll_per_point'])} | "
+                f"{_fmt(ph.get('3', {}).get('coverage_90'), 2)} |"
+            )
+        lines.append("")
+    return lines
+
+
+def _phase_table(pm: dict, hs) -> list[str]:
+    lines = [
+        "### By manoeuvre phase: lateral RMSE 3 s (m) / NLL (nats per point)",
+        "",
+    ]
+    groups = [
+        g
+        for g in ("all", *_GROUP_TITLES)
+        if g == "all" or any(g in r.get("per_phase", {}) for r in pm["models"].values())
+    ]
+    lines += [
+        "| model | " + " | ".join(_GROUP_TITLES.get(g, g) for g in groups) + " |",
+        "|---|" + "---|" * len(groups),
+    ]
+    for name, r in pm["models"].items():
+        cells = []
+        for g in groups:
+            b = r if g == "all" else r.get("per_phase", {}).get(g)
+            if not b:
+                cells.append("—")
+                continue
+            cells.append(
+                f"{_fmt(b['per_horizon'].get('3', {}).get('lateral_rmse'), 2)} / "
+                f"{_fmt(b['trajectory']['nll_per_point'], 2)}"
+            )
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    counts = {
+        g: next(iter(pm["models"].values()))
+        .get("per_phase", {})
+        .get(g, {})
+        .get("trajectory", {})
+        .get("n_tasks")
+        for g in groups
+        if g != "all"
+    }
+    lines += ["", "Forecasts per group: " + json.dumps(counts), ""]
+    return lines
+
+
 def write_report(metrics: dict, path) -> None:
     lines = ["# arnp-pyro: reproduction report", ""]
     d = metrics["data"]
@@ -462,11 +553,13 @@ def write_report(metrics: dict, path) -> None:
         "",
     ]
     hs = ["1", "2", "3", "4"]
+    lines += _main_tables(metrics, hs)
     for protocol, pm in metrics["protocols"].items():
         lines += [f"## Protocol `{protocol}`", ""]
         if "skipped" in pm:
             lines += [f"Skipped: {pm['skipped']}", ""]
             continue
+        lines += _phase_table(pm, hs)
         lines += [
             "### Table I layout: lateral error of the predictive mean (m), NLL",
             "",
@@ -605,7 +698,7 @@ def evaluate_runs(
             sset = sset.with_split(seed=seed)
         sset = sset.split(split)
     metrics = {
-        "schema_version": 1,
+        "schema_version": 2,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": {"runs": [str(r) for r in runs], "data": str(data), "split": split},
         "versions": {"arnp-pyro": __version__},

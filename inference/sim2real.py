@@ -64,7 +64,7 @@ def sim_to_real(
     real_train = real.split("train")
     real_val = TaskSet(real.split("val"), tc)
     real_test = TaskSet(real.split("test"), tc)
-    cache = out / "data" / f"sim-i80-egoonly-n{n_sim}-s{seed}"
+    cache = out / "data" / f"sim-i80-egoonly-v2-n{n_sim}-s{seed}"
     if cache.exists():
         sim = ScenarioSet.load(cache)
     else:

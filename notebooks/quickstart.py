@@ -37,7 +37,7 @@ N_SCENARIOS, STEPS = (40, 150) if SMALL else (300, 2000)
 
 # %%
 data = simulate(n_scenarios=N_SCENARIOS, seed=0).with_split(seed=0)
-tasks = {s: TaskSet(data.split(s), TaskConfig(protocol="paper")) for s in ("train", "val", "test")}
+tasks = {s: TaskSet(data.split(s), TaskConfig(protocol="causal")) for s in ("train", "val", "test")}
 print({s: len(t) for s, t in tasks.items()}, "scenarios")
 
 # %% [markdown]

@@ -128,7 +128,7 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
         == 0
     )
     m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
-    assert set(m["protocols"]["paper"]["models"]) == {"arnp", "cv"}
+    assert set(m["protocols"]["causal"]["models"]) == {"arnp", "cv"}
 
 
 def test_bad_data_path_is_a_clear_error(tmp_path, capsys):

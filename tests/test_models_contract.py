@@ -273,16 +273,16 @@ def test_constant_velocity_is_exact_on_a_straight_constant_speed_track():
     import pandas as pd
 
     from arnp_pyro.data import ScenarioSet
-    from arnp_pyro.data.schema import ROLES, empty_role_rows
+    from arnp_pyro.data.schema import scenario_row
 
     t = np.round(np.arange(-100, 101) * 0.1, 6)
     ego = pd.DataFrame(
         {
             "scenario_id": "s",
+            "agent_id": 1,
+            "is_ego": True,
             "frame": np.arange(201),
             "t": t,
-            "role": "ego",
-            "present": True,
             "x": 5.0 - 0.3 * t,
             "y": 100 + 12.0 * t,
             "vx": -0.3,
@@ -294,13 +294,7 @@ def test_constant_velocity_is_exact_on_a_straight_constant_speed_track():
             "lane_id": 2,
         }
     )
-    rows = [ego] + [empty_role_rows("s", np.arange(201), t, r) for r in ROLES[1:]]
-    s = ScenarioSet(
-        pd.concat(rows, ignore_index=True),
-        pd.DataFrame(
-            [{"scenario_id": "s", "direction": "left", "source": "test", "site": "", "split": ""}]
-        ),
-    )
+    s = ScenarioSet(ego, pd.DataFrame([scenario_row("s", "left", "test", "")]))
     ts = TaskSet(s, TaskConfig(protocol="causal"))
     for cfg in ({"velocity": "state"}, {"velocity": "fit"}):
         m = build("cv", cfg)

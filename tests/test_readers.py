@@ -1,10 +1,13 @@
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from scipy.io import savemat
 
 from arnp_pyro.data import (
     SchemaError,
+    TaskConfig,
+    TaskSet,
     detect_format,
     load_any,
     read_kinematics_csv,
@@ -16,6 +19,7 @@ from arnp_pyro.data import (
     write_ngsim_raw,
 )
 from arnp_pyro.data.simulator import SimConfig, simulate_worlds
+from arnp_pyro.data.tasks import FEATURE_NAMES
 
 
 @pytest.fixture(scope="module")
@@ -29,35 +33,49 @@ def ngsim_truth(tmp_path_factory):
 
 
 def _compare(truth, got):
-    """(presence agreement, ego RMS errors, fraction of neighbour frames within 0.3 m)."""
+    """Round trip through the raw NGSIM format, judged on what the models see: the causal
+    inputs at every t0 (roles computed from each side's tracks) and the ego's states.
+
+    Returns (presence agreement, ego RMS errors, fraction of present neighbour positions
+    within 0.3 m)."""
+    truth = truth.where(kind=("left", "right"))
+    got = got.where(kind=("left", "right"))
     assert len(got) == len(truth)
-    errs = {c: [] for c in ("x", "y", "vx", "vy")}
-    agree, close = [], []
-    for sid_t, sid_g in zip(truth.scenarios["scenario_id"], got.scenarios["scenario_id"]):
-        a = truth.frames[truth.frames["scenario_id"] == sid_t].sort_values(["role", "frame"])
-        b = got.frames[got.frames["scenario_id"] == sid_g].sort_values(["role", "frame"])
-        agree.append((a["present"].to_numpy() == b["present"].to_numpy()).mean())
-        both = a["present"].to_numpy() & b["present"].to_numpy()
-        ego = (a["role"] == "ego").to_numpy()
-        for c in errs:
-            errs[c].append(a[c].to_numpy()[ego] - b[c].to_numpy()[ego])
-        d = np.hypot(a["x"].to_numpy() - b["x"].to_numpy(), a["y"].to_numpy() - b["y"].to_numpy())
-        close.append(d[both & ~ego] < 0.3)
-    rms = {c: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for c, v in errs.items()}
-    # a neighbour exactly at the ahead/alongside boundary may swap role for a frame
-    return float(np.mean(agree)), rms, float(np.concatenate(close).mean())
+    assert list(got.scenarios["kind"]) == list(truth.scenarios["kind"])
+    cfg = TaskConfig(protocol="causal", ego_features="yes")
+    ta, tb = TaskSet(truth, cfg), TaskSet(got, cfg)
+    pairs = [p for p in ta.eval_pairs if ta.tensors.t[p] >= -7.0]  # the reader drops 2 s
+    # the same scenario (in order) at the same t0
+    pb = [(m, int(np.flatnonzero(np.abs(tb.tensors.t[m] - ta.tensors.t[m, k]) < 1e-6)[0]))
+          for m, k in pairs]  # fmt: skip
+    a, b = ta.batch(pairs), tb.batch(pb)
+    pres = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith("_present")]
+    pa, pbp = a.xc[..., pres] > 0, b.xc[..., pres] > 0
+    agree = float((pa == pbp).float().mean())
+    both = pa[..., :-1] & pbp[..., :-1]  # neighbour slots
+    dx = (a.xc[..., 0:40:5] - b.xc[..., 0:40:5])[both]
+    dy = (a.xc[..., 1:40:5] - b.xc[..., 1:40:5])[both]
+    close = float((torch.hypot(dx, dy) < 0.3).float().mean())
+    ego = [FEATURE_NAMES.index(f"ego_{c}") for c in ("dx", "dy", "vx", "vy")]
+    m = a.xc[..., FEATURE_NAMES.index("ego_present")] > 0
+    err = (a.xc[..., ego] - b.xc[..., ego])[m]
+    rms = dict(zip(("x", "y", "vx", "vy"), err.pow(2).mean(0).sqrt().tolist(), strict=True))
+    return agree, rms, close
 
 
 def test_ngsim_round_trip_recovers_scenarios(ngsim_truth):
     truth, _, path = ngsim_truth
     got, rep = read_ngsim(path, site="i80")
     assert rep.kept == 4 and rep.lane_changes_found == 4
-    assert list(got.scenarios["direction"]) == list(truth.scenarios["direction"])
+    assert rep.keep_windows_found > rep.keep_windows == 4  # at most one keep per change
+    assert rep.keep_windows == (got.scenarios["kind"] == "keep").sum()
+    everything, rep2 = read_ngsim(path, site="i80", keeps_per_change=None)
+    assert rep2.keep_windows == rep.keep_windows_found == everything.kind_counts()["keep"]
     agree, rms, close = _compare(truth, got)
-    assert agree > 0.99 and close > 0.99
-    # within smoothing error (the truth holds OU wander the smoother removes)
-    assert rms["x"] < 0.05 and rms["y"] < 0.05
-    assert rms["vx"] < 0.15 and rms["vy"] < 0.25, rms
+    assert agree > 0.99 and close > 0.99, (agree, close)
+    # within the causal smoother's error (a polynomial over the past 2.1 s, read at its end)
+    assert rms["x"] < 0.05 and rms["y"] < 0.05, rms
+    assert rms["vx"] < 0.1 and rms["vy"] < 0.25, rms
 
 
 def test_ngsim_csv_with_header_and_small_chunks(ngsim_truth, tmp_path):
@@ -68,6 +86,7 @@ def test_ngsim_csv_with_header_and_small_chunks(ngsim_truth, tmp_path):
     write_ngsim_raw(csv, tmp_path / "NGSIM.csv", header=True)
     got, rep = read_ngsim(tmp_path / "NGSIM.csv", site="i80", chunksize=7_000)
     assert rep.kept == 4 and rep.locations == ["i-80"]
+    assert got.scenarios["recording"].str.endswith(":i-80").all()
     agree, rms, close = _compare(truth, got)
     assert agree > 0.99 and close > 0.99 and rms["x"] < 0.05
 
@@ -88,7 +107,7 @@ def test_ngsim_edge_events_skipped_and_counted(ngsim_truth, tmp_path):
 def test_ramp_lane_changes_left_out(ngsim_truth, tmp_path):
     _, raw, _ = ngsim_truth
     r = raw.copy()
-    r["Lane_ID"] = r["Lane_ID"] + 5  # every lane beyond the main lanes 1-6, except lane 6
+    r["Lane_ID"] = r["Lane_ID"] + 6  # every lane beyond the main lanes 1-6
     write_ngsim_raw(r, tmp_path / "t.txt")
     with pytest.raises(SchemaError, match="no usable lane change"):
         read_ngsim(tmp_path / "t.txt", site="i80")
@@ -128,20 +147,24 @@ def test_conflicting_duplicate_rows_refused_identical_dropped(ngsim_truth, tmp_p
 
 
 def test_lc_mat_round_trip(small_sim, tmp_path):
-    write_lc_mat(small_sim, tmp_path / "lc.mat")
+    changes = small_sim.where(kind=("left", "right"))
+    write_lc_mat(changes, tmp_path / "lc.mat")
     got = read_lc_mat(tmp_path / "lc.mat")
-    assert len(got) == len(small_sim)
-    assert list(got.scenarios["direction"]) == list(small_sim.scenarios["direction"])
-    for sid_t, sid_g in zip(small_sim.scenarios["scenario_id"][:3], got.scenarios["scenario_id"]):
-        a = small_sim.frames[small_sim.frames["scenario_id"] == sid_t]
-        b = got.frames[got.frames["scenario_id"] == sid_g]
-        for role in ("ego", "target_front", "target_alongside"):
-            ra = a[a["role"] == role].iloc[:200]
-            rb = b[b["role"] == role]
-            assert (ra["present"].to_numpy() == rb["present"].to_numpy()).all()
-            p = ra["present"].to_numpy()
-            assert np.allclose(ra["x"].to_numpy()[p], rb["x"].to_numpy()[p])
-            assert np.allclose(ra["t"].to_numpy(), rb["t"].to_numpy())
+    assert len(got) == len(changes) and got.fixed_roles
+    assert list(got.scenarios["kind"]) == list(changes.scenarios["kind"])
+    # the file's five vehicles are those the paper protocol chooses at the crossing: the
+    # positions it gives at t0 = 0 are the same from the simulator's tracks and from the file
+    cfg = TaskConfig(protocol="paper")
+    ta, tb = TaskSet(changes, cfg), TaskSet(got, cfg)
+    pa = [(m, int(np.flatnonzero(np.abs(ta.tensors.t[m]) < 1e-6)[0])) for m in range(len(ta))]
+    pb = [(m, int(np.flatnonzero(np.abs(tb.tensors.t[m]) < 1e-6)[0])) for m in range(len(tb))]
+    a, b = ta.batch(pa), tb.batch(pb)
+    keep = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith(("_dx", "_dy", "_present"))]
+    k = a.xc.shape[1] - 1  # the context frames up to t0 (the file starts 10 s before)
+    assert torch.allclose(a.xc[:, k, :, keep], b.xc[:, k, :, keep], atol=1e-4)
+    assert torch.allclose(a.yt, b.yt, atol=1e-4)
+    with pytest.raises(SchemaError, match="LC_NGSIM roles"):
+        TaskSet(got, TaskConfig(protocol="causal"))
 
 
 def _veh(n, x0=1.8, absent=False):
@@ -171,12 +194,12 @@ def test_lc_mat_hand_made_absent_neighbour(tmp_path):
     arr[0, 0] = sc
     savemat(tmp_path / "one.mat", {"lc_data": arr})
     got = read_lc_mat(tmp_path / "one.mat")
-    f = got.frames
-    assert not f[f["role"] == "following"]["present"].any()
-    assert f[f["role"] == "front"]["present"].all()
-    assert got.scenarios["direction"][0] == "left"
+    f = got.tracks
+    roles = f.groupby("fixed_role")["frame"].count().to_dict()
+    assert roles == {"": n, "front": n, "target_front": n, "target_following": n}
+    assert got.scenarios["kind"][0] == "left"
     assert got.scenarios["maneuver_start_t"][0] == pytest.approx(-4.1)
-    e = f[f["role"] == "ego"]
+    e = got.ego
     assert e["vy"].to_numpy()[50] == pytest.approx(150 / 199 / 0.1, rel=1e-6)
 
 
@@ -206,11 +229,11 @@ def test_kinematics_reader(tmp_path):
     )
     df.to_csv(tmp_path / "leftlc_test.csv", index=False)
     got = read_kinematics_csv(tmp_path / "leftlc_test.csv")
-    e = got.frames[got.frames["role"] == "ego"]
+    e = got.ego
     k0 = int(np.flatnonzero(np.abs(e["t"].to_numpy()) < 1e-9)[0])
     assert abs(k0 - 50) <= 1  # half of the shift at the symmetric bump's peak
     assert e["y"].iloc[-1] == pytest.approx(8.0 * 9.9)
-    assert not got.has_neighbours and got.scenarios["direction"][0] == "left"
+    assert not got.has_neighbours and got.scenarios["kind"][0] == "left"
     df.loc[7, "target_vel_y"] = np.nan
     df.to_csv(tmp_path / "leftlc_bad.csv", index=False)
     with pytest.raises(SchemaError, match=r"column 'target_vel_y' row 9"):
@@ -219,8 +242,7 @@ def test_kinematics_reader(tmp_path):
 
 def test_real_kinematics_files(real_folder):
     s = load_any(real_folder)
-    assert len(s) == 165
-    assert (s.scenarios["direction"] == "left").sum() == 124
+    assert s.kind_counts() == {"left": 124, "right": 41, "keep": 40}
 
 
 def test_detect_format(tmp_path, small_sim):

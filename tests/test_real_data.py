@@ -5,13 +5,20 @@ import pytest
 from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
 
 
+def _pooled(groups, h):
+    """RMSE over several groups' forecasts at horizon ``h`` (from their RMSEs and counts)."""
+    n = [g["per_horizon"][h]["n"] for g in groups]
+    sq = [g["per_horizon"][h]["lateral_rmse"] ** 2 * k for g, k in zip(groups, n, strict=True)]
+    return (sum(sq) / sum(n)) ** 0.5
+
+
 def test_reproduce_on_real_kinematics_with_sim_to_real(real_folder, tmp_path):
     cfg = ReproduceConfig(
         quick=True,
         data=str(real_folder),
         steps=10,
         models=("arnp", "cv"),
-        protocols=("paper", "causal"),
+        protocols=("causal", "paper"),
         data_efficiency=(10,),
         data_efficiency_models=("cv",),
         data_efficiency_steps=5,
@@ -27,10 +34,16 @@ def test_reproduce_on_real_kinematics_with_sim_to_real(real_folder, tmp_path):
     assert "surrounding vehicles" in paper["skipped"] and not paper["models"]
     causal = m["protocols"]["causal"]["models"]
     assert set(causal) == {"arnp", "cv"}
-    assert sum(m["data"]["scenarios"].values()) == 165
+    assert sum(m["data"]["scenarios"].values()) == 205
+    assert m["data"]["kinds"] == {"left": 124, "right": 41, "keep": 40}
     # the constant-velocity floor on the real lane changes (README of the data: 0.13 m at 1 s,
-    # 0.46 m at 2 s on its own forecast grid)
-    cv = causal["cv"]["per_horizon"]
+    # 0.46 m at 2 s on its own forecast grid, over the changes' forecasts)
+    ph = causal["cv"]["per_phase"]
+    assert "keep" in ph and ph["keep"]["per_horizon"]["2"]["lateral_rmse"] < 0.46
+    cv = {
+        h: {"lateral_rmse": _pooled([ph[g] for g in ("before", "crossing", "after")], h)}
+        for h in ("1", "2")
+    }
     assert cv["1"]["lateral_rmse"] == pytest.approx(0.13, abs=0.05)
     assert cv["2"]["lateral_rmse"] == pytest.approx(0.46, abs=0.12)
     s2r = m["sim_to_real"]

@@ -23,7 +23,7 @@ def test_reproduce_tiny(tmp_path):
         n_scenarios=24,
         steps=12,
         models=("arnp", "cv"),
-        protocols=("paper", "causal"),
+        protocols=("causal", "paper"),
         data_efficiency=(10,),
         data_efficiency_models=("cv",),
         data_efficiency_steps=5,
@@ -34,7 +34,8 @@ def test_reproduce_tiny(tmp_path):
     )
     m = reproduce(cfg, tmp_path / "out", progress=False)
     on_disk = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert on_disk["schema_version"] == 1
+    assert on_disk["schema_version"] == 2
+    assert set(on_disk["data"]["kinds"]) <= {"left", "right", "keep"}
     for protocol in ("paper", "causal"):
         models = on_disk["protocols"][protocol]["models"]
         assert set(models) == {"arnp", "cv"}
@@ -42,9 +43,22 @@ def test_reproduce_tiny(tmp_path):
             for h in ("1", "2", "3", "4"):
                 assert all(k in r["per_horizon"][h] for k in REQUIRED)
             assert r["calibration"]["before"] and r["calibration"]["isotonic"]
+            phases = r["per_phase"]
+            assert {"crossing", "before", "after"} <= set(phases)
+            assert all(k in phases["crossing"]["per_horizon"]["3"] for k in REQUIRED)
+            # lane keeping is evaluated under causal only (paper presupposes a target lane)
+            assert "keep" not in phases or protocol == "causal"
+            n = {g: phases[g]["trajectory"]["n_tasks"] for g in ("crossing", "before", "after")}
+            n_all = r["trajectory"]["n_tasks"]
+            assert (
+                sum(n.values()) + phases.get("keep", {}).get("trajectory", {}).get("n_tasks", 0)
+                == n_all
+            )
     assert on_disk["few_shot"]["models"]["arnp"].keys() == {"0", "5"}
     report = (tmp_path / "out" / "report.md").read_text()
     assert "Table I layout" in report and "| arnp | mu |" in report
+    assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
+    assert report.index("**Protocol `causal`**") < report.index("**Protocol `paper`**")
     figs = list((tmp_path / "out" / "figures").glob("*.png"))
     assert any("pit_ecdf_arnp" in f.name for f in figs) and len(figs) >= 8
     # a second call reuses the trained runs and gives the same numbers

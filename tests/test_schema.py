@@ -1,24 +1,58 @@
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from arnp_pyro.data import ScenarioSet, SchemaError
-from arnp_pyro.data.schema import validate_frames
+from arnp_pyro.data.schema import SCHEMA_VERSION, causal_diff, validate_scenarios, validate_tracks
 
 
 def test_save_load_roundtrip(small_sim, tmp_path):
     small_sim.save(tmp_path / "set")
     back = ScenarioSet.load(tmp_path / "set")
-    pd.testing.assert_frame_equal(back.frames, small_sim.frames)
+    pd.testing.assert_frame_equal(back.tracks, small_sim.tracks)
     assert list(back.scenarios["scenario_id"]) == list(small_sim.scenarios["scenario_id"])
+    assert json.loads((tmp_path / "set" / "meta.json").read_text())["schema_version"] == 2
     assert not list(tmp_path.glob(".set*")), "temporary folder left behind"
 
 
-def test_every_role_every_frame(small_sim):
-    counts = small_sim.frames.groupby(["scenario_id", "role"], observed=True).size()
-    assert (counts == 201).all()
-    absent = small_sim.frames[~small_sim.frames["present"]]
-    assert (absent[["x", "y", "vx", "vy"]].to_numpy() == 0).all()
+def test_tracks_hold_the_ego_and_the_three_lanes(small_sim):
+    tr = small_sim.tracks
+    for sid, g in tr.groupby("scenario_id"):
+        ego = g[g["is_ego"]]
+        assert len(ego) == 201 and ego["agent_id"].nunique() == 1
+        others = g[~g["is_ego"]]
+        sc = small_sim.scenarios.set_index("scenario_id").loc[sid]
+        lanes = set(others["lane_id"].unique())
+        own = int(sc["origin_lane"])
+        # the ego's lane and every adjacent lane the road has are populated
+        expected = {ln for ln in (own - 1, own, own + 1) if 1 <= ln <= sc["n_lanes"]}
+        assert expected - {own} <= lanes, (sid, lanes, expected)
+
+
+def _valid_tracks():
+    t = np.round(np.arange(0, 30) * 0.1, 6)
+    ego = pd.DataFrame(
+        {
+            "scenario_id": "s",
+            "agent_id": 1,
+            "is_ego": True,
+            "frame": np.arange(30),
+            "t": t,
+            "x": 5.5,
+            "y": 8 * t,
+            "vx": 0.0,
+            "vy": 8.0,
+            "ax": 0.0,
+            "ay": 0.0,
+            "length": 4.5,
+            "width": 1.8,
+            "lane_id": 2,
+        }
+    )
+    other = ego.assign(agent_id=2, is_ego=False, y=8 * t + 20).iloc[5:25]
+    return pd.concat([ego, other], ignore_index=True)
 
 
 @pytest.mark.parametrize(
@@ -27,33 +61,60 @@ def test_every_role_every_frame(small_sim):
         (lambda f: f.drop(columns=["vx"]), r"missing column\(s\) \['vx'\]"),
         (lambda f: f.assign(x=f["x"].where(f.index != 5, np.nan)), r"column 'x' row 5"),
         (lambda f: f.assign(y=f["y"].where(f.index != 9, np.inf)), r"column 'y' row 9"),
+        (lambda f: f.assign(vy=f["vy"].astype(object).where(f.index != 3, "fast")), "'vy' row 3"),
+        (lambda f: f.assign(frame=f["frame"].where(f.index != 4, 4.5)), "'frame' row 4"),
         (lambda f: pd.concat([f, f.iloc[[3]]], ignore_index=True), "duplicate"),
-        (
-            lambda f: f.assign(role=f["role"].astype(str).where(f.index != 2, "passenger")),
-            "unknown value",
-        ),
+        (lambda f: f.assign(is_ego=False), "has no ego"),
+        (lambda f: f.assign(is_ego=True), "more than one ego"),
+        (lambda f: f.drop(index=[7]), "ego of scenario 's' is missing at some frames"),
+        (lambda f: f.assign(role="ego").drop(columns=["agent_id"]), "version-1 frames table"),
     ],
 )
-def test_bad_frames_are_refused_with_file_and_column(small_sim, mutate, match):
-    bad = mutate(small_sim.frames.copy())
+def test_bad_tracks_are_refused_with_file_and_column(mutate, match):
+    bad = mutate(_valid_tracks())
     with pytest.raises(SchemaError, match=match) as ei:
-        validate_frames(bad, source="bad.parquet")
+        validate_tracks(bad, source="bad.parquet")
     assert "bad.parquet" in str(ei.value)
 
 
-def test_out_of_order_times_refused(small_sim):
-    f = small_sim.frames.copy()
-    f.loc[f.index[10], "t"] = f.loc[f.index[8], "t"]
+def test_out_of_order_times_refused():
+    f = _valid_tracks()
+    f.loc[10, "t"] = f.loc[8, "t"]
     with pytest.raises(SchemaError, match="out of order"):
-        validate_frames(f, source="x")
+        validate_tracks(f, source="x")
+
+
+def test_scenario_kind_must_fit_its_lanes(small_sim):
+    sc = small_sim.scenarios.copy()
+    i = int(np.flatnonzero(sc["kind"] == "left")[0])
+    sc.loc[i, "kind"] = "right"
+    with pytest.raises(SchemaError, match="does not fit origin_lane"):
+        validate_scenarios(sc, source="s.parquet")
+    sc.loc[i, "kind"] = "merge"
+    with pytest.raises(SchemaError, match="column 'kind'"):
+        validate_scenarios(sc, source="s.parquet")
 
 
 def test_truncated_parquet_refused(small_sim, tmp_path):
     small_sim.save(tmp_path / "set")
-    p = tmp_path / "set" / "frames.parquet"
+    p = tmp_path / "set" / "tracks.parquet"
     p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
-    with pytest.raises(SchemaError, match="frames.parquet"):
+    with pytest.raises(SchemaError, match="cannot read Parquet"):
         ScenarioSet.load(tmp_path / "set")
+
+
+def test_version_1_sets_are_refused_with_how_to_regenerate(small_sim, tmp_path):
+    d = tmp_path / "old"
+    d.mkdir()
+    pd.DataFrame({"scenario_id": ["a"], "role": ["ego"]}).to_parquet(d / "frames.parquet")
+    pd.DataFrame({"scenario_id": ["a"], "direction": ["left"]}).to_parquet(d / "scenarios.parquet")
+    with pytest.raises(SchemaError, match=r"schema version 1.*arnp simulate"):
+        ScenarioSet.load(d)
+    small_sim.save(tmp_path / "new")
+    meta = tmp_path / "new" / "meta.json"
+    meta.write_text(json.dumps({"schema_version": 1}))
+    with pytest.raises(SchemaError, match=f"schema_version 1, this version reads {SCHEMA_VERSION}"):
+        ScenarioSet.load(tmp_path / "new")
 
 
 def test_split_by_scenario_is_deterministic(small_sim):
@@ -64,4 +125,20 @@ def test_split_by_scenario_is_deterministic(small_sim):
     assert set(a) == {"train", "val", "test"}
     s = small_sim.with_split(seed=3)
     tr, te = s.split("train"), s.split("test")
-    assert not set(tr.frames["scenario_id"]) & set(te.frames["scenario_id"])
+    assert not set(tr.tracks["scenario_id"]) & set(te.tracks["scenario_id"])
+
+
+def test_split_by_group_keeps_a_recording_together(small_sim):
+    sc = small_sim.scenarios.copy()
+    sc["recording"] = [f"file{i // 3}" for i in range(len(sc))]
+    s = ScenarioSet(small_sim.tracks, sc).with_split(seed=1, group="recording")
+    assert (s.scenarios.groupby("recording")["split"].nunique() == 1).all()
+
+
+def test_causal_diff_uses_no_later_frame():
+    x = np.cumsum(np.random.default_rng(0).normal(size=50))
+    v = causal_diff(x)
+    x2 = x.copy()
+    x2[30:] += 100.0
+    assert np.array_equal(causal_diff(x2)[:30], v[:30])
+    assert v[10] == pytest.approx((x[10] - x[9]) / 0.1)

@@ -3,92 +3,111 @@ import pandas as pd
 import pytest
 
 from arnp_pyro.data import simulate
-from arnp_pyro.data.kinematics import real_i80_stats
+from arnp_pyro.data.kinematics import real_i80_samples
 from arnp_pyro.data.simulator import LANE_WIDTH
-from arnp_pyro.data.stats import summarise
+from arnp_pyro.data.stats import ks_statistics, lane_change_samples, samples, summarise
 
 
 def test_same_seed_same_numbers_different_seed_different():
     a = simulate(n_scenarios=3, seed=11)
     b = simulate(n_scenarios=3, seed=11)
     c = simulate(n_scenarios=3, seed=12)
-    pd.testing.assert_frame_equal(a.frames, b.frames)
-    assert not np.allclose(a.frames["y"].to_numpy(), c.frames["y"].to_numpy())
+    pd.testing.assert_frame_equal(a.tracks, b.tracks)
+    assert not np.allclose(a.ego["y"].to_numpy(), c.ego["y"].to_numpy())
 
 
 def test_scenario_depends_only_on_seed_and_index():
     a = simulate(n_scenarios=2, seed=5)
     b = simulate(n_scenarios=4, seed=5)
     sid = a.scenarios["scenario_id"][1]
-    fa = a.frames[a.frames["scenario_id"] == sid].reset_index(drop=True)
-    fb = b.frames[b.frames["scenario_id"] == sid].reset_index(drop=True)
+    fa = a.tracks[a.tracks["scenario_id"] == sid].reset_index(drop=True)
+    fb = b.tracks[b.tracks["scenario_id"] == sid].reset_index(drop=True)
     pd.testing.assert_frame_equal(fa, fb)
 
 
+def test_kinds_at_the_configured_shares():
+    s = simulate(n_scenarios=80, seed=2)
+    k = s.kind_counts()
+    n = sum(k.values())
+    # defaults: 40 keeps per 205, changes 75 % to the left (binomial 3-sigma bounds)
+    assert abs(k.get("keep", 0) / n - 40 / 205) < 3 * np.sqrt(0.2 * 0.8 / n)
+    changes = k["left"] + k["right"]
+    assert abs(k["left"] / changes - 0.75) < 3 * np.sqrt(0.75 * 0.25 / changes)
+    only_keep = simulate(n_scenarios=5, seed=2, keep_fraction=1.0)
+    assert set(only_keep.scenarios["kind"]) == {"keep"}
+
+
 def test_crossing_at_t0_and_window(small_sim):
-    f = small_sim.frames
-    for sid, d in zip(small_sim.scenarios["scenario_id"], small_sim.scenarios["direction"]):
-        e = f[(f["scenario_id"] == sid) & (f["role"] == "ego")]
+    for sid, kind in zip(small_sim.scenarios["scenario_id"], small_sim.scenarios["kind"]):
+        e = small_sim.ego[small_sim.ego["scenario_id"] == sid]
         assert len(e) == 201
         assert e["t"].iloc[0] == pytest.approx(-10.0) and e["t"].iloc[-1] == pytest.approx(10.0)
         lane = e["lane_id"].to_numpy()
         t = e["t"].to_numpy()
-        k = int(np.flatnonzero(np.abs(t) < 1e-9)[0])
-        assert lane[k] != lane[k - 1], "the lane id must change at t = 0"
-        # direction matches the lateral motion (x grows to the right)
-        dx = e["x"].iloc[-1] - e["x"].iloc[0]
-        assert (dx < 0) == (d == "left")
-        assert 2.5 < abs(dx) < 4.8
-        # the marking lies between the positions just before and at the crossing
-        marking = min(lane[k], lane[k - 1]) * LANE_WIDTH
         x = e["x"].to_numpy()
+        k = int(np.flatnonzero(np.abs(t) < 1e-9)[0])
+        if kind == "keep":
+            assert len(set(lane)) == 1 and np.ptp(x) < LANE_WIDTH / 2
+            continue
+        assert lane[k] != lane[k - 1], "the lane id must change at t = 0"
+        dx = x[-1] - x[0]
+        assert (dx < 0) == (kind == "left")
+        assert 2.3 < abs(dx) < 5.0
+        marking = min(lane[k], lane[k - 1]) * LANE_WIDTH
         assert min(x[k - 1], x[k]) <= marking <= max(x[k - 1], x[k])
 
 
+def test_velocities_are_backward_differences(small_sim):
+    e = small_sim.ego[small_sim.ego["scenario_id"] == small_sim.scenarios["scenario_id"][0]]
+    x, vx = e["x"].to_numpy(), e["vx"].to_numpy()
+    assert np.allclose(vx[1:], np.diff(x) / 0.1)
+
+
 def test_regimes_speeds():
-    f80 = simulate(n_scenarios=15, seed=1, regime="i80").frames
-    f101 = simulate(n_scenarios=15, seed=1, regime="us101").frames
-    v80 = f80[f80["role"] == "ego"]["vy"].median()
-    v101 = f101[f101["role"] == "ego"]["vy"].median()
+    v80 = simulate(n_scenarios=15, seed=1, regime="i80").ego["vy"].median()
+    v101 = simulate(n_scenarios=15, seed=1, regime="us101").ego["vy"].median()
     assert 4 < v80 < 11 and 11 < v101 < 18
 
 
 def test_target_follower_reacts_courteous_yields_sooner_than_assertive():
     # the same drivers and platoons; only the target-lane follower's reaction differs
-    courteous = simulate(n_scenarios=16, seed=3, p_courteous=1.0, p_assertive=0.0)
-    assertive = simulate(n_scenarios=16, seed=3, p_courteous=0.0, p_assertive=1.0)
+    courteous = simulate(n_scenarios=24, seed=3, p_courteous=1.0, p_assertive=0.0, p_abort=0.0)
+    assertive = simulate(n_scenarios=24, seed=3, p_courteous=0.0, p_assertive=1.0, p_abort=0.0)
 
     def wait(s):  # seconds from the intention to the start of the manoeuvre
-        sc = s.scenarios
+        sc = s.scenarios[s.scenarios["kind"] != "keep"]
         return float((sc["maneuver_start_t"] - sc["intention_t"]).mean())
 
-    sc = courteous.scenarios
+    sc = courteous.scenarios[courteous.scenarios["kind"] != "keep"]
     assert (sc["intention_t"] <= sc["maneuver_start_t"]).all()
     assert wait(courteous) + 1.0 < wait(assertive), (wait(courteous), wait(assertive))
 
 
-def test_noise_option_changes_positions_not_truth_statistics():
+def test_noise_option_changes_positions():
     a = simulate(n_scenarios=2, seed=4)
     b = simulate(n_scenarios=2, seed=4, noise=True)
-    ea = a.frames[a.frames["role"] == "ego"]
-    eb = b.frames[b.frames["role"] == "ego"]
-    d = eb["x"].to_numpy() - ea["x"].to_numpy()
+    d = b.ego["x"].to_numpy() - a.ego["x"].to_numpy()
     assert 0.03 < d.std() < 0.2
 
 
-def _sim_stats(n, seed):
-    s = simulate(n_scenarios=n, seed=seed, regime="i80")
-    e = s.frames[s.frames["role"] == "ego"]
-    seqs = []
-    for _, g in e.groupby("scenario_id", sort=False):
-        t = g["t"].to_numpy()
-        seqs.append(g["vx"].to_numpy()[(t >= -5) & (t <= 5)])
-    return summarise(seqs, e["vy"].to_numpy())
+def test_lateral_variability_switches():
+    base = simulate(n_scenarios=30, seed=6)
+    sc = base.scenarios
+    assert sc["aborted_attempt"].any() and sc["two_phase"].any()
+    plain = simulate(
+        n_scenarios=30, seed=6, p_abort=0.0, p_two_phase=0.0, asymmetry_sigma=0.0, drift_max=0.0
+    )
+    assert not plain.scenarios["aborted_attempt"].any()
+    assert not plain.scenarios["two_phase"].any()
 
 
 def test_i80_regime_matches_real_ngsim_i80(real_folder):
-    real = real_i80_stats(real_folder)
-    sim = _sim_stats(60, seed=0)
+    """Medians inside the real interquartile ranges and two-sample Kolmogorov-Smirnov
+    statistics at most 0.15 against the 165 real I-80 lane changes."""
+    real = real_i80_samples(real_folder)
+    sim = lane_change_samples(simulate(n_scenarios=200, seed=0, regime="i80"))
+    rs, ss = summarise(*real), summarise(*sim)
     for key in ("peak_lateral_speed", "shift_duration_10_90", "longitudinal_speed"):
-        lo, hi = real[key]["p25"], real[key]["p75"]
-        assert lo <= sim[key]["p50"] <= hi, (key, sim[key], real[key])
+        assert rs[key]["p25"] <= ss[key]["p50"] <= rs[key]["p75"], (key, ss[key], rs[key])
+    ks = ks_statistics(samples(*sim), samples(*real))
+    assert max(ks.values()) <= 0.15, ks

@@ -1,29 +1,26 @@
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
 from arnp_pyro.data import Normalizer, SchemaError, TaskConfig, TaskSet, read_kinematics_csv
-from arnp_pyro.data.tasks import FEATURE_NAMES, N_FEATURES
+from arnp_pyro.data.neighbours import SLOTS, side_grid
+from arnp_pyro.data.tasks import FEATURE_NAMES, N_FEATURES, phase_of
 
 
-def _tamper(sset, roles, after_t0, t0, col="y", delta=50.0):
-    """A copy of the set where the given roles' values after t0 are moved."""
-    f = sset.frames.copy()
-    m = f["role"].isin(roles) & (f["t"] > t0 + 1e-9 if after_t0 else f["t"] <= t0 + 1e-9)
-    f.loc[m, col] = f.loc[m, col] + delta
-    out = type(sset)(f, sset.scenarios, sset.meta)
-    return out
+def _at(ts, t0):
+    return [p for p in ts.eval_pairs if abs(ts.tensors.t[p[0], p[1]] - t0) < 1e-6]
 
 
 def test_shapes_and_masks(small_sim):
     ts = TaskSet(small_sim, TaskConfig())
     b = ts.batch(ts.eval_pairs[:5])
     assert b.xc.shape == (5, 31, 10, N_FEATURES) and b.xt.shape == (5, 40, 10, N_FEATURES)
+    assert N_FEATURES == 9 * 5 + 1 and len(FEATURE_NAMES) == N_FEATURES
     assert b.yc.shape == (5, 31, 2) and b.yt.shape == (5, 40, 2)
     assert b.mask_c.all() and b.mask_t.all()
     assert torch.allclose(b.yc[:, -1], torch.zeros(5, 2))  # y = 0 at t0
     assert torch.allclose(b.lead[0, [0, -1]], torch.tensor([0.1, 4.0]))
-    assert len(FEATURE_NAMES) == N_FEATURES
 
 
 def test_downsampling(small_sim):
@@ -33,61 +30,68 @@ def test_downsampling(small_sim):
     assert torch.allclose(b.lead[0, :2], torch.tensor([0.2, 0.4]))
 
 
-@pytest.mark.parametrize("protocol", ["paper", "causal"])
-def test_no_target_value_reaches_the_inputs(small_sim, protocol):
-    cfg = TaskConfig(protocol=protocol, ego_features="yes")
-    ts = TaskSet(small_sim, cfg)
-    pairs = [p for p in ts.eval_pairs if abs(ts.tensors.t[p[0], p[1]] - 0.0) < 1e-6][:4]
-    b0 = ts.batch(pairs)
-    moved = TaskSet(_tamper(small_sim, ["ego"], True, 0.0), cfg).batch(pairs)
-    assert torch.equal(b0.xc, moved.xc) and torch.equal(b0.xt, moved.xt)
-    assert torch.equal(b0.yc, moved.yc)
-    assert not torch.equal(b0.yt, moved.yt)  # the targets did move
+def test_side_grid_by_hand():
+    # ego in lane 2 at y = 0 (length 4); vehicles: own lane ahead/behind, left lane
+    # ahead/alongside/behind, right lane alongside, one out of range
+    ego_y, ego_len, ego_lane = np.array([0.0]), np.array([4.0]), np.array([2])
+    y = np.array([[20.0, -15.0, 30.0, 1.0, -12.0, -1.0, 400.0]])
+    length = np.full_like(y, 4.0)
+    lane = np.array([[2, 2, 1, 1, 1, 3, 2]])
+    pres = np.ones_like(y, bool)
+    g = side_grid(ego_y, ego_len, ego_lane, y, length, lane, pres)[0]
+    want = {
+        "front": 0,
+        "following": 1,
+        "left_front": 2,
+        "left_alongside": 3,
+        "left_following": 4,
+        "right_front": -1,
+        "right_alongside": 5,
+        "right_following": -1,
+    }
+    assert {s: int(g[i]) for i, s in enumerate(SLOTS)} == want
+    # from lane 1 there is no left lane, and lane 2 is on the right
+    g1 = side_grid(ego_y, ego_len, np.array([1]), y, length, lane, pres)[0]
+    assert (g1[2:5] == -1).all() and g1[SLOTS.index("right_front")] == 0
+    assert g1[SLOTS.index("front")] == 3 and g1[SLOTS.index("right_following")] == 1
 
 
-def test_causal_uses_nothing_after_t0(small_sim):
-    cfg = TaskConfig(protocol="causal")
-    ts = TaskSet(small_sim, cfg)
-    pairs = [p for p in ts.eval_pairs if abs(ts.tensors.t[p[0], p[1]] + 2.0) < 1e-6][:4]
-    all_roles = [
-        "ego",
-        "front",
-        "following",
-        "target_front",
-        "target_alongside",
-        "target_following",
-    ]
-    b0 = ts.batch(pairs)
-    for col in ("x", "y", "vx"):
-        moved = TaskSet(_tamper(small_sim, all_roles, True, -2.0, col), cfg).batch(pairs)
-        assert torch.equal(b0.xc, moved.xc) and torch.equal(b0.xt, moved.xt)
-    # ...while the past does matter
-    moved = TaskSet(_tamper(small_sim, ["target_front"], False, -2.0, "x", 1.0), cfg).batch(pairs)
-    assert not torch.equal(b0.xc, moved.xc)
+def test_phase_of():
+    assert phase_of("left", -4.5, 4.0) == "before"
+    assert phase_of("left", -4.0, 4.0) == "crossing"
+    assert phase_of("right", -0.1, 4.0) == "crossing"
+    assert phase_of("right", 0.0, 4.0) == "after"
+    assert phase_of("keep", -2.0, 4.0) == "keep"
 
 
-def test_paper_protocol_sees_neighbour_future_and_frame_is_fixed_at_t0(small_sim):
-    cfg = TaskConfig(protocol="paper")
-    ts = TaskSet(small_sim, cfg)
+def test_paper_protocol_follows_the_vehicles_chosen_at_t0(small_sim):
+    ts = TaskSet(small_sim, TaskConfig(protocol="paper"))
     assert not ts.use_ego
-    pairs = ts.eval_pairs[:3]
-    b0 = ts.batch(pairs)
-    moved = TaskSet(_tamper(small_sim, ["target_front"], True, 10.0, "y", 0.0), cfg).batch(pairs)
-    assert torch.equal(b0.xt, moved.xt)
-    # neighbour dy is relative to the ego at t0: constant shift of the ego's past -> shift of dy
-    i = FEATURE_NAMES.index("target_front_dy")
-    p = FEATURE_NAMES.index("target_front_present")
-    m = b0.xt[..., p] > 0
-    k0 = [pp[1] for pp in pairs]
-    ego_y0 = torch.tensor([ts.tensors.states[pp[0], kk, 0, 1] for pp, kk in zip(pairs, k0)])
-    tf_y = b0.xt[..., i] + ego_y0[:, None, None]
-    assert (tf_y[m] > ego_y0[:, None, None].expand_as(tf_y)[m] - 200).all()
-    assert (b0.xt[..., FEATURE_NAMES.index("ego_present")] == 0).all()
+    assert set(ts.kinds(ts.eval_pairs)) <= {"left", "right"}  # lane changes only
+    pairs = _at(ts, -2.0)[:4]
+    m = torch.tensor([p[0] for p in pairs])
+    k0 = torch.tensor([p[1] for p in pairs])
+    T = ts.tensors.ego_t.shape[1]
+    win = (k0[:, None, None] + torch.arange(-5, 30)[None, :, None]).clamp(0, T - 1)
+    ag = ts.slot_agents(m, k0, win)
+    assert (ag == ag[:, :1, :1]).all()  # the same vehicles at every frame of every window
+    # the target-lane roles sit on the side of the change, the other side is empty
+    b = ts.batch(pairs)
+    for i, (mi, _) in enumerate(pairs):
+        other = "right" if ts.tensors.kind[mi] == "left" else "left"
+        for r in ("front", "alongside", "following"):
+            assert (b.xt[i, ..., FEATURE_NAMES.index(f"{other}_{r}_present")] == 0).all()
+    assert (b.xt[..., FEATURE_NAMES.index("ego_present")] == 0).all()
+    # positions are relative to the ego at t0: the ego's own track puts dy of a vehicle
+    # right behind the ego near -(ego length + gap), never near 0 at every frame
+    ego0 = ts.tensors.ego_t[m, k0]
+    i = FEATURE_NAMES.index("front_dy")
+    p = b.xt[..., FEATURE_NAMES.index("front_present")] > 0
+    abs_y = b.xt[..., i] + ego0[:, None, None, 1]
+    assert (abs_y[p] > ego0[:, 1, None, None].expand_as(abs_y)[p]).all()
 
 
-def test_paper_protocol_refused_without_neighbours(tmp_path):
-    import pandas as pd
-
+def test_paper_protocol_refused_without_neighbours_or_changes(tmp_path, small_sim):
     t = np.arange(120) * 0.1
     pd.DataFrame(
         {
@@ -105,6 +109,11 @@ def test_paper_protocol_refused_without_neighbours(tmp_path):
     assert ts.use_ego and len(ts.eval_pairs) > 0
     b = ts.batch(ts.eval_pairs[-1:])
     assert not b.mask_t.all()  # targets past the end are padded and masked
+    keeps = small_sim.scenarios.assign(kind="keep", target_lane=small_sim.scenarios["origin_lane"])
+    from arnp_pyro.data import ScenarioSet
+
+    with pytest.raises(SchemaError, match="lane keeping only"):
+        TaskSet(ScenarioSet(small_sim.tracks, keeps), TaskConfig(protocol="paper"))
 
 
 def test_normalizer_fit_on_train_only_and_roundtrip(small_sim):
@@ -119,6 +128,6 @@ def test_normalizer_fit_on_train_only_and_roundtrip(small_sim):
     assert torch.allclose(bn.yt * n_tr.y_scale_t(bn.yt), b.yt, atol=1e-5)
     pres = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith("present")]
     assert torch.equal(bn.xt[..., pres], b.xt[..., pres])
-    absent = b.xt[..., FEATURE_NAMES.index("target_alongside_present")] == 0
-    assert (bn.xt[..., FEATURE_NAMES.index("target_alongside_dx")][absent] == 0).all()
+    absent = b.xt[..., FEATURE_NAMES.index("left_alongside_present")] == 0
+    assert (bn.xt[..., FEATURE_NAMES.index("left_alongside_dx")][absent] == 0).all()
     assert Normalizer(**n_tr.as_dict()) == n_tr

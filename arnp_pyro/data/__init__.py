@@ -4,13 +4,16 @@ from pathlib import Path
 
 from .kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_stats
 from .lcmat import read_lc_mat, write_lc_mat
+from .neighbours import PAPER_ROLES, SLOTS
 from .ngsim import read_ngsim, render_worlds_ngsim, write_ngsim_raw
-from .schema import ROLES, ScenarioSet, SchemaError
+from .schema import KINDS, ScenarioSet, SchemaError
 from .simulator import SimConfig, simulate
 from .tasks import Batch, Normalizer, TaskConfig, TaskSet
 
 __all__ = [
-    "ROLES",
+    "SLOTS",
+    "PAPER_ROLES",
+    "KINDS",
     "ScenarioSet",
     "SchemaError",
     "SimConfig",
@@ -38,12 +41,12 @@ def detect_format(path) -> str:
     if not p.exists():
         raise SchemaError(f"{p}: no such file or folder")
     if p.is_dir():
-        if (p / "frames.parquet").exists():
+        if (p / "tracks.parquet").exists() or (p / "frames.parquet").exists():
             return "scenarios"
         if list(p.glob("*.csv")):
             return "kinematics"
         raise SchemaError(
-            f"{p}: a folder, but neither a scenario set (frames.parquet, scenarios.parquet) nor "
+            f"{p}: a folder, but neither a scenario set (tracks.parquet, scenarios.parquet) nor "
             "a folder of ego-kinematics CSV files"
         )
     if p.suffix.lower() == ".mat":

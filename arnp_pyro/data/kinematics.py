@@ -6,9 +6,10 @@ Columns: ``veh_id`` (sequence number; the rows of one sequence are consecutive),
 10 Hz; there are no positions, so they are integrated from the velocities (trapezoid rule,
 starting at 0).
 
-The result is an ego-only scenario set (every neighbour role is absent). For a lane change the
+The result is an ego-only scenario set (the tracks hold the ego alone). For a lane change the
 crossing instant (t = 0) is taken where the integrated lateral position has covered half of its
-total shift; for lane keeping (``direction='none'``) at the middle of the sequence.
+total shift; for lane keeping (``kind='keep'``) at the middle of the sequence. There is no lane
+geometry (``n_lanes = 0``).
 """
 
 from __future__ import annotations
@@ -19,9 +20,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .schema import DT, ROLES, ScenarioSet, SchemaError, empty_role_rows
+from .schema import DT, ScenarioSet, SchemaError, scenario_row
 
-__all__ = ["KINEMATICS_COLUMNS", "read_kinematics_csv", "read_kinematics_folder", "real_i80_stats"]
+__all__ = [
+    "KINEMATICS_COLUMNS",
+    "read_kinematics_csv",
+    "read_kinematics_folder",
+    "real_i80_samples",
+    "real_i80_stats",
+]
 
 KINEMATICS_COLUMNS = ("veh_id", "target_vel_x", "target_vel_y", "target_acc_x", "target_acc_y")
 
@@ -56,31 +63,33 @@ def _load(path: Path) -> pd.DataFrame:
     return df
 
 
-def _direction_from_name(path: Path) -> str | None:
+def _kind_from_name(path: Path) -> str | None:
     name = path.name.lower()
     if name.startswith("left"):
         return "left"
     if name.startswith("right"):
         return "right"
     if name.startswith("lk"):
-        return "none"
+        return "keep"
     return None
 
 
 def read_kinematics_csv(
     path: str | os.PathLike,
-    direction: str | None = None,
+    kind: str | None = None,
     site: str = "ngsim-i80",
     source: str = "ngsim-i80-kinematics",
 ) -> ScenarioSet:
     """Read one ego-kinematics CSV as an ego-only :class:`ScenarioSet`.
 
-    ``direction`` (left/right/none) defaults to the file name's prefix (``leftlc``, ``rightlc``,
+    ``kind`` (left/right/keep) defaults to the file name's prefix (``leftlc``, ``rightlc``,
     ``lk``), else to the sign of the lateral shift.
     """
     path = Path(path)
     df = _load(path)
-    direction = direction or _direction_from_name(path)
+    if kind is not None and kind not in ("left", "right", "keep"):
+        raise ValueError(f"kind must be 'left', 'right' or 'keep', got {kind!r}")
+    kind = kind or _kind_from_name(path)
     frames, rows = [], []
     stem = path.stem
     for vid, g in df.groupby("veh_id", sort=False):
@@ -91,11 +100,11 @@ def read_kinematics_csv(
             continue
         x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * DT)])
         y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * DT)])
-        d = direction
+        d = kind
         shift = x[-1] - x[0]
         if d is None:
-            d = "left" if shift < 0 else "right"
-        if d == "none" or abs(shift) < 0.5:
+            d = "keep" if abs(shift) < 0.5 else ("left" if shift < 0 else "right")
+        if d == "keep" or abs(shift) < 0.5:
             k0 = n // 2
         else:
             frac = (x - x[0]) / shift
@@ -106,10 +115,10 @@ def read_kinematics_csv(
         ego = pd.DataFrame(
             {
                 "scenario_id": sid,
+                "agent_id": int(vid),
+                "is_ego": True,
                 "frame": fr,
                 "t": t,
-                "role": "ego",
-                "present": True,
                 "x": x,
                 "y": y,
                 "vx": vx,
@@ -122,11 +131,7 @@ def read_kinematics_csv(
             }
         )
         frames.append(ego)
-        for role in ROLES[1:]:
-            frames.append(empty_role_rows(sid, fr, t, role))
-        rows.append(
-            {"scenario_id": sid, "direction": d, "source": source, "site": site, "split": ""}
-        )
+        rows.append(scenario_row(sid, d, source, site, file=path.name))
     if not rows:
         raise SchemaError(f"{path}: no sequence of 10 frames or more")
     meta = {
@@ -137,12 +142,13 @@ def read_kinematics_csv(
     return ScenarioSet(pd.concat(frames, ignore_index=True), pd.DataFrame(rows), meta, str(path))
 
 
-def read_kinematics_folder(path: str | os.PathLike, lane_changes_only: bool = True) -> ScenarioSet:
-    """All ego-kinematics CSVs of a folder (lane keeping ``lk_*`` left out by default)."""
+def read_kinematics_folder(path: str | os.PathLike, lane_changes_only: bool = False) -> ScenarioSet:
+    """All ego-kinematics CSVs of a folder (lane keeping ``lk_*`` too, unless
+    ``lane_changes_only``)."""
     path = Path(path)
     files = sorted(path.glob("*.csv"))
     if lane_changes_only:
-        files = [f for f in files if _direction_from_name(f) in ("left", "right")]
+        files = [f for f in files if _kind_from_name(f) in ("left", "right")]
     if not files:
         raise SchemaError(f"{path}: no ego-kinematics CSV files found")
     sets = [read_kinematics_csv(f) for f in files]
@@ -152,10 +158,8 @@ def read_kinematics_folder(path: str | os.PathLike, lane_changes_only: bool = Tr
     return out
 
 
-def real_i80_stats(folder: str | os.PathLike) -> dict:
-    """Statistics of :mod:`arnp_pyro.data.stats` on the real lane-change CSVs of ``folder``."""
-    from .stats import summarise
-
+def real_i80_samples(folder: str | os.PathLike) -> tuple[list[np.ndarray], np.ndarray]:
+    """(lateral-velocity sequences, speeds) of the real lane-change CSVs of ``folder``."""
     folder = Path(folder)
     seqs, speeds = [], []
     for name in ("leftlc_i80.csv", "rightlc_i80.csv"):
@@ -163,4 +167,11 @@ def real_i80_stats(folder: str | os.PathLike) -> dict:
         for _, g in df.groupby("veh_id", sort=False):
             seqs.append(g["target_vel_x"].to_numpy())
         speeds.append(df["target_vel_y"].to_numpy())
-    return summarise(seqs, np.concatenate(speeds))
+    return seqs, np.concatenate(speeds)
+
+
+def real_i80_stats(folder: str | os.PathLike) -> dict:
+    """Statistics of :mod:`arnp_pyro.data.stats` on the real lane-change CSVs of ``folder``."""
+    from .stats import summarise
+
+    return summarise(*real_i80_samples(folder))

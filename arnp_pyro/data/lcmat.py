@@ -9,6 +9,10 @@ per frame: frames whose ``x`` is 10000 are absent, so a neighbour that appears o
 mid-recording is kept where it is seen). ``points`` holds [start, end] frame indices (1-based,
 MATLAB) of the manoeuvre.
 
+The data set chose these five vehicles itself, from the lane the ego will enter, so they are used
+as given: each becomes an agent track carrying its ``fixed_role``, the ``paper`` protocol follows
+them, and ``causal`` is refused (a side grid cannot be built from them without the future).
+
 The crossing instant is frame ``crossing_index`` (0-based; default 100, the middle of the
 -10 s .. +10 s recording). ``x`` is taken to grow to the right like NGSIM's ``Local_X``; pass
 ``lateral_sign=-1`` for a file with the opposite convention. Velocities and accelerations are
@@ -23,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .schema import DT, VALUE_COLUMNS, ScenarioSet, SchemaError
+from .neighbours import PAPER_ROLES, SLOTS, lane_change_roles
+from .schema import DT, ScenarioSet, SchemaError, causal_diff, scenario_row
 
 __all__ = ["MAT_ROLE_FIELDS", "read_lc_mat", "write_lc_mat"]
 
@@ -81,7 +86,8 @@ def read_lc_mat(
         sid = f"lcmat-{path.stem}-{i + 1:05d}"
         fr = np.arange(n)
         t = np.round((fr - crossing_index) * DT, 6)
-        for role, fld in MAT_ROLE_FIELDS.items():
+        ego_x = None
+        for agent, (role, fld) in enumerate(MAT_ROLE_FIELDS.items()):
             veh = sc[fld]
             if not isinstance(veh, dict):
                 raise SchemaError(f"{where}.{fld}: not a struct")
@@ -90,50 +96,53 @@ def read_lc_mat(
                 raise SchemaError(f"{where}.{fld}: missing field(s) {miss}")
             arr = {f: np.atleast_1d(np.asarray(veh[f], dtype=float)).ravel() for f in _VEH_FIELDS}
             x = arr["x"]
-            absent = len(x) == 0 or bool((x == ABSENT).all())
-            d = {"scenario_id": sid, "frame": fr, "t": t, "role": role}
-            if absent:
+            if len(x) == 0 or bool((x == ABSENT).all()):
                 if role == "ego":
                     raise SchemaError(f"{where}.veh_s: the ego is marked absent")
-                d["present"] = np.zeros(n, bool)
-                for c in VALUE_COLUMNS:
-                    d[c] = np.zeros(n)
-            else:
-                for f in ("x", "y"):
-                    if len(arr[f]) != n:
-                        raise SchemaError(f"{where}.{fld}.{f}: {len(arr[f])} frames, ego has {n}")
-                    if not np.isfinite(arr[f]).all():
-                        k = int(np.flatnonzero(~np.isfinite(arr[f]))[0])
-                        raise SchemaError(f"{where}.{fld}.{f}({k + 1}): not finite")
-                pres = arr["x"] != ABSENT  # a neighbour may appear or leave mid-recording
-                xs = np.where(pres, arr["x"] * lateral_sign, np.nan)
-                ys = np.where(pres, arr["y"], np.nan)
-                vx = np.gradient(pd.Series(xs).interpolate(limit_direction="both").to_numpy(), DT)
-                vy = np.gradient(pd.Series(ys).interpolate(limit_direction="both").to_numpy(), DT)
-                d["present"] = pres
-                d["x"] = np.where(pres, xs, 0.0)
-                d["y"] = np.where(pres, ys, 0.0)
-                d["vx"] = np.where(pres, vx, 0.0)
-                d["vy"] = np.where(pres, vy, 0.0)
-                d["ax"] = np.where(pres, np.gradient(vx, DT), 0.0)
-                d["ay"] = np.where(pres, np.gradient(vy, DT), 0.0)
-                d["length"] = np.where(pres, np.resize(arr["len"], n), 0.0)
-                d["width"] = np.where(pres, np.resize(arr["wid"], n), 0.0)
-            d["lane_id"] = np.full(n, -1)
+                continue
+            for f in ("x", "y"):
+                if len(arr[f]) != n:
+                    raise SchemaError(f"{where}.{fld}.{f}: {len(arr[f])} frames, ego has {n}")
+                if not np.isfinite(arr[f]).all():
+                    k = int(np.flatnonzero(~np.isfinite(arr[f]))[0])
+                    raise SchemaError(f"{where}.{fld}.{f}({k + 1}): not finite")
+            pres = arr["x"] != ABSENT  # a neighbour may appear or leave mid-recording
+            if role == "ego" and not pres.all():
+                k = int(np.flatnonzero(~pres)[0])
+                raise SchemaError(f"{where}.veh_s.x({k + 1}): the ego is marked absent")
+            xs, ys = arr["x"][pres] * lateral_sign, arr["y"][pres]
+            vx, vy = causal_diff(xs), causal_diff(ys)
+            d = {
+                "scenario_id": sid,
+                "agent_id": agent,
+                "is_ego": role == "ego",
+                "frame": fr[pres],
+                "t": t[pres],
+                "x": xs,
+                "y": ys,
+                "vx": vx,
+                "vy": vy,
+                "ax": causal_diff(vx),
+                "ay": causal_diff(vy),
+                "length": np.resize(arr["len"], n)[pres],
+                "width": np.resize(arr["wid"], n)[pres],
+                "lane_id": -1,
+                "fixed_role": "" if role == "ego" else role,
+            }
+            if role == "ego":
+                ego_x = xs
             frames.append(pd.DataFrame(d))
-        ex = frames[-6]["x"].to_numpy()
-        shift = ex[-10:].mean() - ex[:10].mean()
+        shift = ego_x[-10:].mean() - ego_x[:10].mean()
         pts = np.atleast_1d(sc.get("points", [np.nan, np.nan])).astype(float)
         rows.append(
-            {
-                "scenario_id": sid,
-                "direction": "left" if shift < 0 else "right",
-                "source": "lc-ngsim-mat",
-                "site": site,
-                "split": "",
-                "maneuver_start_t": (pts[0] - 1 - crossing_index) * DT if len(pts) > 1 else np.nan,
-                "maneuver_end_t": (pts[1] - 1 - crossing_index) * DT if len(pts) > 1 else np.nan,
-            }
+            scenario_row(
+                sid,
+                "left" if shift < 0 else "right",
+                "lc-ngsim-mat",
+                site,
+                maneuver_start_t=(pts[0] - 1 - crossing_index) * DT if len(pts) > 1 else np.nan,
+                maneuver_end_t=(pts[1] - 1 - crossing_index) * DT if len(pts) > 1 else np.nan,
+            )
         )
     if not rows:
         raise SchemaError(f"{path}: {variable} is empty")
@@ -146,32 +155,69 @@ def read_lc_mat(
     return ScenarioSet(pd.concat(frames, ignore_index=True), pd.DataFrame(rows), meta, str(path))
 
 
+def _role_tracks(sset: ScenarioSet, sid: str, frame: int) -> dict[str, pd.DataFrame]:
+    """The LC_NGSIM vehicles of a scenario: its fixed roles, or those chosen at ``frame``."""
+    g = sset.tracks[sset.tracks["scenario_id"] == sid]
+    out = {"ego": g[g["is_ego"]]}
+    others = g[~g["is_ego"]]
+    if sset.fixed_roles:
+        for role in PAPER_ROLES:
+            out[role] = others[others["fixed_role"] == role]
+        return out
+    sc = sset.scenarios.set_index("scenario_id").loc[sid]
+    at = others[others["frame"] == frame]
+    e = out["ego"][out["ego"]["frame"] == frame]
+    if len(at) == 0 or sc["kind"] == "keep":
+        return out
+    slots = lane_change_roles(
+        e["y"].to_numpy(),
+        e["length"].to_numpy(),
+        int(sc["origin_lane"]),
+        int(sc["target_lane"]),
+        at["y"].to_numpy()[None],
+        at["length"].to_numpy()[None],
+        at["lane_id"].to_numpy()[None],
+        np.ones((1, len(at)), bool),
+    )[0]
+    side = "left" if sc["kind"] == "left" else "right"
+    for role, slot in zip(
+        PAPER_ROLES,
+        ("front", "following", f"{side}_front", f"{side}_alongside", f"{side}_following"),
+        strict=True,
+    ):
+        j = slots[SLOTS.index(slot)]
+        if j >= 0:
+            aid = at["agent_id"].to_numpy()[j]
+            out[role] = others[others["agent_id"] == aid]
+    return out
+
+
 def write_lc_mat(sset: ScenarioSet, path: str | os.PathLike, crossing_index: int = 100) -> None:
-    """Write a scenario set in the LC_NGSIM schema (200 frames around each crossing)."""
+    """Write a scenario set in the LC_NGSIM schema (200 frames around each crossing; the five
+    vehicles are the set's fixed roles, or those chosen at the crossing)."""
     from scipy.io import savemat
 
     cells = []
-    f = sset.frames
     for sid in sset.scenarios["scenario_id"]:
-        g = f[f["scenario_id"] == sid]
-        ego = g[g["role"] == "ego"]
+        ego = sset.tracks[(sset.tracks["scenario_id"] == sid) & sset.tracks["is_ego"]]
         k0 = int(np.argmin(np.abs(ego["t"].to_numpy())))
-        sel = slice(k0 - crossing_index, k0 - crossing_index + 200)
         if k0 - crossing_index < 0 or k0 - crossing_index + 200 > len(ego):
             raise ValueError(f"scenario {sid}: not enough frames around the crossing for 200")
+        frames = ego["frame"].to_numpy()[k0 - crossing_index : k0 - crossing_index + 200]
+        roles = _role_tracks(sset, sid, int(ego["frame"].to_numpy()[k0]))
         sc = {}
         for role, fld in MAT_ROLE_FIELDS.items():
-            r = g[g["role"] == role].iloc[sel]
-            pres = r["present"].to_numpy()
-            veh = {
+            r = roles.get(role)
+            r = (r if r is not None else ego.iloc[:0]).set_index("frame").reindex(frames)
+            pres = r["x"].notna().to_numpy()
+            sc[fld] = {
                 "x": np.where(pres, r["x"], ABSENT),
                 "y": np.where(pres, r["y"], ABSENT),
-                "len": r["length"].to_numpy(),
-                "wid": r["width"].to_numpy(),
-                "v": np.hypot(r["vx"], r["vy"]).to_numpy(),
-                "a": r["ay"].to_numpy(),
+                "len": np.where(pres, r["length"], 0.0),
+                "wid": np.where(pres, r["width"], 0.0),
+                "v": np.where(pres, np.hypot(r["vx"], r["vy"]), 0.0),
+                "a": np.where(pres, r["ay"], 0.0),
             }
-            sc[fld] = veh
         sc["points"] = np.array([crossing_index - 30 + 1, crossing_index + 30 + 1], dtype=float)
         cells.append(sc)
     arr = np.empty((1, len(cells)), dtype=object)

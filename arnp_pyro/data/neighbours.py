@@ -1,117 +1,121 @@
-"""Neighbour roles around a lane-changing ego, frame by frame.
+"""Neighbour slots around the ego, computed from vehicle states (never stored in the data).
 
-One rule, used by the simulator and by the NGSIM reader alike, so that simulated and real
-scenarios mean the same thing by "front" or "target_following":
+Eight slots, one vehicle each (or none):
 
-* ``front`` / ``following``: the nearest vehicle ahead / behind the ego in its *original* lane;
-* ``target_front`` / ``target_following``: nearest ahead / behind in the *target* lane;
-* ``target_alongside``: the target-lane vehicle overlapping the ego longitudinally (nearest).
+* ``front`` / ``following``: nearest ahead / behind on the ego's own lane;
+* ``left_front``, ``left_alongside``, ``left_following`` and the same on the right: on the
+  adjacent lane, the nearest vehicle whose rear is ahead of the ego's front, the nearest one
+  overlapping the ego longitudinally, and the nearest one whose front is behind the ego's rear.
 
-Positions are front centres (NGSIM ``Local_Y``): a vehicle occupies ``[y - length, y]``.
-A vehicle is ahead when its rear is ahead of the ego's front, behind when its front is behind
-the ego's rear, and overlapping otherwise. Only vehicles within ``max_range`` metres count.
+Two rules fill them (:mod:`arnp_pyro.data.tasks` chooses by protocol):
+
+* :func:`side_grid` (protocol ``causal``): at every frame, from that frame's states alone, with
+  the ego's *current* lane as "own" and its neighbours on either side. Nothing names the lane the
+  ego will enter.
+* :func:`lane_change_roles` (protocol ``paper``): the LC_NGSIM roles of Dong et al. (front and
+  following on the *origin* lane, front / alongside / following on the *target* lane), chosen from
+  the states of one frame (t0); the target lane's roles occupy the slots of the side it is on.
+
+Positions are front centres (NGSIM ``Local_Y``): a vehicle occupies ``[y - length, y]``. Only
+vehicles within ``max_range`` metres count.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
-from .schema import NEIGHBOUR_ROLES, ROLES, VALUE_COLUMNS
+__all__ = [
+    "SLOTS",
+    "PAPER_ROLES",
+    "side_grid",
+    "lane_change_roles",
+    "fixed_role_slots",
+    "lane_of",
+]
 
-__all__ = ["FrameIndex", "extract_event"]
+SLOTS = (
+    "front",
+    "following",
+    "left_front",
+    "left_alongside",
+    "left_following",
+    "right_front",
+    "right_alongside",
+    "right_following",
+)
+PAPER_ROLES = ("front", "following", "target_front", "target_alongside", "target_following")
 
-_WORLD_COLS = ("x", "y", "vx", "vy", "ax", "ay", "length", "width")
+
+def lane_of(x: np.ndarray, lane_x0: float, lane_width: float) -> np.ndarray:
+    """Lane number (1 = leftmost) of lateral positions on straight lanes."""
+    return (np.floor((np.asarray(x) - lane_x0) / lane_width) + 1).astype(np.int64)
 
 
-class FrameIndex:
-    """Vehicle states of a recording sorted by frame, for fast per-frame look-ups.
+def _nearest(mask: np.ndarray, key: np.ndarray) -> np.ndarray:
+    """Index along the last axis of the smallest ``key`` where ``mask`` holds, else -1."""
+    k = np.where(mask, key, np.inf)
+    j = np.argmin(k, axis=-1)
+    return np.where(np.isfinite(np.take_along_axis(k, j[..., None], -1)[..., 0]), j, -1)
 
-    ``vid, frame, lane`` are integer arrays, ``values`` is ``[n_rows, 8]`` in the order of
-    ``_WORLD_COLS``.
+
+def _fill(ego_y, ego_len, y, length, lane, present, own, side_lanes, max_range) -> np.ndarray:
+    """Slots [T, 8] (agent column or -1) for per-frame own lane ``own`` [T] and side lanes
+    ``side_lanes = (left [T], right [T])`` (-1 where that side has no lane to look at)."""
+    ey, el = ego_y[:, None], ego_len[:, None]  # [T, 1]
+    near = present & (np.abs(y - ey) <= max_range)  # [T, A]
+    ahead = (y - length) >= ey
+    behind = y <= (ey - el)
+    gap = (y - length / 2) - (ey - el / 2)  # centre to centre, > 0 ahead
+    out = np.full((len(ego_y), len(SLOTS)), -1, np.int64)
+    on = near & (lane == own[:, None]) & (own[:, None] >= 0)
+    out[:, 0] = _nearest(on & (gap > 0), gap)
+    out[:, 1] = _nearest(on & (gap <= 0), -gap)
+    for s, side in enumerate(side_lanes):
+        on = near & (lane == side[:, None]) & (side[:, None] >= 0)
+        out[:, 2 + 3 * s] = _nearest(on & ahead, gap)
+        out[:, 3 + 3 * s] = _nearest(on & ~ahead & ~behind, np.abs(gap))
+        out[:, 4 + 3 * s] = _nearest(on & behind, -gap)
+    return out
+
+
+def side_grid(ego_y, ego_len, ego_lane, y, length, lane, present, max_range=150.0) -> np.ndarray:
+    """The ``causal`` slots [T, 8] at every frame from that frame's states only.
+
+    ``ego_y, ego_len, ego_lane``: [T]; ``y, length, lane, present``: [T, A] of the other agents.
     """
-
-    def __init__(self, vid, frame, lane, values):
-        order = np.lexsort((vid, frame))
-        self.vid = np.asarray(vid)[order]
-        self.frame = np.asarray(frame)[order]
-        self.lane = np.asarray(lane)[order]
-        self.values = np.asarray(values, dtype=np.float64)[order]
-        self._frames, self._start = np.unique(self.frame, return_index=True)
-        self._stop = np.append(self._start[1:], len(self.frame))
-
-    def rows(self, frame: int) -> slice:
-        i = np.searchsorted(self._frames, frame)
-        if i >= len(self._frames) or self._frames[i] != frame:
-            return slice(0, 0)
-        return slice(self._start[i], self._stop[i])
+    ego_lane = np.asarray(ego_lane)
+    own = np.where(ego_lane >= 1, ego_lane, -1)
+    left = np.where(own >= 2, own - 1, -1)
+    right = np.where(own >= 1, own + 1, -1)
+    return _fill(ego_y, ego_len, y, length, lane, present, own, (left, right), max_range)
 
 
-def extract_event(
-    index: FrameIndex,
-    ego_id: int,
-    lane_a: int,
-    lane_b: int,
-    frames: np.ndarray,
-    t: np.ndarray,
-    scenario_id: str,
-    max_range: float = 150.0,
-) -> pd.DataFrame:
-    """Rows of the six roles at ``frames`` for one lane change (schema columns)."""
-    n = len(frames)
-    vals = np.zeros((len(ROLES), n, len(_WORLD_COLS)))
-    present = np.zeros((len(ROLES), n), bool)
-    lanes = np.full((len(ROLES), n), -1, np.int64)
-    for k, f in enumerate(frames):
-        sl = index.rows(int(f))
-        vid = index.vid[sl]
-        v = index.values[sl]
-        ln = index.lane[sl]
-        is_ego = vid == ego_id
-        if not is_ego.any():
-            raise ValueError(f"ego {ego_id} missing at frame {f}")
-        e = np.flatnonzero(is_ego)[0]
-        vals[0, k] = v[e]
-        present[0, k] = True
-        lanes[0, k] = ln[e]
-        y_e, len_e = v[e, 1], v[e, 6]
-        others = ~is_ego & (np.abs(v[:, 1] - y_e) <= max_range)
-        yv, lv = v[:, 1], v[:, 6]
-        ahead = (yv - lv) >= y_e
-        behind = yv <= (y_e - len_e)
-        centre_gap = (yv - lv / 2) - (y_e - len_e / 2)
-        for r, role in enumerate(NEIGHBOUR_ROLES, start=1):
-            if role == "front":
-                m = others & (ln == lane_a) & (centre_gap > 0)
-                key = centre_gap
-            elif role == "following":
-                m = others & (ln == lane_a) & (centre_gap <= 0)
-                key = -centre_gap
-            elif role == "target_front":
-                m = others & (ln == lane_b) & ahead
-                key = centre_gap
-            elif role == "target_following":
-                m = others & (ln == lane_b) & behind
-                key = -centre_gap
-            else:  # target_alongside
-                m = others & (ln == lane_b) & ~ahead & ~behind
-                key = np.abs(centre_gap)
-            if m.any():
-                j = np.flatnonzero(m)[np.argmin(key[m])]
-                vals[r, k] = v[j]
-                present[r, k] = True
-                lanes[r, k] = ln[j]
-    out = []
-    for r, role in enumerate(ROLES):
-        d = {
-            "scenario_id": [scenario_id] * n,
-            "frame": np.arange(n, dtype=np.int64),
-            "t": np.asarray(t, dtype=np.float64),
-            "role": [role] * n,
-            "present": present[r],
-        }
-        for c, col in enumerate(VALUE_COLUMNS):
-            d[col] = np.where(present[r], vals[r, :, c], 0.0)
-        d["lane_id"] = lanes[r]
-        out.append(pd.DataFrame(d))
-    return pd.concat(out, ignore_index=True)
+def lane_change_roles(
+    ego_y, ego_len, origin_lane: int, target_lane: int, y, length, lane, present, max_range=150.0
+) -> np.ndarray:
+    """The ``paper`` slots [T, 8] as they would be chosen at each frame (the task builder takes
+    the row of t0 and follows those vehicles): origin-lane front/following, target-lane roles in
+    the slots of the target's side, the other side empty."""
+    T = len(ego_y)
+    own = np.full(T, origin_lane)
+    tgt = np.full(T, target_lane)
+    none = np.full(T, -1)
+    sides = (tgt, none) if target_lane < origin_lane else (none, tgt)
+    return _fill(ego_y, ego_len, y, length, lane, present, own, sides, max_range)
+
+
+def fixed_role_slots(roles: list[str], kind: str) -> np.ndarray:
+    """Slots [8] of agents whose role a data set fixed (``roles[j]`` of agent column ``j``)."""
+    side = "left" if kind == "left" else "right"
+    name = {
+        "front": "front",
+        "following": "following",
+        "target_front": f"{side}_front",
+        "target_alongside": f"{side}_alongside",
+        "target_following": f"{side}_following",
+    }
+    out = np.full(len(SLOTS), -1, np.int64)
+    for j, r in enumerate(roles):
+        if r in name:
+            out[SLOTS.index(name[r])] = j
+    return out

@@ -8,12 +8,17 @@ Formats (US DOT NGSIM):
 * the combined CSV with a header: the same names plus Location, O_Zone, D_Zone, Int_ID,
   Section_ID, Direction, Movement (each location is processed as its own recording).
 
-Processing: feet to metres; per-vehicle Savitzky-Golay smoothing of positions, with velocities and
-accelerations from the smoothed fit (derivatives of the same local polynomial); lane changes
-between adjacent main lanes (ramps and auxiliary lanes left out), stable for ``min_stay_s`` on both
-sides; the crossing instant is the first frame with the new ``Lane_ID`` (``Local_X`` is the front
-centre); the five neighbours at every frame (:mod:`arnp_pyro.data.neighbours`); the -10..+10 s
-window; events too close to a vehicle's recorded edge are skipped and counted.
+Processing: feet to metres; per-vehicle *causal* Savitzky-Golay smoothing: the state at a frame
+is the value and derivatives, at that frame, of a polynomial fitted to the last
+``smoothing_window_s`` of positions (a centred window would let up to a second of the future into
+every "observed" state, so the first frames of each track, without a full past window, are
+dropped); lane changes between adjacent main lanes (ramps and auxiliary lanes left out), stable
+for ``min_stay_s`` on both sides; the crossing instant is the first frame with the new
+``Lane_ID`` (``Local_X`` is the front centre); lane-keeping windows (a vehicle on one main lane
+for the whole window, one every ``keep_every_s`` of its track); the -10..+10 s window; events too
+close to a vehicle's recorded edge are skipped and counted. Each scenario holds the ego and every
+vehicle seen within ``max_range`` on the ego's lanes and the lanes beside them, as agent tracks;
+roles are computed later, at t0 (:mod:`arnp_pyro.data.tasks`).
 
 Memory: the file is parsed in chunks of ``chunksize`` rows and only eight columns are kept, in
 compact dtypes (about 30 bytes a row), so a 1.5 GB file needs a few hundred MB at most.
@@ -27,10 +32,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_filter
+from scipy.signal import savgol_coeffs
 
-from .neighbours import FrameIndex, extract_event
-from .schema import DT, ScenarioSet, SchemaError
+from .schema import DT, ScenarioSet, SchemaError, scenario_row
 
 __all__ = [
     "RAW_COLUMNS",
@@ -99,6 +103,8 @@ class NgsimReport:
     skipped_edge: int = 0
     skipped_short_vehicle: int = 0
     kept: int = 0
+    keep_windows_found: int = 0
+    keep_windows: int = 0
     locations: list = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -226,8 +232,17 @@ def _dedupe(path: Path, rec: dict, report: NgsimReport) -> dict:
     return rec
 
 
+def _trailing(x: np.ndarray, win: int, polyorder: int, deriv: int) -> np.ndarray:
+    """Value (or derivative) at each frame of the polynomial fitted to the last ``win`` frames;
+    the first ``win - 1`` frames get NaN (no full past window)."""
+    c = savgol_coeffs(win, polyorder, deriv=deriv, delta=DT, pos=win - 1, use="dot")
+    out = np.full(len(x), np.nan)
+    out[win - 1 :] = np.lib.stride_tricks.sliding_window_view(x, win) @ c
+    return out
+
+
 def _smooth(rec: dict, window_s: float, polyorder: int, report: NgsimReport):
-    """Per-vehicle (and per contiguous segment) Savitzky-Golay states, [rows, 8]."""
+    """Per-vehicle (and per contiguous segment) causal Savitzky-Golay states, [rows, 8]."""
     n = len(rec["vid"])
     vals = np.zeros((n, 8))
     ok = np.zeros(n, bool)
@@ -236,20 +251,75 @@ def _smooth(rec: dict, window_s: float, polyorder: int, report: NgsimReport):
     starts = np.flatnonzero(seg_break)
     stops = np.r_[starts[1:], n]
     for a, b in zip(starts, stops, strict=True):
-        if b - a < win:
+        if b - a < 2 * win:
             report.skipped_short_vehicle += 1
             continue
         x = rec["x"][a:b].astype(np.float64)
         y = rec["y"][a:b].astype(np.float64)
-        for c, (arr, d) in enumerate(((x, 0), (y, 0), (x, 1), (y, 1), (x, 2), (y, 2))):
-            pos = (0, 1, 0, 1, 0, 1)[c]
-            src = x if pos == 0 else y
-            vals[a:b, c] = savgol_filter(src, win, polyorder, deriv=d, delta=DT, mode="interp")
-            del arr
+        for c, (src, d) in enumerate(((x, 0), (y, 0), (x, 1), (y, 1), (x, 2), (y, 2))):
+            vals[a:b, c] = _trailing(src, win, polyorder, d)
         vals[a:b, 6] = np.median(rec["length"][a:b])
         vals[a:b, 7] = np.median(rec["width"][a:b])
-        ok[a:b] = True
+        ok[a + win - 1 : b] = True
+    vals[~ok] = 0.0
     return vals, ok
+
+
+def _lane_geometry(rec: dict, lanes_ok: set) -> tuple[float, float, int]:
+    """(x of lane 1's left marking, lane width, number of main lanes) from lane medians."""
+    ids = sorted(ln for ln in np.unique(rec["lane"]) if ln in lanes_ok)
+    if len(ids) < 2:
+        return 0.0, 3.66, len(ids)
+    centres = np.array([np.median(rec["x"][rec["lane"] == ln]) for ln in ids])
+    w = float(np.median(np.diff(centres) / np.diff(ids)))
+    return float(centres[0] - (ids[0] - 0.5) * w), w, int(max(ids))
+
+
+def _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, frame0, max_range):
+    """Tracks of the ego rows and of every vehicle on ``lanes`` within ``max_range``."""
+    frames = rec["frame"][ego_rows]
+    parts = [ego_rows]
+    for f, r in zip(frames, ego_rows, strict=True):
+        rows = by_frame.get(int(f))
+        if rows is None:
+            continue
+        near = (
+            ok[rows]
+            & (rec["vid"][rows] != rec["vid"][r])
+            & np.isin(rec["lane"][rows], lanes)
+            & (np.abs(vals[rows, 1] - vals[r, 1]) <= max_range)
+        )
+        parts.append(rows[near])
+    idx = np.concatenate(parts)
+    return pd.DataFrame(
+        {
+            "scenario_id": sid,
+            "agent_id": rec["vid"][idx].astype(np.int64),
+            "is_ego": rec["vid"][idx] == rec["vid"][ego_rows[0]],
+            "frame": rec["frame"][idx].astype(np.int64),
+            "t": np.round((rec["frame"][idx].astype(np.int64) - frame0) * DT, 6),
+            "x": vals[idx, 0],
+            "y": vals[idx, 1],
+            "vx": vals[idx, 2],
+            "vy": vals[idx, 3],
+            "ax": vals[idx, 4],
+            "ay": vals[idx, 5],
+            "length": vals[idx, 6],
+            "width": vals[idx, 7],
+            "lane_id": rec["lane"][idx].astype(np.int64),
+        }
+    )
+
+
+def _window_ok(vid, fr, ok, k, before, after) -> bool:
+    a, b = k - before, k + after
+    return (
+        a >= 0
+        and b < len(vid)
+        and vid[a] == vid[k] == vid[b]
+        and fr[b] - fr[a] == before + after
+        and bool(ok[a : b + 1].all())
+    )
 
 
 def read_ngsim(
@@ -260,11 +330,21 @@ def read_ngsim(
     after_s: float = 10.0,
     min_stay_s: float = 1.0,
     smoothing_window_s: float = 2.1,
-    polyorder: int = 3,
+    polyorder: int = 2,
+    keep_windows: bool = True,
+    keep_every_s: float = 20.0,
+    keeps_per_change: float | None = 1.0,
+    seed: int = 0,
+    max_range: float = 150.0,
     chunksize: int = 500_000,
     progress: bool = False,
 ) -> tuple[ScenarioSet, NgsimReport]:
-    """Extract lane-change scenarios from a raw NGSIM trajectory file."""
+    """Extract lane-change and lane-keeping scenarios from a raw NGSIM trajectory file.
+
+    Lane keeping is most of real traffic: of the keep windows found, at most ``keeps_per_change``
+    per kept lane change are kept (drawn with ``seed``; ``None`` keeps them all); the report
+    counts both.
+    """
     from tqdm.auto import tqdm
 
     path = Path(path)
@@ -278,7 +358,8 @@ def read_ngsim(
     before = int(round(before_s / DT))
     after = int(round(after_s / DT))
     stay = int(round(min_stay_s / DT))
-    frames_out, rows = [], []
+    keep_step = max(1, int(round(keep_every_s / DT)))
+    tracks, rows = [], []
     for loc, rec in recs.items():
         report.locations.append(loc)
         report.rows += len(rec["vid"])
@@ -286,69 +367,99 @@ def read_ngsim(
         rec = _dedupe(path, rec, report)
         report.vehicles += len(np.unique(rec["vid"]))
         vals, ok = _smooth(rec, smoothing_window_s, polyorder, report)
-        index = FrameIndex(rec["vid"][ok], rec["frame"][ok], rec["lane"][ok], vals[ok])
+        x0, width, n_lanes = _lane_geometry(rec, lanes_ok)
+        order = np.argsort(rec["frame"], kind="stable")
+        fs = rec["frame"][order]
+        cut = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1], True])
+        by_frame = {int(fs[cut[i]]): order[cut[i] : cut[i + 1]] for i in range(len(cut) - 1)}
         vid, fr, lane = rec["vid"], rec["frame"], rec["lane"]
-        change = np.flatnonzero((vid[1:] == vid[:-1]) & (lane[1:] != lane[:-1])) + 1
         loc_tag = "" if loc == "recording" else f"{loc}-"
-        for k in tqdm(change, disable=not progress, desc=f"lane changes {loc}", unit="lc"):
+        events = []
+        change = np.flatnonzero((vid[1:] == vid[:-1]) & (lane[1:] != lane[:-1])) + 1
+        for k in change:
             report.lane_changes_found += 1
             la, lb = int(lane[k - 1]), int(lane[k])
             if la not in lanes_ok or lb not in lanes_ok or abs(la - lb) != 1:
                 report.skipped_not_main_lanes += 1
                 continue
-            v = vid[k]
             lo, hi = k - stay, k + stay
             if (
                 lo < 0
                 or hi > len(vid)
-                or (vid[lo:hi] != v).any()
+                or (vid[lo:hi] != vid[k]).any()
                 or (lane[lo:k] != la).any()
                 or (lane[k:hi] != lb).any()
             ):
                 report.skipped_unstable += 1
                 continue
-            a, b = k - before, k + after
-            if (
-                a < 0
-                or b >= len(vid)
-                or vid[a] != v
-                or vid[b] != v
-                or fr[b] - fr[a] != before + after
-                or not ok[a : b + 1].all()
-            ):
+            if not _window_ok(vid, fr, ok, k, before, after):
                 report.skipped_edge += 1
                 continue
-            sid = f"ngsim-{site}-{loc_tag}{int(v)}-{int(fr[k])}"
-            win = fr[a : b + 1].astype(np.int64)
-            t = np.round((win - fr[k]) * DT, 6)
-            frames_out.append(extract_event(index, v, la, lb, win, t, sid))
-            rows.append(
-                {
-                    "scenario_id": sid,
-                    "direction": "left" if lb < la else "right",
-                    "source": f"ngsim-{site}",
-                    "site": f"{site}{'-' + loc if loc_tag else ''}",
-                    "split": "",
-                    "ego_vehicle_id": int(v),
-                    "crossing_frame_id": int(fr[k]),
-                }
+            events.append((k, "left" if lb < la else "right", la, lb))
+        if keep_windows:
+            starts = np.flatnonzero(np.r_[True, vid[1:] != vid[:-1]])
+            stops = np.r_[starts[1:], len(vid)]
+            for a, b in zip(starts, stops, strict=True):
+                for k in range(a + before + keep_step // 2, b - after, keep_step):
+                    ln = int(lane[k])
+                    if ln in lanes_ok and _window_ok(vid, fr, ok, k, before, after):
+                        if (lane[k - before : k + after + 1] == ln).all():
+                            events.append((k, "keep", ln, ln))
+        keeps = [e for e in events if e[1] == "keep"]
+        changes = [e for e in events if e[1] != "keep"]
+        report.keep_windows_found += len(keeps)
+        if keeps_per_change is not None and len(keeps) > keeps_per_change * len(changes):
+            rng = np.random.default_rng(seed)
+            pick = rng.choice(len(keeps), int(keeps_per_change * len(changes)), replace=False)
+            keeps = [keeps[i] for i in sorted(pick)]
+        events = changes + keeps
+        for k, kind, la, lb in tqdm(events, disable=not progress, desc=f"scenarios {loc}"):
+            v = int(vid[k])
+            sid = f"ngsim-{site}-{loc_tag}{v}-{int(fr[k])}" + ("-keep" if kind == "keep" else "")
+            lanes = np.arange(min(la, lb) - 1, max(la, lb) + 2)
+            ego_rows = np.arange(k - before, k + after + 1)
+            tracks.append(
+                _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, int(fr[k]), max_range)
             )
-            report.kept += 1
+            rows.append(
+                scenario_row(
+                    sid,
+                    kind,
+                    f"ngsim-{site}",
+                    f"{site}{'-' + loc if loc_tag else ''}",
+                    origin_lane=la,
+                    target_lane=lb,
+                    lane_x0=x0,
+                    lane_width=width,
+                    n_lanes=n_lanes,
+                    recording=f"{path.name}{':' + loc if loc_tag else ''}",
+                    ego_vehicle_id=v,
+                    reference_frame_id=int(fr[k]),
+                )
+            )
+            if kind == "keep":
+                report.keep_windows += 1
+            else:
+                report.kept += 1
     if not rows:
         raise SchemaError(
-            f"{path}: no usable lane change (found {report.lane_changes_found}, "
-            f"edge {report.skipped_edge}, unstable {report.skipped_unstable}, "
-            f"not main lanes {report.skipped_not_main_lanes})"
+            f"{path}: no usable lane change or lane-keeping window (changes found "
+            f"{report.lane_changes_found}, edge {report.skipped_edge}, unstable "
+            f"{report.skipped_unstable}, not main lanes {report.skipped_not_main_lanes})"
         )
     meta = {
         "reader": "ngsim",
         "file": str(path),
         "site": site,
         "report": report.as_dict(),
-        "smoothing": {"method": "savgol", "window_s": smoothing_window_s, "polyorder": polyorder},
+        "smoothing": {
+            "method": "causal savgol (polynomial fitted to the past window, read at its end)",
+            "window_s": smoothing_window_s,
+            "polyorder": polyorder,
+        },
     }
     return ScenarioSet(
-        pd.concat(frames_out, ignore_index=True), pd.DataFrame(rows), meta, str(path)
+        pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path)
     ), report
 
 

@@ -1,32 +1,38 @@
-"""The scenario schema: one tidy frames table and one scenario table, stored as Parquet.
+"""The scenario schema (version 2): agent tracks, one table per set, stored as Parquet.
 
-A *scenario set* is a folder holding ``frames.parquet``, ``scenarios.parquet`` and ``meta.json``.
+A *scenario set* is a folder holding ``tracks.parquet``, ``scenarios.parquet`` and ``meta.json``
+(with ``"schema_version": 2``).
 
-Frames: one row per (scenario, role, frame) for all six roles at every frame of the scenario.
+Tracks: one row per (scenario, agent, frame) where that agent was observed. A scenario holds the
+ego and every vehicle seen on the ego's lane and both adjacent lanes. Roles ("front",
+"left_alongside", ...) are *not* stored: the task builder computes them from what is known at the
+forecast time t0 (:mod:`arnp_pyro.data.tasks`).
 
-=========  ======================================================================================
-column     meaning
-=========  ======================================================================================
-scenario_id  string id of the scenario
-frame      integer frame index inside the scenario (10 Hz), strictly increasing with ``t``
-t          seconds; 0 at the instant the ego's front centre crosses the lane marking
-role       ego, front, following, target_front, target_alongside, target_following
-present    False where that neighbour does not exist at that frame (its values are then 0)
-x          lateral position of the front centre, m, road frame, grows to the right (lane 1 left)
-y          longitudinal position of the front centre, m, grows in the direction of travel
-vx, vy     lateral / longitudinal velocity, m/s
-ax, ay     lateral / longitudinal acceleration, m/s^2
-length     vehicle length, m
-width      vehicle width, m
-lane_id    lane number (1 = leftmost), -1 where the source does not say
-=========  ======================================================================================
+==========  =====================================================================================
+column      meaning
+==========  =====================================================================================
+scenario_id string id of the scenario
+agent_id    integer id of the vehicle inside its scenario
+is_ego      True for the one ego vehicle of the scenario (present at every frame)
+frame       integer frame index (10 Hz); the same frame means the same instant for every agent
+t           seconds; 0 when the ego's front centre crosses the lane marking (for a lane keep: a
+            reference instant drawn like a crossing time)
+x           lateral position of the front centre, m, road frame, grows to the right (lane 1 left)
+y           longitudinal position of the front centre, m, grows in the direction of travel
+vx, vy      lateral / longitudinal velocity, m/s (from observations up to that frame)
+ax, ay      lateral / longitudinal acceleration, m/s^2
+length      vehicle length, m
+width       vehicle width, m
+lane_id     lane number (1 = leftmost), -1 where the source does not say
+fixed_role  optional: the role a data set fixed for this vehicle (LC_NGSIM ``.mat`` files choose
+            their five neighbours themselves); empty string elsewhere
+==========  =====================================================================================
 
-Roles are defined per frame relative to the ego's *original* lane (front, following) and its
-*target* lane (target_front ahead, target_alongside overlapping longitudinally, target_following
-behind), as in the LC_NGSIM data of Dong et al.
-
-Scenarios: ``scenario_id, direction`` (left/right), ``source`` (simulator, ngsim-i80, ...),
-``site``, ``split`` (train/val/test or empty) and optional extra columns.
+Scenarios: ``scenario_id``, ``kind`` (``left``, ``right``, ``keep``), ``source``, ``site``,
+``split`` (train/val/test or empty), ``origin_lane`` and ``target_lane`` (the ego's lane before
+and after the change, equal for a keep, -1 where unknown), the lane geometry as straight lanes in
+road coordinates: ``lane_x0`` (lateral position of lane 1's left marking, m), ``lane_width`` (m)
+and ``n_lanes`` (0 where the source has no geometry), and optional extra columns.
 """
 
 from __future__ import annotations
@@ -42,25 +48,43 @@ import numpy as np
 import pandas as pd
 
 __all__ = [
-    "ROLES",
-    "NEIGHBOUR_ROLES",
-    "FRAME_COLUMNS",
+    "SCHEMA_VERSION",
+    "TRACK_COLUMNS",
     "SCENARIO_COLUMNS",
     "VALUE_COLUMNS",
+    "KINDS",
+    "DT",
     "SchemaError",
     "ScenarioSet",
-    "validate_frames",
+    "validate_tracks",
     "validate_scenarios",
     "atomic_write_bytes",
     "atomic_dir",
+    "scenario_row",
+    "causal_diff",
 ]
 
-ROLES = ("ego", "front", "following", "target_front", "target_alongside", "target_following")
-NEIGHBOUR_ROLES = ROLES[1:]
+SCHEMA_VERSION = 2
 VALUE_COLUMNS = ("x", "y", "vx", "vy", "ax", "ay", "length", "width")
-FRAME_COLUMNS = ("scenario_id", "frame", "t", "role", "present", *VALUE_COLUMNS, "lane_id")
-SCENARIO_COLUMNS = ("scenario_id", "direction", "source", "site", "split")
+TRACK_COLUMNS = ("scenario_id", "agent_id", "is_ego", "frame", "t", *VALUE_COLUMNS, "lane_id")
+SCENARIO_COLUMNS = (
+    "scenario_id",
+    "kind",
+    "source",
+    "site",
+    "split",
+    "origin_lane",
+    "target_lane",
+    "lane_x0",
+    "lane_width",
+    "n_lanes",
+)
+KINDS = ("left", "right", "keep")
 DT = 0.1
+_REGENERATE = (
+    "regenerate it: `arnp simulate --out DIR` for simulated data, or re-import the raw files "
+    "(`arnp ngsim extract`, `arnp ngsim import-mat`, `arnp ngsim import-kinematics`)"
+)
 
 
 class SchemaError(ValueError):
@@ -71,98 +95,163 @@ def _where(source: str | os.PathLike | None) -> str:
     return f"{source}: " if source else ""
 
 
-def validate_frames(frames: pd.DataFrame, source=None) -> pd.DataFrame:
-    """Check a frames table and return it with canonical dtypes, sorted.
+def _first(mask: np.ndarray) -> int:
+    return int(np.flatnonzero(mask)[0])
+
+
+def _integers(df: pd.DataFrame, col: str, where: str) -> None:
+    vals = pd.to_numeric(df[col], errors="coerce")
+    bad = vals.isna().to_numpy() | ~np.isfinite(vals.to_numpy(dtype=float, na_value=np.nan))
+    if bad.any():
+        row = _first(bad)
+        raise SchemaError(
+            f"{where}column '{col}' row {row}: not an integer ({df[col].iloc[row]!r})"
+        )
+    if (vals != np.round(vals)).any():
+        row = _first((vals != np.round(vals)).to_numpy())
+        raise SchemaError(f"{where}column '{col}' row {row}: not an integer ({vals.iloc[row]!r})")
+    df[col] = vals.astype(np.int64)
+
+
+def _booleans(df: pd.DataFrame, col: str, where: str) -> None:
+    if df[col].dtype == bool:
+        return
+    ok = df[col].isin([True, False, 0, 1])
+    if not ok.all():
+        row = _first(~ok.to_numpy())
+        raise SchemaError(f"{where}column '{col}' row {row}: not a boolean ({df[col].iloc[row]!r})")
+    df[col] = df[col].astype(bool)
+
+
+def _finite(df: pd.DataFrame, col: str, where: str) -> None:
+    vals = pd.to_numeric(df[col], errors="coerce").to_numpy(dtype=np.float64)
+    bad = ~np.isfinite(vals)
+    if bad.any():
+        row = _first(bad)
+        raise SchemaError(
+            f"{where}column '{col}' row {row}: non-finite or non-numeric value "
+            f"{df[col].iloc[row]!r} (an agent that is not observed has no row, never NaN)"
+        )
+    df[col] = vals
+
+
+def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
+    """Check a tracks table and return it with canonical dtypes, sorted by scenario, agent, frame.
 
     Raises :class:`SchemaError` naming the file (``source``), the column and the first bad row.
     """
     where = _where(source)
-    missing = [c for c in FRAME_COLUMNS if c not in frames.columns]
+    if "role" in tracks.columns and "agent_id" not in tracks.columns:
+        raise SchemaError(
+            f"{where}a version-1 frames table (roles stored per frame, which leaked the future); "
+            + _REGENERATE
+        )
+    missing = [c for c in TRACK_COLUMNS if c not in tracks.columns]
     if missing:
-        raise SchemaError(f"{where}missing column(s) {missing}; expected {list(FRAME_COLUMNS)}")
-    df = frames.loc[:, list(FRAME_COLUMNS)].copy()
+        raise SchemaError(f"{where}missing column(s) {missing}; expected {list(TRACK_COLUMNS)}")
+    cols = list(TRACK_COLUMNS) + (["fixed_role"] if "fixed_role" in tracks.columns else [])
+    df = tracks.loc[:, cols].copy()
+    if len(df) == 0:
+        raise SchemaError(f"{where}the tracks table is empty")
     df["scenario_id"] = df["scenario_id"].astype(str)
-    bad_roles = sorted(set(df["role"].astype(str)) - set(ROLES))
-    if bad_roles:
-        raise SchemaError(f"{where}column 'role' has unknown value(s) {bad_roles}; allowed {ROLES}")
-    df["role"] = pd.Categorical(df["role"].astype(str), categories=list(ROLES))
-    for col in ("frame", "lane_id"):
-        vals = pd.to_numeric(df[col], errors="coerce")
-        if vals.isna().any():
-            row = int(np.flatnonzero(vals.isna().to_numpy())[0])
-            raise SchemaError(f"{where}column '{col}' row {row}: not an integer")
-        df[col] = vals.astype(np.int64)
-    if df["present"].dtype != bool:
-        pres = df["present"]
-        ok = pres.isin([True, False, 0, 1])
-        if not ok.all():
-            row = int(np.flatnonzero(~ok.to_numpy())[0])
-            raise SchemaError(f"{where}column 'present' row {row}: not a boolean")
-        df["present"] = pres.astype(bool)
+    for col in ("agent_id", "frame", "lane_id"):
+        _integers(df, col, where)
+    _booleans(df, "is_ego", where)
     for col in ("t", *VALUE_COLUMNS):
-        vals = pd.to_numeric(df[col], errors="coerce").to_numpy(dtype=np.float64)
-        bad = ~np.isfinite(vals)
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise SchemaError(
-                f"{where}column '{col}' row {row}: non-finite value {df[col].iloc[row]!r} "
-                "(absent neighbours must hold 0 with present=False, never NaN)"
-            )
-        df[col] = vals
-    key = ["scenario_id", "role", "frame"]
-    dup = df.duplicated(key)
+        _finite(df, col, where)
+    if "fixed_role" in df.columns:
+        df["fixed_role"] = df["fixed_role"].fillna("").astype(str)
+    dup = df.duplicated(["scenario_id", "agent_id", "frame"])
     if dup.any():
-        row = int(np.flatnonzero(dup.to_numpy())[0])
+        row = _first(dup.to_numpy())
         r = df.iloc[row]
         raise SchemaError(
-            f"{where}duplicate (scenario_id, role, frame) = ({r.scenario_id}, {r.role}, "
+            f"{where}duplicate (scenario_id, agent_id, frame) = ({r.scenario_id}, {r.agent_id}, "
             f"{r.frame}) at row {row}"
         )
-    df = df.sort_values(["scenario_id", "role", "frame"], kind="stable").reset_index(drop=True)
-    # t must increase with frame inside each (scenario, role)
-    dt = np.diff(df["t"].to_numpy())
-    same = (df["scenario_id"].to_numpy()[1:] == df["scenario_id"].to_numpy()[:-1]) & (
-        df["role"].to_numpy()[1:] == df["role"].to_numpy()[:-1]
-    )
-    bad = same & (dt <= 0)
+    df = df.sort_values(["scenario_id", "agent_id", "frame"], kind="stable").reset_index(drop=True)
+    sid = df["scenario_id"].to_numpy()
+    aid = df["agent_id"].to_numpy()
+    same = (sid[1:] == sid[:-1]) & (aid[1:] == aid[:-1])
+    bad = same & (np.diff(df["t"].to_numpy()) <= 0)
     if bad.any():
-        row = int(np.flatnonzero(bad)[0]) + 1
+        row = _first(bad) + 1
         raise SchemaError(f"{where}column 't' row {row}: frames out of order (t does not increase)")
-    # every role at every frame: the tensors are built on a complete grid
-    counts = df.groupby(["scenario_id", "role"], observed=False).size().unstack("role")
-    if (counts.nunique(axis=1) != 1).any():
-        sid = counts.index[(counts.nunique(axis=1) != 1).to_numpy()][0]
+    # one ego per scenario, the same agent at every row, observed at consecutive frames
+    ego_agents = df[df["is_ego"]].groupby("scenario_id")["agent_id"].nunique()
+    all_ids = df["scenario_id"].unique()
+    no_ego = sorted(set(all_ids) - set(ego_agents.index))
+    if no_ego:
+        raise SchemaError(f"{where}column 'is_ego': scenario {no_ego[0]!r} has no ego")
+    if (ego_agents > 1).any():
+        s = ego_agents.index[(ego_agents > 1).to_numpy()][0]
+        raise SchemaError(f"{where}column 'is_ego': scenario {s!r} has more than one ego agent")
+    mixed = df.groupby(["scenario_id", "agent_id"])["is_ego"].nunique()
+    if (mixed > 1).any():
+        s, a = mixed.index[(mixed > 1).to_numpy()][0]
         raise SchemaError(
-            f"{where}scenario {sid!r}: the six roles do not have the same frames "
-            f"(rows per role {counts.loc[sid].to_dict()})"
+            f"{where}column 'is_ego': agent {a} of scenario {s!r} is the ego on some rows only"
         )
-    ego = df[df["role"] == "ego"]
-    if not ego["present"].all():
-        row = int(ego.index[~ego["present"].to_numpy()][0])
-        raise SchemaError(f"{where}column 'present' row {row}: the ego must be present")
+    ego = df[df["is_ego"]]
+    gaps = ego.groupby("scenario_id")["frame"].agg(lambda f: int(f.max() - f.min() + 1 - len(f)))
+    if (gaps != 0).any():
+        s = gaps.index[(gaps != 0).to_numpy()][0]
+        raise SchemaError(
+            f"{where}column 'frame': the ego of scenario {s!r} is missing at some frames "
+            "(the ego must be observed at every frame of its scenario)"
+        )
+    # a frame is one instant for every agent of a scenario
+    tk = df.groupby(["scenario_id", "frame"])["t"].agg(lambda t: float(t.max() - t.min()))
+    if (tk > 1e-6).any():
+        s, f = tk.index[(tk > 1e-6).to_numpy()][0]
+        raise SchemaError(f"{where}column 't': frame {f} of scenario {s!r} has several times")
     return df
 
 
 def validate_scenarios(scen: pd.DataFrame, source=None) -> pd.DataFrame:
     where = _where(source)
+    if "direction" in scen.columns and "kind" not in scen.columns:
+        raise SchemaError(
+            f"{where}a version-1 scenarios table ('direction', no 'kind'); " + _REGENERATE
+        )
     missing = [c for c in SCENARIO_COLUMNS if c not in scen.columns]
     if missing:
         raise SchemaError(f"{where}missing column(s) {missing}; expected {list(SCENARIO_COLUMNS)}")
-    df = scen.copy()
-    for col in SCENARIO_COLUMNS:
+    df = scen.copy().reset_index(drop=True)
+    for col in ("scenario_id", "kind", "source", "site", "split"):
         df[col] = df[col].fillna("").astype(str)
-    bad = ~df["direction"].isin(["left", "right", "none"])
+    for col in ("origin_lane", "target_lane", "n_lanes"):
+        _integers(df, col, where)
+    for col in ("lane_x0", "lane_width"):
+        _finite(df, col, where)
+    bad = ~df["kind"].isin(KINDS)
     if bad.any():
-        row = int(np.flatnonzero(bad.to_numpy())[0])
+        row = _first(bad.to_numpy())
         raise SchemaError(
-            f"{where}column 'direction' row {row}: {df['direction'].iloc[row]!r} is not "
-            "'left', 'right' or 'none'"
+            f"{where}column 'kind' row {row}: {df['kind'].iloc[row]!r} is not one of {list(KINDS)}"
+        )
+    bad = (df["n_lanes"] > 0) & (df["lane_width"] <= 0)
+    if bad.any():
+        row = _first(bad.to_numpy())
+        raise SchemaError(f"{where}column 'lane_width' row {row}: must be > 0 where n_lanes > 0")
+    known = (df["origin_lane"] >= 0) & (df["target_lane"] >= 0)
+    keep = df["kind"] == "keep"
+    bad = known & (keep != (df["origin_lane"] == df["target_lane"]))
+    bad |= known & ~keep & ((df["target_lane"] - df["origin_lane"]).abs() != 1)
+    bad |= known & (df["kind"] == "left") & (df["target_lane"] > df["origin_lane"])
+    bad |= known & (df["kind"] == "right") & (df["target_lane"] < df["origin_lane"])
+    if bad.any():
+        row = _first(bad.to_numpy())
+        r = df.iloc[row]
+        raise SchemaError(
+            f"{where}row {row}: kind {r.kind!r} does not fit origin_lane {r.origin_lane} -> "
+            f"target_lane {r.target_lane} (lane 1 is the leftmost)"
         )
     dup = df["scenario_id"].duplicated()
     if dup.any():
-        row = int(np.flatnonzero(dup.to_numpy())[0])
+        row = _first(dup.to_numpy())
         raise SchemaError(f"{where}column 'scenario_id' row {row}: duplicate id")
-    return df.reset_index(drop=True)
+    return df
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
@@ -210,39 +299,60 @@ class atomic_dir:
 
 @dataclass
 class ScenarioSet:
-    """Frames and scenario tables of a data set, validated on construction."""
+    """Tracks and scenario tables of a data set, validated on construction."""
 
-    frames: pd.DataFrame
+    tracks: pd.DataFrame
     scenarios: pd.DataFrame
     meta: dict = field(default_factory=dict)
     source: str | None = None
 
     def __post_init__(self):
-        self.frames = validate_frames(self.frames, self.source)
+        self.tracks = validate_tracks(self.tracks, self.source)
         self.scenarios = validate_scenarios(self.scenarios, self.source)
-        fs = set(self.frames["scenario_id"].unique())
+        fs = set(self.tracks["scenario_id"].unique())
         ss = set(self.scenarios["scenario_id"])
         if fs != ss:
             extra = sorted(fs ^ ss)[:5]
             raise SchemaError(
-                f"{_where(self.source)}frames and scenarios tables disagree on scenario ids "
+                f"{_where(self.source)}tracks and scenarios tables disagree on scenario ids "
                 f"(e.g. {extra})"
             )
+        self.meta = {**self.meta, "schema_version": SCHEMA_VERSION}
 
     def __len__(self) -> int:
         return len(self.scenarios)
 
     @property
     def has_neighbours(self) -> bool:
-        nb = self.frames[self.frames["role"] != "ego"]
-        return bool(nb["present"].any())
+        return bool((~self.tracks["is_ego"]).any())
+
+    @property
+    def fixed_roles(self) -> bool:
+        """True where the data set chose the neighbours itself (LC_NGSIM ``.mat``)."""
+        return "fixed_role" in self.tracks.columns and bool((self.tracks["fixed_role"] != "").any())
+
+    @property
+    def ego(self) -> pd.DataFrame:
+        return self.tracks[self.tracks["is_ego"]]
+
+    def kind_counts(self) -> dict:
+        return {k: int(v) for k, v in self.scenarios["kind"].value_counts().items()}
 
     def subset(self, scenario_ids) -> ScenarioSet:
         ids = [str(s) for s in scenario_ids]
-        idset = set(ids)
-        fr = self.frames[self.frames["scenario_id"].isin(idset)]
+        tr = self.tracks[self.tracks["scenario_id"].isin(set(ids))]
         sc = self.scenarios.set_index("scenario_id").loc[ids].reset_index()
-        return ScenarioSet(fr, sc, dict(self.meta), self.source)
+        return ScenarioSet(tr, sc, dict(self.meta), self.source)
+
+    def where(self, **columns) -> ScenarioSet:
+        """The scenarios whose columns equal the given values (a value may be a tuple of them)."""
+        m = np.ones(len(self.scenarios), bool)
+        for col, v in columns.items():
+            vals = v if isinstance(v, (tuple, list, set)) else (v,)
+            m &= self.scenarios[col].isin(vals).to_numpy()
+        if not m.any():
+            raise SchemaError(f"{_where(self.source)}no scenario with {columns}")
+        return self.subset(self.scenarios.loc[m, "scenario_id"])
 
     def split(self, name: str) -> ScenarioSet:
         ids = self.scenarios.loc[self.scenarios["split"] == name, "scenario_id"]
@@ -250,13 +360,18 @@ class ScenarioSet:
             raise SchemaError(f"{_where(self.source)}no scenario has split {name!r}")
         return self.subset(ids)
 
-    def with_split(self, fractions=(0.7, 0.15, 0.15), seed: int = 0) -> ScenarioSet:
-        """Assign train/val/test by scenario (never by frame), deterministic for ``seed``."""
+    def with_split(self, fractions=(0.7, 0.15, 0.15), seed: int = 0, group=None) -> ScenarioSet:
+        """Assign train/val/test by scenario (never by frame), deterministic for ``seed``.
+
+        ``group`` names a scenarios column whose values are kept together (e.g. the source file:
+        vehicles of one recording share traffic).
+        """
         if len(fractions) != 3 or abs(sum(fractions) - 1) > 1e-6 or min(fractions) < 0:
             raise ValueError(
                 f"fractions must be three non-negative numbers summing to 1: {fractions}"
             )
-        ids = np.array(sorted(self.scenarios["scenario_id"]))
+        key = self.scenarios[group] if group else self.scenarios["scenario_id"]
+        ids = np.array(sorted(key.astype(str).unique()))
         rng = np.random.default_rng(seed)
         rng.shuffle(ids)
         n = len(ids)
@@ -266,29 +381,20 @@ class ScenarioSet:
         lab.update({s: "val" for s in ids[n_tr : n_tr + n_va]})
         lab.update({s: "test" for s in ids[n_tr + n_va :]})
         sc = self.scenarios.copy()
-        sc["split"] = sc["scenario_id"].map(lab)
+        sc["split"] = key.astype(str).map(lab)
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
-        return ScenarioSet(self.frames, sc, meta, self.source)
+        return ScenarioSet(self.tracks, sc, meta, self.source)
 
     def ego_only(self) -> ScenarioSet:
-        """The same scenarios with every neighbour marked absent (an ego-only data set)."""
-        f = self.frames.copy()
-        nb = (f["role"] != "ego").to_numpy()
-        f.loc[nb, "present"] = False
-        f.loc[nb, list(VALUE_COLUMNS)] = 0.0
-        f.loc[nb, "lane_id"] = -1
-        return ScenarioSet(f, self.scenarios, dict(self.meta, ego_only=True), self.source)
-
-    def role_array(self, scenario_id: str, role: str, column: str) -> np.ndarray:
-        f = self.frames
-        m = (f["scenario_id"] == str(scenario_id)) & (f["role"] == role)
-        return f.loc[m, column].to_numpy()
+        """The same scenarios with every other vehicle removed (an ego-only data set)."""
+        tr = self.tracks[self.tracks["is_ego"]]
+        return ScenarioSet(tr, self.scenarios, dict(self.meta, ego_only=True), self.source)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the set as a folder, atomically (built under a temporary name, then renamed)."""
         path = Path(path)
         with atomic_dir(path) as tmp:
-            self.frames.to_parquet(tmp / "frames.parquet", index=False)
+            self.tracks.to_parquet(tmp / "tracks.parquet", index=False)
             self.scenarios.to_parquet(tmp / "scenarios.parquet", index=False)
             (tmp / "meta.json").write_text(json.dumps(self.meta, indent=2, default=str))
         return path
@@ -298,43 +404,76 @@ class ScenarioSet:
         path = Path(path)
         if not path.is_dir():
             raise SchemaError(
-                f"{path}: not a scenario-set folder (frames.parquet, scenarios.parquet)"
+                f"{path}: not a scenario-set folder (tracks.parquet, scenarios.parquet)"
             )
-        for name in ("frames.parquet", "scenarios.parquet"):
+        if (path / "frames.parquet").exists() and not (path / "tracks.parquet").exists():
+            raise SchemaError(
+                f"{path}: a scenario set of schema version 1 (frames.parquet with roles stored "
+                "per frame); version 2 stores agent tracks and computes roles at t0, so "
+                + _REGENERATE
+            )
+        for name in ("tracks.parquet", "scenarios.parquet"):
             if not (path / name).exists():
                 raise SchemaError(f"{path / name}: missing")
+        meta = {}
+        if (path / "meta.json").exists():
+            try:
+                meta = json.loads((path / "meta.json").read_text())
+            except json.JSONDecodeError as e:
+                raise SchemaError(f"{path / 'meta.json'}: not valid JSON ({e})") from e
+        version = meta.get("schema_version", 1)
+        if version != SCHEMA_VERSION:
+            raise SchemaError(
+                f"{path / 'meta.json'}: schema_version {version}, this version reads "
+                f"{SCHEMA_VERSION}; " + _REGENERATE
+            )
         try:
-            frames = pd.read_parquet(path / "frames.parquet")
+            tracks = pd.read_parquet(path / "tracks.parquet")
             scen = pd.read_parquet(path / "scenarios.parquet")
         except Exception as e:  # pyarrow raises many types for a truncated file
             raise SchemaError(f"{path}: cannot read Parquet ({e})") from e
-        meta = {}
-        if (path / "meta.json").exists():
-            meta = json.loads((path / "meta.json").read_text())
-        validate_frames(frames, path / "frames.parquet")
         validate_scenarios(scen, path / "scenarios.parquet")
-        return cls(frames, scen, meta, str(path))
+        validate_tracks(tracks, path / "tracks.parquet")
+        return cls(tracks, scen, meta, str(path))
 
     @classmethod
     def concat(cls, sets: list[ScenarioSet]) -> ScenarioSet:
+        tracks = [s.tracks for s in sets]
+        if any("fixed_role" in t.columns for t in tracks):
+            tracks = [t if "fixed_role" in t.columns else t.assign(fixed_role="") for t in tracks]
         return cls(
-            pd.concat([s.frames for s in sets], ignore_index=True),
+            pd.concat(tracks, ignore_index=True),
             pd.concat([s.scenarios for s in sets], ignore_index=True),
             {"parts": [s.meta for s in sets]},
         )
 
 
-def empty_role_rows(scenario_id: str, frames: np.ndarray, t: np.ndarray, role: str) -> pd.DataFrame:
-    """Rows of an absent role (present=False, zeros) on the given frames."""
-    n = len(frames)
-    d = {
-        "scenario_id": [scenario_id] * n,
-        "frame": frames.astype(np.int64),
-        "t": t.astype(np.float64),
-        "role": [role] * n,
-        "present": np.zeros(n, bool),
+def scenario_row(scenario_id: str, kind: str, source: str, site: str, **extra) -> dict:
+    """A scenarios-table row with the geometry unknown unless given."""
+    row = {
+        "scenario_id": scenario_id,
+        "kind": kind,
+        "source": source,
+        "site": site,
+        "split": "",
+        "origin_lane": -1,
+        "target_lane": -1,
+        "lane_x0": 0.0,
+        "lane_width": 0.0,
+        "n_lanes": 0,
     }
-    for c in VALUE_COLUMNS:
-        d[c] = np.zeros(n)
-    d["lane_id"] = np.full(n, -1, np.int64)
-    return pd.DataFrame(d)
+    row.update(extra)
+    return row
+
+
+def causal_diff(v: np.ndarray, dt: float = DT, axis: int = 0) -> np.ndarray:
+    """Backward difference along ``axis`` (the first value repeats the second): a frame's rate
+    of change uses that frame and the one before, never a later one."""
+    v = np.asarray(v, dtype=np.float64)
+    d = np.diff(v, axis=axis) / dt
+    first = (
+        np.take(d, [0], axis=axis)
+        if v.shape[axis] > 1
+        else np.zeros_like(np.take(v, [0], axis=axis))
+    )
+    return np.concatenate([first, d], axis=axis)

@@ -1,35 +1,42 @@
 """A lane-change traffic simulator: the built-in, download-free data set.
 
-Each scenario is a small two-lane world (the ego's lane and the target lane) around one lane
-change, simulated at 10 Hz and cut to -10 s .. +10 s around the instant the ego's front centre
-crosses the lane marking (201 frames), in the scenario schema of :mod:`arnp_pyro.data.schema`.
+Each scenario is a world of up to three lanes (the ego's lane and both adjacent lanes, where the
+road has them), every lane populated, simulated at 10 Hz and cut to -10 s .. +10 s around the
+instant the ego's front centre crosses the lane marking (201 frames), in the agent-track schema
+of :mod:`arnp_pyro.data.schema`. The ego changes to the left, to the right, or keeps its lane
+(about the real I-80 shares: 124 left, 41 right, 40 keeps); for a keep, t = 0 is a reference
+instant drawn like a crossing time. So the intention is something a model has to infer.
 
 Model
 -----
 * Longitudinal motion: the Intelligent Driver Model (Treiber, Hennecke & Helbing 2000),
   ``a = a_max [1 - (v/v0)^4 - (s*/s)^2]``, ``s* = s0 + max(0, vT + v dv / (2 sqrt(a_max b)))``,
-  with per-driver parameters (v0, T, s0, a_max, b) and Ornstein-Uhlenbeck acceleration noise.
-  Each lane's head vehicle tracks a lane speed profile with stop-and-go oscillations.
-* Decision: after the intention time the ego evaluates the gap it is beside with a MOBIL-style
-  rule (Kesting, Treiber & Helbing 2007): safety (the new follower's braking must stay above
-  ``-b_safe`` for both the ego and its new follower, with ``b_safe`` growing while the driver
-  waits; both gaps above ``s_min``) and incentive
-  ``a_e' - a_e + p (a_f' - a_f) > a_th - u(t)``,
-  where the urgency ``u`` grows with time since the intention (the change is mandatory).
-* Reactions: a courteous target-lane follower yields once the ego signals (it treats the ego as a
-  relaxed leader), an assertive one closes the gap (shorter time headway) for 5 s; once the ego
-  moves over the follower brakes for it; the ego brakes for the tighter of its old and new
-  leaders until it crosses, then follows its new leader; the old follower closes up.
-* Lateral motion: a minimum-jerk (quintic) profile of lognormal duration, from the ego's lateral
-  position to the target lane centre plus an in-lane offset; every vehicle wanders in its lane
-  (an Ornstein-Uhlenbeck lateral offset).
+  with per-driver parameters and Ornstein-Uhlenbeck acceleration noise, one vectorised step for
+  every vehicle of every lane. Each lane's head vehicle tracks a lane speed profile with
+  stop-and-go oscillations.
+* Decision: after the intention time the ego evaluates the gap beside it with a MOBIL-style rule
+  (Kesting, Treiber & Helbing 2007): safety (neither the ego nor its new follower brakes harder
+  than ``b_safe``, which grows while the driver waits; both gaps above ``s_min``) and incentive
+  ``a_e' - a_e + p (a_f' - a_f) > a_th - u(t)`` with an urgency ``u`` growing with time.
+* Reactions: a courteous target-lane follower yields once the ego signals, an assertive one
+  closes the gap for 5 s; once the ego moves over the follower brakes for it; the ego brakes for
+  the tighter of its old and new leaders until it crosses.
+* Lateral motion, with the variability real drivers show (calibrated against the real I-80
+  changes, see ``tests/test_simulator.py``): a minimum-jerk (quintic) move whose time axis is
+  warped (asymmetric profiles: the peak speed early or late), sometimes in two phases with a
+  pause between them; a drift towards the marking before the move; durations lognormal and
+  shorter at higher speed; aborted attempts (a move towards the target lane and back before the
+  real change); and in-lane weaving of every driver (a smooth offset: an Ornstein-Uhlenbeck
+  lateral speed, integrated and pulled back to the lane centre, its size varying by driver).
 * Vehicles: cars and a few trucks (longer, wider, slower to accelerate).
 * Regimes: ``i80`` congested (lane speeds about 4-11 m/s, strong oscillations) and ``us101``
   (about 11-18 m/s).
 * Optional measurement noise like NGSIM's video tracking: correlated position noise, with
-  velocities and accelerations recomputed from the noisy positions by finite differences.
+  velocities and accelerations recomputed from the noisy positions by backward differences.
 
-Everything is deterministic for ``seed``; scenario ``i`` depends only on ``(seed, i)``.
+Velocities and accelerations in the output are backward differences (a frame's value uses that
+frame and earlier ones only). Everything is deterministic for ``seed``; scenario ``i`` depends
+only on ``(seed, i)``.
 """
 
 from __future__ import annotations
@@ -39,8 +46,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-from .neighbours import FrameIndex, extract_event
-from .schema import DT, ScenarioSet
+from .schema import DT, ScenarioSet, causal_diff, scenario_row
 
 __all__ = [
     "SimConfig",
@@ -51,6 +57,7 @@ __all__ = [
     "simulate_worlds",
     "World",
     "world_states",
+    "world_tracks",
 ]
 
 LANE_WIDTH = 3.66  # m (12 ft, the NGSIM sites' lane width)
@@ -60,15 +67,18 @@ LANE_WIDTH = 3.66  # m (12 ft, the NGSIM sites' lane width)
 class Regime:
     n_lanes: int
     lane_speed: tuple[float, float]  # uniform range of the origin lane's mean speed (m/s)
-    target_speed_gain: tuple[float, float]  # mean, sd of (target - origin) speed for left changes
+    left_gain: tuple[float, float]  # mean, sd of (left lane - own lane) mean speed
+    right_gain: tuple[float, float]  # mean, sd of (right lane - own lane) mean speed
     osc_amplitude: tuple[float, float]  # stop-and-go amplitude range (m/s)
     osc_period: tuple[float, float]  # s
     site: str
 
 
 REGIMES = {
-    "i80": Regime(6, (4.5, 9.5), (0.8, 0.8), (0.5, 2.5), (25.0, 70.0), "sim-i80"),
-    "us101": Regime(5, (11.5, 17.0), (0.8, 1.0), (0.2, 1.2), (30.0, 90.0), "sim-us101"),
+    "i80": Regime(6, (4.5, 9.5), (0.8, 0.8), (-0.2, 0.8), (0.5, 2.5), (25.0, 70.0), "sim-i80"),
+    "us101": Regime(
+        5, (11.5, 17.0), (0.8, 1.0), (-0.3, 1.0), (0.2, 1.2), (30.0, 90.0), "sim-us101"
+    ),
 }
 
 
@@ -79,17 +89,26 @@ class SimConfig:
     n_scenarios: int = 200
     seed: int = 0
     regime: str = "i80"
-    left_fraction: float = 0.75  # the real I-80 set has 124 left and 41 right changes
+    keep_fraction: float = 40 / 205  # the real I-80 set: 40 keeps beside 165 changes
+    left_fraction: float = 0.75  # of the changes: 124 left, 41 right in the real I-80 set
     noise: bool = False  # NGSIM-like measurement noise
     noise_x_sd: float = 0.08  # m
     noise_y_sd: float = 0.25  # m
-    lc_duration_median: float = 8.5  # s, quintic duration; 10-90 % shift takes 0.507 of it
-    lc_duration_sigma: float = 0.38  # lognormal sigma
+    lc_duration_median: float = 8.0  # s, duration of the quintic move at 7.5 m/s
+    lc_duration_sigma: float = 0.42  # lognormal sigma
+    duration_speed_exponent: float = -0.25  # duration ~ (speed / 7.5 m/s) ** exponent
+    asymmetry_sigma: float = 0.25  # lognormal sigma of the time-warp exponent of the profile
+    p_two_phase: float = 0.2  # the move pauses part-way
+    p_abort: float = 0.1  # an aborted attempt (towards the target lane and back) comes first
+    drift_max: float = 0.6  # m, largest drift towards the marking before the move
+    weave_sd_median: float = 0.06  # m/s, in-lane weaving (OU lateral speed) of the median driver
+    weave_sd_sigma: float = 0.5  # lognormal spread of the weaving size across drivers
     truck_fraction: float = 0.06
     p_courteous: float = 0.5
     p_assertive: float = 0.25
     p_no_front: float = 0.05
     p_no_following: float = 0.05
+    vehicles_per_lane: int = 11  # side lanes; the ego's lane has up to 3 ahead and 3 behind
     before_s: float = 10.0
     after_s: float = 10.0
     sim_seconds: float = 70.0
@@ -99,8 +118,12 @@ class SimConfig:
             raise ValueError(f"regime must be one of {sorted(REGIMES)}, got {self.regime!r}")
         if self.n_scenarios < 1:
             raise ValueError(f"n_scenarios must be >= 1, got {self.n_scenarios}")
-        if not 0 <= self.left_fraction <= 1:
-            raise ValueError(f"left_fraction must be in [0, 1], got {self.left_fraction}")
+        for name in ("left_fraction", "keep_fraction", "p_two_phase", "p_abort"):
+            v = getattr(self, name)
+            if not 0 <= v <= 1:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if self.vehicles_per_lane < 1:
+            raise ValueError(f"vehicles_per_lane must be >= 1, got {self.vehicles_per_lane}")
 
 
 @dataclass
@@ -113,11 +136,13 @@ class World:
     x: np.ndarray  # [steps, n] front-centre lateral position
     length: np.ndarray  # [n]
     width: np.ndarray  # [n]
-    lane_a: int
-    lane_b: int
+    kind: str  # left, right, keep
+    lane_a: int  # origin lane
+    lane_b: int  # target lane (= lane_a for a keep)
+    n_lanes: int
     ego: int
-    crossing_step: int
-    start_step: int
+    crossing_step: int  # the crossing, or the reference instant of a keep
+    start_step: int | None
     duration: float
     info: dict
 
@@ -135,31 +160,83 @@ def _quintic(tau):
     return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
 
 
-def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None:
-    """Simulate scenario ``index``; ``None`` when no lane change fitted in the window."""
-    reg = REGIMES[cfg.regime]
-    rng = np.random.default_rng([cfg.seed, index, attempt])
-    steps = int(round(cfg.sim_seconds / DT)) + 1
-    left = rng.random() < cfg.left_fraction
-    if left:
-        lane_a = int(rng.integers(2, reg.n_lanes + 1))
-        lane_b = lane_a - 1
-    else:
-        lane_a = int(rng.integers(1, reg.n_lanes))
-        lane_b = lane_a + 1
-    v_a = rng.uniform(*reg.lane_speed)
-    gain = rng.normal(*reg.target_speed_gain) if left else rng.normal(0.0, 0.8)
-    v_b = max(1.5, v_a + gain)
+class _Lateral:
+    """The ego's lateral manoeuvre: drift, optional aborted attempt, (two-phase) change."""
 
-    # vehicles: origin lane [head, front, EGO, following, following2], target lane n_b vehicles
-    has_front = rng.random() >= cfg.p_no_front
-    has_follow = rng.random() >= cfg.p_no_following
-    origin_ahead = 2 if has_front else 0
-    origin_behind = 2 if has_follow else 0
-    n_b = 14
-    n = origin_ahead + 1 + origin_behind + n_b
-    ego = origin_ahead
-    lane = np.array([0] * (origin_ahead + 1 + origin_behind) + [1] * n_b)  # 0 origin, 1 target
+    def __init__(self, cfg: SimConfig, rng, direction: int):
+        self.dir = direction  # -1 left, +1 right, 0 keep
+        self.warp = float(np.exp(cfg.asymmetry_sigma * rng.normal()))
+        self.two_phase = bool(rng.random() < cfg.p_two_phase)
+        self.first = rng.uniform(0.3, 0.65)
+        self.pause = rng.uniform(0.5, 2.0)
+        self.abort = bool(rng.random() < cfg.p_abort)
+        self.abort_amp = rng.uniform(0.4, 1.1)
+        self.abort_len = rng.uniform(2.5, 4.5)
+        self.drift = rng.uniform(0.0, cfg.drift_max)
+        self.drift_len = rng.uniform(2.0, 5.0)
+        self.noise = rng.normal()
+        self.final_offset = rng.normal(0.0, 0.15)
+
+    def duration(self, cfg: SimConfig, speed: float) -> float:
+        d = cfg.lc_duration_median * (max(speed, 1.0) / 7.5) ** cfg.duration_speed_exponent
+        return float(np.clip(d * np.exp(cfg.lc_duration_sigma * self.noise), 3.0, 20.0))
+
+    def drift_at(self, t_since_intention: float) -> float:
+        return self.dir * self.drift * float(_quintic(t_since_intention / self.drift_len))
+
+    def abort_at(self, t_since: float) -> float:
+        if not 0 <= t_since <= self.abort_len:
+            return 0.0
+        return self.dir * self.abort_amp * float(np.sin(np.pi * t_since / self.abort_len) ** 2)
+
+    def move_at(self, t_since: float, duration: float) -> float:
+        """Fraction of the change done ``t_since`` seconds after its start."""
+        if not self.two_phase:
+            return float(_quintic((max(t_since, 0.0) / duration) ** self.warp))
+        d1, d2 = self.first * duration, (1 - self.first) * duration
+        p1 = _quintic((max(t_since, 0.0) / d1) ** self.warp)
+        p2 = _quintic(max(t_since - d1 - self.pause, 0.0) / d2)
+        return float(self.first * p1 + (1 - self.first) * p2)
+
+
+def _choose_kind(cfg: SimConfig, rng, n_lanes: int) -> tuple[str, int, int]:
+    u = rng.random()
+    if u < cfg.keep_fraction:
+        lane_a = int(rng.integers(1, n_lanes + 1))
+        return "keep", lane_a, lane_a
+    if rng.random() < cfg.left_fraction:
+        lane_a = int(rng.integers(2, n_lanes + 1))
+        return "left", lane_a, lane_a - 1
+    lane_a = int(rng.integers(1, n_lanes))
+    return "right", lane_a, lane_a + 1
+
+
+def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None:
+    """Simulate scenario ``index``; ``None`` when the manoeuvre did not fit in the window."""
+    reg = REGIMES[cfg.regime]
+    # the manoeuvre depends on (seed, index) alone, so rejected attempts cannot skew the mix
+    kind, lane_a, lane_b = _choose_kind(cfg, np.random.default_rng([cfg.seed, index]), reg.n_lanes)
+    rng = np.random.default_rng([cfg.seed, index, attempt, 1])
+    steps = int(round(cfg.sim_seconds / DT)) + 1
+    direction = {"left": -1, "right": 1, "keep": 0}[kind]
+    lanes = [ln for ln in (lane_a - 1, lane_a, lane_a + 1) if 1 <= ln <= reg.n_lanes]
+    v_a = rng.uniform(*reg.lane_speed)
+    lane_v = {
+        lane_a - 1: max(1.5, v_a + rng.normal(*reg.left_gain)),
+        lane_a: v_a,
+        lane_a + 1: max(1.5, v_a + rng.normal(*reg.right_gain)),
+    }
+
+    # vehicles: own lane [ahead..., EGO, behind...], each adjacent lane a platoon
+    n_ahead = 3 if rng.random() >= cfg.p_no_front else 0
+    n_behind = 3 if rng.random() >= cfg.p_no_following else 0
+    lane_of_veh = [lane_a] * (n_ahead + 1 + n_behind)
+    for ln in lanes:
+        if ln != lane_a:
+            lane_of_veh += [ln] * cfg.vehicles_per_lane
+    lane0 = np.array(lane_of_veh)
+    n = len(lane0)
+    ego = n_ahead
 
     truck = rng.random(n) < cfg.truck_fraction
     truck[ego] = rng.random() < cfg.truck_fraction / 2
@@ -171,138 +248,133 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
     s0 = rng.uniform(1.5, 3.0, n)
     amax = rng.uniform(0.8, 1.6, n) * np.where(truck, 0.6, 1.0)
     bcomf = rng.uniform(1.5, 2.5, n)
-    v0 = np.where(lane == 0, v_a, v_b) * rng.uniform(1.25, 1.6, n) + 2.0
+    v_mean = np.array([lane_v[ln] for ln in lane0])
+    v0 = v_mean * rng.uniform(1.25, 1.6, n) + 2.0
+    weave = cfg.weave_sd_median * np.exp(cfg.weave_sd_sigma * rng.normal(size=n))
 
     # lane speed profiles with stop-and-go oscillation and OU variation (head vehicles track them)
     t = np.arange(steps) * DT
-    prof = np.zeros((2, steps))
-    for k, vm in enumerate((v_a, v_b)):
+    prof = {}
+    for ln in lanes:
         amp = rng.uniform(*reg.osc_amplitude)
         per = rng.uniform(*reg.osc_period)
         ph = rng.uniform(0, 2 * np.pi)
+        e = rng.normal(size=steps) * 0.6 * np.sqrt(2 * DT / 8.0)
         ou = np.zeros(steps)
         for i in range(1, steps):
-            ou[i] = ou[i - 1] * (1 - DT / 8.0) + 0.6 * np.sqrt(2 * DT / 8.0) * rng.normal()
-        prof[k] = np.maximum(0.5, vm + amp * np.sin(2 * np.pi * t / per + ph) + ou)
+            ou[i] = ou[i - 1] * (1 - DT / 8.0) + e[i]
+        prof[ln] = np.maximum(0.5, lane_v[ln] + amp * np.sin(2 * np.pi * t / per + ph) + ou)
+    prof_arr = np.stack([prof.get(ln, np.zeros(steps)) for ln in range(reg.n_lanes + 2)])
 
     # initial positions: equilibrium gaps s = s0 + vT + exponential slack
+    v = np.array([prof[ln][0] for ln in lane0]) * rng.uniform(0.95, 1.05, n)
     y = np.zeros(n)
-    v = np.where(lane == 0, prof[0, 0], prof[1, 0]) * rng.uniform(0.95, 1.05, n)
-    order_a = list(range(origin_ahead + 1 + origin_behind))  # front to back
-    pos = 0.0
-    for i in order_a:
-        if i == ego:
-            y[i] = 0.0
-            continue
-    # place relative to the ego
-    for k in range(ego - 1, -1, -1):  # ahead
-        nxt = k + 1
-        y[k] = y[nxt] + length[k] + s0[nxt] + v[nxt] * T[nxt] + rng.exponential(6.0)
-    for k in range(ego + 1, origin_ahead + 1 + origin_behind):  # behind
+    for k in range(ego - 1, -1, -1):  # ahead of the ego
+        y[k] = y[k + 1] + length[k] + s0[k + 1] + v[k + 1] * T[k + 1] + rng.exponential(6.0)
+    for k in range(ego + 1, n_ahead + 1 + n_behind):  # behind
         y[k] = y[k - 1] - length[k - 1] - s0[k] - v[k] * T[k] - rng.exponential(6.0)
-    idx_b = np.arange(n - n_b, n)
-    pos = rng.uniform(40.0, 110.0) + (v_a - v_b) * 25.0  # the target platoon drifts past the ego
-    for j, k in enumerate(idx_b):
-        if j == 0:
-            y[k] = pos
-        else:
-            prev = idx_b[j - 1]
-            y[k] = y[prev] - length[prev] - s0[k] - v[k] * T[k] - rng.exponential(7.0)
+    for ln in lanes:
+        if ln == lane_a:
+            continue
+        idx = np.flatnonzero(lane0 == ln)
+        # the platoon starts ahead and drifts past the ego at the speed difference
+        y[idx[0]] = rng.uniform(40.0, 110.0) + (v_a - lane_v[ln]) * 25.0
+        for j in range(1, len(idx)):
+            p, k = idx[j - 1], idx[j]
+            y[k] = y[p] - length[p] - s0[k] - v[k] * T[k] - rng.exponential(7.0)
 
-    lateral_centre = np.where(lane == 0, lane_a - 0.5, lane_b - 0.5) * LANE_WIDTH
-    wander = np.zeros(n)
-    xs = np.zeros((steps, n))
-    ys = np.zeros((steps, n))
-    vs = np.zeros((steps, n))
-    acc = np.zeros((steps, n))
-    xi = np.zeros(n)  # OU acceleration noise
-    tau_xi, sd_xi = 1.0, 0.15
-    tau_w, sd_w = 4.0, 0.12
-
+    centre = (lane0 - 0.5) * LANE_WIDTH
+    lat = _Lateral(cfg, rng, direction)
     t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
     politeness = rng.uniform(0.0, 0.5)
     b_safe = rng.uniform(1.0, 2.0)
     a_th, urgency_rate, s_min = 0.1, 0.12, 2.0
-    duration = float(np.exp(np.log(cfg.lc_duration_median) + cfg.lc_duration_sigma * rng.normal()))
-    duration = float(np.clip(duration, 3.0, 20.0))
     reaction = rng.random()
     style = (
         "courteous"
         if reaction < cfg.p_courteous
         else ("assertive" if reaction < cfg.p_courteous + cfg.p_assertive else "neutral")
     )
-    final_offset = rng.normal(0.0, 0.15)
+    keep_ref = t_int + rng.uniform(1.0, 9.0) + 0.5 * lat.duration(cfg, v_a)  # keep: t = 0
 
-    started = None  # step of manoeuvre start
-    crossed = None
-    x_start = 0.0
-    ego_lane_now = 0  # lane the ego counts as being in for leaders
-    marking = (min(lane_a, lane_b)) * LANE_WIDTH  # boundary between the two lanes
+    xi_e = rng.normal(size=(steps, n)) * 0.15 * np.sqrt(2 * DT / 1.0)
+    w_e = rng.normal(size=(steps, n)) * np.sqrt(2 * DT / 1.5)
+    xs = np.zeros((steps, n))
+    ys = np.zeros((steps, n))
+    vs = np.zeros((steps, n))
+    acc = np.zeros((steps, n))
+    xi = np.zeros(n)
+    wander = np.zeros(n)
+    wander_v = np.zeros(n)
+    lane_now = lane0.copy()
+    started = crossed = abort_start = None
+    abort_done = not lat.abort
+    x_start, duration = 0.0, lat.duration(cfg, v_a)
+    marking = (min(lane_a, lane_b)) * LANE_WIDTH
+    target_centre = (lane_b - 0.5) * LANE_WIDTH + lat.final_offset
+    in_target = lane0 == lane_b
 
-    def leader_of(i, members):
-        """Nearest vehicle ahead of i among members (index or -1) and its gap, dv."""
-        # the nearest front ahead of i's front; an overlapping vehicle gives a negative gap
-        ahead = members[y[members] > y[i]]
-        ahead = ahead[ahead != i]
-        if len(ahead) == 0:
-            return -1, np.inf, 0.0
-        j = ahead[np.argmin(y[ahead])]
-        return j, y[j] - length[j] - y[i], v[i] - v[j]
-
-    def follower_of(i, members):
-        behind = members[y[members] < y[i]]
-        behind = behind[behind != i]
-        if len(behind) == 0:
-            return -1, np.inf
-        j = behind[np.argmax(y[behind])]
-        return j, y[i] - length[i] - y[j]
+    def gaps_to_ego(members):
+        """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``."""
+        yy = y[members]
+        ahead, behind = members[yy > y[ego]], members[yy < y[ego]]
+        if len(ahead):
+            j = ahead[np.argmin(y[ahead])]
+            lead = (j, y[j] - length[j] - y[ego], v[ego] - v[j])
+        else:
+            lead = (-1, np.inf, 0.0)
+        if len(behind):
+            f = behind[np.argmax(y[behind])]
+            foll = (f, y[ego] - length[ego] - y[f])
+        else:
+            foll = (-1, np.inf)
+        return lead, foll
 
     for k in range(steps):
         tk = k * DT
-        # --- lateral positions
-        wander += -wander * DT / tau_w + sd_w * np.sqrt(2 * DT / tau_w) * rng.normal(size=n)
-        xk = lateral_centre + wander
-        if started is not None:
-            tau = (tk - started * DT) / duration
-            target_x = (lane_b - 0.5) * LANE_WIDTH + final_offset
-            xk[ego] = x_start + (target_x - x_start) * _quintic(tau) + 0.3 * wander[ego]
+        # --- lateral positions: every driver weaves in its lane
+        wander_v += -wander_v * DT / 1.5 + weave * w_e[k]
+        wander += wander_v * DT - wander * DT / 4.0
+        xk = centre + wander
+        if kind != "keep":
+            if started is not None:
+                frac = lat.move_at(tk - started * DT, duration)
+                xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
+            elif tk >= t_int:
+                xk[ego] += lat.drift_at(tk - t_int)
+                if abort_start is not None:
+                    xk[ego] += lat.abort_at(tk - abort_start)
+        elif lat.abort and tk >= t_int:  # a keep may still weave towards a side and back
+            xk[ego] += lat.abort_at(tk - t_int) * (1 if lat.noise > 0 else -1)
         xs[k] = xk
         if crossed is None and started is not None:
             if (lane_b < lane_a and xk[ego] < marking) or (lane_b > lane_a and xk[ego] >= marking):
                 crossed = k
-                ego_lane_now = 1
+                lane_now[ego] = lane_b
 
-        # --- longitudinal accelerations (IDM per lane)
-        a = np.zeros(n)
-        for ln in (0, 1):
-            members = np.flatnonzero(lane == ln)
-            if ln == 0 and ego_lane_now == 1:
-                members = members[members != ego]
-            if ln == 1 and ego_lane_now == 1:
-                members = np.append(members, ego)
-            if len(members) == 0:
-                continue
-            m = members[np.argsort(-y[members], kind="stable")]  # front to back
-            head = m[0]
-            a[head] = np.clip((prof[ln, k] - v[head]) / 1.5, -3.0, amax[head])
-            if len(m) > 1:
-                i, j = m[1:], m[:-1]
-                a[i] = _idm(
-                    v[i],
-                    v0[i],
-                    T[i],
-                    s0[i],
-                    amax[i],
-                    bcomf[i],
-                    y[j] - length[j] - y[i],
-                    v[i] - v[j],
-                )
-        origin_members = np.flatnonzero(lane == 0)
-        target_members = np.flatnonzero(lane == 1)
-        if ego_lane_now == 0:
-            # target-lane follower beside the ego reacts to the signal / the manoeuvre
-            f, gap_f = follower_of(ego, target_members)
-            if f >= 0 and tk >= t_int:
+        # --- longitudinal accelerations: IDM for every vehicle behind its lane's leader
+        order = np.lexsort((-y, lane_now))
+        lo = lane_now[order]
+        has_leader = np.r_[False, lo[1:] == lo[:-1]]
+        lead_of = np.r_[order[0], order[:-1]]
+        a = np.empty(n)
+        fo, ld = order[has_leader], lead_of[has_leader]
+        a[fo] = _idm(
+            v[fo],
+            v0[fo],
+            T[fo],
+            s0[fo],
+            amax[fo],
+            bcomf[fo],
+            y[ld] - length[ld] - y[fo],
+            v[fo] - v[ld],
+        )
+        heads = order[~has_leader]
+        a[heads] = np.clip((prof_arr[lane_now[heads], k] - v[heads]) / 1.5, -3.0, amax[heads])
+        if kind != "keep" and crossed is None and tk >= t_int:
+            members = np.flatnonzero(in_target)
+            (lj, lgap, ldv), (f, gap_f) = gaps_to_ego(members)
+            if f >= 0:
                 dv = v[f] - v[ego]
                 if started is not None:
                     a[f] = min(a[f], _idm(v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, dv))
@@ -312,26 +384,21 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
                         _idm(v[f], v0[f], 0.5 * T[f], 0.5 * s0[f], amax[f], bcomf[f], gap_f, dv),
                     )
                 elif style == "assertive" and tk < t_int + 5.0:  # closes the gap for a while
-                    lj, lgap, ldv = leader_of(f, target_members)
-                    if lj >= 0:
-                        a[f] = _idm(v[f], v0[f], 0.6 * T[f], s0[f], amax[f], bcomf[f], lgap, ldv)
+                    ahead = members[y[members] > y[f]]
+                    if len(ahead):
+                        j = ahead[np.argmin(y[ahead])]
+                        a[f] = _idm(
+                            v[f], v0[f], 0.6 * T[f], s0[f], amax[f], bcomf[f],
+                            y[j] - length[j] - y[f], v[f] - v[j],
+                        )  # fmt: skip
+            a_new = (
+                _idm(v[ego], v0[ego], T[ego], s0[ego], amax[ego], bcomf[ego], lgap, ldv)
+                if lj >= 0
+                else amax[ego]
+            )
             if started is not None:
-                # ego brakes for the tighter of old and new leader until it crosses
-                lj, lgap, ldv = leader_of(ego, np.append(target_members, ego))
-                if lj >= 0:
-                    a[ego] = min(
-                        a[ego],
-                        _idm(v[ego], v0[ego], T[ego], s0[ego], amax[ego], bcomf[ego], lgap, ldv),
-                    )
-            elif tk >= t_int:
-                # MOBIL-style decision on the gap beside the ego
-                lj, lgap, ldv = leader_of(ego, np.append(target_members, ego))
-                f, gap_f = follower_of(ego, target_members)
-                a_new = (
-                    _idm(v[ego], v0[ego], T[ego], s0[ego], amax[ego], bcomf[ego], lgap, ldv)
-                    if lj >= 0
-                    else amax[ego]
-                )
+                a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
+            else:
                 if f >= 0:
                     a_f_new = _idm(
                         v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, v[f] - v[ego]
@@ -339,24 +406,28 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
                     a_f_old = a[f]
                 else:
                     a_f_new = a_f_old = 0.0
-                # neither the ego nor its new follower may brake harder than b_safe, which
-                # grows as the driver waits (tighter gaps are accepted over time)
                 b_eff = b_safe + 0.1 * (tk - t_int)
                 safe = lgap > s_min and gap_f > s_min and a_f_new > -b_eff and a_new > -b_eff
                 incentive = a_new - a[ego] + politeness * (a_f_new - a_f_old)
-                if safe and incentive > a_th - urgency_rate * (tk - t_int):
+                wants = safe and incentive > a_th - urgency_rate * (tk - t_int)
+                if wants and not abort_done and abort_start is None:
+                    abort_start = tk  # a first attempt that the driver gives up
+                elif abort_start is not None and not abort_done:
+                    abort_done = tk > abort_start + lat.abort_len + 1.0
+                elif wants:
                     started = k
                     x_start = xk[ego]
+                    duration = lat.duration(cfg, v[ego])
 
-        # hard safety: never drive into the leader
-        xi += -xi * DT / tau_xi + sd_xi * np.sqrt(2 * DT / tau_xi) * rng.normal(size=n)
+        xi += -xi * DT / 1.0 + xi_e[k]
         a = np.clip(a + xi, -6.0, 3.0)
         a = np.where(v + a * DT < 0, -v / DT, a)
         ys[k], vs[k], acc[k] = y, v, a
         y = y + v * DT + 0.5 * a * DT**2
         v = np.maximum(0.0, v + a * DT)
-        del origin_members
 
+    if kind == "keep":
+        crossed = int(round(keep_ref / DT))
     before = int(round(cfg.before_s / DT))
     after = int(round(cfg.after_s / DT))
     if crossed is None or crossed - before < 0 or crossed + after >= steps:
@@ -368,24 +439,27 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
         x=xs,
         length=length,
         width=width,
+        kind=kind,
         lane_a=lane_a,
         lane_b=lane_b,
+        n_lanes=reg.n_lanes,
         ego=ego,
         crossing_step=crossed,
         start_step=started,
         duration=duration,
         info={
-            "direction": "left" if left else "right",
             "style": style,
-            "has_front": bool(has_front),
-            "has_following": bool(has_follow),
+            "has_front": bool(n_ahead),
+            "has_following": bool(n_behind),
             "truck_ego": bool(truck[ego]),
             "intention_s": t_int,
+            "aborted_attempt": bool(lat.abort),
+            "two_phase": bool(lat.two_phase and kind != "keep"),
         },
     )
 
 
-def _add_noise(x, cfg: SimConfig, rng, sd):
+def _add_noise(x, rng, sd):
     """AR(1)-correlated tracking noise along time (axis 0)."""
     e = np.zeros_like(x)
     rho = 0.8
@@ -397,48 +471,46 @@ def _add_noise(x, cfg: SimConfig, rng, sd):
 
 
 def world_states(world: World, cfg: SimConfig, index: int) -> dict[str, np.ndarray]:
-    """x, y, vx, vy, ax, ay of every vehicle [steps, n] (noise added when configured)."""
+    """x, y, vx, vy, ax, ay of every vehicle [steps, n] (noise added when configured).
+
+    Rates are backward differences: nothing at a frame depends on a later frame.
+    """
     x, y = world.x, world.y
-    vx = np.gradient(x, DT, axis=0)
-    ax = np.gradient(vx, DT, axis=0)
+    vx = causal_diff(x)
+    ax = causal_diff(vx)
     vy, ay = world.v, world.a
     if cfg.noise:
         rng = np.random.default_rng([cfg.seed, index, 10_000])
-        x = _add_noise(x, cfg, rng, cfg.noise_x_sd)
-        y = _add_noise(y, cfg, rng, cfg.noise_y_sd)
-        vx = np.gradient(x, DT, axis=0)
-        vy = np.gradient(y, DT, axis=0)
-        ax = np.gradient(vx, DT, axis=0)
-        ay = np.gradient(vy, DT, axis=0)
+        x = _add_noise(x, rng, cfg.noise_x_sd)
+        y = _add_noise(y, rng, cfg.noise_y_sd)
+        vx, vy = causal_diff(x), causal_diff(y)
+        ax, ay = causal_diff(vx), causal_diff(vy)
     return {"x": x, "y": y, "vx": vx, "vy": vy, "ax": ax, "ay": ay}
 
 
-def _scenario_frames(world: World, cfg: SimConfig, index: int, sid: str) -> pd.DataFrame:
+def world_tracks(world: World, cfg: SimConfig, index: int, sid: str) -> pd.DataFrame:
+    """The tracks (schema version 2) of one world's -before..+after window."""
     st = world_states(world, cfg, index)
     steps, n = world.x.shape
     before = int(round(cfg.before_s / DT))
     after = int(round(cfg.after_s / DT))
-    lanes = (np.floor(st["x"] / LANE_WIDTH) + 1).astype(np.int64)
-    lanes[:, world.ego] = world.lane_ids()[:, world.ego]  # crossing from the true position
     k = np.arange(world.crossing_step - before, world.crossing_step + after + 1)
-    vid = np.broadcast_to(np.arange(n), (len(k), n)).ravel()
-    fr = np.broadcast_to(k[:, None], (len(k), n)).ravel()
-    vals = np.stack(
-        [
-            st["x"][k],
-            st["y"][k],
-            st["vx"][k],
-            st["vy"][k],
-            st["ax"][k],
-            st["ay"][k],
-            np.broadcast_to(world.length, (len(k), n)),
-            np.broadcast_to(world.width, (len(k), n)),
-        ],
-        axis=-1,
-    ).reshape(-1, 8)
-    index_ = FrameIndex(vid, fr, lanes[k].ravel(), vals)
-    t = (k - world.crossing_step) * DT
-    return extract_event(index_, world.ego, world.lane_a, world.lane_b, k, np.round(t, 6), sid)
+    lanes = (np.floor(st["x"][k] / LANE_WIDTH) + 1).astype(np.int64)
+    lanes[:, world.ego] = world.lane_ids()[k, world.ego]  # the crossing from the true position
+    K = len(k)
+    d = {
+        "scenario_id": np.full(K * n, sid, dtype=object),
+        "agent_id": np.repeat(np.arange(n), K),
+        "is_ego": np.repeat(np.arange(n) == world.ego, K),
+        "frame": np.tile(k, n).astype(np.int64),
+        "t": np.tile(np.round((k - world.crossing_step) * DT, 6), n),
+    }
+    for c in ("x", "y", "vx", "vy", "ax", "ay"):
+        d[c] = st[c][k].T.ravel()
+    d["length"] = np.repeat(world.length, K)
+    d["width"] = np.repeat(world.width, K)
+    d["lane_id"] = lanes.T.ravel()
+    return pd.DataFrame(d)
 
 
 def simulate_worlds(cfg: SimConfig, progress: bool = False) -> tuple[list[tuple[str, World]], int]:
@@ -454,34 +526,42 @@ def simulate_worlds(cfg: SimConfig, progress: bool = False) -> tuple[list[tuple[
                 break
             rejected += 1
         if world is None:
-            raise RuntimeError(f"scenario {i}: no lane change in 50 attempts (regime {cfg.regime})")
+            raise RuntimeError(f"scenario {i}: no manoeuvre in 50 attempts (regime {cfg.regime})")
         worlds.append((f"sim-{cfg.regime}-s{cfg.seed}-{i:05d}", world))
     return worlds, rejected
 
 
 def simulate(cfg: SimConfig | None = None, progress: bool = False, **kwargs) -> ScenarioSet:
-    """Simulate ``cfg.n_scenarios`` lane changes; keywords override fields of ``cfg``."""
+    """Simulate ``cfg.n_scenarios`` scenarios; keywords override fields of ``cfg``."""
     cfg = SimConfig(**{**(asdict(cfg) if cfg else {}), **kwargs})
     worlds, rejected = simulate_worlds(cfg, progress)
-    frames, rows = [], []
-    for i, (sid, world) in enumerate(worlds):
-        frames.append(_scenario_frames(world, cfg, i, sid))
+    tracks, rows = [], []
+    for i, (sid, w) in enumerate(worlds):
+        tracks.append(world_tracks(w, cfg, i, sid))
         rows.append(
-            {
-                "scenario_id": sid,
-                "direction": world.info["direction"],
-                "source": "simulator",
-                "site": REGIMES[cfg.regime].site,
-                "split": "",
-                "lc_duration_s": world.duration,
-                "reaction": world.info["style"],
-                "maneuver_start_t": (world.start_step - world.crossing_step) * DT,
-                "intention_t": world.info["intention_s"] - world.crossing_step * DT,
-            }
+            scenario_row(
+                sid,
+                w.kind,
+                "simulator",
+                REGIMES[cfg.regime].site,
+                origin_lane=w.lane_a,
+                target_lane=w.lane_b,
+                lane_x0=0.0,
+                lane_width=LANE_WIDTH,
+                n_lanes=w.n_lanes,
+                lc_duration_s=w.duration if w.kind != "keep" else np.nan,
+                reaction=w.info["style"],
+                maneuver_start_t=(
+                    (w.start_step - w.crossing_step) * DT if w.start_step is not None else np.nan
+                ),
+                intention_t=w.info["intention_s"] - w.crossing_step * DT,
+                aborted_attempt=w.info["aborted_attempt"],
+                two_phase=w.info["two_phase"],
+            )
         )
     meta = {
         "generator": "arnp_pyro.data.simulator",
         "config": asdict(cfg),
         "rejected_attempts": rejected,
     }
-    return ScenarioSet(pd.concat(frames, ignore_index=True), pd.DataFrame(rows), meta)
+    return ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta)

@@ -11,7 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["sequence_stats", "summarise", "compare_table"]
+__all__ = [
+    "sequence_stats",
+    "summarise",
+    "compare_table",
+    "samples",
+    "lane_change_samples",
+    "ks_statistics",
+]
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
@@ -32,13 +39,45 @@ def sequence_stats(vx: np.ndarray, dt: float = 0.1) -> tuple[float, float]:
     return float(np.abs(vx).max()), float(dur)
 
 
+def samples(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
+    """Per-change peak lateral speeds and shift durations, and the speeds (arrays)."""
+    peaks, durs = zip(*(sequence_stats(v, dt) for v in sequences_vx), strict=True)
+    durs = np.asarray(durs)
+    return {
+        "peak_lateral_speed": np.asarray(peaks),
+        "shift_duration_10_90": durs[np.isfinite(durs)],
+        "longitudinal_speed": np.asarray(speeds, dtype=float),
+    }
+
+
+def lane_change_samples(sset, window_s: float = 5.0) -> tuple[list[np.ndarray], np.ndarray]:
+    """(ego lateral-velocity sequences over -window..+window s of each change, ego speeds)."""
+    tr = sset.tracks
+    e = tr[tr["is_ego"]]
+    changes = set(sset.scenarios.loc[sset.scenarios["kind"] != "keep", "scenario_id"])
+    e = e[e["scenario_id"].isin(changes)]
+    seqs = []
+    for _, g in e.groupby("scenario_id", sort=False):
+        tt = g["t"].to_numpy()
+        seqs.append(g["vx"].to_numpy()[(tt >= -window_s) & (tt <= window_s)])
+    return seqs, e["vy"].to_numpy()
+
+
+def ks_statistics(sim: dict, real: dict) -> dict:
+    """Two-sample Kolmogorov-Smirnov statistic of each statistic (arrays from :func:`samples`)."""
+    from scipy.stats import ks_2samp
+
+    return {k: float(ks_2samp(sim[k], real[k]).statistic) for k in sim}
+
+
 def summarise(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
     """Quantiles of the three statistics over a set of lane changes."""
-    peaks, durs = zip(*(sequence_stats(v, dt) for v in sequences_vx), strict=True)
-    peaks = np.asarray(peaks)
-    durs = np.asarray(durs)
-    durs = durs[np.isfinite(durs)]
-    speeds = np.asarray(speeds, dtype=float)
+    sm = samples(sequences_vx, speeds, dt)
+    peaks, durs, speeds = (
+        sm["peak_lateral_speed"],
+        sm["shift_duration_10_90"],
+        sm["longitudinal_speed"],
+    )
 
     def q(a):
         return {f"p{int(p * 100)}": float(np.quantile(a, p)) for p in QUANTILES}

@@ -6,17 +6,29 @@ after downsampling):
 * context points: the frames t0 - history .. t0 (``Nc = history/dt + 1``), targets: the frames
   t0 + dt .. t0 + horizon (``Nt = horizon/dt``);
 * the input of a point at frame t is the window of its last ``L`` frames (x̄_t of the paper), each
-  frame holding ``F`` features (see :data:`FEATURE_NAMES`): for each neighbour role its position
-  relative to the ego's position *at t0* (a frame fixed at t0, never the ego's position at a
-  target time), its velocity and a presence flag; the ego's own states (masked after t0, always);
-  and the frame's time relative to t0 divided by the horizon;
+  frame holding ``F`` features (see :data:`FEATURE_NAMES`): for each of the eight neighbour slots
+  of :mod:`arnp_pyro.data.neighbours` the vehicle's position relative to the ego's position *at
+  t0* (a frame fixed at t0, never the ego's position at a target time), its velocity and a
+  presence flag; the ego's own states (never after t0); and the frame's time relative to t0
+  divided by the horizon;
 * the output y_t is the ego's (lateral, longitudinal) position minus its position at t0.
 
-Protocols: ``paper`` lets target windows use the neighbours' observed future (prediction
-conditioned on the surrounding vehicles' trajectories, as in the paper); ``causal`` masks every
-frame after t0 (the deployable forecast). Ego features are used in ``causal`` and where the data
-has no neighbours (``ego_features='auto'``); in ``paper`` with neighbours the input is the
-neighbours alone, as in the paper.
+Roles are computed here from the agent tracks, by protocol:
+
+* ``causal`` (the deployable forecast): the side grid, own-lane front/following and left/right
+  front/alongside/following, assigned at every frame up to t0 from that frame's states; every
+  frame after t0 is masked. No input names or depends on the lane the ego will enter, and lane
+  keeping is evaluated here.
+* ``paper`` (the paper's conditional setting): the LC_NGSIM roles (origin-lane front/following,
+  target-lane front/alongside/following) **chosen at t0** from the states at t0, and those same
+  vehicles followed through every window frame: their observed futures enter the target windows,
+  never a role re-assigned from where the ego is later. This protocol uses the target lane (the
+  paper's setting), so it runs on lane changes only. LC_NGSIM ``.mat`` files, whose five vehicles
+  the data set fixed, are used as given, and refuse ``causal``.
+
+Ego features are used in ``causal`` and where the data has no neighbours
+(``ego_features='auto'``); in ``paper`` with neighbours the input is the neighbours alone, as in
+the paper.
 """
 
 from __future__ import annotations
@@ -26,7 +38,8 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import torch
 
-from .schema import DT, NEIGHBOUR_ROLES, ROLES, ScenarioSet, SchemaError
+from .neighbours import SLOTS, fixed_role_slots, lane_change_roles, lane_of, side_grid
+from .schema import DT, ScenarioSet, SchemaError
 
 __all__ = [
     "TaskConfig",
@@ -36,17 +49,29 @@ __all__ = [
     "Normalizer",
     "FEATURE_NAMES",
     "N_FEATURES",
+    "PHASES",
+    "phase_of",
 ]
 
 _STATE = ("x", "y", "vx", "vy")
+_ROLE_FEATS = ("dx", "dy", "vx", "vy", "present")
 FEATURE_NAMES = tuple(
-    [f"{r}_{c}" for r in NEIGHBOUR_ROLES for c in ("dx", "dy", "vx", "vy", "present")]
-    + [f"ego_{c}" for c in ("dx", "dy", "vx", "vy", "present")]
-    + ["time"]
+    [f"{r}_{c}" for r in SLOTS for c in _ROLE_FEATS] + [f"ego_{c}" for c in _ROLE_FEATS] + ["time"]
 )
 N_FEATURES = len(FEATURE_NAMES)
+N_GROUPS = len(SLOTS) + 1  # eight slots and the ego, five features each
 _PRESENT_IDX = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith("_present")]
-_VALUE_IDX = [i for i, n in enumerate(FEATURE_NAMES) if not n.endswith("_present") and n != "time"]
+PHASES = ("before", "crossing", "after", "keep")
+
+
+def phase_of(kind: str, t0: float, horizon_s: float) -> str:
+    """Manoeuvre phase of a forecast: ``crossing`` when its horizon contains the crossing
+    (t0 in [-horizon, 0) of a change), ``before`` / ``after`` it, or ``keep``."""
+    if kind == "keep":
+        return "keep"
+    if t0 < -horizon_s - 1e-9:
+        return "before"
+    return "crossing" if t0 < -1e-9 else "after"
 
 
 @dataclass
@@ -57,8 +82,9 @@ class TaskConfig:
     horizon_s: float = 4.0
     window: int = 10  # L, frames in each input window (at the downsampled rate)
     stride: int = 1  # downsampling: 1 = 10 Hz, 2 = 5 Hz
-    protocol: str = "paper"  # "paper" or "causal"
+    protocol: str = "causal"  # "causal" or "paper"
     ego_features: str = "auto"  # "auto", "yes", "no"
+    max_range: float = 150.0  # m, neighbours farther away along the road are not seen
     eval_t0_step_s: float = 0.5
     eval_t0_min_s: float | None = None  # None: earliest t0 with a full history
     eval_t0_max_s: float | None = None
@@ -72,6 +98,8 @@ class TaskConfig:
             raise ValueError(f"window and stride must be >= 1 (got {self.window}, {self.stride})")
         if self.history_s < 0 or self.horizon_s <= 0:
             raise ValueError("history_s must be >= 0 and horizon_s > 0")
+        if self.max_range <= 0:
+            raise ValueError(f"max_range must be > 0, got {self.max_range}")
 
     @property
     def dt(self) -> float:
@@ -147,62 +175,166 @@ class Batch:
 
 
 class ScenarioTensors:
-    """A scenario set as dense tensors on a frame grid (padded at the end per scenario)."""
+    """A scenario set as dense tensors on each scenario's frame grid (padded at the end).
 
-    def __init__(self, sset: ScenarioSet, stride: int = 1):
-        f = sset.frames
-        ids = list(sset.scenarios["scenario_id"])
-        self.ids = ids
-        self.direction = list(sset.scenarios["direction"])
+    ``ego [M, T, 4]`` (x, y, vx, vy), ``valid [M, T]``, ``t [M, T]``; the neighbours that ever
+    fill a slot as ``agents [G + 1, T, 4]`` with ``agent_present [G + 1, T]`` (row ``G`` is
+    "nobody", never present); ``causal_slots [M, T, 8]`` the side grid of each frame and
+    ``paper_slots [M, T, 8]`` the lane-change roles as chosen at each frame (row ``k0`` is what
+    a forecast at frame ``k0`` follows).
+    """
+
+    def __init__(self, sset: ScenarioSet, stride: int = 1, max_range: float = 150.0):
+        sc = sset.scenarios
+        self.ids = list(sc["scenario_id"])
+        self.kind = list(sc["kind"])
         self.has_neighbours = sset.has_neighbours
-        pos = {s: i for i, s in enumerate(ids)}
-        m = f["scenario_id"].map(pos).to_numpy()
-        role = (
-            f["role"].cat.codes.to_numpy()
-            if hasattr(f["role"], "cat")
-            else np.array([ROLES.index(r) for r in f["role"]])
-        )
-        # per scenario: frame order, keeping frames on the grid through t = 0
-        t = f["t"].to_numpy()
-        k = np.round(t / DT).astype(np.int64)
-        keep = (k % stride) == 0
-        m, role, k, t = m[keep], role[keep], k[keep], t[keep]
-        vals = f.loc[keep, list(_STATE)].to_numpy(np.float64)
-        present = f.loc[keep, "present"].to_numpy(bool)
-        kmin = np.full(len(ids), np.iinfo(np.int64).max)
-        np.minimum.at(kmin, m, k)
-        kmax = np.full(len(ids), np.iinfo(np.int64).min)
-        np.maximum.at(kmax, m, k)
-        self.length = ((kmax - kmin) // stride + 1).astype(np.int64)  # [M]
-        T = int(self.length.max())
-        j = (k - kmin[m]) // stride
-        self.states = np.zeros((len(ids), T, len(ROLES), 4), np.float32)  # [M, T, R, 4]
-        self.present = np.zeros((len(ids), T, len(ROLES)), bool)  # [M, T, R]
-        self.t = np.full((len(ids), T), np.nan)  # [M, T]
-        self.states[m, j, role] = vals
-        self.present[m, j, role] = present
-        self.t[m, j] = t
-        self.valid = np.arange(T)[None, :] < self.length[:, None]  # [M, T]
+        self.fixed_roles = sset.fixed_roles
         self.stride = stride
-        self.states_t = torch.from_numpy(self.states)
-        self.present_t = torch.from_numpy(self.present)
+        tr = sset.tracks
+        rows = tr.groupby("scenario_id", sort=False).indices
+        cols = {c: tr[c].to_numpy() for c in ("agent_id", "is_ego", "frame", "t", "length")}
+        cols.update({c: tr[c].to_numpy(np.float64) for c in _STATE})
+        cols["lane_id"] = tr["lane_id"].to_numpy()
+        fixed = tr["fixed_role"].to_numpy() if self.fixed_roles else None
+        per = [
+            self._scenario(rows[s], cols, fixed, sc.iloc[i], stride, max_range)
+            for i, s in enumerate(self.ids)
+        ]
+        M = len(per)
+        T = max(p["T"] for p in per)
+        self.length = np.array([p["T"] for p in per], np.int64)
+        self.ego = np.zeros((M, T, 4), np.float32)
+        self.t = np.full((M, T), np.nan)
+        self.frame = np.full((M, T), -1, np.int64)  # the source's frame numbers
+        G = sum(p["agents"].shape[1] for p in per)
+        agents = np.zeros((G + 1, T, 4), np.float32)
+        present = np.zeros((G + 1, T), bool)
+        causal = np.full((M, T, len(SLOTS)), G, np.int64)
+        paper = np.full((M, T, len(SLOTS)), G, np.int64)
+        g = 0
+        for i, p in enumerate(per):
+            n, a = p["T"], p["agents"].shape[1]
+            self.ego[i, :n] = p["ego"]
+            self.t[i, :n] = p["t"]
+            self.frame[i, :n] = p["frame"]
+            agents[g : g + a, :n] = p["agents"].transpose(1, 0, 2)
+            present[g : g + a, :n] = p["present"].T
+            causal[i, :n] = np.where(p["causal"] >= 0, p["causal"] + g, G)
+            paper[i, :n] = np.where(p["paper"] >= 0, p["paper"] + g, G)
+            g += a
+        self.valid = np.arange(T)[None, :] < self.length[:, None]  # [M, T]
+        self.n_agents = G
+        self.ego_t = torch.from_numpy(self.ego)
         self.valid_t = torch.from_numpy(self.valid)
         self.t_t = torch.from_numpy(np.nan_to_num(self.t, nan=0.0)).float()
+        self.agents_t = torch.from_numpy(agents)
+        self.present_t = torch.from_numpy(present)
+        self.causal_t = torch.from_numpy(causal)
+        self.paper_t = torch.from_numpy(paper)
+
+    @staticmethod
+    def _scenario(idx, cols, fixed, row, stride, max_range) -> dict:
+        ego_rows = idx[cols["is_ego"][idx]]
+        t_ego = cols["t"][ego_rows]
+        on_grid = np.round(t_ego / DT).astype(np.int64) % stride == 0
+        ego_rows = ego_rows[on_grid]
+        grid = cols["frame"][ego_rows]  # [T] sorted (tracks are sorted by frame)
+        T = len(grid)
+        geometry = int(row["n_lanes"]) > 0
+
+        def lanes(r):
+            ln = cols["lane_id"][r]
+            if geometry:
+                ln = np.where(ln >= 1, ln, lane_of(cols["x"][r], row["lane_x0"], row["lane_width"]))
+            return ln
+
+        other = idx[~cols["is_ego"][idx]]
+        j = np.searchsorted(grid, cols["frame"][other]).clip(0, max(T - 1, 0))
+        on = grid[j] == cols["frame"][other]
+        other, j = other[on], j[on]
+        aid, col = np.unique(cols["agent_id"][other], return_inverse=True)
+        A = len(aid)
+        state = np.zeros((T, A, 4))
+        pres = np.zeros((T, A), bool)
+        y = np.zeros((T, A))
+        ln = np.full((T, A), -1, np.int64)
+        length = np.zeros((T, A))
+        for c, name in enumerate(_STATE):
+            state[j, col, c] = cols[name][other]
+        pres[j, col] = True
+        y[j, col] = cols["y"][other]
+        ln[j, col] = lanes(other)
+        length[j, col] = cols["length"][other]
+        ego_y = cols["y"][ego_rows]
+        ego_len = cols["length"][ego_rows].astype(np.float64)
+        if A == 0:
+            causal = paper = np.full((T, len(SLOTS)), -1, np.int64)
+        else:
+            causal = side_grid(ego_y, ego_len, lanes(ego_rows), y, length, ln, pres, max_range)
+            if fixed is not None:
+                roles = [""] * A
+                for r, c in zip(other, col, strict=True):
+                    roles[c] = fixed[r] or roles[c]
+                paper = np.broadcast_to(fixed_role_slots(roles, row["kind"]), causal.shape)
+            elif row["kind"] != "keep" and row["origin_lane"] >= 1 and row["target_lane"] >= 1:
+                paper = lane_change_roles(
+                    ego_y,
+                    ego_len,
+                    int(row["origin_lane"]),
+                    int(row["target_lane"]),
+                    y,
+                    length,
+                    ln,
+                    pres,
+                    max_range,
+                )
+            else:
+                paper = np.full((T, len(SLOTS)), -1, np.int64)
+        # keep only the agents that ever fill a slot
+        used = np.unique(np.concatenate([causal.ravel(), np.asarray(paper).ravel()]))
+        used = used[used >= 0]
+        remap = np.full(A + 1, -1, np.int64)
+        remap[used] = np.arange(len(used))
+        ego = np.stack([cols[c][ego_rows] for c in _STATE], -1)
+        return {
+            "T": T,
+            "t": t_ego[on_grid],
+            "frame": grid,
+            "ego": ego,
+            "agents": state[:, used],
+            "present": pres[:, used],
+            "causal": remap[causal],
+            "paper": remap[np.asarray(paper)],
+        }
 
 
 class TaskSet:
     """Tasks (scenario, t0) of a scenario set, and the batches they make."""
 
     def __init__(self, sset: ScenarioSet, config: TaskConfig | None = None):
-        self.config = config or TaskConfig()
-        self.sset = sset
-        self.tensors = ScenarioTensors(sset, self.config.stride)
-        c = self.config
-        if c.protocol == "paper" and not self.tensors.has_neighbours:
+        self.config = c = config or TaskConfig()
+        where = sset.source or "data"
+        if c.protocol == "paper":
+            if not sset.has_neighbours:
+                raise SchemaError(
+                    f"{where}: the 'paper' protocol conditions on the surrounding vehicles, and "
+                    "this data set has none; use protocol='causal'"
+                )
+            if not (sset.scenarios["kind"] != "keep").any():
+                raise SchemaError(
+                    f"{where}: the 'paper' protocol conditions on the target lane of a lane "
+                    "change, and this data set holds lane keeping only; use protocol='causal'"
+                )
+            sset = sset.where(kind=("left", "right"))
+        elif sset.fixed_roles:
             raise SchemaError(
-                f"{sset.source or 'data'}: the 'paper' protocol conditions on the surrounding "
-                "vehicles, and this data set has none; use protocol='causal'"
+                f"{where}: the neighbours of this data set were chosen by the data set from the "
+                "lane the ego will enter (LC_NGSIM roles), so a causal side grid cannot be built "
+                "from it; use protocol='paper'"
             )
+        self.sset = sset
+        self.tensors = ScenarioTensors(sset, c.stride, c.max_range)
         if c.ego_features == "auto":
             self.use_ego = c.protocol == "causal" or not self.tensors.has_neighbours
         else:
@@ -215,7 +347,7 @@ class TaskSet:
         ]
         if not self.train_pairs:
             raise SchemaError(
-                f"{sset.source or 'data'}: no scenario is long enough for {c.history_s} s of "
+                f"{where}: no scenario is long enough for {c.history_s} s of "
                 f"history and {c.horizon_s} s of horizon"
             )
         # evaluation grid: t0 every eval_t0_step_s, full history, at least one target frame
@@ -236,9 +368,41 @@ class TaskSet:
     def __len__(self) -> int:
         return len(self.tensors.ids)
 
+    @property
+    def n_features(self) -> int:
+        return N_FEATURES
+
+    def kinds(self, pairs) -> list[str]:
+        return [self.tensors.kind[m] for m, _ in pairs]
+
+    def phases(self, pairs) -> list[str]:
+        """Manoeuvre phase of each forecast (:func:`phase_of`)."""
+        h = self.config.horizon_s
+        return [phase_of(self.tensors.kind[m], float(self.tensors.t[m, k]), h) for m, k in pairs]
+
+    def pair_at(self, scenario_id: str, frame: int) -> tuple[int, int]:
+        """The (scenario index, t0 index) of a forecast at a source frame number."""
+        m = self.tensors.ids.index(scenario_id)
+        k = np.flatnonzero(self.tensors.frame[m] == frame)
+        if len(k) == 0:
+            raise KeyError(f"scenario {scenario_id!r} has no frame {frame} on its grid")
+        return m, int(k[0])
+
     def sample_pairs(self, batch_size: int, generator: torch.Generator) -> list[tuple[int, int]]:
         idx = torch.randint(len(self.train_pairs), (batch_size,), generator=generator)
         return [self.train_pairs[i] for i in idx.tolist()]
+
+    def slot_agents(self, m: torch.Tensor, k0: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
+        """Global agent row [B, N, L, 8] filling each slot at each window frame.
+
+        ``causal``: the side grid of that frame (frames after t0 are masked by :meth:`batch`).
+        ``paper``: the vehicles chosen at t0, the same at every frame of every window.
+        """
+        st = self.tensors
+        if self.config.protocol == "causal":
+            return st.causal_t[m[:, None, None], win]
+        chosen = st.paper_t[m, k0]  # [B, 8]
+        return chosen[:, None, None, :].expand(*win.shape, chosen.shape[-1])
 
     def batch(self, pairs, with_targets: bool = True) -> Batch:
         """Build the batch of the given (scenario index, t0 frame index) pairs."""
@@ -247,41 +411,40 @@ class TaskSet:
         m = torch.tensor([p[0] for p in pairs], dtype=torch.long)  # [B]
         k0 = torch.tensor([p[1] for p in pairs], dtype=torch.long)  # [B]
         Nc, Nt, L = c.n_context, c.n_target, c.window
-        T = st.states_t.shape[1]
+        T = st.ego_t.shape[1]
         pts = torch.cat(
             [k0[:, None] - Nc + 1 + torch.arange(Nc), k0[:, None] + 1 + torch.arange(Nt)], dim=1
         )  # [B, Nc+Nt]
         win = pts[:, :, None] - (L - 1) + torch.arange(L)  # [B, N, L]
-        inside = (win >= 0) & (win < st.valid_t.shape[1])
+        inside = (win >= 0) & (win < T)
         winc = win.clamp(0, T - 1)
-        mm = m[:, None, None].expand_as(winc)
-        valid = inside & st.valid_t[mm, winc]  # [B, N, L]
-        S = st.states_t[mm, winc]  # [B, N, L, R, 4]
-        P = st.present_t[mm, winc] & valid[..., None]  # [B, N, L, R]
-        ego0 = st.states_t[m, k0, 0]  # [B, 4]
+        valid = inside & st.valid_t[m[:, None, None], winc]  # [B, N, L]
+        after = win > k0[:, None, None]  # [B, N, L] frames after t0
+        ag = self.slot_agents(m, k0, winc)  # [B, N, L, 8]
+        S = st.agents_t[ag, winc[..., None]]  # [B, N, L, 8, 4]
+        P = st.present_t[ag, winc[..., None]] & valid[..., None]  # [B, N, L, 8]
+        if c.protocol == "causal":
+            P = P & ~after[..., None]
+        E = st.ego_t[m[:, None, None], winc]  # [B, N, L, 4]
+        Pe = valid & ~after  # the ego is never seen after t0
+        if not self.use_ego:
+            Pe = torch.zeros_like(Pe)
+        S = torch.cat([S, E[..., None, :]], dim=-2)  # [B, N, L, 9, 4]
+        P = torch.cat([P, Pe[..., None]], dim=-1)  # [B, N, L, 9]
+        ego0 = st.ego_t[m, k0]  # [B, 4]
         rel = S.clone()
         rel[..., 0] = S[..., 0] - ego0[:, None, None, None, 0]
         rel[..., 1] = S[..., 1] - ego0[:, None, None, None, 1]
-        after = win > k0[:, None, None]  # [B, N, L] frames after t0
-        P = P.clone()
-        P[..., 0] &= ~after  # the ego is never seen after t0
-        if not self.use_ego:
-            P[..., 0] = False
-        if c.protocol == "causal":
-            P[..., 1:] &= ~after[..., None]
-        feats = torch.cat([rel, P[..., None].float()], dim=-1) * P[..., None].float()  # [B,N,L,R,5]
-        # layout: neighbours first, then the ego, then time
-        feats = torch.cat([feats[..., 1:, :], feats[..., :1, :]], dim=-2).flatten(-2)  # [B,N,L,30]
-        tk = st.t_t[m]  # [B, T]
-        t0 = tk.gather(1, k0[:, None])  # [B, 1]
+        feats = torch.cat([rel, P[..., None].float()], dim=-1) * P[..., None].float()  # [B,N,L,9,5]
         tw = (win - k0[:, None, None]).float() * c.dt / c.horizon_s  # [B, N, L]
-        x = torch.cat([feats, tw[..., None]], dim=-1)  # [B, N, L, F]
+        x = torch.cat([feats.flatten(-2), tw[..., None]], dim=-1)  # [B, N, L, F]
         pc = pts.clamp(0, T - 1)
-        ego_pts = st.states_t[m[:, None].expand_as(pc), pc, 0]  # [B, N, 4]
+        ego_pts = st.ego_t[m[:, None].expand_as(pc), pc]  # [B, N, 4]
         y = ego_pts[..., :2] - ego0[:, None, :2]  # [B, N, 2]
-        pvalid = (pts >= 0) & (pts < st.valid_t.shape[1]) & st.valid_t[m[:, None].expand_as(pc), pc]
+        pvalid = (pts >= 0) & (pts < T) & st.valid_t[m[:, None].expand_as(pc), pc]
         y = y * pvalid[..., None]
         lead = (pts[:, Nc:] - k0[:, None]).float() * c.dt
+        t0 = st.t_t[m, k0]  # [B]
         return Batch(
             xc=x[:, :Nc],
             yc=y[:, :Nc],
@@ -289,7 +452,7 @@ class TaskSet:
             yt=y[:, Nc:] if with_targets else None,
             mask_c=pvalid[:, :Nc],
             mask_t=pvalid[:, Nc:],
-            t0=t0[:, 0],
+            t0=t0,
             lead=lead,
             scenario=[st.ids[i] for i in m.tolist()],
             ego_state_t0=ego0,
@@ -324,7 +487,7 @@ class Normalizer:
         x = torch.cat([b.xc.flatten(0, 2), b.xt.flatten(0, 2)])  # [n, F]
         mean = [0.0] * N_FEATURES
         std = [1.0] * N_FEATURES
-        for r in range(len(NEIGHBOUR_ROLES) + 1):
+        for r in range(N_GROUPS):
             pres = x[:, r * 5 + 4] > 0.5
             if pres.sum() < 2:
                 continue
@@ -346,7 +509,7 @@ class Normalizer:
         if x.shape[-1] != N_FEATURES:  # generic regression tasks: plain standardisation
             return out
         pres = torch.zeros_like(x[..., :1]).expand_as(x).clone()
-        for r in range(len(NEIGHBOUR_ROLES) + 1):
+        for r in range(N_GROUPS):
             pres[..., r * 5 : r * 5 + 4] = x[..., r * 5 + 4 : r * 5 + 5]
         out = torch.where(pres > 0.5, out, torch.zeros_like(out))
         keep = torch.zeros(x.shape[-1], dtype=torch.bool, device=x.device)
