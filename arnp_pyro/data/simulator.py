@@ -101,7 +101,9 @@ class SimConfig:
     p_two_phase: float = 0.2  # the move pauses part-way
     p_abort: float = 0.1  # an aborted attempt (towards the target lane and back) comes first
     drift_max: float = 0.6  # m, largest drift towards the marking before the move
-    weave_sd_median: float = 0.06  # m/s, in-lane weaving (OU lateral speed) of the median driver
+    # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
+    # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
+    weave_sd_median: float = 0.02
     weave_sd_sigma: float = 0.5  # lognormal spread of the weaving size across drivers
     truck_fraction: float = 0.06
     p_courteous: float = 0.5
