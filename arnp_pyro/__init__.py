@@ -14,6 +14,10 @@ Shape convention (used in every shape comment of the package):
 Coordinates: ``x`` is lateral and grows to the right (NGSIM ``Local_X``: lane 1 is the leftmost),
 ``y`` is longitudinal and grows in the direction of travel; both are the vehicle's front centre,
 in metres. A left lane change therefore has a decreasing ``x``.
+
+Data are agent tracks (:mod:`arnp_pyro.data.schema`, version 2); the roles of the surrounding
+vehicles are computed by the task builder from what is known at the forecast time t0
+(:mod:`arnp_pyro.data.tasks`), so that no input depends on what happens after t0.
 """
 
 __version__ = "0.1.0"

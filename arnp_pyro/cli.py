@@ -70,10 +70,17 @@ def cmd_ngsim_extract(a) -> int:
     from .data.ngsim import read_ngsim
 
     lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
-    sset, rep = read_ngsim(a.input, site=a.site, main_lanes=lanes, progress=not a.quiet)
+    sset, rep = read_ngsim(
+        a.input,
+        site=a.site,
+        main_lanes=lanes,
+        keeps_per_change=None if a.keeps_per_change < 0 else a.keeps_per_change,
+        seed=a.seed,
+        progress=not a.quiet,
+    )
     sset.save(a.out)
     print(json.dumps(rep.as_dict(), indent=2))
-    print(f"wrote {len(sset)} lane-change scenarios to {a.out}")
+    print(f"wrote {len(sset)} scenarios {sset.kind_counts()} to {a.out}")
     return 0
 
 
@@ -122,11 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     n = sub.add_parser("ngsim", help="real-data readers")
     nsub = n.add_subparsers(dest="ngsim_command", required=True)
-    e = nsub.add_parser("extract", help="lane changes from a raw NGSIM trajectory file")
+    e = nsub.add_parser(
+        "extract", help="lane changes and lane keeping from a raw NGSIM trajectory file"
+    )
     e.add_argument("--input", required=True)
     e.add_argument("--out", required=True)
     e.add_argument("--site", choices=["i80", "us101", "default"])
     e.add_argument("--main-lanes", help="comma-separated main lane ids, e.g. 1,2,3,4,5")
+    e.add_argument(
+        "--keeps-per-change",
+        type=float,
+        default=1.0,
+        help="lane-keeping windows kept per lane change (negative: keep them all)",
+    )
+    e.add_argument("--seed", type=int, default=0, help="draws the lane-keeping windows kept")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=cmd_ngsim_extract)
     m = nsub.add_parser("import-mat", help="an LC_NGSIM .mat scenario file")

@@ -33,6 +33,7 @@ __all__ = [
     "TrainingDiverged",
     "fit",
     "PerPointELBO",
+    "TraceIWAE",
     "fit_residual_scale",
 ]
 
@@ -44,7 +45,9 @@ class FitConfig:
     lr: float = 1e-3
     lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
     clip_norm: float = 10.0
-    elbo: str = "trace"  # "trace" (Trace_ELBO, MC KL) or "meanfield" (analytic KL)
+    # "trace" (Trace_ELBO, MC KL), "meanfield" (analytic KL) or "iwae" (importance-weighted
+    # bound over num_particles >= 2 samples of z, :class:`TraceIWAE`)
+    elbo: str = "trace"
     num_particles: int = 1
     kl_anneal_steps: int = 0  # KL weight rises linearly from 0 to 1 over these steps
     val_every: int = 250
@@ -82,10 +85,45 @@ class PerPointELBO:
         return self.elbo.differentiable_loss(model, guide, batch, enc) / n
 
 
+class TraceIWAE(Trace_ELBO):
+    """The importance-weighted bound (Burda, Grosse & Salakhutdinov 2016) per task:
+
+    ``log 1/K sum_k p(y_T, z_k | s_C) / q(z_k | s_T)``, ``z_k ~ q(z | s_T)``, summed over tasks,
+
+    with the K particles vectorised (dim ``-max_plate_nesting - 1``) and the task plate at
+    dim -2, as in every model of the registry. K = 1 is eq. 5 (``Trace_ELBO``); as K grows it
+    tends to the predictive log-likelihood itself, so the decoder is no longer trained only with
+    the z of a posterior that has seen the targets. Reparameterised latent sites only.
+    """
+
+    def differentiable_loss(self, model, guide, *args, **kwargs):
+        if self.num_particles < 2 or not self.vectorize_particles:
+            raise ValueError("TraceIWAE needs num_particles >= 2 with vectorize_particles=True")
+        model_tr, guide_tr = self._get_vectorized_trace(model, guide, args, kwargs)
+        K = self.num_particles
+        lw = 0.0
+        for tr, sign in ((model_tr, 1.0), (guide_tr, -1.0)):
+            for name, site in tr.nodes.items():
+                if site["type"] != "sample" or "log_prob" not in site:
+                    continue
+                if sign < 0 and not site["fn"].has_rsample:
+                    raise ValueError(f"TraceIWAE: guide site {name!r} is not reparameterised")
+                lp = site["log_prob"] * site["scale"]
+                while lp.dim() < 3:
+                    lp = lp.unsqueeze(0)
+                lw = lw + sign * lp.sum(-1)  # [K, B]: targets (dim -1) summed per task
+        iw = torch.logsumexp(lw.expand(K, *lw.shape[1:]), dim=0) - math.log(K)  # [B]
+        return -iw.sum()
+
+
 def _make_elbo(cfg: FitConfig):
+    if cfg.elbo == "iwae":
+        return TraceIWAE(
+            num_particles=cfg.num_particles, vectorize_particles=True, max_plate_nesting=2
+        )
     cls = {"trace": Trace_ELBO, "meanfield": TraceMeanField_ELBO}.get(cfg.elbo)
     if cls is None:
-        raise ValueError(f"elbo must be 'trace' or 'meanfield', got {cfg.elbo!r}")
+        raise ValueError(f"elbo must be 'trace', 'meanfield' or 'iwae', got {cfg.elbo!r}")
     return cls(
         num_particles=cfg.num_particles,
         vectorize_particles=cfg.num_particles > 1,

@@ -1,5 +1,7 @@
 """ARNP as a Pyro model/guide pair: eq. 5, shapes, padding, gradients, bad input."""
 
+import math
+
 import pyro
 import pyro.distributions as dist
 import pytest
@@ -215,3 +217,47 @@ def test_bad_input_is_named(nbatch):
         Batch(**{**nbatch.__dict__, "yt": nbatch.yt[:, :3]})
     with pytest.raises(ValueError, match="needs the targets"):
         m.guide(nbatch.without_targets())
+
+
+def test_iwae_bound_tends_to_the_exact_marginal_likelihood():
+    """Conjugate Normal model y_i = z + N(0, sigma^2), z ~ N(0, 1), guide left at the prior:
+    the importance-weighted bound grows with K and reaches log p(y) in closed form."""
+    from arnp_pyro.inference.svi import TraceIWAE
+
+    torch.manual_seed(2)
+    n, sigma = 6, 0.7
+    y = 1.1 + sigma * torch.randn(1, n, 1)
+    b = Batch(
+        xc=torch.zeros(1, 1, 1, 1),
+        yc=torch.zeros(1, 1, 1),
+        xt=torch.zeros(1, n, 1, 1),
+        yt=y,
+        mask_c=torch.ones(1, 1, dtype=torch.bool),
+        mask_t=torch.ones(1, n, dtype=torch.bool),
+        t0=torch.zeros(1),
+        lead=torch.zeros(1, n),
+    )
+    m = _Conjugate(sigma)
+    with torch.no_grad():
+        m.raw.fill_(math.log(math.e - 1))  # softplus = 1: q(z) is the prior
+    cov = sigma**2 * torch.eye(n) + torch.ones(n, n)
+    exact = float(dist.MultivariateNormal(torch.zeros(n), cov).log_prob(y[0, :, 0]))
+
+    def bound(k, reps=20):
+        loss = TraceIWAE(num_particles=k, vectorize_particles=True, max_plate_nesting=2)
+        with torch.no_grad():
+            return (
+                sum(-float(loss.differentiable_loss(m.model, m.guide, b)) for _ in range(reps))
+                / reps
+            )
+
+    b1 = -float(
+        Trace_ELBO(
+            num_particles=2000, vectorize_particles=True, max_plate_nesting=2
+        ).differentiable_loss(m.model, m.guide, b)
+    )
+    b4, b5000 = bound(4), bound(5000, reps=4)
+    assert b1 < b4 < b5000 <= exact + 0.02
+    assert b5000 == pytest.approx(exact, abs=0.05)
+    with pytest.raises(ValueError, match="num_particles >= 2"):
+        TraceIWAE(num_particles=1, max_plate_nesting=2).differentiable_loss(m.model, m.guide, b)

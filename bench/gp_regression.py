@@ -1,0 +1,75 @@
+"""The NP family on the standard 1-D GP regression benchmark (``make bench``; issue: NP core).
+
+Trains each model on RBF tasks and writes, per kernel (RBF, Matérn-5/2, periodic), the context
+and target log-likelihood per point beside the exact GP posterior (the ceiling) and the GP prior,
+and the milliseconds per SVI step, to ``OUT/gp_regression.json`` and ``OUT/gp_regression.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from pathlib import Path
+
+import torch
+
+from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.inference.gp_bench import GPBenchConfig, gp_bench
+
+
+def _table(results: dict) -> str:
+    lines = [
+        "| model | kernel | context LL | target LL | exact GP ctx / tar | GP prior tar | ms/step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        for k, v in r["kernels"].items():
+            lines.append(
+                f"| {name} | {k} | {v['model']['context_ll']:.3f} | {v['model']['target_ll']:.3f}"
+                f" | {v['exact_gp']['context_ll']:.3f} / {v['exact_gp']['target_ll']:.3f}"
+                f" | {v['gp_prior']['target_ll']:.3f} | {r['training']['ms_per_step']:.1f} |"
+            )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="bench/results")
+    ap.add_argument("--models", default="anp", help="comma-separated NP-family registry names")
+    ap.add_argument("--steps", type=int, default=5000)
+    ap.add_argument("--eval-batches", type=int, default=300)
+    ap.add_argument("--samples", type=int, default=50)
+    ap.add_argument("--elbo", default="trace", choices=["trace", "meanfield", "iwae"])
+    ap.add_argument("--particles", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    results = {}
+    for name in a.models.split(","):
+        cfg = GPBenchConfig(
+            model=name,
+            steps=a.steps,
+            eval_batches=a.eval_batches,
+            eval_samples=a.samples,
+            elbo=a.elbo,
+            num_particles=a.particles,
+            threads=a.threads,
+            seed=a.seed,
+        )
+        if name != "anp":
+            cfg.model_config = {}
+        results[name] = gp_bench(cfg, progress=True)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"python": platform.python_version(), "torch": torch.__version__, "argv": argv}
+    atomic_write_bytes(
+        out / "gp_regression.json", json.dumps({"machine": meta, "results": results}).encode()
+    )
+    atomic_write_bytes(out / "gp_regression.md", (_table(results) + "\n").encode())
+    print(_table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
