@@ -4,27 +4,53 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 __all__ = ["main", "build_parser"]
 
-DEFAULT_REAL = (
-    Path(__file__).resolve().parents[1].parent
-    / "shared"
-    / "data"
-    / "ngsim_i80_lane_change_kinematics"
-)
+REAL_I80 = "ngsim_i80_lane_change_kinematics"
 
 
 def _real_folder(arg: str | None) -> Path | None:
-    for cand in ([Path(arg)] if arg else []) + [
-        DEFAULT_REAL,
-        Path("../shared/data/ngsim_i80_lane_change_kinematics"),
-    ]:
-        if cand.exists():
-            return cand
+    """The real I-80 kinematics folder: ``--real``, else ``$ARNP_DATA/ngsim_i80_...``."""
+    if arg:
+        p = Path(arg)
+        if not p.exists():
+            raise FileNotFoundError(f"--real {arg}: no such folder")
+        return p
+    root = os.environ.get("ARNP_DATA")
+    if root and (Path(root) / REAL_I80).exists():
+        return Path(root) / REAL_I80
     return None
+
+
+def _range(kind, lo=None, hi=None, what=""):
+    """An argparse type: ``kind`` within [lo, hi], refused up front with the range named."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a {kind.__name__}") from None
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"{v} is out of range: {what or 'must be'} {rng}")
+        return v
+
+    return parse
+
+
+POS_INT = _range(int, 1)
+NONNEG_INT = _range(int, 0)
+POS_FLOAT = _range(float, 1e-12)
+
+
+def _model_names() -> list[str]:
+    from .models import REGISTRY
+
+    return sorted(REGISTRY)
 
 
 def cmd_simulate(a) -> int:
@@ -50,7 +76,7 @@ def _print_stats(sset, real_arg=None) -> None:
     if sim_seqs:
         print(compare_table(summarise(sim_seqs, sim_speeds), summarise(*real) if real else None))
     if real is None:
-        print("(real I-80 statistics not shown: ../shared/data not found; pass --real FOLDER)")
+        print("(real I-80 statistics not shown: pass --real FOLDER or set ARNP_DATA)")
     elif sim_seqs:
         ks = ks_statistics(samples(sim_seqs, sim_speeds), samples(*real))
         print(
@@ -112,10 +138,11 @@ def cmd_data_stats(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="arnp", description=__doc__.split("\n")[0] if __doc__ else "")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="simulate lane-change scenarios (the built-in data)")
-    s.add_argument("--n-scenarios", type=int, default=200)
+    s.add_argument("--n-scenarios", type=POS_INT, default=200)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--regime", choices=["i80", "us101"], default="i80")
     s.add_argument("--noise", action="store_true", help="NGSIM-like measurement noise")
@@ -162,20 +189,21 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_data_stats)
 
     t = sub.add_parser("train", help="train a registered model into a run directory")
-    t.add_argument("--model", required=True, help="registry name (arnp, anp, np, rmin, ...)")
+    t.add_argument("--model", required=True, choices=_model_names(), help="registry name")
     t.add_argument("--data", help="any readable data set; default: simulate --sim-scenarios")
     t.add_argument("--out", required=True, help="run directory")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--steps", type=int, default=3000)
-    t.add_argument("--batch-size", type=int, default=16)
-    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--steps", type=POS_INT, default=3000)
+    t.add_argument("--batch-size", type=POS_INT, default=16)
+    t.add_argument("--lr", type=POS_FLOAT, default=1e-3)
     t.add_argument("--protocol", choices=["causal", "paper"], default="causal")
-    t.add_argument("--elbo", choices=["trace", "meanfield"], default="trace")
-    t.add_argument("--kl-anneal-steps", type=int, default=0)
-    t.add_argument("--patience", type=int, default=None)
+    t.add_argument("--elbo", choices=["trace", "meanfield", "iwae"], default="trace")
+    t.add_argument("--particles", type=POS_INT, default=1, help="samples of z per step")
+    t.add_argument("--kl-anneal-steps", type=NONNEG_INT, default=0)
+    t.add_argument("--patience", type=POS_INT, default=None)
     t.add_argument("--model-config", help="JSON object of model config overrides")
-    t.add_argument("--sim-scenarios", type=int, default=300)
-    t.add_argument("--threads", type=int, default=None, help="torch threads (default: cores)")
+    t.add_argument("--sim-scenarios", type=_range(int, 3), default=300)
+    t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
@@ -187,10 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--models", help="comma-separated registry names (default: all)")
     r.add_argument("--protocols", default="causal,paper")
-    r.add_argument("--steps", type=int, default=None)
-    r.add_argument("--n-scenarios", type=int, default=None)
+    r.add_argument("--steps", type=POS_INT, default=None)
+    r.add_argument("--n-scenarios", type=_range(int, 3), default=None)
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
-    r.add_argument("--threads", type=int, default=None)
+    r.add_argument("--threads", type=POS_INT, default=None)
     r.add_argument(
         "--sim2real",
         action="store_true",
@@ -204,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--data", required=True)
     ev.add_argument("--out", required=True)
     ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
-    ev.add_argument("--samples", type=int, default=32)
+    ev.add_argument("--samples", type=POS_INT, default=32)
     ev.add_argument("--seed", type=int, default=0)
     ev.set_defaults(func=cmd_evaluate)
 
@@ -213,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--data", help="data set (default: the run's own data, test split)")
     pr.add_argument("--split", default="test", help="split to predict ('all' for every scenario)")
     pr.add_argument("--out", required=True, help="Parquet file of predictions")
-    pr.add_argument("--samples", type=int, default=64)
+    pr.add_argument("--samples", type=POS_INT, default=64)
     pr.add_argument("--seed", type=int, default=0)
     pr.set_defaults(func=cmd_predict)
     return p
@@ -250,6 +278,7 @@ def cmd_train(a) -> int:
         batch_size=a.batch_size,
         lr=a.lr,
         elbo=a.elbo,
+        num_particles=a.particles,
         kl_anneal_steps=a.kl_anneal_steps,
         patience=a.patience,
         seed=a.seed,
@@ -366,13 +395,19 @@ def cmd_predict(a) -> int:
 
 
 def main(argv=None) -> int:
+    """Run a subcommand; an error is one line on stderr and exit status 2 (``--debug``: the
+    traceback)."""
     from .data.schema import SchemaError
+    from .inference.checkpoint import CheckpointError
 
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except SchemaError as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (SchemaError, CheckpointError, ValueError, OSError, KeyError) as e:
+        if args.debug:
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"error: {msg}", file=sys.stderr)
         return 2
 
 

@@ -139,3 +139,49 @@ def test_bad_data_path_is_a_clear_error(tmp_path, capsys):
 
 def test_parser_builds():
     assert build_parser().prog == "arnp"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--model", "nosuch"], "invalid choice: 'nosuch'"),
+        (["train", "--model", "arnp", "--steps", "-5"], "--steps: -5 is out of range"),
+        (["train", "--model", "arnp", "--lr", "0"], "--lr: 0.0 is out of range"),
+        (["train", "--model", "arnp", "--batch-size", "many"], "'many' is not a int"),
+        (["reproduce", "--n-scenarios", "1"], "--n-scenarios: 1 is out of range"),
+        (["simulate", "--n-scenarios", "0"], "--n-scenarios: 0 is out of range"),
+    ],
+)
+def test_bad_arguments_refused_before_any_work(tmp_path, capsys, argv, message):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--out", str(out)])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()  # nothing was simulated or written
+
+
+def test_errors_are_one_line_with_exit_status_2(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text('{"model": "arnp"}')
+    (run / "best.pt").write_bytes(b"not a checkpoint")
+    assert main(["predict", "--run", str(run), "--out", str(tmp_path / "p.parquet")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "best.pt" in err and len(err.splitlines()) == 1
+    from arnp_pyro.inference import CheckpointError
+
+    with pytest.raises(CheckpointError, match="best.pt"):  # --debug: the exception itself
+        main(["--debug", "predict", "--run", str(run), "--out", str(tmp_path / "p.parquet")])
+
+
+def test_real_data_location_from_argument_or_environment(tmp_path, monkeypatch):
+    from arnp_pyro.cli import _real_folder
+
+    monkeypatch.delenv("ARNP_DATA", raising=False)
+    assert _real_folder(None) is None  # no checkout-relative default
+    (tmp_path / "ngsim_i80_lane_change_kinematics").mkdir()
+    monkeypatch.setenv("ARNP_DATA", str(tmp_path))
+    assert _real_folder(None) == tmp_path / "ngsim_i80_lane_change_kinematics"
+    with pytest.raises(FileNotFoundError, match="--real"):
+        _real_folder(str(tmp_path / "missing"))
