@@ -220,6 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
     r.add_argument("--threads", type=POS_INT, default=None)
     r.add_argument(
+        "--data-efficiency",
+        help="comma-separated training-set sizes of the data-efficiency curve (default by setting)",
+    )
+    r.add_argument("--data-efficiency-steps", type=POS_INT, default=None)
+    r.add_argument(
         "--sim2real",
         action="store_true",
         help="with --data: also train on simulated data and adapt to the real set",
@@ -314,6 +319,11 @@ def cmd_reproduce(a) -> int:
     kw = {}
     if a.models:
         kw["models"] = tuple(a.models.split(","))
+    if a.data_efficiency:
+        try:
+            kw["data_efficiency"] = tuple(int(n) for n in a.data_efficiency.split(","))
+        except ValueError:
+            raise ValueError(f"--data-efficiency {a.data_efficiency!r}: not integers") from None
     cfg = ReproduceConfig(
         quick=a.quick,
         seed=a.seed,
@@ -324,6 +334,7 @@ def cmd_reproduce(a) -> int:
         sim2real=a.sim2real,
         reuse=not a.no_reuse,
         threads=a.threads,
+        data_efficiency_steps=a.data_efficiency_steps,
         **kw,
     )
     m = reproduce(cfg, a.out, progress=not a.quiet)
