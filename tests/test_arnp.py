@@ -101,11 +101,10 @@ class _Conjugate(ForecastModel):
             )
 
 
-def test_svi_recovers_conjugate_posterior():
-    torch.manual_seed(1)
-    n, sigma = 12, 0.7
-    y = 1.3 + sigma * torch.randn(1, n, 1)
-    b = Batch(
+def _observations(y):
+    """A one-task batch whose targets are the observations ``y`` [1, n, 1] of the model."""
+    n = y.shape[1]
+    return Batch(
         xc=torch.zeros(1, 1, 1, 1),
         yc=torch.zeros(1, 1, 1),
         xt=torch.zeros(1, n, 1, 1),
@@ -115,6 +114,13 @@ def test_svi_recovers_conjugate_posterior():
         t0=torch.zeros(1),
         lead=torch.zeros(1, n),
     )
+
+
+def test_svi_recovers_conjugate_posterior():
+    torch.manual_seed(1)
+    n, sigma = 12, 0.7
+    y = 1.3 + sigma * torch.randn(1, n, 1)
+    b = _observations(y)
     m = _Conjugate(sigma)
     svi = SVI(
         m.model,
@@ -227,16 +233,7 @@ def test_iwae_bound_tends_to_the_exact_marginal_likelihood():
     torch.manual_seed(2)
     n, sigma = 6, 0.7
     y = 1.1 + sigma * torch.randn(1, n, 1)
-    b = Batch(
-        xc=torch.zeros(1, 1, 1, 1),
-        yc=torch.zeros(1, 1, 1),
-        xt=torch.zeros(1, n, 1, 1),
-        yt=y,
-        mask_c=torch.ones(1, 1, dtype=torch.bool),
-        mask_t=torch.ones(1, n, dtype=torch.bool),
-        t0=torch.zeros(1),
-        lead=torch.zeros(1, n),
-    )
+    b = _observations(y)
     m = _Conjugate(sigma)
     with torch.no_grad():
         m.raw.fill_(math.log(math.e - 1))  # softplus = 1: q(z) is the prior

@@ -22,6 +22,7 @@ from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, read_ngsim, simulat
 from arnp_pyro.data.ngsim import FT, render_worlds_ngsim, write_ngsim_raw
 from arnp_pyro.data.schema import causal_diff
 from arnp_pyro.data.simulator import LANE_WIDTH, SimConfig, simulate_worlds
+from arnp_pyro.data.tasks import FEATURE_NAMES
 
 T0 = -2.0
 SHIFT = {"left": -LANE_WIDTH, "keep": 0.0, "right": LANE_WIDTH}
@@ -204,9 +205,8 @@ def ngsim_variant(ngsim_world, tmp_path, side, accel):
 
 @pytest.mark.parametrize("protocol", ["causal", "paper"])
 def test_inputs_ignore_the_ego_future_raw_ngsim(ngsim_world, tmp_path, protocol):
-    cases = SIDES_ACCELS if protocol == "causal" else [("left", -1.0), ("left", 1.0)]
-    if protocol == "paper" and worlds_kind(ngsim_world) != "left":
-        cases = [("right", -1.0), ("right", 1.0)]
+    kind = ngsim_world[0][0][1].kind  # paper compares futures of the world's own change
+    cases = SIDES_ACCELS if protocol == "causal" else [(kind, -1.0), (kind, 1.0)]
     batches = []
     for s, a in cases:
         got, where = ngsim_variant(ngsim_world, tmp_path, s, a)
@@ -215,11 +215,8 @@ def test_inputs_ignore_the_ego_future_raw_ngsim(ngsim_world, tmp_path, protocol)
         assert all(_same(batches[0], b).values()), (c, _same(batches[0], b))
         assert not torch.equal(batches[0].yt[batches[0].mask_t], b.yt[b.mask_t])
     assert batches[0].mask_c.all()
-    assert (batches[0].xc[..., :40].abs().sum() > 0) and protocol in ("causal", "paper")
-
-
-def worlds_kind(ngsim_world):
-    return ngsim_world[0][0][1].kind
+    present = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith("_present")][:-1]
+    assert batches[0].xc[..., present].sum() > 0  # neighbours are seen: the test has teeth
 
 
 def test_ngsim_reader_smoothing_is_causal(ngsim_world, tmp_path):
