@@ -368,10 +368,6 @@ class TaskSet:
     def __len__(self) -> int:
         return len(self.tensors.ids)
 
-    @property
-    def n_features(self) -> int:
-        return N_FEATURES
-
     def kinds(self, pairs) -> list[str]:
         return [self.tensors.kind[m] for m, _ in pairs]
 
