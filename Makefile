@@ -33,6 +33,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
 	$(BIN)/python bench/gp_regression.py --out bench/results
+	$(BIN)/python bench/gp_step_time.py --out bench/results
 
 clean:
 	rm -rf $(VENV) demo_out bench/results .pytest_cache

@@ -42,9 +42,20 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=50)
     ap.add_argument("--elbo", default="trace", choices=["trace", "meanfield", "iwae"])
     ap.add_argument("--particles", type=int, default=1)
+    ap.add_argument(
+        "--model-config",
+        default="{}",
+        help="JSON object merged over the model settings, e.g. '{\"hidden\": [128, 128, 128]}'",
+    )
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
+    try:
+        overrides = json.loads(a.model_config)
+    except json.JSONDecodeError as e:
+        ap.error(f"--model-config is not JSON: {e}")
+    if not isinstance(overrides, dict):
+        ap.error("--model-config must be a JSON object")
     results = {}
     for name in a.models.split(","):
         cfg = GPBenchConfig(
@@ -59,6 +70,7 @@ def main(argv=None) -> int:
         )
         if name != "anp":
             cfg.model_config = {}
+        cfg.model_config = {**cfg.model_config, **overrides}
         results[name] = gp_bench(cfg, progress=True)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

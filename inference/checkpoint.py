@@ -30,7 +30,8 @@ __all__ = [
 ]
 
 FORMAT = "arnp-pyro-checkpoint"
-FORMAT_VERSION = 1
+# 2: residual/layer-norm attention blocks in the NP family (new weights, new config key)
+FORMAT_VERSION = 2
 
 
 class CheckpointError(ValueError):
@@ -68,7 +69,7 @@ def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) ->
     if state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(
             f"{path}: checkpoint format version {state.get('format_version')}, this version of "
-            f"arnp-pyro reads {FORMAT_VERSION}"
+            f"arnp-pyro reads {FORMAT_VERSION}; retrain the run (arnp train) with this version"
         )
     if expect_model is not None and state["model"] != expect_model:
         raise CheckpointError(

@@ -2,7 +2,10 @@
 
 Protocol (:mod:`arnp_pyro.data.gp`, after the "bootstrapping neural processes" code base):
 train on RBF tasks, batch 16, Adam with cosine learning-rate decay, the model's Pyro model/guide
-pair under the chosen ELBO (``Trace_ELBO`` by default); evaluate on ``eval_batches`` x 16
+pair under the chosen ELBO (``Trace_ELBO`` by default). The step is the ELBO's
+``differentiable_loss`` inside a plain torch loop with one ``torch.optim.Adam`` over all
+parameters (as Pyro's own distributed examples do): the same objective and update as
+``SVI.step``, without one optimizer object per parameter. Evaluate on ``eval_batches`` x 16
 fixed-seed tasks of each kernel with ``eval_samples`` samples of z: the log-likelihood per
 point is the log-mean-exp over z, reported on the context points and on the other targets,
 beside the exact GP posterior's (the ceiling) and the GP prior's with the true hyperparameters
@@ -17,8 +20,6 @@ from dataclasses import asdict, dataclass, field
 
 import pyro
 import torch
-from pyro.infer import SVI
-from pyro.optim import CosineAnnealingLR
 
 from arnp_pyro.data.gp import KERNELS, GPTaskConfig, gp_predictive_ll, sample_gp_batch
 from arnp_pyro.data.tasks import Normalizer
@@ -65,21 +66,23 @@ def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
     task = GPTaskConfig(kernel=cfg.train_kernel)
     gen = torch.Generator().manual_seed(cfg.seed)
     pyro.set_rng_seed(cfg.seed)
-    optim = CosineAnnealingLR(
-        {"optimizer": torch.optim.Adam, "optim_args": {"lr": cfg.lr}, "T_max": cfg.steps}
-    )
-    elbo = _make_elbo(FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles))
+    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(cfg.steps, 1))
+    loss_fn = PerPointELBO(_make_elbo(FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)))
     losses = []
     with pyro.get_param_store().scope():
-        svi = SVI(model.model, model.guide, optim, loss=PerPointELBO(elbo))
         t = time.perf_counter()
         for _ in tqdm(range(cfg.steps), disable=not progress, desc=f"{cfg.model} on GP"):
             batch, _ = sample_gp_batch(task, cfg.batch_size, gen)
-            loss = svi.step(batch, model.encode(batch))
-            if not math.isfinite(loss):
-                raise RuntimeError(f"GP benchmark: the loss of {cfg.model} became {loss}")
-            losses.append(loss)
+            optim.zero_grad(set_to_none=True)
+            loss = loss_fn(model.model, model.guide, batch, model.encode(batch))
+            loss.backward()
             optim.step()
+            schedule.step()
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise RuntimeError(f"GP benchmark: the loss of {cfg.model} became {value}")
+            losses.append(value)
         secs = time.perf_counter() - t
     return {
         "ms_per_step": 1000 * secs / max(cfg.steps, 1),

@@ -59,6 +59,9 @@ class NPFamilyConfig:
     hidden: tuple = (128, 128)
     decoder_hidden: tuple = (128, 128)
     n_heads: int = 8
+    # residual connections and layer normalisation around every multi-head attention (the
+    # reference ANP's block); False gives the plain W_o MHA(q, k, v)
+    attention_residual: bool = True
     min_scale: float = 0.01
     likelihood: str = "gaussian"  # or "mse" (unit-variance Normal: the loss is MSE / 2)
     # "cv": the decoder gives the deviation from the constant-velocity extrapolation of the
@@ -95,14 +98,25 @@ class NeuralProcessFamily(ForecastModel):
             h_dim = c.n_features
         self.latent_encoder = (
             LatentEncoder(
-                h_dim + c.y_dim, c.hidden, c.latent_dim, c.latent_self_attention, c.n_heads
+                h_dim + c.y_dim,
+                c.hidden,
+                c.latent_dim,
+                c.latent_self_attention,
+                c.n_heads,
+                residual=c.attention_residual,
             )
             if c.latent
             else None
         )
         self.det_encoder = (
             DeterministicEncoder(
-                h_dim, c.y_dim, c.hidden, c.deterministic, c.det_self_attention, c.n_heads
+                h_dim,
+                c.y_dim,
+                c.hidden,
+                c.deterministic,
+                c.det_self_attention,
+                c.n_heads,
+                residual=c.attention_residual,
             )
             if c.deterministic
             else None

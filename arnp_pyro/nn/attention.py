@@ -4,8 +4,16 @@ Kinds: ``uniform`` (the mean of the values: the NP's aggregation), ``laplace``
 (weights ``softmax(-|q - k|_1 / scale)``), ``dot`` (scaled dot product) and ``multihead``
 (``n_heads`` dot-product heads with learned projections, the ANP default).
 
-All kinds take a key mask: masked context points get no weight; a task whose context is empty
-gets a zero representation (never a NaN from a softmax over nothing).
+``multihead`` with ``residual=True`` (the default) is the transformer block of the reference ANP
+code bases: ``u = LN(W_q q + MHA(q, k, v))``, ``out = LN(u + relu(W_o u))``. The residual
+around the projected query keeps the target's own input in its representation and the layer
+normalisations keep the scale of the values steady through a stack of such blocks; it is the
+largest single gain on the 1-D GP benchmark (see the README's NP-core table). ``residual=False``
+is the plain ``W_o MHA(q, k, v)`` of Vaswani et al. without the block around it.
+
+All kinds take a key mask: masked context points get no weight (never a NaN from a softmax over
+nothing); a task whose context is empty gets a zero attention read-out, so a plain block returns
+zeros and a residual block returns its (normalised) query alone.
 """
 
 from __future__ import annotations
@@ -28,7 +36,15 @@ def _masked_softmax(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 class Attention(nn.Module):
-    def __init__(self, kind: str, dim_k: int, dim_v: int, n_heads: int = 8, scale: float = 1.0):
+    def __init__(
+        self,
+        kind: str,
+        dim_k: int,
+        dim_v: int,
+        n_heads: int = 8,
+        scale: float = 1.0,
+        residual: bool = True,
+    ):
         super().__init__()
         if kind not in ATTENTION_KINDS:
             raise ValueError(f"attention kind must be one of {ATTENTION_KINDS}, got {kind!r}")
@@ -42,6 +58,10 @@ class Attention(nn.Module):
             self.wk = nn.Linear(dim_k, dim_v, bias=False)
             self.wv = nn.Linear(dim_v, dim_v, bias=False)
             self.wo = nn.Linear(dim_v, dim_v)
+            self.residual = residual
+            if residual:
+                self.ln1 = nn.LayerNorm(dim_v)
+                self.ln2 = nn.LayerNorm(dim_v)
 
     def forward(self, q, k, v, mask=None):
         """q [..., Nq, dk], k [..., Nk, dk], v [..., Nk, dv], mask [..., Nk] -> [..., Nq, dv]."""
@@ -60,10 +80,14 @@ class Attention(nn.Module):
             return _masked_softmax(logits, m) @ v
         # multihead
         h = self.n_heads
-        qh = self.wq(q).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nq, dv/h]
+        qp = self.wq(q)  # [..., Nq, dv]
+        qh = qp.unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nq, dv/h]
         kh = self.wk(k).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nk, dv/h]
         vh = self.wv(v).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nk, dv/h]
         logits = qh @ kh.transpose(-1, -2) / math.sqrt(qh.shape[-1])  # [..., h, Nq, Nk]
         w = _masked_softmax(logits, m[..., None, :, :])
         out = (w @ vh).transpose(-2, -3).flatten(-2)  # [..., Nq, dv]
-        return self.wo(out)
+        if not self.residual:
+            return self.wo(out)
+        u = self.ln1(qp + out)  # [..., Nq, dv]
+        return self.ln2(u + torch.relu(self.wo(u)))  # [..., Nq, dv]

@@ -12,10 +12,12 @@ __all__ = ["GaussianDecoder"]
 
 
 class GaussianDecoder(nn.Module):
-    """MLP from the concatenated inputs to (loc, scale); ``scale = min_scale + softplus(.)``.
+    """MLP from the concatenated inputs to (loc, scale);
+    ``scale = min_scale + (1 - min_scale) softplus(.)``.
 
     ``min_scale`` (default 0.01, in normalised output units) is the documented floor that keeps
-    the likelihood bounded when a model becomes overconfident.
+    the likelihood bounded when a model becomes overconfident; 0.1 gives the reference ANP's
+    ``0.1 + 0.9 softplus(.)``.
     """
 
     def __init__(
@@ -28,6 +30,8 @@ class GaussianDecoder(nn.Module):
     ):
         super().__init__()
         self.net = MLP(in_dim, tuple(hidden), 2 * y_dim, dropout=dropout)
+        if not 0.0 <= min_scale < 1.0:
+            raise ValueError(f"min_scale must be in [0, 1), got {min_scale}")
         self.min_scale = min_scale
         self.y_dim = y_dim
 
@@ -37,4 +41,4 @@ class GaussianDecoder(nn.Module):
         x = torch.cat([p.expand(*shape, p.shape[-1]) for p in parts], -1)
         out = self.net(x)
         loc, raw = out[..., : self.y_dim], out[..., self.y_dim :]
-        return loc, self.min_scale + softplus(raw)
+        return loc, self.min_scale + (1.0 - self.min_scale) * softplus(raw)

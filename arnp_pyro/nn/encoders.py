@@ -43,7 +43,8 @@ class WindowEncoder(nn.Module):
 class LatentEncoder(nn.Module):
     """s(H, Y) -> (loc, scale) of the diagonal Gaussian over z.
 
-    Per-point MLP, optional self-attention among the points, mean over valid points, then an MLP
+    Per-point MLP (``hidden``: its widths, the last one the representation's), optional
+    self-attention among the points, mean over valid points, then an MLP
     to (loc, scale) with ``scale = 0.1 + 0.9 sigmoid(.)`` (Kim et al. 2019). An empty set gives
     the representation 0 and hence the prior q(z | s_∅) = p(z) of the paper.
     """
@@ -55,11 +56,16 @@ class LatentEncoder(nn.Module):
         latent_dim: int = 64,
         self_attention: bool = False,
         n_heads: int = 8,
+        residual: bool = True,
     ):
         super().__init__()
         width = hidden[-1]
         self.point = MLP(in_dim, tuple(hidden[:-1]), width)
-        self.self_attn = Attention("multihead", width, width, n_heads) if self_attention else None
+        self.self_attn = (
+            Attention("multihead", width, width, n_heads, residual=residual)
+            if self_attention
+            else None
+        )
         self.head = nn.Sequential(nn.ReLU(), nn.Linear(width, width), nn.ReLU())
         self.loc = nn.Linear(width, latent_dim)
         self.raw_scale = nn.Linear(width, latent_dim)
@@ -91,13 +97,18 @@ class DeterministicEncoder(nn.Module):
         self_attention: bool = False,
         n_heads: int = 8,
         laplace_scale: float = 1.0,
+        residual: bool = True,
     ):
         super().__init__()
         width = hidden[-1]
         self.values = MLP(h_dim + y_dim, tuple(hidden[:-1]), width)
-        self.self_attn = Attention("multihead", width, width, n_heads) if self_attention else None
+        self.self_attn = (
+            Attention("multihead", width, width, n_heads, residual=residual)
+            if self_attention
+            else None
+        )
         self.keys = MLP(h_dim, (width,), width) if attention != "uniform" else None
-        self.cross = Attention(attention, width, width, n_heads, laplace_scale)
+        self.cross = Attention(attention, width, width, n_heads, laplace_scale, residual)
         self.out_dim = width
 
     def forward(self, hc, yc, ht, mask_c):

@@ -1,0 +1,107 @@
+"""Milliseconds per training step of the ANP on 1-D GP tasks, variants timed side by side.
+
+Interleaved blocks (each variant runs ``--block`` steps in turn, ``--repeats`` times, one thread),
+so the machine's drift hits every variant alike; the median over blocks is reported. Variants:
+
+* ``plain+svi``: the NP core before the fix (plain multi-head attention), trained as before it
+  with ``pyro.infer.SVI`` and one Pyro ``Adam`` per parameter;
+* ``residual+svi``: the fixed core (residual + layer-norm attention blocks), the same loop;
+* ``residual+torch``: the fixed core, the benchmark's loop (``Trace_ELBO().differentiable_loss``
+  and one ``torch.optim.Adam``);
+* ``residual+iwae4+torch``: the same with the importance-weighted bound over 4 samples.
+
+Writes ``OUT/gp_step_time.json`` and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import pyro
+import torch
+from pyro.infer import SVI
+from pyro.optim import Adam
+
+from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
+from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.inference.gp_bench import GP_MODEL_DEFAULTS, GPBenchConfig, _identity_normalizer
+from arnp_pyro.inference.svi import FitConfig, PerPointELBO, _make_elbo
+from arnp_pyro.models import build
+
+VARIANTS = {
+    "plain+svi": ({"attention_residual": False}, "trace", 1, "svi"),
+    "residual+svi": ({}, "trace", 1, "svi"),
+    "residual+torch": ({}, "trace", 1, "torch"),
+    "residual+iwae4+torch": ({}, "iwae", 4, "torch"),
+}
+
+
+def _stepper(overrides, elbo, particles, loop, seed=0):
+    cfg = GPBenchConfig()
+    model = build("anp", {**GP_MODEL_DEFAULTS, **cfg.model_config, **overrides}, seed=seed)
+    model.normalizer = _identity_normalizer()
+    model.train()
+    loss_fn = PerPointELBO(_make_elbo(FitConfig(elbo=elbo, num_particles=particles)))
+    gen = torch.Generator().manual_seed(seed)
+    task = GPTaskConfig()
+    if loop == "svi":
+        store = pyro.get_param_store()
+        svi = SVI(model.model, model.guide, Adam({"lr": 5e-4}), loss=loss_fn)
+
+        def block(n):
+            with store.scope():  # every variant is named "anp": one store each, per block
+                for _ in range(n):
+                    batch, _ = sample_gp_batch(task, 16, gen)
+                    svi.step(batch, model.encode(batch))
+
+        return block
+    optim = torch.optim.Adam(model.parameters(), lr=5e-4)
+
+    def block(n):
+        with pyro.get_param_store().scope():
+            for _ in range(n):
+                batch, _ = sample_gp_batch(task, 16, gen)
+                optim.zero_grad(set_to_none=True)
+                loss_fn(model.model, model.guide, batch, model.encode(batch)).backward()
+                optim.step()
+
+    return block
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="bench/results")
+    ap.add_argument("--block", type=int, default=50)
+    ap.add_argument("--repeats", type=int, default=6)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    blocks = {name: _stepper(*spec) for name, spec in VARIANTS.items()}
+    for block in blocks.values():  # warm-up
+        block(5)
+    ms = {name: [] for name in blocks}
+    for _ in range(a.repeats):
+        for name, block in blocks.items():
+            t = time.perf_counter()
+            block(a.block)
+            ms[name].append(1000 * (time.perf_counter() - t) / a.block)
+    med = {name: statistics.median(v) for name, v in ms.items()}
+    base = med["plain+svi"]
+    lines = ["| variant | ms per step (median) | vs plain+svi |", "|---|---|---|"]
+    lines += [f"| {n} | {m:.1f} | {m / base:.2f} |" for n, m in med.items()]
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(
+        out / "gp_step_time.json",
+        json.dumps({"threads": a.threads, "block": a.block, "ms": ms, "median": med}).encode(),
+    )
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,45 @@
+"""The neural parts (plain torch): attention blocks, decoder scale."""
+
+import pytest
+import torch
+
+from arnp_pyro.nn import Attention, GaussianDecoder
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_multihead_ignores_masked_keys_and_survives_an_empty_context(residual):
+    torch.manual_seed(0)
+    att = Attention("multihead", 8, 16, n_heads=4, residual=residual)
+    q, k, v = torch.randn(2, 5, 8), torch.randn(2, 7, 8), torch.randn(2, 7, 16)
+    mask = torch.tensor([[True] * 4 + [False] * 3, [True] * 7])
+    out = att(q, k, v, mask)  # [2, 5, 16]
+    k2, v2 = k.clone(), v.clone()
+    k2[0, 4:], v2[0, 4:] = 1e3, -1e3  # what sits behind the mask must not matter
+    assert torch.allclose(att(q, k2, v2, mask), out, atol=1e-6)
+    assert not torch.allclose(out[1], att(q, k, v2 * 2, mask)[1])
+    empty = att(q, k, v, torch.zeros(2, 7, dtype=torch.bool))
+    assert torch.isfinite(empty).all()
+    if residual:  # the block around the attention: its query alone, normalised
+        u = att.ln1(att.wq(q))
+        assert torch.allclose(empty, att.ln2(u + torch.relu(att.wo(u))), atol=1e-6)
+    else:
+        assert torch.allclose(empty, att.wo.bias.expand_as(empty))
+
+
+def test_residual_block_is_layer_normalised():
+    torch.manual_seed(1)
+    att = Attention("multihead", 4, 32, n_heads=8)
+    out = att(torch.randn(3, 6, 4) * 50, torch.randn(3, 9, 4), torch.randn(3, 9, 32) * 50)
+    assert torch.allclose(out.mean(-1), torch.zeros(3, 6), atol=1e-5)
+    assert torch.allclose(out.std(-1, unbiased=False), torch.ones(3, 6), atol=1e-3)
+
+
+def test_decoder_scale_floor():
+    dec = GaussianDecoder(3, 2, (8,), min_scale=0.1)
+    with torch.no_grad():
+        dec.net[-1].bias[2:] = -50.0
+        dec.net[-1].weight.zero_()
+    _, scale = dec(torch.randn(4, 5, 3))
+    assert torch.allclose(scale, torch.full_like(scale, 0.1))
+    with pytest.raises(ValueError, match="min_scale"):
+        GaussianDecoder(3, 2, (8,), min_scale=1.0)
