@@ -17,6 +17,7 @@ import torch
 from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
 from pyro.optim import ClippedAdam
 
+from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import (
@@ -187,6 +188,29 @@ def _finite_or_diverge(compute, args, what: str, step: int, model, run_dir) -> f
     return value
 
 
+def _open_run_log(run_dir: Path, start: int):
+    """``log.jsonl`` for appending, holding only the records of steps up to ``start``.
+
+    A run killed after logging steps past its last checkpoint repeats those steps on resume, so
+    their records are dropped first (the file is rewritten atomically); a fresh start (``start``
+    0) begins an empty log. Temporary files of writes cut off by a kill are removed.
+    """
+    for stale in run_dir.glob(".*.tmp"):
+        stale.unlink(missing_ok=True)
+    path = run_dir / "log.jsonl"
+    kept = []
+    if start > 0 and path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:  # a line cut off by a kill
+                continue
+            if isinstance(rec, dict) and rec.get("step", math.inf) <= start:
+                kept.append(line)
+    atomic_write_bytes(path, "".join(f"{line}\n" for line in kept).encode())
+    return open(path, "a")
+
+
 def fit(
     model,
     train: TaskSet,
@@ -259,7 +283,7 @@ def fit(
         torch.set_rng_state(state["rng"]["torch"])
         start, best = state["step"], state["best_val_nll"] if state["best_val_nll"] else math.inf
         bad_evals, history = state["bad_evals"], state["history"]
-    log_f = open(run_dir / "log.jsonl", "a") if run_dir is not None else None
+    log_f = _open_run_log(run_dir, start) if run_dir is not None else None
 
     def checkpoint(step, name="checkpoint.pt"):
         if run_dir is None:

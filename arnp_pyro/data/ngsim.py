@@ -86,6 +86,19 @@ _USED = (
     "v_Class",
     "Lane_ID",
 )
+# what each used column may hold (feet, ids, frames): anything else is refused with its row
+_INTEGER_COLUMNS = ("Vehicle_ID", "Frame_ID", "v_Class", "Lane_ID")
+_RANGES = {
+    "Vehicle_ID": (0, 2**31 - 1),
+    "Frame_ID": (0, 2**31 - 1),
+    "v_Class": (0, 100),
+    "Lane_ID": (0, 1000),
+    "Local_X": (-1e5, 1e5),
+    "Local_Y": (-1e6, 1e6),
+    "v_Length": (0, 1000),
+    "v_Width": (0, 100),
+}
+
 # main lanes per site (lane 1 is the leftmost); ramps / auxiliary lanes have higher numbers
 MAIN_LANES = {"i80": (1, 2, 3, 4, 5, 6), "us101": (1, 2, 3, 4, 5), "default": (1, 2, 3, 4, 5, 6)}
 
@@ -121,7 +134,10 @@ def _detect_header(path: Path) -> bool:
 
 def _chunks(path: Path, has_header: bool, chunksize: int):
     if has_header:
-        head = pd.read_csv(path, nrows=0)
+        try:
+            head = pd.read_csv(path, nrows=0)
+        except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
+            raise SchemaError(f"{path}: cannot parse the header ({type(e).__name__}: {e})") from e
         missing = [c for c in _USED if c not in head.columns]
         if missing:
             raise SchemaError(f"{path}: missing column(s) {missing} in the header")
@@ -147,8 +163,12 @@ def _chunks(path: Path, has_header: bool, chunksize: int):
         for chunk in reader:
             yield start + offset, chunk
             start += len(chunk)
-    except pd.errors.ParserError as e:
-        raise SchemaError(f"{path}: cannot parse ({e})") from e
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
+        if isinstance(e, SchemaError):
+            raise
+        raise SchemaError(
+            f"{path}: cannot parse near row {start + offset} ({type(e).__name__}: {e})"
+        ) from e
 
 
 def _compact(path: Path, chunksize: int) -> dict[str, dict[str, np.ndarray]]:
@@ -157,13 +177,24 @@ def _compact(path: Path, chunksize: int) -> dict[str, dict[str, np.ndarray]]:
     for line0, chunk in _chunks(path, has_header, chunksize):
         for c in _USED:
             vals = pd.to_numeric(chunk[c], errors="coerce")
-            bad = vals.isna().to_numpy()
+            a = vals.to_numpy(dtype=float, copy=True)
+            bad = ~np.isfinite(a)
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
                 raise SchemaError(
-                    f"{path}: row {line0 + i} (line {line0 + i + (0 if has_header else 0)}), "
-                    f"column '{c}': missing or not a number ({chunk[c].iloc[i]!r}); "
-                    "truncated file?"
+                    f"{path}: row {line0 + i}, column '{c}': missing, infinite or not a number "
+                    f"({chunk[c].iloc[i]!r}); truncated file?"
+                )
+            lo, hi = _RANGES.get(c, (-1e7, 1e7))
+            bad = (a < lo) | (a > hi)
+            if c in _INTEGER_COLUMNS:
+                bad |= a != np.round(a)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                kind = "an integer" if c in _INTEGER_COLUMNS else "a number"
+                raise SchemaError(
+                    f"{path}: row {line0 + i}, column '{c}': {chunk[c].iloc[i]!r} is not "
+                    f"{kind} in [{lo:g}, {hi:g}]"
                 )
             chunk[c] = vals
         locs = chunk["Location"].astype(str) if "Location" in chunk.columns else None
@@ -186,7 +217,7 @@ def _compact(path: Path, chunksize: int) -> dict[str, dict[str, np.ndarray]]:
                     "lane": sub["Lane_ID"].to_numpy(np.int16),
                 }
             )
-    if not parts:
+    if not parts or not any(len(p["vid"]) for v in parts.values() for p in v):
         raise SchemaError(f"{path}: no rows")
     return {k: {c: np.concatenate([p[c] for p in v]) for c in v[0]} for k, v in parts.items()}
 

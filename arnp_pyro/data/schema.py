@@ -265,6 +265,12 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as e:  # a full disk, a quota, a vanished folder: say which file
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise OSError(
+            e.errno, f"could not write {path} ({e.strerror or e}); the previous file is kept"
+        ) from e
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
