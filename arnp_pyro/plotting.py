@@ -8,6 +8,7 @@ import numpy as np
 __all__ = [
     "plot_error_vs_horizon",
     "plot_reliability",
+    "plot_reliability_diagram",
     "plot_sharpness_calibration",
     "plot_curve",
     "plot_fan_chart",
@@ -58,6 +59,42 @@ def plot_reliability(coverage: dict, path, title="lateral coverage, pooled over 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_reliability_diagram(curves: dict, levels, path, title: str | None = None):
+    """Observed against nominal central-interval coverage, one panel per horizon, every model on
+    each panel with the ideal line; ``curves``: model -> {"raw": {h: [observed per level]},
+    "isotonic": {h: [...]}} (the recalibrated curve dashed beside the raw one)."""
+    plt = _plt()
+    hs = sorted({h for c in curves.values() for h in c.get("raw", {})}, key=float)
+    if not hs:
+        return
+    fig, axes = plt.subplots(1, len(hs), figsize=(3.4 * len(hs), 3.9), sharey=True, squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, h in zip(axes[0], hs, strict=True):
+        ax.plot([0, 1], [0, 1], "k:", lw=1, label="ideal")
+        for i, (name, c) in enumerate(curves.items()):
+            col = colours[i % len(colours)]
+            if h in c.get("raw", {}):
+                ax.plot(levels, c["raw"][h], color=col, lw=1.5, label=name)
+            if h in c.get("isotonic", {}):
+                ax.plot(levels, c["isotonic"][h], color=col, lw=1, ls="--")
+        ax.set_title(f"lateral, {float(h):g} s ahead", fontsize=9)
+        ax.set_xlabel("nominal coverage")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("observed coverage")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    handles.append(plt.Line2D([], [], color="grey", ls="--"))
+    labels.append("isotonic (recalibrated on validation)")
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.12, 1, 0.95 if title else 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

@@ -12,7 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["to_datatree", "plot_pit_ecdf", "interval_summary", "arviz_versions"]
+__all__ = [
+    "to_datatree",
+    "plot_pit_ecdf",
+    "pit_envelope_exceedance",
+    "interval_summary",
+    "arviz_versions",
+]
 
 
 def arviz_versions() -> dict:
@@ -71,10 +77,34 @@ def plot_pit_ecdf(dt, path, title: str | None = None, ci_prob: float = 0.99) -> 
 
     pc = azp.plot_ppc_pit(dt, ci_prob=ci_prob, backend="matplotlib")
     fig = pc.viz["figure"].item() if hasattr(pc.viz, "__getitem__") else None
-    if fig is not None and title:
-        fig.suptitle(title)
+    if fig is not None:  # room for every panel's title and labels: none overlaps another
+        n = len(dt.posterior_predictive.data_vars)
+        cols = min(n, 4)
+        rows = -(-n // cols)
+        fig.set_size_inches(4.2 * cols, 3.2 * rows + 0.6)
+        for ax in fig.axes[: n - cols]:  # the bottom row alone keeps the "PIT" label
+            ax.set_xlabel("")
+        if title:
+            fig.suptitle(title)
+        fig.tight_layout(rect=(0, 0, 1, 0.96 if title else 1))
     pc.savefig(path)
     plt.close("all")
+
+
+def pit_envelope_exceedance(dt, ci_prob: float = 0.99, n_simulations: int = 1000) -> dict:
+    """Per variable, the fraction of PIT Δ-ECDF points outside ArviZ's simultaneous envelope:
+    the numbers :func:`plot_pit_ecdf` draws (0 for a calibrated model, up to ``1 - ci_prob`` of
+    calibrated data sets leave it somewhere by chance)."""
+    from arviz_stats.ecdf_utils import difference_ecdf_pit
+
+    pp = dt.posterior_predictive.to_dataset()
+    obs = dt.observed_data.to_dataset()
+    d = difference_ecdf_pit(pp, obs, ci_prob, False, n_simulations)
+    out = {}
+    for v in d.data_vars:
+        y, lo, hi = (d[v].sel(plot_axis=k).values for k in ("y", "y_bottom", "y_top"))
+        out[v] = float(np.mean((y < lo - 1e-9) | (y > hi + 1e-9)))
+    return out
 
 
 def interval_summary(dt, prob: float = 0.9) -> dict:

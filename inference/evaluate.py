@@ -27,6 +27,9 @@ HORIZONS = (1.0, 2.0, 3.0, 4.0, 5.0)
 #: :func:`arnp_pyro.data.tasks.phase_of`, and the crossing phase split by side
 GROUPS = ("crossing", "before", "after", "keep", "crossing_left", "crossing_right")
 
+#: nominal central-interval levels of the reliability diagram (``reliability_lateral``)
+RELIABILITY_LEVELS = tuple(round(0.05 * k, 2) for k in range(1, 20))
+
 
 @dataclass
 class Forecasts:
@@ -157,6 +160,10 @@ def _calibration(f: Forecasts, horizons, loc=None, scale=None, iso=None) -> dict
             for c in COVERAGE_LEVELS:
                 r[f"coverage_{int(c * 100)}_{axis}"] = float(np.mean(np.abs(p - 0.5) <= c / 2))
             r[f"qce_{axis}"] = quantile_calibration_error(torch.as_tensor(p, dtype=torch.float))
+            if axis == "lateral":  # the reliability diagram: observed at each nominal level
+                r["reliability_lateral"] = [
+                    float(np.mean(np.abs(p - 0.5) <= c / 2)) for c in RELIABILITY_LEVELS
+                ]
         out[h] = r
     return out
 

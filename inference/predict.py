@@ -15,7 +15,7 @@ import pyro
 import torch
 from pyro.infer import Predictive
 
-__all__ = ["Prediction", "predict", "log_likelihood", "mixture_log_prob"]
+__all__ = ["Prediction", "predict", "log_likelihood", "mixture_log_prob", "mixture_draws"]
 
 
 @dataclass
@@ -46,6 +46,10 @@ def _normalised(model, batch):
 @torch.no_grad()
 def predict(model, batch, num_samples: int = 64, seed: int | None = None) -> Prediction:
     """S samples of y_T for a (raw, un-normalised) batch, via ``pyro.infer.Predictive``."""
+    if not isinstance(num_samples, int) or isinstance(num_samples, bool) or num_samples < 1:
+        raise ValueError(f"predict: num_samples must be an integer >= 1, got {num_samples!r}")
+    if getattr(model, "normalizer", None) is None:
+        raise ValueError(f"predict: {model.name} has no normaliser; train it (fit) or load a run")
     model.eval()
     device = next(iter(model.buffers()), next(iter(model.parameters()), None))
     if device is not None:
@@ -75,6 +79,20 @@ def predict(model, batch, num_samples: int = 64, seed: int | None = None) -> Pre
     )
 
 
+def mixture_draws(loc, scale, n: int, seed: int = 0) -> torch.Tensor:
+    """``n`` draws from the predictive mixture of S Gaussian components per point.
+
+    ``loc, scale [S, B, Nt, d]`` (a :class:`Prediction`'s) -> ``[n, B, Nt, d]``: a component
+    index uniform over S per draw and point, then its Gaussian. Cheap (no model run), so a PIT
+    drawn from these takes ``n + 1`` values rather than the ``S + 1`` of the S samples.
+    """
+    g = torch.Generator(device=loc.device).manual_seed(seed)
+    S = loc.shape[0]
+    k = torch.randint(S, (n, *loc.shape[1:]), generator=g, device=loc.device)  # [n, B, Nt, d]
+    eps = torch.randn(k.shape, generator=g, device=loc.device, dtype=loc.dtype)
+    return loc.gather(0, k) + scale.gather(0, k) * eps  # [n, B, Nt, d]
+
+
 def mixture_log_prob(loc, scale, y) -> torch.Tensor:
     """log of the equal-weight Gaussian mixture at y; loc/scale [S, B, Nt, d], y [B, Nt, d].
 
@@ -98,6 +116,7 @@ def log_likelihood(
     """
     if batch.yt is None:
         raise ValueError("log_likelihood needs the targets (batch.yt)")
+    batch.check_finite()
     pred = prediction or predict(model, batch, num_samples, seed)
     yt = batch.yt.to(pred.loc.device)
     ll = mixture_log_prob(pred.loc, pred.scale, yt)

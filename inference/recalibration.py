@@ -4,9 +4,9 @@
   multiplied by the factor c that minimises the validation NLL of that axis (grid search over
   c in [0.1, 10], log-spaced): ``loc' = mean + c (loc - mean)``, ``scale' = c scale``.
 * Isotonic recalibration (Kuleshov, Fenner & Ermon 2018): per horizon and axis, the map
-  R(p) = P_val(PIT <= p), the isotonic regression of the empirical on the predicted CDF, fitted
-  by pool-adjacent-violators; test PIT values become R(PIT). It changes quantiles (coverage,
-  calibration error), not the densities, so no NLL is reported after it.
+  R(p) = P_val(PIT <= p), the isotonic regression of the empirical on the predicted CDF
+  (``scipy.optimize.isotonic_regression``); test PIT values become R(PIT). It changes quantiles
+  (coverage, calibration error), not the densities, so no NLL is reported after it.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 import torch
+from scipy.optimize import isotonic_regression
 
 __all__ = ["fit_variance_scaling", "apply_variance_scaling", "IsotonicCalibrator", "pav"]
 
@@ -53,18 +54,12 @@ def apply_variance_scaling(loc, scale, factors):
 
 
 def pav(y: np.ndarray) -> np.ndarray:
-    """Pool-adjacent-violators: the non-decreasing least-squares fit to the sequence y."""
-    vals, weights, sizes = [], [], []
-    for v in y:
-        vals.append(float(v))
-        weights.append(1.0)
-        sizes.append(1)
-        while len(vals) > 1 and vals[-2] > vals[-1]:
-            w = weights[-2] + weights[-1]
-            v2 = (vals[-2] * weights[-2] + vals[-1] * weights[-1]) / w
-            n = sizes[-2] + sizes[-1]
-            vals[-2:], weights[-2:], sizes[-2:] = [v2], [w], [n]
-    return np.repeat(vals, sizes)
+    """The non-decreasing least-squares fit to the sequence y (pool-adjacent-violators, by
+    ``scipy.optimize.isotonic_regression``)."""
+    y = np.asarray(y, dtype=float)
+    if y.size == 0:
+        return y
+    return isotonic_regression(y, increasing=True).x
 
 
 class IsotonicCalibrator:

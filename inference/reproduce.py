@@ -36,11 +36,15 @@ from arnp_pyro.data.schema import atomic_write_bytes
 
 from .checkpoint import load_run
 from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
-from .evaluate import collect, evaluate
+from .evaluate import RELIABILITY_LEVELS, collect, evaluate
 from .metrics import horizon_index
+from .predict import mixture_draws
 from .svi import FitConfig, fit
 
 __all__ = ["ReproduceConfig", "reproduce", "write_report", "evaluate_runs"]
+
+#: draws from each forecast's predictive mixture behind the PIT Δ-ECDF figures
+PIT_DRAWS = 1000
 
 
 def _all_models():
@@ -137,12 +141,16 @@ def _train_or_reuse(
 ):
     from arnp_pyro.models import build
 
+    model = build(name, model_overrides or {}, seed=cfg.seed)
     cfg_file = run_dir / "config.json"
-    if cfg.reuse and (run_dir / "best.pt").exists() and cfg_file.exists():
+    same = False
+    if cfg.reuse and cfg_file.exists():
         saved = json.loads(cfg_file.read_text())
-        if saved.get("fit_config", {}).get("steps") == fcfg.steps and saved.get(
-            "task_config"
-        ) == asdict(train.config):
+        now = json.loads(  # as saved: JSON (tuples become lists)
+            json.dumps([asdict(fcfg), asdict(train.config), model.config_dict()])
+        )
+        same = [saved.get(k) for k in ("fit_config", "task_config", "model_config")] == now
+        if same and saved.get("completed") and (run_dir / "best.pt").exists():
             model, _, _ = load_run(run_dir)
             return model, {
                 "reused": True,
@@ -150,7 +158,8 @@ def _train_or_reuse(
                 "steps": fcfg.steps,
                 "steps_per_second": None,
             }
-    model = build(name, model_overrides or {}, seed=cfg.seed)
+    # a run of the same settings cut off by a kill continues from its last checkpoint
+    resume = same and model.trainable and (run_dir / "checkpoint.pt").exists()
     t = time.time()
     r = fit(
         model,
@@ -158,6 +167,7 @@ def _train_or_reuse(
         val,
         fcfg,
         run_dir=run_dir,
+        resume=resume,
         progress=progress,
         run_info={"seed": cfg.seed, "n_train": len(train), "n_val": len(val)},
     )
@@ -187,11 +197,22 @@ def _jsonable(o):
     return o
 
 
+def _by_horizon(block: dict) -> dict:
+    """A metrics block keyed by horizon (JSON strings) with float keys, as the figures use."""
+    return {float(h): v for h, v in block.items()}
+
+
+def _reliability(block: dict) -> dict:
+    """horizon -> observed lateral coverage at each of ``RELIABILITY_LEVELS``."""
+    return {h: v["reliability_lateral"] for h, v in block.items() if "reliability_lateral" in v}
+
+
 def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks) -> list[str]:
     from arnp_pyro.plotting import (
         plot_error_vs_horizon,
         plot_fan_chart,
         plot_reliability,
+        plot_reliability_diagram,
         plot_sharpness_calibration,
     )
 
@@ -217,6 +238,21 @@ def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks)
     p = figdir / f"{protocol}_coverage_vs_nominal.png"
     plot_reliability(cov, p)
     made.append(p.name)
+    curves = {
+        m: {
+            "raw": _reliability(r["calibration"]["before"]),
+            "isotonic": _reliability(r["calibration"].get("isotonic", {})),
+        }
+        for m, r in results.items()
+    }
+    p = figdir / f"{protocol}_reliability_diagram.png"
+    plot_reliability_diagram(
+        curves,
+        RELIABILITY_LEVELS,
+        p,
+        title=f"reliability, protocol {protocol} (all test forecasts)",
+    )
+    made.append(p.name)
     if pts:
         p = figdir / f"{protocol}_sharpness_vs_calibration.png"
         plot_sharpness_calibration(pts, p)
@@ -225,8 +261,11 @@ def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks)
         # at most 600 forecasts per panel: the envelope's simulation grows with their number
         g = torch.Generator().manual_seed(0)
         keep = torch.randperm(f.y.shape[0], generator=g)[:600]
+        # 1000 draws from the stored mixture components, not the S samples: with S draws the
+        # PIT takes S + 1 values and a calibrated model's Δ-ECDF is a sawtooth out of the envelope
+        draws = mixture_draws(f.loc[:, keep], f.scale[:, keep], PIT_DRAWS, seed=0)
         dt = to_datatree(
-            f.samples[:, keep], f.y[keep], f.mask[keep], f.lead[keep], horizons=(1.0, 2.0, 3.0, 4.0)
+            draws, f.y[keep], f.mask[keep], f.lead[keep], horizons=(1.0, 2.0, 3.0, 4.0)
         )
         p = figdir / f"{protocol}_pit_ecdf_{m}.png"
         try:
@@ -342,15 +381,14 @@ def reproduce(
         fc = {n: trained[(protocol, n)][1] for n in cfg.models if (protocol, n) in trained}
         if not fc:
             continue
-        res = {
-            n: {
-                "per_horizon": {
-                    float(h): v
-                    for h, v in metrics["protocols"][protocol]["models"][n]["per_horizon"].items()
-                }
+        res = {}
+        for n in fc:
+            r = metrics["protocols"][protocol]["models"][n]
+            cal = r["calibration"]
+            res[n] = {
+                "per_horizon": _by_horizon(r["per_horizon"]),
+                "calibration": {k: _by_horizon(cal[k]) for k in ("before", "isotonic") if k in cal},
             }
-            for n in fc
-        }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
     # the paper's other claims, measured
@@ -447,6 +485,18 @@ def reproduce(
     atomic_write_bytes(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2).encode())
     write_report(metrics, out / "report.md")
     return metrics
+
+
+def _has_recalibration(r: dict) -> bool:
+    """Whether a model's metrics hold any recalibrated calibration (evaluated runs may not)."""
+    c = r.get("calibration", {})
+    return bool(c.get("variance_scaled") or c.get("isotonic"))
+
+
+def _has_training(r: dict) -> bool:
+    """Whether a model's metrics say anything about its training (evaluated runs say nothing)."""
+    t = r.get("training") or {}
+    return any(t.get(k) is not None for k in ("seconds", "steps", "steps_per_second"))
 
 
 def _fmt(v, nd=3):
@@ -603,15 +653,17 @@ def write_report(metrics: dict, path) -> None:
                 f"{_fmt(ph.get('3', {}).get('coverage_90'), 2)} | {_fmt(t['ade'], 2)} | "
                 f"{_fmt(t['fde'], 2)} |"
             )
-        lines += [
-            "",
-            "### Recalibration (fitted on validation, measured on test), lateral, 3 s",
-            "",
-            "| model | cov90 before | QCE before | cov90 var-scaled | QCE var-scaled | "
-            "NLL lat before | NLL lat var-scaled | cov90 isotonic | QCE isotonic |",
-            "|---|---|---|---|---|---|---|---|---|",
-        ]
-        for name, r in pm["models"].items():
+        recal = {n: r for n, r in pm["models"].items() if _has_recalibration(r)}
+        if recal:
+            lines += [
+                "",
+                "### Recalibration (fitted on validation, measured on test), lateral, 3 s",
+                "",
+                "| model | cov90 before | QCE before | cov90 var-scaled | QCE var-scaled | "
+                "NLL lat before | NLL lat var-scaled | cov90 isotonic | QCE isotonic |",
+                "|---|---|---|---|---|---|---|---|---|",
+            ]
+        for name, r in recal.items():
             c = r["calibration"]
             b = c["before"].get("3", {})
             v = c.get("variance_scaled", {}).get("3", {})
@@ -624,14 +676,16 @@ def write_report(metrics: dict, path) -> None:
                 f"{_fmt(v.get('nll_lateral'))} | {_fmt(i.get('coverage_90_lateral'), 2)} | "
                 f"{_fmt(i.get('qce_lateral'))} |"
             )
-        lines += [
-            "",
-            "### Training",
-            "",
-            "| model | seconds | steps | steps/s | reused |",
-            "|---|---|---|---|---|",
-        ]
-        for name, r in pm["models"].items():
+        trained = {n: r for n, r in pm["models"].items() if _has_training(r)}
+        if trained:
+            lines += [
+                "",
+                "### Training",
+                "",
+                "| model | seconds | steps | steps/s | reused |",
+                "|---|---|---|---|---|",
+            ]
+        for name, r in trained.items():
             t = r["training"]
             lines.append(
                 f"| {name} | {t.get('seconds')} | {t.get('steps')} | "

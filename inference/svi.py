@@ -22,6 +22,7 @@ from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import (
     load_checkpoint,
+    read_run_config,
     restore_model,
     save_checkpoint,
     write_run_config,
@@ -59,6 +60,26 @@ class FitConfig:
     log_every: int = 25
     seed: int = 0
     num_threads: int | None = None
+
+    def __post_init__(self):
+        positive = ("batch_size", "val_every", "val_tasks", "val_samples", "checkpoint_every",
+                    "log_every", "num_particles")  # fmt: skip
+        for name in positive:
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"FitConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("steps", "kl_anneal_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"FitConfig.{name} must be an integer >= 0, got {v!r}")
+        for name, lo, hi in (("lr", 0.0, 10.0), ("lr_decay", 0.0, 1.0), ("clip_norm", 0.0, 1e9)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not (lo < v <= hi):
+                raise ValueError(f"FitConfig.{name} must be in ({lo:g}, {hi:g}], got {v!r}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"FitConfig.patience must be None or >= 1, got {self.patience!r}")
+        if self.num_threads is not None and self.num_threads < 1:
+            raise ValueError(f"FitConfig.num_threads must be None or >= 1, got {self.num_threads}")
 
 
 @dataclass
@@ -252,6 +273,12 @@ def fit(
             },
         )
     t_start = time.time()
+
+    def completed(step: int) -> None:  # the run folder says it is whole only once fit returns
+        if run_dir is not None:
+            saved = read_run_config(run_dir)
+            write_run_config(run_dir, {**saved, "completed": True, "final_step": step})
+
     if not model.trainable:  # closed-form models: fit, residual rule, save
         model.fit_closed_form(train, norm)
         if model.residual_predictive:
@@ -261,6 +288,7 @@ def fit(
             extra = {"step": 0, "best_val_nll": best, "history": [], "fit_config": asdict(cfg)}
             save_checkpoint(run_dir / "checkpoint.pt", model, extra)
             save_checkpoint(run_dir / "best.pt", model, extra)
+        completed(0)
         return FitResult(0, best, [], False, time.time() - t_start, 0.0)
 
     optim = ClippedAdam({"lr": cfg.lr, "lrd": cfg.lr_decay, "clip_norm": cfg.clip_norm})
@@ -375,6 +403,7 @@ def fit(
         fit_residual_scale(model, val if val is not None else train)
         checkpoint(end, "best.pt")
     elapsed = time.time() - t_loop
+    completed(end)
     return FitResult(
         end,
         None if math.isinf(best) else best,

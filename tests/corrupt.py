@@ -136,7 +136,8 @@ def corrupt_table(df: pd.DataFrame, op: str, rng: random.Random) -> pd.DataFrame
         cols = [c for c in df.columns if c in ("Local_X", "Local_Y", "v_Length", "v_Width", "x",
                                                "y", "length", "width", "target_vel_y")]  # fmt: skip
         for c in cols:
-            df[c] = df[c] * rng.choice([0.3048, 1 / 0.3048])
+            if pd.api.types.is_numeric_dtype(df[c]):  # a text cell already there stays text
+                df[c] = df[c] * rng.choice([0.3048, 1 / 0.3048])
         return df
     if op == "one_frame_vehicles" and idcol is not None:
         return df.groupby(idcol, sort=False).head(1)

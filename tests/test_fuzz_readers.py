@@ -57,3 +57,9 @@ def test_known_corruptions_are_named(fmt, ops, needle, tmp_path):
     """Cases the campaign found (binary bytes, a header without rows, a huge id) and classics."""
     outcome, detail = judge(make_case(fmt, ops, 3, tmp_path))
     assert outcome == "error" and needle in detail, detail
+
+
+def test_mat_non_finite_speed_or_size_named(tmp_path):
+    """Found by the campaign: an inf in a neighbour's acceleration reached the tensors."""
+    outcome, detail = judge(make_case("mat", ["inf_cell:ay"], 5, tmp_path))
+    assert outcome == "error" and ".a(" in detail and "not finite" in detail, detail

@@ -124,3 +124,46 @@ def test_arviz_datatree_and_pit_plot(tmp_path):
     assert (tmp_path / "pit.png").stat().st_size > 10_000
     widths = interval_summary(dt, 0.9)
     assert widths["lateral_1s"]["eti_width"] == pytest.approx(2 * 1.6449, rel=0.1)
+
+
+def _mixture_case(n_tasks=400, S=16, narrow=1.0, seed=0):
+    """S Gaussian components per point; the truth drawn from that same mixture; the model's
+    components ``narrow`` times as wide (1.0: calibrated by construction)."""
+    g = torch.Generator().manual_seed(seed)
+    loc = torch.randn(S, n_tasks, 40, 2, generator=g) * 0.5
+    scale = 0.2 + torch.rand(S, n_tasks, 40, 2, generator=g)
+    k = torch.randint(S, (1, n_tasks, 40, 2), generator=g)
+    y = (loc.gather(0, k) + scale.gather(0, k) * torch.randn(k.shape, generator=g))[0]
+    lead = (torch.arange(1, 41) * 0.1).expand(n_tasks, 40)
+    return loc, scale * narrow, y, torch.ones(n_tasks, 40, dtype=torch.bool), lead
+
+
+def test_pit_figure_envelope_with_mixture_draws():
+    """The figures' PIT comes from 1000 draws of the predictive mixture: a calibrated model
+    stays inside the 99 % envelope, a model 30 % too narrow leaves it; the S = 16 samples alone
+    (the old figures) leave it even for the calibrated model (a sawtooth of 17 steps)."""
+    from arnp_pyro.inference import mixture_draws
+    from arnp_pyro.inference.diagnostics import pit_envelope_exceedance, to_datatree
+
+    loc, scale, y, mask, lead = _mixture_case()
+    dt = to_datatree(mixture_draws(loc, scale, 1000), y, mask, lead, horizons=(1.0, 3.0))
+    assert max(pit_envelope_exceedance(dt).values()) == 0.0
+    loc, narrow, y, mask, lead = _mixture_case(narrow=0.7)
+    dt = to_datatree(mixture_draws(loc, narrow, 1000), y, mask, lead, horizons=(1.0, 3.0))
+    assert min(pit_envelope_exceedance(dt).values()) > 0.0  # every panel leaves it
+    g = torch.Generator().manual_seed(1)
+    k = torch.randint(16, loc.shape, generator=g)
+    raw = loc.gather(0, k) + scale.gather(0, k) * torch.randn(loc.shape, generator=g)  # S = 16
+    dt = to_datatree(raw, y, mask, lead, horizons=(1.0, 3.0))
+    assert max(pit_envelope_exceedance(dt).values()) > 0.0
+
+
+def test_mixture_draws_match_the_mixture_moments():
+    from arnp_pyro.inference import mixture_draws
+
+    loc = torch.tensor([-1.0, 2.0]).view(2, 1, 1, 1).expand(2, 3, 4, 2).contiguous()
+    scale = torch.full_like(loc, 0.5)
+    d = mixture_draws(loc, scale, 20000, seed=0)  # [n, 3, 4, 2]
+    assert d.shape == (20000, 3, 4, 2)
+    assert torch.allclose(d.mean(0), torch.full((3, 4, 2), 0.5), atol=0.05)
+    assert torch.allclose(d.var(0), torch.full((3, 4, 2), 0.25 + 2.25), atol=0.1)

@@ -62,7 +62,7 @@ def test_sigkill_at_random_steps_then_resume_equals_uninterrupted(tmp_path):
     full = tmp_path / "full"
     subprocess.run([sys.executable, worker, full, str(steps)], env=_env(), check=True)
     cut = tmp_path / "cut"
-    rng = random.Random(0)
+    rng = random.Random(int(os.environ.get("ARNP_KILL_SEED", "0")))  # other seeds: other steps
     kills = 0
     for target in sorted(rng.sample(range(2, steps - 2), 3)):
         p = subprocess.Popen([sys.executable, worker, cut, str(steps)], env=_env())

@@ -67,3 +67,14 @@ def test_reproduce_tiny(tmp_path):
     b = m2["protocols"]["paper"]["models"]["arnp"]
     assert b["training"]["reused"] is True
     assert a["per_horizon"] == b["per_horizon"]
+    # a run cut off before fit returned (no "completed" in its config) is resumed, not reused
+    run = tmp_path / "out" / "runs" / "paper" / "arnp"
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["completed"] is True
+    del saved["completed"]
+    (run / "config.json").write_text(json.dumps(saved))
+    m3 = reproduce(cfg, tmp_path / "out", progress=False)
+    c = m3["protocols"]["paper"]["models"]["arnp"]
+    assert c["training"]["reused"] is False
+    assert json.loads((run / "config.json").read_text())["completed"] is True
+    assert c["per_horizon"] == a["per_horizon"]

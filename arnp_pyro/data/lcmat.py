@@ -107,9 +107,12 @@ def read_lc_mat(
                     k = int(np.flatnonzero(~np.isfinite(arr[f]))[0])
                     raise SchemaError(f"{where}.{fld}.{f}({k + 1}): not finite")
             pres = arr["x"] != ABSENT  # a neighbour may appear or leave mid-recording
-            if role == "ego" and not pres.all():
-                k = int(np.flatnonzero(~pres)[0])
-                raise SchemaError(f"{where}.veh_s.x({k + 1}): the ego is marked absent")
+            for f in _VEH_FIELDS:  # sizes, speeds, accelerations: finite where present
+                full = np.resize(arr[f], n) if len(arr[f]) else np.zeros(n)
+                bad = pres & ~np.isfinite(full)
+                if bad.any():
+                    k = int(np.flatnonzero(bad)[0])
+                    raise SchemaError(f"{where}.{fld}.{f}({k + 1}): not finite")
             xs, ys = arr["x"][pres] * lateral_sign, arr["y"][pres]
             vx, vy = causal_diff(xs), causal_diff(ys)
             d = {

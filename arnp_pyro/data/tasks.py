@@ -131,6 +131,28 @@ class Batch:
     ego_hist: torch.Tensor | None = None  # [B, Nc, 4] raw ego x, y, vx, vy at context frames
 
     def __post_init__(self):
+        ranks = {"xc": 4, "yc": 3, "xt": 4, "yt": 3, "mask_c": 2, "mask_t": 2, "t0": 1, "lead": 2}
+        for name, rank in ranks.items():
+            v = getattr(self, name)
+            if v is None and name == "yt":
+                continue
+            if not isinstance(v, torch.Tensor):
+                raise ValueError(f"batch.{name} must be a tensor, got {type(v).__name__}")
+            if v.dim() != rank:
+                raise ValueError(
+                    f"batch.{name} has shape {tuple(v.shape)}; expected {rank} dimensions "
+                    "(shapes: xc/xt [B, N, L, F], yc/yt [B, N, d], masks [B, N], t0 [B], "
+                    "lead [B, Nt])"
+                )
+        for name in ("mask_c", "mask_t"):
+            if getattr(self, name).dtype != torch.bool:
+                raise ValueError(
+                    f"batch.{name} must be a bool tensor, got {getattr(self, name).dtype}"
+                )
+        for name in ("xc", "yc", "xt", "yt", "t0", "lead"):
+            v = getattr(self, name)
+            if v is not None and not v.is_floating_point():
+                raise ValueError(f"batch.{name} must be a floating-point tensor, got {v.dtype}")
         B, Nc, L, F = self.xc.shape
         if self.xt.shape[0] != B or self.xt.shape[2:] != (L, F):
             raise ValueError(f"xt {tuple(self.xt.shape)} does not match xc {tuple(self.xc.shape)}")
@@ -138,8 +160,19 @@ class Batch:
             raise ValueError(f"yc {tuple(self.yc.shape)} does not match xc {tuple(self.xc.shape)}")
         if self.yt is not None and self.yt.shape[:2] != self.xt.shape[:2]:
             raise ValueError(f"yt {tuple(self.yt.shape)} does not match xt {tuple(self.xt.shape)}")
+        if self.yt is not None and self.yt.shape[-1] != self.yc.shape[-1]:
+            raise ValueError(f"yt {tuple(self.yt.shape)} and yc {tuple(self.yc.shape)} differ in d")
         if self.mask_c.shape != (B, Nc) or self.mask_t.shape != self.xt.shape[:2]:
-            raise ValueError("mask shapes do not match the points")
+            raise ValueError(
+                f"batch.mask_c / batch.mask_t shapes {tuple(self.mask_c.shape)} / "
+                f"{tuple(self.mask_t.shape)} do not match "
+                f"the points [B, Nc] = {(B, Nc)} / [B, Nt] = {tuple(self.xt.shape[:2])}"
+            )
+        if self.t0.shape != (B,) or self.lead.shape != self.xt.shape[:2]:
+            raise ValueError(
+                f"t0 {tuple(self.t0.shape)} / lead {tuple(self.lead.shape)} do not match "
+                f"[B] = {(B,)} / [B, Nt] = {tuple(self.xt.shape[:2])}"
+            )
 
     @property
     def device(self) -> torch.device:
@@ -167,7 +200,7 @@ class Batch:
         return Batch(**{k: sel(v) for k, v in self.__dict__.items()})
 
     def check_finite(self) -> None:
-        for name in ("xc", "yc", "xt", "yt"):
+        for name in ("xc", "yc", "xt", "yt", "t0", "lead"):
             v = getattr(self, name)
             if v is not None and not torch.isfinite(v).all():
                 bad = (~torch.isfinite(v)).nonzero()[0].tolist()
@@ -499,6 +532,11 @@ class Normalizer:
         return asdict(self)
 
     def _xt(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] != len(self.x_mean):
+            raise ValueError(
+                f"batch has {x.shape[-1]} features per frame, the normaliser was fitted on "
+                f"{len(self.x_mean)}"
+            )
         mean = torch.tensor(self.x_mean, dtype=x.dtype, device=x.device)
         std = torch.tensor(self.x_std, dtype=x.dtype, device=x.device)
         out = (x - mean) / std
