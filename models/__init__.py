@@ -6,6 +6,7 @@ import torch
 from .anp import ANP, ANPConfig
 from .arnp import ARNP, ARNPConfig
 from .base import ForecastModel, config_from_dict
+from .blr import BayesianLinearRegression, BLRConfig
 from .ca import CAConfig, ConstantAcceleration
 from .cv import ConstantVelocity, CVConfig
 from .lstm import LSTMConfig, LSTMForecaster
@@ -22,6 +23,7 @@ REGISTRY = {
         RMIN,
         LSTMForecaster,
         RKHSRegressor,
+        BayesianLinearRegression,
         ConstantVelocity,
         ConstantAcceleration,
     )
@@ -59,6 +61,8 @@ __all__ = [
     "LSTMConfig",
     "RKHSRegressor",
     "RKHSConfig",
+    "BayesianLinearRegression",
+    "BLRConfig",
     "ConstantVelocity",
     "CVConfig",
     "ConstantAcceleration",

@@ -22,10 +22,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import pyro
 import torch
 
-from .base import ForecastModel
+from ._regression import FeatureRegressor
 
 __all__ = ["RKHSConfig", "RKHSRegressor"]
 
@@ -52,15 +51,12 @@ def _rbf(a, b, ls):
     return torch.exp(-0.5 * torch.cdist(a / ls, b / ls).pow(2))
 
 
-class RKHSRegressor(ForecastModel):
+class RKHSRegressor(FeatureRegressor):
     name = "rkhs"
     config_cls = RKHSConfig
-    trainable = False
 
     def __init__(self, config: RKHSConfig | None = None, **kwargs):
         super().__init__(config or RKHSConfig(**kwargs))
-        self.register_buffer("_anchor", torch.zeros(1))
-        self.state = None  # dict of tensors once fitted
 
     # -- features -------------------------------------------------------------------------
     def features(self, batch) -> torch.Tensor:
@@ -108,84 +104,33 @@ class RKHSRegressor(ForecastModel):
             var = st["amp2"] * lam * (1 + q)[:, None]
         return mean, var.clamp_min(1e-10)
 
-    def fit_closed_form(self, tasks, normalizer) -> None:
+    def _fit(self, X, Y, ho, g) -> dict:
         c = self.config
-        g = torch.Generator().manual_seed(c.seed)
-        pairs = tasks.train_pairs
-        if len(pairs) > c.max_train_tasks:
-            pairs = [pairs[i] for i in torch.randperm(len(pairs), generator=g)[: c.max_train_tasks]]
-        feats, ys, scen = [], [], []
-        for i in range(0, len(pairs), 512):
-            b = normalizer.transform(tasks.batch(pairs[i : i + 512]))
-            feats.append(self.features(b))
-            ys.append((b.yt - self._mean(b)).flatten(1).double())
-            scen += [p[0] for p in pairs[i : i + 512]]
-        X, Y = torch.cat(feats), torch.cat(ys)
-        scen = torch.tensor(scen)
-        # hyper-parameters on held-out training scenarios (20 %)
-        ids = scen.unique()
-        held = ids[torch.randperm(len(ids), generator=g)[: max(1, len(ids) // 5)]]
-        ho = torch.isin(scen, held)
         sub = torch.randperm(len(X), generator=g)[: min(len(X), 2000)]
         med = torch.cdist(X[sub[:500]], X[sub[:500]]).median().clamp_min(1e-6)
+        train, check = (~ho, ho) if ho.any() else (ho | True, ho | True)
         best = None
         for f in c.lengthscale_factors:
             for lam in c.lambdas:
-                st = self._fit_with(X[~ho], Y[~ho], med * f, lam, g)
-                mean, var = self._predict(X[ho], st, med * f, lam)
+                st = self._fit_with(X[train], Y[train], med * f, lam, g)
+                mean, var = self._predict(X[check], st, med * f, lam)
                 # per-output variance factor at its held-out maximum-likelihood value
-                cj = ((Y[ho] - mean) ** 2 / var).mean(0).clamp_min(1e-6)  # [o]
+                cj = ((Y[check] - mean) ** 2 / var).mean(0).clamp_min(1e-6)  # [o]
                 v = var * cj
-                nll = float((0.5 * ((Y[ho] - mean) ** 2 / v + v.log())).mean())
+                nll = float((0.5 * ((Y[check] - mean) ** 2 / v + v.log())).mean())
                 if best is None or nll < best[0]:
                     best = (nll, float(med * f), lam, cj)
         _, ls, lam, cj = best
-        self.state = self._fit_with(X, Y, torch.tensor(ls, dtype=X.dtype), lam, g)
-        self.state["amp2"] = self.state["amp2"] * cj
-        self.state["ls"] = torch.tensor(ls, dtype=X.dtype)
-        self.state["lam"] = torch.tensor(lam, dtype=X.dtype)
-        self.state["n_out"] = torch.tensor(Y.shape[1])
+        state = self._fit_with(X, Y, torch.tensor(ls, dtype=X.dtype), lam, g)
+        state["amp2"] = state["amp2"] * cj
+        state["ls"] = torch.tensor(ls, dtype=X.dtype)
+        state["lam"] = torch.tensor(lam, dtype=X.dtype)
+        return state
+
+    def _predict_state(self, Xs, st):
+        return self._predict(Xs, st, st["ls"], float(st["lam"]))
 
     def _fit_with(self, X, Y, ls, lam, g):
         m = self.config.max_exact
         Z = None if len(X) <= m else X[torch.randperm(len(X), generator=g)[:m]]
         return self._solve(X, Y, ls, lam, Z)
-
-    def _mean(self, batch):
-        if self.config.mean_function == "cv":
-            return self.context_velocity_extrapolation(batch)
-        return torch.zeros_like(
-            batch.yt
-            if batch.yt is not None
-            else batch.lead[..., None].expand(*batch.lead.shape, batch.yc.shape[-1])
-        )
-
-    def closed_form_state(self):
-        return self.state
-
-    def load_closed_form_state(self, state):
-        self.state = dict(state)
-
-    # -- Pyro model ---------------------------------------------------------------------------
-    def model(self, batch, enc=None):
-        pyro.module(self.name, self)
-        self.check_batch(batch)
-        B, Nt = batch.mask_t.shape
-        d = batch.yc.shape[-1]
-        if self.state is None:  # unfitted: the prior (zero mean, unit scale)
-            loc = batch.yc.new_zeros(B, Nt, d)
-            scale = torch.ones_like(loc)
-        else:
-            st = {k: v.to(batch.yc.device) for k, v in self.state.items()}
-            n_fit = int(st["n_out"]) // d  # target frames it was fitted for
-            mean, var = self._predict(self.features(batch), st, st["ls"], float(st["lam"]))
-            loc = mean.to(batch.yc.dtype).view(B, n_fit, d)
-            scale = var.sqrt().to(batch.yc.dtype).view(B, n_fit, d)
-            if Nt > n_fit:  # padded targets past the fitted horizon: repeat the last frame
-                loc = torch.cat([loc, loc[:, -1:].expand(B, Nt - n_fit, d)], 1)
-                scale = torch.cat([scale, scale[:, -1:].expand(B, Nt - n_fit, d)], 1)
-            loc, scale = loc[:, :Nt], scale[:, :Nt]
-            if self.config.mean_function == "cv":
-                loc = loc + self.context_velocity_extrapolation(batch)
-        with pyro.plate("tasks", B, dim=-2):
-            self.emit(batch, loc, scale)

@@ -26,6 +26,7 @@ SMALL = {
     "rmin": {"rnn_hidden": 16, "hidden": [32, 32], "decoder_hidden": [32]},
     "lstm": {"hidden": 16, "head_hidden": [16]},
     "rkhs": {"lengthscale_factors": [1.0], "lambdas": [1e-2, 1e-1], "max_exact": 200},
+    "blr": {"lambdas": [1.0, 10.0]},
     "cv": {},
     "ca": {},
 }
@@ -33,7 +34,7 @@ ALL = sorted(REGISTRY)
 
 
 def test_registry_is_complete():
-    assert set(ALL) == {"arnp", "anp", "np", "rmin", "lstm", "rkhs", "cv", "ca"}
+    assert set(ALL) == {"arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv", "ca"}
     assert set(SMALL) == set(ALL)
 
 
@@ -317,3 +318,25 @@ def test_lstm_mc_dropout_spreads_and_no_dropout_does_not(fitted, split):
     m0.normalizer = m.normalizer
     p0 = predict(m0, b, 16, seed=0)
     assert p0.loc.std(0).max() == 0
+
+
+def test_blr_is_the_conjugate_posterior():
+    """On exactly linear data the posterior mean is the ridge solution, the noise variance its
+    residual variance, and the predictive variance sigma^2 (1 + x^T A^-1 x) (closed forms)."""
+    from arnp_pyro.models.blr import BayesianLinearRegression
+
+    g = torch.Generator().manual_seed(0)
+    X = torch.cat([torch.ones(400, 1), torch.randn(400, 3, generator=g)], 1).double()
+    w = torch.tensor([[0.5, -1.0], [2.0, 0.0], [0.0, 1.5], [-0.7, 0.3]], dtype=torch.double)
+    Y = X @ w + 0.1 * torch.randn(400, 2, generator=g, dtype=torch.double)
+    m = BayesianLinearRegression(lambdas=(1e-3, 1e3))
+    st = m._fit(X, Y, torch.arange(400) % 5 == 0, g)
+    assert float(st["lam"]) == 1e-3  # the held-out likelihood prefers the weak prior
+    ridge = torch.linalg.solve(X.T @ X + 1e-3 * torch.eye(4, dtype=X.dtype), X.T @ Y)
+    assert torch.allclose(st["W"], ridge, atol=1e-8) and torch.allclose(st["W"], w, atol=0.03)
+    assert torch.allclose(st["sigma2"], torch.full((2,), 0.01, dtype=X.dtype), rtol=0.2)
+    x = torch.tensor([[1.0, 3.0, -2.0, 0.5]], dtype=torch.double)
+    mean, var = m._predict_state(x, st)
+    A = X.T @ X + 1e-3 * torch.eye(4, dtype=X.dtype)
+    want = st["sigma2"] * (1 + x @ torch.linalg.solve(A, x.T))[0]
+    assert torch.allclose(mean, x @ ridge) and torch.allclose(var[0], want)

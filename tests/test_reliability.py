@@ -182,3 +182,38 @@ def test_fresh_start_in_an_old_run_folder_starts_a_new_log(tasks, tmp_path):
     fit(build("arnp", SMALL, seed=0), *tasks, _cfg(6), run_dir=run, progress=False)
     steps = [json.loads(x)["step"] for x in (run / "log.jsonl").read_text().splitlines()]
     assert steps == [3, 6]
+
+
+REPRODUCE_WORKER = """
+import sys
+import torch
+torch.set_num_threads(1)
+from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+cfg = ReproduceConfig(quick=True, n_scenarios=16, steps=40, models=("arnp", "cv"),
+                      protocols=("causal",), data_efficiency=(), few_shot_points=(),
+                      num_samples=4, eval_t0_step_s=2.0, threads=1)
+reproduce(cfg, sys.argv[1], progress=False)
+"""
+
+
+@pytest.mark.slow
+def test_reproduce_killed_mid_training_resumes_to_the_same_numbers(tmp_path):
+    worker = tmp_path / "reproduce_worker.py"
+    worker.write_text(REPRODUCE_WORKER)
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    subprocess.run([sys.executable, worker, full], env=_env(), check=True)
+    p = subprocess.Popen([sys.executable, worker, cut], env=_env())
+    log = cut / "runs" / "causal" / "arnp" / "log.jsonl"
+    deadline = time.time() + 300
+    while _log_steps(log.parent) < 3 and p.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    assert p.poll() is None, "the run finished before it could be killed"
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert not (cut / "metrics.json").exists()
+    subprocess.run([sys.executable, worker, cut], env=_env(), check=True)
+    a, b = (json.loads((d / "metrics.json").read_text()) for d in (full, cut))
+    for name in ("arnp", "cv"):
+        ra, rb = (m["protocols"]["causal"]["models"][name] for m in (a, b))
+        assert ra["per_horizon"] == rb["per_horizon"], name
+    assert b["protocols"]["causal"]["models"]["arnp"]["training"]["reused"] is False
