@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo_out
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test lint bench notebooks clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,14 @@ bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
 	$(BIN)/python bench/gp_regression.py --out bench/results
 	$(BIN)/python bench/gp_step_time.py --out bench/results
+
+# the notebooks rendered with their outputs, for reading (build/ is not committed)
+notebooks: $(STAMP)
+	mkdir -p build/notebooks
+	for f in notebooks/*.py; do \
+	  (cd build/notebooks && ../../$(BIN)/jupytext --to ipynb --execute \
+	    --output $$(basename $$f .py).ipynb ../../$$f) || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) demo_out bench/results .pytest_cache

@@ -205,6 +205,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--sim-scenarios", type=_range(int, 3), default=300)
     t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument(
+        "--distributed",
+        action="store_true",
+        help="data-parallel over the torchrun process group (launch with torchrun; rank 0 "
+        "writes OUT; no validation or resumption)",
+    )
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
@@ -295,6 +301,14 @@ def cmd_train(a) -> int:
         "n_train": len(train),
         "n_val": len(val),
     }
+    if a.distributed:
+        from arnp_pyro.inference.distributed import fit_distributed, init_from_env
+
+        rank, world = init_from_env()
+        losses = fit_distributed(model, train, cfg, run_dir=a.out)
+        if rank == 0:
+            print(json.dumps({"run": a.out, "processes": world, "final_loss": losses[-1]}))
+        return 0
     r = fit(
         model, train, val, cfg, run_dir=a.out, resume=a.resume, progress=not a.quiet, run_info=info
     )

@@ -12,6 +12,10 @@ __all__ = [
     "plot_sharpness_calibration",
     "plot_curve",
     "plot_fan_chart",
+    "lane_change_scene",
+    "plot_lane_change_3d",
+    "plot_trajectory_overlay",
+    "plot_intent",
 ]
 
 
@@ -154,6 +158,149 @@ def plot_fan_chart(history, truth, mean, std, path, title=""):
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def lane_change_scene(tasks, pair, prediction=None, index: int = 0) -> dict:
+    """The arrays of :func:`plot_lane_change_3d` for one forecast ``pair`` of a TaskSet.
+
+    Positions are relative to the ego at t0 (lateral positive to the right, longitudinal
+    forward), times relative to t0. The neighbours are the vehicles filling the slots at t0
+    (the side grid for ``causal``, the lane-change roles for ``paper``), drawn over the
+    history and the horizon (what they did after t0 is shown, never given to a model under
+    ``causal``). ``prediction`` (a :class:`~arnp_pyro.inference.Prediction` of a batch whose
+    ``index``-th task is ``pair``) adds the predictive mean and standard deviation.
+    """
+    from arnp_pyro.data.neighbours import SLOTS
+
+    st = tasks.tensors
+    m, k0 = pair
+    c = tasks.config
+    fr = np.arange(k0 - c.n_context + 1, k0 + c.n_target + 1)
+    fr = fr[(fr >= 0) & (fr < int(st.length[m]))]
+    t = st.t[m, fr] - st.t[m, k0]
+    ego = st.ego[m, fr, :2] - st.ego[m, k0, :2]  # [T, 2] lateral, longitudinal
+    past = t <= 1e-9
+    slots = (st.causal_t if c.protocol == "causal" else st.paper_t)[m, k0].numpy()
+    neighbours = {}
+    for s, row in zip(SLOTS, slots, strict=True):
+        if row >= st.n_agents:
+            continue
+        pres = st.present_t[row, fr].numpy()
+        xy = st.agents_t[row, fr, :2].numpy() - st.ego[m, k0, :2]
+        neighbours[s] = np.c_[xy[pres], t[pres]]  # [n, 3]
+    sc = tasks.sset.scenarios
+    row = sc[sc["scenario_id"] == st.ids[m]].iloc[0]
+    markers = []
+    if int(row["n_lanes"]) > 0:
+        x0 = float(row["lane_x0"]) - float(st.ego[m, k0, 0])
+        markers = [x0 + k * float(row["lane_width"]) for k in range(int(row["n_lanes"]) + 1)]
+    scene = {"t": t, "ego": ego, "past": past, "neighbours": neighbours, "lane_markers": markers,
+             "kind": st.kind[m], "scenario": st.ids[m]}  # fmt: skip
+    if prediction is not None:
+        mask = prediction.mask[index].cpu().numpy()
+        scene["mean"] = prediction.mean[index].cpu().numpy()[mask]
+        scene["std"] = prediction.std[index].cpu().numpy()[mask]
+        scene["t_pred"] = t[~past][: int(mask.sum())]
+    return scene
+
+
+def plot_lane_change_3d(scenes: list[dict], path, titles=None):
+    """The paper's Fig. 5: one lane change per panel in (lateral, longitudinal, time).
+
+    Observed ego track thick, ground truth thin, predictive mean dashed with a surface of
+    ± one standard deviation (lateral), the mean and the truth projected on the ground plane
+    beside dashed lane markers, and the neighbours coloured by their slot at t0.
+    """
+    plt = _plt()
+    fig = plt.figure(figsize=(6.2 * len(scenes), 5.6))
+    colours = dict(zip(
+        ("front", "following", "left_front", "left_alongside", "left_following", "right_front",
+         "right_alongside", "right_following"),
+        plt.rcParams["axes.prop_cycle"].by_key()["color"][2:] * 2, strict=False))  # fmt: skip
+    for i, sc in enumerate(scenes):
+        ax = fig.add_subplot(1, len(scenes), i + 1, projection="3d")
+        t, ego, past = sc["t"], sc["ego"], sc["past"]
+        floor = float(t.min())
+        lon_lo, lon_hi = float(ego[:, 1].min()) - 10, float(ego[:, 1].max()) + 10
+        lat_lo, lat_hi = float(ego[:, 0].min()) - 6, float(ego[:, 0].max()) + 6  # the ego's lanes
+        for x in (x for x in sc["lane_markers"] if lat_lo <= x <= lat_hi):
+            ax.plot([x, x], [lon_lo, lon_hi], [floor, floor], "k--", lw=0.6, alpha=0.6)
+        ax.plot(ego[past, 0], ego[past, 1], t[past], color="tab:orange", lw=4, label="observed")
+        ax.plot(ego[~past, 0], ego[~past, 1], t[~past], color="tab:orange", lw=1.2,
+                label="ground truth")  # fmt: skip
+        ax.plot(ego[~past, 0], ego[~past, 1], np.full((~past).sum(), floor), color="tab:orange",
+                lw=0.8, alpha=0.6)  # fmt: skip
+        if "mean" in sc:
+            mu, sd, tp = sc["mean"], sc["std"], sc["t_pred"]
+            ax.plot(mu[:, 0], mu[:, 1], tp, "k--", lw=1.5, label="predictive mean")
+            ax.plot(mu[:, 0], mu[:, 1], np.full(len(tp), floor), "k:", lw=0.8)
+            lat = np.stack([mu[:, 0] - sd[:, 0], mu[:, 0] + sd[:, 0]])  # [2, n]
+            ax.plot_surface(lat, np.stack([mu[:, 1]] * 2), np.stack([tp] * 2), color="tab:blue",
+                            alpha=0.3, linewidth=0)  # fmt: skip
+            ax.plot([], [], color="tab:blue", alpha=0.4, lw=6, label="± 1 sd (lateral)")
+        for slot, tr in sc["neighbours"].items():
+            tr = tr[(tr[:, 0] >= lat_lo) & (tr[:, 0] <= lat_hi) & (tr[:, 1] >= lon_lo)
+                    & (tr[:, 1] <= lon_hi)]  # fmt: skip
+            if len(tr):
+                ax.plot(tr[:, 0], tr[:, 1], tr[:, 2], color=colours.get(slot, "grey"), lw=1,
+                        label=slot.replace("_", " "))  # fmt: skip
+        ax.set_xlabel("lateral (m)")
+        ax.set_ylabel("longitudinal (m)")
+        ax.set_zlabel("time from t0 (s)")
+        ax.set_xlim(lat_lo, lat_hi)
+        ax.set_ylim(lon_lo, lon_hi)
+        ax.set_title((titles or [None] * len(scenes))[i] or f"{sc['kind']}: {sc['scenario']}",
+                     fontsize=9)  # fmt: skip
+        ax.view_init(elev=22, azim=-60)
+        ax.legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_trajectory_overlay(groups: dict, path, title="lane changes, lateral offset"):
+    """The paper's Fig. 4: many lateral trajectories against time, one panel per group
+    (``label -> list of (t [T], lateral offset [T])``), aligned at the crossing (t = 0)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.6 * len(groups), 3.6), sharey=True,
+                             squeeze=False)  # fmt: skip
+    for ax, (label, tracks) in zip(axes[0], groups.items(), strict=True):
+        for t, x in tracks:
+            ax.plot(t, x, lw=0.5, alpha=0.35, color="tab:blue")
+        ax.axvline(0, color="k", lw=0.6, ls=":")
+        ax.set_title(f"{label} ({len(tracks)})", fontsize=9)
+        ax.set_xlabel("time from the crossing (s)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("lateral offset (m, right positive)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title=None):
+    """Predictive samples of the lateral offset at one horizon from forecasts at t0 = -2 s,
+    split by the true outcome (``outcome -> {model: array of samples}``): one panel per model,
+    one histogram per outcome."""
+    plt = _plt()
+    models = sorted({m for d in samples_by_outcome.values() for m in d})
+    fig, axes = plt.subplots(1, len(models), figsize=(3.6 * len(models), 3.2), sharey=True,
+                             squeeze=False)  # fmt: skip
+    colour = {"left": "tab:red", "right": "tab:green", "keep": "tab:grey"}
+    for ax, m in zip(axes[0], models, strict=True):
+        for outcome, d in samples_by_outcome.items():
+            if m in d and len(d[m]):
+                ax.hist(np.asarray(d[m]), bins=40, range=(-5, 5), density=True, alpha=0.45,
+                        color=colour.get(outcome), label=outcome)  # fmt: skip
+        ax.set_title(m, fontsize=9)
+        ax.set_xlabel(f"lateral offset {horizon_label} (m)")
+    axes[0][0].set_ylabel("predictive density")
+    axes[0][0].legend(fontsize=7, title="true outcome", title_fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

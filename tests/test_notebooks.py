@@ -14,6 +14,9 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.p
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("ARNP_NOTEBOOK_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
+    shared = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+    if (shared / "ngsim_i80_lane_change_kinematics").exists():  # the real I-80 panels of 01
+        monkeypatch.setenv("ARNP_DATA", str(shared))
     nb = jupytext.read(path)
     client = NotebookClient(
         nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}

@@ -1,0 +1,132 @@
+"""Data-parallel training with ``torch.distributed`` (DDP), launched by ``torchrun``.
+
+Each process draws the same global batch (one generator seeded alike on every rank) and keeps
+its share (every ``world_size``-th task from its rank on); the ELBO of its share, divided by the
+global number of valid target points, is the forward of a small module wrapped in
+``DistributedDataParallel`` (the Pyro model/guide pair inside a torch loop, through
+``Trace_ELBO().differentiable_loss``, as Pyro's own distributed examples do). DDP averages the
+gradients over the ranks, so with the loss scaled by ``world_size`` each step is the step of one
+process on the whole global batch: for a model without a latent variable the loss trajectory
+equals the single-process one up to float rounding (tested with 2 CPU processes over gloo);
+with a latent variable each rank draws its own z, so it equals it in distribution.
+
+Several machines: ``torchrun --nnodes N --node-rank R --master-addr HOST --master-port PORT
+--nproc-per-node P -m arnp_pyro.cli train --distributed ...`` on each machine (gloo on CPUs,
+NCCL on GPUs); rank 0 writes the run folder, which a single process loads as any other run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import pyro
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+
+from arnp_pyro.data.tasks import Normalizer, TaskSet
+
+from .checkpoint import save_checkpoint, write_run_config
+from .svi import FitConfig, _make_elbo
+
+__all__ = ["ELBOLoss", "fit_distributed", "init_from_env"]
+
+
+class ELBOLoss(nn.Module):
+    """``forward(batch, n_points)``: the negative ELBO of ``batch`` over ``n_points`` (the global
+    number of valid target points), as a module for DDP to wrap."""
+
+    def __init__(self, model, elbo):
+        super().__init__()
+        self.model = model
+        self.elbo = elbo
+
+    def forward(self, batch, n_points):
+        enc = self.model.encode(batch)
+        return self.elbo.differentiable_loss(self.model.model, self.model.guide, batch, enc) / (
+            n_points
+        )
+
+
+def init_from_env(backend: str | None = None) -> tuple[int, int]:
+    """Join the process group ``torchrun`` describes (``RANK``, ``WORLD_SIZE``,
+    ``MASTER_ADDR``, ``MASTER_PORT``); gloo on CPUs, NCCL where CUDA is present."""
+    if not dist.is_initialized():
+        backend = backend or ("nccl" if torch.cuda.is_available() else "gloo")
+        dist.init_process_group(backend)
+    return dist.get_rank(), dist.get_world_size()
+
+
+def fit_distributed(
+    model, train: TaskSet, config: FitConfig | None = None, run_dir=None, device=None
+) -> list[float]:
+    """Train ``model`` on ``train`` across the process group; returns the per-step losses of
+    the global batch (nats per target point). Rank 0 writes ``run_dir`` (config and final
+    checkpoint, loadable by :func:`~arnp_pyro.inference.load_run`)."""
+    cfg = config or FitConfig()
+    if not model.trainable:
+        raise ValueError(f"{model.name} is fitted in closed form; train it with fit()")
+    rank, world = dist.get_rank(), dist.get_world_size()
+    if cfg.batch_size % world:
+        raise ValueError(f"batch_size {cfg.batch_size} is not a multiple of {world} processes")
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    device = torch.device(device) if device is not None else torch.device("cpu")
+    pyro.clear_param_store()
+    pyro.set_rng_seed(cfg.seed + rank)  # each rank its own z; the batches come from `gen`
+    gen = torch.Generator().manual_seed(cfg.seed)  # the same global batch on every rank
+    if model.normalizer is None:
+        model.normalizer = Normalizer.fit(train, seed=cfg.seed)
+    norm = model.normalizer
+    model.to(device)
+    loss_mod = ELBOLoss(model, _make_elbo(cfg))
+    ddp = DistributedDataParallel(
+        loss_mod, device_ids=[device.index] if device.type == "cuda" else None
+    )
+    optim = torch.optim.Adam(ddp.parameters(), lr=cfg.lr)
+    losses = []
+    model.train()
+    t0 = time.time()
+    for step in range(cfg.steps):
+        pairs = train.sample_pairs(cfg.batch_size, gen)
+        full = norm.transform(train.batch(pairs)).to(device)
+        n_points = full.mask_t.sum().clamp_min(1).to(full.xc.dtype)
+        mine = norm.transform(train.batch(pairs[rank::world])).to(device)
+        model.kl_beta = min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
+        optim.zero_grad(set_to_none=True)
+        loss = ddp(mine, n_points) * world  # DDP averages gradients: scale back to the sum
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(ddp.parameters(), cfg.clip_norm)
+        optim.step()
+        total = loss.detach() / world
+        dist.all_reduce(total)  # the global batch's loss, the same on every rank
+        value = float(total)
+        if not math.isfinite(value):
+            raise RuntimeError(f"{model.name}: loss {value} at step {step + 1} (rank {rank})")
+        losses.append(value)
+    if rank == 0 and run_dir is not None:
+        run_dir = Path(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_run_config(
+            run_dir,
+            {
+                "model": model.name,
+                "model_config": model.config_dict(),
+                "task_config": asdict(train.config),
+                "fit_config": asdict(cfg),
+                "distributed": {"world_size": world, "backend": dist.get_backend()},
+                "completed": True,
+                "final_step": cfg.steps,
+            },
+        )
+        extra = {"step": cfg.steps, "best_val_nll": None, "history": [], "fit_config": asdict(cfg),
+                 "seconds": time.time() - t0, "losses": losses}  # fmt: skip
+        model.to("cpu")
+        save_checkpoint(run_dir / "checkpoint.pt", model, extra)
+        save_checkpoint(run_dir / "best.pt", model, extra)
+    dist.barrier()
+    return losses
