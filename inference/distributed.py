@@ -31,7 +31,7 @@ from torch.nn.parallel import DistributedDataParallel
 from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import save_checkpoint, write_run_config
-from .svi import FitConfig, _make_elbo
+from .svi import FitConfig, _make_elbo, run_record
 
 __all__ = ["ELBOLoss", "fit_distributed", "init_from_env"]
 
@@ -111,18 +111,9 @@ def fit_distributed(
     if rank == 0 and run_dir is not None:
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_run_config(
-            run_dir,
-            {
-                "model": model.name,
-                "model_config": model.config_dict(),
-                "task_config": asdict(train.config),
-                "fit_config": asdict(cfg),
-                "distributed": {"world_size": world, "backend": dist.get_backend()},
-                "completed": True,
-                "final_step": cfg.steps,
-            },
-        )
+        info = {"world_size": world, "backend": dist.get_backend()}
+        record = run_record(model, train, cfg, distributed=info, completed=True)
+        write_run_config(run_dir, {**record, "final_step": cfg.steps})
         extra = {"step": cfg.steps, "best_val_nll": None, "history": [], "fit_config": asdict(cfg),
                  "seconds": time.time() - t0, "losses": losses}  # fmt: skip
         model.to("cpu")

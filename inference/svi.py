@@ -209,6 +209,17 @@ def _finite_or_diverge(compute, args, what: str, step: int, model, run_dir) -> f
     return value
 
 
+def run_record(model, tasks: TaskSet, cfg: FitConfig, **extra) -> dict:
+    """The ``config.json`` of a run: model and its config, task and fit settings, and extras."""
+    return {
+        "model": model.name,
+        "model_config": model.config_dict(),
+        "task_config": asdict(tasks.config),
+        "fit_config": asdict(cfg),
+        **extra,
+    }
+
+
 def _open_run_log(run_dir: Path, start: int):
     """``log.jsonl`` for appending, holding only the records of steps up to ``start``.
 
@@ -262,16 +273,7 @@ def fit(
     norm = model.normalizer
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        write_run_config(
-            run_dir,
-            {
-                "model": model.name,
-                "model_config": model.config_dict(),
-                "task_config": asdict(train.config),
-                "fit_config": asdict(cfg),
-                **(run_info or {}),
-            },
-        )
+        write_run_config(run_dir, run_record(model, train, cfg, **(run_info or {})))
     t_start = time.time()
 
     def completed(step: int) -> None:  # the run folder says it is whole only once fit returns

@@ -27,7 +27,13 @@ import numpy as np
 
 from arnp_pyro.data import load_any, simulate
 from arnp_pyro.data.kinematics import real_i80_samples
-from arnp_pyro.data.stats import compare_table, ks_statistics, lane_change_samples, samples, summarise
+from arnp_pyro.data.stats import (
+    compare_table,
+    ks_statistics,
+    lane_change_samples,
+    samples,
+    summarise,
+)
 from arnp_pyro.plotting import plot_trajectory_overlay
 
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"

@@ -79,9 +79,9 @@ plot_curve({"validation NLL": tuple(zip(*val_nll))}, "val_nll.png", "SVI step",
 # ## Predictions with Predictive, and Fig. 5: a left and a right change in 3-D
 #
 # The forecast at t0 = -2 s before the crossing of the first left and the first right change of
-# the held-out (validation and test) scenarios: observed ego track thick, ground truth thin, predictive mean dashed with a
-# ± one standard deviation surface, projections on the ground plane with the lane markers, and
-# the neighbours in the slots they held at t0.
+# the held-out (validation and test) scenarios: observed ego track thick, ground truth thin,
+# predictive mean dashed with a ± one standard deviation surface, projections on the ground
+# plane with the lane markers, and the neighbours in the slots they held at t0.
 
 # %%
 test = TaskSet(data.where(split=("val", "test")), TaskConfig(protocol="causal"))
@@ -102,7 +102,8 @@ print([(s["kind"], s["scenario"], sorted(s["neighbours"])) for s in scenes])
 
 # %%
 assert sum(elbo[-20:]) / 20 > sum(elbo[:20]) / 20  # the ELBO rose
-assert val_nll[-1][1] < val_nll[0][1] + 0.5 and all(torch.isfinite(torch.tensor(v)) for _, v in val_nll)
+assert val_nll[-1][1] < val_nll[0][1] + 0.5
+assert all(torch.isfinite(torch.tensor(v)) for _, v in val_nll)
 assert {s["kind"] for s in scenes} == {"left", "right"}
 assert all(len(s["mean"]) == len(s["t_pred"]) > 0 and (s["std"] > 0).all() for s in scenes)
 assert os.path.getsize("fig5_lane_changes_3d.png") > 10_000

@@ -35,7 +35,7 @@ from arnp_pyro.inference.diagnostics import (
 )
 from arnp_pyro.inference.evaluate import RELIABILITY_LEVELS, evaluate
 from arnp_pyro.models import build
-from arnp_pyro.plotting import plot_reliability_diagram
+from arnp_pyro.plotting import plot_intent, plot_reliability_diagram
 
 torch.set_num_threads(2)
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"
@@ -91,6 +91,36 @@ plot_reliability_diagram(curves, RELIABILITY_LEVELS, "reliability_diagram.png",
                          title="reliability, protocol causal")
 
 # %% [markdown]
+# ## Intent: predictive samples 3 s ahead from t0 = -2 s, split by the true outcome
+#
+# At t0 = -2 s (before the crossing of a change; the same instant of a lane-keeping window) a
+# change to the left, a change to the right and lane keeping are all possible: does a model's
+# predictive distribution put its mass on the side the vehicle then takes? The mass on the
+# correct side (lateral offset beyond 0.5 m in the right direction, within 0.5 m for keeping)
+# is printed per model.
+
+# %%
+t0_pairs = [(m, k) for m, k in tasks["test"].eval_pairs
+            if abs(float(tasks["test"].tensors.t[m, k]) + 2.0) < 1e-6]
+outcome = [tasks["test"].tensors.kind[m] for m, _ in t0_pairs]
+intent, mass = {}, {}
+j = 29  # the target frame 3 s ahead (10 Hz)
+for name, r in results.items():
+    f = r["_forecasts"]
+    pos = {p: i for i, p in enumerate(tasks["test"].eval_pairs)}
+    idx = [pos[p] for p in t0_pairs]
+    draws = mixture_draws(f.loc[:, idx], f.scale[:, idx], 200)[:, :, j, 0]  # [200, n] lateral
+    for i, kind in enumerate(outcome):
+        intent.setdefault(kind, {}).setdefault(name, []).extend(draws[:, i].tolist())
+    right_side = [((draws[:, i] < -0.5) if kind == "left" else (draws[:, i] > 0.5)
+                   if kind == "right" else (draws[:, i].abs() <= 0.5)).float().mean()
+                  for i, kind in enumerate(outcome)]
+    mass[name] = float(torch.stack(right_side).mean()) if right_side else float("nan")
+plot_intent(intent, "intent.png", title="predictive samples at t0 = -2 s, by true outcome")
+print("forecasts:", {k: outcome.count(k) for k in set(outcome)}, "mass on the correct side:",
+      {k: round(v, 2) for k, v in mass.items()})
+
+# %% [markdown]
 # ## Checks
 
 # %%
@@ -102,3 +132,5 @@ mean_qce = {k: sum(r[k] for r in rows.values()) / len(rows) for k in ("QCE raw",
 print(mean_qce)
 assert mean_qce["QCE isotonic"] < mean_qce["QCE raw"] + 0.05
 assert os.path.getsize("reliability_diagram.png") > 10_000
+assert len(outcome) > 0 and all(0.0 <= v <= 1.0 for v in mass.values())
+assert os.path.getsize("intent.png") > 5_000
