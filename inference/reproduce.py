@@ -35,6 +35,7 @@ from arnp_pyro.data import ScenarioSet, SchemaError, TaskConfig, TaskSet, load_a
 from arnp_pyro.data.schema import atomic_write_bytes
 
 from .checkpoint import load_run
+from .compare import paired_bootstrap
 from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
 from .evaluate import RELIABILITY_LEVELS, collect, evaluate
 from .metrics import horizon_index
@@ -205,6 +206,32 @@ def _by_horizon(block: dict) -> dict:
 def _reliability(block: dict) -> dict:
     """horizon -> observed lateral coverage at each of ``RELIABILITY_LEVELS``."""
     return {h: v["reliability_lateral"] for h, v in block.items() if "reliability_lateral" in v}
+
+
+def _paired_against_best(models: dict, forecasts: dict, seed: int, focus: str = "arnp") -> dict:
+    """Per horizon, ARNP's crossing-phase lateral RMSE minus that of the best other model there,
+    with the 95 % interval of a paired bootstrap over test scenarios."""
+    if focus not in forecasts or len(forecasts) < 2:
+        return {}
+    out = {}
+    f = forecasts[focus]
+    idx = [i for i, ph in enumerate(f.phase or []) if ph == "crossing"]
+    if not idx:
+        return {}
+    for h in ("1", "2", "3", "4"):
+        rmse = {
+            n: r["per_phase"]["crossing"]["per_horizon"].get(h, {}).get("lateral_rmse")
+            for n, r in models.items()
+            if n != focus and n in forecasts and "crossing" in r.get("per_phase", {})
+        }
+        rmse = {n: v for n, v in rmse.items() if v is not None}
+        if not rmse:
+            continue
+        best = min(rmse, key=rmse.get)
+        r = paired_bootstrap(f.select(idx), forecasts[best].select(idx), float(h), seed=seed)
+        if r is not None:
+            out[h] = {"against": best, **r}
+    return out
 
 
 def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks) -> list[str]:
@@ -391,6 +418,9 @@ def reproduce(
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
+        paired = _paired_against_best(metrics["protocols"][protocol]["models"], fc, cfg.seed)
+        if paired:
+            metrics["protocols"][protocol]["paired_bootstrap"] = paired
     # the paper's other claims, measured
     main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
     if main_p is not None:
@@ -548,6 +578,21 @@ def _main_tables(metrics: dict, hs) -> list[str]:
                 f"{_fmt(ph.get('3', {}).get('coverage_90'), 2)} |"
             )
         lines.append("")
+        pb = pm.get("paired_bootstrap")
+        if pb:
+            lines += [
+                "ARNP minus the best other model at each horizon (lateral RMSE, m; paired "
+                "bootstrap over test scenarios, 95 % interval):",
+                "",
+                "| horizon | against | difference | 95 % interval | scenarios |",
+                "|---|---|---|---|---|",
+            ]
+            lines += [
+                f"| {h} s | {v['against']} | {v['difference']:+.2f} | "
+                f"[{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}] | {v['n_scenarios']} |"
+                for h, v in pb.items()
+            ]
+            lines.append("")
     return lines
 
 

@@ -167,3 +167,40 @@ def test_mixture_draws_match_the_mixture_moments():
     assert d.shape == (20000, 3, 4, 2)
     assert torch.allclose(d.mean(0), torch.full((3, 4, 2), 0.5), atol=0.05)
     assert torch.allclose(d.var(0), torch.full((3, 4, 2), 0.25 + 2.25), atol=0.1)
+
+
+def _forecasts(err_lat, scenario, seed=0):
+    """Forecasts whose predictive mean misses the truth by ``err_lat`` [B] (lateral), 4 s."""
+    from arnp_pyro.inference.evaluate import Forecasts
+
+    B = len(err_lat)
+    g = torch.Generator().manual_seed(seed)
+    y = torch.randn(B, 40, 2, generator=g)
+    loc = y.expand(4, B, 40, 2).clone()
+    loc[..., 0] += torch.as_tensor(err_lat, dtype=torch.float)[None, :, None]
+    lead = (torch.arange(1, 41) * 0.1).expand(B, 40)
+    scale = torch.ones_like(loc)
+    return Forecasts(loc, scale, loc.clone(), y, torch.ones(B, 40, dtype=torch.bool), lead,
+                     list(scenario))  # fmt: skip
+
+
+def test_paired_bootstrap_interval():
+    from arnp_pyro.inference.compare import paired_bootstrap
+
+    scen = [f"s{i // 4}" for i in range(120)]  # 30 scenarios of 4 forecasts
+    g = torch.Generator().manual_seed(1)
+    small = 0.5 * torch.randn(120, generator=g)
+    large = 1.0 * torch.randn(120, generator=g)
+    r = paired_bootstrap(_forecasts(small, scen), _forecasts(large, scen), 3.0, seed=0)
+    exact = float(small.pow(2).mean().sqrt() - large.pow(2).mean().sqrt())
+    assert r["difference"] == pytest.approx(exact, abs=1e-6)
+    assert r["ci95"][0] < r["difference"] < r["ci95"][1] < 0  # a is clearly better
+    assert r["n_scenarios"] == 30 and r["n_forecasts"] == 120
+    same = paired_bootstrap(_forecasts(small, scen), _forecasts(small, scen), 3.0)
+    assert same["difference"] == 0 and same["ci95"] == [0.0, 0.0]
+    near = paired_bootstrap(_forecasts(small, scen), _forecasts(small * 1.02, scen), 3.0)
+    assert (
+        near["ci95"][0] < 0 < near["ci95"][1] or near["ci95"][1] < 0
+    )  # a 2 % gap, not a sign flip
+    with pytest.raises(ValueError, match="not of the same tasks"):
+        paired_bootstrap(_forecasts(small, scen), _forecasts(small, scen[::-1]), 3.0)

@@ -59,6 +59,10 @@ def test_reproduce_tiny(tmp_path):
     assert "Table I layout" in report and "| arnp | mu |" in report
     assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
     assert report.index("**Protocol `causal`**") < report.index("**Protocol `paper`**")
+    pb = on_disk["protocols"]["causal"]["paired_bootstrap"]
+    for v in pb.values():  # ARNP against the only other model, cv
+        assert v["against"] == "cv" and v["ci95"][0] <= v["difference"] <= v["ci95"][1]
+    assert pb and "paired bootstrap over test scenarios" in report
     figs = list((tmp_path / "out" / "figures").glob("*.png"))
     assert any("pit_ecdf_arnp" in f.name for f in figs) and len(figs) >= 8
     # a second call reuses the trained runs and gives the same numbers
