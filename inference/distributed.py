@@ -93,9 +93,10 @@ def fit_distributed(
     t0 = time.time()
     for step in range(cfg.steps):
         pairs = train.sample_pairs(cfg.batch_size, gen)
-        full = norm.transform(train.batch(pairs)).to(device)
-        n_points = full.mask_t.sum().clamp_min(1).to(full.xc.dtype)
         mine = norm.transform(train.batch(pairs[rank::world])).to(device)
+        n_points = mine.mask_t.sum().to(mine.xc.dtype)
+        dist.all_reduce(n_points)  # the global batch's valid target points
+        n_points = n_points.clamp_min(1)
         model.kl_beta = min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
         optim.zero_grad(set_to_none=True)
         loss = ddp(mine, n_points) * world  # DDP averages gradients: scale back to the sum

@@ -166,8 +166,6 @@ def write(fmt: str, df: pd.DataFrame, path: Path) -> Path:
     if fmt == "mat":
         return _write_mat(df, path / "lc_fuzz.mat")
     if fmt == "parquet":
-        from arnp_pyro.data import ScenarioSet
-
         sim, _ = _base_sim()
         out = path / "set"
         out.mkdir(exist_ok=True)
@@ -176,7 +174,6 @@ def write(fmt: str, df: pd.DataFrame, path: Path) -> Path:
         df.to_parquet(out / "tracks.parquet", index=False)
         sim.scenarios.to_parquet(out / "scenarios.parquet", index=False)
         (out / "meta.json").write_text(json.dumps(sim.meta, default=str))
-        assert ScenarioSet  # the reader of this format
         return out
     raise ValueError(fmt)
 
