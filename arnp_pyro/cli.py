@@ -129,6 +129,23 @@ def cmd_import_kinematics(a) -> int:
     return 0
 
 
+def cmd_commonroad_import(a) -> int:
+    from .data.commonroad import read_commonroad
+
+    lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
+    sset, rep = read_commonroad(
+        a.input,
+        main_lanes=lanes,
+        min_track_s=a.min_track_s,
+        split_seed=a.seed,
+        progress=not a.quiet,
+    )
+    sset.save(a.out)
+    print(json.dumps(rep.as_dict(), indent=2, default=str))
+    print(f"wrote {len(sset)} scenarios {sset.kind_counts()} to {a.out}")
+    return 0
+
+
 def cmd_data_stats(a) -> int:
     from .data import load_any
 
@@ -183,6 +200,21 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--out", required=True)
     k.set_defaults(func=cmd_import_kinematics)
 
+    c = sub.add_parser("commonroad", help="CommonRoad scenario files (XML)")
+    csub = c.add_subparsers(dest="commonroad_command", required=True)
+    ci = csub.add_parser(
+        "import", help="every vehicle of CommonRoad files as an ego, with its neighbours"
+    )
+    ci.add_argument("--input", required=True, help="a CommonRoad XML file or a folder of them")
+    ci.add_argument("--out", required=True, help="scenario-set folder to write")
+    ci.add_argument("--main-lanes", help="comma-separated main lane numbers (default by site)")
+    ci.add_argument(
+        "--min-track-s", type=POS_FLOAT, default=6.0, help="shortest piece of a track kept (s)"
+    )
+    ci.add_argument("--seed", type=int, default=0, help="split seed (train/val/test by map)")
+    ci.add_argument("--quiet", action="store_true")
+    ci.set_defaults(func=cmd_commonroad_import)
+
     d = sub.add_parser("stats", help="lane-change statistics of any data set")
     d.add_argument("--data", required=True)
     d.add_argument("--real", help="folder of the real I-80 kinematics CSVs")
@@ -220,7 +252,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--data", help="a data set instead of the simulator")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--models", help="comma-separated registry names (default: all)")
-    r.add_argument("--protocols", default="causal,paper")
+    r.add_argument(
+        "--protocols",
+        default="causal,paper",
+        help="comma-separated: causal, paper, causal-ego (causal without the other vehicles)",
+    )
+    r.add_argument(
+        "--history-s", type=POS_FLOAT, default=None, help="seconds of history (default by data)"
+    )
+    r.add_argument("--horizon-s", type=POS_FLOAT, default=4.0, help="seconds of horizon")
     r.add_argument("--steps", type=POS_INT, default=None)
     r.add_argument("--n-scenarios", type=_range(int, 3), default=None)
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
@@ -349,6 +389,8 @@ def cmd_reproduce(a) -> int:
         reuse=not a.no_reuse,
         threads=a.threads,
         data_efficiency_steps=a.data_efficiency_steps,
+        history_s=a.history_s,
+        horizon_s=a.horizon_s,
         **kw,
     )
     m = reproduce(cfg, a.out, progress=not a.quiet)

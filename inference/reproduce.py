@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -79,6 +79,11 @@ class ReproduceConfig:
     sim2real_model: str = "arnp"
     sim2real_n_sim: int | None = None  # default 600 (quick 150)
     sim2real_finetune_steps: int | None = None  # default 500 (quick 100)
+    sim2real_regime: str | None = None  # simulator regime; default: the data's site (us101/i80)
+    # the task: seconds of history (context) and of horizon (targets); history default 3 s, or
+    # 2 s on data whose scenarios are short (median ego track under 10 s, e.g. CommonRoad)
+    history_s: float | None = None
+    horizon_s: float = 4.0
 
     def resolved(self) -> ReproduceConfig:
         q = self.quick
@@ -113,6 +118,41 @@ def _load_data(cfg: ReproduceConfig, out: Path) -> ScenarioSet:
     if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
         sset = sset.with_split(seed=cfg.seed)
     return sset
+
+
+#: protocols ``reproduce`` runs: the two of the task builder, and ``causal-ego``, the causal
+#: protocol with every other vehicle removed (how much the neighbours help)
+PROTOCOLS = ("causal", "paper", "causal-ego")
+
+
+def _with_task_seconds(cfg: ReproduceConfig, sset: ScenarioSet) -> ReproduceConfig:
+    """``cfg`` with ``history_s`` chosen for the data when it was left open."""
+    if cfg.history_s is not None:
+        return cfg
+    ego = sset.tracks[sset.tracks["is_ego"]]
+    span = ego.groupby("scenario_id")["t"].agg(lambda t: t.max() - t.min())
+    return replace(cfg, history_s=2.0 if float(span.median()) < 10.0 else 3.0)
+
+
+def _task_sets(
+    sset: ScenarioSet, cfg: ReproduceConfig, protocol: str, splits=("train", "val", "test")
+):
+    """TaskSets of ``splits`` under ``protocol`` (``causal-ego``: causal on the ego alone)."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+    data = sset.ego_only() if protocol == "causal-ego" else sset
+    tc = TaskConfig(
+        protocol="paper" if protocol == "paper" else "causal",
+        history_s=cfg.history_s,
+        horizon_s=cfg.horizon_s,
+        eval_t0_step_s=cfg.eval_t0_step_s,
+    )
+    return [TaskSet(data.split(s), tc) for s in splits]
+
+
+def _site_regime(sset: ScenarioSet) -> str:
+    sites = set(sset.scenarios["site"].astype(str))
+    return "us101" if any("101" in x for x in sites) else "i80"
 
 
 def _fit_config(cfg: ReproduceConfig, steps: int) -> FitConfig:
@@ -208,21 +248,28 @@ def _reliability(block: dict) -> dict:
     return {h: v["reliability_lateral"] for h, v in block.items() if "reliability_lateral" in v}
 
 
-def _paired_against_best(models: dict, forecasts: dict, seed: int, focus: str = "arnp") -> dict:
-    """Per horizon, ARNP's crossing-phase lateral RMSE minus that of the best other model there,
-    with the 95 % interval of a paired bootstrap over test scenarios."""
+def _paired_against_best(
+    models: dict, forecasts: dict, seed: int, focus: str = "arnp", group: str = "crossing"
+) -> dict:
+    """Per horizon, ARNP's lateral RMSE minus that of the best other model there, with the 95 %
+    interval of a paired bootstrap over test scenarios; on the forecasts of one phase
+    (``crossing``: the manoeuvre) or on ``all`` of them."""
     if focus not in forecasts or len(forecasts) < 2:
         return {}
+
+    def block(r):
+        return r if group == "all" else r.get("per_phase", {}).get(group)
+
     out = {}
     f = forecasts[focus]
-    idx = [i for i, ph in enumerate(f.phase or []) if ph == "crossing"]
+    idx = [i for i, ph in enumerate(f.phase or []) if group == "all" or ph == group]
     if not idx:
         return {}
     for h in ("1", "2", "3", "4"):
         rmse = {
-            n: r["per_phase"]["crossing"]["per_horizon"].get(h, {}).get("lateral_rmse")
+            n: block(r)["per_horizon"].get(h, {}).get("lateral_rmse")
             for n, r in models.items()
-            if n != focus and n in forecasts and "crossing" in r.get("per_phase", {})
+            if n != focus and n in forecasts and block(r)
         }
         rmse = {n: v for n, v in rmse.items() if v is not None}
         if not rmse:
@@ -356,6 +403,7 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.time()
     sset = _load_data(cfg, out)
+    cfg = _with_task_seconds(cfg, sset)
     counts = sset.scenarios["split"].value_counts().to_dict()
     metrics = {
         "schema_version": 2,
@@ -390,9 +438,8 @@ def reproduce(
         pm = metrics["protocols"][protocol]
         if "skipped" in pm:
             continue
-        tc = TaskConfig(protocol=protocol, eval_t0_step_s=cfg.eval_t0_step_s)
         try:
-            tr, va, te = (TaskSet(sset.split(s), tc) for s in ("train", "val", "test"))
+            tr, va, te = _task_sets(sset, cfg, protocol)
         except SchemaError as e:
             pm["skipped"] = str(e)
             continue
@@ -418,16 +465,19 @@ def reproduce(
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
-        paired = _paired_against_best(metrics["protocols"][protocol]["models"], fc, cfg.seed)
-        if paired:
-            metrics["protocols"][protocol]["paired_bootstrap"] = paired
+        for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
+            paired = _paired_against_best(
+                metrics["protocols"][protocol]["models"], fc, cfg.seed, group=group
+            )
+            if paired:
+                metrics["protocols"][protocol][key] = paired
     # the paper's other claims, measured
     main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
     if main_p is not None:
-        tc = TaskConfig(protocol=main_p, eval_t0_step_s=cfg.eval_t0_step_s)
-        train_set = sset.split("train")
-        te = TaskSet(sset.split("test"), tc)
-        va = TaskSet(sset.split("val"), tc)
+        va, te = _task_sets(sset, cfg, main_p, ("val", "test"))
+        tc = te.config
+        train_set = sset.ego_only() if main_p == "causal-ego" else sset
+        train_set = train_set.split("train")
         ids = list(train_set.scenarios["scenario_id"])
         de = {"protocol": main_p, "models": {}}
         sizes = [n for n in cfg.data_efficiency if n <= len(ids)]
@@ -491,6 +541,9 @@ def reproduce(
             cfg.num_samples,
             cfg.eval_t0_step_s,
             progress,
+            regime=cfg.sim2real_regime or _site_regime(sset),
+            history_s=cfg.history_s,
+            horizon_s=cfg.horizon_s,
         )
         metrics["sim_to_real"] = s2r
         figdir.mkdir(parents=True, exist_ok=True)
@@ -578,11 +631,16 @@ def _main_tables(metrics: dict, hs) -> list[str]:
                 f"{_fmt(ph.get('3', {}).get('coverage_90'), 2)} |"
             )
         lines.append("")
-        pb = pm.get("paired_bootstrap")
-        if pb:
+        for key, what in (
+            ("paired_bootstrap", "on these forecasts"),
+            ("paired_bootstrap_all", "on all forecasts (every phase and lane keeping)"),
+        ):
+            pb = pm.get(key)
+            if not pb:
+                continue
             lines += [
-                "ARNP minus the best other model at each horizon (lateral RMSE, m; paired "
-                "bootstrap over test scenarios, 95 % interval):",
+                f"ARNP minus the best other model at each horizon, {what} (lateral RMSE, m; "
+                "paired bootstrap over test scenarios, 95 % interval):",
                 "",
                 "| horizon | against | difference | 95 % interval | scenarios |",
                 "|---|---|---|---|---|",
@@ -635,6 +693,45 @@ def _phase_table(pm: dict, hs) -> list[str]:
     return lines
 
 
+def _neighbour_table(metrics: dict) -> list[str]:
+    """Each model with the neighbours (``causal``) and on the ego alone (``causal-ego``)."""
+    pr = metrics["protocols"]
+    if not all(p in pr and pr[p].get("models") for p in ("causal", "causal-ego")):
+        return []
+    lines = [
+        "## How much the neighbours help",
+        "",
+        "Each model trained and tested with the side grid of surrounding vehicles (`causal`) and "
+        "with every other vehicle removed (`causal-ego`, the same scenarios and forecasts). "
+        "Lateral RMSE (m) at 3 s / 4 s and NLL (nats per point); all forecasts, and those whose "
+        "horizon contains a crossing.",
+        "",
+        "| model | all: with | all: ego only | crossing: with | crossing: ego only |",
+        "|---|---|---|---|---|",
+    ]
+
+    def cell(r, group):
+        b = r if group == "all" else r.get("per_phase", {}).get(group)
+        if not b:
+            return "—"
+        ph = b["per_horizon"]
+        return (
+            f"{_fmt(ph.get('3', {}).get('lateral_rmse'), 2)} / "
+            f"{_fmt(ph.get('4', {}).get('lateral_rmse'), 2)}, "
+            f"{_fmt(b['trajectory']['nll_per_point'], 2)}"
+        )
+
+    for name, r in pr["causal"]["models"].items():
+        e = pr["causal-ego"]["models"].get(name)
+        if e is None:
+            continue
+        lines.append(
+            f"| {name} | {cell(r, 'all')} | {cell(e, 'all')} | {cell(r, 'crossing')} | "
+            f"{cell(e, 'crossing')} |"
+        )
+    return lines + [""]
+
+
 def write_report(metrics: dict, path) -> None:
     lines = ["# arnp-pyro: reproduction report", ""]
     d = metrics["data"]
@@ -648,7 +745,14 @@ def write_report(metrics: dict, path) -> None:
         "",
     ]
     hs = ["1", "2", "3", "4"]
+    task = metrics["config"]
+    lines += [
+        f"Task: {task.get('history_s')} s of history (context), {task.get('horizon_s')} s of "
+        "horizon (targets).",
+        "",
+    ]
     lines += _main_tables(metrics, hs)
+    lines += _neighbour_table(metrics)
     for protocol, pm in metrics["protocols"].items():
         lines += [f"## Protocol `{protocol}`", ""]
         if "skipped" in pm:

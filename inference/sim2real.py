@@ -54,22 +54,33 @@ def sim_to_real(
     num_samples: int = 32,
     eval_t0_step_s: float = 0.5,
     progress: bool = False,
+    regime: str = "i80",
+    history_s: float = 3.0,
+    horizon_s: float = 4.0,
 ) -> dict:
     from arnp_pyro.models import build
 
     out = Path(out_dir)
-    tc = TaskConfig(protocol="causal", eval_t0_step_s=eval_t0_step_s)
+    tc = TaskConfig(
+        protocol="causal",
+        history_s=history_s,
+        horizon_s=horizon_s,
+        eval_t0_step_s=eval_t0_step_s,
+    )
     if not set(real.scenarios["split"]) >= {"train", "val", "test"}:
         real = real.with_split(seed=seed)
     real_train = real.split("train")
     real_val = TaskSet(real.split("val"), tc)
     real_test = TaskSet(real.split("test"), tc)
-    cache = out / "data" / f"sim-i80-egoonly-v2-n{n_sim}-s{seed}"
+    # the simulator with what the real set has: neighbours only where the real data has them
+    ego_only = not real.has_neighbours
+    tag = "egoonly" if ego_only else "neighbours"
+    cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}"
     if cache.exists():
         sim = ScenarioSet.load(cache)
     else:
-        sim = simulate(n_scenarios=n_sim, seed=seed + 1, progress=progress).ego_only()
-        sim = sim.with_split(seed=seed)
+        sim = simulate(n_scenarios=n_sim, seed=seed + 1, regime=regime, progress=progress)
+        sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
         sim.save(cache)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
@@ -82,7 +93,9 @@ def sim_to_real(
         val_samples=8,
         seed=seed,
     )
-    run = out / "runs" / "sim2real" / f"{model_name}-sim"
+    run = (
+        out / "runs" / "sim2real" / f"{model_name}-sim-{regime}-{tag}-h{history_s:g}-H{horizon_s:g}"
+    )
     if (run / "best.pt").exists():
         sim_model, _, _ = load_run(run)
     else:
@@ -96,6 +109,8 @@ def sim_to_real(
         "model": model_name,
         "protocol": "causal",
         "n_sim_scenarios": n_sim,
+        "regime": regime,
+        "simulated_neighbours": not ego_only,
         "real_scenarios": {k: int(v) for k, v in real.scenarios["split"].value_counts().items()},
         "sim": _score(sim_model, real_test, num_samples, seed),
         "curves": {},

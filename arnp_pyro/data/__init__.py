@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+from .commonroad import is_commonroad_file, read_commonroad
 from .kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_stats
 from .lcmat import read_lc_mat, write_lc_mat
 from .neighbours import PAPER_ROLES, SLOTS
@@ -19,6 +20,7 @@ __all__ = [
     "SimConfig",
     "simulate",
     "read_ngsim",
+    "read_commonroad",
     "write_ngsim_raw",
     "render_worlds_ngsim",
     "read_lc_mat",
@@ -36,7 +38,8 @@ __all__ = [
 
 
 def detect_format(path) -> str:
-    """'scenarios' (folder of Parquet), 'kinematics' (CSV folder or file), 'mat' or 'ngsim'."""
+    """'scenarios' (folder of Parquet), 'kinematics' (CSV folder or file), 'mat', 'ngsim' or
+    'commonroad' (a CommonRoad XML file, or a folder of them)."""
     p = Path(path)
     if not p.exists():
         raise SchemaError(f"{p}: no such file or folder")
@@ -45,12 +48,16 @@ def detect_format(path) -> str:
             return "scenarios"
         if list(p.glob("*.csv")):
             return "kinematics"
+        if any(is_commonroad_file(f) for f in p.glob("*.xml")):
+            return "commonroad"
         raise SchemaError(
-            f"{p}: a folder, but neither a scenario set (tracks.parquet, scenarios.parquet) nor "
-            "a folder of ego-kinematics CSV files"
+            f"{p}: a folder, but neither a scenario set (tracks.parquet, scenarios.parquet), "
+            "a folder of ego-kinematics CSV files nor a folder of CommonRoad XML files"
         )
     if p.suffix.lower() == ".mat":
         return "mat"
+    if is_commonroad_file(p):
+        return "commonroad"
     with open(p, encoding="utf-8", errors="replace") as fh:
         first = fh.readline()
     if first.startswith("veh_id") and "target_vel_x" in first:
@@ -59,8 +66,8 @@ def detect_format(path) -> str:
         return "ngsim"
     raise SchemaError(
         f"{p}: unknown format; expected a scenario-set folder, an LC_NGSIM .mat file, a raw NGSIM "
-        "trajectory file (18 whitespace columns or the CSV with a Vehicle_ID header) or an "
-        "ego-kinematics CSV (veh_id,target_vel_x,...)"
+        "trajectory file (18 whitespace columns or the CSV with a Vehicle_ID header), an "
+        "ego-kinematics CSV (veh_id,target_vel_x,...) or a CommonRoad XML file"
     )
 
 
@@ -73,5 +80,7 @@ def load_any(path, **kwargs) -> ScenarioSet:
         return read_lc_mat(path, **kwargs)
     if fmt == "ngsim":
         return read_ngsim(path, **kwargs)[0]
+    if fmt == "commonroad":
+        return read_commonroad(path, **kwargs)[0]
     p = Path(path)
     return read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)

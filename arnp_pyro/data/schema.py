@@ -366,11 +366,16 @@ class ScenarioSet:
             raise SchemaError(f"{_where(self.source)}no scenario has split {name!r}")
         return self.subset(ids)
 
-    def with_split(self, fractions=(0.7, 0.15, 0.15), seed: int = 0, group=None) -> ScenarioSet:
+    def with_split(
+        self, fractions=(0.7, 0.15, 0.15), seed: int = 0, group=None, stratify: bool = False
+    ) -> ScenarioSet:
         """Assign train/val/test by scenario (never by frame), deterministic for ``seed``.
 
         ``group`` names a scenarios column whose values are kept together (e.g. the source file:
-        vehicles of one recording share traffic).
+        vehicles of one recording share traffic). ``stratify`` (with ``group``): the groups, in
+        the seed's order and those with the most lane changes first, each go to the split
+        furthest below its share of lane changes (ties: of scenarios), so that a few groups
+        holding most changes do not all land in one split.
         """
         if len(fractions) != 3 or abs(sum(fractions) - 1) > 1e-6 or min(fractions) < 0:
             raise ValueError(
@@ -380,16 +385,38 @@ class ScenarioSet:
         ids = np.array(sorted(key.astype(str).unique()))
         rng = np.random.default_rng(seed)
         rng.shuffle(ids)
-        n = len(ids)
-        n_tr = int(round(fractions[0] * n))
-        n_va = int(round(fractions[1] * n))
-        lab = {s: "train" for s in ids[:n_tr]}
-        lab.update({s: "val" for s in ids[n_tr : n_tr + n_va]})
-        lab.update({s: "test" for s in ids[n_tr + n_va :]})
+        if stratify and group:
+            lab = self._stratified(key.astype(str), ids, fractions)
+        else:
+            n = len(ids)
+            n_tr = int(round(fractions[0] * n))
+            n_va = int(round(fractions[1] * n))
+            lab = {s: "train" for s in ids[:n_tr]}
+            lab.update({s: "val" for s in ids[n_tr : n_tr + n_va]})
+            lab.update({s: "test" for s in ids[n_tr + n_va :]})
         sc = self.scenarios.copy()
         sc["split"] = key.astype(str).map(lab)
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
         return ScenarioSet(self.tracks, sc, meta, self.source)
+
+    def _stratified(self, key: pd.Series, ids: np.ndarray, fractions) -> dict:
+        change = (self.scenarios["kind"] != "keep").to_numpy()
+        n_change = pd.Series(change).groupby(key.to_numpy()).sum()
+        n_all = key.value_counts()
+        order = sorted(ids, key=lambda g: -int(n_change.get(g, 0)))  # stable: seed order kept
+        names = ("train", "val", "test")
+        frac = np.asarray(fractions, float)
+        have_c, have_n = np.zeros(3), np.zeros(3)
+        lab = {}
+        for g in order:
+            c, n = float(n_change.get(g, 0)), float(n_all[g])
+            tot_c, tot_n = have_c.sum() + c, have_n.sum() + n
+            deficit = (frac * tot_c - have_c, frac * tot_n - have_n)
+            j = max(range(3), key=lambda i: (deficit[0][i] if c else 0.0, deficit[1][i], frac[i]))
+            lab[g] = names[j]
+            have_c[j] += c
+            have_n[j] += n
+        return lab
 
     def ego_only(self) -> ScenarioSet:
         """The same scenarios with every other vehicle removed (an ego-only data set)."""
