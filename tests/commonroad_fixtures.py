@@ -91,13 +91,12 @@ def vehicle_states(road: Road, x_of_t, y_of_t, steps, length: float):
     t = np.asarray(steps, float) * DT
     h = 1e-3
     front = road.to_map(x_of_t(t), y_of_t(t))
-    vel = (
-        road.to_map(x_of_t(t + h), y_of_t(t + h)) - road.to_map(x_of_t(t - h), y_of_t(t - h))
-    ) / (2 * h)
+    # a one-sided derivative: the state of a step depends on nothing after it
+    vel = (front - road.to_map(x_of_t(t - h), y_of_t(t - h))) / h
     theta = np.arctan2(vel[:, 1], vel[:, 0])
     speed = np.linalg.norm(vel, axis=1)
     centre = front - length / 2 * np.stack([np.cos(theta), np.sin(theta)], -1)
-    acc = np.gradient(speed, DT)
+    acc = np.r_[0.0, np.diff(speed) / DT] if len(speed) > 1 else np.zeros(1)  # backward
     return centre, theta, speed, acc
 
 

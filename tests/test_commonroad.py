@@ -14,6 +14,7 @@ import pytest
 
 pytest.importorskip("commonroad")
 
+import torch
 from commonroad_fixtures import (
     Road,
     change_x,
@@ -25,6 +26,7 @@ from commonroad_fixtures import (
 
 from arnp_pyro.data import SchemaError, TaskConfig, TaskSet, detect_format, load_any
 from arnp_pyro.data.commonroad import RoadFrame, read_commonroad
+from arnp_pyro.data.tasks import FEATURE_NAMES
 
 W = 3.5
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "ngsim_us101_commonroad"
@@ -142,6 +144,52 @@ def test_detected_by_load_any_and_imported_by_the_cli(tmp_path):
     back = ScenarioSet.load(tmp_path / "o")
     assert back.tracks.equals(direct.tracks)
     assert list(back.scenarios["scenario_id"]) == list(direct.scenarios["scenario_id"])
+
+
+def _ego_future(side: str, brake: float, t0: float = 5.0, width: float = W):
+    """The ego of :func:`standard_vehicles` on lane 2 up to ``t0``, then ``side`` (a move of
+    one lane starting 0.3 s after t0, or none) and a constant ``brake`` (m/s^2) from t0."""
+    target = {"left": 0.5 * width, "keep": 1.5 * width, "right": 2.5 * width}[side]
+    move = change_x(1.5 * width, target, t0 + 0.3 + 2.0)
+
+    def x(t):
+        return np.where(np.asarray(t) <= t0, 1.5 * width, move(t))
+
+    def y(t):
+        tau = np.clip(np.asarray(t, float) - t0, 0.0, None)
+        return 60.0 + 20.0 * np.asarray(t, float) - 0.5 * brake * tau**2
+
+    return x, y
+
+
+def _forecast_at(tmp_path, side, brake, protocol, frame=50):
+    vehicles = standard_vehicles(W)
+    vehicles[0]["x"], vehicles[0]["y"] = _ego_future(side, brake)
+    p = write_scenario(tmp_path / f"cf-{side}-{brake:+.0f}.xml", Road(radius=400.0), vehicles)
+    sset, _ = _read(p)
+    mine = sset.scenarios[sset.scenarios["ego_vehicle_id"] == 1]
+    assert list(mine["kind"]) == [side]
+    ts = TaskSet(sset, TaskConfig(protocol=protocol, history_s=2.0, horizon_s=4.0))
+    return ts.batch([ts.pair_at(mine["scenario_id"].iloc[0], frame)])
+
+
+@pytest.mark.parametrize("protocol", ["causal", "paper"])
+def test_forecast_inputs_ignore_the_ego_future(tmp_path, protocol):
+    """Counterfactual: only the ego's states after t0 (step 50) differ between the files; the
+    inputs of the forecast at t0 must not move, and its targets must."""
+    cases = (
+        [("left", 0.0), ("keep", 0.0), ("right", 0.0), ("left", 2.0), ("keep", -1.0)]
+        if protocol == "causal"
+        else [("left", 0.0), ("left", 2.0), ("left", -1.0)]
+    )
+    batches = [_forecast_at(tmp_path, s, a, protocol) for s, a in cases]
+    ref = batches[0]
+    for c, b in zip(cases[1:], batches[1:], strict=True):
+        for f in ("xc", "yc", "xt"):
+            assert torch.equal(getattr(ref, f), getattr(b, f)), (c, f)
+        assert not torch.equal(ref.yt, b.yt), c  # the futures really differ
+    present = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith("_present")][:-1]
+    assert ref.xc[..., present].sum() > 0  # neighbours are seen: the test has teeth
 
 
 def _edit(src: Path, dst: Path, pattern: str, repl: str, count: int = 1) -> Path:
