@@ -225,6 +225,10 @@ def test_bad_files_are_refused_with_file_and_element(tmp_path):
     gap.write_text(text[:k] + "99" + text[text.index("</exact>", k) :])
     with pytest.raises(SchemaError, match="gap.xml: dynamicObstacle id=3: time steps are not"):
         _read(gap)
+    nolanes = tmp_path / "nolanes.xml"
+    nolanes.write_text(re.sub(r"<lanelet id=.*?</lanelet>", "", text, flags=re.S))
+    with pytest.raises(SchemaError, match=r"nolanes.xml: the lanelet network is empty"):
+        _read(nolanes)
     notcr = tmp_path / "other.xml"
     notcr.write_text("<?xml version='1.0'?><osm></osm>")
     with pytest.raises(SchemaError, match="other.xml: not a CommonRoad XML file"):
