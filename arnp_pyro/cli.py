@@ -261,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--history-s", type=POS_FLOAT, default=None, help="seconds of history (default by data)"
     )
     r.add_argument("--horizon-s", type=POS_FLOAT, default=4.0, help="seconds of horizon")
+    r.add_argument("--tuned", help="tuned.json of `arnp study`: each model's chosen settings")
     r.add_argument("--steps", type=POS_INT, default=None)
     r.add_argument("--n-scenarios", type=_range(int, 3), default=None)
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
@@ -277,6 +278,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
+
+    st = sub.add_parser(
+        "study", help="equal tuning (Optuna), seeds with intervals and ARNP ablations"
+    )
+    st.add_argument("--out", required=True, help="study folder (resumes what is there)")
+    st.add_argument("--data", help="a data set instead of the simulator")
+    st.add_argument("--protocol", choices=["causal", "paper", "causal-ego"], default="causal")
+    st.add_argument("--models", help="comma-separated registry names")
+    st.add_argument("--budget", type=POS_FLOAT, default=1.0, help="scales trials and steps")
+    st.add_argument("--workers", type=POS_INT, default=1, help="processes sharing the study")
+    st.add_argument("--trials", type=POS_INT, default=None, help="completed trials per model")
+    st.add_argument("--trial-steps", type=POS_INT, default=None)
+    st.add_argument("--final-steps", type=POS_INT, default=None)
+    st.add_argument("--seeds", help="comma-separated training seeds (default 0,1,2)")
+    st.add_argument("--n-scenarios", type=_range(int, 3), default=None)
+    st.add_argument("--history-s", type=POS_FLOAT, default=None)
+    st.add_argument("--seed", type=int, default=0, help="data, split and sampler seed")
+    st.add_argument("--storage", help="Optuna storage URL (default sqlite:///OUT/study.db)")
+    st.add_argument("--quiet", action="store_true")
+    st.set_defaults(func=cmd_study)
 
     ev = sub.add_parser("evaluate", help="evaluate trained runs on any data set")
     ev.add_argument("--runs", nargs="+", required=True)
@@ -391,11 +412,41 @@ def cmd_reproduce(a) -> int:
         data_efficiency_steps=a.data_efficiency_steps,
         history_s=a.history_s,
         horizon_s=a.horizon_s,
+        tuned=a.tuned,
         **kw,
     )
     m = reproduce(cfg, a.out, progress=not a.quiet)
     print(Path(a.out, "report.md").read_text())
     print(f"wrote {a.out}/report.md, {a.out}/metrics.json and {a.out}/figures/ in {m['seconds']} s")
+    return 0
+
+
+def cmd_study(a) -> int:
+    from arnp_pyro.inference.study import StudyConfig, study
+
+    kw = {}
+    if a.models:
+        kw["models"] = tuple(a.models.split(","))
+    if a.seeds:
+        try:
+            kw["seeds"] = tuple(int(s) for s in a.seeds.split(","))
+        except ValueError:
+            raise ValueError(f"--seeds {a.seeds!r}: not integers") from None
+    for name in ("trials", "trial_steps", "final_steps", "n_scenarios", "history_s"):
+        if getattr(a, name) is not None:
+            kw[name] = getattr(a, name)
+    cfg = StudyConfig(
+        data=a.data,
+        protocol=a.protocol,
+        budget=a.budget,
+        workers=a.workers,
+        seed=a.seed,
+        storage=a.storage,
+        **kw,
+    )
+    doc = study(cfg, a.out, progress=not a.quiet)
+    print(Path(a.out, "study.md").read_text())
+    print(f"wrote {a.out}/study.md, study.json and tuned.json in {doc['seconds']} s")
     return 0
 
 

@@ -20,7 +20,7 @@ from .metrics import (
 from .predict import predict
 from .recalibration import IsotonicCalibrator, apply_variance_scaling, fit_variance_scaling
 
-__all__ = ["Forecasts", "collect", "evaluate", "phase_metrics", "HORIZONS", "GROUPS"]
+__all__ = ["Forecasts", "collect", "evaluate", "scores", "phase_metrics", "HORIZONS", "GROUPS"]
 
 HORIZONS = (1.0, 2.0, 3.0, 4.0, 5.0)
 #: forecast groups reported beside "all": the manoeuvre phases of
@@ -168,17 +168,22 @@ def _calibration(f: Forecasts, horizons, loc=None, scale=None, iso=None) -> dict
     return out
 
 
+def scores(f: Forecasts, horizons=HORIZONS) -> dict:
+    """Accuracy and calibration numbers of forecasts, overall and by phase (no recalibration,
+    no ArviZ): the part of :func:`evaluate` that tuning and seed sweeps need."""
+    return {
+        "per_horizon": horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, horizons),
+        "trajectory": trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask),
+        "per_phase": phase_metrics(f, horizons),
+    }
+
+
 def evaluate(
     model, test_tasks, val_tasks=None, num_samples: int = 32, seed: int = 0, horizons=HORIZONS
 ) -> dict:
     """Metrics per horizon, trajectory metrics and calibration before/after recalibration."""
     f = collect(model, test_tasks, num_samples, seed)
-    res = {
-        "per_horizon": horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, horizons),
-        "trajectory": trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask),
-        "per_phase": phase_metrics(f, horizons),
-        "calibration": {"before": _calibration(f, horizons)},
-    }
+    res = {**scores(f, horizons), "calibration": {"before": _calibration(f, horizons)}}
     if val_tasks is not None and len(val_tasks.eval_pairs):
         fv = collect(model, val_tasks, num_samples, seed + 7919)
         factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)

@@ -40,6 +40,7 @@ from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
 from .evaluate import RELIABILITY_LEVELS, collect, evaluate
 from .metrics import horizon_index
 from .predict import mixture_draws
+from .study import fit_fields
 from .svi import FitConfig, fit
 
 __all__ = ["ReproduceConfig", "reproduce", "write_report", "evaluate_runs"]
@@ -84,6 +85,7 @@ class ReproduceConfig:
     # 2 s on data whose scenarios are short (median ego track under 10 s, e.g. CommonRoad)
     history_s: float | None = None
     horizon_s: float = 4.0
+    tuned: str | None = None  # tuned.json of `arnp study`: each model's chosen settings
 
     def resolved(self) -> ReproduceConfig:
         q = self.quick
@@ -148,6 +150,21 @@ def _task_sets(
         eval_t0_step_s=cfg.eval_t0_step_s,
     )
     return [TaskSet(data.split(s), tc) for s in splits]
+
+
+def _read_tuned(path) -> dict:
+    """Per model ``{"model": overrides, "fit": settings}`` from a study's ``tuned.json``."""
+    if not path:
+        return {}
+    p = Path(path)
+    if not p.exists():
+        raise SchemaError(f"{p}: no such file (the tuned.json written by `arnp study`)")
+    try:
+        doc = json.loads(p.read_text())
+        models = doc["models"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise SchemaError(f"{p}: not a tuned.json of `arnp study` ({e})") from None
+    return {m: {"model": v.get("model", {}), "fit": v.get("fit", {})} for m, v in models.items()}
 
 
 def _site_regime(sset: ScenarioSet) -> str:
@@ -428,6 +445,7 @@ def reproduce(
     }
     figs = {}
     fcfg = _fit_config(cfg, cfg.steps)
+    tuned = _read_tuned(cfg.tuned)
     jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
     bar = tqdm(jobs, disable=not progress, desc="reproduce", unit="model")
     trained = {}
@@ -443,8 +461,16 @@ def reproduce(
         except SchemaError as e:
             pm["skipped"] = str(e)
             continue
+        t = tuned.get(name, {})
         model, info = _train_or_reuse(
-            name, out / "runs" / protocol / name, tr, va, fcfg, cfg, progress=False
+            name,
+            out / "runs" / protocol / name,
+            tr,
+            va,
+            replace(fcfg, **fit_fields(t.get("fit", {}), fcfg.steps)),
+            cfg,
+            progress=False,
+            model_overrides=t.get("model"),
         )
         res = evaluate(model, te, va, cfg.num_samples, cfg.seed)
         trained[(protocol, name)] = (model, res.pop("_forecasts"), te)

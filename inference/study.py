@@ -1,0 +1,649 @@
+"""``arnp study``: every learned model tuned with the same effort, trained over seeds, and ARNP's
+ablations, on one data set and protocol.
+
+Three stages, each resumable (a killed study continues where it stopped):
+
+1. **Tuning** (Optuna, SQLite storage ``DIR/study.db``; a PostgreSQL URL with ``storage=`` for
+   several machines): the same number of completed trials for every learned model over its
+   natural knobs (:data:`SEARCH_SPACES`), each trial a training of ``trial_steps`` steps scored by
+   its best validation NLL (nats per point). Trials of a killed worker are failed through
+   Optuna's heartbeat and do not count. The chosen settings are written as data to
+   ``DIR/tuned.json``, which ``arnp reproduce --tuned`` reads.
+2. **Seeds**: every model with its tuned settings, trained ``final_steps`` steps for each seed of
+   ``seeds`` and evaluated on the test split; the table gives mean and spread (standard deviation
+   over seeds) and, per horizon, a paired bootstrap of ARNP against the best other model.
+3. **Ablations** of ARNP (:data:`ABLATIONS`): one change at a time to the tuned ARNP, each
+   trained with the first seed; one line each with its effect on lateral RMSE at 3 s / 4 s, NLL
+   and coverage, against the tuned ARNP of the same seed.
+
+``workers`` processes share the storage and the run folders (trainings run in
+``DIR/runs/...`` and reuse completed runs: see :func:`reproduce._train_or_reuse`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, load_any, simulate
+from arnp_pyro.data.schema import atomic_write_bytes
+
+from .compare import paired_bootstrap
+from .evaluate import collect, scores
+from .svi import FitConfig
+
+__all__ = [
+    "StudyConfig",
+    "SEARCH_SPACES",
+    "ABLATIONS",
+    "study",
+    "tune_model",
+    "write_study_report",
+]
+
+LATENT = ("arnp", "anp", "np")
+
+
+def _width(trial, default: tuple) -> tuple:
+    w = trial.suggest_categorical("width", [64, 128, 256])
+    return tuple(w for _ in default)
+
+
+def _np_family(name: str):
+    def space(trial, steps: int) -> tuple[dict, dict]:
+        from arnp_pyro.models import REGISTRY
+
+        d = REGISTRY[name].config_cls()
+        model = {
+            "hidden": _width(trial, d.hidden),
+            "decoder_hidden": _width(trial, d.decoder_hidden),
+        }
+        fit = {
+            "lr": trial.suggest_float("lr", 1e-4, 3e-3, log=True),
+            "lr_schedule": trial.suggest_categorical("lr_schedule", ["constant", "decay"]),
+        }
+        if name in LATENT:
+            fit["kl_anneal"] = trial.suggest_categorical("kl_anneal", [0.0, 0.25])
+            fit["num_particles"] = trial.suggest_categorical("num_particles", [1, 2])
+        return model, fit
+
+    return space
+
+
+def _lstm(trial, steps: int) -> tuple[dict, dict]:
+    model = {
+        "hidden": trial.suggest_categorical("hidden", [32, 64, 128]),
+        "dropout": trial.suggest_categorical("dropout", [0.0, 0.1, 0.2, 0.3]),
+    }
+    fit = {
+        "lr": trial.suggest_float("lr", 1e-4, 3e-3, log=True),
+        "lr_schedule": trial.suggest_categorical("lr_schedule", ["constant", "decay"]),
+    }
+    return model, fit
+
+
+def _rkhs(trial, steps: int) -> tuple[dict, dict]:
+    # lengthscale and ridge are chosen inside the fit on validation, over their grids
+    return {
+        "history_s": trial.suggest_categorical("history_s", [0.5, 1.0, 2.0]),
+        "max_train_tasks": trial.suggest_categorical("max_train_tasks", [3000, 6000]),
+    }, {}
+
+
+def _blr(trial, steps: int) -> tuple[dict, dict]:
+    return {
+        "history_s": trial.suggest_categorical("history_s", [1.0, 2.0, 3.0]),
+        "every_s": trial.suggest_categorical("every_s", [0.25, 0.5, 1.0]),
+    }, {}
+
+
+def fit_fields(fit: dict, steps: int) -> dict:
+    """FitConfig keywords of tuned fit settings (saved as data, independent of the steps):
+    ``lr_schedule`` ``constant`` or ``decay`` (to 10 % over the run), ``kl_anneal`` the share of
+    the steps over which the KL weight rises, and plain FitConfig fields."""
+    out = {k: v for k, v in fit.items() if k not in ("lr_schedule", "kl_anneal")}
+    if fit.get("lr_schedule") == "decay":
+        out["lr_decay"] = 0.1 ** (1 / max(steps, 1))
+    if "kl_anneal" in fit:
+        out["kl_anneal_steps"] = int(fit["kl_anneal"] * steps)
+    return out
+
+
+#: model name -> ``space(trial, steps) -> (model config overrides, fit settings)``
+SEARCH_SPACES = {
+    "arnp": _np_family("arnp"),
+    "anp": _np_family("anp"),
+    "np": _np_family("np"),
+    "rmin": _np_family("rmin"),
+    "lstm": _lstm,
+    "rkhs": _rkhs,
+    "blr": _blr,
+}
+
+#: ARNP ablations: name -> (model overrides, fit overrides, task overrides), on the tuned ARNP
+ABLATIONS = {
+    "mean function zero (not CV)": ({"mean_function": "zero"}, {}, {}),
+    "no recurrent encoder (ANP)": ({"recurrent": False}, {}, {}),
+    "mean aggregation (no attention)": ({"deterministic": "uniform"}, {}, {}),
+    "no latent path": ({"latent": False}, {}, {}),
+    "analytic KL (meanfield)": ({}, {"elbo": "meanfield"}, {}),
+    "4 particles": ({}, {"num_particles": 4}, {}),
+    "MSE loss (unit variance)": ({"likelihood": "mse"}, {}, {}),
+    "window L = 5": ({}, {}, {"window": 5}),
+    "window L = 20": ({}, {}, {"window": 20}),
+}
+
+
+@dataclass
+class StudyConfig:
+    """Settings of ``arnp study``; ``budget`` scales the trials and the training steps."""
+
+    data: str | None = None
+    n_scenarios: int = 300  # simulated scenarios when ``data`` is None
+    protocol: str = "causal"
+    models: tuple = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
+    trials: int = 6  # completed trials per learned model (the same for all)
+    trial_steps: int = 400
+    final_steps: int = 1200
+    seeds: tuple = (0, 1, 2)
+    ablations: tuple = field(default_factory=lambda: tuple(ABLATIONS))
+    budget: float = 1.0
+    workers: int = 1
+    seed: int = 0
+    batch_size: int = 16
+    num_samples: int = 16
+    eval_t0_step_s: float = 1.0
+    history_s: float | None = None  # default: as arnp reproduce chooses for the data
+    horizon_s: float = 4.0
+    storage: str | None = None  # default sqlite:///DIR/study.db
+
+    def __post_init__(self):
+        if self.budget <= 0:
+            raise ValueError(f"budget must be > 0, got {self.budget}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        unknown = set(self.ablations) - set(ABLATIONS)
+        if unknown:
+            raise ValueError(f"unknown ablations {sorted(unknown)}; known: {list(ABLATIONS)}")
+
+    def resolved(self) -> StudyConfig:
+        b = self.budget
+        return replace(
+            self,
+            trials=max(1, int(round(self.trials * b))),
+            trial_steps=max(10, int(round(self.trial_steps * b))),
+            final_steps=max(10, int(round(self.final_steps * b))),
+            budget=1.0,
+        )
+
+
+# --------------------------------------------------------------------------- data and tasks
+
+
+def _data(cfg: StudyConfig, out: Path) -> ScenarioSet:
+    if cfg.data:
+        sset = load_any(cfg.data)
+    else:
+        cache = out / "data" / f"sim-i80-v2-n{cfg.n_scenarios}-s{cfg.seed}"
+        if cache.exists():
+            sset = ScenarioSet.load(cache)
+        else:
+            sset = simulate(n_scenarios=cfg.n_scenarios, seed=cfg.seed)
+            sset.save(cache)
+    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
+        sset = sset.with_split(seed=cfg.seed)
+    return sset
+
+
+def _tasks(cfg: StudyConfig, sset: ScenarioSet, task_over: dict | None = None):
+    """Train, val and test TaskSets (``cfg.history_s`` resolved by :func:`study`)."""
+    data = sset.ego_only() if cfg.protocol == "causal-ego" else sset
+    tc = TaskConfig(
+        protocol="paper" if cfg.protocol == "paper" else "causal",
+        history_s=cfg.history_s if cfg.history_s is not None else 3.0,
+        horizon_s=cfg.horizon_s,
+        eval_t0_step_s=cfg.eval_t0_step_s,
+        **(task_over or {}),
+    )
+    return [TaskSet(data.split(s), tc) for s in ("train", "val", "test")]
+
+
+def _fit_config(cfg: StudyConfig, steps: int, seed: int, over: dict | None = None) -> FitConfig:
+    every = max(10, min(250, steps // 4))
+    base = FitConfig(
+        steps=steps,
+        batch_size=cfg.batch_size,
+        val_every=every,
+        log_every=every,
+        checkpoint_every=every,
+        val_tasks=128,
+        val_samples=8,
+        seed=seed,
+    )
+    return replace(base, **fit_fields(over or {}, steps))
+
+
+# --------------------------------------------------------------------------- stage 1: tuning
+
+
+def _storage(cfg: StudyConfig, out: Path):
+    import optuna
+
+    url = cfg.storage or f"sqlite:///{(out / 'study.db').resolve()}"
+    return optuna.storages.RDBStorage(url, heartbeat_interval=30, grace_period=90)
+
+
+def _complete(study) -> list:
+    from optuna.trial import TrialState
+
+    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+
+
+def tune_model(name: str, cfg: StudyConfig, out: Path, threads: int = 1) -> dict:
+    """Run trials of ``name`` until the study holds ``cfg.trials`` completed ones."""
+    import optuna
+    from optuna.study import MaxTrialsCallback
+    from optuna.trial import TrialState
+
+    from arnp_pyro.models import build
+
+    from .svi import fit
+
+    torch.set_num_threads(threads)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sset = _data(cfg, out)
+    train, val, _ = _tasks(cfg, sset)
+    sampler = optuna.samplers.TPESampler(
+        seed=cfg.seed + sorted(SEARCH_SPACES).index(name),
+        n_startup_trials=max(1, min(4, cfg.trials // 2)),
+    )
+    st = optuna.create_study(
+        study_name=f"{cfg.protocol}-{name}",
+        storage=_storage(cfg, out),
+        sampler=sampler,
+        direction="minimize",
+        load_if_exists=True,
+    )
+    st.set_user_attr("trial_steps", cfg.trial_steps)
+
+    def objective(trial):
+        model_over, fit_over = SEARCH_SPACES[name](trial, cfg.trial_steps)
+        trial.set_user_attr("model", model_over)
+        trial.set_user_attr("fit", fit_over)
+        model = build(name, model_over, seed=cfg.seed)
+        r = fit(
+            model, train, val, _fit_config(cfg, cfg.trial_steps, cfg.seed, fit_over), progress=False
+        )
+        if r.best_val_nll is None or not math.isfinite(r.best_val_nll):
+            raise optuna.TrialPruned("no finite validation NLL")
+        return float(r.best_val_nll)
+
+    left = cfg.trials - len(_complete(st))
+    if left > 0:
+        st.optimize(
+            objective,
+            n_trials=left + 2 * cfg.trials,  # room for failed trials; the callback stops it
+            callbacks=[MaxTrialsCallback(cfg.trials, states=(TrialState.COMPLETE,))],
+            catch=(RuntimeError, ValueError),
+        )
+    return _best(st)
+
+
+def _best(st) -> dict:
+    done = _complete(st)
+    if not done:
+        return {"trials": 0}
+    b = min(done, key=lambda t: t.value)
+    return {
+        "trials": len(done),
+        "best_val_nll": b.value,
+        "params": b.params,
+        "model": b.user_attrs.get("model", {}),
+        "fit": b.user_attrs.get("fit", {}),
+    }
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def _run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool) -> list:
+    """``fn(*job)`` for every job, in ``workers`` spawned processes (in order of the jobs)."""
+    from tqdm.auto import tqdm
+
+    if workers == 1:
+        return [fn(*j) for j in tqdm(jobs, desc=desc, disable=not progress)]
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+        futs = [ex.submit(fn, *j) for j in jobs]
+        for _ in tqdm(futs, desc=desc, disable=not progress):
+            _.result()
+        return [f.result() for f in futs]
+
+
+def tune(cfg: StudyConfig, out: Path, progress: bool = True) -> dict:
+    """Stage 1: every learned model tuned with ``cfg.trials`` trials; writes ``tuned.json``."""
+    names = [m for m in cfg.models if m in SEARCH_SPACES]
+    threads = 1 if cfg.workers > 1 else max(1, min(torch.get_num_threads(), 2))
+    # with several workers each model's study gets one process per worker; they share its
+    # storage, and Optuna's MaxTrialsCallback stops them at cfg.trials completed trials
+    jobs = [(n, cfg, out, threads) for n in names for _ in range(cfg.workers)]
+    _run_parallel(tune_model, jobs, cfg.workers, "tuning", progress)
+    import optuna
+
+    tuned = {}
+    for n in names:
+        st = optuna.load_study(study_name=f"{cfg.protocol}-{n}", storage=_storage(cfg, out))
+        tuned[n] = _best(st)
+    doc = {
+        "protocol": cfg.protocol,
+        "trials_per_model": cfg.trials,
+        "trial_steps": cfg.trial_steps,
+        "selected_on": "best validation NLL (nats per point)",
+        "models": tuned,
+    }
+    atomic_write_bytes(out / "tuned.json", json.dumps(_jsonable(doc), indent=2).encode())
+    return doc
+
+
+# --------------------------------------------------------------------------- stages 2 and 3
+
+
+def _summary(res: dict) -> dict:
+    """The numbers of one evaluation the tables show."""
+
+    def block(b):
+        if not b:
+            return None
+        ph = b["per_horizon"]
+        return {
+            "lateral_rmse": {h: ph.get(h, {}).get("lateral_rmse") for h in ("1", "2", "3", "4")},
+            "coverage_90_3s": ph.get("3", {}).get("coverage_90"),
+            "nll": b["trajectory"]["nll_per_point"],
+            "n": b["trajectory"].get("n_tasks"),
+        }
+
+    return {"all": block(res), "crossing": block(res.get("per_phase", {}).get("crossing"))}
+
+
+def train_and_score(job: dict, cfg: StudyConfig, out: Path, threads: int = 1) -> dict:
+    """One training (resumable in its run folder) and its test scores, saved as JSON."""
+    from .reproduce import ReproduceConfig, _train_or_reuse
+    from .reproduce import _jsonable as rj
+
+    torch.set_num_threads(threads)
+    res_file = out / "results" / f"{job['key']}.json"
+    if res_file.exists():
+        return json.loads(res_file.read_text())
+    sset = _data(cfg, out)
+    train, val, test = _tasks(cfg, sset, job.get("task"))
+    fcfg = _fit_config(cfg, cfg.final_steps, job["seed"], job.get("fit"))
+    rcfg = ReproduceConfig(seed=job["seed"], reuse=True)
+    model, info = _train_or_reuse(
+        job["model"], out / "runs" / job["key"], train, val, fcfg, rcfg, False, job.get("overrides")
+    )
+    res = scores(collect(model, test, cfg.num_samples, job["seed"]))
+    doc = {"job": job, "training": info, "scores": _summary(rj(res))}
+    res_file.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(res_file, json.dumps(_jsonable(doc), indent=2).encode())
+    return doc
+
+
+def _jobs(cfg: StudyConfig, tuned: dict) -> list[dict]:
+    jobs = []
+    for m in cfg.models:
+        t = tuned["models"].get(m, {})
+        for s in cfg.seeds:
+            jobs.append(
+                {
+                    "key": f"seeds/{m}-s{s}",
+                    "stage": "seeds",
+                    "model": m,
+                    "seed": s,
+                    "overrides": t.get("model", {}),
+                    "fit": t.get("fit", {}),
+                }
+            )
+    if "arnp" in cfg.models:
+        t = tuned["models"].get("arnp", {})
+        for i, name in enumerate(cfg.ablations):
+            mo, fo, to = ABLATIONS[name]
+            jobs.append(
+                {
+                    "key": f"ablations/{i:02d}",
+                    "stage": "ablations",
+                    "ablation": name,
+                    "model": "arnp",
+                    "seed": cfg.seeds[0],
+                    "overrides": {**t.get("model", {}), **mo},
+                    "fit": {**t.get("fit", {}), **fo},
+                    "task": to,
+                }
+            )
+    return jobs
+
+
+def _paired(cfg: StudyConfig, out: Path, seeds_tab: dict) -> dict:
+    """ARNP against the best other model per horizon (first seed), paired over test scenarios."""
+    from .checkpoint import load_run
+
+    if "arnp" not in seeds_tab or len(seeds_tab) < 2:
+        return {}
+    sset = _data(cfg, out)
+    _, _, test = _tasks(cfg, sset)
+    s0 = cfg.seeds[0]
+    fc = {}
+    res = {}
+    for h in ("3", "4"):
+        rm = {
+            m: v["crossing"]["lateral_rmse"][h]["mean"]
+            for m, v in seeds_tab.items()
+            if m != "arnp" and v.get("crossing") and v["crossing"]["lateral_rmse"][h]["mean"]
+        }
+        if not rm:
+            continue
+        best = min(rm, key=rm.get)
+        for m in ("arnp", best):
+            if m not in fc:
+                model, _, _ = load_run(out / "runs" / "seeds" / f"{m}-s{s0}")
+                fc[m] = collect(model, test, cfg.num_samples, s0)
+        idx = [i for i, p in enumerate(fc["arnp"].phase or []) if p == "crossing"]
+        r = paired_bootstrap(fc["arnp"].select(idx), fc[best].select(idx), float(h), seed=s0)
+        if r is not None:
+            res[h] = {"against": best, **r}
+    return res
+
+
+def _mean_sd(vals) -> dict:
+    v = np.array([x for x in vals if x is not None], float)
+    if not len(v):
+        return {"mean": None, "sd": None}
+    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if len(v) > 1 else 0.0}
+
+
+def _seed_table(results: list[dict]) -> dict:
+    """Per model: mean and standard deviation over seeds of every number of :func:`_summary`."""
+    by = {}
+    for r in results:
+        if r["job"]["stage"] == "seeds":
+            by.setdefault(r["job"]["model"], []).append(r["scores"])
+    tab = {}
+    for m, runs in by.items():
+        tab[m] = {"seeds": len(runs)}
+        for g in ("all", "crossing"):
+            blocks = [x[g] for x in runs if x[g]]
+            if not blocks:
+                tab[m][g] = None
+                continue
+
+            tab[m][g] = {
+                "lateral_rmse": {
+                    h: _mean_sd([b["lateral_rmse"][h] for b in blocks]) for h in "1234"
+                },
+                "nll": _mean_sd([b["nll"] for b in blocks]),
+                "coverage_90_3s": _mean_sd([b["coverage_90_3s"] for b in blocks]),
+                "n": blocks[0]["n"],
+            }
+    return tab
+
+
+def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = True) -> dict:
+    """The three stages; returns the dict also written to ``DIR/study.json``."""
+    cfg = (cfg or StudyConfig()).resolved()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    sset = _data(cfg, out)  # generated once, cached for the workers
+    if cfg.history_s is None:
+        from .reproduce import ReproduceConfig, _with_task_seconds
+
+        cfg = replace(cfg, history_s=_with_task_seconds(ReproduceConfig(), sset).history_s)
+    tuned = tune(cfg, out, progress)
+    threads = 1 if cfg.workers > 1 else max(1, min(torch.get_num_threads(), 2))
+    jobs = _jobs(cfg, tuned)
+    results = _run_parallel(
+        train_and_score,
+        [(j, cfg, out, threads) for j in jobs],
+        cfg.workers,
+        "seeds+ablations",
+        progress,
+    )
+    seeds_tab = _seed_table(results)
+    base = next(
+        (r for r in results if r["job"]["stage"] == "seeds" and r["job"]["model"] == "arnp"
+         and r["job"]["seed"] == cfg.seeds[0]),
+        None,
+    )  # fmt: skip
+    ablations = [
+        {"ablation": r["job"]["ablation"], "scores": r["scores"], "training": r["training"]}
+        for r in results
+        if r["job"]["stage"] == "ablations"
+    ]
+    doc = {
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": _jsonable(asdict(cfg)),
+        "data": {
+            "source": cfg.data or f"simulator (i80 regime, {cfg.n_scenarios} scenarios)",
+            "scenarios": sset.scenarios["split"].value_counts().to_dict(),
+            "kinds": sset.kind_counts(),
+        },
+        "tuned": tuned,
+        "seeds": seeds_tab,
+        "paired_bootstrap": _paired(cfg, out, seeds_tab),
+        "ablation_base": base["scores"] if base else None,
+        "ablations": ablations,
+    }
+    doc["seconds"] = round(time.time() - t0, 1)
+    atomic_write_bytes(out / "study.json", json.dumps(_jsonable(doc), indent=2).encode())
+    write_study_report(doc, out / "study.md")
+    return doc
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _f(v, nd=2):
+    return "—" if v is None else f"{v:.{nd}f}"
+
+
+def _ms(d, nd=2):
+    if not d or d.get("mean") is None:
+        return "—"
+    return f"{d['mean']:.{nd}f} ± {d['sd']:.{nd}f}"
+
+
+def write_study_report(doc: dict, path) -> None:
+    c = doc["config"]
+    lines = [
+        "# arnp-pyro: study (tuning, seeds, ablations)",
+        "",
+        f"Data: {doc['data']['source']}; scenarios {doc['data']['scenarios']}; kinds "
+        f"{doc['data']['kinds']}. Protocol `{c['protocol']}`; {c['trials']} completed trials per "
+        f"learned model of {c['trial_steps']} steps; final trainings {c['final_steps']} steps; "
+        f"seeds {c['seeds']}; {doc['seconds']} s.",
+        "",
+        "## Tuning (Optuna TPE, selected on validation NLL)",
+        "",
+        "| model | trials | best val NLL | chosen settings |",
+        "|---|---|---|---|",
+    ]
+    for m, t in doc["tuned"]["models"].items():
+        lines.append(
+            f"| {m} | {t.get('trials', 0)} | {_f(t.get('best_val_nll'), 3)} | "
+            f"`{json.dumps(t.get('params', {}))}` |"
+        )
+    lines += [
+        "",
+        "## Over seeds: mean ± standard deviation",
+        "",
+        "Lateral RMSE (m) on the forecasts whose horizon contains the crossing and on all "
+        "forecasts; NLL in nats per point (crossing); 90 % coverage at 3 s (crossing).",
+        "",
+        "| model | seeds | crossing 3 s | crossing 4 s | all 3 s | all 4 s | NLL | cov90 3 s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m, t in doc["seeds"].items():
+        cr, al = t.get("crossing") or {}, t.get("all") or {}
+        lines.append(
+            f"| {m} | {t['seeds']} | {_ms(cr.get('lateral_rmse', {}).get('3'))} | "
+            f"{_ms(cr.get('lateral_rmse', {}).get('4'))} | "
+            f"{_ms(al.get('lateral_rmse', {}).get('3'))} | "
+            f"{_ms(al.get('lateral_rmse', {}).get('4'))} | {_ms(cr.get('nll'))} | "
+            f"{_ms(cr.get('coverage_90_3s'))} |"
+        )
+    pb = doc.get("paired_bootstrap") or {}
+    if pb:
+        lines += [
+            "",
+            "ARNP minus the best other model (by mean over seeds), first seed, crossing "
+            "forecasts, paired bootstrap over test scenarios:",
+            "",
+            "| horizon | against | difference (m) | 95 % interval | scenarios |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {h} s | {v['against']} | {v['difference']:+.2f} | "
+            f"[{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}] | {v['n_scenarios']} |"
+            for h, v in pb.items()
+        ]
+    base = (doc.get("ablation_base") or {}).get("crossing")
+    if doc.get("ablations") and base:
+        lines += [
+            "",
+            "## Ablations of the tuned ARNP (first seed, crossing forecasts)",
+            "",
+            f"Tuned ARNP: lateral RMSE 3 s {_f(base['lateral_rmse']['3'])} m, 4 s "
+            f"{_f(base['lateral_rmse']['4'])} m, NLL {_f(base['nll'], 3)}, cov90 "
+            f"{_f(base['coverage_90_3s'])}. Each line: the value, and its change against it.",
+            "",
+            "| ablation | lat RMSE 3 s | lat RMSE 4 s | NLL | cov90 3 s |",
+            "|---|---|---|---|---|",
+        ]
+        for a in doc["ablations"]:
+            s = a["scores"].get("crossing")
+            if not s:
+                continue
+
+            def d(v, b, nd=2):
+                return "—" if v is None or b is None else f"{v:.{nd}f} ({v - b:+.{nd}f})"
+
+            lines.append(
+                f"| {a['ablation']} | {d(s['lateral_rmse']['3'], base['lateral_rmse']['3'])} | "
+                f"{d(s['lateral_rmse']['4'], base['lateral_rmse']['4'])} | "
+                f"{d(s['nll'], base['nll'], 3)} | "
+                f"{d(s['coverage_90_3s'], base['coverage_90_3s'])} |"
+            )
+    Path(path).write_text("\n".join(lines) + "\n")

@@ -1,0 +1,91 @@
+"""``arnp study`` on a tiny setting: equal trials per model, seeds table, ablations, resumption,
+and the tuned settings read back by ``arnp reproduce --tuned``."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("optuna")
+
+from arnp_pyro.data import SchemaError  # noqa: E402
+from arnp_pyro.inference.reproduce import _read_tuned  # noqa: E402
+from arnp_pyro.inference.study import StudyConfig, fit_fields, study  # noqa: E402
+
+TINY = dict(
+    n_scenarios=30,
+    models=("arnp", "blr", "cv"),
+    trials=2,
+    trial_steps=4,
+    final_steps=4,
+    seeds=(0, 1),
+    ablations=("no latent path",),
+    eval_t0_step_s=2.0,
+    num_samples=4,
+)
+
+
+@pytest.fixture(scope="module")
+def done(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    doc = study(StudyConfig(**TINY), out, progress=False)
+    return out, doc
+
+
+def test_every_learned_model_gets_the_same_trials(done):
+    out, doc = done
+    tuned = json.loads((out / "tuned.json").read_text())
+    assert {m: v["trials"] for m, v in tuned["models"].items()} == {"arnp": 2, "blr": 2}
+    assert "cv" not in tuned["models"]  # nothing to tune
+    a = tuned["models"]["arnp"]
+    assert set(a["params"]) >= {"lr", "width", "lr_schedule"} and a["best_val_nll"] is not None
+    assert a["model"]["hidden"][0] == a["params"]["width"]
+
+
+def test_seeds_table_and_ablations(done):
+    out, doc = done
+    assert set(doc["seeds"]) == {"arnp", "blr", "cv"}
+    for t in doc["seeds"].values():
+        assert t["seeds"] == 2
+        r3 = t["all"]["lateral_rmse"]["3"]
+        assert r3["mean"] > 0 and r3["sd"] >= 0
+    # closed forms do not depend on the training seed
+    assert doc["seeds"]["cv"]["all"]["lateral_rmse"]["3"]["sd"] == pytest.approx(0.0, abs=1e-9)
+    assert [a["ablation"] for a in doc["ablations"]] == ["no latent path"]
+    report = (out / "study.md").read_text()
+    assert "## Ablations of the tuned ARNP" in report and "no latent path" in report
+    assert "± " in report
+
+
+def test_a_rerun_resumes_without_new_trials(done):
+    import optuna
+
+    out, doc = done
+    victim = out / "results" / "seeds" / "arnp-s1.json"
+    before = json.loads(victim.read_text())["scores"]
+    victim.unlink()  # as if the study had been killed before this job wrote its result
+    again = study(StudyConfig(**TINY), out, progress=False)
+    st = optuna.load_study(study_name="causal-arnp", storage=f"sqlite:///{out / 'study.db'}")
+    assert len(st.trials) == 2  # no trial was run again
+    assert json.loads(victim.read_text())["scores"] == before  # the completed run was reused
+    assert again["seeds"] == doc["seeds"]
+
+
+def test_fit_fields_are_independent_of_the_steps():
+    f = fit_fields({"lr": 1e-3, "lr_schedule": "decay", "kl_anneal": 0.25}, 400)
+    assert f["lr"] == 1e-3 and f["kl_anneal_steps"] == 100
+    assert f["lr_decay"] ** 400 == pytest.approx(0.1)
+    assert fit_fields({"lr_schedule": "constant"}, 400) == {}
+
+
+def test_reproduce_reads_tuned_settings(done, tmp_path):
+    out, _ = done
+    t = _read_tuned(out / "tuned.json")
+    assert t["arnp"]["model"]["hidden"][0] in (64, 128, 256)
+    with pytest.raises(SchemaError, match="no such file"):
+        _read_tuned(tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(SchemaError, match="bad.json: not a tuned.json"):
+        _read_tuned(bad)
