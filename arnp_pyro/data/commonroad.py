@@ -57,7 +57,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
-from .ngsim import MAIN_LANES, _event_tracks
+from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
 from .schema import DT, ScenarioSet, SchemaError, causal_diff, scenario_row
 
 __all__ = [
@@ -457,6 +457,102 @@ def _pieces(lane: np.ndarray, on: np.ndarray, stay: int, min_len: int, report: C
     return out
 
 
+def _open(path: Path):
+    """The ``Scenario`` of a CommonRoad file, its time step checked."""
+    Reader = _reader()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            scenario, _ = Reader(str(path)).open()
+    except Exception as e:
+        raise SchemaError(
+            f"{path}: not a readable CommonRoad file ({type(e).__name__}: {e})"
+        ) from e
+    dt = float(getattr(scenario, "dt", DT) or 0.0)
+    if abs(dt - DT) > 1e-9:
+        raise SchemaError(
+            f'{path}: <commonRoad timeStepSize="{dt}">: the project\'s frames are {DT} s; '
+            "resample the scenario first"
+        )
+    return scenario
+
+
+@dataclass
+class _Road:
+    number: dict  # lanelet id -> lane number
+    kinds: dict  # "main", "auxiliary", "ramp" -> lane numbers
+    frame: RoadFrame
+    site: str
+    width: float  # median width of the main lanes, m
+
+
+def _road(scenario, main_lanes, where: str) -> _Road:
+    bench = str(scenario.scenario_id).upper()
+    site = "us101" if "US101" in bench else "i80" if "I80" in bench else "default"
+    lanes_main = main_lanes or (MAIN_LANES[site] if site != "default" else None)
+    net = scenario.lanelet_network
+    try:
+        number, kinds = lane_numbers(net, lanes_main)
+    except SchemaError as e:
+        raise SchemaError(f"{where}: {e}") from None
+    widths = [
+        float(np.median(np.linalg.norm(ll.left_vertices - ll.right_vertices, axis=1)))
+        for ll in net.lanelets
+        if number[ll.lanelet_id] in kinds["main"]
+    ]
+    width = float(np.median(widths)) if widths else 3.66
+    return _Road(number, kinds, RoadFrame(_reference_line(net, number)), site, width)
+
+
+def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, report):
+    """Tracks and scenario rows of every usable piece of every vehicle of one file."""
+    rec = {
+        c: tab[k].to_numpy(np.int64)
+        for c, k in (("vid", "vid"), ("frame", "frame"), ("lane", "lane"))
+    }
+    vals = tab[["x", "y", "vx", "vy", "ax", "ay", "length", "width"]].to_numpy(np.float64)
+    ok = np.ones(len(tab), bool)
+    by_frame = rows_by_frame(rec["frame"])
+    aux = set(road.kinds["auxiliary"])
+    driving = list(set(road.kinds["main"]) | aux)
+    starts = np.flatnonzero(np.r_[True, rec["vid"][1:] != rec["vid"][:-1]])
+    stops = np.r_[starts[1:], len(tab)]
+    tracks, rows = [], []
+    for a, b in zip(starts, stops, strict=True):
+        on = np.isin(rec["lane"][a:b], driving)
+        for lo, hi, k, kind, la, lb in _pieces(rec["lane"][a:b], on, stay, min_len, report):
+            v, ref = int(rec["vid"][a]), int(rec["frame"][a + k])
+            name = f"cr-{meta['bench']}-{v}-{ref}" + ("-keep" if kind == "keep" else "")
+            near = np.arange(min(la, lb) - 1, max(la, lb) + 2)
+            ego_rows = np.arange(a + lo, a + hi)
+            tracks.append(
+                _event_tracks(rec, vals, ok, by_frame, ego_rows, near, name, ref, max_range)
+            )
+            if kind == "keep":
+                report.keeps += 1
+            else:
+                report.lane_changes_kept += 1
+                report.lane_changes_auxiliary += int(la in aux or lb in aux)
+            rows.append(
+                scenario_row(
+                    name,
+                    kind,
+                    "commonroad",
+                    road.site,
+                    origin_lane=la,
+                    target_lane=lb,
+                    lane_x0=0.0,
+                    lane_width=road.width,
+                    n_lanes=len(road.kinds["main"]),
+                    recording=meta["file"],
+                    map=meta["map"],
+                    ego_vehicle_id=v,
+                    reference_frame_id=ref,
+                )
+            )
+    return tracks, rows
+
+
 def read_commonroad_file(
     path: str | os.PathLike,
     main_lanes: tuple[int, ...] | None = None,
@@ -468,96 +564,21 @@ def read_commonroad_file(
     """Tracks, scenario rows and the velocity check of one CommonRoad file (no split)."""
     path = Path(path)
     report = report if report is not None else CommonRoadReport()
-    Reader = _reader()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            scenario, _ = Reader(str(path)).open()
-    except SchemaError:
-        raise
-    except Exception as e:
-        raise SchemaError(
-            f"{path}: not a readable CommonRoad file ({type(e).__name__}: {e})"
-        ) from e
-    where = str(path)
-    dt = float(getattr(scenario, "dt", DT) or 0.0)
-    if abs(dt - DT) > 1e-9:
-        raise SchemaError(
-            f'{where}: <commonRoad timeStepSize="{dt}">: the project\'s frames are {DT} s; '
-            "resample the scenario first"
-        )
-    bench = str(scenario.scenario_id)
+    scenario = _open(path)
+    road = _road(scenario, main_lanes, str(path))
+    tab = _vehicle_table(scenario, road.frame, road.number, str(path))
     sid = scenario.scenario_id
-    site = "us101" if "US101" in bench.upper() else "i80" if "I80" in bench.upper() else "default"
-    lanes_main = main_lanes or (MAIN_LANES[site] if site != "default" else None)
-    try:
-        number, kinds = lane_numbers(scenario.lanelet_network, lanes_main)
-    except SchemaError as e:
-        raise SchemaError(f"{where}: {e}") from None
-    frame = RoadFrame(_reference_line(scenario.lanelet_network, number))
-    tab = _vehicle_table(scenario, frame, number, where)
     report.files += 1
     report.vehicles += int(tab["vid"].nunique())
-    report.lanes[bench] = kinds
-    driving = set(kinds["main"]) | set(kinds["auxiliary"])
-    rec = {
-        "vid": tab["vid"].to_numpy(np.int64),
-        "frame": tab["frame"].to_numpy(np.int64),
-        "lane": tab["lane"].to_numpy(np.int64),
+    report.lanes[str(sid)] = road.kinds
+    meta = {
+        "bench": str(sid),
+        "file": path.name,
+        "map": f"{sid.country_id}_{sid.map_name}-{sid.map_id}",
     }
-    vals = tab[["x", "y", "vx", "vy", "ax", "ay", "length", "width"]].to_numpy(np.float64)
-    ok = np.ones(len(tab), bool)
-    order = np.argsort(rec["frame"], kind="stable")
-    fs = rec["frame"][order]
-    cut = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1], True])
-    by_frame = {int(fs[cut[i]]): order[cut[i] : cut[i + 1]] for i in range(len(cut) - 1)}
-    main_w = [
-        float(np.median(np.linalg.norm(ll.left_vertices - ll.right_vertices, axis=1)))
-        for ll in scenario.lanelet_network.lanelets
-        if number[ll.lanelet_id] in kinds["main"]
-    ]
-    width = float(np.median(main_w)) if main_w else 3.66
     stay = int(round(min_stay_s / DT))
     min_len = int(round(min_track_s / DT)) + 1
-    starts = np.flatnonzero(np.r_[True, rec["vid"][1:] != rec["vid"][:-1]])
-    stops = np.r_[starts[1:], len(tab)]
-    tracks, rows = [], []
-    for a, b in zip(starts, stops, strict=True):
-        on = np.isin(rec["lane"][a:b], list(driving))
-        for lo, hi, k, kind, la, lb in _pieces(rec["lane"][a:b], on, stay, min_len, report):
-            v = int(rec["vid"][a])
-            ref = int(rec["frame"][a + k])
-            name = f"cr-{bench}-{v}-{ref}" + ("-keep" if kind == "keep" else "")
-            near = np.arange(min(la, lb) - 1, max(la, lb) + 2)
-            tracks.append(
-                _event_tracks(
-                    rec, vals, ok, by_frame, np.arange(a + lo, a + hi), near, name, ref, max_range
-                )
-            )
-            if kind == "keep":
-                report.keeps += 1
-            else:
-                report.lane_changes_kept += 1
-                report.lane_changes_auxiliary += int(
-                    la in kinds["auxiliary"] or lb in kinds["auxiliary"]
-                )
-            rows.append(
-                scenario_row(
-                    name,
-                    kind,
-                    "commonroad",
-                    site,
-                    origin_lane=la,
-                    target_lane=lb,
-                    lane_x0=0.0,
-                    lane_width=width,
-                    n_lanes=len(kinds["main"]),
-                    recording=path.name,
-                    map=f"{sid.country_id}_{sid.map_name}-{sid.map_id}",
-                    ego_vehicle_id=v,
-                    reference_frame_id=ref,
-                )
-            )
+    tracks, rows = _file_scenarios(tab, road, meta, stay, min_len, max_range, report)
     return (
         pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame(),
         pd.DataFrame(rows),

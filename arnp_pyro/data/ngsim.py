@@ -306,6 +306,14 @@ def _lane_geometry(rec: dict, lanes_ok: set) -> tuple[float, float, int]:
     return float(centres[0] - (ids[0] - 0.5) * w), w, int(max(ids))
 
 
+def rows_by_frame(frames: np.ndarray) -> dict[int, np.ndarray]:
+    """Row indices of each frame number."""
+    order = np.argsort(frames, kind="stable")
+    fs = frames[order]
+    cut = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1], True])
+    return {int(fs[cut[i]]): order[cut[i] : cut[i + 1]] for i in range(len(cut) - 1)}
+
+
 def _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, frame0, max_range):
     """Tracks of the ego rows and of every vehicle on ``lanes`` within ``max_range``."""
     frames = rec["frame"][ego_rows]
@@ -399,10 +407,7 @@ def read_ngsim(
         report.vehicles += len(np.unique(rec["vid"]))
         vals, ok = _smooth(rec, smoothing_window_s, polyorder, report)
         x0, width, n_lanes = _lane_geometry(rec, lanes_ok)
-        order = np.argsort(rec["frame"], kind="stable")
-        fs = rec["frame"][order]
-        cut = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1], True])
-        by_frame = {int(fs[cut[i]]): order[cut[i] : cut[i + 1]] for i in range(len(cut) - 1)}
+        by_frame = rows_by_frame(rec["frame"])
         vid, fr, lane = rec["vid"], rec["frame"], rec["lane"]
         loc_tag = "" if loc == "recording" else f"{loc}-"
         events = []
