@@ -5,7 +5,14 @@ import pandas as pd
 import pytest
 
 from arnp_pyro.data import ScenarioSet, SchemaError
-from arnp_pyro.data.schema import SCHEMA_VERSION, causal_diff, validate_scenarios, validate_tracks
+from arnp_pyro.data.schema import (
+    SCHEMA_VERSION,
+    TRACK_COLUMNS,
+    causal_diff,
+    scenario_row,
+    validate_scenarios,
+    validate_tracks,
+)
 
 
 def test_save_load_roundtrip(small_sim, tmp_path):
@@ -142,3 +149,27 @@ def test_causal_diff_uses_no_later_frame():
     x2[30:] += 100.0
     assert np.array_equal(causal_diff(x2)[:30], v[:30])
     assert v[10] == pytest.approx((x[10] - x[9]) / 0.1)
+
+
+def test_stratified_group_split_spreads_the_lane_changes():
+    """20 groups, the lane changes concentrated in 4 of them: a plain group split can put them
+    all in train; the stratified one gives every split its share, groups still kept whole."""
+    rows = []
+    for g in range(20):
+        n_change = 5 if g < 4 else 0
+        for i in range(10):
+            rows.append(
+                {"scenario_id": f"g{g}-{i}", "kind": "left" if i < n_change else "keep", "map": g}
+            )
+    sc = pd.DataFrame([{**scenario_row(r["scenario_id"], r["kind"], "t", "t"), **r} for r in rows])
+    tr = pd.DataFrame({c: 0.0 for c in TRACK_COLUMNS}, index=range(len(sc)))
+    tr["scenario_id"], tr["is_ego"], tr["length"], tr["width"] = sc["scenario_id"], True, 4.5, 2
+    s = ScenarioSet(tr, sc)
+    for seed in range(5):
+        out = s.with_split((0.5, 0.25, 0.25), seed=seed, group="map", stratify=True).scenarios
+        assert (out.groupby("map")["split"].nunique() == 1).all()
+        changes = out[out["kind"] != "keep"]["split"].value_counts()
+        assert changes.get("train", 0) == 10 and changes.get("val", 0) == 5
+        assert changes.get("test", 0) == 5
+        counts = out["split"].value_counts()
+        assert abs(counts["train"] - 100) <= 10 and abs(counts["test"] - 50) <= 10
