@@ -124,3 +124,26 @@ def load_run(run_dir: str | os.PathLike, which: str = "best", device=None):
         model.to(device)
     model.eval()
     return model, TaskConfig(**cfg["task_config"]), cfg
+
+
+def matches_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> bool:
+    """Whether ``run_dir`` was written with these settings (fit, task and model config, compared
+    as saved: JSON, so tuples are lists); completion is a separate question."""
+    from dataclasses import asdict
+
+    cfg_file = Path(run_dir) / "config.json"
+    if not cfg_file.exists():
+        return False
+    saved = json.loads(cfg_file.read_text())
+    now = json.loads(json.dumps([asdict(fit_config), asdict(task_config), model.config_dict()]))
+    return [saved.get(k) for k in ("fit_config", "task_config", "model_config")] == now
+
+
+def completed_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> bool:
+    """A run of these settings that finished (``completed`` and a ``best.pt``)."""
+    run_dir = Path(run_dir)
+    return (
+        matches_run(run_dir, fit_config, task_config, model)
+        and bool(read_run_config(run_dir).get("completed"))
+        and (run_dir / "best.pt").exists()
+    )

@@ -34,7 +34,7 @@ from arnp_pyro import __version__
 from arnp_pyro.data import ScenarioSet, SchemaError, TaskConfig, TaskSet, load_any, simulate
 from arnp_pyro.data.schema import atomic_write_bytes
 
-from .checkpoint import load_run
+from .checkpoint import completed_run, load_run, matches_run
 from .compare import paired_bootstrap
 from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
 from .evaluate import RELIABILITY_LEVELS, collect, evaluate
@@ -200,22 +200,15 @@ def _train_or_reuse(
     from arnp_pyro.models import build
 
     model = build(name, model_overrides or {}, seed=cfg.seed)
-    cfg_file = run_dir / "config.json"
-    same = False
-    if cfg.reuse and cfg_file.exists():
-        saved = json.loads(cfg_file.read_text())
-        now = json.loads(  # as saved: JSON (tuples become lists)
-            json.dumps([asdict(fcfg), asdict(train.config), model.config_dict()])
-        )
-        same = [saved.get(k) for k in ("fit_config", "task_config", "model_config")] == now
-        if same and saved.get("completed") and (run_dir / "best.pt").exists():
-            model, _, _ = load_run(run_dir)
-            return model, {
-                "reused": True,
-                "seconds": None,
-                "steps": fcfg.steps,
-                "steps_per_second": None,
-            }
+    same = cfg.reuse and matches_run(run_dir, fcfg, train.config, model)
+    if same and completed_run(run_dir, fcfg, train.config, model):
+        model, _, _ = load_run(run_dir)
+        return model, {
+            "reused": True,
+            "seconds": None,
+            "steps": fcfg.steps,
+            "steps_per_second": None,
+        }
     # a run of the same settings cut off by a kill continues from its last checkpoint
     resume = same and model.trainable and (run_dir / "checkpoint.pt").exists()
     t = time.time()
@@ -295,6 +288,28 @@ def _paired_against_best(
         r = paired_bootstrap(f.select(idx), forecasts[best].select(idx), float(h), seed=seed)
         if r is not None:
             out[h] = {"against": best, **r}
+    return out
+
+
+def _neighbour_bootstrap(trained: dict, models, seed: int) -> dict:
+    """Per model and horizon (3 s, 4 s), lateral RMSE with the neighbours (``causal``) minus
+    without them (``causal-ego``), paired over test scenarios, on all forecasts and on the
+    crossing ones."""
+    out = {}
+    for name in models:
+        if ("causal", name) not in trained or ("causal-ego", name) not in trained:
+            continue
+        fw, fe = trained[("causal", name)][1], trained[("causal-ego", name)][1]
+        res = {}
+        for group in ("all", "crossing"):
+            idx = [i for i, ph in enumerate(fw.phase or []) if group == "all" or ph == group]
+            if not idx:
+                continue
+            for h in ("3", "4"):
+                r = paired_bootstrap(fw.select(idx), fe.select(idx), float(h), seed=seed)
+                if r is not None:
+                    res.setdefault(group, {})[h] = r
+        out[name] = res
     return out
 
 
@@ -497,6 +512,9 @@ def reproduce(
             )
             if paired:
                 metrics["protocols"][protocol][key] = paired
+    nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
+    if nb:
+        metrics["neighbours_paired"] = nb
     # the paper's other claims, measured
     main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
     if main_p is not None:
@@ -732,9 +750,17 @@ def _neighbour_table(metrics: dict) -> list[str]:
         "Lateral RMSE (m) at 3 s / 4 s and NLL (nats per point); all forecasts, and those whose "
         "horizon contains a crossing.",
         "",
-        "| model | all: with | all: ego only | crossing: with | crossing: ego only |",
-        "|---|---|---|---|---|",
+        "| model | all: with | all: ego only | with - ego only 3 s [95 %] | 4 s [95 %] | "
+        "crossing: with | crossing: ego only |",
+        "|---|---|---|---|---|---|---|",
     ]
+    paired = metrics.get("neighbours_paired", {})
+
+    def diff(name, h):
+        v = paired.get(name, {}).get("all", {}).get(h)
+        if not v:
+            return "—"
+        return f"{v['difference']:+.2f} [{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}]"
 
     def cell(r, group):
         b = r if group == "all" else r.get("per_phase", {}).get(group)
@@ -752,10 +778,16 @@ def _neighbour_table(metrics: dict) -> list[str]:
         if e is None:
             continue
         lines.append(
-            f"| {name} | {cell(r, 'all')} | {cell(e, 'all')} | {cell(r, 'crossing')} | "
-            f"{cell(e, 'crossing')} |"
+            f"| {name} | {cell(r, 'all')} | {cell(e, 'all')} | {diff(name, '3')} | "
+            f"{diff(name, '4')} | {cell(r, 'crossing')} | {cell(e, 'crossing')} |"
         )
-    return lines + [""]
+    return lines + [
+        "",
+        "The differences are lateral RMSE with minus without the neighbours on all forecasts, "
+        "with the 95 % interval of a paired bootstrap over test scenarios (negative: the "
+        "neighbours help).",
+        "",
+    ]
 
 
 def write_report(metrics: dict, path) -> None:

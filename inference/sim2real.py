@@ -21,7 +21,7 @@ from pathlib import Path
 
 from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
 
-from .checkpoint import load_run
+from .checkpoint import completed_run, load_run
 from .evaluate import collect
 from .metrics import horizon_metrics, trajectory_metrics
 from .svi import FitConfig, fit
@@ -40,6 +40,15 @@ def _score(model, tasks, num_samples, seed) -> dict:
         "nll_per_point": tr["nll_per_point"],
         "n_forecasts": tr["n_tasks"],
     }
+
+
+def _fit_or_reuse(model, train, val, fcfg: FitConfig, run_dir: Path, progress: bool):
+    """Train into ``run_dir`` unless a completed run of the same settings is there; the best
+    checkpoint either way (so a rerun of ``arnp reproduce --sim2real`` retrains nothing)."""
+    if completed_run(run_dir, fcfg, train.config, model):
+        return load_run(run_dir)[0]
+    fit(model, train, val, fcfg, run_dir=run_dir, progress=progress)
+    return load_run(run_dir)[0]
 
 
 def sim_to_real(
@@ -126,7 +135,7 @@ def sim_to_real(
             continue
         tr_n = TaskSet(real_train.subset(ids[:n_eff]), tc)
         ft = copy.deepcopy(sim_model)  # keeps the simulator's normaliser
-        fit(
+        ft = _fit_or_reuse(
             ft,
             tr_n,
             real_val,
@@ -138,23 +147,20 @@ def sim_to_real(
                 checkpoint_every=ft_every,
                 seed=seed,
             ),
-            run_dir=out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}",
-            progress=progress,
+            out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}",
+            progress,
         )
-        ft, _, _ = load_run(out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}")
         row["sim+finetune"] = _score(ft, real_test, num_samples, seed)
-        scratch = build(model_name, seed=seed)
-        fit(
-            scratch,
+        scratch = _fit_or_reuse(
+            build(model_name, seed=seed),
             tr_n,
             real_val,
             FitConfig(
                 steps=steps, val_every=every, log_every=every, checkpoint_every=every, seed=seed
             ),
-            run_dir=out / "runs" / "sim2real" / f"{model_name}-real-{n_eff}",
-            progress=progress,
+            out / "runs" / "sim2real" / f"{model_name}-real-{n_eff}",
+            progress,
         )
-        scratch, _, _ = load_run(out / "runs" / "sim2real" / f"{model_name}-real-{n_eff}")
         row["real-only"] = _score(scratch, real_test, num_samples, seed)
         cv = build("cv")
         fit(cv, tr_n, None, FitConfig(seed=seed), progress=False)
