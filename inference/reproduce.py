@@ -923,8 +923,14 @@ def write_report(metrics: dict, path) -> None:
         lines += [
             f"## Sim-to-real ({s2r['model']}, protocol `{s2r['protocol']}`)",
             "",
-            f"Trained on {s2r['n_sim_scenarios']} simulated I-80-regime scenarios "
-            "(ego-only, like the real files), evaluated on the real test scenarios "
+            f"Trained on {s2r['n_sim_scenarios']} simulated scenarios of the simulator's "
+            f"`{s2r.get('regime', 'i80')}` regime "
+            + (
+                "(with their neighbours, like the real data)"
+                if s2r.get("simulated_neighbours")
+                else "(ego-only, like the real files)"
+            )
+            + ", evaluated on the real test scenarios "
             f"{s2r['real_scenarios']}.",
             "",
             "| real training scenarios | variant | lateral RMSE 1/2/3/4 s (m) | "
