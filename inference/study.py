@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, load_any, simulate
+from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet
 from arnp_pyro.data.schema import atomic_write_bytes
 
 from .compare import paired_bootstrap
@@ -189,18 +189,10 @@ class StudyConfig:
 
 
 def _data(cfg: StudyConfig, out: Path) -> ScenarioSet:
-    if cfg.data:
-        sset = load_any(cfg.data)
-    else:
-        cache = out / "data" / f"sim-i80-v2-n{cfg.n_scenarios}-s{cfg.seed}"
-        if cache.exists():
-            sset = ScenarioSet.load(cache)
-        else:
-            sset = simulate(n_scenarios=cfg.n_scenarios, seed=cfg.seed)
-            sset.save(cache)
-    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
-        sset = sset.with_split(seed=cfg.seed)
-    return sset
+    """The study's data: read, or simulated once and cached in ``DIR/data`` (as reproduce)."""
+    from .reproduce import _load_data
+
+    return _load_data(cfg, out)  # reads cfg.data, cfg.n_scenarios and cfg.seed
 
 
 def _tasks(cfg: StudyConfig, sset: ScenarioSet, task_over: dict | None = None):
