@@ -24,7 +24,7 @@ from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
 from .checkpoint import completed_run, load_run
 from .evaluate import collect
 from .metrics import horizon_metrics, trajectory_metrics
-from .svi import FitConfig, fit
+from .svi import FitConfig, fit, fit_config_for
 
 __all__ = ["sim_to_real"]
 
@@ -93,15 +93,7 @@ def sim_to_real(
         sim.save(cache)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
-    fcfg = FitConfig(
-        steps=steps,
-        val_every=every,
-        log_every=every,
-        checkpoint_every=every,
-        val_tasks=128,
-        val_samples=8,
-        seed=seed,
-    )
+    fcfg = fit_config_for(steps, seed)
     run = (
         out / "runs" / "sim2real" / f"{model_name}-sim-{regime}-{tag}-h{history_s:g}-H{horizon_s:g}"
     )

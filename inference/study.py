@@ -38,7 +38,7 @@ from arnp_pyro.data.schema import atomic_write_bytes
 
 from .compare import paired_bootstrap
 from .evaluate import collect, scores
-from .svi import FitConfig
+from .svi import FitConfig, fit_config_for
 
 __all__ = [
     "StudyConfig",
@@ -209,17 +209,7 @@ def _tasks(cfg: StudyConfig, sset: ScenarioSet, task_over: dict | None = None):
 
 
 def _fit_config(cfg: StudyConfig, steps: int, seed: int, over: dict | None = None) -> FitConfig:
-    every = max(10, min(250, steps // 4))
-    base = FitConfig(
-        steps=steps,
-        batch_size=cfg.batch_size,
-        val_every=every,
-        log_every=every,
-        checkpoint_every=every,
-        val_tasks=128,
-        val_samples=8,
-        seed=seed,
-    )
+    base = fit_config_for(steps, seed, validations=4, batch_size=cfg.batch_size)
     return replace(base, **fit_fields(over or {}, steps))
 
 

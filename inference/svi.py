@@ -37,6 +37,7 @@ __all__ = [
     "PerPointELBO",
     "TraceIWAE",
     "fit_residual_scale",
+    "fit_config_for",
 ]
 
 
@@ -80,6 +81,22 @@ class FitConfig:
             raise ValueError(f"FitConfig.patience must be None or >= 1, got {self.patience!r}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"FitConfig.num_threads must be None or >= 1, got {self.num_threads}")
+
+
+def fit_config_for(steps: int, seed: int, validations: int = 6, **kw) -> FitConfig:
+    """A FitConfig validating (and checkpointing) about ``validations`` times over ``steps``
+    (every 10 to 250 steps), on 128 validation tasks with 8 samples each."""
+    every = max(10, min(250, steps // validations))
+    return FitConfig(
+        steps=steps,
+        val_every=every,
+        log_every=every,
+        checkpoint_every=every,
+        val_tasks=128,
+        val_samples=8,
+        seed=seed,
+        **kw,
+    )
 
 
 @dataclass
