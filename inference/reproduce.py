@@ -137,9 +137,15 @@ def _with_task_seconds(cfg: ReproduceConfig, sset: ScenarioSet) -> ReproduceConf
 
 
 def _task_sets(
-    sset: ScenarioSet, cfg: ReproduceConfig, protocol: str, splits=("train", "val", "test")
+    sset: ScenarioSet,
+    cfg: ReproduceConfig,
+    protocol: str,
+    splits=("train", "val", "test"),
+    task_over: dict | None = None,
 ):
-    """TaskSets of ``splits`` under ``protocol`` (``causal-ego``: causal on the ego alone)."""
+    """TaskSets of ``splits`` under ``protocol`` (``causal-ego``: causal on the ego alone);
+    ``cfg`` gives ``history_s``, ``horizon_s`` and ``eval_t0_step_s``, ``task_over`` other
+    TaskConfig fields (a study's window-length ablation)."""
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
     data = sset.ego_only() if protocol == "causal-ego" else sset
@@ -148,6 +154,7 @@ def _task_sets(
         history_s=cfg.history_s,
         horizon_s=cfg.horizon_s,
         eval_t0_step_s=cfg.eval_t0_step_s,
+        **(task_over or {}),
     )
     return [TaskSet(data.split(s), tc) for s in splits]
 

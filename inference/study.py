@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet
+from arnp_pyro.data import ScenarioSet
 from arnp_pyro.data.schema import atomic_write_bytes
 
 from .compare import paired_bootstrap
@@ -196,16 +196,11 @@ def _data(cfg: StudyConfig, out: Path) -> ScenarioSet:
 
 
 def _tasks(cfg: StudyConfig, sset: ScenarioSet, task_over: dict | None = None):
-    """Train, val and test TaskSets (``cfg.history_s`` resolved by :func:`study`)."""
-    data = sset.ego_only() if cfg.protocol == "causal-ego" else sset
-    tc = TaskConfig(
-        protocol="paper" if cfg.protocol == "paper" else "causal",
-        history_s=cfg.history_s if cfg.history_s is not None else 3.0,
-        horizon_s=cfg.horizon_s,
-        eval_t0_step_s=cfg.eval_t0_step_s,
-        **(task_over or {}),
-    )
-    return [TaskSet(data.split(s), tc) for s in ("train", "val", "test")]
+    """Train, val and test TaskSets, as reproduce builds them (``cfg.history_s`` resolved by
+    :func:`study`)."""
+    from .reproduce import _task_sets
+
+    return _task_sets(sset, cfg, cfg.protocol, task_over=task_over)
 
 
 def _fit_config(cfg: StudyConfig, steps: int, seed: int, over: dict | None = None) -> FitConfig:
