@@ -80,10 +80,12 @@ def collect(
     batch_size: int = 256,
     pairs=None,
     context_points: int | None = None,
+    latent_at_mean: bool = False,
 ) -> Forecasts:
     """Predict every evaluation task of ``tasks`` (CPU tensors in metres).
 
-    ``context_points`` keeps only the last k context frames (the few-shot protocol).
+    ``context_points`` keeps only the last k context frames (the few-shot protocol);
+    ``latent_at_mean`` predicts with z at its mean (see :func:`predict`).
     """
     pairs = tasks.eval_pairs if pairs is None else pairs
     parts = []
@@ -94,7 +96,7 @@ def collect(
             if context_points > 0:
                 keep[:, -context_points:] = True
             b.mask_c = b.mask_c & keep
-        p = predict(model, b, num_samples, seed=seed + i)
+        p = predict(model, b, num_samples, seed=seed + i, latent_at_mean=latent_at_mean)
         chunk = pairs[i : i + batch_size]
         parts.append(
             (

@@ -3,7 +3,9 @@
 Every model's Pyro model ends in the sites ``y_loc``, ``y_scale`` (the Gaussian components) and
 ``y``. With the targets removed (``yt=None``, or Predictive would return the observations),
 ``Predictive`` draws S samples of the latent path (z ~ q(z | s_C)) and of y; the predictive
-distribution is the equally weighted mixture of the S Gaussians.
+distribution is the equally weighted mixture of the S Gaussians. ``latent_at_mean=True`` fixes
+every latent site at the mean of its distribution instead (the "z at its mean" ablation: all S
+components are then the same Gaussian, and the spread is the decoder's alone).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from dataclasses import dataclass
 import pyro
 import torch
 from pyro.infer import Predictive
+from pyro.poutine.messenger import Messenger
+from pyro.poutine.subsample_messenger import _Subsample
 
 __all__ = ["Prediction", "predict", "log_likelihood", "mixture_log_prob", "mixture_draws"]
 
@@ -43,9 +47,22 @@ def _normalised(model, batch):
     return model.normalizer.transform(batch)
 
 
+class _LatentAtMean(Messenger):
+    """Every unobserved sample site but the targets ``y`` takes its distribution's mean."""
+
+    def _pyro_sample(self, msg):
+        if isinstance(msg["fn"], _Subsample):  # a plate's index site, not a random variable
+            return
+        if msg["name"] != "y" and not msg["is_observed"] and msg["value"] is None:
+            msg["value"] = msg["fn"].mean
+
+
 @torch.no_grad()
-def predict(model, batch, num_samples: int = 64, seed: int | None = None) -> Prediction:
-    """S samples of y_T for a (raw, un-normalised) batch, via ``pyro.infer.Predictive``."""
+def predict(
+    model, batch, num_samples: int = 64, seed: int | None = None, latent_at_mean: bool = False
+) -> Prediction:
+    """S samples of y_T for a (raw, un-normalised) batch, via ``pyro.infer.Predictive``
+    (``latent_at_mean``: z at the mean of q(z | s_C) rather than sampled)."""
     if not isinstance(num_samples, int) or isinstance(num_samples, bool) or num_samples < 1:
         raise ValueError(f"predict: num_samples must be an integer >= 1, got {num_samples!r}")
     if getattr(model, "normalizer", None) is None:
@@ -61,6 +78,9 @@ def predict(model, batch, num_samples: int = 64, seed: int | None = None) -> Pre
         # plates, and that run must not shift the stream (z would then depend on padding)
         if seed is not None:
             pyro.set_rng_seed(seed)
+        if latent_at_mean:
+            with _LatentAtMean():
+                return model.model(*args, **kwargs)
         return model.model(*args, **kwargs)
 
     with pyro.get_param_store().scope():  # never mix in parameters of other runs

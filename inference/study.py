@@ -14,7 +14,11 @@ Three stages, each resumable (a killed study continues where it stopped):
    over seeds) and, per horizon, a paired bootstrap of ARNP against the best other model.
 3. **Ablations** of ARNP (:data:`ABLATIONS`): one change at a time to the tuned ARNP, each
    trained with the first seed; one line each with its effect on lateral RMSE at 3 s / 4 s, NLL
-   and coverage, against the tuned ARNP of the same seed.
+   and coverage, against the tuned ARNP of the same seed; :data:`PREDICT_ABLATIONS` change only
+   how that ARNP predicts (z at its mean), with nothing retrained.
+4. **Intent** (:mod:`.intent`): for every model's first seed, the predictive mass on the true
+   outcome (left, keep, right) 3 s ahead of forecasts made at t0 = -2 s, and the figure
+   ``DIR/intent.png``.
 
 ``workers`` processes share the storage and the run folders (trainings run in
 ``DIR/runs/...`` and reuse completed runs: see :func:`reproduce._train_or_reuse`).
@@ -44,6 +48,7 @@ __all__ = [
     "StudyConfig",
     "SEARCH_SPACES",
     "ABLATIONS",
+    "PREDICT_ABLATIONS",
     "study",
     "tune_model",
     "write_study_report",
@@ -128,7 +133,8 @@ SEARCH_SPACES = {
     "blr": _blr,
 }
 
-#: ARNP ablations: name -> (model overrides, fit overrides, task overrides), on the tuned ARNP
+#: ARNP ablations: name -> (model overrides, fit overrides, task overrides), on the tuned ARNP.
+#: Results are kept under their position (``ablations/NN``): add new ones at the end.
 ABLATIONS = {
     "mean function zero (not CV)": ({"mean_function": "zero"}, {}, {}),
     "no recurrent encoder (ANP)": ({"recurrent": False}, {}, {}),
@@ -139,6 +145,13 @@ ABLATIONS = {
     "MSE loss (unit variance)": ({"likelihood": "mse"}, {}, {}),
     "window L = 5": ({}, {}, {"window": 5}),
     "window L = 20": ({}, {}, {"window": 20}),
+    "beta-NLL loss (beta = 0.5)": ({"likelihood": "beta-nll"}, {}, {}),
+}
+
+#: ablations of prediction alone, on the tuned ARNP of the first seed (nothing retrained):
+#: name -> keyword arguments of :func:`arnp_pyro.inference.evaluate.collect`
+PREDICT_ABLATIONS = {
+    "z at its mean when predicting": {"latent_at_mean": True},
 }
 
 
@@ -413,14 +426,63 @@ def _jobs(cfg: StudyConfig, tuned: dict) -> list[dict]:
     return jobs
 
 
-def _paired(cfg: StudyConfig, out: Path, seeds_tab: dict) -> dict:
-    """ARNP against the best other model per horizon (first seed), paired over test scenarios."""
+def _first_seed_model(cfg: StudyConfig, out: Path, name: str):
+    """The trained model of the seeds stage for ``name`` and the first seed."""
     from .checkpoint import load_run
 
+    return load_run(out / "runs" / "seeds" / f"{name}-s{cfg.seeds[0]}")[0]
+
+
+def predict_ablations(cfg: StudyConfig, out: Path, test) -> list[dict]:
+    """:data:`PREDICT_ABLATIONS` on the first seed's tuned ARNP (cached in ``results/``)."""
+    from .reproduce import _jsonable as rj
+
+    res = []
+    for i, (name, kw) in enumerate(PREDICT_ABLATIONS.items()):
+        f = out / "results" / "ablations" / f"predict-{i:02d}.json"
+        if f.exists():
+            res.append(json.loads(f.read_text()))
+            continue
+        model = _first_seed_model(cfg, out, "arnp")
+        sc = scores(collect(model, test, cfg.num_samples, cfg.seeds[0], **kw))
+        doc = {"ablation": name, "predict": kw, "scores": _summary(rj(sc)), "training": None}
+        f.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(f, json.dumps(_jsonable(doc), indent=2).encode())
+        res.append(doc)
+    return res
+
+
+def intent(cfg: StudyConfig, out: Path, test, models) -> dict:
+    """Intent at t0 = -2 s (:mod:`.intent`) for the first seed of every model, and its figure
+    ``DIR/intent.png`` (predictive samples 3 s ahead by true outcome)."""
+    from arnp_pyro.plotting import plot_intent
+
+    from .intent import INTENT_T0, intent_samples, intent_summary, pairs_at_t0
+
+    pairs = pairs_at_t0(test, INTENT_T0)
+    if not pairs:
+        return {}
+    res, samples = {}, {}
+    for m in models:
+        f = collect(
+            _first_seed_model(cfg, out, m), test, cfg.num_samples, cfg.seeds[0], pairs=pairs
+        )
+        res[m] = intent_summary(f)
+        for kind, draws in intent_samples(f, seed=cfg.seeds[0]).items():
+            samples.setdefault(kind, {})[m] = draws
+    plot_intent(
+        samples,
+        out / "intent.png",
+        title=f"predictive samples 3 s ahead from t0 = {INTENT_T0:g} s, by the true outcome "
+        f"(protocol {cfg.protocol}, first seed)",
+    )
+    return res
+
+
+def _paired(cfg: StudyConfig, out: Path, seeds_tab: dict, test) -> dict:
+    """ARNP against the best other model per horizon (first seed), paired over test scenarios."""
     if "arnp" not in seeds_tab or len(seeds_tab) < 2:
         return {}
-    sset = _data(cfg, out)
-    _, _, test = _tasks(cfg, sset)
     s0 = cfg.seeds[0]
     fc = {}
     res = {}
@@ -435,8 +497,7 @@ def _paired(cfg: StudyConfig, out: Path, seeds_tab: dict) -> dict:
         best = min(rm, key=rm.get)
         for m in ("arnp", best):
             if m not in fc:
-                model, _, _ = load_run(out / "runs" / "seeds" / f"{m}-s{s0}")
-                fc[m] = collect(model, test, cfg.num_samples, s0)
+                fc[m] = collect(_first_seed_model(cfg, out, m), test, cfg.num_samples, s0)
         idx = [i for i, p in enumerate(fc["arnp"].phase or []) if p == "crossing"]
         r = paired_bootstrap(fc["arnp"].select(idx), fc[best].select(idx), float(h), seed=s0)
         if r is not None:
@@ -509,6 +570,9 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
         for r in results
         if r["job"]["stage"] == "ablations"
     ]
+    _, _, test = _tasks(cfg, sset)
+    if base is not None:
+        ablations += predict_ablations(cfg, out, test)
     doc = {
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": _jsonable(asdict(cfg)),
@@ -519,9 +583,10 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
         },
         "tuned": tuned,
         "seeds": seeds_tab,
-        "paired_bootstrap": _paired(cfg, out, seeds_tab),
+        "paired_bootstrap": _paired(cfg, out, seeds_tab, test),
         "ablation_base": base["scores"] if base else None,
         "ablations": ablations,
+        "intent": intent(cfg, out, test, list(seeds_tab)),
     }
     doc["seconds"] = round(time.time() - t0, 1)
     atomic_write_bytes(out / "study.json", json.dumps(_jsonable(doc), indent=2).encode())
@@ -623,4 +688,32 @@ def write_study_report(doc: dict, path) -> None:
                 f"{d(s['nll'], base['nll'], 3)} | "
                 f"{d(s['coverage_90_3s'], base['coverage_90_3s'])} |"
             )
+    lines += _intent_lines(doc.get("intent") or {})
     Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _intent_lines(it: dict) -> list[str]:
+    if not it:
+        return []
+    first = next(iter(it.values()))
+    lines = [
+        "",
+        f"## Intent: forecasts at t0 = {first['t0']:g} s, lateral offset {first['horizon_s']:g} s "
+        "ahead (first seed)",
+        "",
+        f"Predictive probability of the true outcome: left below -{first['threshold_m']:g} m, "
+        f"keep within ±{first['threshold_m']:g} m, right above; forecasts {first['n']}. "
+        "'balanced' is the mean over the outcomes (one third for a model blind to intent); "
+        "'top = truth' how often the outcome with the most mass is the true one. Figure: "
+        "`intent.png`.",
+        "",
+        "| model | balanced | left | keep | right | top = truth |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m, v in it.items():
+        b = v["by_outcome"]
+        lines.append(
+            f"| {m} | {_f(v['mass_correct'])} | {_f(b.get('left'))} | {_f(b.get('keep'))} | "
+            f"{_f(b.get('right'))} | {_f(v['accuracy'])} |"
+        )
+    return lines

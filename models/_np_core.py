@@ -38,7 +38,7 @@ from pyro import poutine
 from arnp_pyro.data.tasks import N_FEATURES
 from arnp_pyro.nn import DeterministicEncoder, GaussianDecoder, LatentEncoder, WindowEncoder
 
-from .base import ForecastModel
+from .base import BetaNLLNormal, ForecastModel
 
 __all__ = ["NPFamilyConfig", "NeuralProcessFamily"]
 
@@ -63,7 +63,9 @@ class NPFamilyConfig:
     # reference ANP's block); False gives the plain W_o MHA(q, k, v)
     attention_residual: bool = True
     min_scale: float = 0.01
-    likelihood: str = "gaussian"  # or "mse" (unit-variance Normal: the loss is MSE / 2)
+    # or "mse" (unit-variance Normal: the loss is MSE / 2) or "beta-nll" (the Gaussian NLL
+    # weighted by the detached variance^0.5, models.base.BetaNLLNormal)
+    likelihood: str = "gaussian"
     # "cv": the decoder gives the deviation from the constant-velocity extrapolation of the
     # context (a fixed mean function, shared by every learned model); "zero": the decoder gives
     # y itself, as written in the paper
@@ -76,8 +78,10 @@ class NPFamilyConfig:
             raise ValueError("a neural process needs a latent path, a deterministic path or both")
         if self.mean_function not in ("zero", "cv"):
             raise ValueError(f"mean_function must be 'zero' or 'cv', got {self.mean_function!r}")
-        if self.likelihood not in ("gaussian", "mse"):
-            raise ValueError(f"likelihood must be 'gaussian' or 'mse', got {self.likelihood!r}")
+        if self.likelihood not in ("gaussian", "mse", "beta-nll"):
+            raise ValueError(
+                f"likelihood must be 'gaussian', 'mse' or 'beta-nll', got {self.likelihood!r}"
+            )
 
 
 class NeuralProcessFamily(ForecastModel):
@@ -90,6 +94,8 @@ class NeuralProcessFamily(ForecastModel):
         c = config
         self.has_latent = c.latent
         self.residual_predictive = c.likelihood == "mse"
+        if c.likelihood == "beta-nll":
+            self.obs_dist = BetaNLLNormal
         if c.recurrent:
             self.phi = WindowEncoder(c.n_features, c.rnn_hidden, c.rnn_cell, c.rnn_layers)
             h_dim = c.rnn_hidden

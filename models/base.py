@@ -25,7 +25,21 @@ import pyro.distributions as dist
 import torch
 from torch import nn
 
-__all__ = ["ForecastModel", "config_from_dict"]
+__all__ = ["ForecastModel", "BetaNLLNormal", "config_from_dict"]
+
+
+class BetaNLLNormal(dist.Normal):
+    """A Normal whose ``log_prob`` is weighted by the detached variance to the power beta = 0.5
+    (beta-NLL, Seitzer et al., ICLR 2022): a training loss under which a model can no longer
+    lower its loss on hard points by widening its spread alone, while the gradient of the mean
+    stays that of MSE scaled by sigma. Sampling is the Normal's; the predictive distribution
+    and every metric are the plain Gaussian's. beta is a class constant so that ``expand``
+    keeps it."""
+
+    beta = 0.5
+
+    def log_prob(self, value):
+        return super().log_prob(value) * self.scale.detach().pow(2 * self.beta)
 
 
 def config_from_dict(cls, d: dict):
@@ -47,6 +61,8 @@ class ForecastModel(nn.Module):
     has_latent = False
     #: uses a fitted residual scale as its predictive spread
     residual_predictive = False
+    #: the Normal of the likelihood block (BetaNLLNormal for the beta-NLL training loss)
+    obs_dist = dist.Normal
 
     def __init__(self, config):
         super().__init__()
@@ -125,4 +141,4 @@ class ForecastModel(nn.Module):
         with pyro.plate("targets", Nt, dim=-1):
             pyro.deterministic("y_loc", loc, event_dim=1)
             pyro.deterministic("y_scale", scale, event_dim=1)
-            pyro.sample("y", dist.Normal(loc, scale).to_event(1).mask(batch.mask_t), obs=batch.yt)
+            pyro.sample("y", self.obs_dist(loc, scale).to_event(1).mask(batch.mask_t), obs=batch.yt)

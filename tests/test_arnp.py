@@ -208,6 +208,47 @@ def test_empty_context_uses_the_prior(nbatch):
     assert torch.isfinite(torch.tensor(loss))
 
 
+@torch.no_grad()
+def test_latent_at_mean_is_the_decoder_at_the_prior_mean(nbatch):
+    m = build("arnp", SMALL)
+    m.normalizer = Normalizer()
+    p = predict(m, nbatch, 6, seed=1, latent_at_mean=True)
+    assert torch.allclose(p.loc, p.loc[:1].expand_as(p.loc))  # one component, S times
+    hc, ht = m.encode(nbatch)
+    z, _ = m.latent_encoder(hc, nbatch.yc, nbatch.mask_c)  # mean of q(z | s_C) [B, 1, dz]
+    loc, scale = m._decode(nbatch, hc, ht, z)
+    assert torch.allclose(p.loc[0], loc, atol=1e-5) and torch.allclose(p.scale[0], scale, atol=1e-5)
+    sampled = predict(m, nbatch, 6, seed=1)
+    assert not torch.allclose(sampled.loc[0], sampled.loc[1])  # z sampled: components differ
+    assert torch.isfinite(p.samples).all() and not torch.allclose(p.samples[0], p.samples[1])
+
+
+def test_beta_nll_weights_the_likelihood_by_the_detached_spread(nbatch):
+    from pyro import poutine
+
+    from arnp_pyro.models.base import BetaNLLNormal
+
+    loc = torch.tensor([0.3, -1.0], requires_grad=True)
+    scale = torch.tensor([0.5, 2.0], requires_grad=True)
+    y = torch.tensor([1.0, 0.0])
+    BetaNLLNormal(loc, scale).log_prob(y).sum().backward()
+    ref_loc, ref_scale = loc.detach().requires_grad_(), scale.detach().requires_grad_()
+    lp = Normal(ref_loc, ref_scale).log_prob(y)
+    g_full = torch.autograd.grad((lp * ref_scale).sum(), ref_scale, retain_graph=True)[0]
+    (lp * ref_scale.detach()).sum().backward()  # the weight sigma^(2*0.5) takes no gradient
+    assert torch.allclose(loc.grad, ref_loc.grad) and torch.allclose(scale.grad, ref_scale.grad)
+    assert not torch.allclose(scale.grad, g_full)
+
+    m = build("arnp", {**SMALL, "likelihood": "beta-nll"})
+    tr = poutine.trace(m.model).get_trace(nbatch)
+    tr.compute_log_prob()
+    lo, sc = tr.nodes["y_loc"]["value"], tr.nodes["y_scale"]["value"]  # [B, Nt, d]
+    want = (Normal(lo, sc).log_prob(nbatch.yt) * sc).sum(-1) * nbatch.mask_t  # [B, Nt]
+    assert torch.allclose(tr.nodes["y"]["log_prob"], want, atol=1e-5)
+    with pytest.raises(ValueError, match="likelihood must be"):
+        build("arnp", {**SMALL, "likelihood": "beta"})
+
+
 def test_bad_input_is_named(nbatch):
     m = build("arnp", SMALL)
     wrong = Batch(**{**nbatch.__dict__, "xc": nbatch.xc[..., :-1], "xt": nbatch.xt[..., :-1]})

@@ -52,10 +52,24 @@ def test_seeds_table_and_ablations(done):
         assert r3["mean"] > 0 and r3["sd"] >= 0
     # closed forms do not depend on the training seed
     assert doc["seeds"]["cv"]["all"]["lateral_rmse"]["3"]["sd"] == pytest.approx(0.0, abs=1e-9)
-    assert [a["ablation"] for a in doc["ablations"]] == ["no latent path"]
+    assert [a["ablation"] for a in doc["ablations"]] == [
+        "no latent path",
+        "z at its mean when predicting",
+    ]
+    base, at_mean = doc["ablation_base"]["all"], doc["ablations"][1]["scores"]["all"]
+    assert at_mean["n"] == base["n"] and at_mean["nll"] != base["nll"]  # same forecasts, other z
     report = (out / "study.md").read_text()
     assert "## Ablations of the tuned ARNP" in report and "no latent path" in report
     assert "± " in report
+
+
+def test_intent_for_every_model(done):
+    out, doc = done
+    assert set(doc["intent"]) == {"arnp", "blr", "cv"}
+    for v in doc["intent"].values():
+        assert sum(v["n"].values()) > 0 and 0.0 <= v["mass_correct"] <= 1.0
+    assert (out / "intent.png").stat().st_size > 5_000
+    assert "## Intent" in (out / "study.md").read_text()
 
 
 def test_a_rerun_resumes_without_new_trials(done):
