@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -284,11 +286,14 @@ def tune_model(name: str, cfg: StudyConfig, out: Path, threads: int = 1) -> dict
             callbacks=[MaxTrialsCallback(cfg.trials, states=(TrialState.COMPLETE,))],
             catch=(RuntimeError, ValueError),
         )
-    return _best(st)
+    return _best(st, cfg.trials)
 
 
-def _best(st) -> dict:
-    done = _complete(st)
+def _best(st, trials: int) -> dict:
+    """The best of the first ``trials`` completed trials (by trial number): workers that finish
+    together can complete one or two more than asked, and those do not count, so that every
+    model is chosen from the same number of trials."""
+    done = sorted(_complete(st), key=lambda t: t.number)[:trials]
     if not done:
         return {"trials": 0}
     b = min(done, key=lambda t: t.value)
@@ -311,13 +316,29 @@ def _jsonable(o):
     return o
 
 
+def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
+    """Worker initializer: end this process when the study's main process is gone (killed), so
+    that no orphan goes on training and writing into the study after it."""
+
+    def watch():
+        while True:
+            time.sleep(every_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def _run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool) -> list:
     """``fn(*job)`` for every job, in ``workers`` spawned processes (in order of the jobs)."""
     from tqdm.auto import tqdm
 
     if workers == 1:
         return [fn(*j) for j in tqdm(jobs, desc=desc, disable=not progress)]
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
+    ) as ex:
         futs = [ex.submit(fn, *j) for j in jobs]
         for _ in tqdm(futs, desc=desc, disable=not progress):
             _.result()
@@ -337,7 +358,7 @@ def tune(cfg: StudyConfig, out: Path, progress: bool = True) -> dict:
     tuned = {}
     for n in names:
         st = optuna.load_study(study_name=f"{cfg.protocol}-{n}", storage=_storage(cfg, out))
-        tuned[n] = _best(st)
+        tuned[n] = _best(st, cfg.trials)
     doc = {
         "protocol": cfg.protocol,
         "trials_per_model": cfg.trials,

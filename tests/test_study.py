@@ -103,3 +103,67 @@ def test_reproduce_reads_tuned_settings(done, tmp_path):
     bad.write_text("{not json")
     with pytest.raises(SchemaError, match="bad.json: not a tuned.json"):
         _read_tuned(bad)
+
+
+def _children(pid: int) -> set[int]:
+    from pathlib import Path
+
+    kids = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.add(int(stat.parent.name))
+    return kids
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/stat"), reason="needs /proc")
+def test_workers_end_when_the_study_is_killed():
+    """SIGKILL of the main process (no handler can run) must not leave workers training."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import time; from arnp_pyro.inference.study import _run_parallel; "
+        "_run_parallel(time.sleep, [(120,), (120,)], 2, 'x', False)"
+    )
+    main = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.time() + 60
+        workers = set()
+        while time.time() < deadline and len(workers) < 2:
+            time.sleep(0.5)
+            workers = {p for p in _children(main.pid)
+                       if "spawn_main" in open(f"/proc/{p}/cmdline").read()}  # fmt: skip
+        assert len(workers) == 2, "the workers did not start"
+        os.kill(main.pid, signal.SIGKILL)
+        main.wait()
+        deadline = time.time() + 20
+        while time.time() < deadline and any(os.path.exists(f"/proc/{p}") for p in workers):
+            time.sleep(0.5)
+        alive = [p for p in workers if os.path.exists(f"/proc/{p}")
+                 and open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]  # fmt: skip
+        assert not alive, f"workers {alive} outlived the killed study"
+    finally:
+        if main.poll() is None:
+            main.kill()
+
+
+def test_only_the_first_trials_count():
+    """Workers finishing together may complete more trials than asked: they are not used."""
+    import optuna
+
+    from arnp_pyro.inference.study import _best
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    st = optuna.create_study()
+    for v in (5.0, 4.0, 3.0, 1.0):
+        st.enqueue_trial({"x": v})
+    st.optimize(lambda t: t.suggest_float("x", 0, 10), n_trials=4)
+    b = _best(st, 2)
+    assert b["trials"] == 2 and b["best_val_nll"] == 4.0
