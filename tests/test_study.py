@@ -146,8 +146,14 @@ def test_workers_end_when_the_study_is_killed():
         deadline = time.time() + 20
         while time.time() < deadline and any(os.path.exists(f"/proc/{p}") for p in workers):
             time.sleep(0.5)
-        alive = [p for p in workers if os.path.exists(f"/proc/{p}")
-                 and open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]  # fmt: skip
+
+        def running(p):  # a zombie (state Z) has ended
+            return (
+                os.path.exists(f"/proc/{p}")
+                and open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+            )
+
+        alive = [p for p in workers if running(p)]
         assert not alive, f"workers {alive} outlived the killed study"
     finally:
         if main.poll() is None:
