@@ -53,6 +53,17 @@ def _model_names() -> list[str]:
     return sorted(REGISTRY)
 
 
+def _model_list(text: str) -> tuple:
+    """An argparse type: comma-separated registry names, refused up front when one is unknown."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in _model_names()]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown model(s) {unknown or [text]}; known: {', '.join(_model_names())}"
+        )
+    return names
+
+
 def cmd_simulate(a) -> int:
     from .data.simulator import SimConfig, simulate
 
@@ -251,7 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True)
     r.add_argument("--data", help="a data set instead of the simulator")
     r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--models", help="comma-separated registry names (default: all)")
+    r.add_argument(
+        "--models", type=_model_list, help="comma-separated registry names (default: all)"
+    )
     r.add_argument(
         "--protocols",
         default="causal,paper",
@@ -285,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--out", required=True, help="study folder (resumes what is there)")
     st.add_argument("--data", help="a data set instead of the simulator")
     st.add_argument("--protocol", choices=["causal", "paper", "causal-ego"], default="causal")
-    st.add_argument("--models", help="comma-separated registry names")
+    st.add_argument("--models", type=_model_list, help="comma-separated registry names")
     st.add_argument("--budget", type=POS_FLOAT, default=1.0, help="scales trials and steps")
     st.add_argument("--workers", type=POS_INT, default=1, help="processes sharing the study")
     st.add_argument("--trials", type=POS_INT, default=None, help="completed trials per model")
@@ -298,6 +311,26 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--storage", help="Optuna storage URL (default sqlite:///OUT/study.db)")
     st.add_argument("--quiet", action="store_true")
     st.set_defaults(func=cmd_study)
+
+    cs = sub.add_parser("cross-site", help="train on one site, test on another (every pair)")
+    cs.add_argument("--out", required=True, help="output folder (reuses finished runs)")
+    cs.add_argument(
+        "--sites",
+        default="sim:i80,sim:us101",
+        help="comma-separated sites: sim:i80, sim:us101 or a data path, each optionally NAME=SPEC",
+    )
+    cs.add_argument("--models", type=_model_list, help="comma-separated registry names")
+    cs.add_argument("--steps", type=POS_INT, default=1200)
+    cs.add_argument("--n-sim", type=_range(int, 10), default=300, help="scenarios per sim site")
+    cs.add_argument("--history-s", type=POS_FLOAT, default=None)
+    cs.add_argument("--horizon-s", type=POS_FLOAT, default=4.0)
+    cs.add_argument("--protocol", choices=["causal", "causal-ego"], default=None)
+    cs.add_argument("--tuned", help="tuned.json of `arnp study`: each model's chosen settings")
+    cs.add_argument("--samples", type=POS_INT, default=16)
+    cs.add_argument("--threads", type=POS_INT, default=None)
+    cs.add_argument("--seed", type=int, default=0)
+    cs.add_argument("--quiet", action="store_true")
+    cs.set_defaults(func=cmd_cross_site)
 
     ev = sub.add_parser("evaluate", help="evaluate trained runs on any data set")
     ev.add_argument("--runs", nargs="+", required=True)
@@ -393,7 +426,7 @@ def cmd_reproduce(a) -> int:
 
     kw = {}
     if a.models:
-        kw["models"] = tuple(a.models.split(","))
+        kw["models"] = a.models
     if a.data_efficiency:
         try:
             kw["data_efficiency"] = tuple(int(n) for n in a.data_efficiency.split(","))
@@ -426,7 +459,7 @@ def cmd_study(a) -> int:
 
     kw = {}
     if a.models:
-        kw["models"] = tuple(a.models.split(","))
+        kw["models"] = a.models
     if a.seeds:
         try:
             kw["seeds"] = tuple(int(s) for s in a.seeds.split(","))
@@ -509,6 +542,31 @@ def cmd_predict(a) -> int:
         f"wrote {len(df)} predictions ({len(tasks.eval_pairs)} tasks) to {a.out}; "
         f"mean NLL {-df['loglik'].mean():.3f} nats/point"
     )
+    return 0
+
+
+def cmd_cross_site(a) -> int:
+    import torch
+
+    from arnp_pyro.inference.cross_site import CrossSiteConfig, cross_site
+
+    torch.set_num_threads(a.threads or max(1, min(torch.get_num_threads(), 2)))
+    kw = {"models": a.models} if a.models else {}
+    cfg = CrossSiteConfig(
+        sites=tuple(x for x in a.sites.split(",") if x),
+        steps=a.steps,
+        n_sim=a.n_sim,
+        history_s=a.history_s,
+        horizon_s=a.horizon_s,
+        protocol=a.protocol,
+        tuned=a.tuned,
+        num_samples=a.samples,
+        seed=a.seed,
+        **kw,
+    )
+    doc = cross_site(cfg, a.out, progress=not a.quiet)
+    print(Path(a.out, "cross_site.md").read_text())
+    print(f"wrote {a.out}/cross_site.md and cross_site.json in {doc['seconds']} s")
     return 0
 
 

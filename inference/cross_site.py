@@ -1,0 +1,277 @@
+"""Across sites: every model trained on one site and tested on another.
+
+A *site* is a data set given as ``sim:REGIME`` (the simulator in that regime, ``i80`` or
+``us101``, generated once with a fixed seed and cached) or as a path any reader takes
+(:func:`arnp_pyro.data.load_any`); ``NAME=SPEC`` names it. For every ordered pair of sites
+(A, B), each model is trained on A's training split (validated on A's) and evaluated on B's test
+split; the pair (B, B) is the in-site reference that a transfer is measured against.
+
+All sites get the same task: ``causal`` when every site has neighbours, else ``causal-ego`` (the
+ego alone everywhere, so that no model sees inputs at test that it never had in training), and
+one history length for all (the shortest any site needs, see
+:func:`arnp_pyro.inference.reproduce._with_task_seconds`). Each site's ego speeds are reported
+beside the table: a site faster than any training site is the first suspect when a transfer
+fails (inputs and outputs that scale with speed, a normaliser fitted on the slower site).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from arnp_pyro.data import ScenarioSet, load_any, simulate
+from arnp_pyro.data.schema import SchemaError, atomic_write_bytes
+
+from .evaluate import collect, scores
+
+__all__ = [
+    "CrossSiteConfig",
+    "parse_site",
+    "check_site",
+    "load_site",
+    "cross_site",
+    "write_cross_site_report",
+]
+
+SIM_REGIMES = ("i80", "us101")
+
+
+@dataclass
+class CrossSiteConfig:
+    """Settings of ``arnp cross-site``."""
+
+    sites: tuple = ("sim:i80", "sim:us101")
+    models: tuple = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
+    steps: int = 1200
+    seed: int = 0
+    batch_size: int = 16
+    num_samples: int = 16
+    eval_t0_step_s: float = 1.0
+    n_sim: int = 300  # scenarios of each simulated site
+    history_s: float | None = None
+    horizon_s: float = 4.0
+    tuned: str | None = None  # tuned.json of `arnp study`
+    protocol: str | None = None  # default: causal, or causal-ego when a site has no neighbours
+
+    def __post_init__(self):
+        if len(self.sites) < 2:
+            raise ValueError(f"sites: at least two are needed, got {list(self.sites)}")
+        names = [parse_site(s)[0] for s in self.sites]
+        if len(set(names)) != len(names):
+            raise ValueError(f"sites: names must differ, got {names} (name them NAME=SPEC)")
+        if self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+
+
+def parse_site(spec: str) -> tuple[str, str]:
+    """``NAME=SPEC`` or ``SPEC`` -> (name, spec); a bare spec is named after its regime or file."""
+    name, eq, rest = spec.partition("=")
+    if eq:
+        if not name or not rest:
+            raise ValueError(f"site {spec!r}: expected NAME=SPEC")
+        return name, rest
+    if spec.startswith("sim:"):
+        return f"sim-{spec[4:]}", spec
+    return Path(spec.rstrip("/")).stem, spec
+
+
+def check_site(spec: str) -> None:
+    """Refuse a site that cannot be loaded, before any work is done."""
+    if spec.startswith("sim:"):
+        if spec[4:] not in SIM_REGIMES:
+            raise ValueError(f"site {spec!r}: simulator regime must be one of {SIM_REGIMES}")
+    elif not Path(spec).exists():
+        raise SchemaError(f"site {spec!r}: no such file or folder")
+
+
+def load_site(spec: str, cache: Path, n_sim: int, seed: int) -> ScenarioSet:
+    """The scenarios of one site, split into train/val/test (simulated sets cached)."""
+    check_site(spec)
+    if spec.startswith("sim:"):
+        regime = spec[4:]
+        path = cache / f"sim-{regime}-v2-n{n_sim}-s{seed}"
+        if path.exists():
+            return ScenarioSet.load(path)
+        sset = simulate(n_scenarios=n_sim, seed=seed, regime=regime, progress=True)
+        sset = sset.with_split(seed=seed)
+        sset.save(path)
+        return sset
+    sset = load_any(spec)
+    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
+        sset = sset.with_split(seed=seed)
+    return sset
+
+
+def _speeds(sset: ScenarioSet) -> dict:
+    """Ego speed (m/s) quantiles over every ego frame of the site."""
+    ego = sset.tracks[sset.tracks["is_ego"]]
+    v = np.hypot(ego["vx"].to_numpy(float), ego["vy"].to_numpy(float))
+    q = np.quantile(v, [0.05, 0.5, 0.95]) if len(v) else [math.nan] * 3
+    return {"p05": float(q[0]), "p50": float(q[1]), "p95": float(q[2])}
+
+
+def _summary(res: dict) -> dict:
+    def block(b):
+        if not b:
+            return None
+        ph = b["per_horizon"]
+        return {
+            "lateral_rmse": {h: ph.get(h, {}).get("lateral_rmse") for h in ("1", "2", "3", "4")},
+            "longitudinal_rmse": {
+                h: ph.get(h, {}).get("longitudinal_rmse") for h in ("1", "2", "3", "4")
+            },
+            "coverage_90_3s": ph.get("3", {}).get("coverage_90"),
+            "nll": b["trajectory"]["nll_per_point"],
+            "n": b["trajectory"].get("n_tasks"),
+        }
+
+    return {"all": block(res), "crossing": block(res.get("per_phase", {}).get("crossing"))}
+
+
+def _protocol(cfg: CrossSiteConfig, sets: dict) -> str:
+    if cfg.protocol:
+        return cfg.protocol
+    return "causal" if all(s.has_neighbours for s in sets.values()) else "causal-ego"
+
+
+def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", progress=True):
+    """Train on each site, test on every site; returns the dict written to ``cross_site.json``."""
+    from tqdm.auto import tqdm
+
+    from .reproduce import (
+        ReproduceConfig,
+        _fit_config,
+        _jsonable,
+        _read_tuned,
+        _task_sets,
+        _train_or_reuse,
+        _with_task_seconds,
+    )
+    from .study import fit_fields
+
+    cfg = cfg or CrossSiteConfig()
+    for spec in cfg.sites:
+        check_site(parse_site(spec)[1])
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.time()
+    sets = {
+        n: load_site(s, out / "data", cfg.n_sim, cfg.seed) for n, s in map(parse_site, cfg.sites)
+    }
+    protocol = _protocol(cfg, sets)
+    history = cfg.history_s or min(
+        _with_task_seconds(ReproduceConfig(), s).history_s for s in sets.values()
+    )
+    rcfg = ReproduceConfig(
+        seed=cfg.seed,
+        steps=cfg.steps,
+        batch_size=cfg.batch_size,
+        history_s=history,
+        horizon_s=cfg.horizon_s,
+        eval_t0_step_s=cfg.eval_t0_step_s,
+        reuse=True,
+    )
+    tasks = {n: _task_sets(s, rcfg, protocol) for n, s in sets.items()}  # [train, val, test]
+    tuned = _read_tuned(cfg.tuned)
+    fcfg = _fit_config(rcfg, cfg.steps)
+    results: dict = {m: {} for m in cfg.models}
+    jobs = [(a, m) for a in sets for m in cfg.models]
+    for a, m in tqdm(jobs, disable=not progress, desc="cross-site", unit="model"):
+        tr, va, _ = tasks[a]
+        t = tuned.get(m, {})
+        model, _ = _train_or_reuse(
+            m,
+            out / "runs" / f"{protocol}-h{history:g}" / a / m,
+            tr,
+            va,
+            replace(fcfg, **fit_fields(t.get("fit", {}), cfg.steps)),
+            rcfg,
+            False,
+            t.get("model"),
+        )
+        for b in sets:
+            f = collect(model, tasks[b][2], cfg.num_samples, cfg.seed)
+            results[m][f"{a}->{b}"] = _summary(_jsonable(scores(f)))
+    doc = {
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": _jsonable({**asdict(cfg), "history_s": history}),
+        "protocol": protocol,
+        "torch_threads": torch.get_num_threads(),
+        "sites": {
+            n: {
+                "spec": dict(map(parse_site, cfg.sites))[n],
+                "scenarios": s.scenarios["split"].value_counts().to_dict(),
+                "kinds": s.kind_counts(),
+                "test_kinds": s.split("test").kind_counts(),
+                "ego_speed": _speeds(s),
+                "has_neighbours": bool(s.has_neighbours),
+            }
+            for n, s in sets.items()
+        },
+        "results": results,
+    }
+    doc["seconds"] = round(time.time() - t_all, 1)
+    atomic_write_bytes(out / "cross_site.json", json.dumps(_jsonable(doc), indent=2).encode())
+    write_cross_site_report(doc, out / "cross_site.md")
+    return doc
+
+
+def _f(v, nd=2):
+    return "—" if v is None else f"{v:.{nd}f}"
+
+
+def write_cross_site_report(doc: dict, path) -> None:
+    sites = list(doc["sites"])
+    pairs = [f"{a}->{b}" for b in sites for a in sites]  # grouped by the test site
+    c = doc["config"]
+    lines = [
+        "# arnp-pyro: across sites",
+        "",
+        f"Protocol `{doc['protocol']}`, {c['history_s']:g} s history, {c['horizon_s']:g} s "
+        f"horizon, {c['steps']} training steps, seed {c['seed']}; {doc['seconds']} s. "
+        "A -> B: trained on site A, tested on site B (B -> B is the in-site reference).",
+        "",
+        "| site | source | scenarios | test kinds | ego speed p05 / p50 / p95 (m/s) |",
+        "|---|---|---|---|---|",
+    ]
+    for n, s in doc["sites"].items():
+        v = s["ego_speed"]
+        lines.append(
+            f"| {n} | `{s['spec']}` | {s['scenarios']} | {s['test_kinds']} | "
+            f"{v['p05']:.1f} / {v['p50']:.1f} / {v['p95']:.1f} |"
+        )
+    for group, title in (("all", "all forecasts"), ("crossing", "forecasts over the crossing")):
+        for h in ("3", "4"):
+            lines += [
+                "",
+                f"## Lateral RMSE (m) at {h} s, {title}",
+                "",
+                "| model | " + " | ".join(pairs) + " |",
+                "|---|" + "---|" * len(pairs),
+            ]
+            for m, r in doc["results"].items():
+                cells = [
+                    _f(((r.get(p) or {}).get(group) or {}).get("lateral_rmse", {}).get(h))
+                    for p in pairs
+                ]
+                lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## NLL (nats per point) and 90 % coverage at 3 s, all forecasts",
+        "",
+        "| model | " + " | ".join(pairs) + " |",
+        "|---|" + "---|" * len(pairs),
+    ]
+    for m, r in doc["results"].items():
+        cells = []
+        for p in pairs:
+            b = (r.get(p) or {}).get("all") or {}
+            cells.append(f"{_f(b.get('nll'))} / {_f(b.get('coverage_90_3s'))}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    Path(path).write_text("\n".join(lines) + "\n")
