@@ -325,6 +325,11 @@ def build_parser() -> argparse.ArgumentParser:
     cs.add_argument("--history-s", type=POS_FLOAT, default=None)
     cs.add_argument("--horizon-s", type=POS_FLOAT, default=4.0)
     cs.add_argument("--protocol", choices=["causal", "causal-ego"], default=None)
+    cs.add_argument(
+        "--frames",
+        default="road",
+        help="comma-separated input frames to compare: road, moving (speed-invariant inputs)",
+    )
     cs.add_argument("--tuned", help="tuned.json of `arnp study`: each model's chosen settings")
     cs.add_argument("--samples", type=POS_INT, default=16)
     cs.add_argument("--threads", type=POS_INT, default=None)
@@ -559,6 +564,7 @@ def cmd_cross_site(a) -> int:
         history_s=a.history_s,
         horizon_s=a.horizon_s,
         protocol=a.protocol,
+        frames=tuple(x for x in a.frames.split(",") if x),
         tuned=a.tuned,
         num_samples=a.samples,
         seed=a.seed,

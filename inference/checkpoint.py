@@ -126,17 +126,33 @@ def load_run(run_dir: str | os.PathLike, which: str = "best", device=None):
     return model, TaskConfig(**cfg["task_config"]), cfg
 
 
+def _with_later_defaults(saved: dict | None, now: dict, defaults: dict) -> dict | None:
+    """``saved`` completed with the fields added to a config after it was written, at their
+    default values: such a field at its default is, by this project's rule, the behaviour from
+    before it existed."""
+    if saved is None:
+        return None
+    return {**{k: v for k, v in defaults.items() if k in now and k not in saved}, **saved}
+
+
 def matches_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> bool:
     """Whether ``run_dir`` was written with these settings (fit, task and model config, compared
-    as saved: JSON, so tuples are lists); completion is a separate question."""
+    as saved: JSON, so tuples are lists; a field newer than the run counts as its default);
+    completion is a separate question."""
     from dataclasses import asdict
 
     cfg_file = Path(run_dir) / "config.json"
     if not cfg_file.exists():
         return False
     saved = json.loads(cfg_file.read_text())
+    cfgs = [fit_config, task_config, model.config]
     now = json.loads(json.dumps([asdict(fit_config), asdict(task_config), model.config_dict()]))
-    return [saved.get(k) for k in ("fit_config", "task_config", "model_config")] == now
+    defaults = json.loads(json.dumps([asdict(type(c)()) for c in cfgs]))
+    keys = ("fit_config", "task_config", "model_config")
+    return [
+        _with_later_defaults(saved.get(k), n, d)
+        for k, n, d in zip(keys, now, defaults, strict=True)
+    ] == now
 
 
 def completed_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> bool:

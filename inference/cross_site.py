@@ -58,6 +58,9 @@ class CrossSiteConfig:
     horizon_s: float = 4.0
     tuned: str | None = None  # tuned.json of `arnp study`
     protocol: str | None = None  # default: causal, or causal-ego when a site has no neighbours
+    # input frames to compare: "road" (positions and velocities on the road) and/or "moving"
+    # (TaskConfig.moving_frame: a frame moving at the ego's speed at t0, speed-invariant inputs)
+    frames: tuple = ("road",)
 
     def __post_init__(self):
         if len(self.sites) < 2:
@@ -65,6 +68,9 @@ class CrossSiteConfig:
         names = [parse_site(s)[0] for s in self.sites]
         if len(set(names)) != len(names):
             raise ValueError(f"sites: names must differ, got {names} (name them NAME=SPEC)")
+        bad = set(self.frames) - {"road", "moving"}
+        if bad or not self.frames:
+            raise ValueError(f"frames: expected 'road' and/or 'moving', got {list(self.frames)}")
         if self.steps < 1:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
 
@@ -177,17 +183,22 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
         eval_t0_step_s=cfg.eval_t0_step_s,
         reuse=True,
     )
-    tasks = {n: _task_sets(s, rcfg, protocol) for n, s in sets.items()}  # [train, val, test]
     tuned = _read_tuned(cfg.tuned)
     fcfg = _fit_config(rcfg, cfg.steps)
-    results: dict = {m: {} for m in cfg.models}
-    jobs = [(a, m) for a in sets for m in cfg.models]
-    for a, m in tqdm(jobs, disable=not progress, desc="cross-site", unit="model"):
-        tr, va, _ = tasks[a]
+    results: dict = {fr: {m: {} for m in cfg.models} for fr in cfg.frames}
+    jobs = [(fr, a, m) for fr in cfg.frames for a in sets for m in cfg.models]
+    bar = tqdm(jobs, disable=not progress, desc="cross-site", unit="model")
+    tasks = {}
+    for fr, a, m in bar:
+        bar.set_postfix(frame=fr, train=a, model=m)
+        if fr not in tasks:  # [train, val, test] per site
+            over = {"moving_frame": fr == "moving"}
+            tasks[fr] = {n: _task_sets(s, rcfg, protocol, task_over=over) for n, s in sets.items()}
+        tr, va, _ = tasks[fr][a]
         t = tuned.get(m, {})
         model, _ = _train_or_reuse(
             m,
-            out / "runs" / f"{protocol}-h{history:g}" / a / m,
+            out / "runs" / f"{protocol}-h{history:g}-{fr}" / a / m,
             tr,
             va,
             replace(fcfg, **fit_fields(t.get("fit", {}), cfg.steps)),
@@ -196,8 +207,8 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
             t.get("model"),
         )
         for b in sets:
-            f = collect(model, tasks[b][2], cfg.num_samples, cfg.seed)
-            results[m][f"{a}->{b}"] = _summary(_jsonable(scores(f)))
+            f = collect(model, tasks[fr][b][2], cfg.num_samples, cfg.seed)
+            results[fr][m][f"{a}->{b}"] = _summary(_jsonable(scores(f)))
     doc = {
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": _jsonable({**asdict(cfg), "history_s": history}),
@@ -226,6 +237,13 @@ def _f(v, nd=2):
     return "—" if v is None else f"{v:.{nd}f}"
 
 
+def _table(res: dict, pairs: list, cell) -> list[str]:
+    lines = ["| model | " + " | ".join(pairs) + " |", "|---|" + "---|" * len(pairs)]
+    for m, r in res.items():
+        lines.append(f"| {m} | " + " | ".join(cell(r.get(p) or {}) for p in pairs) + " |")
+    return lines
+
+
 def write_cross_site_report(doc: dict, path) -> None:
     sites = list(doc["sites"])
     pairs = [f"{a}->{b}" for b in sites for a in sites]  # grouped by the test site
@@ -235,7 +253,9 @@ def write_cross_site_report(doc: dict, path) -> None:
         "",
         f"Protocol `{doc['protocol']}`, {c['history_s']:g} s history, {c['horizon_s']:g} s "
         f"horizon, {c['steps']} training steps, seed {c['seed']}; {doc['seconds']} s. "
-        "A -> B: trained on site A, tested on site B (B -> B is the in-site reference).",
+        "A->B: trained on site A, tested on site B (B->B is the in-site reference). Frames: "
+        "`road` (inputs as measured on the road), `moving` (inputs and outputs in a frame moving "
+        "at the ego's speed at t0, so that a uniformly faster site gives the same inputs).",
         "",
         "| site | source | scenarios | test kinds | ego speed p05 / p50 / p95 (m/s) |",
         "|---|---|---|---|---|",
@@ -246,32 +266,26 @@ def write_cross_site_report(doc: dict, path) -> None:
             f"| {n} | `{s['spec']}` | {s['scenarios']} | {s['test_kinds']} | "
             f"{v['p05']:.1f} / {v['p50']:.1f} / {v['p95']:.1f} |"
         )
-    for group, title in (("all", "all forecasts"), ("crossing", "forecasts over the crossing")):
-        for h in ("3", "4"):
-            lines += [
-                "",
-                f"## Lateral RMSE (m) at {h} s, {title}",
-                "",
-                "| model | " + " | ".join(pairs) + " |",
-                "|---|" + "---|" * len(pairs),
-            ]
-            for m, r in doc["results"].items():
-                cells = [
-                    _f(((r.get(p) or {}).get(group) or {}).get("lateral_rmse", {}).get(h))
-                    for p in pairs
-                ]
-                lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        "## NLL (nats per point) and 90 % coverage at 3 s, all forecasts",
-        "",
-        "| model | " + " | ".join(pairs) + " |",
-        "|---|" + "---|" * len(pairs),
-    ]
-    for m, r in doc["results"].items():
-        cells = []
-        for p in pairs:
-            b = (r.get(p) or {}).get("all") or {}
-            cells.append(f"{_f(b.get('nll'))} / {_f(b.get('coverage_90_3s'))}")
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    for fr, res in doc["results"].items():
+        for group, title in (("all", "all forecasts"), ("crossing", "forecasts over the crossing")):
+            for h in ("3", "4"):
+                lines += ["", f"## Frame `{fr}`: lateral RMSE (m) at {h} s, {title}", ""]
+                lines += _table(
+                    res,
+                    pairs,
+                    lambda r, g=group, h=h: _f((r.get(g) or {}).get("lateral_rmse", {}).get(h)),
+                )
+        lines += [
+            "",
+            f"## Frame `{fr}`: NLL (nats per point) / 90 % coverage at 3 s, all forecasts",
+            "",
+        ]
+        lines += _table(
+            res,
+            pairs,
+            lambda r: (
+                f"{_f((r.get('all') or {}).get('nll'))} / "
+                f"{_f((r.get('all') or {}).get('coverage_90_3s'))}"
+            ),
+        )
     Path(path).write_text("\n".join(lines) + "\n")

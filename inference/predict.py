@@ -91,9 +91,11 @@ def predict(
         out = pred(nb, enc)
     s = model.normalizer.y_scale_t(nb.yc)  # [d]
     shape = (num_samples, *nb.mask_t.shape, nb.yc.shape[-1])
+    off = batch.frame_offsets()
+    shift = 0.0 if off is None else off[1]  # [B, Nt, d] back from the model's frame to the road
     return Prediction(
-        samples=out["y"].reshape(shape) * s,
-        loc=out["y_loc"].expand(shape) * s,
+        samples=out["y"].reshape(shape) * s + shift,
+        loc=out["y_loc"].expand(shape) * s + shift,
         scale=out["y_scale"].expand(shape) * s,
         mask=nb.mask_t,
     )

@@ -17,7 +17,8 @@ TINY = dict(models=("blr", "cv"), steps=4, n_sim=24, num_samples=4, eval_t0_step
 @pytest.fixture(scope="module")
 def sim_pair(tmp_path_factory):
     out = tmp_path_factory.mktemp("cross")
-    doc = cross_site(CrossSiteConfig(sites=("sim:i80", "sim:us101"), **TINY), out, progress=False)
+    cfg = CrossSiteConfig(sites=("sim:i80", "sim:us101"), frames=("road", "moving"), **TINY)
+    doc = cross_site(cfg, out, progress=False)
     return out, doc
 
 
@@ -25,24 +26,30 @@ def test_every_pair_and_the_in_site_reference(sim_pair):
     out, doc = sim_pair
     assert doc["protocol"] == "causal"  # both simulated sites have neighbours
     pairs = {"sim-i80->sim-i80", "sim-i80->sim-us101", "sim-us101->sim-i80", "sim-us101->sim-us101"}
-    assert set(doc["results"]["blr"]) == pairs
+    assert set(doc["results"]["road"]["blr"]) == pairs
     # US-101's regime is the faster one: the report shows it in the ego speeds
     sp = doc["sites"]
     assert sp["sim-us101"]["ego_speed"]["p50"] != sp["sim-i80"]["ego_speed"]["p50"]
     # constant velocity's mean does not depend on where its spread was fitted: its lateral RMSE
     # on a test site is the same whichever site it was "trained" on, its NLL is not
-    cv = doc["results"]["cv"]
+    cv = doc["results"]["road"]["cv"]
     for b in ("sim-i80", "sim-us101"):
         r = [cv[f"{a}->{b}"]["all"]["lateral_rmse"]["3"] for a in ("sim-i80", "sim-us101")]
         assert r[0] == pytest.approx(r[1], rel=1e-6)
     nll = [cv[f"{a}->sim-us101"]["all"]["nll"] for a in ("sim-i80", "sim-us101")]
     assert nll[0] != pytest.approx(nll[1])
-    blr = doc["results"]["blr"]
+    blr = doc["results"]["road"]["blr"]
     assert blr["sim-i80->sim-us101"]["all"]["lateral_rmse"]["3"] != pytest.approx(
         blr["sim-us101->sim-us101"]["all"]["lateral_rmse"]["3"]
     )
+    # in the moving frame constant velocity is the same forecast; BLR's inputs are not the same
+    cvm = doc["results"]["moving"]["cv"]["sim-i80->sim-us101"]["all"]["lateral_rmse"]["3"]
+    assert cvm == pytest.approx(cv["sim-i80->sim-us101"]["all"]["lateral_rmse"]["3"], rel=1e-5)
+    blm = doc["results"]["moving"]["blr"]["sim-i80->sim-us101"]["all"]["lateral_rmse"]["3"]
+    assert blm != pytest.approx(blr["sim-i80->sim-us101"]["all"]["lateral_rmse"]["3"])
     report = (out / "cross_site.md").read_text()
     assert "sim-i80->sim-us101" in report and "ego speed" in report
+    assert "## Frame `moving`" in report
     assert json.loads((out / "cross_site.json").read_text())["results"] == doc["results"]
 
 
@@ -63,6 +70,8 @@ def test_sites_are_named_and_checked(tmp_path, capsys):
         CrossSiteConfig(sites=("sim:i80",))
     with pytest.raises(ValueError, match="names must differ"):
         CrossSiteConfig(sites=("sim:i80", "sim-i80=sim:us101"))
+    with pytest.raises(ValueError, match="frames"):
+        CrossSiteConfig(frames=("lab",))
     with pytest.raises(SchemaError, match="no such file"):
         cross_site(CrossSiteConfig(sites=("sim:i80", str(tmp_path / "nope")), **TINY), tmp_path)
     with pytest.raises(SystemExit) as e:  # argparse refuses it before any work

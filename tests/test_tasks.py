@@ -131,3 +131,57 @@ def test_normalizer_fit_on_train_only_and_roundtrip(small_sim):
     absent = b.xt[..., FEATURE_NAMES.index("left_alongside_present")] == 0
     assert (bn.xt[..., FEATURE_NAMES.index("left_alongside_dx")][absent] == 0).all()
     assert Normalizer(**n_tr.as_dict()) == n_tr
+
+
+def test_moving_frame_inputs_do_not_change_when_every_vehicle_drives_faster(small_sim):
+    """A Galilean boost (every vehicle +5 m/s along the road) leaves the moving-frame inputs as
+    they are and moves the targets by 5 m/s x lead; in the road frame the inputs move."""
+    from arnp_pyro.data import ScenarioSet
+
+    tr = small_sim.tracks.copy()
+    tr["vy"] = tr["vy"] + 5.0
+    tr["y"] = tr["y"] + 5.0 * tr["t"]
+    fast = ScenarioSet(tr, small_sim.scenarios)
+    for moving in (True, False):
+        cfg = TaskConfig(moving_frame=moving)
+        a, b = TaskSet(small_sim, cfg), TaskSet(fast, cfg)
+        pairs = a.eval_pairs[::37][:8]
+        ba, bb = a.batch(pairs), b.batch(pairs)
+        same = torch.allclose(ba.xc, bb.xc, atol=1e-4) and torch.allclose(ba.xt, bb.xt, atol=1e-4)
+        assert same == moving
+        lead = ba.lead  # [B, Nt] s
+        assert torch.allclose(bb.yt[..., 1], ba.yt[..., 1] + 5.0 * lead * ba.mask_t, atol=1e-3)
+        assert torch.allclose(bb.yt[..., 0], ba.yt[..., 0], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["arnp", "cv"])
+def test_moving_frame_predictions_move_with_the_boost(small_sim, name):
+    """What a model sees in the moving frame is the same after the boost, so its forecast in
+    the road frame is the old one plus 5 m/s x lead, exactly (same seed)."""
+    from arnp_pyro.data import Normalizer, ScenarioSet
+    from arnp_pyro.inference import predict
+    from arnp_pyro.models import build
+
+    tr = small_sim.tracks.copy()
+    tr["vy"] = tr["vy"] + 5.0
+    tr["y"] = tr["y"] + 5.0 * tr["t"]
+    fast = ScenarioSet(tr, small_sim.scenarios)
+    cfg = TaskConfig(moving_frame=True)
+    a, b = TaskSet(small_sim, cfg), TaskSet(fast, cfg)
+    pairs = a.eval_pairs[::37][:6]
+    ba, bb = a.batch(pairs), b.batch(pairs)
+    norm = Normalizer.fit(a)
+    na, nb = norm.transform(ba), norm.transform(bb)
+    for k in ("xc", "xt", "yc", "yt"):
+        assert torch.allclose(getattr(na, k), getattr(nb, k), atol=1e-4), k
+    assert torch.allclose(na.ego_state_t0[:, 2:], nb.ego_state_t0[:, 2:], atol=1e-5)  # velocity
+    m = build(name, {"rnn_hidden": 16, "hidden": [32], "decoder_hidden": [32]} if name == "arnp"
+              else {})  # fmt: skip
+    m.normalizer = norm
+    pa, pb = predict(m, ba, 4, seed=0), predict(m, bb, 4, seed=0)
+    boost = torch.stack([torch.zeros_like(ba.lead), 5.0 * ba.lead], -1)  # [B, Nt, 2]
+    assert torch.allclose(pb.loc, pa.loc + boost, atol=1e-3)
+    assert torch.allclose(pb.scale, pa.scale, atol=1e-5)
+    if name == "cv":  # constant velocity in the moving frame is constant velocity on the road
+        road = predict(m, TaskSet(small_sim, TaskConfig()).batch(pairs), 4, seed=0)
+        assert torch.allclose(pa.loc, road.loc, atol=1e-3)

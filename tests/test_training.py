@@ -87,6 +87,25 @@ def test_checkpoint_round_trip_identical_predictions(split_tasks, tmp_path):
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 4
 
 
+def test_a_run_matches_its_settings_and_fields_added_later_at_their_default(split_tasks, tmp_path):
+    import json
+    from dataclasses import replace
+
+    from arnp_pyro.inference.checkpoint import matches_run
+
+    m, _ = _fit(split_tasks, tmp_path / "run")
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    fc, tc = FitConfig(**cfg["fit_config"]), split_tasks[0].config
+    assert matches_run(tmp_path / "run", fc, tc, m)
+    assert not matches_run(tmp_path / "run", replace(fc, lr=fc.lr * 2), tc, m)
+    assert not matches_run(tmp_path / "run", fc, replace(tc, window=5), m)
+    # a run written before TaskConfig had ``moving_frame``: the same settings at its default
+    del cfg["task_config"]["moving_frame"]
+    (tmp_path / "run" / "config.json").write_text(json.dumps(cfg))
+    assert matches_run(tmp_path / "run", fc, tc, m)
+    assert not matches_run(tmp_path / "run", fc, replace(tc, moving_frame=True), m)
+
+
 def test_checkpoint_from_another_model_refused(split_tasks, tmp_path):
     _fit(split_tasks, tmp_path / "run")
     state = load_checkpoint(tmp_path / "run" / "checkpoint.pt")

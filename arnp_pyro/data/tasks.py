@@ -88,6 +88,11 @@ class TaskConfig:
     eval_t0_step_s: float = 0.5
     eval_t0_min_s: float | None = None  # None: earliest t0 with a full history
     eval_t0_max_s: float | None = None
+    # True: positions and longitudinal velocities of every input in a frame moving along the road
+    # at the ego's longitudinal speed at t0 (a Galilean change of frame), so that no input
+    # changes when every vehicle drives faster by the same amount (a faster site); the targets
+    # stay the offsets in the road frame
+    moving_frame: bool = False
 
     def __post_init__(self):
         if self.protocol not in ("paper", "causal"):
@@ -129,6 +134,11 @@ class Batch:
     scenario: list = field(default_factory=list)
     ego_state_t0: torch.Tensor | None = None  # [B, 4] x, y, vx, vy (m, m/s) in the road frame
     ego_hist: torch.Tensor | None = None  # [B, Nc, 4] raw ego x, y, vx, vy at context frames
+    # [B, d] (lateral, longitudinal) velocity of the frame the model works in (m/s): None is
+    # the road frame; TaskConfig.moving_frame gives (0, the ego's longitudinal speed at t0).
+    # yc / yt stay offsets in the road frame; the Normalizer subtracts the frame's motion and
+    # predict() adds it back (Batch.frame_offsets)
+    frame_v: torch.Tensor | None = None
 
     def __post_init__(self):
         ranks = {"xc": 4, "yc": 3, "xt": 4, "yt": 3, "mask_c": 2, "mask_t": 2, "t0": 1, "lead": 2}
@@ -198,6 +208,18 @@ class Batch:
             return v
 
         return Batch(**{k: sel(v) for k, v in self.__dict__.items()})
+
+    def frame_offsets(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Where the model's frame is at each context and target point relative to the road
+        frame, ([B, Nc, d], [B, Nt, d]) metres, or None in the road frame. Context points are
+        the frames up to t0 at the targets' spacing (``lead[:, 0]``)."""
+        if self.frame_v is None:
+            return None
+        Nc = self.yc.shape[1]
+        dt = self.lead[:, :1]  # [B, 1] s
+        tau_c = (torch.arange(Nc, device=dt.device, dtype=dt.dtype) - (Nc - 1)) * dt  # [B, Nc]
+        v = self.frame_v[:, None, :]  # [B, 1, d]
+        return tau_c[..., None] * v, self.lead[..., None] * v
 
     def check_finite(self) -> None:
         for name in ("xc", "yc", "xt", "yt", "t0", "lead"):
@@ -464,6 +486,10 @@ class TaskSet:
         rel = S.clone()
         rel[..., 0] = S[..., 0] - ego0[:, None, None, None, 0]
         rel[..., 1] = S[..., 1] - ego0[:, None, None, None, 1]
+        if c.moving_frame:  # the frame moving at the ego's longitudinal speed at t0
+            v0 = ego0[:, None, None, None, 3]  # [B, 1, 1, 1]
+            rel[..., 1] = rel[..., 1] - v0 * ((win - k0[:, None, None]).float() * c.dt)[..., None]
+            rel[..., 3] = rel[..., 3] - v0
         feats = torch.cat([rel, P[..., None].float()], dim=-1) * P[..., None].float()  # [B,N,L,9,5]
         tw = (win - k0[:, None, None]).float() * c.dt / c.horizon_s  # [B, N, L]
         x = torch.cat([feats.flatten(-2), tw[..., None]], dim=-1)  # [B, N, L, F]
@@ -486,6 +512,9 @@ class TaskSet:
             scenario=[st.ids[i] for i in m.tolist()],
             ego_state_t0=ego0,
             ego_hist=ego_pts[:, :Nc],
+            frame_v=torch.stack([torch.zeros_like(ego0[:, 3]), ego0[:, 3]], -1)
+            if c.moving_frame
+            else None,
         )
 
     def eval_batches(self, batch_size: int = 256):
@@ -524,7 +553,8 @@ class Normalizer:
                 v = x[pres, r * 5 + c]
                 mean[r * 5 + c] = float(v.mean())
                 std[r * 5 + c] = float(v.std().clamp_min(1e-3))
-        y = torch.cat([b.yt[b.mask_t], b.yc[b.mask_c]])
+        yc, yt = _in_frame(b)
+        y = torch.cat([yt[b.mask_t], yc[b.mask_c]])
         ys = y.pow(2).mean(0).sqrt().clamp_min(1e-3)
         return cls(mean, std, ys.tolist())
 
@@ -555,11 +585,25 @@ class Normalizer:
         return torch.tensor(self.y_scale, dtype=like.dtype, device=like.device)
 
     def transform(self, b: Batch) -> Batch:
+        """Normalised inputs; outputs in the batch's frame (:meth:`Batch.frame_offsets`), scaled."""
         s = self.y_scale_t(b.yc)
+        yc, yt = _in_frame(b)
+        ego0 = b.ego_state_t0
+        if b.frame_v is not None and ego0 is not None:
+            ego0 = torch.cat([ego0[:, :2], ego0[:, 2:4] - b.frame_v], -1)  # velocity in the frame
         return replace(
             b,
             xc=self._xt(b.xc),
             xt=self._xt(b.xt),
-            yc=b.yc / s,
-            yt=None if b.yt is None else b.yt / s,
+            yc=yc / s,
+            yt=None if yt is None else yt / s,
+            ego_state_t0=ego0,
         )
+
+
+def _in_frame(b: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """yc, yt of a batch in its model frame (the road frame unless ``frame_v`` is set)."""
+    off = b.frame_offsets()
+    if off is None:
+        return b.yc, b.yt
+    return b.yc - off[0], None if b.yt is None else b.yt - off[1]
