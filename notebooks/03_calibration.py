@@ -34,6 +34,7 @@ from arnp_pyro.inference.diagnostics import (
     to_datatree,
 )
 from arnp_pyro.inference.evaluate import RELIABILITY_LEVELS, evaluate
+from arnp_pyro.inference.intent import intent_samples, intent_summary
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_intent, plot_reliability_diagram
 
@@ -95,30 +96,21 @@ plot_reliability_diagram(curves, RELIABILITY_LEVELS, "reliability_diagram.png",
 #
 # At t0 = -2 s (before the crossing of a change; the same instant of a lane-keeping window) a
 # change to the left, a change to the right and lane keeping are all possible: does a model's
-# predictive distribution put its mass on the side the vehicle then takes? The mass on the
-# correct side (lateral offset beyond 0.5 m in the right direction, within 0.5 m for keeping)
-# is printed per model.
+# predictive distribution put its mass on the side the vehicle then takes?
+# `inference.intent.intent_summary` gives the exact mixture probability of the true outcome
+# (left below -0.5 m, keep within 0.5 m, right above), averaged over the outcomes so that a
+# model blind to intent scores one third.
 
 # %%
-t0_pairs = [(m, k) for m, k in tasks["test"].eval_pairs
-            if abs(float(tasks["test"].tensors.t[m, k]) + 2.0) < 1e-6]
-outcome = [tasks["test"].tensors.kind[m] for m, _ in t0_pairs]
 intent, mass = {}, {}
-j = 29  # the target frame 3 s ahead (10 Hz)
 for name, r in results.items():
     f = r["_forecasts"]
-    pos = {p: i for i, p in enumerate(tasks["test"].eval_pairs)}
-    idx = [pos[p] for p in t0_pairs]
-    draws = mixture_draws(f.loc[:, idx], f.scale[:, idx], 200)[:, :, j, 0]  # [200, n] lateral
-    for i, kind in enumerate(outcome):
-        intent.setdefault(kind, {}).setdefault(name, []).extend(draws[:, i].tolist())
-    right_side = [((draws[:, i] < -0.5) if kind == "left" else (draws[:, i] > 0.5)
-                   if kind == "right" else (draws[:, i].abs() <= 0.5)).float().mean()
-                  for i, kind in enumerate(outcome)]
-    mass[name] = float(torch.stack(right_side).mean()) if right_side else float("nan")
+    mass[name] = intent_summary(f)
+    for kind, draws in intent_samples(f, n=200).items():
+        intent.setdefault(kind, {})[name] = draws
 plot_intent(intent, "intent.png", title="predictive samples at t0 = -2 s, by true outcome")
-print("forecasts:", {k: outcome.count(k) for k in set(outcome)}, "mass on the correct side:",
-      {k: round(v, 2) for k, v in mass.items()})
+print("forecasts:", next(iter(mass.values()))["n"], "mass on the true outcome:",
+      {k: round(v["mass_correct"], 2) for k, v in mass.items()})
 
 # %% [markdown]
 # ## Checks
@@ -132,5 +124,5 @@ mean_qce = {k: sum(r[k] for r in rows.values()) / len(rows) for k in ("QCE raw",
 print(mean_qce)
 assert mean_qce["QCE isotonic"] < mean_qce["QCE raw"] + 0.05
 assert os.path.getsize("reliability_diagram.png") > 10_000
-assert len(outcome) > 0 and all(0.0 <= v <= 1.0 for v in mass.values())
+assert all(sum(v["n"].values()) > 0 and 0.0 <= v["mass_correct"] <= 1.0 for v in mass.values())
 assert os.path.getsize("intent.png") > 5_000
