@@ -43,7 +43,17 @@ from .predict import mixture_draws
 from .study import fit_fields
 from .svi import FitConfig, fit
 
-__all__ = ["ReproduceConfig", "reproduce", "write_report", "evaluate_runs"]
+__all__ = [
+    "ReproduceConfig",
+    "reproduce",
+    "main_experiment",
+    "comparison_figures",
+    "data_efficiency_experiment",
+    "few_shot_experiment",
+    "sim2real_experiment",
+    "write_report",
+    "evaluate_runs",
+]
 
 #: draws from each forecast's predictive mixture behind the PIT Δ-ECDF figures
 PIT_DRAWS = 1000
@@ -428,23 +438,9 @@ def _curve_metrics(model, tasks, cfg, context_points=None) -> dict:
     }
 
 
-def reproduce(
-    cfg: ReproduceConfig | None = None, out_dir="reproduce_out", progress: bool = True
-) -> dict:
-    """The main job; returns the metrics dict also written to ``out_dir/metrics.json``."""
-    from tqdm.auto import tqdm
-
-    from arnp_pyro.plotting import plot_curve
-
-    cfg = (cfg or ReproduceConfig()).resolved()
-    torch.set_num_threads(cfg.threads or max(1, min(torch.get_num_threads(), 2)))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t_all = time.time()
-    sset = _load_data(cfg, out)
-    cfg = _with_task_seconds(cfg, sset)
-    counts = sset.scenarios["split"].value_counts().to_dict()
-    metrics = {
+def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
+    """The metrics' preamble: settings, versions and data."""
+    return {
         "schema_version": 2,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": _jsonable(asdict(cfg)),
@@ -458,24 +454,31 @@ def reproduce(
         "data": {
             "source": cfg.data
             or f"simulator (i80 regime, {cfg.n_scenarios} scenarios, seed {cfg.seed})",
-            "scenarios": counts,
+            "scenarios": sset.scenarios["split"].value_counts().to_dict(),
             "split_seed": cfg.seed,
             "has_neighbours": sset.has_neighbours,
             "kinds": sset.kind_counts(),
         },
-        "protocols": {},
     }
-    figs = {}
+
+
+def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
+    """Every model under every protocol, trained (or reused) and evaluated on the test split.
+
+    Returns the ``protocols`` section and ``trained``: ``(protocol, model) -> (model,
+    forecasts, test tasks)`` for the experiments that build on it.
+    """
+    from tqdm.auto import tqdm
+
     fcfg = _fit_config(cfg, cfg.steps)
     tuned = _read_tuned(cfg.tuned)
+    section = {p: {"models": {}} for p in cfg.protocols}
+    trained = {}
     jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
     bar = tqdm(jobs, disable=not progress, desc="reproduce", unit="model")
-    trained = {}
-    for protocol in cfg.protocols:
-        metrics["protocols"][protocol] = {"models": {}}
     for protocol, name in bar:
         bar.set_postfix(protocol=protocol, model=name)
-        pm = metrics["protocols"][protocol]
+        pm = section[protocol]
         if "skipped" in pm:
             continue
         try:
@@ -498,14 +501,20 @@ def reproduce(
         trained[(protocol, name)] = (model, res.pop("_forecasts"), te)
         pm["models"][name] = {**_jsonable(_strip(res)), "training": info}
     bar.close()
-    figdir = out / "figures"
+    return section, trained
+
+
+def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
+    """Per protocol: the figures, and ARNP against the best other model (paired bootstrap on
+    the crossing forecasts and on all), added to ``section``. Returns the figure names."""
+    figs = {}
     for protocol in cfg.protocols:
         fc = {n: trained[(protocol, n)][1] for n in cfg.models if (protocol, n) in trained}
         if not fc:
             continue
         res = {}
         for n in fc:
-            r = metrics["protocols"][protocol]["models"][n]
+            r = section[protocol]["models"][n]
             cal = r["calibration"]
             res[n] = {
                 "per_horizon": _by_horizon(r["per_horizon"]),
@@ -514,106 +523,145 @@ def reproduce(
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
         for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
-            paired = _paired_against_best(
-                metrics["protocols"][protocol]["models"], fc, cfg.seed, group=group
-            )
+            paired = _paired_against_best(section[protocol]["models"], fc, cfg.seed, group=group)
             if paired:
-                metrics["protocols"][protocol][key] = paired
+                section[protocol][key] = paired
+    return figs
+
+
+def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
+    """Lateral RMSE at 3 s and NLL against the number of training scenarios."""
+    from tqdm.auto import tqdm
+
+    va, te = _task_sets(sset, cfg, protocol, ("val", "test"))
+    train_set = (sset.ego_only() if protocol == "causal-ego" else sset).split("train")
+    ids = list(train_set.scenarios["scenario_id"])
+    de = {"protocol": protocol, "models": {}}
+    sizes = [n for n in cfg.data_efficiency if n <= len(ids)]
+    fde = _fit_config(cfg, cfg.data_efficiency_steps)
+    for name in [m for m in cfg.data_efficiency_models if m in cfg.models]:
+        de["models"][name] = {}
+        for n in tqdm(sizes, disable=not progress, desc=f"data efficiency {name}"):
+            tr_n = TaskSet(train_set.subset(ids[:n]), te.config)
+            model, _ = _train_or_reuse(
+                name, out / "runs" / "data_efficiency" / f"{name}-{n}", tr_n, va, fde, cfg, False
+            )
+            de["models"][name][str(n)] = _curve_metrics(model, te, cfg)
+    return de
+
+
+def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
+    """The main models of ``protocol`` given only the last k context points."""
+    (te,) = _task_sets(sset, cfg, protocol, ("test",))
+    fs = {"protocol": protocol, "models": {}}
+    for name in [m for m in cfg.few_shot_models if (protocol, m) in trained]:
+        model = trained[(protocol, name)][0]
+        fs["models"][name] = {
+            str(k): _curve_metrics(model, te, cfg, context_points=k) for k in cfg.few_shot_points
+        }
+    return fs
+
+
+def _curve_figures(de: dict, fs: dict, figdir: Path) -> list[str]:
+    from arnp_pyro.plotting import plot_curve
+
+    figdir.mkdir(parents=True, exist_ok=True)
+    names = []
+    for key, block, xl in (
+        ("data_efficiency", de, "training scenarios"),
+        ("few_shot", fs, "context points"),
+    ):
+        for metric, yl in (
+            ("lateral_rmse_3s", "lateral RMSE at 3 s (m)"),
+            ("nll_per_point", "NLL (nats per point)"),
+        ):
+            curves = {
+                m: ([int(k) for k in v], [v[k][metric] for k in v])
+                for m, v in block["models"].items()
+                if v
+            }
+            if curves:
+                p = figdir / f"{key}_{metric}.png"
+                plot_curve(curves, p, xl, yl, logx=key == "data_efficiency")
+                names.append(p.name)
+    return names
+
+
+def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
+    """Trained on the simulator, tested on the real data, adapted with a few real scenarios;
+    returns the ``sim_to_real`` section and its figure names."""
+    from arnp_pyro.plotting import plot_curve
+
+    from .sim2real import sim_to_real
+
+    sizes = (0, 5, 25, None) if cfg.quick else (0, 5, 10, 25, 50, None)
+    s2r = sim_to_real(
+        sset,
+        out,
+        cfg.sim2real_model,
+        cfg.sim2real_n_sim,
+        cfg.steps,
+        cfg.sim2real_finetune_steps,
+        sizes,
+        cfg.seed,
+        cfg.num_samples,
+        cfg.eval_t0_step_s,
+        progress,
+        regime=cfg.sim2real_regime or _site_regime(sset),
+        history_s=cfg.history_s,
+        horizon_s=cfg.horizon_s,
+    )
+    figdir.mkdir(parents=True, exist_ok=True)
+    names = []
+    for metric, yl in (("rmse3", "lateral RMSE at 3 s (m)"), ("nll", "NLL (nats per point)")):
+        curves = {}
+        for variant in ("sim", "sim+finetune", "real-only", "cv"):
+            xs, ys = [], []
+            for n, row in s2r["curves"].items():
+                if variant in row:
+                    r = row[variant]
+                    xs.append(max(int(n), 1))
+                    ys.append(
+                        r["lateral_rmse"].get("3") if metric == "rmse3" else r["nll_per_point"]
+                    )
+            if xs:
+                curves[variant] = (xs, ys)
+        p = figdir / f"sim_to_real_{metric}.png"
+        plot_curve(curves, p, "real training scenarios (0 plotted at 1)", yl, logx=True)
+        names.append(p.name)
+    return s2r, names
+
+
+def reproduce(
+    cfg: ReproduceConfig | None = None, out_dir="reproduce_out", progress: bool = True
+) -> dict:
+    """The main job, a composition of the experiments above; returns the metrics dict also
+    written to ``out_dir/metrics.json`` (and ``report.md``, ``figures/``)."""
+    cfg = (cfg or ReproduceConfig()).resolved()
+    torch.set_num_threads(cfg.threads or max(1, min(torch.get_num_threads(), 2)))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figdir = out / "figures"
+    t_all = time.time()
+    sset = _load_data(cfg, out)
+    cfg = _with_task_seconds(cfg, sset)
+    metrics = _header(cfg, sset)
+    metrics["protocols"], trained = main_experiment(cfg, sset, out, progress)
+    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir)
     nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
     if nb:
         metrics["neighbours_paired"] = nb
-    # the paper's other claims, measured
+    # the paper's other claims, measured on the first protocol that ran
     main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
     if main_p is not None:
-        va, te = _task_sets(sset, cfg, main_p, ("val", "test"))
-        tc = te.config
-        train_set = sset.ego_only() if main_p == "causal-ego" else sset
-        train_set = train_set.split("train")
-        ids = list(train_set.scenarios["scenario_id"])
-        de = {"protocol": main_p, "models": {}}
-        sizes = [n for n in cfg.data_efficiency if n <= len(ids)]
-        fde = _fit_config(cfg, cfg.data_efficiency_steps)
-        for name in [m for m in cfg.data_efficiency_models if m in cfg.models]:
-            de["models"][name] = {}
-            for n in tqdm(sizes, disable=not progress, desc=f"data efficiency {name}"):
-                tr_n = TaskSet(train_set.subset(ids[:n]), tc)
-                model, _ = _train_or_reuse(
-                    name,
-                    out / "runs" / "data_efficiency" / f"{name}-{n}",
-                    tr_n,
-                    va,
-                    fde,
-                    cfg,
-                    progress=False,
-                )
-                de["models"][name][str(n)] = _curve_metrics(model, te, cfg)
-        metrics["data_efficiency"] = de
-        fs = {"protocol": main_p, "models": {}}
-        for name in [m for m in cfg.few_shot_models if (main_p, m) in trained]:
-            model = trained[(main_p, name)][0]
-            fs["models"][name] = {
-                str(k): _curve_metrics(model, te, cfg, context_points=k)
-                for k in cfg.few_shot_points
-            }
-        metrics["few_shot"] = fs
-        figdir.mkdir(parents=True, exist_ok=True)
-        for key, block, xl in (
-            ("data_efficiency", de, "training scenarios"),
-            ("few_shot", fs, "context points"),
-        ):
-            for metric, yl in (
-                ("lateral_rmse_3s", "lateral RMSE at 3 s (m)"),
-                ("nll_per_point", "NLL (nats per point)"),
-            ):
-                curves = {
-                    m: ([int(k) for k in v], [v[k][metric] for k in v])
-                    for m, v in block["models"].items()
-                    if v
-                }
-                if curves:
-                    p = figdir / f"{key}_{metric}.png"
-                    plot_curve(curves, p, xl, yl, logx=key == "data_efficiency")
-                    figs.setdefault("curves", []).append(p.name)
-    if cfg.sim2real:
-        from arnp_pyro.plotting import plot_curve
-
-        from .sim2real import sim_to_real
-
-        sizes = (0, 5, 25, None) if cfg.quick else (0, 5, 10, 25, 50, None)
-        s2r = sim_to_real(
-            sset,
-            out,
-            cfg.sim2real_model,
-            cfg.sim2real_n_sim,
-            cfg.steps,
-            cfg.sim2real_finetune_steps,
-            sizes,
-            cfg.seed,
-            cfg.num_samples,
-            cfg.eval_t0_step_s,
-            progress,
-            regime=cfg.sim2real_regime or _site_regime(sset),
-            history_s=cfg.history_s,
-            horizon_s=cfg.horizon_s,
+        metrics["data_efficiency"] = data_efficiency_experiment(cfg, sset, main_p, out, progress)
+        metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
+        figs.setdefault("curves", []).extend(
+            _curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
         )
-        metrics["sim_to_real"] = s2r
-        figdir.mkdir(parents=True, exist_ok=True)
-        for metric, yl in (("rmse3", "lateral RMSE at 3 s (m)"), ("nll", "NLL (nats per point)")):
-            curves = {}
-            for variant in ("sim", "sim+finetune", "real-only", "cv"):
-                xs, ys = [], []
-                for n, row in s2r["curves"].items():
-                    if variant in row:
-                        r = row[variant]
-                        xs.append(max(int(n), 1) if variant != "sim" else max(int(n), 1))
-                        ys.append(
-                            r["lateral_rmse"].get("3") if metric == "rmse3" else r["nll_per_point"]
-                        )
-                if xs:
-                    curves[variant] = (xs, ys)
-            p = figdir / f"sim_to_real_{metric}.png"
-            plot_curve(curves, p, "real training scenarios (0 plotted at 1)", yl, logx=True)
-            figs.setdefault("curves", []).append(p.name)
+    if cfg.sim2real:
+        metrics["sim_to_real"], names = sim2real_experiment(cfg, sset, out, figdir, progress)
+        figs.setdefault("curves", []).extend(names)
     metrics["seconds"] = round(time.time() - t_all, 1)
     metrics["figures"] = figs
     atomic_write_bytes(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2).encode())

@@ -260,6 +260,122 @@ def _open_run_log(run_dir: Path, start: int):
     return open(path, "a")
 
 
+@dataclass
+class _Loop:
+    """What the training loop carries between steps, and what a checkpoint saves of it."""
+
+    model: object
+    cfg: FitConfig
+    run_dir: Path | None
+    optim: object
+    gen: torch.Generator
+    step: int = 0
+    best: float = math.inf
+    bad_evals: int = 0
+    history: list = field(default_factory=list)
+
+    def save(self, step: int, name: str = "checkpoint.pt") -> None:
+        """An atomic checkpoint of the model, optimiser, RNG streams and loop state."""
+        if self.run_dir is None:
+            return
+        ps = {k: v.detach().cpu() for k, v in pyro.get_param_store().items()}
+        save_checkpoint(
+            self.run_dir / name,
+            self.model,
+            {
+                "step": step,
+                "best_val_nll": None if math.isinf(self.best) else self.best,
+                "bad_evals": self.bad_evals,
+                "history": self.history,
+                "fit_config": asdict(self.cfg),
+                "optim_state": self.optim.get_state(),
+                "param_store": ps,
+                "rng": {"torch": torch.get_rng_state(), "batches": self.gen.get_state()},
+            },
+        )
+
+    def restore(self, device) -> None:
+        """Continue from ``run_dir/checkpoint.pt``: weights, optimiser, RNG streams, history."""
+        if self.run_dir is None:
+            raise ValueError("resume=True needs run_dir")
+        model = self.model
+        state = load_checkpoint(self.run_dir / "checkpoint.pt", expect_model=model.name)
+        restore_model(model, state)
+        model.to(device)
+        pyro.clear_param_store()
+        pyro.module(model.name, model)  # register the restored weights
+        for k, v in state["param_store"].items():
+            if k in pyro.get_param_store():
+                pyro.get_param_store()[k].data.copy_(v.to(device))
+        self.optim.set_state(state["optim_state"])
+        self.gen.set_state(state["rng"]["batches"])
+        torch.set_rng_state(state["rng"]["torch"])
+        self.step = state["step"]
+        self.best = state["best_val_nll"] if state["best_val_nll"] else math.inf
+        self.bad_evals, self.history = state["bad_evals"], state["history"]
+
+    def validate(self, val: TaskSet, done: int) -> float:
+        """Validation NLL; a new best is saved as ``best.pt``."""
+        cfg = self.cfg
+        v = _finite_or_diverge(
+            validation_nll,
+            (self.model, val, cfg.val_tasks, cfg.val_samples),
+            "validation NLL",
+            done,
+            self.model,
+            self.run_dir,
+        )
+        if v < self.best - 1e-4:
+            self.best, self.bad_evals = v, 0
+            self.save(done, "best.pt")
+        else:
+            self.bad_evals += 1
+        return v
+
+
+def _mark_completed(run_dir: Path | None, step: int) -> None:
+    """The run folder says it is whole only once fit returns."""
+    if run_dir is not None:
+        saved = read_run_config(run_dir)
+        write_run_config(run_dir, {**saved, "completed": True, "final_step": step})
+
+
+def _fit_closed_form(model, train, val, cfg: FitConfig, run_dir, t_start: float) -> FitResult:
+    """Closed-form models: fit, the residual rule where it applies, save."""
+    model.fit_closed_form(train, model.normalizer)
+    if model.residual_predictive:
+        fit_residual_scale(model, val if val is not None else train)
+    best = validation_nll(model, val, cfg.val_tasks, cfg.val_samples) if val else None
+    if run_dir is not None:
+        extra = {"step": 0, "best_val_nll": best, "history": [], "fit_config": asdict(cfg)}
+        save_checkpoint(run_dir / "checkpoint.pt", model, extra)
+        save_checkpoint(run_dir / "best.pt", model, extra)
+    _mark_completed(run_dir, 0)
+    return FitResult(0, best, [], False, time.time() - t_start, 0.0)
+
+
+def _svi_step(svi, loop: _Loop, train: TaskSet, device, step: int) -> float:
+    """One SVI step on a fresh batch (eq. 5 per target point), with KL annealing."""
+    model, cfg = loop.model, loop.cfg
+    pairs = train.sample_pairs(cfg.batch_size, loop.gen)
+    batch = model.normalizer.transform(train.batch(pairs)).to(device)
+    model.kl_beta = min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
+    enc = model.encode(batch)  # Φ once per step, shared by model and guide
+    return _finite_or_diverge(svi.step, (batch, enc), "loss", step + 1, model, loop.run_dir)
+
+
+def _finish(loop: _Loop, train: TaskSet, val: TaskSet | None, end: int) -> None:
+    """``best.pt`` for a run without validation; the residual rule on the best weights."""
+    model, run_dir = loop.model, loop.run_dir
+    if val is None and run_dir is not None and not (run_dir / "best.pt").exists():
+        loop.save(end, "best.pt")
+    if model.residual_predictive:
+        if run_dir is not None and (run_dir / "best.pt").exists() and val is not None:
+            restore_model(model, load_checkpoint(run_dir / "best.pt"))
+        fit_residual_scale(model, val if val is not None else train)
+        loop.save(end, "best.pt")
+
+
 def fit(
     model,
     train: TaskSet,
@@ -274,7 +390,9 @@ def fit(
 
     The Pyro param store is cleared first (module parameters are registered by ``pyro.module``).
     ``resume=True`` continues from ``run_dir/checkpoint.pt``: the interrupted and resumed run
-    gives the same result as an uninterrupted one.
+    gives the same result as an uninterrupted one. The loop: a step (:func:`_svi_step`), a log
+    record every ``log_every`` steps with a validation every ``val_every`` (:meth:`_Loop.validate`),
+    a checkpoint every ``checkpoint_every`` (:meth:`_Loop.save`), early stopping on patience.
     """
     from tqdm.auto import tqdm
 
@@ -287,89 +405,28 @@ def fit(
     gen = torch.Generator().manual_seed(cfg.seed)
     if model.normalizer is None:
         model.normalizer = Normalizer.fit(train, seed=cfg.seed)
-    norm = model.normalizer
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
         write_run_config(run_dir, run_record(model, train, cfg, **(run_info or {})))
     t_start = time.time()
-
-    def completed(step: int) -> None:  # the run folder says it is whole only once fit returns
-        if run_dir is not None:
-            saved = read_run_config(run_dir)
-            write_run_config(run_dir, {**saved, "completed": True, "final_step": step})
-
-    if not model.trainable:  # closed-form models: fit, residual rule, save
-        model.fit_closed_form(train, norm)
-        if model.residual_predictive:
-            fit_residual_scale(model, val if val is not None else train)
-        best = validation_nll(model, val, cfg.val_tasks, cfg.val_samples) if val else None
-        if run_dir is not None:
-            extra = {"step": 0, "best_val_nll": best, "history": [], "fit_config": asdict(cfg)}
-            save_checkpoint(run_dir / "checkpoint.pt", model, extra)
-            save_checkpoint(run_dir / "best.pt", model, extra)
-        completed(0)
-        return FitResult(0, best, [], False, time.time() - t_start, 0.0)
+    if not model.trainable:
+        return _fit_closed_form(model, train, val, cfg, run_dir, t_start)
 
     optim = ClippedAdam({"lr": cfg.lr, "lrd": cfg.lr_decay, "clip_norm": cfg.clip_norm})
     svi = SVI(model.model, model.guide, optim, loss=PerPointELBO(_make_elbo(cfg)))
     device = _device(model)
-    start, best, bad_evals, history = 0, math.inf, 0, []
+    loop = _Loop(model, cfg, run_dir, optim, gen)
     if resume:
-        if run_dir is None:
-            raise ValueError("resume=True needs run_dir")
-        state = load_checkpoint(run_dir / "checkpoint.pt", expect_model=model.name)
-        restore_model(model, state)
-        model.to(device)
-        pyro.clear_param_store()
-        pyro.module(model.name, model)  # register the restored weights
-        for k, v in state["param_store"].items():
-            if k in pyro.get_param_store():
-                pyro.get_param_store()[k].data.copy_(v.to(device))
-        optim.set_state(state["optim_state"])
-        gen.set_state(state["rng"]["batches"])
-        torch.set_rng_state(state["rng"]["torch"])
-        start, best = state["step"], state["best_val_nll"] if state["best_val_nll"] else math.inf
-        bad_evals, history = state["bad_evals"], state["history"]
+        loop.restore(device)
+    start = loop.step
     log_f = _open_run_log(run_dir, start) if run_dir is not None else None
-
-    def checkpoint(step, name="checkpoint.pt"):
-        if run_dir is None:
-            return
-        ps = {k: v.detach().cpu() for k, v in pyro.get_param_store().items()}
-        save_checkpoint(
-            run_dir / name,
-            model,
-            {
-                "step": step,
-                "best_val_nll": None if math.isinf(best) else best,
-                "bad_evals": bad_evals,
-                "history": history,
-                "fit_config": asdict(cfg),
-                "optim_state": optim.get_state(),
-                "param_store": ps,
-                "rng": {"torch": torch.get_rng_state(), "batches": gen.get_state()},
-            },
-        )
-
     model.train()
-    bar = tqdm(
-        range(start, cfg.steps),
-        initial=start,
-        total=cfg.steps,
-        disable=not progress,
-        desc=f"fit {model.name}",
-        unit="step",
-    )
+    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, disable=not progress,
+               desc=f"fit {model.name}", unit="step")  # fmt: skip
     stopped, step, run_loss, t_loop = False, start, 0.0, time.time()
     try:
         for step in bar:
-            batch = norm.transform(train.batch(train.sample_pairs(cfg.batch_size, gen))).to(device)
-            model.kl_beta = (
-                min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
-            )
-            enc = model.encode(batch)  # Φ once per step, shared by model and guide
-            loss = _finite_or_diverge(svi.step, (batch, enc), "loss", step + 1, model, run_dir)
-            run_loss += loss
+            run_loss += _svi_step(svi, loop, train, device, step)
             done = step + 1
             if done % cfg.log_every == 0:
                 rec = {
@@ -381,53 +438,25 @@ def fit(
                 run_loss = 0.0
                 bar.set_postfix(elbo_per_point=f"{-rec['loss']:.3f}")
                 if val is not None and done % cfg.val_every == 0:
-                    v = _finite_or_diverge(
-                        validation_nll,
-                        (model, val, cfg.val_tasks, cfg.val_samples),
-                        "validation NLL",
-                        done,
-                        model,
-                        run_dir,
-                    )
-                    rec["val_nll"] = v
-                    if v < best - 1e-4:
-                        best, bad_evals = v, 0
-                        checkpoint(done, "best.pt")
-                    else:
-                        bad_evals += 1
-                history.append(rec)
+                    rec["val_nll"] = loop.validate(val, done)
+                loop.history.append(rec)
                 if log_f:
                     log_f.write(json.dumps(rec) + "\n")
                     log_f.flush()
             if done % cfg.checkpoint_every == 0 or done == cfg.steps:
-                checkpoint(done)
-            if cfg.patience is not None and bad_evals >= cfg.patience:
+                loop.save(done)
+            if cfg.patience is not None and loop.bad_evals >= cfg.patience:
                 stopped = True
-                checkpoint(done)
+                loop.save(done)
                 break
-    except KeyboardInterrupt:
+    finally:
         bar.close()
         if log_f:
             log_f.close()
-        raise
-    bar.close()
-    if log_f:
-        log_f.close()
     end = step + 1 if cfg.steps > start else start
-    if val is None and run_dir is not None and not (run_dir / "best.pt").exists():
-        checkpoint(end, "best.pt")
-    if model.residual_predictive:
-        if run_dir is not None and (run_dir / "best.pt").exists() and val is not None:
-            restore_model(model, load_checkpoint(run_dir / "best.pt"))
-        fit_residual_scale(model, val if val is not None else train)
-        checkpoint(end, "best.pt")
+    _finish(loop, train, val, end)
     elapsed = time.time() - t_loop
-    completed(end)
-    return FitResult(
-        end,
-        None if math.isinf(best) else best,
-        history,
-        stopped,
-        time.time() - t_start,
-        (end - start) / max(elapsed, 1e-9),
-    )
+    _mark_completed(run_dir, end)
+    best = None if math.isinf(loop.best) else loop.best
+    return FitResult(end, best, loop.history, stopped, time.time() - t_start,
+                     (end - start) / max(elapsed, 1e-9))  # fmt: skip
