@@ -281,23 +281,31 @@ def plot_trajectory_overlay(groups: dict, path, title="lane changes, lateral off
     plt.close(fig)
 
 
-def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title=None):
+def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title=None, ncols=4):
     """Predictive samples of the lateral offset at one horizon from forecasts at t0 = -2 s,
-    split by the true outcome (``outcome -> {model: array of samples}``): one panel per model,
-    one histogram per outcome."""
+    split by the true outcome (``outcome -> {model: array of samples}``): one panel per model
+    (in the order first given, ``ncols`` per row), one histogram per outcome."""
     plt = _plt()
-    models = sorted({m for d in samples_by_outcome.values() for m in d})
-    fig, axes = plt.subplots(1, len(models), figsize=(3.6 * len(models), 3.2), sharey=True,
-                             squeeze=False)  # fmt: skip
+    models = list(dict.fromkeys(m for d in samples_by_outcome.values() for m in d))
+    ncols = max(1, min(ncols, len(models)))
+    nrows = -(-len(models) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.4 * ncols, 2.9 * nrows), sharex=True,
+                             sharey=True, squeeze=False)  # fmt: skip
     colour = {"left": "tab:red", "right": "tab:green", "keep": "tab:grey"}
-    for ax, m in zip(axes[0], models, strict=True):
-        for outcome, d in samples_by_outcome.items():
+    for ax, m in zip(axes.flat, models, strict=False):
+        for outcome in ("left", "keep", "right"):
+            d = samples_by_outcome.get(outcome, {})
             if m in d and len(d[m]):
                 ax.hist(np.asarray(d[m]), bins=40, range=(-5, 5), density=True, alpha=0.45,
-                        color=colour.get(outcome), label=outcome)  # fmt: skip
+                        color=colour[outcome], label=outcome)  # fmt: skip
         ax.set_title(m, fontsize=9)
-        ax.set_xlabel(f"lateral offset {horizon_label} (m)")
-    axes[0][0].set_ylabel("predictive density")
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(models) :]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel(f"lateral offset {horizon_label} (m)", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("predictive density", fontsize=8)
     axes[0][0].legend(fontsize=7, title="true outcome", title_fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)

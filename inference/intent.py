@@ -7,15 +7,16 @@ mixture of its S Gaussian components gives, exactly (no sampling), the probabili
 lateral offset ``horizon_s`` ahead is
 
 * ``left``: below ``-threshold`` (left is negative lateral offset),
-* ``keep``: within ``threshold`` of the lane at t0,
+* ``keep``: within ``threshold`` of where the vehicle was at t0,
 * ``right``: above ``+threshold``.
 
 :func:`intent_summary` reports the mean mass on the true outcome (overall and per outcome) and
 how often the outcome with the most mass is the true one; :func:`intent_samples` draws from the
-mixtures for :func:`arnp_pyro.plotting.plot_intent`. A model that ignores intent (constant
-velocity) puts nearly all its mass on ``keep``: its ``mass_correct`` (the mean over the outcomes
-present, so that the many lane keepings do not dominate) is then about one third, the floor to
-beat.
+mixtures for :func:`arnp_pyro.plotting.plot_intent`. ``mass_correct`` is the mean over the
+outcomes present, so that the many lane keepings do not dominate: a model that predicts no
+lateral motion at all scores one third. Constant velocity scores more, since at t0 = -2 s many
+changes have begun to move sideways (on the simulator's test set it scored 0.65): it is the
+floor a model that claims to see intent must beat.
 """
 
 from __future__ import annotations

@@ -724,7 +724,8 @@ def _intent_lines(it: dict) -> list[str]:
         "",
         f"Predictive probability of the true outcome: left below -{first['threshold_m']:g} m, "
         f"keep within ±{first['threshold_m']:g} m, right above; forecasts {first['n']}. "
-        "'balanced' is the mean over the outcomes (one third for a model blind to intent); "
+        "'balanced' is the mean over the outcomes (one third for a model predicting no lateral "
+        "motion; constant velocity, which extrapolates the motion begun by t0, is the floor); "
         "'top = truth' how often the outcome with the most mass is the true one. Figure: "
         "`intent.png`.",
         "",
