@@ -179,12 +179,16 @@ class StudyConfig:
     history_s: float | None = None  # default: as arnp reproduce chooses for the data
     horizon_s: float = 4.0
     storage: str | None = None  # default sqlite:///DIR/study.db
+    # Optuna heartbeat of running trials (s); a trial silent for 3 beats is failed (a dead worker)
+    heartbeat_s: int = 30
 
     def __post_init__(self):
         if self.budget <= 0:
             raise ValueError(f"budget must be > 0, got {self.budget}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.heartbeat_s < 1:
+            raise ValueError(f"heartbeat_s must be >= 1, got {self.heartbeat_s}")
         unknown = set(self.ablations) - set(ABLATIONS)
         if unknown:
             raise ValueError(f"unknown ablations {sorted(unknown)}; known: {list(ABLATIONS)}")
@@ -230,7 +234,9 @@ def _storage(cfg: StudyConfig, out: Path):
     import optuna
 
     url = cfg.storage or f"sqlite:///{(out / 'study.db').resolve()}"
-    return optuna.storages.RDBStorage(url, heartbeat_interval=30, grace_period=90)
+    return optuna.storages.RDBStorage(
+        url, heartbeat_interval=cfg.heartbeat_s, grace_period=3 * cfg.heartbeat_s
+    )
 
 
 def _complete(study) -> list:

@@ -173,3 +173,56 @@ def test_only_the_first_trials_count():
     st.optimize(lambda t: t.suggest_float("x", 0, 10), n_trials=4)
     b = _best(st, 2)
     assert b["trials"] == 2 and b["best_val_nll"] == 4.0
+
+
+def test_a_study_killed_during_a_trial_marks_it_and_completes(tmp_path):
+    """SIGKILL while a trial runs: the rerun fails that trial through the heartbeat (it is
+    marked, not counted), still completes the same number of trials, and writes the report."""
+    import os
+    import signal
+    import sqlite3
+    import subprocess
+    import sys
+    import time
+
+    import optuna
+
+    kw = {**TINY, "models": ("arnp",), "trial_steps": 40, "seeds": (0,), "heartbeat_s": 1}
+    code = (
+        "from arnp_pyro.inference.study import StudyConfig, study; "
+        f"study(StudyConfig(**{kw!r}), {str(tmp_path)!r}, progress=False)"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    db = tmp_path / "study.db"
+
+    def states():
+        if not db.exists():
+            return {}
+        try:
+            with sqlite3.connect(db) as c:
+                return dict(c.execute("select state, count(*) from trials group by state"))
+        except sqlite3.OperationalError:  # tables not created yet
+            return {}
+
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and not (
+            states().get("COMPLETE", 0) >= 1 and states().get("RUNNING", 0) >= 1
+        ):
+            time.sleep(0.1)
+        assert states().get("RUNNING", 0) >= 1, f"no running trial to kill: {states()}"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    time.sleep(4)  # past the grace period of 3 heartbeats
+    doc = study(StudyConfig(**kw), tmp_path, progress=False)
+    st = optuna.load_study(study_name="causal-arnp", storage=f"sqlite:///{db}")
+    by = {
+        s.name: n for s, n in __import__("collections").Counter(t.state for t in st.trials).items()
+    }
+    assert by.get("COMPLETE") >= kw["trials"] and by.get("FAIL", 0) >= 1, by
+    assert "RUNNING" not in by
+    assert doc["tuned"]["models"]["arnp"]["trials"] == kw["trials"]
+    assert (tmp_path / "study.md").exists() and doc["seeds"]["arnp"]["seeds"] == 1
