@@ -37,6 +37,7 @@ __all__ = [
     "side_masses",
     "intent_summary",
     "intent_samples",
+    "intent_lines",
 ]
 
 OUTCOMES = ("left", "keep", "right")
@@ -111,3 +112,38 @@ def intent_samples(
     for i, kind in enumerate(sub.kind):
         res.setdefault(kind, []).append(lat[:, i].numpy())
     return {k: np.concatenate(v) for k, v in res.items()}
+
+
+def _f(v, nd=2):
+    return "—" if v is None else f"{v:.{nd}f}"
+
+
+def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", level="##") -> list:
+    """A report section: one row per model of :func:`intent_summary` results."""
+    if not summaries:
+        return []
+    first = next(iter(summaries.values()))
+    if first.get("mass_correct") is None:
+        return []
+    lines = [
+        "",
+        f"{level} Intent: forecasts at t0 = {first['t0']:g} s, lateral offset "
+        f"{first['horizon_s']:g} s ahead" + (f" ({where})" if where else ""),
+        "",
+        f"Predictive probability of the true outcome: left below -{first['threshold_m']:g} m, "
+        f"keep within ±{first['threshold_m']:g} m, right above; forecasts {first['n']}. "
+        "'balanced' is the mean over the outcomes (one third for a model predicting no lateral "
+        "motion; constant velocity, which extrapolates the motion begun by t0, is the floor); "
+        "'top = truth' how often the outcome with the most mass is the true one. Figure: "
+        f"`{figure}`.",
+        "",
+        "| model | balanced | left | keep | right | top = truth |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m, v in summaries.items():
+        b = v["by_outcome"]
+        lines.append(
+            f"| {m} | {_f(v['mass_correct'])} | {_f(b.get('left'))} | {_f(b.get('keep'))} | "
+            f"{_f(b.get('right'))} | {_f(v['accuracy'])} |"
+        )
+    return [*lines, ""]

@@ -38,6 +38,7 @@ from .checkpoint import completed_run, load_run, matches_run
 from .compare import paired_bootstrap
 from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
 from .evaluate import RELIABILITY_LEVELS, collect, evaluate
+from .intent import intent_lines, intent_samples, intent_summary
 from .metrics import horizon_index
 from .predict import mixture_draws
 from .study import fit_fields
@@ -522,11 +523,31 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
+        if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
+            name = _intent_figure(protocol, fc, figdir, cfg.seed)
+            if name:
+                section[protocol]["intent"] = {n: intent_summary(f) for n, f in fc.items()}
+                figs[protocol].append(name)
         for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
             paired = _paired_against_best(section[protocol]["models"], fc, cfg.seed, group=group)
             if paired:
                 section[protocol][key] = paired
     return figs
+
+
+def _intent_figure(protocol: str, forecasts: dict, figdir: Path, seed: int) -> str | None:
+    """Predictive draws 3 s ahead of the forecasts at t0 = -2 s by true outcome, per model."""
+    from arnp_pyro.plotting import plot_intent
+
+    samples = {}
+    for n, f in forecasts.items():
+        for kind, draws in intent_samples(f, seed=seed).items():
+            samples.setdefault(kind, {})[n] = draws
+    if not samples:
+        return None
+    p = figdir / f"{protocol}_intent.png"
+    plot_intent(samples, p, title=f"predictive samples 3 s ahead from t0 = -2 s ({protocol})")
+    return p.name
 
 
 def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
@@ -872,6 +893,7 @@ def write_report(metrics: dict, path) -> None:
             lines += [f"Skipped: {pm['skipped']}", ""]
             continue
         lines += _phase_table(pm, hs)
+        lines += intent_lines(pm.get("intent") or {}, figure=f"{protocol}_intent.png", level="###")
         lines += [
             "### Table I layout: lateral error of the predictive mean (m), NLL",
             "",

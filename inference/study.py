@@ -44,6 +44,7 @@ from arnp_pyro.data.schema import atomic_write_bytes
 
 from .compare import paired_bootstrap
 from .evaluate import collect, scores
+from .intent import intent_lines
 from .svi import FitConfig, fit_config_for
 
 __all__ = [
@@ -715,33 +716,5 @@ def write_study_report(doc: dict, path) -> None:
                 f"{d(s['nll'], base['nll'], 3)} | "
                 f"{d(s['coverage_90_3s'], base['coverage_90_3s'])} |"
             )
-    lines += _intent_lines(doc.get("intent") or {})
+    lines += intent_lines(doc.get("intent") or {}, "first seed")
     Path(path).write_text("\n".join(lines) + "\n")
-
-
-def _intent_lines(it: dict) -> list[str]:
-    if not it:
-        return []
-    first = next(iter(it.values()))
-    lines = [
-        "",
-        f"## Intent: forecasts at t0 = {first['t0']:g} s, lateral offset {first['horizon_s']:g} s "
-        "ahead (first seed)",
-        "",
-        f"Predictive probability of the true outcome: left below -{first['threshold_m']:g} m, "
-        f"keep within ±{first['threshold_m']:g} m, right above; forecasts {first['n']}. "
-        "'balanced' is the mean over the outcomes (one third for a model predicting no lateral "
-        "motion; constant velocity, which extrapolates the motion begun by t0, is the floor); "
-        "'top = truth' how often the outcome with the most mass is the true one. Figure: "
-        "`intent.png`.",
-        "",
-        "| model | balanced | left | keep | right | top = truth |",
-        "|---|---|---|---|---|---|",
-    ]
-    for m, v in it.items():
-        b = v["by_outcome"]
-        lines.append(
-            f"| {m} | {_f(v['mass_correct'])} | {_f(b.get('left'))} | {_f(b.get('keep'))} | "
-            f"{_f(b.get('right'))} | {_f(v['accuracy'])} |"
-        )
-    return lines

@@ -63,6 +63,11 @@ def test_reproduce_tiny(tmp_path):
     for v in pb.values():  # ARNP against the only other model, cv
         assert v["against"] == "cv" and v["ci95"][0] <= v["difference"] <= v["ci95"][1]
     assert pb and "paired bootstrap over test scenarios" in report
+    it = on_disk["protocols"]["causal"]["intent"]  # every model, causal only (no target lane)
+    assert set(it) == {"arnp", "cv"} and "intent" not in on_disk["protocols"]["paper"]
+    assert all(0.0 <= v["mass_correct"] <= 1.0 for v in it.values())
+    assert "### Intent: forecasts at t0 = -2 s" in report
+    assert (tmp_path / "out" / "figures" / "causal_intent.png").stat().st_size > 5_000
     figs = list((tmp_path / "out" / "figures").glob("*.png"))
     assert any("pit_ecdf_arnp" in f.name for f in figs) and len(figs) >= 8
     # a second call reuses the trained runs and gives the same numbers
