@@ -29,6 +29,7 @@ from arnp_pyro.data import ScenarioSet, load_any, simulate
 from arnp_pyro.data.schema import SchemaError, atomic_write_bytes
 
 from .evaluate import collect, scores
+from .study import _f, _summary, fit_fields
 
 __all__ = [
     "CrossSiteConfig",
@@ -122,24 +123,6 @@ def _speeds(sset: ScenarioSet) -> dict:
     return {"p05": float(q[0]), "p50": float(q[1]), "p95": float(q[2])}
 
 
-def _summary(res: dict) -> dict:
-    def block(b):
-        if not b:
-            return None
-        ph = b["per_horizon"]
-        return {
-            "lateral_rmse": {h: ph.get(h, {}).get("lateral_rmse") for h in ("1", "2", "3", "4")},
-            "longitudinal_rmse": {
-                h: ph.get(h, {}).get("longitudinal_rmse") for h in ("1", "2", "3", "4")
-            },
-            "coverage_90_3s": ph.get("3", {}).get("coverage_90"),
-            "nll": b["trajectory"]["nll_per_point"],
-            "n": b["trajectory"].get("n_tasks"),
-        }
-
-    return {"all": block(res), "crossing": block(res.get("per_phase", {}).get("crossing"))}
-
-
 def _protocol(cfg: CrossSiteConfig, sets: dict) -> str:
     if cfg.protocol:
         return cfg.protocol
@@ -159,7 +142,6 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
         _train_or_reuse,
         _with_task_seconds,
     )
-    from .study import fit_fields
 
     cfg = cfg or CrossSiteConfig()
     for spec in cfg.sites:
@@ -231,10 +213,6 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
     atomic_write_bytes(out / "cross_site.json", json.dumps(_jsonable(doc), indent=2).encode())
     write_cross_site_report(doc, out / "cross_site.md")
     return doc
-
-
-def _f(v, nd=2):
-    return "—" if v is None else f"{v:.{nd}f}"
 
 
 def _table(res: dict, pairs: list, cell) -> list[str]:

@@ -114,10 +114,6 @@ def intent_samples(
     return {k: np.concatenate(v) for k, v in res.items()}
 
 
-def _f(v, nd=2):
-    return "—" if v is None else f"{v:.{nd}f}"
-
-
 def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", level="##") -> list:
     """A report section: one row per model of :func:`intent_summary` results."""
     if not summaries:
@@ -125,6 +121,10 @@ def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", l
     first = next(iter(summaries.values()))
     if first.get("mass_correct") is None:
         return []
+
+    def _f(v, nd=2):
+        return "—" if v is None else f"{v:.{nd}f}"
+
     lines = [
         "",
         f"{level} Intent: forecasts at t0 = {first['t0']:g} s, lateral offset "
