@@ -13,6 +13,8 @@ version 1 (roles re-assigned at every frame from where the ego is then, target-l
 ``causal``) are shown to fail the same tests.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -86,8 +88,8 @@ def sim_variant(base: ScenarioSet, side: str, accel: float, move_s: float = 4.0)
     return ScenarioSet(tr, sc)
 
 
-def _inputs(sset, protocol, cls=TaskSet, frame=None):
-    ts = cls(sset, TaskConfig(protocol=protocol))
+def _inputs(sset, protocol, cls=TaskSet, frame=None, **task):
+    ts = cls(sset, TaskConfig(protocol=protocol, **task))
     sid = sset.scenarios["scenario_id"].iloc[0] if frame is None else frame[0]
     if frame is None:
         m = 0
@@ -111,6 +113,36 @@ def test_causal_inputs_ignore_the_ego_future_simulator(sim_base):
         assert all(_same(ref, b).values()), (s, a, _same(ref, b))
         assert not torch.equal(ref.yt, b.yt)  # the futures really differ
     assert ref.mask_c.all() and ref.mask_t.all()
+
+
+class _FutureSpeedFrame(TaskSet):
+    """A mutant: the moving frame at the ego's mean speed over the horizon (after t0)."""
+
+    def batch(self, pairs, with_targets=True):
+        b = super().batch(pairs, with_targets)
+        v = b.yt[:, -1, 1] / b.lead[:, -1]  # [B] m/s, from the future
+        return replace(b, frame_v=torch.stack([torch.zeros_like(v), v], -1))
+
+
+@pytest.mark.parametrize("cls", [TaskSet, _FutureSpeedFrame])
+def test_moving_frame_inputs_ignore_the_ego_future(sim_base, cls):
+    """What the model sees in the moving frame (normalised inputs, context outputs, frame
+    speed) is the same for every future of the ego; the mutant that takes the frame's speed
+    from after t0 is caught."""
+    from arnp_pyro.data import Normalizer
+
+    norm = Normalizer.fit(TaskSet(sim_base, TaskConfig(moving_frame=True)))
+    seen = []
+    for s, a in SIDES_ACCELS:
+        b = _inputs(sim_variant(sim_base, s, a), "causal", cls, moving_frame=True)
+        seen.append((norm.transform(b), b))
+    ref, ref_raw = seen[0]
+    same = [
+        torch.equal(ref.xc, n.xc) and torch.equal(ref.xt, n.xt) and torch.equal(ref.yc, n.yc)
+        and torch.equal(ref_raw.frame_v, b.frame_v)
+        for n, b in seen[1:]
+    ]  # fmt: skip
+    assert all(same) == (cls is TaskSet), same
 
 
 def test_paper_inputs_ignore_the_ego_future_simulator(sim_base):
