@@ -38,6 +38,7 @@ __all__ = [
     "intent_summary",
     "intent_samples",
     "intent_lines",
+    "plot_intent_of",
 ]
 
 OUTCOMES = ("left", "keep", "right")
@@ -147,3 +148,18 @@ def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", l
             f"{_f(b.get('right'))} | {_f(v['accuracy'])} |"
         )
     return [*lines, ""]
+
+
+def plot_intent_of(forecasts: dict, path, title: str, seed: int = 0) -> bool:
+    """:func:`arnp_pyro.plotting.plot_intent` of ``model -> Forecasts``; False (nothing drawn)
+    when no forecast is made at t0 = -2 s."""
+    from arnp_pyro.plotting import plot_intent
+
+    samples = {}
+    for name, f in forecasts.items():
+        for kind, draws in intent_samples(f, seed=seed).items():
+            samples.setdefault(kind, {})[name] = draws
+    if not samples:
+        return False
+    plot_intent(samples, path, title=title)
+    return True

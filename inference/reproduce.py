@@ -38,7 +38,7 @@ from .checkpoint import completed_run, load_run, matches_run
 from .compare import paired_bootstrap
 from .diagnostics import arviz_versions, plot_pit_ecdf, to_datatree
 from .evaluate import RELIABILITY_LEVELS, collect, evaluate
-from .intent import intent_lines, intent_samples, intent_summary
+from .intent import intent_lines, intent_summary, plot_intent_of
 from .metrics import horizon_index
 from .predict import mixture_draws
 from .study import fit_fields
@@ -524,8 +524,9 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
         if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
-            name = _intent_figure(protocol, fc, figdir, cfg.seed)
-            if name:
+            name = f"{protocol}_intent.png"
+            title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"
+            if plot_intent_of(fc, figdir / name, title, seed=cfg.seed):
                 section[protocol]["intent"] = {n: intent_summary(f) for n, f in fc.items()}
                 figs[protocol].append(name)
         for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
@@ -533,21 +534,6 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
             if paired:
                 section[protocol][key] = paired
     return figs
-
-
-def _intent_figure(protocol: str, forecasts: dict, figdir: Path, seed: int) -> str | None:
-    """Predictive draws 3 s ahead of the forecasts at t0 = -2 s by true outcome, per model."""
-    from arnp_pyro.plotting import plot_intent
-
-    samples = {}
-    for n, f in forecasts.items():
-        for kind, draws in intent_samples(f, seed=seed).items():
-            samples.setdefault(kind, {})[n] = draws
-    if not samples:
-        return None
-    p = figdir / f"{protocol}_intent.png"
-    plot_intent(samples, p, title=f"predictive samples 3 s ahead from t0 = -2 s ({protocol})")
-    return p.name
 
 
 def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:

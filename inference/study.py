@@ -483,28 +483,23 @@ def predict_ablations(cfg: StudyConfig, out: Path, test) -> list[dict]:
 def intent(cfg: StudyConfig, out: Path, test, models) -> dict:
     """Intent at t0 = -2 s (:mod:`.intent`) for the first seed of every model, and its figure
     ``DIR/intent.png`` (predictive samples 3 s ahead by true outcome)."""
-    from arnp_pyro.plotting import plot_intent
-
-    from .intent import INTENT_T0, intent_samples, intent_summary, pairs_at_t0
+    from .intent import INTENT_T0, intent_summary, pairs_at_t0, plot_intent_of
 
     pairs = pairs_at_t0(test, INTENT_T0)
     if not pairs:
         return {}
-    res, samples = {}, {}
-    for m in models:
-        f = collect(
-            _first_seed_model(cfg, out, m), test, cfg.num_samples, cfg.seeds[0], pairs=pairs
-        )
-        res[m] = intent_summary(f)
-        for kind, draws in intent_samples(f, seed=cfg.seeds[0]).items():
-            samples.setdefault(kind, {})[m] = draws
-    plot_intent(
-        samples,
+    fc = {
+        m: collect(_first_seed_model(cfg, out, m), test, cfg.num_samples, cfg.seeds[0], pairs=pairs)
+        for m in models
+    }
+    plot_intent_of(
+        fc,
         out / "intent.png",
-        title=f"predictive samples 3 s ahead from t0 = {INTENT_T0:g} s, by the true outcome "
+        f"predictive samples 3 s ahead from t0 = {INTENT_T0:g} s, by the true outcome "
         f"(protocol {cfg.protocol}, first seed)",
+        seed=cfg.seeds[0],
     )
-    return res
+    return {m: intent_summary(f) for m, f in fc.items()}
 
 
 def _paired(cfg: StudyConfig, out: Path, seeds_tab: dict, test) -> dict:

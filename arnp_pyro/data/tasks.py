@@ -90,8 +90,9 @@ class TaskConfig:
     eval_t0_max_s: float | None = None
     # True: positions and longitudinal velocities of every input in a frame moving along the road
     # at the ego's longitudinal speed at t0 (a Galilean change of frame), so that no input
-    # changes when every vehicle drives faster by the same amount (a faster site); the targets
-    # stay the offsets in the road frame
+    # changes when every vehicle drives faster by the same amount (a faster site). A batch's
+    # yc / yt stay road-frame offsets: the Normalizer moves them into the frame (what the model
+    # learns) and predict() moves the forecasts back (Batch.frame_v)
     moving_frame: bool = False
 
     def __post_init__(self):
@@ -486,12 +487,13 @@ class TaskSet:
         rel = S.clone()
         rel[..., 0] = S[..., 0] - ego0[:, None, None, None, 0]
         rel[..., 1] = S[..., 1] - ego0[:, None, None, None, 1]
+        tau = (win - k0[:, None, None]).float() * c.dt  # [B, N, L] s from t0
         if c.moving_frame:  # the frame moving at the ego's longitudinal speed at t0
             v0 = ego0[:, None, None, None, 3]  # [B, 1, 1, 1]
-            rel[..., 1] = rel[..., 1] - v0 * ((win - k0[:, None, None]).float() * c.dt)[..., None]
+            rel[..., 1] = rel[..., 1] - v0 * tau[..., None]
             rel[..., 3] = rel[..., 3] - v0
         feats = torch.cat([rel, P[..., None].float()], dim=-1) * P[..., None].float()  # [B,N,L,9,5]
-        tw = (win - k0[:, None, None]).float() * c.dt / c.horizon_s  # [B, N, L]
+        tw = tau / c.horizon_s  # [B, N, L]
         x = torch.cat([feats.flatten(-2), tw[..., None]], dim=-1)  # [B, N, L, F]
         pc = pts.clamp(0, T - 1)
         ego_pts = st.ego_t[m[:, None].expand_as(pc), pc]  # [B, N, 4]
