@@ -1,5 +1,6 @@
 """Figures: error against horizon, reliability, sharpness against calibration, learning curves,
-and fan charts of single forecasts (the paper's Fig. 4/5 in the plane)."""
+fan charts of single forecasts (in the plane, and against time for every model), error against
+horizon per manoeuvre phase, the paper's Fig. 4/5 and the intent histograms."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ __all__ = [
     "plot_sharpness_calibration",
     "plot_curve",
     "plot_fan_chart",
+    "plot_fan_charts",
+    "plot_error_by_phase",
     "lane_change_scene",
     "plot_lane_change_3d",
     "plot_trajectory_overlay",
@@ -75,7 +78,7 @@ def plot_reliability_diagram(curves: dict, levels, path, title: str | None = Non
     hs = sorted({h for c in curves.values() for h in c.get("raw", {})}, key=float)
     if not hs:
         return
-    fig, axes = plt.subplots(1, len(hs), figsize=(3.4 * len(hs), 3.9), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(hs), figsize=(3.4 * len(hs), 4.4), sharey=True, squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, h in zip(axes[0], hs, strict=True):
         ax.plot([0, 1], [0, 1], "k:", lw=1, label="ideal")
@@ -98,7 +101,7 @@ def plot_reliability_diagram(curves: dict, levels, path, title: str | None = Non
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.12, 1, 0.95 if title else 1))
+    fig.tight_layout(rect=(0, 0.2, 1, 0.95 if title else 1))  # the legend below the x labels
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -159,6 +162,82 @@ def plot_fan_chart(history, truth, mean, std, path, title=""):
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = None):
+    """Lateral offset against time, ``grid``: row label -> model -> series (``t_hist``, ``hist``,
+    ``t``, ``truth``, ``median``, ``bands``: level -> (lo, hi)); one row per forecast, one column
+    per model (the order first given), the same axes on a row."""
+    plt = _plt()
+    rows = list(grid)
+    models = list(dict.fromkeys(m for r in grid.values() for m in r))
+    fig, axes = plt.subplots(len(rows), len(models), figsize=(2.6 * len(models), 2.5 * len(rows)),
+                             sharex=True, sharey="row", squeeze=False)  # fmt: skip
+    for r, label in enumerate(rows):
+        for c, m in enumerate(models):
+            ax = axes[r][c]
+            s = grid[label].get(m)
+            if s is None:
+                ax.axis("off")
+                continue
+            for k, level in enumerate(levels):
+                lo, hi = s["bands"][level]
+                ax.fill_between(s["t"], lo, hi, color="tab:blue", alpha=0.18 + 0.17 * k, lw=0,
+                                label=f"{int(round(level * 100))}% interval")  # fmt: skip
+            ax.plot(s["t_hist"], s["hist"], color="tab:orange", lw=2.5, label="observed")
+            ax.plot(s["t"], s["truth"], color="tab:orange", lw=1, label="ground truth")
+            ax.plot(s["t"], s["median"], color="k", lw=1.2, label="predictive median")
+            ax.axvline(0, color="grey", lw=0.6, ls=":")
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(m, fontsize=9)
+            if c == 0:
+                ax.set_ylabel(f"{label}\nlateral offset (m)", fontsize=7)
+            if r == len(rows) - 1:
+                ax.set_xlabel("time from t0 (s)", fontsize=8)
+            ax.tick_params(labelsize=7)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.06 if len(rows) > 1 else 0.1, 1, 0.95 if title else 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_error_by_phase(rows: dict, path, title: str | None = None):
+    """Metrics against horizon, ``rows``: y label -> group -> model -> {horizon: value}; one row
+    per metric, one column per group ("all" first, then the phases), every model on each panel
+    (one colour per model throughout)."""
+    plt = _plt()
+    order = ["all", "crossing", "before", "after", "keep"]
+    groups = [g for g in order if any(g in v for v in rows.values())]
+    models = list(dict.fromkeys(m for v in rows.values() for d in v.values() for m in d))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = {m: colours[i % len(colours)] for i, m in enumerate(models)}
+    fig, axes = plt.subplots(len(rows), len(groups), figsize=(3.0 * len(groups), 2.8 * len(rows)),
+                             sharex=True, sharey="row", squeeze=False)  # fmt: skip
+    for r, (ylabel, by_group) in enumerate(rows.items()):
+        for c, g in enumerate(groups):
+            ax = axes[r][c]
+            for m, vals in by_group.get(g, {}).items():
+                hs = sorted(vals)
+                ax.plot(hs, [vals[h] for h in hs], marker="o", ms=3, color=colour[m], label=m)
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(g, fontsize=9)
+            if c == 0:
+                ax.set_ylabel(ylabel, fontsize=8)
+            if r == len(rows) - 1:
+                ax.set_xlabel("horizon (s)", fontsize=8)
+            ax.tick_params(labelsize=7)
+    handles = [plt.Line2D([], [], color=colour[m], marker="o", ms=3) for m in models]
+    fig.legend(handles, models, loc="lower center", ncol=min(len(models), 8), fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.08, 1, 0.94 if title else 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -302,8 +381,10 @@ def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title
         ax.grid(alpha=0.3)
     for ax in axes.flat[len(models) :]:
         ax.axis("off")
-    for ax in axes[-1]:
-        ax.set_xlabel(f"lateral offset {horizon_label} (m)", fontsize=8)
+    for c in range(ncols):  # the x axis under the lowest panel of each column
+        r = max(r for r in range(nrows) if r * ncols + c < len(models) or r == 0)
+        axes[r][c].tick_params(labelbottom=True)
+        axes[r][c].set_xlabel(f"lateral offset {horizon_label} (m)", fontsize=8)
     for ax in axes[:, 0]:
         ax.set_ylabel("predictive density", fontsize=8)
     axes[0][0].legend(fontsize=7, title="true outcome", title_fontsize=7)

@@ -87,6 +87,7 @@ class ReproduceConfig:
     few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
     reuse: bool = True
     threads: int | None = None
+    device: str = "cpu"  # where models train and predict (the data is built on the CPU)
     sim2real: bool = False  # train on simulated (ego-only) data, test on the given real data
     sim2real_model: str = "arnp"
     sim2real_n_sim: int | None = None  # default 600 (quick 150)
@@ -217,10 +218,10 @@ def _train_or_reuse(
 ):
     from arnp_pyro.models import build
 
-    model = build(name, model_overrides or {}, seed=cfg.seed)
+    model = build(name, model_overrides or {}, seed=cfg.seed).to(cfg.device)
     same = cfg.reuse and matches_run(run_dir, fcfg, train.config, model)
     if same and completed_run(run_dir, fcfg, train.config, model):
-        model, _, _ = load_run(run_dir)
+        model, _, _ = load_run(run_dir, device=cfg.device)
         return model, {
             "reused": True,
             "seconds": None,
@@ -240,7 +241,7 @@ def _train_or_reuse(
         progress=progress,
         run_info={"seed": cfg.seed, "n_train": len(train), "n_val": len(val)},
     )
-    model, _, _ = load_run(run_dir)  # the best validation checkpoint
+    model, _, _ = load_run(run_dir, device=cfg.device)  # the best validation checkpoint
     return model, {
         "reused": False,
         "seconds": round(time.time() - t, 1),
@@ -340,6 +341,8 @@ def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks)
         plot_sharpness_calibration,
     )
 
+    from .figures import plot_error_by_phase_of, plot_fan_charts_of
+
     figdir.mkdir(parents=True, exist_ok=True)
     made = []
     per_h = {m: {float(h): v for h, v in r["per_horizon"].items()} for m, r in results.items()}
@@ -397,6 +400,16 @@ def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks)
             made.append(p.name)
         except Exception as e:  # a plot must not lose the numbers
             print(f"warning: PIT plot for {m} failed: {e}")
+    p = figdir / f"{protocol}_error_by_phase.png"
+    if plot_error_by_phase_of(
+        results, p, title=f"error against horizon by manoeuvre phase, protocol {protocol}"
+    ):
+        made.append(p.name)
+    p = figdir / f"{protocol}_fan_charts_time.png"
+    if plot_fan_charts_of(
+        forecasts, tasks, p, title=f"lateral forecasts against time, protocol {protocol}"
+    ):
+        made.append(p.name)
     if "arnp" in forecasts:
         f = forecasts["arnp"]
         # the forecast nearest the crossing, from the first test scenario
@@ -520,6 +533,10 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
             res[n] = {
                 "per_horizon": _by_horizon(r["per_horizon"]),
                 "calibration": {k: _by_horizon(cal[k]) for k in ("before", "isotonic") if k in cal},
+                "per_phase": {
+                    g: {"per_horizon": _by_horizon(v["per_horizon"])}
+                    for g, v in r.get("per_phase", {}).items()
+                },
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
         figs[protocol] = _figures(protocol, res, fc, figdir, te)
@@ -1017,7 +1034,13 @@ def write_report(metrics: dict, path) -> None:
 
 
 def evaluate_runs(
-    runs: list, data, out_dir, num_samples: int = 32, seed: int = 0, split: str = "test"
+    runs: list,
+    data,
+    out_dir,
+    num_samples: int = 32,
+    seed: int = 0,
+    split: str = "test",
+    device: str = "cpu",
 ) -> dict:
     """Evaluate existing run directories on any readable data set (``arnp evaluate``)."""
     out = Path(out_dir)
@@ -1042,7 +1065,7 @@ def evaluate_runs(
     }
     t = time.time()
     for run in runs:
-        model, tc, cfg = load_run(run)
+        model, tc, cfg = load_run(run, device=device)
         tc.eval_t0_step_s = 0.5
         pm = metrics["protocols"].setdefault(tc.protocol, {"models": {}})
         try:

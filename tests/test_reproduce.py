@@ -70,6 +70,10 @@ def test_reproduce_tiny(tmp_path):
     assert (tmp_path / "out" / "figures" / "causal_intent.png").stat().st_size > 5_000
     figs = list((tmp_path / "out" / "figures").glob("*.png"))
     assert any("pit_ecdf_arnp" in f.name for f in figs) and len(figs) >= 8
+    for protocol in ("causal", "paper"):
+        for name in ("error_by_phase", "fan_charts_time"):
+            assert f"{protocol}_{name}.png" in m["figures"][protocol]
+            assert (tmp_path / "out" / "figures" / f"{protocol}_{name}.png").stat().st_size > 5_000
     # a second call reuses the trained runs and gives the same numbers
     m2 = reproduce(cfg, tmp_path / "out", progress=False)
     a = m["protocols"]["paper"]["models"]["arnp"]

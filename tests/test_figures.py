@@ -1,0 +1,92 @@
+"""Figure data: the fan charts' bands are the predictive mixture's central intervals, the forecasts
+they show are chosen per outcome, and error-by-phase curves keep every phase and drop holes."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torch.distributions import Normal
+
+from arnp_pyro.data.tasks import Batch
+from arnp_pyro.inference.evaluate import Forecasts
+from arnp_pyro.inference.figures import fan_indices, fan_series, phase_curves
+
+
+def _forecasts(loc, scale, kinds, t0s, scenarios, mask=None):
+    S, B, Nt, _ = loc.shape
+    lead = (torch.arange(1, Nt + 1) * 0.5).expand(B, Nt)  # 0.5 s spacing
+    mask = torch.ones(B, Nt, dtype=torch.bool) if mask is None else mask
+    return Forecasts(loc, scale, loc.clone(), torch.zeros(B, Nt, 2), mask, lead, scenarios,
+                     torch.tensor(t0s), ["crossing"] * B, list(kinds))  # fmt: skip
+
+
+def _batch(Nc=5, Nt=8):
+    yc = torch.arange(Nc, dtype=torch.float)[None, :, None].expand(1, Nc, 2).clone()  # [1, Nc, 2]
+    mask_c = torch.ones(1, Nc, dtype=torch.bool)
+    mask_c[0, 0] = False  # the oldest context point is padding
+    return Batch(
+        xc=torch.zeros(1, Nc, 2, 3), yc=yc, xt=torch.zeros(1, Nt, 2, 3), yt=None, mask_c=mask_c,
+        mask_t=torch.ones(1, Nt, dtype=torch.bool), t0=torch.zeros(1),
+        lead=(torch.arange(1, Nt + 1) * 0.5)[None], scenario=["s"],
+    )  # fmt: skip
+
+
+def test_fan_bands_are_the_mixture_central_intervals():
+    Nt = 8
+    # two equal components at -2 and +2 (sd 0.5) on the lateral axis of forecast 1
+    loc = torch.zeros(2, 2, Nt, 2)
+    loc[0, 1, :, 0], loc[1, 1, :, 0] = -2.0, 2.0
+    scale = torch.full((2, 2, Nt, 2), 0.5)
+    mask = torch.ones(2, Nt, dtype=torch.bool)
+    mask[1, -2:] = False  # the last two targets of forecast 1 unobserved
+    f = _forecasts(loc, scale, ["keep", "left"], [0.0, 0.0], ["a", "b"], mask)
+    s = fan_series(f, _batch(Nt=Nt), 1, n=20000, seed=0)
+    assert s["t"].tolist() == pytest.approx([0.5 * k for k in range(1, 7)])
+    # history: the masked oldest point dropped, times spaced like the targets, ending at t0
+    assert s["t_hist"].tolist() == pytest.approx([-1.5, -1.0, -0.5, 0.0])
+    assert s["hist"].tolist() == [1.0, 2.0, 3.0, 4.0]
+
+    def cdf(x):
+        return float(
+            (Normal(-2.0, 0.5).cdf(torch.tensor(x)) + Normal(2.0, 0.5).cdf(torch.tensor(x))) / 2
+        )
+
+    for level, (lo, hi) in s["bands"].items():
+        assert lo.shape == (6,)
+        # the mixture's own quantiles: mass (1 - level) / 2 below lo, as much above hi
+        assert cdf(float(lo.mean())) == pytest.approx((1 - level) / 2, abs=0.01)
+        assert 1 - cdf(float(hi.mean())) == pytest.approx((1 - level) / 2, abs=0.01)
+    lo50, hi50 = s["bands"][0.5]
+    assert abs(float(lo50.mean()) + 2.0) < 0.5 and abs(float(hi50.mean()) - 2.0) < 0.5  # bimodal
+    assert abs(float(s["median"].mean())) < 0.3
+
+
+def test_fan_indices_choose_one_full_forecast_per_outcome_nearest_t0():
+    B, Nt = 6, 4
+    loc, scale = torch.zeros(2, B, Nt, 2), torch.ones(2, B, Nt, 2)
+    mask = torch.ones(B, Nt, dtype=torch.bool)
+    mask[1, -1] = False  # the left forecast at -2 s is cut short: not shown
+    kinds = ["left", "left", "left", "keep", "right", "left"]
+    t0s = [-3.0, -2.0, -1.0, 0.5, -2.2, -2.0]
+    scen = ["L1", "L1", "L1", "K1", "R1", "L2"]
+    idx = fan_indices(_forecasts(loc, scale, kinds, t0s, scen, mask), t0=-2.0)
+    assert list(idx.values()) == [0, 4, 3]  # left (L1, nearest full), right, keep; L2 not used
+    assert list(idx)[0].startswith("left, L1") and "t0 = -3.0 s" in list(idx)[0]
+
+
+def test_phase_curves_keep_phases_and_drop_missing_values():
+    per_h = {1.0: {"lateral_rmse": 0.1}, 2.0: {"lateral_rmse": math.nan}}
+    results = {
+        "m": {
+            "per_horizon": per_h,
+            "per_phase": {
+                "crossing": {"per_horizon": {1.0: {"lateral_rmse": 0.3}}},
+                "crossing_left": {"per_horizon": {1.0: {"lateral_rmse": 0.4}}},
+                "keep": {"per_horizon": {1.0: {"other": 1.0}}},
+            },
+        }
+    }
+    c = phase_curves(results, "lateral_rmse")
+    assert c == {"all": {"m": {1.0: 0.1}}, "crossing": {"m": {1.0: 0.3}}}
