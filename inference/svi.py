@@ -1,4 +1,12 @@
-"""Training: SVI with Trace_ELBO and ClippedAdam, checkpoints, resumption.
+"""Training: stochastic variational inference with Trace_ELBO and ClippedAdam, checkpoints,
+resumption.
+
+A step is what ``pyro.infer.SVI.step`` does, written as the torch loop of Pyro's own distributed
+examples: the ELBO's ``differentiable_loss`` of the model/guide pair (eq. 5), ``backward``, and
+one step of Pyro's ``ClippedAdam`` over all of the module's parameters. ``SVI`` with the
+``pyro.optim.ClippedAdam`` wrapper keeps one optimiser per parameter and traces the parameters of
+every step; the same step cost 14 % more time (``make bench``, ``overhead``) for the same numbers
+(``tests/test_training.py`` checks the two trajectories agree).
 
 Loss scaling: the ELBO of a batch is divided by its number of valid target points, so the loss
 (and the learning rate) mean the same for any batch size: nats per target point.
@@ -14,13 +22,14 @@ from pathlib import Path
 
 import pyro
 import torch
-from pyro.infer import SVI, Trace_ELBO, TraceMeanField_ELBO
-from pyro.optim import ClippedAdam
+from pyro.infer import Trace_ELBO, TraceMeanField_ELBO
+from pyro.optim.clipped_adam import ClippedAdam
 
 from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import (
+    CheckpointError,
     load_checkpoint,
     read_run_config,
     restore_model,
@@ -288,7 +297,7 @@ class _Loop:
                 "bad_evals": self.bad_evals,
                 "history": self.history,
                 "fit_config": asdict(self.cfg),
-                "optim_state": self.optim.get_state(),
+                "optim_state": self.optim.state_dict(),
                 "param_store": ps,
                 "rng": {"torch": torch.get_rng_state(), "batches": self.gen.get_state()},
             },
@@ -307,7 +316,14 @@ class _Loop:
         for k, v in state["param_store"].items():
             if k in pyro.get_param_store():
                 pyro.get_param_store()[k].data.copy_(v.to(device))
-        self.optim.set_state(state["optim_state"])
+        opt = state["optim_state"]
+        if not (isinstance(opt, dict) and {"state", "param_groups"} <= set(opt)):
+            raise CheckpointError(
+                f"{self.run_dir / 'checkpoint.pt'}: its optimiser state was written by the "
+                "per-parameter Pyro optimiser of an earlier arnp-pyro; training cannot resume "
+                "from it (its weights still load): start the run again without resume"
+            )
+        self.optim.load_state_dict(opt)
         self.gen.set_state(state["rng"]["batches"])
         torch.set_rng_state(state["rng"]["torch"])
         self.step = state["step"]
@@ -354,14 +370,25 @@ def _fit_closed_form(model, train, val, cfg: FitConfig, run_dir, t_start: float)
     return FitResult(0, best, [], False, time.time() - t_start, 0.0)
 
 
-def _svi_step(svi, loop: _Loop, train: TaskSet, device, step: int) -> float:
-    """One SVI step on a fresh batch (eq. 5 per target point), with KL annealing."""
+def _svi_step(loss_fn, loop: _Loop, train: TaskSet, device, step: int) -> float:
+    """One SVI step on a fresh batch (eq. 5 per target point), with KL annealing; a non-finite
+    loss stops training before the optimiser moves."""
     model, cfg = loop.model, loop.cfg
     pairs = train.sample_pairs(cfg.batch_size, loop.gen)
     batch = model.normalizer.transform(train.batch(pairs)).to(device)
     model.kl_beta = min(1.0, (step + 1) / cfg.kl_anneal_steps) if cfg.kl_anneal_steps else 1.0
-    enc = model.encode(batch)  # Φ once per step, shared by model and guide
-    return _finite_or_diverge(svi.step, (batch, enc), "loss", step + 1, model, loop.run_dir)
+
+    def step_once():
+        loop.optim.zero_grad(set_to_none=True)
+        enc = model.encode(batch)  # Φ once per step, shared by model and guide
+        loss = loss_fn(model.model, model.guide, batch, enc)  # -ELBO per target point
+        value = float(loss.detach())
+        if math.isfinite(value):
+            loss.backward()
+            loop.optim.step()
+        return value
+
+    return _finite_or_diverge(step_once, (), "loss", step + 1, model, loop.run_dir)
 
 
 def _finish(loop: _Loop, train: TaskSet, val: TaskSet | None, end: int) -> None:
@@ -412,8 +439,8 @@ def fit(
     if not model.trainable:
         return _fit_closed_form(model, train, val, cfg, run_dir, t_start)
 
-    optim = ClippedAdam({"lr": cfg.lr, "lrd": cfg.lr_decay, "clip_norm": cfg.clip_norm})
-    svi = SVI(model.model, model.guide, optim, loss=PerPointELBO(_make_elbo(cfg)))
+    optim = ClippedAdam(model.parameters(), lr=cfg.lr, lrd=cfg.lr_decay, clip_norm=cfg.clip_norm)
+    loss_fn = PerPointELBO(_make_elbo(cfg))
     device = _device(model)
     loop = _Loop(model, cfg, run_dir, optim, gen)
     if resume:
@@ -426,7 +453,7 @@ def fit(
     stopped, step, run_loss, t_loop = False, start, 0.0, time.time()
     try:
         for step in bar:
-            run_loss += _svi_step(svi, loop, train, device, step)
+            run_loss += _svi_step(loss_fn, loop, train, device, step)
             done = step + 1
             if done % cfg.log_every == 0:
                 rec = {

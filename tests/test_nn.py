@@ -43,3 +43,19 @@ def test_decoder_scale_floor():
     assert torch.allclose(scale, torch.full_like(scale, 0.1))
     with pytest.raises(ValueError, match="min_scale"):
         GaussianDecoder(3, 2, (8,), min_scale=1.0)
+
+
+def test_decoder_by_blocks_is_the_mlp_on_the_concatenation():
+    torch.manual_seed(0)
+    dec = GaussianDecoder(5 + 3 + 4, 2, (16, 16))
+    ht, r, z = torch.randn(2, 7, 5), torch.randn(2, 7, 3), torch.randn(6, 2, 1, 4)  # z: S = 6
+    loc, scale = dec(ht, r, z)  # [6, 2, 7, 2]
+    x = torch.cat([ht.expand(6, 2, 7, 5), r.expand(6, 2, 7, 3), z.expand(6, 2, 7, 4)], -1)
+    out = dec.net(x)  # the plain MLP on the concatenated inputs
+    assert loc.shape == (6, 2, 7, 2)
+    assert torch.allclose(loc, out[..., :2], atol=1e-6)
+    assert torch.allclose(
+        scale, 0.01 + 0.99 * torch.nn.functional.softplus(out[..., 2:]), atol=1e-6
+    )
+    with pytest.raises(ValueError, match="decoder inputs have 8 features"):
+        dec(ht, r)

@@ -36,9 +36,23 @@ class GaussianDecoder(nn.Module):
         self.y_dim = y_dim
 
     def forward(self, *parts: torch.Tensor):
-        """parts broadcast to [..., Nt, *] and are concatenated -> loc, scale [..., Nt, d]."""
+        """parts broadcast to [..., Nt, *] and are concatenated -> loc, scale [..., Nt, d].
+
+        The first layer of the MLP on the concatenation is the sum of its blocks applied to each
+        part at the part's own shape, ``W [x_1; ...; x_k] + b = sum_i W_i x_i + b``: with S
+        samples of z ([S, B, 1, dz]) beside h_T and r* ([B, Nt, *]) the wide product is taken
+        once per target, not S times (the same function and parameters as the plain MLP)."""
         shape = torch.broadcast_shapes(*(p.shape[:-1] for p in parts))
-        x = torch.cat([p.expand(*shape, p.shape[-1]) for p in parts], -1)
-        out = self.net(x)
+        first = self.net[0]  # nn.Linear(in_dim, hidden[0])
+        h, o = first.bias, 0
+        for p in parts:
+            k = p.shape[-1]
+            h = h + p @ first.weight[:, o : o + k].T  # [..., h0] at the part's own shape
+            o += k
+        if o != first.in_features:
+            raise ValueError(f"decoder inputs have {o} features, expected {first.in_features}")
+        out = h.expand(*shape, h.shape[-1])
+        for layer in list(self.net)[1:]:  # the rest of the MLP
+            out = layer(out)
         loc, raw = out[..., : self.y_dim], out[..., self.y_dim :]
         return loc, self.min_scale + (1.0 - self.min_scale) * softplus(raw)
