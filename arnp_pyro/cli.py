@@ -26,6 +26,34 @@ def _real_folder(arg: str | None) -> Path | None:
     return None
 
 
+def _device(text: str) -> str:
+    """An argparse type: a torch device this machine has (``cpu``, ``cuda``, ``cuda:N``,
+    ``mps``), refused up front otherwise."""
+    import argparse
+
+    import torch
+
+    try:
+        d = torch.device(text)
+    except RuntimeError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a device (cpu, cuda, cuda:N, mps)"
+        ) from None
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: no CUDA device on this machine")
+        if d.index is not None and d.index >= torch.cuda.device_count():
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+            )
+    elif d.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: MPS is not available on this machine")
+    elif d.type != "cpu":
+        raise argparse.ArgumentTypeError(f"{text!r}: choose cpu, cuda, cuda:N or mps")
+    return str(d)
+
+
 def _range(kind, lo=None, hi=None, what=""):
     """An argparse type: ``kind`` within [lo, hi], refused up front with the range named."""
 
@@ -248,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--sim-scenarios", type=_range(int, 3), default=300)
     t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
     t.add_argument(
         "--distributed",
         action="store_true",
@@ -279,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--n-scenarios", type=_range(int, 3), default=None)
     r.add_argument("--no-reuse", action="store_true", help="retrain even where runs exist")
     r.add_argument("--threads", type=POS_INT, default=None)
+    r.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
     r.add_argument(
         "--data-efficiency",
         help="comma-separated training-set sizes of the data-efficiency curve (default by setting)",
@@ -344,6 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
     ev.add_argument("--samples", type=POS_INT, default=32)
     ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
     ev.set_defaults(func=cmd_evaluate)
 
     pr = sub.add_parser("predict", help="predict with a trained run")
@@ -353,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True, help="Parquet file of predictions")
     pr.add_argument("--samples", type=POS_INT, default=64)
     pr.add_argument("--seed", type=int, default=0)
+    pr.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
     pr.set_defaults(func=cmd_predict)
     return p
 
@@ -382,7 +414,7 @@ def cmd_train(a) -> int:
     tc = TaskConfig(protocol=a.protocol)
     train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
     overrides = json.loads(a.model_config) if a.model_config else {}
-    model = build(a.model, overrides, seed=a.seed)
+    model = build(a.model, overrides, seed=a.seed).to(a.device)  # fit follows the model
     cfg = FitConfig(
         steps=a.steps,
         batch_size=a.batch_size,
@@ -447,6 +479,7 @@ def cmd_reproduce(a) -> int:
         sim2real=a.sim2real,
         reuse=not a.no_reuse,
         threads=a.threads,
+        device=a.device,
         data_efficiency_steps=a.data_efficiency_steps,
         history_s=a.history_s,
         horizon_s=a.horizon_s,
@@ -491,7 +524,7 @@ def cmd_study(a) -> int:
 def cmd_evaluate(a) -> int:
     from arnp_pyro.inference.reproduce import evaluate_runs
 
-    evaluate_runs(a.runs, a.data, a.out, a.samples, a.seed, a.split)
+    evaluate_runs(a.runs, a.data, a.out, a.samples, a.seed, a.split, device=a.device)
     print(Path(a.out, "report.md").read_text())
     return 0
 
@@ -503,9 +536,9 @@ def cmd_predict(a) -> int:
 
     from arnp_pyro.data import TaskSet
     from arnp_pyro.data.schema import atomic_write_bytes
-    from arnp_pyro.inference import load_run, log_likelihood, predict
+    from arnp_pyro.inference import Prediction, load_run, log_likelihood, predict
 
-    model, tc, cfg = load_run(a.run)
+    model, tc, cfg = load_run(a.run, device=a.device)
     if a.data:
         sset = _load_data(a.data, cfg.get("seed", 0), 0)
     elif cfg.get("sim_scenarios"):
@@ -519,7 +552,8 @@ def cmd_predict(a) -> int:
     for i in range(0, len(tasks.eval_pairs), 256):
         b = tasks.batch(tasks.eval_pairs[i : i + 256])
         p = predict(model, b, a.samples, seed=a.seed + i)
-        ll = log_likelihood(model, b, prediction=p)
+        ll = log_likelihood(model, b, prediction=p).cpu()
+        p = Prediction(p.samples.cpu(), p.loc.cpu(), p.scale.cpu(), p.mask.cpu())
         B, Nt = b.mask_t.shape
         for j in range(B):
             m = b.mask_t[j]

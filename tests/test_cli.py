@@ -4,6 +4,7 @@ import json
 
 import pandas as pd
 import pytest
+import torch
 
 from arnp_pyro.cli import build_parser, main
 
@@ -46,6 +47,8 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
             "--batch-size",
             "4",
             "--quiet",
+            "--device",  # the device path (cpu here; cuda or mps where present)
+            "cpu",
             "--model-config",
             json.dumps(
                 {
@@ -150,6 +153,12 @@ def test_parser_builds():
         (["train", "--model", "arnp", "--batch-size", "many"], "'many' is not a int"),
         (["reproduce", "--n-scenarios", "1"], "--n-scenarios: 1 is out of range"),
         (["simulate", "--n-scenarios", "0"], "--n-scenarios: 0 is out of range"),
+        (["train", "--model", "arnp", "--device", "tpu"], "'tpu' is not a device"),
+        pytest.param(
+            ["reproduce", "--device", "cuda"],
+            "no CUDA device on this machine",
+            marks=pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA"),
+        ),
     ],
 )
 def test_bad_arguments_refused_before_any_work(tmp_path, capsys, argv, message):
