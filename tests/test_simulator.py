@@ -111,3 +111,22 @@ def test_i80_regime_matches_real_ngsim_i80(real_folder):
         assert rs[key]["p25"] <= ss[key]["p50"] <= rs[key]["p75"], (key, ss[key], rs[key])
     ks = ks_statistics(samples(*sim), samples(*real))
     assert max(ks.values()) <= 0.15, ks
+
+
+def test_stopping_at_the_window_end_changes_nothing_simulated():
+    """``window_only`` (what ``simulate`` uses) stops each world after its scenario's window and
+    gives up attempts that can no longer fit: the same worlds, the same values up to there."""
+    from arnp_pyro.data import SimConfig
+    from arnp_pyro.data.simulator import simulate_worlds
+
+    cfg = SimConfig(n_scenarios=6, seed=5)
+    full, rej_full = simulate_worlds(cfg)
+    cut, rej_cut = simulate_worlds(cfg, window_only=True)
+    after = int(round(cfg.after_s / 0.1))
+    assert rej_cut == rej_full
+    for (sa, a), (sb, b) in zip(full, cut, strict=True):
+        assert sa == sb and a.kind == b.kind and a.crossing_step == b.crossing_step
+        end = b.x.shape[0]
+        assert end == a.crossing_step + after + 1 < a.x.shape[0]
+        for name in ("x", "y", "v", "a"):
+            assert np.array_equal(getattr(a, name)[:end], getattr(b, name))

@@ -41,6 +41,7 @@ only on ``(seed, i)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -157,8 +158,16 @@ def _idm(v, v0, T, s0, amax, b, gap, dv):
     return amax * (1.0 - (v / np.maximum(v0, 0.1)) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
 
 
+def _idm1(v, v0, T, s0, amax, b, gap, dv) -> float:
+    """:func:`_idm` of one vehicle in Python floats (the same IEEE operations, without numpy's
+    per-call cost on scalars)."""
+    v, v0, T, s0, amax, b, gap, dv = map(float, (v, v0, T, s0, amax, b, gap, dv))
+    s_star = s0 + max(0.0, v * T + v * dv / (2.0 * math.sqrt(amax * b)))
+    return amax * (1.0 - (v / max(v0, 0.1)) ** 4 - (s_star / max(gap, 0.1)) ** 2)
+
+
 def _quintic(tau):
-    tau = np.clip(tau, 0.0, 1.0)
+    tau = min(max(float(tau), 0.0), 1.0)
     return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
 
 
@@ -181,7 +190,7 @@ class _Lateral:
 
     def duration(self, cfg: SimConfig, speed: float) -> float:
         d = cfg.lc_duration_median * (max(speed, 1.0) / 7.5) ** cfg.duration_speed_exponent
-        return float(np.clip(d * np.exp(cfg.lc_duration_sigma * self.noise), 3.0, 20.0))
+        return min(max(float(d * np.exp(cfg.lc_duration_sigma * self.noise)), 3.0), 20.0)
 
     def drift_at(self, t_since_intention: float) -> float:
         return self.dir * self.drift * float(_quintic(t_since_intention / self.drift_len))
@@ -213,8 +222,15 @@ def _choose_kind(cfg: SimConfig, rng, n_lanes: int) -> tuple[str, int, int]:
     return "right", lane_a, lane_a + 1
 
 
-def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None:
-    """Simulate scenario ``index``; ``None`` when the manoeuvre did not fit in the window."""
+def simulate_world(
+    cfg: SimConfig, index: int, attempt: int = 0, window_only: bool = False
+) -> World | None:
+    """Simulate scenario ``index``; ``None`` when the manoeuvre did not fit in the window.
+
+    ``window_only`` stops at the end of the -before..+after window, once its place is known
+    (the scenario's tracks need nothing later; every draw is made up front, so what is
+    simulated is the same either way). An attempt whose crossing can no longer fit is given up
+    as soon as that is certain."""
     reg = REGIMES[cfg.regime]
     # the manoeuvre depends on (seed, index) alone, so rejected attempts cannot skew the mix
     kind, lane_a, lane_b = _choose_kind(cfg, np.random.default_rng([cfg.seed, index]), reg.n_lanes)
@@ -332,7 +348,16 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
             foll = (-1, np.inf)
         return lead, foll
 
+    before = int(round(cfg.before_s / DT))
+    after = int(round(cfg.after_s / DT))
+    end = steps  # one past the last simulated step
     for k in range(steps):
+        known = int(round(keep_ref / DT)) if kind == "keep" else crossed
+        if known is not None and window_only and k > known + after:
+            end = k  # the window is complete
+            break
+        if kind != "keep" and crossed is None and k + after >= steps:
+            return None  # a crossing from now on would leave the window past the end
         tk = k * DT
         # --- lateral positions: every driver weaves in its lane
         wander_v += -wander_v * DT / 1.5 + weave * w_e[k]
@@ -357,8 +382,8 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
         # --- longitudinal accelerations: IDM for every vehicle behind its lane's leader
         order = np.lexsort((-y, lane_now))
         lo = lane_now[order]
-        has_leader = np.r_[False, lo[1:] == lo[:-1]]
-        lead_of = np.r_[order[0], order[:-1]]
+        has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
+        lead_of = np.concatenate((order[:1], order[:-1]))
         a = np.empty(n)
         fo, ld = order[has_leader], lead_of[has_leader]
         a[fo] = _idm(
@@ -372,29 +397,32 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
             v[fo] - v[ld],
         )
         heads = order[~has_leader]
-        a[heads] = np.clip((prof_arr[lane_now[heads], k] - v[heads]) / 1.5, -3.0, amax[heads])
+        # np.minimum(np.maximum(.)) is np.clip without its per-call overhead (same values)
+        a[heads] = np.minimum(
+            np.maximum((prof_arr[lane_now[heads], k] - v[heads]) / 1.5, -3.0), amax[heads]
+        )
         if kind != "keep" and crossed is None and tk >= t_int:
             members = np.flatnonzero(in_target)
             (lj, lgap, ldv), (f, gap_f) = gaps_to_ego(members)
             if f >= 0:
                 dv = v[f] - v[ego]
                 if started is not None:
-                    a[f] = min(a[f], _idm(v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, dv))
+                    a[f] = min(a[f], _idm1(v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, dv))
                 elif style == "courteous":
                     a[f] = min(
                         a[f],
-                        _idm(v[f], v0[f], 0.5 * T[f], 0.5 * s0[f], amax[f], bcomf[f], gap_f, dv),
+                        _idm1(v[f], v0[f], 0.5 * T[f], 0.5 * s0[f], amax[f], bcomf[f], gap_f, dv),
                     )
                 elif style == "assertive" and tk < t_int + 5.0:  # closes the gap for a while
                     ahead = members[y[members] > y[f]]
                     if len(ahead):
                         j = ahead[np.argmin(y[ahead])]
-                        a[f] = _idm(
+                        a[f] = _idm1(
                             v[f], v0[f], 0.6 * T[f], s0[f], amax[f], bcomf[f],
                             y[j] - length[j] - y[f], v[f] - v[j],
                         )  # fmt: skip
             a_new = (
-                _idm(v[ego], v0[ego], T[ego], s0[ego], amax[ego], bcomf[ego], lgap, ldv)
+                _idm1(v[ego], v0[ego], T[ego], s0[ego], amax[ego], bcomf[ego], lgap, ldv)
                 if lj >= 0
                 else amax[ego]
             )
@@ -402,7 +430,7 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
                 a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
             else:
                 if f >= 0:
-                    a_f_new = _idm(
+                    a_f_new = _idm1(
                         v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, v[f] - v[ego]
                     )
                     a_f_old = a[f]
@@ -422,7 +450,7 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
                     duration = lat.duration(cfg, v[ego])
 
         xi += -xi * DT / 1.0 + xi_e[k]
-        a = np.clip(a + xi, -6.0, 3.0)
+        a = np.minimum(np.maximum(a + xi, -6.0), 3.0)
         a = np.where(v + a * DT < 0, -v / DT, a)
         ys[k], vs[k], acc[k] = y, v, a
         y = y + v * DT + 0.5 * a * DT**2
@@ -430,15 +458,13 @@ def simulate_world(cfg: SimConfig, index: int, attempt: int = 0) -> World | None
 
     if kind == "keep":
         crossed = int(round(keep_ref / DT))
-    before = int(round(cfg.before_s / DT))
-    after = int(round(cfg.after_s / DT))
     if crossed is None or crossed - before < 0 or crossed + after >= steps:
         return None
     return World(
-        y=ys,
-        v=vs,
-        a=acc,
-        x=xs,
+        y=ys[:end],
+        v=vs[:end],
+        a=acc[:end],
+        x=xs[:end],
         length=length,
         width=width,
         kind=kind,
@@ -515,15 +541,18 @@ def world_tracks(world: World, cfg: SimConfig, index: int, sid: str) -> pd.DataF
     return pd.DataFrame(d)
 
 
-def simulate_worlds(cfg: SimConfig, progress: bool = False) -> tuple[list[tuple[str, World]], int]:
-    """Whole simulated worlds (every vehicle, whole simulation) with their scenario ids."""
+def simulate_worlds(
+    cfg: SimConfig, progress: bool = False, window_only: bool = False
+) -> tuple[list[tuple[str, World]], int]:
+    """Simulated worlds (every vehicle; the whole simulation, or up to the end of the scenario's
+    window with ``window_only``) with their scenario ids."""
     from tqdm.auto import tqdm
 
     worlds, rejected = [], 0
     for i in tqdm(range(cfg.n_scenarios), disable=not progress, desc="simulating", unit="scen"):
         world = None
         for attempt in range(50):
-            world = simulate_world(cfg, i, attempt)
+            world = simulate_world(cfg, i, attempt, window_only)
             if world is not None:
                 break
             rejected += 1
@@ -536,7 +565,7 @@ def simulate_worlds(cfg: SimConfig, progress: bool = False) -> tuple[list[tuple[
 def simulate(cfg: SimConfig | None = None, progress: bool = False, **kwargs) -> ScenarioSet:
     """Simulate ``cfg.n_scenarios`` scenarios; keywords override fields of ``cfg``."""
     cfg = SimConfig(**{**(asdict(cfg) if cfg else {}), **kwargs})
-    worlds, rejected = simulate_worlds(cfg, progress)
+    worlds, rejected = simulate_worlds(cfg, progress, window_only=True)
     tracks, rows = [], []
     for i, (sid, w) in enumerate(worlds):
         tracks.append(world_tracks(w, cfg, i, sid))
