@@ -19,24 +19,32 @@
 # mean function has no velocity to extrapolate, so the NLL explodes: the mean function needs two
 # points.) Then the model
 # trained on the simulator's I-80 regime meets its faster US-101 regime: zero-shot, fine-tuned
-# on a few US-101 scenarios, and trained on those few alone. `ARNP_NOTEBOOK_SMALL=1` (set by the
-# tests) runs a small setting.
+# on a few US-101 scenarios, and trained on those few alone. Last, a real site: the real NGSIM
+# I-80 lane changes (`ARNP_DATA` pointing at the folder holding
+# `ngsim_i80_lane_change_kinematics`; the section says so and is skipped when they are absent),
+# met by a model trained on the simulator and adapted with a few real scenarios.
+# `ARNP_NOTEBOOK_SMALL=1` (set by the tests) runs a small setting.
 
 # %%
 import copy
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 
-from arnp_pyro.data import TaskConfig, TaskSet, simulate
+from arnp_pyro.data import TaskConfig, TaskSet, read_kinematics_folder, simulate
 from arnp_pyro.inference import FitConfig, fit, log_likelihood, predict
+from arnp_pyro.inference.sim2real import sim_to_real
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_curve
 
 torch.set_num_threads(2)
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"
 N_SCENARIOS, STEPS, N_NEW, FT_STEPS = (40, 150, 5, 60) if SMALL else (300, 2000, 10, 300)
+root = os.environ.get("ARNP_DATA")
+REAL = Path(root) / "ngsim_i80_lane_change_kinematics" if root else None
+REAL = REAL if REAL is not None and (REAL / "leftlc_i80.csv").exists() else None
 tc = TaskConfig(protocol="causal", eval_t0_step_s=1.0)
 
 # %%
@@ -90,6 +98,34 @@ site = {"zero-shot (I-80 only)": score(models["arnp"]), "fine-tuned": score(fine
 print(f"{len(new_train)} US-101 training scenarios;", {k: round(v, 3) for k, v in site.items()})
 
 # %% [markdown]
+# ## A real site: NGSIM I-80, from a few real scenarios
+#
+# The real files hold the ego's motion only, so the simulated training set is made ego-only too
+# (`inference.sim2real`). For N real training scenarios: the simulator's model as it is
+# (`sim`), fine-tuned on the N (`sim+finetune`), trained on the N alone (`real-only`), and
+# constant velocity with its spread fitted on them (`cv`), all scored on the same real test
+# scenarios. On the full setting (`arnp reproduce --sim2real`) the README reports these curves.
+
+# %%
+real_curves = None
+if REAL is None:
+    print("(no real data: set ARNP_DATA to the folder holding ngsim_i80_lane_change_kinematics)")
+else:
+    real = read_kinematics_folder(REAL).with_split(seed=0)
+    s2r = sim_to_real(real, "sim2real_out", "arnp", n_sim=N_SCENARIOS, steps=STEPS,
+                      finetune_steps=FT_STEPS, sizes=(0, 5, 20) if SMALL else (0, 5, 10, 25, 50),
+                      num_samples=16, eval_t0_step_s=1.0)  # fmt: skip
+    real_curves = {
+        v: ([max(int(n), 1) for n, row in s2r["curves"].items() if v in row],
+            [row[v]["lateral_rmse"]["3"] for row in s2r["curves"].values() if v in row])
+        for v in ("sim", "sim+finetune", "real-only", "cv")
+    }  # fmt: skip
+    print(s2r["real_scenarios"], {v: [round(y, 3) for y in ys] for v, (_, ys) in
+                                  real_curves.items()})  # fmt: skip
+    plot_curve(real_curves, "few_shot_real.png", "real I-80 training scenarios (0 plotted at 1)",
+               "lateral RMSE at 3 s (m)", logx=True)  # fmt: skip
+
+# %% [markdown]
 # ## Checks
 
 # %%
@@ -98,3 +134,13 @@ assert nll["arnp"][-1] < nll["arnp"][0]  # the whole context is worth more than 
 assert all(torch.isfinite(torch.tensor(v)) for v in site.values())
 assert site["fine-tuned"] < site["US-101 scenarios alone"] + 0.5
 assert os.path.getsize("few_shot_context.png") > 5_000
+if real_curves is not None:
+    assert all(torch.isfinite(torch.tensor(ys)).all() for _, ys in real_curves.values())
+    rows = s2r["curves"]
+    # the simulator's model on real context beats a model learned from 5 real scenarios alone
+    # (small setting: 0.87 against 1.31 m), and fine-tuning on 20 lowers its real NLL (2.28 to
+    # 1.79); measured, not assumed: the zero-shot NLL is still worse than constant velocity's
+    assert rows["5"]["sim"]["lateral_rmse"]["3"] < rows["5"]["real-only"]["lateral_rmse"]["3"]
+    last = rows[str(max(int(n) for n in rows))]
+    assert last["sim+finetune"]["nll_per_point"] < last["sim"]["nll_per_point"]
+    assert os.path.getsize("few_shot_real.png") > 5_000
