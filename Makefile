@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo_out
 
-.PHONY: setup demo test lint bench notebooks clean
+.PHONY: setup demo test lint bench bench-np notebooks clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -30,10 +30,14 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check arnp_pyro models inference tests bench
 
+# the performance targets (bench/run.py) and the GP-task step times, under 15 minutes
 bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
-	$(BIN)/python bench/gp_regression.py --out bench/results
 	$(BIN)/python bench/gp_step_time.py --out bench/results
+
+# the NP family's 1-D GP regression benchmark (5000 steps per model: about 10 minutes)
+bench-np: $(STAMP)
+	$(BIN)/python bench/gp_regression.py --out bench/results
 
 # the notebooks rendered with their outputs, for reading (build/ is not committed)
 notebooks: $(STAMP)

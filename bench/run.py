@@ -1,8 +1,22 @@
-"""``make bench``: speed and memory of the main operations, written as JSON and markdown.
+"""``make bench``: the project's performance targets, measured on this machine, as JSON + markdown.
 
-Measures, on this machine with ``torch.set_num_threads(--threads)``: simulator scenarios/s,
-SVI steps/s of every trainable model (batch 16, paper protocol), Predictive forecasts/s
-(32 samples), and the peak resident memory of the process.
+Sections (each a function returning its part of ``bench.json``; ``--only`` picks some):
+
+* ``overhead``: ms per ARNP training step, batch 16, one thread: the library's Pyro step against
+  a plain-PyTorch step of the same modules with eq. 5 by hand (``bench/steps.py``), interleaved;
+* ``throughput``: training tasks per second of every trainable model (``fit``, batch 16);
+* ``latency``: one scenario, 100 samples of a 4 s horizon at 10 Hz, one thread, p50 / p99 over
+  repeated calls; batched forecasts per second on ``--threads`` threads;
+* ``simulator``: scenarios per second on one core;
+* ``memory``: peak resident memory of a training run and of prediction, each its own process;
+* ``scaling``: ms per step and the activation memory saved for backward against context and
+  target points, window length L, batch size, and prediction ms against samples S (a figure);
+* ``extract``: ``arnp ngsim extract`` on a generated NGSIM-format file of ``--extract-rows``
+  rows (default 10 million): wall time and peak memory, in its own process;
+* ``reproduce``: the wall time of ``arnp reproduce --quick`` read from a finished run's
+  ``metrics.json`` (``--reproduce-metrics``, default ``demo_out/metrics.json``; ``make demo``).
+
+Every figure is the median of several repetitions; the machine and versions head the report.
 """
 
 from __future__ import annotations
@@ -10,85 +24,516 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
+import shutil
+import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from steps import prepared_batches, time_steps  # noqa: E402
+
+from arnp_pyro.data import SimConfig, TaskConfig, TaskSet, simulate  # noqa: E402
+from arnp_pyro.data.schema import atomic_write_bytes  # noqa: E402
+
+SECTIONS = ("overhead", "throughput", "latency", "simulator", "memory", "scaling", "extract",
+            "reproduce")  # fmt: skip
+TARGETS = {
+    "step_ms": 60.0,
+    "overhead_ratio": 1.05,
+    "latency_p50_ms": 10.0,
+    "simulator_per_s": 50.0,
+    "reproduce_quick_s": 180.0,
+    "extract_peak_mb": 2048.0,
+}
+
+
+def machine(threads: int) -> dict:
+    import pyro
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "pyro": pyro.__version__,
+        "numpy": np.__version__,
+        "threads": threads,
+        "cpus": len(__import__("os").sched_getaffinity(0)),
+        "processor": platform.processor() or platform.machine(),
+    }
+
+
+def _tasks(n: int, seed: int, protocol: str = "paper"):
+    sset = simulate(n_scenarios=n, seed=seed).with_split(seed=seed)
+    tc = TaskConfig(protocol=protocol)
+    return {s: TaskSet(sset.split(s), tc) for s in ("train", "val", "test")}
+
+
+def overhead(a, tasks) -> dict:
+    torch.set_num_threads(1)
+    norm, batches, data_ms = prepared_batches(tasks["train"], 8, 16, a.seed)
+    med, blocks = time_steps(norm, batches, block=a.block, repeats=a.repeats, seed=a.seed)
+    torch.set_num_threads(a.threads)
+    return {
+        "batch_size": 16,
+        "threads": 1,
+        "ms_per_step": med,
+        "blocks_ms": blocks,
+        "data_ms_per_batch": data_ms,
+        "ratio_svi_to_torch": med["pyro_svi"] / med["torch"],
+        "ratio_loss_to_torch": med["pyro_loss"] / med["torch"],
+    }
+
+
+def throughput(a, tasks) -> dict:
+    from arnp_pyro.inference import FitConfig, fit
+    from arnp_pyro.models import REGISTRY, build
+
+    torch.set_num_threads(1)
+    out = {}
+    for name in sorted(REGISTRY):
+        m = build(name, seed=a.seed)
+        if not m.trainable:
+            continue
+        big = 10**9
+        cfg = FitConfig(steps=a.fit_steps, batch_size=16, val_every=big, log_every=big,
+                        checkpoint_every=big, seed=a.seed)  # fmt: skip
+        r = fit(m, tasks["train"], None, cfg, progress=False)
+        out[name] = {
+            "tasks_per_s": round(16 * r.steps_per_second, 1),
+            "ms_per_step": round(1000 / r.steps_per_second, 1),
+            "parameters": sum(p.numel() for p in m.parameters()),
+        }
+    torch.set_num_threads(a.threads)
+    return out
+
+
+def _trained_arnp(tasks, seed: int, steps: int = 30):
+    from arnp_pyro.inference import FitConfig, fit
+    from arnp_pyro.models import build
+
+    m = build("arnp", seed=seed)
+    big = 10**9
+    fit(m, tasks["train"], None, FitConfig(steps=steps, val_every=big, log_every=big,
+        checkpoint_every=big, seed=seed), progress=False)  # fmt: skip
+    return m.eval()
+
+
+def latency(a, tasks) -> dict:
+    from arnp_pyro.inference import predict
+
+    m = _trained_arnp(tasks, a.seed)
+    te = tasks["test"]
+    one = te.batch(te.eval_pairs[:1])
+    horizon = int(one.lead.shape[1])
+    torch.set_num_threads(1)
+    for _ in range(5):
+        predict(m, one, 100, seed=0)
+    ms = []
+    for i in range(a.latency_calls):
+        t = time.perf_counter()
+        predict(m, one, 100, seed=i)
+        ms.append(1000 * (time.perf_counter() - t))
+    torch.set_num_threads(a.threads)
+    big = te.batch(te.eval_pairs[:256])
+    predict(m, big, 100, seed=0)
+    reps = []
+    for i in range(3):
+        t = time.perf_counter()
+        predict(m, big, 100, seed=i)
+        reps.append(time.perf_counter() - t)
+    return {
+        "samples": 100,
+        "targets": horizon,
+        "threads_single": 1,
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "calls": len(ms),
+        "batched": {
+            "threads": a.threads,
+            "forecasts": len(big.scenario),
+            "forecasts_per_s": len(big.scenario) / statistics.median(reps),
+        },
+    }
+
+
+def simulator(a) -> dict:
+    from arnp_pyro.data.simulator import simulate_worlds
+
+    torch.set_num_threads(1)
+    rates = []
+    for r in range(3):
+        cfg = SimConfig(n_scenarios=a.sim_scenarios, seed=100 + r)
+        t = time.perf_counter()
+        simulate(cfg)
+        rates.append(a.sim_scenarios / (time.perf_counter() - t))
+    t = time.perf_counter()
+    _, rejected = simulate_worlds(SimConfig(n_scenarios=a.sim_scenarios, seed=100))
+    worlds_s = time.perf_counter() - t
+    torch.set_num_threads(a.threads)
+    return {
+        "scenarios": a.sim_scenarios,
+        "scenarios_per_s": statistics.median(rates),
+        "repetitions": rates,
+        "worlds_only_per_s": a.sim_scenarios / worlds_s,
+        "rejected_attempts": rejected,
+    }
+
+
+def _child(code: str, timeout: int = 900) -> dict:
+    """Run ``code`` in a fresh interpreter; its last stdout line is JSON; adds the child's wall
+    time and peak resident memory (MB, the child's own high-water mark, Linux)."""
+    # VmHWM, not ru_maxrss: on Linux ru_maxrss survives exec, so a child would report the
+    # parent's size at fork when that is larger than its own peak
+    tail = (
+        "\nimport json as _j\n"
+        "_hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+        "print(_j.dumps({**RESULT, 'peak_rss_mb': int(_hwm.split()[1]) / 1024}))"
+    )
+    t = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", code + tail], capture_output=True, text=True,
+                       timeout=timeout)  # fmt: skip
+    if p.returncode:
+        raise RuntimeError(f"benchmark child failed ({p.returncode}):\n{p.stderr[-2000:]}")
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    res["wall_s"] = time.perf_counter() - t
+    return res
+
+
+_MEM_SETUP = """
+import torch
+torch.set_num_threads({threads})
 from arnp_pyro.data import TaskConfig, TaskSet, simulate
 from arnp_pyro.inference import FitConfig, fit, predict
-from arnp_pyro.models import REGISTRY, build
+from arnp_pyro.models import build
+s = simulate(n_scenarios={n}, seed={seed}).with_split(seed={seed})
+tr = TaskSet(s.split("train"), TaskConfig(protocol="paper"))
+te = TaskSet(s.split("test"), TaskConfig(protocol="paper"))
+m = build("arnp", seed={seed})
+big = 10**9
+"""
+
+
+def memory(a) -> dict:
+    setup = _MEM_SETUP.format(threads=a.threads, n=a.tasks_scenarios, seed=a.seed)
+    base = _child(setup + "RESULT = {}\n")
+    train = _child(setup + (
+        f"r = fit(m, tr, None, FitConfig(steps={a.fit_steps}, batch_size=16, val_every=big, "
+        "log_every=big, checkpoint_every=big), progress=False)\nRESULT = {}\n"
+    ))  # fmt: skip
+    pred = _child(setup + (
+        "fit(m, tr, None, FitConfig(steps=2, val_every=big, log_every=big, "
+        "checkpoint_every=big), progress=False)\n"
+        "b = te.batch(te.eval_pairs[:256])\np = predict(m, b, 100, seed=0)\n"
+        "RESULT = {'forecasts': len(b.scenario)}\n"
+    ))  # fmt: skip
+    return {
+        "data_and_model_mb": base["peak_rss_mb"],
+        "training_mb": train["peak_rss_mb"],
+        "prediction_256x100_mb": pred["peak_rss_mb"],
+        "note": "peak RSS of a fresh process: simulated data + model, then + training "
+        f"({a.fit_steps} steps, batch 16), or + predicting 256 forecasts x 100 samples",
+    }
+
+
+def _synthetic_batch(B, Nc, Nt, L, F, gen):
+    from arnp_pyro.data.tasks import Batch
+
+    return Batch(
+        xc=torch.randn(B, Nc, L, F, generator=gen),
+        yc=torch.randn(B, Nc, 2, generator=gen),
+        xt=torch.randn(B, Nt, L, F, generator=gen),
+        yt=torch.randn(B, Nt, 2, generator=gen),
+        mask_c=torch.ones(B, Nc, dtype=torch.bool),
+        mask_t=torch.ones(B, Nt, dtype=torch.bool),
+        t0=torch.zeros(B),
+        lead=(torch.arange(1, Nt + 1) * 0.1).expand(B, Nt).contiguous(),
+        scenario=[f"s{i}" for i in range(B)],
+    )
+
+
+def _step_cost(model, batch, reps: int) -> tuple[float, float]:
+    """(median ms of forward + backward of eq. 5, MB of tensors saved for backward)."""
+    from steps import torch_eq5_loss
+
+    saved = [0]
+
+    def pack(t):
+        saved[0] += t.numel() * t.element_size()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        torch_eq5_loss(model, batch).backward()
+    ms = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        torch_eq5_loss(model, batch).backward()
+        ms.append(1000 * (time.perf_counter() - t))
+    model.zero_grad(set_to_none=True)
+    return statistics.median(ms), saved[0] / 2**20
+
+
+def scaling(a, out: Path) -> dict:
+    from arnp_pyro.data.tasks import N_FEATURES
+    from arnp_pyro.inference import predict
+    from arnp_pyro.models import build
+
+    torch.set_num_threads(1)
+    gen = torch.Generator().manual_seed(a.seed)
+    model = build("arnp", seed=a.seed)
+    base = {"B": 16, "Nc": 31, "Nt": 40, "L": 10}
+    grid = {
+        "Nc": [8, 16, 31, 64, 128, 256],
+        "Nt": [10, 20, 40, 80, 160, 320],
+        "L": [1, 5, 10, 20, 40],
+        "B": [4, 8, 16, 32, 64],
+    }
+    res = {"base": base, "step": {}}
+    for knob, values in grid.items():
+        rows = []
+        for v in values:
+            shape = {**base, knob: v}
+            b = _synthetic_batch(shape["B"], shape["Nc"], shape["Nt"], shape["L"], N_FEATURES, gen)
+            ms, mb = _step_cost(model, b, a.scaling_reps)
+            rows.append({"value": v, "ms": ms, "saved_mb": mb})
+        res["step"][knob] = rows
+    # prediction against the number of samples S (one batch of 16 forecasts)
+    from arnp_pyro.data import Normalizer
+
+    model.normalizer = Normalizer()  # identity: the synthetic inputs are standardised already
+    rows = []
+    b = _synthetic_batch(16, 31, 40, 10, N_FEATURES, gen)
+    model.eval()
+    for S in (1, 10, 32, 100, 300, 1000):
+        predict(model, b, S, seed=0)
+        ms = []
+        for i in range(a.scaling_reps):
+            t = time.perf_counter()
+            predict(model, b, S, seed=i)
+            ms.append(1000 * (time.perf_counter() - t))
+        rows.append({"value": S, "ms": statistics.median(ms)})
+    res["predict_samples"] = rows
+    torch.set_num_threads(a.threads)
+    _scaling_figure(res, out / "scaling.png")
+    return res
+
+
+def _scaling_figure(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(k, v, "ms") for k, v in res["step"].items()]
+    fig, axes = plt.subplots(2, len(panels) + 1, figsize=(3.1 * (len(panels) + 1), 5.6))
+    labels = {"Nc": "context points Nc", "Nt": "target points Nt", "L": "window length L",
+              "B": "batch size B"}  # fmt: skip
+    for j, (knob, rows, _) in enumerate(panels):
+        xs = [r["value"] for r in rows]
+        for i, (key, yl) in enumerate((("ms", "ms per step"), ("saved_mb", "MB saved for bwd"))):
+            ax = axes[i][j]
+            ys = [r[key] for r in rows]
+            ax.plot(xs, ys, marker="o")
+            # the line through the base point: linear growth would follow it
+            b0 = next(r for r in rows if r["value"] == res["base"][knob])
+            ax.plot(xs, [b0[key] * x / res["base"][knob] for x in xs], "k:", lw=1,
+                    label="linear from base")  # fmt: skip
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel(labels[knob], fontsize=8)
+            ax.set_ylabel(yl, fontsize=8)
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=7)
+    axes[0][0].legend(fontsize=7)
+    ax = axes[0][-1]
+    rows = res.get("predict_samples") or []
+    if rows:
+        ax.plot([r["value"] for r in rows], [r["ms"] for r in rows], marker="o")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("samples S (predict, 16 forecasts)", fontsize=8)
+        ax.set_ylabel("ms per call", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[1][-1].axis("off")
+    fig.suptitle(f"ARNP training step (eq. 5, forward + backward), one thread; base {res['base']}",
+                 fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def extract(a, out: Path) -> dict:
+    from ngsim_file import write_large_ngsim
+
+    path = out / "ngsim_10m.txt"
+    t = time.perf_counter()
+    info = write_large_ngsim(path, a.extract_rows, seed=a.seed)
+    gen_s = time.perf_counter() - t
+    size_mb = path.stat().st_size / 2**20
+    try:
+        res = _child(
+            "from arnp_pyro.cli import main\n"
+            f"rc = main(['ngsim', 'extract', '--input', {str(path)!r}, '--out', "
+            f"{str(out / 'ngsim_10m_out')!r}, '--quiet'])\nRESULT = {{'rc': rc}}\n",
+            timeout=1800,
+        )
+    finally:
+        path.unlink(missing_ok=True)
+        shutil.rmtree(out / "ngsim_10m_out", ignore_errors=True)
+    return {"rows": info["rows"], "file_mb": size_mb, "generate_s": gen_s, **res}
+
+
+def reproduce_time(a) -> dict:
+    p = Path(a.reproduce_metrics)
+    if not p.exists():
+        return {"measured": False, "note": f"{p} not found: run `make demo` first"}
+    m = json.loads(p.read_text())
+    return {"measured": True, "seconds": m.get("seconds"), "from": str(p),
+            "quick": m.get("config", {}).get("quick")}  # fmt: skip
+
+
+def _met(value, target, below=True) -> str:
+    if value is None:
+        return "not measured"
+    ok = value <= target if below else value >= target
+    return "met" if ok else "not met"
+
+
+def report(res: dict) -> list[str]:
+    T = TARGETS
+    lines = ["# arnp-pyro benchmarks", "", f"Command: `{res['command']}`", "",
+             f"Machine: {res['machine']}", "", "| target | measured | goal | |",
+             "|---|---|---|---|"]  # fmt: skip
+    o = res.get("overhead")
+    if o:
+        ms = o["ms_per_step"]
+        lines += [
+            f"| ARNP step, `SVI.step` (batch 16, 1 thread) | {ms['pyro_svi']:.1f} ms | <= "
+            f"{T['step_ms']:g} ms | {_met(ms['pyro_svi'], T['step_ms'])} |",
+            f"| Pyro overhead: `SVI.step` / plain torch ({ms['torch']:.1f} ms) | "
+            f"{o['ratio_svi_to_torch']:.3f} | <= {T['overhead_ratio']} | "
+            f"{_met(o['ratio_svi_to_torch'], T['overhead_ratio'])} |",
+            f"| Pyro overhead: `Trace_ELBO` loss in a torch loop ({ms['pyro_loss']:.1f} ms) | "
+            f"{o['ratio_loss_to_torch']:.3f} | <= {T['overhead_ratio']} | "
+            f"{_met(o['ratio_loss_to_torch'], T['overhead_ratio'])} |",
+        ]
+    la = res.get("latency")
+    if la:
+        lines.append(
+            f"| prediction latency p50 (1 scenario, 100 samples x {la['targets']} targets, "
+            f"1 thread) | {la['p50_ms']:.1f} ms (p99 {la['p99_ms']:.1f}) | <= "
+            f"{T['latency_p50_ms']:g} ms | {_met(la['p50_ms'], T['latency_p50_ms'])} |"
+        )
+    s = res.get("simulator")
+    if s:
+        lines.append(
+            f"| simulator, 1 core | {s['scenarios_per_s']:.1f} scenarios/s | >= "
+            f"{T['simulator_per_s']:g} | "
+            f"{_met(s['scenarios_per_s'], T['simulator_per_s'], below=False)} |"
+        )
+    r = res.get("reproduce")
+    if r:
+        sec = r.get("seconds")
+        lines.append(
+            f"| `arnp reproduce --quick` wall time | {sec if sec is not None else '-'} s | <= "
+            f"{T['reproduce_quick_s']:g} s | {_met(sec, T['reproduce_quick_s'])} |"
+        )
+    e = res.get("extract")
+    if e:
+        lines.append(
+            f"| `arnp ngsim extract`, {e['rows'] / 1e6:.1f} M rows ({e['file_mb']:.0f} MB) | "
+            f"{e['wall_s']:.0f} s, peak {e['peak_rss_mb']:.0f} MB | peak < "
+            f"{T['extract_peak_mb']:g} MB | {_met(e['peak_rss_mb'], T['extract_peak_mb'])} |"
+        )
+    lines.append("")
+    if o:
+        blocks = {k: [round(x, 1) for x in v] for k, v in o["blocks_ms"].items()}
+        lines += [f"Per-block step times (ms): {json.dumps(blocks)}; building one batch of 16 "
+                  f"tasks: {o['data_ms_per_batch']:.1f} ms.", ""]  # fmt: skip
+    if res.get("throughput"):
+        lines += ["| model | parameters | training tasks/s (batch 16, 1 thread) | ms per step |",
+                  "|---|---|---|---|"]  # fmt: skip
+        for n, v in res["throughput"].items():
+            lines.append(f"| {n} | {v['parameters']} | {v['tasks_per_s']} | {v['ms_per_step']} |")
+        lines.append("")
+    if la:
+        b = la["batched"]
+        lines += [f"Batched prediction: {b['forecasts_per_s']:.0f} forecasts/s (100 samples, "
+                  f"{b['forecasts']} at once, {b['threads']} threads).", ""]  # fmt: skip
+    m = res.get("memory")
+    if m:
+        lines += [f"Peak memory: data + model {m['data_and_model_mb']:.0f} MB, training "
+                  f"{m['training_mb']:.0f} MB, prediction {m['prediction_256x100_mb']:.0f} MB "
+                  f"({m['note']}).", ""]  # fmt: skip
+    sc = res.get("scaling")
+    if sc:
+        lines += ["Scaling (`scaling.png`), ms per training step / MB saved for backward:", ""]
+        for knob, rows in sc["step"].items():
+            cells = ", ".join(
+                f"{r['value']}: {r['ms']:.0f} ms / {r['saved_mb']:.0f} MB" for r in rows
+            )
+            lines.append(f"- {knob}: {cells}")
+        if sc.get("predict_samples"):
+            cells = ", ".join(f"{r['value']}: {r['ms']:.1f} ms" for r in sc["predict_samples"])
+            lines.append(f"- predict, samples S: {cells}")
+        lines.append("")
+    return lines
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="bench/results")
+    ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated of {SECTIONS}")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--block", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--fit-steps", type=int, default=40)
+    ap.add_argument("--tasks-scenarios", type=int, default=40)
+    ap.add_argument("--latency-calls", type=int, default=200)
+    ap.add_argument("--sim-scenarios", type=int, default=20)
+    ap.add_argument("--scaling-reps", type=int, default=3)
+    ap.add_argument("--extract-rows", type=int, default=10_000_000)
+    ap.add_argument("--reproduce-metrics", default="demo_out/metrics.json")
     a = ap.parse_args(argv)
+    only = [s for s in a.only.split(",") if s]
+    bad = sorted(set(only) - set(SECTIONS))
+    if bad:
+        ap.error(f"--only: unknown section(s) {bad}; choose from {SECTIONS}")
     torch.set_num_threads(a.threads)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     res = {
-        "machine": {
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "threads": a.threads,
-            "processor": platform.processor() or platform.machine(),
-        },
-        "command": f"python bench/run.py --threads {a.threads} --steps {a.steps}",
+        "machine": machine(a.threads),
+        "command": "python bench/run.py " + " ".join(argv or sys.argv[1:]),
     }
-    t = time.time()
-    sset = simulate(n_scenarios=60, seed=a.seed).with_split(seed=a.seed)
-    res["simulator_scenarios_per_s"] = round(60 / (time.time() - t), 2)
-    tc = TaskConfig()
-    tr, va, te = (TaskSet(sset.split(s), tc) for s in ("train", "val", "test"))
-    batch = te.batch(te.eval_pairs[:256])
-    res["models"] = {}
-    for name in sorted(REGISTRY):
-        m = build(name, seed=a.seed)
-        cfg = FitConfig(
-            steps=a.steps,
-            batch_size=16,
-            val_every=10**9,
-            log_every=10**9,
-            checkpoint_every=10**9,
-            seed=a.seed,
-        )
-        t = time.time()
-        r = fit(m, tr, None, cfg, progress=False)
-        fit_s = time.time() - t
-        predict(m, batch, 32, seed=0)  # warm-up
-        t = time.time()
-        predict(m, batch, 32, seed=0)
-        pred_s = time.time() - t
-        res["models"][name] = {
-            "svi_steps_per_s": round(r.steps_per_second, 2) if m.trainable else None,
-            "fit_seconds": round(fit_s, 2),
-            "forecasts_per_s_32_samples": round(len(batch.scenario) / pred_s, 1),
-            "parameters": sum(p.numel() for p in m.parameters()),
-        }
-    res["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
-    (out / "bench.json").write_text(json.dumps(res, indent=2))
-    lines = [
-        "# arnp-pyro benchmarks",
-        "",
-        f"Command: `{res['command']}`; {res['machine']}",
-        "",
-        f"Simulator: {res['simulator_scenarios_per_s']} scenarios/s",
-        "",
-        "| model | parameters | SVI steps/s (batch 16) | fit s | forecasts/s (32 samples) |",
-        "|---|---|---|---|---|",
-    ]
-    for n, r in res["models"].items():
-        lines.append(
-            f"| {n} | {r['parameters']} | {r['svi_steps_per_s']} | {r['fit_seconds']} "
-            f"| {r['forecasts_per_s_32_samples']} |"
-        )
-    lines += ["", f"Peak resident memory: {res['peak_rss_mb']} MB", ""]
-    (out / "bench.md").write_text("\n".join(lines))
+    tasks = (
+        _tasks(a.tasks_scenarios, a.seed)
+        if {"overhead", "throughput", "latency"} & set(only)
+        else None
+    )
+    steps = {
+        "overhead": lambda: overhead(a, tasks),
+        "throughput": lambda: throughput(a, tasks),
+        "latency": lambda: latency(a, tasks),
+        "simulator": lambda: simulator(a),
+        "memory": lambda: memory(a),
+        "scaling": lambda: scaling(a, out),
+        "extract": lambda: extract(a, out),
+        "reproduce": lambda: reproduce_time(a),
+    }
+    for name in only:
+        t = time.perf_counter()
+        res[name] = steps[name]()
+        res.setdefault("seconds", {})[name] = round(time.perf_counter() - t, 1)
+        print(f"[bench] {name}: {res['seconds'][name]} s", flush=True)
+        atomic_write_bytes(out / "bench.json", json.dumps(res, indent=2).encode())
+    lines = report(res)
+    atomic_write_bytes(out / "bench.md", "\n".join(lines).encode())
     print("\n".join(lines))
     return 0
 

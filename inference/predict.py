@@ -73,18 +73,25 @@ def predict(
         batch = batch.to(device.device)
     nb = _normalised(model, batch).without_targets()
 
+    dev = nb.yc.device
+
     def seeded(*args, **kwargs):
-        # reseed at each run of the model: Predictive runs it once unvectorised to count its
-        # plates, and that run must not shift the stream (z would then depend on padding)
+        # reseed at each run of the model: Predictive runs it unvectorised to count its plates
+        # and read the sites' shapes, and those runs must not shift the stream (z would then
+        # depend on padding). Only torch's generator of the data's device: the draws use no
+        # other, and torch.manual_seed would also queue a CUDA seeding with a captured stack
+        # (1.5 ms a call on a machine without CUDA; 3 calls per prediction)
         if seed is not None:
-            pyro.set_rng_seed(seed)
+            torch.default_generator.manual_seed(seed)
+            if dev.type == "cuda":
+                torch.cuda.manual_seed(seed)
         if latent_at_mean:
             with _LatentAtMean():
                 return model.model(*args, **kwargs)
         return model.model(*args, **kwargs)
 
     with pyro.get_param_store().scope():  # never mix in parameters of other runs
-        enc = model.encode(nb)
+        enc = model.encode_for_prediction(nb)  # what does not depend on the samples, once
         pred = Predictive(
             seeded, num_samples=num_samples, return_sites=("y", "y_loc", "y_scale"), parallel=True
         )

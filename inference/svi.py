@@ -481,8 +481,8 @@ def fit(
         if log_f:
             log_f.close()
     end = step + 1 if cfg.steps > start else start
+    elapsed = time.time() - t_loop  # the steps alone (not the residual rule of _finish)
     _finish(loop, train, val, end)
-    elapsed = time.time() - t_loop
     _mark_completed(run_dir, end)
     best = None if math.isinf(loop.best) else loop.best
     return FitResult(end, best, loop.history, stopped, time.time() - t_start,

@@ -142,10 +142,26 @@ class NeuralProcessFamily(ForecastModel):
         h = self.phi(torch.cat([batch.xc, batch.xt], dim=1))  # [B, Nc+Nt, H]
         return h[:, :Nc], h[:, Nc:]  # [B, Nc, H], [B, Nt, H]
 
-    def _decode(self, batch, hc, ht, z):
+    def encode_for_prediction(self, batch):
+        """:meth:`encode` and what of the model does not depend on z: the deterministic path
+        r* and the conditional prior's parameters, computed once for the runs of the model that
+        ``Predictive`` makes (two unvectorised, one over the S samples), not once per run."""
+        hc, ht = self.encode(batch)
+        r = self.det_encoder(hc, batch.yc, ht, batch.mask_c) if self.det_encoder else None
+        prior = self.latent_encoder(hc, batch.yc, batch.mask_c) if self.latent_encoder else None
+        return hc, ht, r, prior  # [B, Nc, H], [B, Nt, H], [B, Nt, D] | None, ([B, 1, dz],) * 2
+
+    @staticmethod
+    def _unpack(enc):
+        """(hc, ht, r*, prior) of an :meth:`encode` or :meth:`encode_for_prediction` result."""
+        return (*enc, None, None) if len(enc) == 2 else tuple(enc)
+
+    def _decode(self, batch, hc, ht, z, r=None):
         parts = [ht]  # [B, Nt, H]
         if self.det_encoder is not None:
-            parts.append(self.det_encoder(hc, batch.yc, ht, batch.mask_c))  # r* [B, Nt, D]
+            if r is None:
+                r = self.det_encoder(hc, batch.yc, ht, batch.mask_c)  # r* [B, Nt, D]
+            parts.append(r)
         if z is not None:
             parts.append(z)  # [..., B, 1, dz]
         loc, scale = self.decoder(*parts)  # [..., B, Nt, d]
@@ -157,17 +173,17 @@ class NeuralProcessFamily(ForecastModel):
 
     def model(self, batch, enc=None):
         pyro.module(self.name, self)
-        hc, ht = self.encode(batch) if enc is None else enc
+        hc, ht, r, prior = self._unpack(self.encode(batch) if enc is None else enc)
         B = hc.shape[0]
         with pyro.plate("tasks", B, dim=-2):
             z = None
             if self.latent_encoder is not None:
                 # eq. 2: the conditional prior q(z | s_C); s_∅ gives p(z) for an empty context
-                loc, scale = self.latent_encoder(hc, batch.yc, batch.mask_c)  # [B, 1, dz]
+                loc, scale = prior or self.latent_encoder(hc, batch.yc, batch.mask_c)  # [B, 1, dz]
                 with poutine.scale(scale=self.kl_beta):  # KL annealing only
                     z = pyro.sample("z", dist.Normal(loc, scale).to_event(1))  # [..., B, 1, dz]
             # decoder p(y_T | h_T, r*_C, z)
-            loc_y, scale_y = self._decode(batch, hc, ht, z)
+            loc_y, scale_y = self._decode(batch, hc, ht, z, r)
             self.emit(batch, loc_y, scale_y)
 
     def guide(self, batch, enc=None):
@@ -176,7 +192,7 @@ class NeuralProcessFamily(ForecastModel):
             return
         if batch.yt is None:
             raise ValueError(f"{self.name}: the guide q(z | s_T) needs the targets (batch.yt)")
-        hc, ht = self.encode(batch) if enc is None else enc
+        hc, ht = self._unpack(self.encode(batch) if enc is None else enc)[:2]
         B = hc.shape[0]
         with pyro.plate("tasks", B, dim=-2):
             # eq. 3-5: q(z | s_T), from context and targets together

@@ -74,6 +74,11 @@ class ForecastModel(nn.Module):
     def encode(self, batch):
         return None
 
+    def encode_for_prediction(self, batch):
+        """What ``predict`` computes once and gives to every run of the model (default: the
+        shared encoding of :meth:`encode`)."""
+        return self.encode(batch)
+
     def model(self, batch, enc=None):  # pragma: no cover - abstract
         raise NotImplementedError
 

@@ -340,3 +340,23 @@ def test_blr_is_the_conjugate_posterior():
     A = X.T @ X + 1e-3 * torch.eye(4, dtype=X.dtype)
     want = st["sigma2"] * (1 + x @ torch.linalg.solve(A, x.T))[0]
     assert torch.allclose(mean, x @ ridge) and torch.allclose(var[0], want)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_prediction_encoding_gives_the_models_own_predictive(fitted, split, name):
+    """What ``predict`` computes once (``encode_for_prediction``) changes nothing: the model run
+    on it gives the components of the model run on its plain encoding, draw for draw."""
+    from pyro.infer import Predictive
+
+    m, _ = fitted[name]
+    b = m.normalizer.transform(split[2].batch(split[2].eval_pairs[:4])).without_targets()
+    sites = ("y", "y_loc", "y_scale")
+    out = []
+    with torch.no_grad():
+        for enc in (m.encode(b), m.encode_for_prediction(b)):
+            pyro.set_rng_seed(3)
+            out.append(
+                Predictive(m.model, num_samples=5, return_sites=sites, parallel=True)(b, enc)
+            )
+    for k in sites:
+        assert torch.allclose(out[0][k], out[1][k], atol=1e-6), k
