@@ -122,11 +122,15 @@ def plot_sharpness_calibration(points: dict, path, horizon="3"):
 
 
 def plot_curve(curves: dict, path, xlabel: str, ylabel: str, logx: bool = False):
-    """curves: label -> (xs, ys)."""
+    """curves: label -> (xs, ys). The y axis turns symmetric-logarithmic when the values span
+    more than two decades (an NLL of hundreds beside ones of order one hides the rest)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for label, (xs, ys) in curves.items():
         ax.plot(xs, ys, marker="o", label=label)
+    ys = np.abs([y for _, (_, v) in curves.items() for y in v if y is not None and np.isfinite(y)])
+    if len(ys) and ys.max() > 100 * max(np.median(ys), 1e-9):
+        ax.set_yscale("symlog", linthresh=1.0)
     if logx:
         ax.set_xscale("log")
     ax.set_xlabel(xlabel)
