@@ -185,3 +185,25 @@ def test_moving_frame_predictions_move_with_the_boost(small_sim, name):
     if name == "cv":  # constant velocity in the moving frame is constant velocity on the road
         road = predict(m, TaskSet(small_sim, TaskConfig()).batch(pairs), 4, seed=0)
         assert torch.allclose(pa.loc, road.loc, atol=1e-3)
+
+
+def test_normaliser_standardises_present_features_only(small_sim):
+    """Each group's four values are standardised where its presence flag is set and 0 where it
+    is not; the flags and the time feature pass through as they are."""
+    from arnp_pyro.data.tasks import N_GROUPS
+
+    tr = TaskSet(small_sim.with_split(seed=0).split("train"))
+    n = Normalizer.fit(tr)
+    b = tr.batch(tr.eval_pairs[:32])
+    x = torch.cat([b.xc, b.xt], 1)  # [B, N, L, F]
+    out = n._xt(x)
+    mean, std = torch.tensor(n.x_mean), torch.tensor(n.x_std)
+    for r in range(N_GROUPS):
+        flag = x[..., 5 * r + 4]
+        assert FEATURE_NAMES[5 * r + 4].endswith("_present")
+        assert torch.equal(out[..., 5 * r + 4], flag)
+        for c in range(5 * r, 5 * r + 4):
+            want = torch.where(flag > 0.5, (x[..., c] - mean[c]) / std[c], 0.0)
+            assert torch.allclose(out[..., c], want, atol=1e-6)
+    assert torch.equal(out[..., -1], x[..., -1])  # time from t0
+    assert (x[..., 4 : 5 * N_GROUPS : 5] == 0).any() and (x[..., 4 : 5 * N_GROUPS : 5] == 1).any()

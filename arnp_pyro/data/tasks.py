@@ -60,7 +60,6 @@ FEATURE_NAMES = tuple(
 )
 N_FEATURES = len(FEATURE_NAMES)
 N_GROUPS = len(SLOTS) + 1  # eight slots and the ego, five features each
-_PRESENT_IDX = [i for i, n in enumerate(FEATURE_NAMES) if n.endswith("_present")]
 PHASES = ("before", "crossing", "after", "keep")
 
 
@@ -574,14 +573,11 @@ class Normalizer:
         out = (x - mean) / std
         if x.shape[-1] != N_FEATURES:  # generic regression tasks: plain standardisation
             return out
-        pres = torch.zeros_like(x[..., :1]).expand_as(x).clone()
-        for r in range(N_GROUPS):
-            pres[..., r * 5 : r * 5 + 4] = x[..., r * 5 + 4 : r * 5 + 5]
-        out = torch.where(pres > 0.5, out, torch.zeros_like(out))
-        keep = torch.zeros(x.shape[-1], dtype=torch.bool, device=x.device)
-        keep[_PRESENT_IDX] = True
-        keep[-1] = True
-        return torch.where(keep, x, out)
+        g = N_GROUPS * 5  # five features per group, the presence flag last; then the time
+        present = (x[..., 4:g:5] > 0.5).repeat_interleave(5, dim=-1)  # [..., g]
+        out = torch.cat([torch.where(present, out[..., :g], 0.0), x[..., g:]], -1)
+        out[..., 4:g:5] = x[..., 4:g:5]  # the flags themselves as they are
+        return out
 
     def y_scale_t(self, like: torch.Tensor) -> torch.Tensor:
         return torch.tensor(self.y_scale, dtype=like.dtype, device=like.device)
