@@ -85,6 +85,8 @@ def predict(
             torch.default_generator.manual_seed(seed)
             if dev.type == "cuda":
                 torch.cuda.manual_seed(seed)
+            elif dev.type == "mps":
+                torch.mps.manual_seed(seed)
         if latent_at_mean:
             with _LatentAtMean():
                 return model.model(*args, **kwargs)

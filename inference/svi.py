@@ -3,10 +3,11 @@ resumption.
 
 A step is what ``pyro.infer.SVI.step`` does, written as the torch loop of Pyro's own distributed
 examples: the ELBO's ``differentiable_loss`` of the model/guide pair (eq. 5), ``backward``, and
-one step of Pyro's ``ClippedAdam`` over all of the module's parameters. ``SVI`` with the
+one step of Pyro's ``ClippedAdam`` over all of the module's parameters (``SVI`` with the
 ``pyro.optim.ClippedAdam`` wrapper keeps one optimiser per parameter and traces the parameters of
-every step; the same step cost 14 % more time (``make bench``, ``overhead``) for the same numbers
-(``tests/test_training.py`` checks the two trajectories agree).
+every step). The numbers are the same (``tests/test_training.py`` checks the two trajectories
+agree); the time differs by less than this machine's noise: ``SVI.step`` measured between 3 %
+faster and 14 % slower over five runs of the ``overhead`` benchmark (``bench/steps.py``).
 
 Loss scaling: the ELBO of a batch is divided by its number of valid target points, so the loss
 (and the learning rate) mean the same for any batch size: nats per target point.

@@ -4,8 +4,9 @@ These machines have no GPU, so the check runs on the CPU with PyTorch's default 
 ``meta`` while a model's own code runs (``encode``, ``model``, ``guide``): a tensor made there
 without ``device=x.device`` lands on ``meta``, and the first operation mixing it with the data's
 CPU tensors fails. The data pipeline itself runs outside (it builds CPU batches that ``fit`` and
-``predict`` move to the model's device). The same runs then go through the ``--device`` path of
-the command line.
+``predict`` move to the model's device). The command line's ``--device`` path is run in
+``tests/test_cli.py`` (train and predict with ``--device cpu``; unknown or absent devices
+refused).
 """
 
 from __future__ import annotations
