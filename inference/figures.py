@@ -98,7 +98,7 @@ def phase_curves(results: dict, key: str) -> dict:
         groups = {"all": r["per_horizon"]}
         groups.update({g: v["per_horizon"] for g, v in r.get("per_phase", {}).items()})
         for g, per_h in groups.items():
-            if g != "all" and g not in GROUPS or "_" in g:
+            if "_" in g or (g != "all" and g not in GROUPS):  # no side split, known phases
                 continue
             vals = {float(h): v.get(key) for h, v in per_h.items()}
             vals = {h: v for h, v in vals.items() if v is not None and np.isfinite(v)}
