@@ -240,6 +240,23 @@ def _storage(cfg: StudyConfig, out: Path):
     )
 
 
+def _fail_unstarted(st, grace_s: float) -> None:
+    """Fail the RUNNING trials of ``st`` that a killed worker created but never began: Optuna's
+    own stale-trial check skips a trial that has not yet written a heartbeat, so a kill between
+    ``ask`` and the first heartbeat would leave it RUNNING for ever. A live trial has begun
+    (:func:`tune_model`'s objective records a heartbeat, then the ``begun`` mark, before any
+    work), so a trial without the mark and older than the grace period is dead."""
+    import datetime
+
+    from optuna.trial import TrialState
+
+    now = datetime.datetime.now()
+    for t in st.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        old = t.datetime_start is not None and (now - t.datetime_start).total_seconds() > grace_s
+        if old and not t.user_attrs.get("begun"):
+            st.tell(t.number, state=TrialState.FAIL, skip_if_finished=True)
+
+
 def _complete(study) -> list:
     from optuna.trial import TrialState
 
@@ -272,8 +289,12 @@ def tune_model(name: str, cfg: StudyConfig, out: Path, threads: int = 1) -> dict
         load_if_exists=True,
     )
     st.set_user_attr("trial_steps", cfg.trial_steps)
+    _fail_unstarted(st, 3 * cfg.heartbeat_s)
 
     def objective(trial):
+        # a heartbeat now, then the mark: a RUNNING trial without the mark never began
+        st._storage.record_heartbeat(trial._trial_id)
+        trial.set_user_attr("begun", True)
         model_over, fit_over = SEARCH_SPACES[name](trial, cfg.trial_steps)
         trial.set_user_attr("model", model_over)
         trial.set_user_attr("fit", fit_over)

@@ -226,3 +226,34 @@ def test_a_study_killed_during_a_trial_marks_it_and_completes(tmp_path):
     assert "RUNNING" not in by
     assert doc["tuned"]["models"]["arnp"]["trials"] == kw["trials"]
     assert (tmp_path / "study.md").exists() and doc["seeds"]["arnp"]["seeds"] == 1
+
+
+def test_a_trial_killed_before_its_first_heartbeat_is_failed(tmp_path):
+    """Optuna's stale check skips a RUNNING trial without a heartbeat (a worker killed between
+    creating the trial and its first beat); the study fails such a trial once it is older than
+    the grace period, and leaves begun or young trials alone."""
+    import time
+    import warnings
+
+    import optuna
+    from optuna.trial import TrialState
+
+    from arnp_pyro.inference.study import _fail_unstarted
+
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 's.db'}", heartbeat_interval=1)
+    st = optuna.create_study(study_name="s", storage=storage)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ask() outside optimize() warns about the heartbeat
+        dead, alive = st.ask(), st.ask()
+        alive.set_user_attr("begun", True)
+        time.sleep(1.2)
+        young = st.ask()
+    optuna.storages.fail_stale_trials(st)  # Optuna's own check: it misses the dead trial
+    assert st.trials[dead.number].state == TrialState.RUNNING
+    _fail_unstarted(st, grace_s=1.0)
+    states = {t.number: t.state for t in st.get_trials(deepcopy=False)}
+    assert states == {
+        dead.number: TrialState.FAIL,
+        alive.number: TrialState.RUNNING,
+        young.number: TrialState.RUNNING,
+    }
