@@ -328,11 +328,11 @@ def _scaling_figure(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [(k, v, "ms") for k, v in res["step"].items()]
+    panels = list(res["step"].items())  # (knob, rows) per size varied
     fig, axes = plt.subplots(2, len(panels) + 1, figsize=(3.1 * (len(panels) + 1), 5.6))
     labels = {"Nc": "context points Nc", "Nt": "target points Nt", "L": "window length L",
               "B": "batch size B"}  # fmt: skip
-    for j, (knob, rows, _) in enumerate(panels):
+    for j, (knob, rows) in enumerate(panels):
         xs = [r["value"] for r in rows]
         for i, (key, yl) in enumerate((("ms", "ms per step"), ("saved_mb", "MB saved for bwd"))):
             ax = axes[i][j]
