@@ -132,20 +132,20 @@ def _print_stats(sset, real_arg=None) -> None:
 
 
 def cmd_ngsim_extract(a) -> int:
-    from .data.ngsim import read_ngsim
+    from .data.ngsim import extract_ngsim
 
     lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
-    sset, rep = read_ngsim(
+    counts, rep = extract_ngsim(
         a.input,
+        a.out,
         site=a.site,
         main_lanes=lanes,
         keeps_per_change=None if a.keeps_per_change < 0 else a.keeps_per_change,
         seed=a.seed,
         progress=not a.quiet,
     )
-    sset.save(a.out)
     print(json.dumps(rep.as_dict(), indent=2))
-    print(f"wrote {len(sset)} scenarios {sset.kind_counts()} to {a.out}")
+    print(f"wrote {sum(counts.values())} scenarios {counts} to {a.out}")
     return 0
 
 

@@ -251,3 +251,81 @@ def test_detect_format(tmp_path, small_sim):
     (tmp_path / "junk.txt").write_text("hello world\n")
     with pytest.raises(SchemaError, match="unknown format"):
         detect_format(tmp_path / "junk.txt")
+
+
+@pytest.fixture(scope="module")
+def messy_ngsim(ngsim_truth):
+    """The round-trip file made messy: shuffled rows, holes in eleven tracks, a 3 s fragment of
+    a vehicle, 50 repeated rows, two locations (the combined CSV)."""
+    _, raw, _ = ngsim_truth
+    rng = np.random.default_rng(0)
+    vids = raw["Vehicle_ID"].unique()
+    drop = np.zeros(len(raw), bool)
+    for v in rng.choice(vids, 10, replace=False):
+        idx = np.flatnonzero(raw["Vehicle_ID"].to_numpy() == v)
+        s = rng.integers(0, len(idx) - 30)
+        drop[idx[s : s + rng.integers(3, 30)]] = True
+    changers = raw.groupby("Vehicle_ID")["Lane_ID"].nunique()
+    ego = raw[raw["Vehicle_ID"] == changers.index[changers > 1][0]]
+    k = np.flatnonzero(np.diff(ego["Lane_ID"].to_numpy()))[0]
+    drop[ego.index[k + 30 : k + 33]] = True  # a hole 3 s after a change: skipped (edge)
+    frag = raw[raw["Vehicle_ID"] == vids[3]].iloc[:30].assign(Vehicle_ID=99_999)
+    messy = pd.concat([raw[~drop], frag, raw.iloc[rng.choice(len(raw), 50)]], ignore_index=True)
+    messy = messy.sample(frac=1.0, random_state=1).reset_index(drop=True)
+    return messy.assign(
+        Location=np.where(messy["Vehicle_ID"] % 2 == 0, "a", "b"),
+        O_Zone=0,
+        D_Zone=0,
+        Int_ID=0,
+        Section_ID=0,
+        Direction=2,
+        Movement=1,
+    )
+
+
+@pytest.mark.parametrize("header", [False, True])
+def test_ngsim_buckets_give_the_whole_file_answer(messy_ngsim, tmp_path, monkeypatch, header):
+    """Read in buckets of 20 s (each with its margin), the file gives the same tracks,
+    scenarios and report as in one piece, while no window holds more than a fraction of it."""
+    from arnp_pyro.data import ngsim
+
+    path = tmp_path / ("NGSIM.csv" if header else "t.txt")
+    write_ngsim_raw(messy_ngsim if header else messy_ngsim.drop(columns="Location"), path,
+                    header=header)  # fmt: skip
+    held = []
+    window = ngsim._Location.window
+
+    def spy(self, b, bucket_frames, margin):
+        rec = window(self, b, bucket_frames, margin)
+        held.append(len(rec["vid"]))
+        return rec
+
+    monkeypatch.setattr(ngsim._Location, "window", spy)
+    whole, rep_w = read_ngsim(path, site="i80", bucket_s=1e9, chunksize=20_000)
+    assert max(held) > 0.4 * len(messy_ngsim)  # one location holds half the rows
+    held.clear()
+    parts, rep_p = read_ngsim(path, site="i80", bucket_s=20.0, chunksize=20_000)
+    assert max(held) < 0.25 * len(messy_ngsim), max(held)
+    assert rep_p.as_dict() == rep_w.as_dict()
+    assert rep_p.duplicate_rows_dropped == 50 and rep_p.skipped_short_vehicle >= 1
+    assert rep_p.skipped_edge >= 1 and rep_p.kept >= 3
+    pd.testing.assert_frame_equal(parts.tracks, whole.tracks)
+    pd.testing.assert_frame_equal(parts.scenarios, whole.scenarios)
+
+
+def test_extract_ngsim_streams_the_same_set(ngsim_truth, tmp_path):
+    from arnp_pyro.data import ScenarioSet
+    from arnp_pyro.data.ngsim import extract_ngsim
+
+    _, _, path = ngsim_truth
+    mem, rep = read_ngsim(path, site="i80", keeps_per_change=None)
+    counts, rep2 = extract_ngsim(path, tmp_path / "out", site="i80", keeps_per_change=None,
+                                 bucket_s=20.0)  # fmt: skip
+    got = ScenarioSet.load(tmp_path / "out")
+    assert counts == mem.kind_counts() and rep2.as_dict() == rep.as_dict()
+    pd.testing.assert_frame_equal(got.tracks, mem.tracks)
+    pd.testing.assert_frame_equal(got.scenarios, mem.scenarios)
+    assert got.meta["report"] == rep.as_dict()
+    with pytest.raises(SchemaError, match="no usable lane change"):
+        extract_ngsim(path, tmp_path / "none", site="i80", main_lanes=(7, 8))
+    assert not (tmp_path / "none").exists()  # nothing half-written

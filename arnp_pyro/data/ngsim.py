@@ -20,21 +20,41 @@ close to a vehicle's recorded edge are skipped and counted. Each scenario holds 
 vehicle seen within ``max_range`` on the ego's lanes and the lanes beside them, as agent tracks;
 roles are computed later, at t0 (:mod:`arnp_pyro.data.tasks`).
 
-Memory: the file is parsed in chunks of ``chunksize`` rows and only eight columns are kept, in
-compact dtypes (about 30 bytes a row), so a 1.5 GB file needs a few hundred MB at most.
+Memory is bounded by the traffic of a few minutes, not by the file. The file is parsed in chunks
+of ``chunksize`` rows; eight columns are kept, in compact dtypes (35 bytes a row), and spilled
+to temporary files, one per location and ``bucket_s`` of frames, with running counts for the
+location's medians (vehicle width, lane centres: exact medians of the values rounded to the
+millimetre). Then each bucket is read with a margin of frames on both sides (an event's window,
+the smoothing window and a margin for segments cut at its edge), its events found, and, once the
+lane keeps are drawn, their tracks built from the same windows: every value equals what a read
+of the whole file at once would give. :func:`extract_ngsim` writes the tracks bucket by bucket
+to the output's Parquet file. (A lane change across a gap in a track longer than the margin is
+not counted in ``lane_changes_found``; it could never be kept.)
 """
 
 from __future__ import annotations
 
+import json
 import os
-from dataclasses import dataclass, field
+import tempfile
+from collections import Counter
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy.signal import savgol_coeffs
 
-from .schema import DT, ScenarioSet, SchemaError, scenario_row
+from .schema import (
+    DT,
+    SCHEMA_VERSION,
+    ScenarioSet,
+    SchemaError,
+    atomic_dir,
+    scenario_row,
+    validate_scenarios,
+    validate_tracks,
+)
 
 __all__ = [
     "RAW_COLUMNS",
@@ -42,6 +62,7 @@ __all__ = [
     "MAIN_LANES",
     "NgsimReport",
     "read_ngsim",
+    "extract_ngsim",
     "write_ngsim_raw",
     "render_worlds_ngsim",
 ]
@@ -171,59 +192,168 @@ def _chunks(path: Path, has_header: bool, chunksize: int):
         ) from e
 
 
-def _compact(path: Path, chunksize: int) -> dict[str, dict[str, np.ndarray]]:
-    has_header = _detect_header(path)
-    parts: dict[str, list[dict]] = {}
-    for line0, chunk in _chunks(path, has_header, chunksize):
-        for c in _USED:
-            vals = pd.to_numeric(chunk[c], errors="coerce")
-            a = vals.to_numpy(dtype=float, copy=True)
-            bad = ~np.isfinite(a)
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                raise SchemaError(
-                    f"{path}: row {line0 + i}, column '{c}': missing, infinite or not a number "
-                    f"({chunk[c].iloc[i]!r}); truncated file?"
-                )
-            lo, hi = _RANGES.get(c, (-1e7, 1e7))
-            bad = (a < lo) | (a > hi)
-            if c in _INTEGER_COLUMNS:
-                bad |= a != np.round(a)
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                kind = "an integer" if c in _INTEGER_COLUMNS else "a number"
-                raise SchemaError(
-                    f"{path}: row {line0 + i}, column '{c}': {chunk[c].iloc[i]!r} is not "
-                    f"{kind} in [{lo:g}, {hi:g}]"
-                )
-            chunk[c] = vals
-        locs = chunk["Location"].astype(str) if "Location" in chunk.columns else None
-        keys = ["recording"] if locs is None else sorted(locs.unique())
-        for key in keys:
-            sub = chunk if locs is None else chunk[(locs == key).to_numpy()]
-            parts.setdefault(key, []).append(
-                {
-                    "row": np.arange(len(chunk), dtype=np.int64)[
-                        slice(None) if locs is None else (locs == key).to_numpy()
-                    ]
-                    + line0,
-                    "vid": sub["Vehicle_ID"].to_numpy(np.int32),
-                    "frame": sub["Frame_ID"].to_numpy(np.int32),
-                    "x": (sub["Local_X"].to_numpy(np.float64) * FT).astype(np.float32),
-                    "y": (sub["Local_Y"].to_numpy(np.float64) * FT).astype(np.float32),
-                    "length": (sub["v_Length"].to_numpy(np.float64) * FT).astype(np.float32),
-                    "width": (sub["v_Width"].to_numpy(np.float64) * FT).astype(np.float32),
-                    "cls": sub["v_Class"].to_numpy(np.int8),
-                    "lane": sub["Lane_ID"].to_numpy(np.int16),
-                }
+#: one row of the spill files: the eight used columns in compact dtypes, and the file row
+_SPILL = np.dtype(
+    [
+        ("row", "<i8"),
+        ("vid", "<i4"),
+        ("frame", "<i4"),
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("length", "<f4"),
+        ("width", "<f4"),
+        ("cls", "i1"),
+        ("lane", "<i2"),
+    ]
+)
+
+
+def _checked(path: Path, line0: int, chunk: pd.DataFrame) -> pd.DataFrame:
+    """The used columns of a parsed chunk as numbers, refusing the first bad cell by row."""
+    for c in _USED:
+        vals = pd.to_numeric(chunk[c], errors="coerce")
+        a = vals.to_numpy(dtype=float, copy=True)
+        bad = ~np.isfinite(a)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise SchemaError(
+                f"{path}: row {line0 + i}, column '{c}': missing, infinite or not a number "
+                f"({chunk[c].iloc[i]!r}); truncated file?"
             )
-    if not parts or not any(len(p["vid"]) for v in parts.values() for p in v):
+        lo, hi = _RANGES.get(c, (-1e7, 1e7))
+        bad = (a < lo) | (a > hi)
+        if c in _INTEGER_COLUMNS:
+            bad |= a != np.round(a)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            kind = "an integer" if c in _INTEGER_COLUMNS else "a number"
+            raise SchemaError(
+                f"{path}: row {line0 + i}, column '{c}': {chunk[c].iloc[i]!r} is not "
+                f"{kind} in [{lo:g}, {hi:g}]"
+            )
+        chunk[c] = vals
+    return chunk
+
+
+def _records(line0: int, sub: pd.DataFrame, where: np.ndarray) -> np.ndarray:
+    """Rows of one location of a chunk as :data:`_SPILL` records (feet to metres)."""
+    out = np.empty(len(sub), _SPILL)
+    out["row"] = where + line0
+    out["vid"] = sub["Vehicle_ID"].to_numpy(np.int32)
+    out["frame"] = sub["Frame_ID"].to_numpy(np.int32)
+    for name, col in (("x", "Local_X"), ("y", "Local_Y"), ("length", "v_Length")):
+        out[name] = (sub[col].to_numpy(np.float64) * FT).astype(np.float32)
+    out["width"] = (sub["v_Width"].to_numpy(np.float64) * FT).astype(np.float32)
+    out["cls"] = sub["v_Class"].to_numpy(np.int8)
+    out["lane"] = sub["Lane_ID"].to_numpy(np.int16)
+    return out
+
+
+def _located_chunks(path: Path, chunksize: int):
+    """(location, records) of every chunk of the file, checked; one location per recording."""
+    has_header = _detect_header(path)
+    for line0, chunk in _chunks(path, has_header, chunksize):
+        chunk = _checked(path, line0, chunk)
+        if "Location" not in chunk.columns:
+            yield "recording", _records(line0, chunk, np.arange(len(chunk)))
+            continue
+        locs = chunk["Location"].astype(str).to_numpy()
+        for key in sorted(set(locs)):
+            m = locs == key
+            yield key, _records(line0, chunk[m], np.flatnonzero(m))
+
+
+def _add_counts(counter: Counter, values_m: np.ndarray) -> None:
+    """Count values quantised to the millimetre (for exact medians of millimetre values)."""
+    u, c = np.unique(
+        np.round(values_m.astype(np.float64) * 1000).astype(np.int64), return_counts=True
+    )
+    counter.update(dict(zip(u.tolist(), c.tolist(), strict=True)))
+
+
+def _counter_median(counter: Counter) -> float:
+    """The median (the mean of the two middle values for an even count) of counted mm values, m."""
+    keys = np.array(sorted(counter), dtype=np.int64)
+    cum = np.cumsum([counter[k] for k in keys.tolist()])
+    n = int(cum[-1])
+    lo = keys[np.searchsorted(cum, (n - 1) // 2, side="right")]
+    hi = keys[np.searchsorted(cum, n // 2, side="right")]
+    return float(lo + hi) / 2000.0
+
+
+@dataclass
+class _Location:
+    """What the first pass keeps of one location: its spill folder and its statistics."""
+
+    name: str
+    folder: Path
+    rows: int = 0
+    buckets: set = field(default_factory=set)
+    span: dict = field(default_factory=dict)  # vehicle id -> [first frame, last frame]
+    width_mm: Counter = field(default_factory=Counter)
+    lane_x_mm: dict = field(default_factory=dict)  # lane id -> Counter of x in mm
+
+    def add(self, rec: np.ndarray, bucket_frames: int) -> None:
+        if len(rec) == 0:
+            return
+        self.rows += len(rec)
+        _add_counts(self.width_mm, rec["width"])
+        for ln in np.unique(rec["lane"]).tolist():
+            _add_counts(self.lane_x_mm.setdefault(ln, Counter()), rec["x"][rec["lane"] == ln])
+        order = np.argsort(rec["vid"], kind="stable")
+        vid, fr = rec["vid"][order], rec["frame"][order]
+        cut = np.flatnonzero(np.r_[True, vid[1:] != vid[:-1]])
+        for v, lo, hi in zip(
+            vid[cut].tolist(),
+            np.minimum.reduceat(fr, cut).tolist(),
+            np.maximum.reduceat(fr, cut).tolist(),
+            strict=True,
+        ):
+            s = self.span.setdefault(v, [lo, hi])
+            s[0], s[1] = min(s[0], lo), max(s[1], hi)
+        bucket = rec["frame"] // bucket_frames
+        order = np.argsort(bucket, kind="stable")  # file order kept within a bucket
+        rec, bucket = rec[order], bucket[order]
+        cut = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1], True])
+        for i in range(len(cut) - 1):
+            b = int(bucket[cut[i]])
+            with open(self.folder / f"{b}.bin", "ab") as fh:
+                rec[cut[i] : cut[i + 1]].tofile(fh)
+            self.buckets.add(b)
+
+    def lane_centre(self, lane: int) -> float:
+        return _counter_median(self.lane_x_mm[lane])
+
+    def window(self, b: int, bucket_frames: int, margin: int) -> dict[str, np.ndarray]:
+        """The rows of frames [b B - margin, (b + 1) B + margin), sorted by vehicle and frame."""
+        parts = [
+            np.fromfile(self.folder / f"{k}.bin", dtype=_SPILL)
+            for k in (b - 1, b, b + 1)
+            if k in self.buckets
+        ]
+        rec = np.concatenate(parts)
+        lo, hi = b * bucket_frames - margin, (b + 1) * bucket_frames + margin
+        rec = rec[(rec["frame"] >= lo) & (rec["frame"] < hi)]
+        rec = rec[np.lexsort((rec["frame"], rec["vid"]))]
+        return {name: rec[name] for name in _SPILL.names}
+
+
+def _spill(path: Path, chunksize: int, folder: Path, bucket_frames: int) -> dict[str, _Location]:
+    """First pass: every row to the spill file of its location and frame bucket."""
+    locs: dict[str, _Location] = {}
+    for key, rec in _located_chunks(path, chunksize):
+        if key not in locs:
+            sub = folder / f"loc{len(locs)}"
+            sub.mkdir()
+            locs[key] = _Location(key, sub)
+        locs[key].add(rec, bucket_frames)
+    if not locs or not any(loc.rows for loc in locs.values()):
         raise SchemaError(f"{path}: no rows")
-    return {k: {c: np.concatenate([p[c] for p in v]) for c in v[0]} for k, v in parts.items()}
+    return locs
 
 
-def _check_units(path: Path, rec: dict) -> None:
-    w = float(np.median(rec["width"]))
+def _check_units(path: Path, loc: _Location) -> None:
+    w = _counter_median(loc.width_mm)
     if w < 1.2:
         raise SchemaError(
             f"{path}: column 'v_Width': median vehicle width {w:.2f} m after the feet-to-metres "
@@ -231,9 +361,9 @@ def _check_units(path: Path, rec: dict) -> None:
         )
     if w > 4.0:
         raise SchemaError(f"{path}: column 'v_Width': median width {w:.1f} m is implausible")
-    lanes = np.unique(rec["lane"])
+    lanes = np.array(sorted(loc.lane_x_mm))
     if len(lanes) >= 2:
-        centres = np.array([np.median(rec["x"][rec["lane"] == ln]) for ln in lanes[:3]])
+        centres = np.array([loc.lane_centre(int(ln)) for ln in lanes[:3]])
         spacing = np.median(np.abs(np.diff(centres)) / np.maximum(np.diff(lanes[:3]), 1))
         if spacing < 2.0:
             raise SchemaError(
@@ -242,25 +372,26 @@ def _check_units(path: Path, rec: dict) -> None:
             )
 
 
-def _dedupe(path: Path, rec: dict, report: NgsimReport) -> dict:
-    order = np.lexsort((rec["frame"], rec["vid"]))
-    rec = {k: v[order] for k, v in rec.items()}
+def _dedupe(path: Path, rec: dict, core=None) -> tuple[dict, int]:
+    """Drop identical repeats of a (Vehicle_ID, Frame_ID) row of sorted records, refuse
+    conflicting ones; returns the records and the number of dropped rows in ``core`` frames."""
     same = (rec["vid"][1:] == rec["vid"][:-1]) & (rec["frame"][1:] == rec["frame"][:-1])
-    if same.any():
-        idx = np.flatnonzero(same) + 1
-        for c in ("x", "y", "lane"):
-            diff = rec[c][idx] != rec[c][idx - 1]
-            if diff.any():
-                j = idx[np.flatnonzero(diff)[0]]
-                raise SchemaError(
-                    f"{path}: row {rec['row'][j]}: duplicate (Vehicle_ID, Frame_ID) = "
-                    f"({rec['vid'][j]}, {rec['frame'][j]}) with a different '{c}'"
-                )
-        keep = np.ones(len(rec["vid"]), bool)
-        keep[idx] = False
-        report.duplicate_rows_dropped += int((~keep).sum())
-        rec = {k: v[keep] for k, v in rec.items()}
-    return rec
+    if not same.any():
+        return rec, 0
+    idx = np.flatnonzero(same) + 1
+    for c in ("x", "y", "lane"):
+        diff = rec[c][idx] != rec[c][idx - 1]
+        if diff.any():
+            j = idx[np.flatnonzero(diff)[0]]
+            raise SchemaError(
+                f"{path}: row {rec['row'][j]}: duplicate (Vehicle_ID, Frame_ID) = "
+                f"({rec['vid'][j]}, {rec['frame'][j]}) with a different '{c}'"
+            )
+    keep = np.ones(len(rec["vid"]), bool)
+    keep[idx] = False
+    fr = rec["frame"][idx]
+    n = len(idx) if core is None else int(((fr >= core[0]) & (fr < core[1])).sum())
+    return {k: v[keep] for k, v in rec.items()}, n
 
 
 def _trailing(x: np.ndarray, win: int, polyorder: int, deriv: int) -> np.ndarray:
@@ -272,36 +403,50 @@ def _trailing(x: np.ndarray, win: int, polyorder: int, deriv: int) -> np.ndarray
     return out
 
 
-def _smooth(rec: dict, window_s: float, polyorder: int, report: NgsimReport):
-    """Per-vehicle (and per contiguous segment) causal Savitzky-Golay states, [rows, 8]."""
+def _segments(rec: dict, win: int):
+    """(start, stop, long enough) of every run of consecutive frames of one vehicle."""
     n = len(rec["vid"])
-    vals = np.zeros((n, 8))
-    ok = np.zeros(n, bool)
-    win = int(round(window_s / DT)) | 1
-    seg_break = np.r_[True, (rec["vid"][1:] != rec["vid"][:-1]) | (np.diff(rec["frame"]) != 1)]
-    starts = np.flatnonzero(seg_break)
+    brk = np.r_[True, (rec["vid"][1:] != rec["vid"][:-1]) | (np.diff(rec["frame"]) != 1)]
+    starts = np.flatnonzero(brk)
     stops = np.r_[starts[1:], n]
-    for a, b in zip(starts, stops, strict=True):
-        if b - a < 2 * win:
-            report.skipped_short_vehicle += 1
-            continue
+    return starts, stops, (stops - starts) >= 2 * win
+
+
+def _observed(rec: dict, win: int, core, report: NgsimReport | None) -> np.ndarray:
+    """Rows with a full past smoothing window on a long enough segment; segments too short are
+    counted once, in the bucket of their first frame."""
+    ok = np.zeros(len(rec["vid"]), bool)
+    starts, stops, long = _segments(rec, win)
+    for a, b in zip(starts[long], stops[long], strict=True):
+        ok[a + win - 1 : b] = True
+    if report is not None:
+        f0 = rec["frame"][starts[~long]]
+        report.skipped_short_vehicle += int(((f0 >= core[0]) & (f0 < core[1])).sum())
+    return ok
+
+
+def _smooth(rec: dict, win: int, polyorder: int) -> np.ndarray:
+    """Per-vehicle (and per contiguous segment) causal Savitzky-Golay states, [rows, 8]
+    (x, y, vx, vy, ax, ay, length, width; zero where not observed)."""
+    vals = np.zeros((len(rec["vid"]), 8))
+    starts, stops, long = _segments(rec, win)
+    for a, b in zip(starts[long], stops[long], strict=True):
         x = rec["x"][a:b].astype(np.float64)
         y = rec["y"][a:b].astype(np.float64)
         for c, (src, d) in enumerate(((x, 0), (y, 0), (x, 1), (y, 1), (x, 2), (y, 2))):
             vals[a:b, c] = _trailing(src, win, polyorder, d)
         vals[a:b, 6] = np.median(rec["length"][a:b])
         vals[a:b, 7] = np.median(rec["width"][a:b])
-        ok[a + win - 1 : b] = True
-    vals[~ok] = 0.0
-    return vals, ok
+        vals[a : a + win - 1] = 0.0
+    return vals
 
 
-def _lane_geometry(rec: dict, lanes_ok: set) -> tuple[float, float, int]:
+def _lane_geometry(loc: _Location, lanes_ok: set) -> tuple[float, float, int]:
     """(x of lane 1's left marking, lane width, number of main lanes) from lane medians."""
-    ids = sorted(ln for ln in np.unique(rec["lane"]) if ln in lanes_ok)
+    ids = sorted(ln for ln in loc.lane_x_mm if ln in lanes_ok)
     if len(ids) < 2:
         return 0.0, 3.66, len(ids)
-    centres = np.array([np.median(rec["x"][rec["lane"] == ln]) for ln in ids])
+    centres = np.array([loc.lane_centre(ln) for ln in ids])
     w = float(np.median(np.diff(centres) / np.diff(ids)))
     return float(centres[0] - (ids[0] - 0.5) * w), w, int(max(ids))
 
@@ -361,6 +506,218 @@ def _window_ok(vid, fr, ok, k, before, after) -> bool:
     )
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """The frame counts of one extraction (from the seconds of :func:`read_ngsim`)."""
+
+    before: int
+    after: int
+    stay: int
+    win: int
+    keep_step: int
+    bucket: int
+
+    @property
+    def margin(self) -> int:
+        """Frames loaded on each side of a bucket: an event's window, its smoothing window and
+        a segment cut at the margin's edge (too short to be kept there) never reach the
+        bucket's own events, so every window gives the values the whole file would."""
+        return max(self.before, self.after) + 2 * self.win + self.stay + 1
+
+
+def _keys(rec: dict) -> np.ndarray:
+    """One sortable int64 per row of records sorted by vehicle and frame."""
+    return rec["vid"].astype(np.int64) << 32 | rec["frame"].astype(np.int64)
+
+
+def _find(keys: np.ndarray, vid: int, frame: int) -> int | None:
+    """The row of (vehicle, frame), given the :func:`_keys` of the records."""
+    want = (int(vid) << 32) | int(frame)
+    i = int(np.searchsorted(keys, want))
+    return i if i < len(keys) and keys[i] == want else None
+
+
+def _bucket_events(rec, ok, core, loc: _Location, lanes_ok, plan: _Plan, report, keeps: bool):
+    """(vehicle, frame, kind, origin, target) of the events whose crossing (or reference
+    frame) lies in the ``core`` frames, counting what was found and skipped."""
+    vid, fr, lane = rec["vid"], rec["frame"], rec["lane"]
+    in_core = (fr >= core[0]) & (fr < core[1])
+    events = []
+    change = np.flatnonzero((vid[1:] == vid[:-1]) & (lane[1:] != lane[:-1])) + 1
+    for k in change[in_core[change]]:
+        report.lane_changes_found += 1
+        la, lb = int(lane[k - 1]), int(lane[k])
+        if la not in lanes_ok or lb not in lanes_ok or abs(la - lb) != 1:
+            report.skipped_not_main_lanes += 1
+            continue
+        lo, hi = k - plan.stay, k + plan.stay
+        if (
+            lo < 0
+            or hi > len(vid)
+            or (vid[lo:hi] != vid[k]).any()
+            or (lane[lo:k] != la).any()
+            or (lane[k:hi] != lb).any()
+        ):
+            report.skipped_unstable += 1
+            continue
+        if not _window_ok(vid, fr, ok, k, plan.before, plan.after):
+            report.skipped_edge += 1
+            continue
+        events.append((int(vid[k]), int(fr[k]), "left" if lb < la else "right", la, lb))
+    if not keeps:
+        return events
+    # lane keeping: one reference frame every keep_step frames of each track (counted from
+    # the track's first frame in the file), never within before/after of its ends
+    keys = _keys(rec)
+    for v in np.unique(vid).tolist():
+        first, last = loc.span[v]
+        f0 = first + plan.before + plan.keep_step // 2
+        lo = max(f0, f0 + -(-(core[0] - f0) // plan.keep_step) * plan.keep_step)
+        for f in range(lo, min(core[1], last + 1 - plan.after), plan.keep_step):
+            k = _find(keys, v, f)
+            if k is None:
+                continue
+            ln = int(lane[k])
+            if ln in lanes_ok and _window_ok(vid, fr, ok, k, plan.before, plan.after):
+                if (lane[k - plan.before : k + plan.after + 1] == ln).all():
+                    events.append((v, f, "keep", ln, ln))
+    return events
+
+
+def _choose_keeps(events: list, keeps_per_change, seed: int, report: NgsimReport) -> list:
+    """Changes, then at most ``keeps_per_change`` keeps per change, each in (vehicle, frame)
+    order (drawn with ``seed``)."""
+    keeps = sorted(e for e in events if e[2] == "keep")
+    changes = sorted(e for e in events if e[2] != "keep")
+    report.keep_windows_found += len(keeps)
+    if keeps_per_change is not None and len(keeps) > keeps_per_change * len(changes):
+        rng = np.random.default_rng(seed)
+        pick = rng.choice(len(keeps), int(keeps_per_change * len(changes)), replace=False)
+        keeps = [keeps[i] for i in sorted(pick)]
+    report.kept += len(changes)
+    report.keep_windows += len(keeps)
+    return changes + keeps
+
+
+def _scenario_id(site, loc_tag, v, f, kind) -> str:
+    return f"ngsim-{site}-{loc_tag}{v}-{f}" + ("-keep" if kind == "keep" else "")
+
+
+def _extract(path: Path, site: str, lanes_ok: set, plan: _Plan, keep_windows: bool,
+             keeps_per_change, seed: int, max_range: float, polyorder: int, chunksize: int,
+             spill_dir, progress: bool, emit):  # fmt: skip
+    """Both passes; ``emit(tracks)`` takes each bucket's scenario tracks; returns the scenario
+    rows and the report."""
+    from tqdm.auto import tqdm
+
+    report = NgsimReport()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="arnp-ngsim-", dir=spill_dir) as tmp:
+        locs = _spill(path, chunksize, Path(tmp), plan.bucket)
+        for name, loc in locs.items():
+            report.locations.append(name)
+            report.rows += loc.rows
+            report.vehicles += len(loc.span)
+            _check_units(path, loc)
+            x0, width, n_lanes = _lane_geometry(loc, lanes_ok)
+            loc_tag = "" if name == "recording" else f"{name}-"
+            # pass 2: the events of every bucket (no smoothing needed to find them)
+            found = []
+            for b in sorted(loc.buckets):
+                core = (b * plan.bucket, (b + 1) * plan.bucket)
+                rec, dropped = _dedupe(path, loc.window(b, plan.bucket, plan.margin), core)
+                report.duplicate_rows_dropped += dropped
+                ok = _observed(rec, plan.win, core, report)
+                found += [
+                    (b, *e)
+                    for e in _bucket_events(
+                        rec, ok, core, loc, lanes_ok, plan, report, keep_windows
+                    )
+                ]
+            bucket_of = {e[1:3]: e[0] for e in found}
+            chosen = _choose_keeps([e[1:] for e in found], keeps_per_change, seed, report)
+            for v, f, kind, la, lb in chosen:
+                rows.append(
+                    scenario_row(
+                        _scenario_id(site, loc_tag, v, f, kind),
+                        kind,
+                        f"ngsim-{site}",
+                        f"{site}{'-' + name if loc_tag else ''}",
+                        origin_lane=la,
+                        target_lane=lb,
+                        lane_x0=x0,
+                        lane_width=width,
+                        n_lanes=n_lanes,
+                        recording=f"{path.name}{':' + name if loc_tag else ''}",
+                        ego_vehicle_id=v,
+                        reference_frame_id=f,
+                    )
+                )
+            # pass 3: the tracks of the chosen events, bucket by bucket
+            per_bucket: dict[int, list] = {}
+            for e in chosen:
+                per_bucket.setdefault(bucket_of[e[:2]], []).append(e)
+            for b in tqdm(sorted(per_bucket), disable=not progress, desc=f"buckets {name}"):
+                rec, _ = _dedupe(path, loc.window(b, plan.bucket, plan.margin))
+                ok = _observed(rec, plan.win, None, None)
+                vals = _smooth(rec, plan.win, polyorder)
+                by_frame = rows_by_frame(rec["frame"])
+                keys = _keys(rec)
+                parts = []
+                for v, f, kind, la, lb in per_bucket[b]:
+                    k = _find(keys, v, f)
+                    lanes = np.arange(min(la, lb) - 1, max(la, lb) + 2)
+                    ego_rows = np.arange(k - plan.before, k + plan.after + 1)
+                    sid = _scenario_id(site, loc_tag, v, f, kind)
+                    parts.append(
+                        _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, f, max_range)
+                    )
+                emit(pd.concat(parts, ignore_index=True))
+    if not rows:
+        raise SchemaError(
+            f"{path}: no usable lane change or lane-keeping window (changes found "
+            f"{report.lane_changes_found}, edge {report.skipped_edge}, unstable "
+            f"{report.skipped_unstable}, not main lanes {report.skipped_not_main_lanes})"
+        )
+    return rows, report
+
+
+def _setup(path, site, main_lanes, before_s, after_s, min_stay_s, smoothing_window_s,
+           keep_every_s, bucket_s):  # fmt: skip
+    path = Path(path)
+    if not path.exists():
+        raise SchemaError(f"{path}: no such file")
+    name = path.name.lower()
+    site = site or ("us101" if "101" in name else "i80" if "80" in name else "default")
+    lanes_ok = set(main_lanes or MAIN_LANES.get(site, MAIN_LANES["default"]))
+    plan = _Plan(
+        before=int(round(before_s / DT)),
+        after=int(round(after_s / DT)),
+        stay=int(round(min_stay_s / DT)),
+        win=int(round(smoothing_window_s / DT)) | 1,
+        keep_step=max(1, int(round(keep_every_s / DT))),
+        bucket=1,
+    )
+    if bucket_s <= 0:
+        raise ValueError(f"bucket_s must be > 0, got {bucket_s}")
+    plan = replace(plan, bucket=max(int(min(bucket_s / DT, 2**30)), plan.margin))
+    return path, site, lanes_ok, plan
+
+
+def _meta(path, site, smoothing_window_s, polyorder, report) -> dict:
+    return {
+        "reader": "ngsim",
+        "file": str(path),
+        "site": site,
+        "report": report.as_dict(),
+        "smoothing": {
+            "method": "causal savgol (polynomial fitted to the past window, read at its end)",
+            "window_s": smoothing_window_s,
+            "polyorder": polyorder,
+        },
+    }
+
+
 def read_ngsim(
     path: str | os.PathLike,
     site: str | None = None,
@@ -377,126 +734,87 @@ def read_ngsim(
     max_range: float = 150.0,
     chunksize: int = 500_000,
     progress: bool = False,
+    bucket_s: float = 300.0,
+    spill_dir: str | os.PathLike | None = None,
 ) -> tuple[ScenarioSet, NgsimReport]:
     """Extract lane-change and lane-keeping scenarios from a raw NGSIM trajectory file.
 
     Lane keeping is most of real traffic: of the keep windows found, at most ``keeps_per_change``
     per kept lane change are kept (drawn with ``seed``; ``None`` keeps them all); the report
-    counts both.
+    counts both. The file is read in bounded memory (see the module's docstring: spill files
+    of ``bucket_s`` seconds in ``spill_dir``, a temporary folder); the scenarios it returns are
+    held in memory; :func:`extract_ngsim` streams them to a folder instead.
     """
-    from tqdm.auto import tqdm
+    path, site, lanes_ok, plan = _setup(
+        path, site, main_lanes, before_s, after_s, min_stay_s, smoothing_window_s,
+        keep_every_s, bucket_s,
+    )  # fmt: skip
+    tracks: list[pd.DataFrame] = []
+    rows, report = _extract(
+        path, site, lanes_ok, plan, keep_windows, keeps_per_change, seed, max_range, polyorder,
+        chunksize, spill_dir, progress, tracks.append,
+    )  # fmt: skip
+    meta = _meta(path, site, smoothing_window_s, polyorder, report)
+    sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path))
+    return sset, report
 
-    path = Path(path)
-    if not path.exists():
-        raise SchemaError(f"{path}: no such file")
-    name = path.name.lower()
-    site = site or ("us101" if "101" in name else "i80" if "80" in name else "default")
-    lanes_ok = set(main_lanes or MAIN_LANES.get(site, MAIN_LANES["default"]))
-    report = NgsimReport()
-    recs = _compact(path, chunksize)
-    before = int(round(before_s / DT))
-    after = int(round(after_s / DT))
-    stay = int(round(min_stay_s / DT))
-    keep_step = max(1, int(round(keep_every_s / DT)))
-    tracks, rows = [], []
-    for loc, rec in recs.items():
-        report.locations.append(loc)
-        report.rows += len(rec["vid"])
-        _check_units(path, rec)
-        rec = _dedupe(path, rec, report)
-        report.vehicles += len(np.unique(rec["vid"]))
-        vals, ok = _smooth(rec, smoothing_window_s, polyorder, report)
-        x0, width, n_lanes = _lane_geometry(rec, lanes_ok)
-        by_frame = rows_by_frame(rec["frame"])
-        vid, fr, lane = rec["vid"], rec["frame"], rec["lane"]
-        loc_tag = "" if loc == "recording" else f"{loc}-"
-        events = []
-        change = np.flatnonzero((vid[1:] == vid[:-1]) & (lane[1:] != lane[:-1])) + 1
-        for k in change:
-            report.lane_changes_found += 1
-            la, lb = int(lane[k - 1]), int(lane[k])
-            if la not in lanes_ok or lb not in lanes_ok or abs(la - lb) != 1:
-                report.skipped_not_main_lanes += 1
-                continue
-            lo, hi = k - stay, k + stay
-            if (
-                lo < 0
-                or hi > len(vid)
-                or (vid[lo:hi] != vid[k]).any()
-                or (lane[lo:k] != la).any()
-                or (lane[k:hi] != lb).any()
-            ):
-                report.skipped_unstable += 1
-                continue
-            if not _window_ok(vid, fr, ok, k, before, after):
-                report.skipped_edge += 1
-                continue
-            events.append((k, "left" if lb < la else "right", la, lb))
-        if keep_windows:
-            starts = np.flatnonzero(np.r_[True, vid[1:] != vid[:-1]])
-            stops = np.r_[starts[1:], len(vid)]
-            for a, b in zip(starts, stops, strict=True):
-                for k in range(a + before + keep_step // 2, b - after, keep_step):
-                    ln = int(lane[k])
-                    if ln in lanes_ok and _window_ok(vid, fr, ok, k, before, after):
-                        if (lane[k - before : k + after + 1] == ln).all():
-                            events.append((k, "keep", ln, ln))
-        keeps = [e for e in events if e[1] == "keep"]
-        changes = [e for e in events if e[1] != "keep"]
-        report.keep_windows_found += len(keeps)
-        if keeps_per_change is not None and len(keeps) > keeps_per_change * len(changes):
-            rng = np.random.default_rng(seed)
-            pick = rng.choice(len(keeps), int(keeps_per_change * len(changes)), replace=False)
-            keeps = [keeps[i] for i in sorted(pick)]
-        events = changes + keeps
-        for k, kind, la, lb in tqdm(events, disable=not progress, desc=f"scenarios {loc}"):
-            v = int(vid[k])
-            sid = f"ngsim-{site}-{loc_tag}{v}-{int(fr[k])}" + ("-keep" if kind == "keep" else "")
-            lanes = np.arange(min(la, lb) - 1, max(la, lb) + 2)
-            ego_rows = np.arange(k - before, k + after + 1)
-            tracks.append(
-                _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, int(fr[k]), max_range)
-            )
-            rows.append(
-                scenario_row(
-                    sid,
-                    kind,
-                    f"ngsim-{site}",
-                    f"{site}{'-' + loc if loc_tag else ''}",
-                    origin_lane=la,
-                    target_lane=lb,
-                    lane_x0=x0,
-                    lane_width=width,
-                    n_lanes=n_lanes,
-                    recording=f"{path.name}{':' + loc if loc_tag else ''}",
-                    ego_vehicle_id=v,
-                    reference_frame_id=int(fr[k]),
-                )
-            )
-            if kind == "keep":
-                report.keep_windows += 1
-            else:
-                report.kept += 1
-    if not rows:
-        raise SchemaError(
-            f"{path}: no usable lane change or lane-keeping window (changes found "
-            f"{report.lane_changes_found}, edge {report.skipped_edge}, unstable "
-            f"{report.skipped_unstable}, not main lanes {report.skipped_not_main_lanes})"
-        )
-    meta = {
-        "reader": "ngsim",
-        "file": str(path),
-        "site": site,
-        "report": report.as_dict(),
-        "smoothing": {
-            "method": "causal savgol (polynomial fitted to the past window, read at its end)",
-            "window_s": smoothing_window_s,
-            "polyorder": polyorder,
-        },
-    }
-    return ScenarioSet(
-        pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path)
-    ), report
+
+def extract_ngsim(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    site: str | None = None,
+    main_lanes: tuple[int, ...] | None = None,
+    before_s: float = 10.0,
+    after_s: float = 10.0,
+    min_stay_s: float = 1.0,
+    smoothing_window_s: float = 2.1,
+    polyorder: int = 2,
+    keep_windows: bool = True,
+    keep_every_s: float = 20.0,
+    keeps_per_change: float | None = 1.0,
+    seed: int = 0,
+    max_range: float = 150.0,
+    chunksize: int = 500_000,
+    progress: bool = False,
+    bucket_s: float = 300.0,
+    spill_dir: str | os.PathLike | None = None,
+) -> tuple[dict, NgsimReport]:
+    """:func:`read_ngsim` written straight to the scenario-set folder ``out`` (what
+    :meth:`ScenarioSet.load` reads), one bucket's tracks at a time, so that memory does not
+    grow with the file or with the number of scenarios; the folder appears only when complete.
+    Returns the kind counts and the report."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path, site, lanes_ok, plan = _setup(
+        path, site, main_lanes, before_s, after_s, min_stay_s, smoothing_window_s,
+        keep_every_s, bucket_s,
+    )  # fmt: skip
+    with atomic_dir(out) as tmp:
+        writer = None
+
+        def emit(tracks: pd.DataFrame) -> None:
+            nonlocal writer
+            table = pa.Table.from_pandas(validate_tracks(tracks, path), preserve_index=False)
+            if writer is None:
+                writer = pq.ParquetWriter(tmp / "tracks.parquet", table.schema)
+            writer.write_table(table)
+
+        try:
+            rows, report = _extract(
+                path, site, lanes_ok, plan, keep_windows, keeps_per_change, seed, max_range,
+                polyorder, chunksize, spill_dir, progress, emit,
+            )  # fmt: skip
+        finally:
+            if writer is not None:
+                writer.close()
+        scen = validate_scenarios(pd.DataFrame(rows), path)
+        scen.to_parquet(tmp / "scenarios.parquet", index=False)
+        meta = {**_meta(path, site, smoothing_window_s, polyorder, report)}
+        meta["schema_version"] = SCHEMA_VERSION
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+    counts = {k: int(v) for k, v in scen["kind"].value_counts().items()}
+    return counts, report
 
 
 def write_ngsim_raw(df: pd.DataFrame, path: str | os.PathLike, header: bool = False) -> None:
