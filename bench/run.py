@@ -12,7 +12,8 @@ Sections (each a function returning its part of ``bench.json``; ``--only`` picks
 * ``scaling``: ms per step and the activation memory saved for backward against context and
   target points, window length L, batch size, and prediction ms against samples S (a figure);
 * ``extract``: ``arnp ngsim extract`` on a generated NGSIM-format file of ``--extract-rows``
-  rows (default 10 million): wall time and peak memory, in its own process;
+  rows (default 10 million) and on one of a tenth of that: wall time and peak memory, each in
+  its own process (bounded memory: the same peak for both);
 * ``reproduce``: the wall time of ``arnp reproduce --quick`` read from a finished run's
   ``metrics.json`` (``--reproduce-metrics``, default ``demo_out/metrics.json``; ``make demo``).
 
@@ -366,25 +367,37 @@ def _scaling_figure(res: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def extract(a, out: Path) -> dict:
+def _extract_one(rows: int, seed: int, out: Path) -> dict:
     from ngsim_file import write_large_ngsim
 
-    path = out / "ngsim_10m.txt"
+    path = out / f"ngsim_{rows}.txt"
     t = time.perf_counter()
-    info = write_large_ngsim(path, a.extract_rows, seed=a.seed)
+    info = write_large_ngsim(path, rows, seed=seed)
     gen_s = time.perf_counter() - t
     size_mb = path.stat().st_size / 2**20
+    dest = out / f"ngsim_{rows}_out"
     try:
         res = _child(
             "from arnp_pyro.cli import main\n"
             f"rc = main(['ngsim', 'extract', '--input', {str(path)!r}, '--out', "
-            f"{str(out / 'ngsim_10m_out')!r}, '--quiet'])\nRESULT = {{'rc': rc}}\n",
+            f"{str(dest)!r}, '--quiet'])\n"
+            "import pandas as pd\n"
+            f"sc = pd.read_parquet({str(dest / 'scenarios.parquet')!r})\n"
+            f"n = pd.read_parquet({str(dest / 'tracks.parquet')!r}, columns=['frame']).shape[0]\n"
+            "RESULT = {'rc': rc, 'scenarios': len(sc), 'track_rows': n}\n",
             timeout=1800,
         )
     finally:
         path.unlink(missing_ok=True)
-        shutil.rmtree(out / "ngsim_10m_out", ignore_errors=True)
+        shutil.rmtree(dest, ignore_errors=True)
     return {"rows": info["rows"], "file_mb": size_mb, "generate_s": gen_s, **res}
+
+
+def extract(a, out: Path) -> dict:
+    """The extraction at ``--extract-rows`` and at a tenth of it: bounded memory means the
+    same peak for both."""
+    small = _extract_one(a.extract_rows // 10, a.seed, out)
+    return {**_extract_one(a.extract_rows, a.seed, out), "tenth": small}
 
 
 def reproduce_time(a) -> dict:
@@ -449,6 +462,13 @@ def report(res: dict) -> list[str]:
             f"{e['wall_s']:.0f} s, peak {e['peak_rss_mb']:.0f} MB | peak < "
             f"{T['extract_peak_mb']:g} MB | {_met(e['peak_rss_mb'], T['extract_peak_mb'])} |"
         )
+        if e.get("tenth"):
+            t10 = e["tenth"]
+            lines.append(
+                f"| the same, {t10['rows'] / 1e6:.1f} M rows | {t10['wall_s']:.0f} s, peak "
+                f"{t10['peak_rss_mb']:.0f} MB | the same peak (bounded) | "
+                f"{_met(e['peak_rss_mb'], 1.25 * t10['peak_rss_mb'])} |"
+            )
     lines.append("")
     if o:
         blocks = {k: [round(x, 1) for x in v] for k, v in o["blocks_ms"].items()}
