@@ -67,15 +67,23 @@ def to_datatree(samples, y, mask, lead, horizons=(1.0, 2.0, 3.0, 4.0), scenario=
     )
 
 
-def plot_pit_ecdf(dt, path, title: str | None = None, ci_prob: float = 0.99) -> None:
-    """ArviZ's PIT Δ-ECDF plot with its simultaneous envelope, one panel per variable."""
+def plot_pit_ecdf(
+    dt, path, title: str | None = None, ci_prob: float = 0.99, n_simulations: int = 1000
+) -> None:
+    """ArviZ's PIT Δ-ECDF plot with its simultaneous envelope (simulated ``n_simulations``
+    times), one panel per variable."""
     import matplotlib
 
     matplotlib.use("Agg")
     import arviz_plots as azp
     import matplotlib.pyplot as plt
 
-    pc = azp.plot_ppc_pit(dt, ci_prob=ci_prob, backend="matplotlib")
+    pc = azp.plot_ppc_pit(
+        dt,
+        ci_prob=ci_prob,
+        backend="matplotlib",
+        stats={"ecdf_pit": {"n_simulations": n_simulations}},
+    )
     fig = pc.viz["figure"].item() if hasattr(pc.viz, "__getitem__") else None
     if fig is not None:  # room for every panel's title and labels: none overlaps another
         n = len(dt.posterior_predictive.data_vars)

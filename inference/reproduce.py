@@ -58,6 +58,10 @@ __all__ = [
 
 #: draws from each forecast's predictive mixture behind the PIT Δ-ECDF figures
 PIT_DRAWS = 1000
+#: (mixture draws, forecasts per panel, ArviZ envelope simulations) of the PIT figures; the quick
+#: run's smaller setting draws each figure about 5x faster (ArviZ's own data checks and its
+#: envelope simulation cost grow with the draws x forecasts and with the simulations)
+PIT_SETTING = {"full": (PIT_DRAWS, 600, 1000), "quick": (200, 300, 200)}
 
 
 def _all_models():
@@ -332,7 +336,9 @@ def _neighbour_bootstrap(trained: dict, models, seed: int) -> dict:
     return out
 
 
-def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks) -> list[str]:
+def _figures(
+    protocol: str, results: dict, forecasts: dict, figdir: Path, tasks, pit=PIT_SETTING["full"]
+) -> list[str]:
     from arnp_pyro.plotting import (
         plot_error_vs_horizon,
         plot_fan_chart,
@@ -384,19 +390,25 @@ def _figures(protocol: str, results: dict, forecasts: dict, figdir: Path, tasks)
         p = figdir / f"{protocol}_sharpness_vs_calibration.png"
         plot_sharpness_calibration(pts, p)
         made.append(p.name)
+    n_draws, n_forecasts, n_simulations = pit
     for m, f in forecasts.items():
-        # at most 600 forecasts per panel: the envelope's simulation grows with their number
+        # at most n_forecasts per panel: the envelope's simulation grows with their number
         g = torch.Generator().manual_seed(0)
-        keep = torch.randperm(f.y.shape[0], generator=g)[:600]
-        # 1000 draws from the stored mixture components, not the S samples: with S draws the
-        # PIT takes S + 1 values and a calibrated model's Δ-ECDF is a sawtooth out of the envelope
-        draws = mixture_draws(f.loc[:, keep], f.scale[:, keep], PIT_DRAWS, seed=0)
+        keep = torch.randperm(f.y.shape[0], generator=g)[:n_forecasts]
+        # draws from the stored mixture components, not the S samples: with S draws the PIT
+        # takes S + 1 values and a calibrated model's Δ-ECDF is a sawtooth out of the envelope
+        draws = mixture_draws(f.loc[:, keep], f.scale[:, keep], n_draws, seed=0)
         dt = to_datatree(
             draws, f.y[keep], f.mask[keep], f.lead[keep], horizons=(1.0, 2.0, 3.0, 4.0)
         )
         p = figdir / f"{protocol}_pit_ecdf_{m}.png"
         try:
-            plot_pit_ecdf(dt, p, title=f"{m} ({protocol}): PIT Δ-ECDF with 99% envelope")
+            plot_pit_ecdf(
+                dt,
+                p,
+                title=f"{m} ({protocol}): PIT Δ-ECDF with 99% envelope",
+                n_simulations=n_simulations,
+            )
             made.append(p.name)
         except Exception as e:  # a plot must not lose the numbers
             print(f"warning: PIT plot for {m} failed: {e}")
@@ -539,7 +551,8 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
                 },
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
-        figs[protocol] = _figures(protocol, res, fc, figdir, te)
+        pit = PIT_SETTING["quick" if cfg.quick else "full"]
+        figs[protocol] = _figures(protocol, res, fc, figdir, te, pit)
         if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
             name = f"{protocol}_intent.png"
             title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"
