@@ -1,0 +1,105 @@
+"""Why is the zero-shot sim-to-real coverage low? One model trained on simulated I-80 lane
+changes (ego only, ``causal``), scored by manoeuvre phase on simulated training scenarios,
+simulated test scenarios and the real I-80 test split, raw and after variance scaling fitted on
+*simulated* validation forecasts (so no real data is used).
+
+If the crossing-phase coverage is as low on the simulated training data as on the real test
+data, the shortfall is the model's calibration on the manoeuvre, not the simulator's realism.
+
+    python experiments/sim2real_zero_shot.py --out runs/s2r-3000 --n-sim 3000 --steps 3000 \
+        --data ../shared/data/ngsim_i80_lane_change_kinematics \
+        [--model arnp --config '{"latent": false}']
+
+Writes ``OUT/result.json``; a rerun reuses the simulated set and the trained run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+import torch
+
+__all__ = ["main"]
+
+
+def _row(f, factors) -> dict:
+    from arnp_pyro.inference.evaluate import scores
+    from arnp_pyro.inference.metrics import horizon_metrics
+    from arnp_pyro.inference.recalibration import apply_variance_scaling
+
+    sc = scores(f, (3.0,))
+    lo, scl = apply_variance_scaling(f.loc, f.scale, factors)
+    scaled = horizon_metrics(lo, scl, f.samples, f.y, f.mask, f.lead, (3.0,))[3.0]
+    pick = ("n", "lateral_rmse", "coverage_90")
+    out = {"all": {k: sc["per_horizon"][3.0][k] for k in pick}}
+    out["all"]["coverage_90_variance_scaled"] = scaled["coverage_90"]
+    out["nll_per_point"] = sc["trajectory"]["nll_per_point"]
+    for g, v in sc["per_phase"].items():
+        if 3.0 in v["per_horizon"]:
+            out[g] = {k: v["per_horizon"][3.0][k] for k in pick}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="the real I-80 kinematics folder")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--n-sim", type=int, default=600)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--model", default="arnp")
+    ap.add_argument("--config", default="{}", help="model config as JSON")
+    ap.add_argument("--eval-scenarios", type=int, default=300, help="simulated, per split")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+
+    from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, load_any, simulate
+    from arnp_pyro.inference.checkpoint import load_run
+    from arnp_pyro.inference.evaluate import collect
+    from arnp_pyro.inference.recalibration import fit_variance_scaling
+    from arnp_pyro.inference.svi import fit, fit_config_for
+    from arnp_pyro.models import build
+
+    out = Path(a.out)
+    tc = TaskConfig(protocol="causal", history_s=3.0, horizon_s=4.0, eval_t0_step_s=0.5)
+    real = load_any(a.data).with_split(seed=a.seed)
+    cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}"
+    if cache.exists():
+        sim = ScenarioSet.load(cache)
+    else:
+        sim = simulate(n_scenarios=a.n_sim, seed=a.seed + 1, regime="i80", progress=True)
+        sim = sim.ego_only().with_split(seed=a.seed)
+        sim.save(cache)
+
+    def first(split):
+        ids = list(sim.split(split).scenarios["scenario_id"])[: a.eval_scenarios]
+        return TaskSet(sim.split(split).subset(ids), tc)
+
+    train, val = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
+    config = json.loads(a.config)
+    tag = hashlib.sha1(json.dumps(config, sort_keys=True).encode()).hexdigest()[:8]
+    run = out / f"run-{a.model}-{tag}-steps{a.steps}"
+    if not (run / "best.pt").exists():
+        model = build(a.model, config, seed=a.seed)
+        fit(model, train, val, fit_config_for(a.steps, a.seed), run_dir=run, progress=True)
+    model = load_run(run)[0]
+    fv = collect(model, first("val"), 32, a.seed + 7919)
+    factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
+    res = {"model": a.model, "config": config, "n_sim": a.n_sim, "steps": a.steps}
+    for name, tasks in (
+        ("sim_train", first("train")),
+        ("sim_test", first("test")),
+        ("real_test", TaskSet(real.split("test"), tc)),
+    ):
+        res[name] = _row(collect(model, tasks, 32, a.seed), factors)
+    (out / f"result-{run.name}.json").write_text(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

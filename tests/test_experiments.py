@@ -1,0 +1,29 @@
+"""The sim-to-real diagnosis script runs end to end on a small setting and reports every
+phase it measures; "real" data here is a second simulated set saved to a folder."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+from arnp_pyro.data import simulate
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "sim2real_zero_shot.py"
+
+
+def test_sim2real_zero_shot_script(tmp_path):
+    spec = importlib.util.spec_from_file_location("sim2real_zero_shot", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    simulate(n_scenarios=12, seed=5).ego_only().save(tmp_path / "real")
+    args = ["--data", str(tmp_path / "real"), "--out", str(tmp_path / "out"), "--n-sim", "14",
+            "--steps", "20", "--eval-scenarios", "3", "--threads", "1"]  # fmt: skip
+    assert mod.main(args) == 0
+    (res,) = [json.loads(p.read_text()) for p in (tmp_path / "out").glob("result-*.json")]
+    for split in ("sim_train", "sim_test", "real_test"):
+        a = res[split]["all"]
+        assert a["n"] > 0 and np.isfinite(a["lateral_rmse"])
+        assert 0 <= a["coverage_90"] <= 1 and 0 <= a["coverage_90_variance_scaled"] <= 1
+    assert mod.main(args) == 0  # a rerun reuses the simulated set and the run
+    assert len(list((tmp_path / "out").glob("run-*"))) == 1
