@@ -319,6 +319,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --data: also train on simulated data and adapt to the real set",
     )
+    r.add_argument(
+        "--sim2real-n-sim",
+        type=POS_INT,
+        default=None,
+        help="simulated scenarios behind --sim2real (default 600, quick 150)",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
 
@@ -477,6 +483,7 @@ def cmd_reproduce(a) -> int:
         n_scenarios=a.n_scenarios,
         protocols=tuple(a.protocols.split(",")),
         sim2real=a.sim2real,
+        sim2real_n_sim=a.sim2real_n_sim,
         reuse=not a.no_reuse,
         threads=a.threads,
         device=a.device,

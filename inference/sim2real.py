@@ -94,9 +94,9 @@ def sim_to_real(
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
     fcfg = fit_config_for(steps, seed)
-    run = (
-        out / "runs" / "sim2real" / f"{model_name}-sim-{regime}-{tag}-h{history_s:g}-H{horizon_s:g}"
-    )
+    # named by everything the simulated model depends on, so another n_sim never reuses it
+    sim_tag = f"{regime}-{tag}-n{n_sim}-h{history_s:g}-H{horizon_s:g}"
+    run = out / "runs" / "sim2real" / f"{model_name}-sim-{sim_tag}"
     if (run / "best.pt").exists():
         sim_model, _, _ = load_run(run)
     else:
@@ -139,7 +139,7 @@ def sim_to_real(
                 checkpoint_every=ft_every,
                 seed=seed,
             ),
-            out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}",
+            out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}-from-{sim_tag}",
             progress,
         )
         row["sim+finetune"] = _score(ft, real_test, num_samples, seed)
