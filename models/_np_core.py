@@ -172,7 +172,11 @@ class NeuralProcessFamily(ForecastModel):
         return loc, scale
 
     def model(self, batch, enc=None):
-        pyro.module(self.name, self)
+        if enc is None or len(enc) == 2 or torch.is_grad_enabled():
+            # registers the parameters for SVI; a prediction's runs (``enc`` from
+            # :meth:`encode_for_prediction`, under no_grad) optimise nothing and read them from
+            # the module, and registering 37 parameters was a quarter of a prediction's time
+            pyro.module(self.name, self)
         hc, ht, r, prior = self._unpack(self.encode(batch) if enc is None else enc)
         B = hc.shape[0]
         with pyro.plate("tasks", B, dim=-2):

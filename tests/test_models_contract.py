@@ -360,3 +360,10 @@ def test_prediction_encoding_gives_the_models_own_predictive(fitted, split, name
             )
     for k in sites:
         assert torch.allclose(out[0][k], out[1][k], atol=1e-6), k
+    enc = m.encode_for_prediction(b)
+    if isinstance(enc, tuple) and len(enc) == 4:  # the NP family: predictions register nothing
+        with pyro.get_param_store().scope(), torch.no_grad():
+            Predictive(m.model, num_samples=2, return_sites=sites)(b, m.encode_for_prediction(b))
+            assert len(pyro.get_param_store()) == 0
+            Predictive(m.model, num_samples=2, return_sites=sites)(b, m.encode(b))
+            assert len(pyro.get_param_store()) > 0  # the training path does
