@@ -25,6 +25,10 @@ import torch
 __all__ = ["main"]
 
 
+def _digest(d: dict) -> str:
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
+
+
 def _row(f, factors) -> dict:
     from arnp_pyro.inference.evaluate import scores
     from arnp_pyro.inference.metrics import horizon_metrics
@@ -51,6 +55,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--model", default="arnp")
     ap.add_argument("--config", default="{}", help="model config as JSON")
+    ap.add_argument("--sim-config", default="{}", help="SimConfig overrides as JSON")
+    ap.add_argument(
+        "--real-split",
+        default="test",
+        choices=("train", "val", "test"),
+        help="the real split scored (choose simulator settings on val, report test)",
+    )
     ap.add_argument("--eval-scenarios", type=int, default=300, help="simulated, per split")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
@@ -67,11 +78,15 @@ def main(argv=None) -> int:
     out = Path(a.out)
     tc = TaskConfig(protocol="causal", history_s=3.0, horizon_s=4.0, eval_t0_step_s=0.5)
     real = load_any(a.data).with_split(seed=a.seed)
-    cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}"
+    sim_config = json.loads(a.sim_config)
+    sim_tag = "" if not sim_config else "-" + _digest(sim_config)
+    cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}{sim_tag}"
     if cache.exists():
         sim = ScenarioSet.load(cache)
     else:
-        sim = simulate(n_scenarios=a.n_sim, seed=a.seed + 1, regime="i80", progress=True)
+        sim = simulate(
+            n_scenarios=a.n_sim, seed=a.seed + 1, regime="i80", progress=True, **sim_config
+        )
         sim = sim.ego_only().with_split(seed=a.seed)
         sim.save(cache)
 
@@ -81,22 +96,22 @@ def main(argv=None) -> int:
 
     train, val = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     config = json.loads(a.config)
-    tag = hashlib.sha1(json.dumps(config, sort_keys=True).encode()).hexdigest()[:8]
-    run = out / f"run-{a.model}-{tag}-steps{a.steps}"
+    run = out / f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}"
     if not (run / "best.pt").exists():
         model = build(a.model, config, seed=a.seed)
         fit(model, train, val, fit_config_for(a.steps, a.seed), run_dir=run, progress=True)
     model = load_run(run)[0]
     fv = collect(model, first("val"), 32, a.seed + 7919)
     factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
-    res = {"model": a.model, "config": config, "n_sim": a.n_sim, "steps": a.steps}
+    res = {"model": a.model, "config": config, "n_sim": a.n_sim, "steps": a.steps,
+           "sim_config": sim_config, "real_split": a.real_split}  # fmt: skip
     for name, tasks in (
         ("sim_train", first("train")),
         ("sim_test", first("test")),
-        ("real_test", TaskSet(real.split("test"), tc)),
+        ("real_" + a.real_split, TaskSet(real.split(a.real_split), tc)),
     ):
         res[name] = _row(collect(model, tasks, 32, a.seed), factors)
-    (out / f"result-{run.name}.json").write_text(json.dumps(res, indent=1))
+    (out / f"result-{run.name}-real{a.real_split}.json").write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
     return 0
 

@@ -21,7 +21,7 @@ def test_sim2real_zero_shot_script(tmp_path):
             "--steps", "20", "--eval-scenarios", "3", "--threads", "1"]  # fmt: skip
     assert mod.main(args) == 0
     (res,) = [json.loads(p.read_text()) for p in (tmp_path / "out").glob("result-*.json")]
-    for split in ("sim_train", "sim_test", "real_test"):
+    for split in ("sim_train", "sim_test", "real_test"):  # the real split by default
         a = res[split]["all"]
         assert a["n"] > 0 and np.isfinite(a["lateral_rmse"])
         assert 0 <= a["coverage_90"] <= 1 and 0 <= a["coverage_90_variance_scaled"] <= 1
