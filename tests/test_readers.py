@@ -329,3 +329,7 @@ def test_extract_ngsim_streams_the_same_set(ngsim_truth, tmp_path):
     with pytest.raises(SchemaError, match="no usable lane change"):
         extract_ngsim(path, tmp_path / "none", site="i80", main_lanes=(7, 8))
     assert not (tmp_path / "none").exists()  # nothing half-written
+    with pytest.raises(ValueError, match="bucket_s must be > 0"):
+        read_ngsim(path, bucket_s=0)
+    with pytest.raises(TypeError, match="bucket_size"):
+        read_ngsim(path, bucket_size=60)

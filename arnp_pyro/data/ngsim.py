@@ -61,6 +61,7 @@ __all__ = [
     "EXTRA_CSV_COLUMNS",
     "MAIN_LANES",
     "NgsimReport",
+    "NgsimOptions",
     "read_ngsim",
     "extract_ngsim",
     "write_ngsim_raw",
@@ -603,181 +604,196 @@ def _scenario_id(site, loc_tag, v, f, kind) -> str:
     return f"ngsim-{site}-{loc_tag}{v}-{f}" + ("-keep" if kind == "keep" else "")
 
 
-def _extract(path: Path, site: str, lanes_ok: set, plan: _Plan, keep_windows: bool,
-             keeps_per_change, seed: int, max_range: float, polyorder: int, chunksize: int,
-             spill_dir, progress: bool, emit):  # fmt: skip
-    """Both passes; ``emit(tracks)`` takes each bucket's scenario tracks; returns the scenario
-    rows and the report."""
-    from tqdm.auto import tqdm
+@dataclass(frozen=True)
+class NgsimOptions:
+    """The settings of :func:`read_ngsim` and :func:`extract_ngsim` (their keyword arguments).
 
-    report = NgsimReport()
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="arnp-ngsim-", dir=spill_dir) as tmp:
-        locs = _spill(path, chunksize, Path(tmp), plan.bucket)
-        for name, loc in locs.items():
-            report.locations.append(name)
-            report.rows += loc.rows
-            report.vehicles += len(loc.span)
-            _check_units(path, loc)
-            x0, width, n_lanes = _lane_geometry(loc, lanes_ok)
-            loc_tag = "" if name == "recording" else f"{name}-"
-            # pass 2: the events of every bucket (no smoothing needed to find them)
-            found = []
-            for b in sorted(loc.buckets):
-                core = (b * plan.bucket, (b + 1) * plan.bucket)
-                rec, dropped = _dedupe(path, loc.window(b, plan.bucket, plan.margin), core)
-                report.duplicate_rows_dropped += dropped
-                ok = _observed(rec, plan.win, core, report)
-                found += [
-                    (b, *e)
-                    for e in _bucket_events(
-                        rec, ok, core, loc, lanes_ok, plan, report, keep_windows
-                    )
-                ]
-            bucket_of = {e[1:3]: e[0] for e in found}
-            chosen = _choose_keeps([e[1:] for e in found], keeps_per_change, seed, report)
-            for v, f, kind, la, lb in chosen:
-                rows.append(
-                    scenario_row(
-                        _scenario_id(site, loc_tag, v, f, kind),
-                        kind,
-                        f"ngsim-{site}",
-                        f"{site}{'-' + name if loc_tag else ''}",
-                        origin_lane=la,
-                        target_lane=lb,
-                        lane_x0=x0,
-                        lane_width=width,
-                        n_lanes=n_lanes,
-                        recording=f"{path.name}{':' + name if loc_tag else ''}",
-                        ego_vehicle_id=v,
-                        reference_frame_id=f,
-                    )
-                )
-            # pass 3: the tracks of the chosen events, bucket by bucket
-            per_bucket: dict[int, list] = {}
-            for e in chosen:
-                per_bucket.setdefault(bucket_of[e[:2]], []).append(e)
-            for b in tqdm(sorted(per_bucket), disable=not progress, desc=f"buckets {name}"):
-                rec, _ = _dedupe(path, loc.window(b, plan.bucket, plan.margin))
-                ok = _observed(rec, plan.win, None, None)
-                vals = _smooth(rec, plan.win, polyorder)
-                by_frame = rows_by_frame(rec["frame"])
-                keys = _keys(rec)
-                parts = []
-                for v, f, kind, la, lb in per_bucket[b]:
-                    k = _find(keys, v, f)
-                    lanes = np.arange(min(la, lb) - 1, max(la, lb) + 2)
-                    ego_rows = np.arange(k - plan.before, k + plan.after + 1)
-                    sid = _scenario_id(site, loc_tag, v, f, kind)
-                    parts.append(
-                        _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, f, max_range)
-                    )
-                emit(pd.concat(parts, ignore_index=True))
-    if not rows:
-        raise SchemaError(
-            f"{path}: no usable lane change or lane-keeping window (changes found "
-            f"{report.lane_changes_found}, edge {report.skipped_edge}, unstable "
-            f"{report.skipped_unstable}, not main lanes {report.skipped_not_main_lanes})"
+    Lane keeping is most of real traffic: of the keep windows found (one every
+    ``keep_every_s`` of a track), at most ``keeps_per_change`` per kept lane change are kept,
+    drawn with ``seed`` (``None`` keeps them all). ``bucket_s`` of frames go to each spill file
+    (in ``spill_dir``, a temporary folder by default)."""
+
+    site: str | None = None  # i80, us101 or default; guessed from the file name when None
+    main_lanes: tuple[int, ...] | None = None  # default: the site's (MAIN_LANES)
+    before_s: float = 10.0
+    after_s: float = 10.0
+    min_stay_s: float = 1.0
+    smoothing_window_s: float = 2.1
+    polyorder: int = 2
+    keep_windows: bool = True
+    keep_every_s: float = 20.0
+    keeps_per_change: float | None = 1.0
+    seed: int = 0
+    max_range: float = 150.0
+    chunksize: int = 500_000
+    progress: bool = False
+    bucket_s: float = 300.0
+    spill_dir: str | os.PathLike | None = None
+
+    def __post_init__(self):
+        for name in ("before_s", "after_s", "min_stay_s", "smoothing_window_s", "keep_every_s",
+                     "max_range", "bucket_s", "chunksize"):  # fmt: skip
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+
+    def plan(self) -> _Plan:
+        p = _Plan(
+            before=int(round(self.before_s / DT)),
+            after=int(round(self.after_s / DT)),
+            stay=int(round(self.min_stay_s / DT)),
+            win=int(round(self.smoothing_window_s / DT)) | 1,
+            keep_step=max(1, int(round(self.keep_every_s / DT))),
+            bucket=1,
         )
-    return rows, report
+        return replace(p, bucket=max(int(min(self.bucket_s / DT, 2**30)), p.margin))
 
 
-def _setup(path, site, main_lanes, before_s, after_s, min_stay_s, smoothing_window_s,
-           keep_every_s, bucket_s):  # fmt: skip
-    path = Path(path)
-    if not path.exists():
-        raise SchemaError(f"{path}: no such file")
-    name = path.name.lower()
-    site = site or ("us101" if "101" in name else "i80" if "80" in name else "default")
-    lanes_ok = set(main_lanes or MAIN_LANES.get(site, MAIN_LANES["default"]))
-    plan = _Plan(
-        before=int(round(before_s / DT)),
-        after=int(round(after_s / DT)),
-        stay=int(round(min_stay_s / DT)),
-        win=int(round(smoothing_window_s / DT)) | 1,
-        keep_step=max(1, int(round(keep_every_s / DT))),
-        bucket=1,
-    )
-    if bucket_s <= 0:
-        raise ValueError(f"bucket_s must be > 0, got {bucket_s}")
-    plan = replace(plan, bucket=max(int(min(bucket_s / DT, 2**30)), plan.margin))
-    return path, site, lanes_ok, plan
+@dataclass
+class _Read:
+    """One read in progress: the file, its site and main lanes, the frame plan, the report."""
+
+    path: Path
+    opts: NgsimOptions
+    site: str
+    lanes_ok: set
+    plan: _Plan
+    report: NgsimReport = field(default_factory=NgsimReport)
+
+    @classmethod
+    def open(cls, path, opts: NgsimOptions) -> _Read:
+        path = Path(path)
+        if not path.exists():
+            raise SchemaError(f"{path}: no such file")
+        name = path.name.lower()
+        site = opts.site or ("us101" if "101" in name else "i80" if "80" in name else "default")
+        lanes_ok = set(opts.main_lanes or MAIN_LANES.get(site, MAIN_LANES["default"]))
+        return cls(path, opts, site, lanes_ok, opts.plan())
+
+    def meta(self) -> dict:
+        return {
+            "reader": "ngsim",
+            "file": str(self.path),
+            "site": self.site,
+            "report": self.report.as_dict(),
+            "smoothing": {
+                "method": "causal savgol (polynomial fitted to the past window, read at its end)",
+                "window_s": self.opts.smoothing_window_s,
+                "polyorder": self.opts.polyorder,
+            },
+        }
+
+    def events(self, loc: _Location) -> tuple[list, dict]:
+        """Pass 2: the chosen events of a location and the bucket of each (no smoothing is
+        needed to find them)."""
+        plan, found = self.plan, []
+        for b in sorted(loc.buckets):
+            core = (b * plan.bucket, (b + 1) * plan.bucket)
+            rec, dropped = _dedupe(self.path, loc.window(b, plan.bucket, plan.margin), core)
+            self.report.duplicate_rows_dropped += dropped
+            ok = _observed(rec, plan.win, core, self.report)
+            found += [
+                (b, *e)
+                for e in _bucket_events(
+                    rec, ok, core, loc, self.lanes_ok, plan, self.report, self.opts.keep_windows
+                )  # fmt: skip
+            ]
+        bucket_of = {e[1:3]: e[0] for e in found}
+        chosen = _choose_keeps(
+            [e[1:] for e in found], self.opts.keeps_per_change, self.opts.seed, self.report
+        )
+        return chosen, bucket_of
+
+    def rows(self, loc: _Location, chosen: list) -> list[dict]:
+        """The scenarios-table rows of a location's chosen events."""
+        x0, width, n_lanes = _lane_geometry(loc, self.lanes_ok)
+        tag = "" if loc.name == "recording" else f"{loc.name}-"
+        return [
+            scenario_row(
+                _scenario_id(self.site, tag, v, f, kind),
+                kind,
+                f"ngsim-{self.site}",
+                f"{self.site}{'-' + loc.name if tag else ''}",
+                origin_lane=la,
+                target_lane=lb,
+                lane_x0=x0,
+                lane_width=width,
+                n_lanes=n_lanes,
+                recording=f"{self.path.name}{':' + loc.name if tag else ''}",
+                ego_vehicle_id=v,
+                reference_frame_id=f,
+            )
+            for v, f, kind, la, lb in chosen
+        ]
+
+    def tracks(self, loc: _Location, chosen: list, bucket_of: dict):
+        """Pass 3: the scenario tracks of the chosen events, one table per bucket."""
+        from tqdm.auto import tqdm
+
+        plan, opts = self.plan, self.opts
+        tag = "" if loc.name == "recording" else f"{loc.name}-"
+        per_bucket: dict[int, list] = {}
+        for e in chosen:
+            per_bucket.setdefault(bucket_of[e[:2]], []).append(e)
+        for b in tqdm(sorted(per_bucket), disable=not opts.progress, desc=f"buckets {loc.name}"):
+            rec, _ = _dedupe(self.path, loc.window(b, plan.bucket, plan.margin))
+            ok = _observed(rec, plan.win, None, None)
+            vals = _smooth(rec, plan.win, opts.polyorder)
+            by_frame = rows_by_frame(rec["frame"])
+            keys = _keys(rec)
+            parts = []
+            for v, f, kind, la, lb in per_bucket[b]:
+                k = _find(keys, v, f)
+                lanes = np.arange(min(la, lb) - 1, max(la, lb) + 2)
+                ego_rows = np.arange(k - plan.before, k + plan.after + 1)
+                sid = _scenario_id(self.site, tag, v, f, kind)
+                parts.append(
+                    _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, f, opts.max_range)
+                )
+            yield pd.concat(parts, ignore_index=True)
+
+    def run(self, emit) -> list[dict]:
+        """Every pass over every location; ``emit(tracks)`` takes each bucket's scenario
+        tracks. Returns the scenario rows."""
+        rows = []
+        with tempfile.TemporaryDirectory(prefix="arnp-ngsim-", dir=self.opts.spill_dir) as tmp:
+            locs = _spill(self.path, self.opts.chunksize, Path(tmp), self.plan.bucket)
+            for name, loc in locs.items():
+                self.report.locations.append(name)
+                self.report.rows += loc.rows
+                self.report.vehicles += len(loc.span)
+                _check_units(self.path, loc)
+                chosen, bucket_of = self.events(loc)
+                rows += self.rows(loc, chosen)
+                for tracks in self.tracks(loc, chosen, bucket_of):
+                    emit(tracks)
+        r = self.report
+        if not rows:
+            raise SchemaError(
+                f"{self.path}: no usable lane change or lane-keeping window (changes found "
+                f"{r.lane_changes_found}, edge {r.skipped_edge}, unstable "
+                f"{r.skipped_unstable}, not main lanes {r.skipped_not_main_lanes})"
+            )
+        return rows
 
 
-def _meta(path, site, smoothing_window_s, polyorder, report) -> dict:
-    return {
-        "reader": "ngsim",
-        "file": str(path),
-        "site": site,
-        "report": report.as_dict(),
-        "smoothing": {
-            "method": "causal savgol (polynomial fitted to the past window, read at its end)",
-            "window_s": smoothing_window_s,
-            "polyorder": polyorder,
-        },
-    }
+def read_ngsim(path: str | os.PathLike, **options) -> tuple[ScenarioSet, NgsimReport]:
+    """Extract lane-change and lane-keeping scenarios from a raw NGSIM trajectory file
+    (``options``: the fields of :class:`NgsimOptions`).
 
-
-def read_ngsim(
-    path: str | os.PathLike,
-    site: str | None = None,
-    main_lanes: tuple[int, ...] | None = None,
-    before_s: float = 10.0,
-    after_s: float = 10.0,
-    min_stay_s: float = 1.0,
-    smoothing_window_s: float = 2.1,
-    polyorder: int = 2,
-    keep_windows: bool = True,
-    keep_every_s: float = 20.0,
-    keeps_per_change: float | None = 1.0,
-    seed: int = 0,
-    max_range: float = 150.0,
-    chunksize: int = 500_000,
-    progress: bool = False,
-    bucket_s: float = 300.0,
-    spill_dir: str | os.PathLike | None = None,
-) -> tuple[ScenarioSet, NgsimReport]:
-    """Extract lane-change and lane-keeping scenarios from a raw NGSIM trajectory file.
-
-    Lane keeping is most of real traffic: of the keep windows found, at most ``keeps_per_change``
-    per kept lane change are kept (drawn with ``seed``; ``None`` keeps them all); the report
-    counts both. The file is read in bounded memory (see the module's docstring: spill files
-    of ``bucket_s`` seconds in ``spill_dir``, a temporary folder); the scenarios it returns are
-    held in memory; :func:`extract_ngsim` streams them to a folder instead.
+    The file is read in bounded memory (the module's docstring); the scenarios it returns are
+    held in memory, where :func:`extract_ngsim` streams them to a folder instead.
     """
-    path, site, lanes_ok, plan = _setup(
-        path, site, main_lanes, before_s, after_s, min_stay_s, smoothing_window_s,
-        keep_every_s, bucket_s,
-    )  # fmt: skip
+    read = _Read.open(path, NgsimOptions(**options))
     tracks: list[pd.DataFrame] = []
-    rows, report = _extract(
-        path, site, lanes_ok, plan, keep_windows, keeps_per_change, seed, max_range, polyorder,
-        chunksize, spill_dir, progress, tracks.append,
-    )  # fmt: skip
-    meta = _meta(path, site, smoothing_window_s, polyorder, report)
-    sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path))
-    return sset, report
+    rows = read.run(tracks.append)
+    sset = ScenarioSet(
+        pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), read.meta(), str(read.path)
+    )
+    return sset, read.report
 
 
 def extract_ngsim(
-    path: str | os.PathLike,
-    out: str | os.PathLike,
-    site: str | None = None,
-    main_lanes: tuple[int, ...] | None = None,
-    before_s: float = 10.0,
-    after_s: float = 10.0,
-    min_stay_s: float = 1.0,
-    smoothing_window_s: float = 2.1,
-    polyorder: int = 2,
-    keep_windows: bool = True,
-    keep_every_s: float = 20.0,
-    keeps_per_change: float | None = 1.0,
-    seed: int = 0,
-    max_range: float = 150.0,
-    chunksize: int = 500_000,
-    progress: bool = False,
-    bucket_s: float = 300.0,
-    spill_dir: str | os.PathLike | None = None,
+    path: str | os.PathLike, out: str | os.PathLike, **options
 ) -> tuple[dict, NgsimReport]:
     """:func:`read_ngsim` written straight to the scenario-set folder ``out`` (what
     :meth:`ScenarioSet.load` reads), one bucket's tracks at a time, so that memory does not
@@ -786,35 +802,27 @@ def extract_ngsim(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    path, site, lanes_ok, plan = _setup(
-        path, site, main_lanes, before_s, after_s, min_stay_s, smoothing_window_s,
-        keep_every_s, bucket_s,
-    )  # fmt: skip
+    read = _Read.open(path, NgsimOptions(**options))
     with atomic_dir(out) as tmp:
         writer = None
 
         def emit(tracks: pd.DataFrame) -> None:
             nonlocal writer
-            table = pa.Table.from_pandas(validate_tracks(tracks, path), preserve_index=False)
+            table = pa.Table.from_pandas(validate_tracks(tracks, read.path), preserve_index=False)
             if writer is None:
                 writer = pq.ParquetWriter(tmp / "tracks.parquet", table.schema)
             writer.write_table(table)
 
         try:
-            rows, report = _extract(
-                path, site, lanes_ok, plan, keep_windows, keeps_per_change, seed, max_range,
-                polyorder, chunksize, spill_dir, progress, emit,
-            )  # fmt: skip
+            rows = read.run(emit)
         finally:
             if writer is not None:
                 writer.close()
-        scen = validate_scenarios(pd.DataFrame(rows), path)
+        scen = validate_scenarios(pd.DataFrame(rows), read.path)
         scen.to_parquet(tmp / "scenarios.parquet", index=False)
-        meta = {**_meta(path, site, smoothing_window_s, polyorder, report)}
-        meta["schema_version"] = SCHEMA_VERSION
+        meta = {**read.meta(), "schema_version": SCHEMA_VERSION}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
-    counts = {k: int(v) for k, v in scen["kind"].value_counts().items()}
-    return counts, report
+    return {k: int(v) for k, v in scen["kind"].value_counts().items()}, read.report
 
 
 def write_ngsim_raw(df: pd.DataFrame, path: str | os.PathLike, header: bool = False) -> None:
