@@ -68,10 +68,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
 
-    from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, load_any, simulate
+    from arnp_pyro.data import TaskConfig, TaskSet, load_any
     from arnp_pyro.inference.checkpoint import load_run
     from arnp_pyro.inference.evaluate import collect
     from arnp_pyro.inference.recalibration import fit_variance_scaling
+    from arnp_pyro.inference.sim2real import simulated_set
     from arnp_pyro.inference.svi import fit, fit_config_for
     from arnp_pyro.models import build
 
@@ -81,14 +82,7 @@ def main(argv=None) -> int:
     sim_config = json.loads(a.sim_config)
     sim_tag = "" if not sim_config else "-" + _digest(sim_config)
     cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}{sim_tag}"
-    if cache.exists():
-        sim = ScenarioSet.load(cache)
-    else:
-        sim = simulate(
-            n_scenarios=a.n_sim, seed=a.seed + 1, regime="i80", progress=True, **sim_config
-        )
-        sim = sim.ego_only().with_split(seed=a.seed)
-        sim.save(cache)
+    sim = simulated_set(cache, a.n_sim, a.seed, "i80", True, True, **sim_config)
 
     def first(split):
         ids = list(sim.split(split).scenarios["scenario_id"])[: a.eval_scenarios]

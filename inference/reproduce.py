@@ -56,12 +56,11 @@ __all__ = [
     "evaluate_runs",
 ]
 
-#: draws from each forecast's predictive mixture behind the PIT Δ-ECDF figures
-PIT_DRAWS = 1000
-#: (mixture draws, forecasts per panel, ArviZ envelope simulations) of the PIT figures; the quick
-#: run's smaller setting draws each figure about 5x faster (ArviZ's own data checks and its
-#: envelope simulation cost grow with the draws x forecasts and with the simulations)
-PIT_SETTING = {"full": (PIT_DRAWS, 600, 1000), "quick": (200, 300, 200)}
+#: (draws from each forecast's predictive mixture, forecasts per panel, ArviZ envelope
+#: simulations) of the PIT Δ-ECDF figures; the quick run's smaller setting draws each figure
+#: about 5x faster (ArviZ's own data checks and its envelope simulation cost grow with the
+#: draws x forecasts and with the simulations)
+PIT_SETTING = {"full": (1000, 600, 1000), "quick": (200, 300, 200)}
 
 
 def _all_models():

@@ -26,7 +26,22 @@ from .evaluate import collect
 from .metrics import horizon_metrics, trajectory_metrics
 from .svi import FitConfig, fit, fit_config_for
 
-__all__ = ["sim_to_real"]
+__all__ = ["sim_to_real", "simulated_set"]
+
+
+def simulated_set(
+    cache: Path, n_sim: int, seed: int, regime: str, ego_only: bool, progress: bool = False,
+    **sim_config,
+) -> ScenarioSet:  # fmt: skip
+    """The simulated training set of a sim-to-real run (scenarios drawn with ``seed + 1``,
+    split with ``seed``; ``sim_config``: SimConfig overrides), made once and kept in ``cache``."""
+    if cache.exists():
+        return ScenarioSet.load(cache)
+    sim = simulate(n_scenarios=n_sim, seed=seed + 1, regime=regime, progress=progress,
+                   **sim_config)  # fmt: skip
+    sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
+    sim.save(cache)
+    return sim
 
 
 def _score(model, tasks, num_samples, seed) -> dict:
@@ -85,12 +100,7 @@ def sim_to_real(
     ego_only = not real.has_neighbours
     tag = "egoonly" if ego_only else "neighbours"
     cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}"
-    if cache.exists():
-        sim = ScenarioSet.load(cache)
-    else:
-        sim = simulate(n_scenarios=n_sim, seed=seed + 1, regime=regime, progress=progress)
-        sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
-        sim.save(cache)
+    sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
     fcfg = fit_config_for(steps, seed)
