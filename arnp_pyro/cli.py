@@ -70,6 +70,17 @@ def _range(kind, lo=None, hi=None, what=""):
     return parse
 
 
+def _json_object(text: str) -> dict:
+    """An argparse type: a JSON object (parsed as data), refused up front otherwise."""
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not JSON: {e}") from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a JSON object")
+    return v
+
+
 POS_INT = _range(int, 1)
 NONNEG_INT = _range(int, 0)
 POS_FLOAT = _range(float, 1e-12)
@@ -325,6 +336,24 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="simulated scenarios behind --sim2real (default 600, quick 150)",
     )
+    r.add_argument(
+        "--sim2real-steps",
+        type=POS_INT,
+        default=None,
+        help="SVI steps of the simulator-trained model (default: --steps)",
+    )
+    r.add_argument(
+        "--sim2real-model-config",
+        type=_json_object,
+        default=None,
+        help="JSON object of its model settings, e.g. '{\"latent\": false}'",
+    )
+    r.add_argument(
+        "--sim2real-sim-config",
+        type=_json_object,
+        default=None,
+        help="JSON object of SimConfig overrides of its simulated set",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
 
@@ -484,6 +513,9 @@ def cmd_reproduce(a) -> int:
         protocols=tuple(a.protocols.split(",")),
         sim2real=a.sim2real,
         sim2real_n_sim=a.sim2real_n_sim,
+        sim2real_steps=a.sim2real_steps,
+        sim2real_model_config=a.sim2real_model_config,
+        sim2real_sim_config=a.sim2real_sim_config,
         reuse=not a.no_reuse,
         threads=a.threads,
         device=a.device,

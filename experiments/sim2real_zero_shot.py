@@ -8,7 +8,7 @@ data, the shortfall is the model's calibration on the manoeuvre, not the simulat
 
     python experiments/sim2real_zero_shot.py --out runs/s2r-3000 --n-sim 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
-        [--model arnp --config '{"latent": false}']
+        [--model arnp --config '{"latent": false}'] [--fit-config '{"elbo": "meanfield"}']
 
 Writes ``OUT/result.json``; a rerun reuses the simulated set and the trained run.
 """
@@ -30,6 +30,7 @@ def _digest(d: dict) -> str:
 
 
 def _row(f, factors) -> dict:
+    from arnp_pyro.inference.compare import coverage_bootstrap
     from arnp_pyro.inference.evaluate import scores
     from arnp_pyro.inference.metrics import horizon_metrics
     from arnp_pyro.inference.recalibration import apply_variance_scaling
@@ -40,6 +41,7 @@ def _row(f, factors) -> dict:
     pick = ("n", "lateral_rmse", "coverage_90")
     out = {"all": {k: sc["per_horizon"][3.0][k] for k in pick}}
     out["all"]["coverage_90_variance_scaled"] = scaled["coverage_90"]
+    out["all"]["coverage_90_ci95"] = coverage_bootstrap(f, 3.0, 0.9)["ci95"]  # over scenarios
     out["nll_per_point"] = sc["trajectory"]["nll_per_point"]
     for g, v in sc["per_phase"].items():
         if 3.0 in v["per_horizon"]:
@@ -56,6 +58,9 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="arnp")
     ap.add_argument("--config", default="{}", help="model config as JSON")
     ap.add_argument("--sim-config", default="{}", help="SimConfig overrides as JSON")
+    ap.add_argument(
+        "--fit-config", default="{}", help="FitConfig overrides as JSON (elbo, num_particles, ...)"
+    )
     ap.add_argument(
         "--real-split",
         default="test",
@@ -89,16 +94,18 @@ def main(argv=None) -> int:
         return TaskSet(sim.split(split).subset(ids), tc)
 
     train, val = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
-    config = json.loads(a.config)
-    run = out / f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}"
+    config, fit_over = json.loads(a.config), json.loads(a.fit_config)
+    fit_tag = "" if not fit_over else "-fit" + _digest(fit_over)
+    run = out / f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}{fit_tag}"
     if not (run / "best.pt").exists():
         model = build(a.model, config, seed=a.seed)
-        fit(model, train, val, fit_config_for(a.steps, a.seed), run_dir=run, progress=True)
+        fc = fit_config_for(a.steps, a.seed, **fit_over)
+        fit(model, train, val, fc, run_dir=run, progress=True)
     model = load_run(run)[0]
     fv = collect(model, first("val"), 32, a.seed + 7919)
     factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
-    res = {"model": a.model, "config": config, "n_sim": a.n_sim, "steps": a.steps,
-           "sim_config": sim_config, "real_split": a.real_split}  # fmt: skip
+    res = {"model": a.model, "config": config, "fit_config": fit_over, "n_sim": a.n_sim,
+           "steps": a.steps, "sim_config": sim_config, "real_split": a.real_split}  # fmt: skip
     for name, tasks in (
         ("sim_train", first("train")),
         ("sim_test", first("test")),

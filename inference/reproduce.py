@@ -96,6 +96,9 @@ class ReproduceConfig:
     sim2real_n_sim: int | None = None  # default 600 (quick 150)
     sim2real_finetune_steps: int | None = None  # default 500 (quick 100)
     sim2real_regime: str | None = None  # simulator regime; default: the data's site (us101/i80)
+    sim2real_steps: int | None = None  # SVI steps of the simulator's model; default: steps
+    sim2real_model_config: dict | None = None  # the model's settings (constructor keywords)
+    sim2real_sim_config: dict | None = None  # SimConfig overrides of the simulated set
     # the task: seconds of history (context) and of horizon (targets); history default 3 s, or
     # 2 s on data whose scenarios are short (median ego track under 10 s, e.g. CommonRoad)
     history_s: float | None = None
@@ -623,6 +626,25 @@ def _curve_figures(de: dict, fs: dict, figdir: Path) -> list[str]:
     return names
 
 
+def check_sim2real_settings(cfg) -> None:
+    """Refuse a bad sim-to-real model or simulator setting before anything trains (the
+    experiment runs last, after the main comparison)."""
+    from arnp_pyro.data.simulator import SimConfig
+    from arnp_pyro.models import REGISTRY
+    from arnp_pyro.models.base import config_from_dict
+
+    if cfg.sim2real_model not in REGISTRY:
+        raise ValueError(f"sim2real_model {cfg.sim2real_model!r}: registered {sorted(REGISTRY)}")
+    try:
+        config_from_dict(REGISTRY[cfg.sim2real_model].config_cls, cfg.sim2real_model_config or {})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"sim2real_model_config: {e}") from None
+    try:
+        SimConfig(**(cfg.sim2real_sim_config or {}))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"sim2real_sim_config: {e}") from None
+
+
 def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
     """Trained on the simulator, tested on the real data, adapted with a few real scenarios;
     returns the ``sim_to_real`` section and its figure names."""
@@ -636,7 +658,7 @@ def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
         out,
         cfg.sim2real_model,
         cfg.sim2real_n_sim,
-        cfg.steps,
+        cfg.sim2real_steps or cfg.steps,
         cfg.sim2real_finetune_steps,
         sizes,
         cfg.seed,
@@ -646,6 +668,8 @@ def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
         regime=cfg.sim2real_regime or _site_regime(sset),
         history_s=cfg.history_s,
         horizon_s=cfg.horizon_s,
+        model_config=cfg.sim2real_model_config,
+        sim_config=cfg.sim2real_sim_config,
     )
     figdir.mkdir(parents=True, exist_ok=True)
     names = []
@@ -674,6 +698,8 @@ def reproduce(
     """The main job, a composition of the experiments above; returns the metrics dict also
     written to ``out_dir/metrics.json`` (and ``report.md``, ``figures/``)."""
     cfg = (cfg or ReproduceConfig()).resolved()
+    if cfg.sim2real:
+        check_sim2real_settings(cfg)
     torch.set_num_threads(cfg.threads or max(1, min(torch.get_num_threads(), 2)))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -719,6 +745,11 @@ def _has_training(r: dict) -> bool:
 
 def _fmt(v, nd=3):
     return "—" if v is None else f"{v:.{nd}f}"
+
+
+def _ci(ci, nd=2):
+    """' [lo, hi]' of an interval, '' of none."""
+    return "" if not ci else f" [{ci[0]:.{nd}f}, {ci[1]:.{nd}f}]"
 
 
 _GROUP_TITLES = {
@@ -1022,11 +1053,21 @@ def write_report(metrics: dict, path) -> None:
                 if s2r.get("simulated_neighbours")
                 else "(ego-only, like the real files)"
             )
+            + (
+                f", model settings `{json.dumps(s2r['model_config'])}`"
+                if s2r.get("model_config")
+                else ""
+            )
+            + (
+                f", simulator settings `{json.dumps(s2r['sim_config'])}`"
+                if s2r.get("sim_config")
+                else ""
+            )
             + ", evaluated on the real test scenarios "
             f"{s2r['real_scenarios']}.",
             "",
             "| real training scenarios | variant | lateral RMSE 1/2/3/4 s (m) | "
-            "cov90 3 s | NLL per point |",
+            "cov90 3 s [95 % interval over test scenarios] | NLL per point |",
             "|---|---|---|---|---|",
         ]
         for n, row in s2r["curves"].items():
@@ -1036,7 +1077,8 @@ def write_report(metrics: dict, path) -> None:
                 lines.append(
                     f"| {n} | {variant} | "
                     + " / ".join(_fmt(r["lateral_rmse"].get(h), 2) for h in hs)
-                    + f" | {_fmt(r['coverage_90_3s'], 2)} | {_fmt(r['nll_per_point'])} |"
+                    + f" | {_fmt(r['coverage_90_3s'], 2)}{_ci(r.get('coverage_90_3s_ci95'))}"
+                    f" | {_fmt(r['nll_per_point'])} |"
                 )
         lines.append("")
     figs = [f for v in metrics.get("figures", {}).values() for f in v]

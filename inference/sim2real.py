@@ -11,17 +11,23 @@ simulation and in reality. For each number N of real training scenarios (0, 5, 1
 * ``cv`` : constant velocity with its spread fitted on the N real scenarios (on simulated
   residuals for N = 0).
 
-All are evaluated on the same real test scenarios.
+All are evaluated on the same real test scenarios. ``model_config`` (the model's constructor
+keywords) and ``sim_config`` (``SimConfig`` overrides of the simulated set) are part of every run
+folder's name, so a change of either trains anew instead of reusing another setting's model.
+The zero-shot 90 % coverage at 3 s comes with its 95 % interval over real test scenarios.
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 from pathlib import Path
 
 from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
 
 from .checkpoint import completed_run, load_run
+from .compare import coverage_bootstrap
 from .evaluate import collect
 from .metrics import horizon_metrics, trajectory_metrics
 from .svi import FitConfig, fit, fit_config_for
@@ -44,14 +50,21 @@ def simulated_set(
     return sim
 
 
+def _digest(d: dict) -> str:
+    """A short name of a settings dict (its JSON, keys sorted), '' for no settings."""
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8] if d else ""
+
+
 def _score(model, tasks, num_samples, seed) -> dict:
     f = collect(model, tasks, num_samples, seed)
     ph = horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, (1.0, 2.0, 3.0, 4.0))
     tr = trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask)
+    cov = coverage_bootstrap(f, 3.0, 0.9, seed=seed)
     return {
         "lateral_rmse": {f"{h:g}": ph[h]["lateral_rmse"] for h in ph},
         "lateral_mean_error": {f"{h:g}": ph[h]["lateral_mean_error"] for h in ph},
         "coverage_90_3s": ph.get(3.0, {}).get("coverage_90"),
+        "coverage_90_3s_ci95": cov["ci95"] if cov else None,
         "nll_per_point": tr["nll_per_point"],
         "n_forecasts": tr["n_tasks"],
     }
@@ -81,8 +94,12 @@ def sim_to_real(
     regime: str = "i80",
     history_s: float = 3.0,
     horizon_s: float = 4.0,
+    model_config: dict | None = None,
+    sim_config: dict | None = None,
 ) -> dict:
     from arnp_pyro.models import build
+
+    model_config, sim_config = dict(model_config or {}), dict(sim_config or {})
 
     out = Path(out_dir)
     tc = TaskConfig(
@@ -99,18 +116,22 @@ def sim_to_real(
     # the simulator with what the real set has: neighbours only where the real data has them
     ego_only = not real.has_neighbours
     tag = "egoonly" if ego_only else "neighbours"
-    cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}"
-    sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress)
+    sim_d = f"-{_digest(sim_config)}" if sim_config else ""
+    sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}"
+    cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}{sim_d}"
+    sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress, **sim_config)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
     fcfg = fit_config_for(steps, seed)
-    # named by everything the simulated model depends on, so another n_sim never reuses it
-    sim_tag = f"{regime}-{tag}-n{n_sim}-h{history_s:g}-H{horizon_s:g}"
-    run = out / "runs" / "sim2real" / f"{model_name}-sim-{sim_tag}"
+    # named by everything the simulated model depends on, so another n_sim, simulator setting
+    # or model setting never reuses it
+    sim_tag += f"-h{history_s:g}-H{horizon_s:g}"
+    name = model_name + (f"-{_digest(model_config)}" if model_config else "")
+    run = out / "runs" / "sim2real" / f"{name}-sim-{sim_tag}"
     if (run / "best.pt").exists():
         sim_model, _, _ = load_run(run)
     else:
-        m = build(model_name, seed=seed)
+        m = build(model_name, model_config, seed=seed)
         fit(m, s_tr, s_va, fcfg, run_dir=run, progress=progress)
         sim_model, _, _ = load_run(run)
     cv_sim = build("cv")
@@ -118,8 +139,10 @@ def sim_to_real(
     ids = list(real_train.scenarios["scenario_id"])
     res = {
         "model": model_name,
+        "model_config": model_config,
         "protocol": "causal",
         "n_sim_scenarios": n_sim,
+        "sim_config": sim_config,
         "regime": regime,
         "simulated_neighbours": not ego_only,
         "real_scenarios": {k: int(v) for k, v in real.scenarios["split"].value_counts().items()},
@@ -149,18 +172,18 @@ def sim_to_real(
                 checkpoint_every=ft_every,
                 seed=seed,
             ),
-            out / "runs" / "sim2real" / f"{model_name}-finetune-{n_eff}-from-{sim_tag}",
+            out / "runs" / "sim2real" / f"{name}-finetune-{n_eff}-from-{sim_tag}",
             progress,
         )
         row["sim+finetune"] = _score(ft, real_test, num_samples, seed)
         scratch = _fit_or_reuse(
-            build(model_name, seed=seed),
+            build(model_name, model_config, seed=seed),
             tr_n,
             real_val,
             FitConfig(
                 steps=steps, val_every=every, log_every=every, checkpoint_every=every, seed=seed
             ),
-            out / "runs" / "sim2real" / f"{model_name}-real-{n_eff}",
+            out / "runs" / "sim2real" / f"{name}-real-{n_eff}",
             progress,
         )
         row["real-only"] = _score(scratch, real_test, num_samples, seed)

@@ -154,6 +154,8 @@ def test_parser_builds():
         (["reproduce", "--n-scenarios", "1"], "--n-scenarios: 1 is out of range"),
         (["simulate", "--n-scenarios", "0"], "--n-scenarios: 0 is out of range"),
         (["train", "--model", "arnp", "--device", "tpu"], "'tpu' is not a device"),
+        (["reproduce", "--sim2real-model-config", "{latent: false}"], "is not JSON"),
+        (["reproduce", "--sim2real-sim-config", "[1, 2]"], "is not a JSON object"),
         pytest.param(
             ["reproduce", "--device", "cuda"],
             "no CUDA device on this machine",
@@ -194,3 +196,24 @@ def test_real_data_location_from_argument_or_environment(tmp_path, monkeypatch):
     assert _real_folder(None) == tmp_path / "ngsim_i80_lane_change_kinematics"
     with pytest.raises(FileNotFoundError, match="--real"):
         _real_folder(str(tmp_path / "missing"))
+
+
+def test_sim_to_real_settings_reach_the_reproduce_config(monkeypatch, tmp_path):
+    import arnp_pyro.inference.reproduce as rp
+
+    seen = {}
+
+    def fake(cfg, out_dir, progress=True):  # the settings the real job would get
+        seen["cfg"] = cfg
+        (tmp_path / "report.md").write_text("# report")
+        return {"seconds": 0}
+
+    monkeypatch.setattr(rp, "reproduce", fake)
+    argv = ["reproduce", "--out", str(tmp_path), "--sim2real", "--sim2real-steps", "7",
+            "--sim2real-model-config", '{"latent": false}',
+            "--sim2real-sim-config", '{"p_abort": 0.0}', "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    c = seen["cfg"]
+    assert c.sim2real and c.sim2real_steps == 7
+    assert c.sim2real_model_config == {"latent": False}
+    assert c.sim2real_sim_config == {"p_abort": 0.0}

@@ -25,5 +25,11 @@ def test_sim2real_zero_shot_script(tmp_path):
         a = res[split]["all"]
         assert a["n"] > 0 and np.isfinite(a["lateral_rmse"])
         assert 0 <= a["coverage_90"] <= 1 and 0 <= a["coverage_90_variance_scaled"] <= 1
+        lo, hi = a["coverage_90_ci95"]
+        assert lo <= a["coverage_90"] <= hi
     assert mod.main(args) == 0  # a rerun reuses the simulated set and the run
     assert len(list((tmp_path / "out").glob("run-*"))) == 1
+    # another fit setting trains its own run, with that setting
+    assert mod.main(args + ["--fit-config", '{"elbo": "meanfield"}']) == 0
+    (mf,) = [p for p in (tmp_path / "out").glob("run-*") if "-fit" in p.name]
+    assert json.loads((mf / "config.json").read_text())["fit_config"]["elbo"] == "meanfield"

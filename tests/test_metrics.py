@@ -204,3 +204,29 @@ def test_paired_bootstrap_interval():
     )  # a 2 % gap, not a sign flip
     with pytest.raises(ValueError, match="not of the same tasks"):
         paired_bootstrap(_forecasts(small, scen), _forecasts(small, scen[::-1]), 3.0)
+
+
+def test_coverage_bootstrap_resamples_whole_scenarios():
+    from arnp_pyro.inference.compare import coverage_bootstrap
+    from arnp_pyro.inference.metrics import horizon_metrics
+
+    scen = [f"s{i // 4}" for i in range(120)]  # 30 scenarios of 4 forecasts
+    # unit-scale forecasts: 20 scenarios miss by 0 (inside the 90 % interval), 10 by 3 (outside)
+    err = torch.tensor([0.0 if i < 80 else 3.0 for i in range(120)])
+    f = _forecasts(err, scen)
+    r = coverage_bootstrap(f, 3.0, seed=0)
+    assert r["coverage"] == pytest.approx(2 / 3)
+    assert r["n_scenarios"] == 30 and r["n_forecasts"] == 120
+    ref = horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, (3.0,))[3.0]
+    assert r["coverage"] == pytest.approx(ref["coverage_90"])
+    lo, hi = r["ci95"]
+    assert lo < 2 / 3 < hi
+    # a cluster resample: as wide as 30 independent outcomes (+-0.17), not 120 (+-0.08)
+    assert hi - lo > 0.25
+    assert coverage_bootstrap(f, 3.0, level=0.999)["coverage"] == 1.0  # |3| < 3.29 sd
+    # forecasts that do not reach the horizon are left out
+    f.mask[80:, 29] = False
+    assert coverage_bootstrap(f, 3.0)["ci95"] == [1.0, 1.0]
+    assert coverage_bootstrap(f, 9.0) is None
+    with pytest.raises(ValueError, match="level"):
+        coverage_bootstrap(f, 3.0, level=90)

@@ -15,3 +15,42 @@ def test_another_n_sim_trains_its_own_model(tmp_path):
     assert a["sim"]["nll_per_point"] != b["sim"]["nll_per_point"]
     again = sim_to_real(real, tmp_path, n_sim=12, **kw)  # reused: the same numbers
     assert again["sim"] == a["sim"]
+
+
+def test_model_and_simulator_settings_name_their_runs(tmp_path):
+    from arnp_pyro.inference.checkpoint import load_run
+
+    real = simulate(n_scenarios=12, seed=5).ego_only()
+    kw = dict(n_sim=12, steps=6, sizes=(0,), num_samples=4, eval_t0_step_s=2.0)
+    plain = sim_to_real(real, tmp_path, **kw)
+    s = sim_to_real(
+        real, tmp_path, model_config={"latent": False}, sim_config={"p_abort": 0.0}, **kw
+    )
+    runs = sorted(p.name for p in (tmp_path / "runs" / "sim2real").iterdir())
+    assert len(runs) == 2 and "arnp-sim-i80-egoonly-n12-h3-H4" in runs
+    other = next(r for r in runs if r != "arnp-sim-i80-egoonly-n12-h3-H4")
+    assert other.startswith("arnp-") and "-sim-i80-egoonly-n12-" in other
+    assert not load_run(tmp_path / "runs" / "sim2real" / other)[0].has_latent
+    assert len(list((tmp_path / "data").iterdir())) == 2  # its own simulated set
+    assert s["model_config"] == {"latent": False} and s["sim_config"] == {"p_abort": 0.0}
+    assert s["sim"]["nll_per_point"] != plain["sim"]["nll_per_point"]
+    for r in (plain["sim"], s["sim"]):
+        lo, hi = r["coverage_90_3s_ci95"]
+        assert 0.0 <= lo <= r["coverage_90_3s"] <= hi <= 1.0
+
+
+def test_bad_sim_to_real_settings_are_refused_before_training(tmp_path):
+    import pytest
+
+    from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+
+    bad = (
+        ({"sim2real_model_config": {"latnt": False}}, "sim2real_model_config.*latnt"),
+        ({"sim2real_sim_config": {"p_abrt": 0.0}}, "sim2real_sim_config.*p_abrt"),
+        ({"sim2real_model": "nope"}, "sim2real_model 'nope'"),
+    )
+    for kw, msg in bad:
+        cfg = ReproduceConfig(quick=True, sim2real=True, **kw)
+        with pytest.raises(ValueError, match=msg):
+            reproduce(cfg, tmp_path / "out", progress=False)
+        assert not (tmp_path / "out").exists()
