@@ -106,7 +106,14 @@ def _model_list(text: str) -> tuple:
 def cmd_simulate(a) -> int:
     from .data.simulator import SimConfig, simulate
 
-    cfg = SimConfig(n_scenarios=a.n_scenarios, seed=a.seed, regime=a.regime, noise=a.noise)
+    base = dict(n_scenarios=a.n_scenarios, seed=a.seed, regime=a.regime, noise=a.noise)
+    clash = sorted(set(a.config or {}) & set(base))
+    if clash:
+        raise ValueError(f"--config: set {clash} with their own options")
+    try:
+        cfg = SimConfig(**base, **(a.config or {}))
+    except TypeError as e:
+        raise ValueError(f"--config: {e}") from None
     sset = simulate(cfg, progress=not a.quiet)
     if a.out:
         sset.save(a.out)
@@ -218,6 +225,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--stats", action="store_true", help="print statistics beside the real I-80 ones"
     )
     s.add_argument("--real", help="folder of the real I-80 kinematics CSVs")
+    s.add_argument(
+        "--config",
+        type=_json_object,
+        default=None,
+        help="JSON object of further SimConfig settings, e.g. '{\"p_abort\": 0.0}'",
+    )
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_simulate)
 

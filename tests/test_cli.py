@@ -217,3 +217,17 @@ def test_sim_to_real_settings_reach_the_reproduce_config(monkeypatch, tmp_path):
     assert c.sim2real and c.sim2real_steps == 7
     assert c.sim2real_model_config == {"latent": False}
     assert c.sim2real_sim_config == {"p_abort": 0.0}
+
+
+def test_simulate_takes_further_settings_as_json(tmp_path, capsys):
+    out = tmp_path / "keeps"
+    argv = ["simulate", "--n-scenarios", "3", "--out", str(out), "--quiet"]
+    from arnp_pyro.data import ScenarioSet
+
+    assert main([*argv, "--config", '{"keep_fraction": 1.0}']) == 0
+    assert ScenarioSet.load(out).kind_counts() == {"keep": 3}
+    capsys.readouterr()
+    for bad, message in (('{"p_abrt": 0.0}', "p_abrt"), ('{"seed": 3}', "['seed']")):
+        assert main([*argv, "--config", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--config" in err and message in err
