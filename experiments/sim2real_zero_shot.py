@@ -69,6 +69,13 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--eval-scenarios", type=int, default=300, help="simulated, per split")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--model-seed",
+        type=int,
+        default=None,
+        help="seeds the model's weights and training alone (default --seed; the data, splits "
+        "and evaluation draws stay those of --seed)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -96,16 +103,19 @@ def main(argv=None) -> int:
     train, val = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     config, fit_over = json.loads(a.config), json.loads(a.fit_config)
     fit_tag = "" if not fit_over else "-fit" + _digest(fit_over)
-    run = out / f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}{fit_tag}"
+    ms = a.seed if a.model_seed is None else a.model_seed
+    ms_tag = "" if a.model_seed is None else f"-ms{ms}"
+    run = out / f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}{fit_tag}{ms_tag}"
     if not (run / "best.pt").exists():
-        model = build(a.model, config, seed=a.seed)
-        fc = fit_config_for(a.steps, a.seed, **fit_over)
+        model = build(a.model, config, seed=ms)
+        fc = fit_config_for(a.steps, ms, **fit_over)
         fit(model, train, val, fc, run_dir=run, progress=True)
     model = load_run(run)[0]
     fv = collect(model, first("val"), 32, a.seed + 7919)
     factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
-    res = {"model": a.model, "config": config, "fit_config": fit_over, "n_sim": a.n_sim,
-           "steps": a.steps, "sim_config": sim_config, "real_split": a.real_split}  # fmt: skip
+    res = {"model": a.model, "config": config, "fit_config": fit_over, "model_seed": ms,
+           "n_sim": a.n_sim, "steps": a.steps, "sim_config": sim_config,
+           "real_split": a.real_split}  # fmt: skip
     for name, tasks in (
         ("sim_train", first("train")),
         ("sim_test", first("test")),

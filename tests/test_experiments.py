@@ -33,3 +33,8 @@ def test_sim2real_zero_shot_script(tmp_path):
     assert mod.main(args + ["--fit-config", '{"elbo": "meanfield"}']) == 0
     (mf,) = [p for p in (tmp_path / "out").glob("run-*") if "-fit" in p.name]
     assert json.loads((mf / "config.json").read_text())["fit_config"]["elbo"] == "meanfield"
+    # another model seed: its own run, trained from that seed, on the same data and splits
+    assert mod.main(args + ["--model-seed", "3"]) == 0
+    (m3,) = (tmp_path / "out").glob("run-*-ms3")
+    assert json.loads((m3 / "config.json").read_text())["fit_config"]["seed"] == 3
+    assert len(list((tmp_path / "out").glob("sim-*"))) == 1
