@@ -353,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--sim2real-steps",
         type=POS_INT,
         default=None,
-        help="SVI steps of the simulator-trained model (default: --steps)",
+        help="SVI steps of the simulator-trained and the real-only models (default: --steps)",
     )
     r.add_argument(
         "--sim2real-model-config",

@@ -96,7 +96,8 @@ class ReproduceConfig:
     sim2real_n_sim: int | None = None  # default 600 (quick 150)
     sim2real_finetune_steps: int | None = None  # default 500 (quick 100)
     sim2real_regime: str | None = None  # simulator regime; default: the data's site (us101/i80)
-    sim2real_steps: int | None = None  # SVI steps of the simulator's model; default: steps
+    # SVI steps of the simulator's model and of the real-only ones (one budget); default: steps
+    sim2real_steps: int | None = None
     sim2real_model_config: dict | None = None  # the model's settings (constructor keywords)
     sim2real_sim_config: dict | None = None  # SimConfig overrides of the simulated set
     # the task: seconds of history (context) and of horizon (targets); history default 3 s, or
