@@ -1078,7 +1078,8 @@ def write_report(metrics: dict, path) -> None:
                 lines.append(
                     f"| {n} | {variant} | "
                     + " / ".join(_fmt(r["lateral_rmse"].get(h), 2) for h in hs)
-                    + f" | {_fmt(r['coverage_90_3s'], 2)}{_ci(r.get('coverage_90_3s_ci95'))}"
+                    # three decimals: 0.796 is not 0.80
+                    + f" | {_fmt(r['coverage_90_3s'])}{_ci(r.get('coverage_90_3s_ci95'))}"
                     f" | {_fmt(r['nll_per_point'])} |"
                 )
         lines.append("")
