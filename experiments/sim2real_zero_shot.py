@@ -16,17 +16,12 @@ Writes ``OUT/result.json``; a rerun reuses the simulated set and the trained run
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
 import torch
 
 __all__ = ["main"]
-
-
-def _digest(d: dict) -> str:
-    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
 
 def _row(f, factors) -> dict:
@@ -84,6 +79,7 @@ def main(argv=None) -> int:
     from arnp_pyro.inference.checkpoint import load_run
     from arnp_pyro.inference.evaluate import collect
     from arnp_pyro.inference.recalibration import fit_variance_scaling
+    from arnp_pyro.inference.sim2real import settings_digest as _digest
     from arnp_pyro.inference.sim2real import simulated_set
     from arnp_pyro.inference.svi import fit, fit_config_for
     from arnp_pyro.models import build

@@ -48,10 +48,10 @@ def coverage_bootstrap(
     j = horizon_index(f.lead, horizon_s)
     if j is None:
         return None
-    valid = f.mask[:, j].numpy()
-    if not valid.any():
+    m = f.mask[:, j]  # [B]
+    if not m.any():
         return None
-    m = torch.as_tensor(valid)
+    valid = m.numpy()
     pit = pit_values(f.loc[:, m, j, 0], f.scale[:, m, j, 0], f.y[m, j, 0])  # [n]
     inside = ((pit - 0.5).abs() <= level / 2).double().numpy()
     inv, w = _scenario_resamples(np.asarray(f.scenario)[valid], n_boot, seed)

@@ -32,7 +32,7 @@ from .evaluate import collect
 from .metrics import horizon_metrics, trajectory_metrics
 from .svi import FitConfig, fit, fit_config_for
 
-__all__ = ["sim_to_real", "simulated_set"]
+__all__ = ["sim_to_real", "simulated_set", "settings_digest"]
 
 
 def simulated_set(
@@ -50,9 +50,9 @@ def simulated_set(
     return sim
 
 
-def _digest(d: dict) -> str:
-    """A short name of a settings dict (its JSON, keys sorted), '' for no settings."""
-    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8] if d else ""
+def settings_digest(d: dict) -> str:
+    """A short name of a settings dict: 8 hex digits of its JSON, keys sorted."""
+    return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
 
 def _score(model, tasks, num_samples, seed) -> dict:
@@ -116,7 +116,7 @@ def sim_to_real(
     # the simulator with what the real set has: neighbours only where the real data has them
     ego_only = not real.has_neighbours
     tag = "egoonly" if ego_only else "neighbours"
-    sim_d = f"-{_digest(sim_config)}" if sim_config else ""
+    sim_d = f"-{settings_digest(sim_config)}" if sim_config else ""
     sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}"
     cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}{sim_d}"
     sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress, **sim_config)
@@ -126,7 +126,7 @@ def sim_to_real(
     # named by everything the simulated model depends on, so another n_sim, simulator setting
     # or model setting never reuses it
     sim_tag += f"-h{history_s:g}-H{horizon_s:g}"
-    name = model_name + (f"-{_digest(model_config)}" if model_config else "")
+    name = model_name + (f"-{settings_digest(model_config)}" if model_config else "")
     run = out / "runs" / "sim2real" / f"{name}-sim-{sim_tag}"
     if (run / "best.pt").exists():
         sim_model, _, _ = load_run(run)
