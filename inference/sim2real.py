@@ -117,23 +117,22 @@ def sim_to_real(
     ego_only = not real.has_neighbours
     tag = "egoonly" if ego_only else "neighbours"
     sim_d = f"-{settings_digest(sim_config)}" if sim_config else ""
-    sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}"
     cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}{sim_d}"
     sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress, **sim_config)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
-    fcfg = fit_config_for(steps, seed)
     # named by everything the simulated model depends on, so another n_sim, simulator setting
     # or model setting never reuses it
-    sim_tag += f"-h{history_s:g}-H{horizon_s:g}"
+    sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}-h{history_s:g}-H{horizon_s:g}"
     name = model_name + (f"-{settings_digest(model_config)}" if model_config else "")
-    run = out / "runs" / "sim2real" / f"{name}-sim-{sim_tag}"
-    if (run / "best.pt").exists():
-        sim_model, _, _ = load_run(run)
-    else:
-        m = build(model_name, model_config, seed=seed)
-        fit(m, s_tr, s_va, fcfg, run_dir=run, progress=progress)
-        sim_model, _, _ = load_run(run)
+    sim_model = _fit_or_reuse(
+        build(model_name, model_config, seed=seed),
+        s_tr,
+        s_va,
+        fit_config_for(steps, seed),
+        out / "runs" / "sim2real" / f"{name}-sim-{sim_tag}",
+        progress,
+    )
     cv_sim = build("cv")
     fit(cv_sim, s_tr, s_va, FitConfig(seed=seed), progress=False)
     ids = list(real_train.scenarios["scenario_id"])
