@@ -296,7 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--particles", type=POS_INT, default=1, help="samples of z per step")
     t.add_argument("--kl-anneal-steps", type=NONNEG_INT, default=0)
     t.add_argument("--patience", type=POS_INT, default=None)
-    t.add_argument("--model-config", help="JSON object of model config overrides")
+    t.add_argument(
+        "--model-config",
+        type=_json_object,
+        default=None,
+        help="JSON object of model config overrides",
+    )
     t.add_argument("--sim-scenarios", type=_range(int, 3), default=300)
     t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
@@ -461,7 +466,7 @@ def cmd_train(a) -> int:
     sset = _load_data(a.data, a.seed, a.sim_scenarios)
     tc = TaskConfig(protocol=a.protocol)
     train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
-    overrides = json.loads(a.model_config) if a.model_config else {}
+    overrides = a.model_config or {}
     model = build(a.model, overrides, seed=a.seed).to(a.device)  # fit follows the model
     cfg = FitConfig(
         steps=a.steps,

@@ -156,6 +156,7 @@ def test_parser_builds():
         (["train", "--model", "arnp", "--device", "tpu"], "'tpu' is not a device"),
         (["reproduce", "--sim2real-model-config", "{latent: false}"], "is not JSON"),
         (["reproduce", "--sim2real-sim-config", "[1, 2]"], "is not a JSON object"),
+        (["train", "--model", "arnp", "--model-config", "{hidden: 8}"], "is not JSON"),
         pytest.param(
             ["reproduce", "--device", "cuda"],
             "no CUDA device on this machine",
