@@ -101,16 +101,50 @@ def test_lateral_variability_switches():
     assert not plain.scenarios["two_phase"].any()
 
 
-def test_i80_regime_matches_real_ngsim_i80(real_folder):
+@pytest.fixture(scope="module")
+def i80_200():
+    """200 scenarios of the default simulator (the ``i80`` regime)."""
+    return simulate(n_scenarios=200, seed=0, regime="i80")
+
+
+def test_i80_regime_matches_real_ngsim_i80(real_folder, i80_200):
     """Medians inside the real interquartile ranges and two-sample Kolmogorov-Smirnov
     statistics at most 0.15 against the 165 real I-80 lane changes."""
     real = real_i80_samples(real_folder)
-    sim = lane_change_samples(simulate(n_scenarios=200, seed=0, regime="i80"))
+    sim = lane_change_samples(i80_200)
     rs, ss = summarise(*real), summarise(*sim)
-    for key in ("peak_lateral_speed", "shift_duration_10_90", "longitudinal_speed"):
+    marginals = ("peak_lateral_speed", "shift_duration_10_90", "longitudinal_speed")
+    for key in marginals:
         assert rs[key]["p25"] <= ss[key]["p50"] <= rs[key]["p75"], (key, ss[key], rs[key])
     ks = ks_statistics(samples(*sim), samples(*real))
+    assert max(ks[k] for k in marginals) <= 0.15, ks
+
+
+def test_end_offset_setting_matches_the_real_total_shift(real_folder, i80_200):
+    """The default simulator ends every change near the target lane's centre (end offset s.d.
+    0.15 m): its total lateral shifts are too alike (K-S 0.25 against the real changes, whose
+    shifts spread from 1.9 to 4.2 m, p10-p90). ``final_offset_sd=0.8`` with committed changes
+    (the sim-to-real setting) brings that statistic under 0.15 and keeps the other three there."""
+    from arnp_pyro.data import SimConfig
+
+    real = samples(*real_i80_samples(real_folder))
+    default = samples(*lane_change_samples(i80_200))
+    cfg = SimConfig(n_scenarios=200, seed=0, p_abort=0.0, drift_max=0.3, final_offset_sd=0.8)
+    spread = samples(*lane_change_samples(simulate(cfg)))
+    assert ks_statistics(default, real)["lateral_shift"] > 0.2
+    ks = ks_statistics(spread, real)
     assert max(ks.values()) <= 0.15, ks
+    q = np.quantile(spread["lateral_shift"], [0.1, 0.9]) - np.quantile(
+        default["lateral_shift"], [0.1, 0.9]
+    )
+    assert q[0] < -0.4 and q[1] > 0.4, q  # wider on both sides, not shifted
+
+
+def test_final_offset_sd_is_checked():
+    from arnp_pyro.data import SimConfig
+
+    with pytest.raises(ValueError, match="final_offset_sd"):
+        SimConfig(final_offset_sd=-0.1)
 
 
 def test_stopping_at_the_window_end_changes_nothing_simulated():

@@ -102,6 +102,7 @@ class SimConfig:
     p_two_phase: float = 0.2  # the move pauses part-way
     p_abort: float = 0.1  # an aborted attempt (towards the target lane and back) comes first
     drift_max: float = 0.6  # m, largest drift towards the marking before the move
+    final_offset_sd: float = 0.15  # m, where in the target lane the move ends (off its centre)
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -125,6 +126,10 @@ class SimConfig:
             v = getattr(self, name)
             if not 0 <= v <= 1:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if not 0 <= self.final_offset_sd <= 0.5 * LANE_WIDTH:
+            raise ValueError(
+                f"final_offset_sd must be in [0, {0.5 * LANE_WIDTH}] m, got {self.final_offset_sd}"
+            )
         if self.vehicles_per_lane < 1:
             raise ValueError(f"vehicles_per_lane must be >= 1, got {self.vehicles_per_lane}")
 
@@ -186,7 +191,7 @@ class _Lateral:
         self.drift = rng.uniform(0.0, cfg.drift_max)
         self.drift_len = rng.uniform(2.0, 5.0)
         self.noise = rng.normal()
-        self.final_offset = rng.normal(0.0, 0.15)
+        self.final_offset = rng.normal(0.0, cfg.final_offset_sd)
 
     def duration(self, cfg: SimConfig, speed: float) -> float:
         d = cfg.lc_duration_median * (max(speed, 1.0) / 7.5) ** cfg.duration_speed_exponent

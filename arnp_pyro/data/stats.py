@@ -4,6 +4,8 @@
 * 10 %-90 % lateral-shift duration (s): the time between the lateral position first covering
   10 % and first covering 90 % of the total shift (positions integrated from ``vx`` at 10 Hz,
   the shift measured between the means of the first and last 0.5 s);
+* total lateral shift (m) of each lane change: between the means of the first and last 0.5 s,
+  as above (where in the target lane the move ends, and how far it got in the sequence);
 * longitudinal speed (m/s) over all frames.
 """
 
@@ -13,6 +15,7 @@ import numpy as np
 
 __all__ = [
     "sequence_stats",
+    "lateral_shift",
     "summarise",
     "compare_table",
     "samples",
@@ -39,6 +42,14 @@ def sequence_stats(vx: np.ndarray, dt: float = 0.1) -> tuple[float, float]:
     return float(np.abs(vx).max()), float(dur)
 
 
+def lateral_shift(vx: np.ndarray, dt: float = 0.1) -> float:
+    """|total lateral shift| (m) of one sequence: the mean position of its last 0.5 s minus that
+    of its first 0.5 s (positions integrated from ``vx``, as in :func:`sequence_stats`)."""
+    x = np.concatenate([[0.0], np.cumsum(np.asarray(vx, dtype=float)) * dt])
+    k = max(1, int(round(0.5 / dt)))
+    return float(abs(x[-k:].mean() - x[:k].mean()))
+
+
 def samples(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
     """Per-change peak lateral speeds and shift durations, and the speeds (arrays)."""
     peaks, durs = zip(*(sequence_stats(v, dt) for v in sequences_vx), strict=True)
@@ -46,6 +57,7 @@ def samples(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1)
     return {
         "peak_lateral_speed": np.asarray(peaks),
         "shift_duration_10_90": durs[np.isfinite(durs)],
+        "lateral_shift": np.asarray([lateral_shift(v, dt) for v in sequences_vx]),
         "longitudinal_speed": np.asarray(speeds, dtype=float),
     }
 
@@ -71,23 +83,13 @@ def ks_statistics(sim: dict, real: dict) -> dict:
 
 
 def summarise(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
-    """Quantiles of the three statistics over a set of lane changes."""
+    """Quantiles of each statistic of :func:`samples` over a set of lane changes."""
     sm = samples(sequences_vx, speeds, dt)
-    peaks, durs, speeds = (
-        sm["peak_lateral_speed"],
-        sm["shift_duration_10_90"],
-        sm["longitudinal_speed"],
-    )
 
     def q(a):
         return {f"p{int(p * 100)}": float(np.quantile(a, p)) for p in QUANTILES}
 
-    return {
-        "n_sequences": len(sequences_vx),
-        "peak_lateral_speed": q(peaks),
-        "shift_duration_10_90": q(durs),
-        "longitudinal_speed": q(speeds),
-    }
+    return {"n_sequences": len(sequences_vx), **{k: q(v) for k, v in sm.items()}}
 
 
 def compare_table(sim: dict, real: dict | None) -> str:
@@ -95,6 +97,7 @@ def compare_table(sim: dict, real: dict | None) -> str:
     names = {
         "peak_lateral_speed": "peak |lateral speed| (m/s)",
         "shift_duration_10_90": "10-90% lateral-shift duration (s)",
+        "lateral_shift": "total lateral shift (m)",
         "longitudinal_speed": "longitudinal speed (m/s)",
     }
     lines = [
