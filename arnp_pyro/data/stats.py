@@ -26,13 +26,18 @@ __all__ = [
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
 
+def _shift(vx: np.ndarray, dt: float) -> tuple[np.ndarray, float, float]:
+    """(positions integrated from ``vx``, mean of the first 0.5 s, shift to the last 0.5 s)."""
+    x = np.concatenate([[0.0], np.cumsum(vx) * dt])
+    k = max(1, int(round(0.5 / dt)))
+    x0 = x[:k].mean()
+    return x, x0, x[-k:].mean() - x0
+
+
 def sequence_stats(vx: np.ndarray, dt: float = 0.1) -> tuple[float, float]:
     """(peak |lateral speed|, 10-90 % shift duration) of one lane-change sequence."""
     vx = np.asarray(vx, dtype=float)
-    x = np.concatenate([[0.0], np.cumsum(vx) * dt])
-    k = max(1, int(round(0.5 / dt)))
-    x0, x1 = x[:k].mean(), x[-k:].mean()
-    shift = x1 - x0
+    x, x0, shift = _shift(vx, dt)
     if abs(shift) < 1e-6:
         return float(np.abs(vx).max()), float("nan")
     frac = (x - x0) / shift
@@ -45,13 +50,11 @@ def sequence_stats(vx: np.ndarray, dt: float = 0.1) -> tuple[float, float]:
 def lateral_shift(vx: np.ndarray, dt: float = 0.1) -> float:
     """|total lateral shift| (m) of one sequence: the mean position of its last 0.5 s minus that
     of its first 0.5 s (positions integrated from ``vx``, as in :func:`sequence_stats`)."""
-    x = np.concatenate([[0.0], np.cumsum(np.asarray(vx, dtype=float)) * dt])
-    k = max(1, int(round(0.5 / dt)))
-    return float(abs(x[-k:].mean() - x[:k].mean()))
+    return float(abs(_shift(np.asarray(vx, dtype=float), dt)[2]))
 
 
 def samples(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
-    """Per-change peak lateral speeds and shift durations, and the speeds (arrays)."""
+    """Per-change peak lateral speeds, shift durations and total shifts, and the speeds (arrays)."""
     peaks, durs = zip(*(sequence_stats(v, dt) for v in sequences_vx), strict=True)
     durs = np.asarray(durs)
     return {
