@@ -9,6 +9,7 @@ data, the shortfall is the model's calibration on the manoeuvre, not the simulat
     python experiments/sim2real_zero_shot.py --out runs/s2r-3000 --n-sim 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
         [--model arnp --config '{"latent": false}'] [--fit-config '{"elbo": "meanfield"}']
+        [--model-seed 1]  [--ensemble-seeds 0,1,2  (after the seeds' runs: their mixture)]
 
 Writes ``OUT/result.json``; a rerun reuses the simulated set and the trained run.
 """
@@ -71,13 +72,19 @@ def main(argv=None) -> int:
         help="seeds the model's weights and training alone (default --seed; the data, splits "
         "and evaluation draws stay those of --seed)",
     )
+    ap.add_argument(
+        "--ensemble-seeds",
+        default="",
+        help="comma-separated model seeds of finished runs (e.g. 0,1,2): score their "
+        "equal-weight mixture instead of one model (nothing is trained)",
+    )
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
 
     from arnp_pyro.data import TaskConfig, TaskSet, load_any
     from arnp_pyro.inference.checkpoint import load_run
-    from arnp_pyro.inference.evaluate import collect
+    from arnp_pyro.inference.evaluate import collect, mixture
     from arnp_pyro.inference.recalibration import fit_variance_scaling
     from arnp_pyro.inference.sim2real import settings_digest as _digest
     from arnp_pyro.inference.sim2real import simulated_set
@@ -99,26 +106,44 @@ def main(argv=None) -> int:
     train, val = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     config, fit_over = json.loads(a.config), json.loads(a.fit_config)
     fit_tag = "" if not fit_over else "-fit" + _digest(fit_over)
+    stem = f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}{fit_tag}"
+
+    def run_dir(model_seed):  # None: the run seeded with --seed (no tag)
+        return out / (stem if model_seed is None else f"{stem}-ms{model_seed}")
+
     ms = a.seed if a.model_seed is None else a.model_seed
-    ms_tag = "" if a.model_seed is None else f"-ms{ms}"
-    run = out / f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}{fit_tag}{ms_tag}"
-    if not (run / "best.pt").exists():
-        model = build(a.model, config, seed=ms)
-        fc = fit_config_for(a.steps, ms, **fit_over)
-        fit(model, train, val, fc, run_dir=run, progress=True)
-    model = load_run(run)[0]
-    fv = collect(model, first("val"), 32, a.seed + 7919)
+    if a.ensemble_seeds:
+        seeds = [int(v) for v in a.ensemble_seeds.split(",")]
+        runs = [run_dir(None if s == a.seed else s) for s in seeds]
+        for s, r in zip(seeds, runs, strict=True):
+            if not (r / "best.pt").exists():
+                raise SystemExit(f"{r} has no trained model: run this first with --model-seed {s}")
+        name = f"ensemble-{stem}-ms{'_'.join(map(str, seeds))}"
+    else:
+        runs = [run_dir(a.model_seed)]
+        if not (runs[0] / "best.pt").exists():
+            model = build(a.model, config, seed=ms)
+            fc = fit_config_for(a.steps, ms, **fit_over)
+            fit(model, train, val, fc, run_dir=runs[0], progress=True)
+        name = runs[0].name
+    models = [load_run(r)[0] for r in runs]
+
+    def forecasts(tasks, seed):  # one model's, or the equal mixture of the ensemble's
+        return mixture([collect(m, tasks, 32, seed) for m in models])
+
+    fv = forecasts(first("val"), a.seed + 7919)
     factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
-    res = {"model": a.model, "config": config, "fit_config": fit_over, "model_seed": ms,
+    res = {"model": a.model, "config": config, "fit_config": fit_over,
+           "model_seed": seeds if a.ensemble_seeds else ms,
            "n_sim": a.n_sim, "steps": a.steps, "sim_config": sim_config,
            "real_split": a.real_split}  # fmt: skip
-    for name, tasks in (
+    for key, tasks in (
         ("sim_train", first("train")),
         ("sim_test", first("test")),
         ("real_" + a.real_split, TaskSet(real.split(a.real_split), tc)),
     ):
-        res[name] = _row(collect(model, tasks, 32, a.seed), factors)
-    (out / f"result-{run.name}-real{a.real_split}.json").write_text(json.dumps(res, indent=1))
+        res[key] = _row(forecasts(tasks, a.seed), factors)
+    (out / f"result-{name}-real{a.real_split}.json").write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
     return 0
 

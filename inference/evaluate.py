@@ -20,7 +20,16 @@ from .metrics import (
 from .predict import predict
 from .recalibration import IsotonicCalibrator, apply_variance_scaling, fit_variance_scaling
 
-__all__ = ["Forecasts", "collect", "evaluate", "scores", "phase_metrics", "HORIZONS", "GROUPS"]
+__all__ = [
+    "Forecasts",
+    "collect",
+    "mixture",
+    "evaluate",
+    "scores",
+    "phase_metrics",
+    "HORIZONS",
+    "GROUPS",
+]
 
 HORIZONS = (1.0, 2.0, 3.0, 4.0, 5.0)
 #: forecast groups reported beside "all": the manoeuvre phases of
@@ -125,6 +134,37 @@ def collect(
         [s for p in parts for s in p[8]],
         [s for p in parts for s in p[9]],
     )
+
+
+def mixture(forecasts: list[Forecasts]) -> Forecasts:
+    """The equal-weight mixture of several models' forecasts of the same tasks (a seed
+    ensemble): their draws side by side along the sample axis, ``[sum S, B, Nt, d]``.
+
+    Every member must forecast the same tasks (same targets, masks, lead times and scenarios)
+    with the same number of draws, so that each has the same weight."""
+    if not forecasts:
+        raise ValueError("mixture needs at least one Forecasts")
+    first = forecasts[0]
+    for k, f in enumerate(forecasts[1:], 1):
+        same = (
+            f.scenario == first.scenario
+            and f.y.shape == first.y.shape
+            and torch.equal(f.mask, first.mask)
+            and torch.equal(f.lead, first.lead)
+            and torch.equal(f.y, first.y)
+        )
+        if not same:
+            raise ValueError(f"forecasts[{k}] are of other tasks than forecasts[0]")
+        if f.samples.shape[0] != first.samples.shape[0]:
+            raise ValueError(
+                f"forecasts[{k}] has {f.samples.shape[0]} draws, forecasts[0] "
+                f"{first.samples.shape[0]}: an equal-weight mixture needs the same number"
+            )
+    cat = lambda name: torch.cat([getattr(f, name) for f in forecasts], 0)  # noqa: E731
+    return Forecasts(
+        cat("loc"), cat("scale"), cat("samples"), first.y, first.mask, first.lead,
+        first.scenario, first.t0, first.phase, first.kind,
+    )  # fmt: skip
 
 
 def phase_metrics(f: Forecasts, horizons=HORIZONS) -> dict:

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from arnp_pyro.data import simulate
 
@@ -38,3 +39,18 @@ def test_sim2real_zero_shot_script(tmp_path):
     (m3,) = (tmp_path / "out").glob("run-*-ms3")
     assert json.loads((m3 / "config.json").read_text())["fit_config"]["seed"] == 3
     assert len(list((tmp_path / "out").glob("sim-*"))) == 1
+    # the ensemble of seeds 0 (the untagged run) and 3: scored, nothing trained
+    runs = sorted(p.name for p in (tmp_path / "out").glob("run-*"))
+    assert mod.main(args + ["--ensemble-seeds", "0,3"]) == 0
+    assert sorted(p.name for p in (tmp_path / "out").glob("run-*")) == runs
+    (ens,) = [json.loads(p.read_text()) for p in (tmp_path / "out").glob("result-ensemble-*")]
+    assert (
+        ens["model_seed"] == [0, 3] and ens["real_test"]["all"]["n"] == res["real_test"]["all"]["n"]
+    )
+    one = json.loads(next((tmp_path / "out").glob("result-run-*-ms3-*.json")).read_text())
+    assert ens["real_test"]["nll_per_point"] not in (
+        res["real_test"]["nll_per_point"],
+        one["real_test"]["nll_per_point"],
+    )
+    with pytest.raises(SystemExit, match="--model-seed 4"):
+        mod.main(args + ["--ensemble-seeds", "0,4"])

@@ -230,3 +230,31 @@ def test_coverage_bootstrap_resamples_whole_scenarios():
     assert coverage_bootstrap(f, 9.0) is None
     with pytest.raises(ValueError, match="level"):
         coverage_bootstrap(f, 3.0, level=90)
+
+
+def test_mixture_of_forecasts_is_the_equal_weight_mixture():
+    """Two members, one draw each, N(0, 1) and N(0, 2) of y = 0.7: the mixture's lateral NLL is
+    -log(0.5 N(0.7; 0, 1) + 0.5 N(0.7; 0, 2)) (a closed form), not either member's."""
+    from arnp_pyro.inference.evaluate import Forecasts, mixture
+    from arnp_pyro.inference.metrics import horizon_metrics
+
+    def member(sd):
+        loc = torch.zeros(1, 3, 10, 2)
+        y = torch.full((3, 10, 2), 0.7)
+        lead = (torch.arange(1, 11) * 0.1).expand(3, 10)
+        return Forecasts(loc, torch.full_like(loc, sd), loc.clone(), y,
+                         torch.ones(3, 10, dtype=torch.bool), lead, ["a", "b", "c"])  # fmt: skip
+
+    a, b = member(1.0), member(2.0)
+    m = mixture([a, b])
+    assert m.loc.shape == (2, 3, 10, 2)
+    nll = horizon_metrics(m.loc, m.scale, m.samples, m.y, m.mask, m.lead, (1.0,))[1.0]
+    want = -math.log(0.5 * stats.norm.pdf(0.7, 0, 1) + 0.5 * stats.norm.pdf(0.7, 0, 2))
+    assert nll["nll_lateral"] == pytest.approx(want, rel=1e-5)
+    other = member(1.0)
+    other.scenario = ["a", "b", "x"]
+    with pytest.raises(ValueError, match="other tasks"):
+        mixture([a, other])
+    two = mixture([a, a])
+    with pytest.raises(ValueError, match="same number"):
+        mixture([a, two])
