@@ -125,7 +125,14 @@ def cmd_simulate(a) -> int:
 
 def _print_stats(sset, real_arg=None) -> None:
     from .data.kinematics import real_i80_samples
-    from .data.stats import compare_table, ks_statistics, lane_change_samples, samples, summarise
+    from .data.stats import (
+        compare_table,
+        ks_statistics,
+        lane_change_samples,
+        samples,
+        shift_classes,
+        summarise,
+    )
 
     sim_seqs, sim_speeds = lane_change_samples(sset)
     folder = _real_folder(real_arg)
@@ -141,6 +148,8 @@ def _print_stats(sset, real_arg=None) -> None:
             + ", ".join(f"{k} {v:.3f}" for k, v in ks.items())
         )
     print(f"kinds: {sset.kind_counts()}")
+    if sim_seqs:
+        print(f"lane changes by net lateral shift (in lane widths): {shift_classes(sset)}")
     tr = sset.tracks
     per = tr[~tr["is_ego"]].groupby("scenario_id")["agent_id"].nunique()
     print(

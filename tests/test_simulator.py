@@ -164,3 +164,34 @@ def test_stopping_at_the_window_end_changes_nothing_simulated():
         assert end == a.crossing_step + after + 1 < a.x.shape[0]
         for name in ("x", "y", "v", "a"):
             assert np.array_equal(getattr(a, name)[:end], getattr(b, name))
+
+
+def test_shift_classes_sort_changes_by_their_net_shift(small_sim):
+    """Every simulated change moves about one lane; a change made to move the other way, one
+    made to move twice as far and one flattened to stay in its lane are counted as such."""
+    from arnp_pyro.data import ScenarioSet
+    from arnp_pyro.data.stats import net_shift_lanes, shift_classes
+
+    n_changes = int((small_sim.scenarios["kind"] != "keep").sum())
+    assert shift_classes(small_sim) == {"one_lane": n_changes, "under_half_lane": 0,
+                                        "over_1_5_lanes": 0, "wrong_direction": 0}  # fmt: skip
+    tr = small_sim.tracks.copy()
+    ids = list(net_shift_lanes(small_sim))[:3]
+    for sid, how in zip(ids, ("mirror", "double", "flat"), strict=True):
+        m = (tr["scenario_id"] == sid) & tr["is_ego"]
+        x0 = tr.loc[m, "x"].iloc[0]
+        d = tr.loc[m, "x"] - x0
+        tr.loc[m, "x"] = x0 + {"mirror": -d, "double": 2 * d, "flat": 0.1 * d}[how]
+    bad = ScenarioSet(tr, small_sim.scenarios.copy(), dict(small_sim.meta), "test")
+    assert shift_classes(bad) == {"one_lane": n_changes - 3, "under_half_lane": 1,
+                                  "over_1_5_lanes": 1, "wrong_direction": 1}  # fmt: skip
+
+
+def test_real_i80_changes_by_net_shift(real_folder):
+    """Of the 165 labelled real I-80 changes, 142 move about one lane in the labelled
+    direction; the rest hardly move (16), move two lanes (3) or the other way (4)."""
+    from arnp_pyro.data import load_any
+    from arnp_pyro.data.stats import shift_classes
+
+    want = {"one_lane": 142, "under_half_lane": 16, "over_1_5_lanes": 3, "wrong_direction": 4}
+    assert shift_classes(load_any(real_folder)) == want

@@ -21,7 +21,12 @@ __all__ = [
     "samples",
     "lane_change_samples",
     "ks_statistics",
+    "net_shift_lanes",
+    "shift_classes",
 ]
+
+#: lane width (m) used where a scenario set has no lane geometry (the NGSIM sites' 12 ft)
+DEFAULT_LANE_WIDTH = 3.66
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
@@ -118,3 +123,35 @@ def compare_table(sim: dict, real: dict | None) -> str:
                 + " |"
             )
     return "\n".join(lines)
+
+
+def net_shift_lanes(sset) -> dict:
+    """Each lane change's net lateral shift in lane widths, signed so that the labelled
+    direction is positive: about 1 for a clean change, under 0.5 for one that (in the data)
+    hardly moves, above 1.5 for a double change, negative for one that moves the other way.
+    The shift is between the ego's mean position over its first and last 0.5 s; the lane width
+    is the scenario's, or :data:`DEFAULT_LANE_WIDTH` where the set has no geometry."""
+    sc = sset.scenarios.set_index("scenario_id")
+    tr = sset.tracks
+    e = tr[tr["is_ego"] & tr["scenario_id"].isin(sc.index[sc["kind"] != "keep"])]
+    out = {}
+    for sid, g in e.groupby("scenario_id", sort=False):
+        x = g.sort_values("frame")["x"].to_numpy()
+        k = min(5, len(x))
+        width = float(sc.at[sid, "lane_width"]) or DEFAULT_LANE_WIDTH
+        sign = -1.0 if sc.at[sid, "kind"] == "left" else 1.0
+        out[sid] = sign * (x[-k:].mean() - x[:k].mean()) / width
+    return out
+
+
+def shift_classes(sset) -> dict:
+    """Counts of the lane changes of ``sset`` by :func:`net_shift_lanes`: ``one_lane``
+    (0.5-1.5 lane widths in the labelled direction), ``under_half_lane``, ``over_1_5_lanes``,
+    ``wrong_direction`` (more than half a lane the other way)."""
+    v = np.asarray(list(net_shift_lanes(sset).values()))
+    return {
+        "one_lane": int(((v >= 0.5) & (v <= 1.5)).sum()),
+        "under_half_lane": int(((v > -0.5) & (v < 0.5)).sum()),
+        "over_1_5_lanes": int((v > 1.5).sum()),
+        "wrong_direction": int((v <= -0.5).sum()),
+    }
