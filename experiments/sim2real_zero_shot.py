@@ -25,7 +25,17 @@ import torch
 __all__ = ["main"]
 
 
-def _row(f, factors) -> dict:
+def _one_lane(sset) -> set:
+    """The scenarios that are lane keeps or changes of about one lane (net shift 0.5-1.5 lane
+    widths in the labelled direction, :func:`arnp_pyro.data.stats.net_shift_lanes`)."""
+    from arnp_pyro.data.stats import net_shift_lanes
+
+    sc = sset.scenarios
+    keeps = set(sc.loc[sc["kind"] == "keep", "scenario_id"])
+    return keeps | {s for s, v in net_shift_lanes(sset).items() if 0.5 <= v <= 1.5}
+
+
+def _row(f, factors, one_lane: set) -> dict:
     from arnp_pyro.inference.compare import coverage_bootstrap
     from arnp_pyro.inference.evaluate import scores
     from arnp_pyro.inference.metrics import horizon_metrics
@@ -42,6 +52,17 @@ def _row(f, factors) -> dict:
     for g, v in sc["per_phase"].items():
         if 3.0 in v["per_horizon"]:
             out[g] = {k: v["per_horizon"][3.0][k] for k in pick}
+    # a diagnostic slice, not the headline: the forecasts of keeps and one-lane changes only
+    idx = [i for i, s in enumerate(f.scenario) if s in one_lane]
+    if idx and len(idx) < len(f.scenario):
+        g = f.select(idx)
+        c = coverage_bootstrap(g, 3.0, 0.9)
+        out["one_lane_changes_and_keeps"] = {
+            "n": c["n_forecasts"],
+            "n_scenarios": c["n_scenarios"],
+            "coverage_90": c["coverage"],
+            "coverage_90_ci95": c["ci95"],
+        }
     return out
 
 
@@ -99,9 +120,12 @@ def main(argv=None) -> int:
     cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}{sim_tag}"
     sim = simulated_set(cache, a.n_sim, a.seed, "i80", True, True, **sim_config)
 
-    def first(split):
+    def first_set(split):
         ids = list(sim.split(split).scenarios["scenario_id"])[: a.eval_scenarios]
-        return TaskSet(sim.split(split).subset(ids), tc)
+        return sim.split(split).subset(ids)
+
+    def first(split):
+        return TaskSet(first_set(split), tc)
 
     train, val = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     config, fit_over = json.loads(a.config), json.loads(a.fit_config)
@@ -137,12 +161,12 @@ def main(argv=None) -> int:
            "model_seed": seeds if a.ensemble_seeds else ms,
            "n_sim": a.n_sim, "steps": a.steps, "sim_config": sim_config,
            "real_split": a.real_split}  # fmt: skip
-    for key, tasks in (
-        ("sim_train", first("train")),
-        ("sim_test", first("test")),
-        ("real_" + a.real_split, TaskSet(real.split(a.real_split), tc)),
+    for key, sset in (
+        ("sim_train", first_set("train")),
+        ("sim_test", first_set("test")),
+        ("real_" + a.real_split, real.split(a.real_split)),
     ):
-        res[key] = _row(forecasts(tasks, a.seed), factors)
+        res[key] = _row(forecasts(TaskSet(sset, tc), a.seed), factors, _one_lane(sset))
     (out / f"result-{name}-real{a.real_split}.json").write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
     return 0

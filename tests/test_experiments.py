@@ -17,7 +17,13 @@ def test_sim2real_zero_shot_script(tmp_path):
     spec = importlib.util.spec_from_file_location("sim2real_zero_shot", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    simulate(n_scenarios=12, seed=5).ego_only().save(tmp_path / "real")
+    real = simulate(n_scenarios=12, seed=5).ego_only()
+    # one of the two changes of the test split is flattened to a tenth of a lane
+    test_ids = list(real.with_split(seed=0).split("test").scenarios["scenario_id"])
+    assert len(test_ids) == 2
+    tr, m = real.tracks, real.tracks["scenario_id"] == test_ids[0]
+    tr.loc[m, "x"] = tr.loc[m, "x"].iloc[0] + 0.1 * (tr.loc[m, "x"] - tr.loc[m, "x"].iloc[0])
+    real.save(tmp_path / "real")
     args = ["--data", str(tmp_path / "real"), "--out", str(tmp_path / "out"), "--n-sim", "14",
             "--steps", "20", "--eval-scenarios", "3", "--threads", "1"]  # fmt: skip
     assert mod.main(args) == 0
@@ -28,6 +34,11 @@ def test_sim2real_zero_shot_script(tmp_path):
         assert 0 <= a["coverage_90"] <= 1 and 0 <= a["coverage_90_variance_scaled"] <= 1
         lo, hi = a["coverage_90_ci95"]
         assert lo <= a["coverage_90"] <= hi
+    # the diagnostic slice leaves the flattened change out; simulated changes all move one
+    # lane, so the simulated splits have no slice
+    sl = res["real_test"]["one_lane_changes_and_keeps"]
+    assert sl["n_scenarios"] == 1 and 0 < sl["n"] < res["real_test"]["all"]["n"]
+    assert "one_lane_changes_and_keeps" not in res["sim_test"]
     assert mod.main(args) == 0  # a rerun reuses the simulated set and the run
     assert len(list((tmp_path / "out").glob("run-*"))) == 1
     # another fit setting trains its own run, with that setting
