@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .schema import DT
+
 __all__ = [
     "sequence_stats",
     "lateral_shift",
@@ -137,7 +139,7 @@ def net_shift_lanes(sset) -> dict:
     out = {}
     for sid, g in e.groupby("scenario_id", sort=False):
         x = g.sort_values("frame")["x"].to_numpy()
-        k = min(5, len(x))
+        k = min(max(1, int(round(0.5 / DT))), len(x))  # 0.5 s of frames
         width = float(sc.at[sid, "lane_width"]) or DEFAULT_LANE_WIDTH
         sign = -1.0 if sc.at[sid, "kind"] == "left" else 1.0
         out[sid] = sign * (x[-k:].mean() - x[:k].mean()) / width
