@@ -26,13 +26,13 @@ __all__ = ["main"]
 
 
 def _one_lane(sset) -> set:
-    """The scenarios that are lane keeps or changes of about one lane (net shift 0.5-1.5 lane
-    widths in the labelled direction, :func:`arnp_pyro.data.stats.net_shift_lanes`)."""
-    from arnp_pyro.data.stats import net_shift_lanes
+    """The scenarios that are lane keeps or changes of about one lane (``one_lane`` of
+    :func:`arnp_pyro.data.stats.shift_class`)."""
+    from arnp_pyro.data.stats import net_shift_lanes, shift_class
 
     sc = sset.scenarios
     keeps = set(sc.loc[sc["kind"] == "keep", "scenario_id"])
-    return keeps | {s for s, v in net_shift_lanes(sset).items() if 0.5 <= v <= 1.5}
+    return keeps | {s for s, v in net_shift_lanes(sset).items() if shift_class(v) == "one_lane"}
 
 
 def _row(f, factors, one_lane: set) -> dict:

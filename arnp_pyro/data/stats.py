@@ -24,7 +24,9 @@ __all__ = [
     "lane_change_samples",
     "ks_statistics",
     "net_shift_lanes",
+    "shift_class",
     "shift_classes",
+    "SHIFT_CLASSES",
 ]
 
 #: lane width (m) used where a scenario set has no lane geometry (the NGSIM sites' 12 ft)
@@ -146,14 +148,21 @@ def net_shift_lanes(sset) -> dict:
     return out
 
 
+SHIFT_CLASSES = ("one_lane", "under_half_lane", "over_1_5_lanes", "wrong_direction")
+
+
+def shift_class(lanes: float) -> str:
+    """The class of a net shift of :func:`net_shift_lanes`: ``one_lane`` (0.5-1.5 lane widths
+    in the labelled direction), ``under_half_lane``, ``over_1_5_lanes`` or ``wrong_direction``
+    (half a lane or more the other way)."""
+    if lanes <= -0.5:
+        return "wrong_direction"
+    if lanes < 0.5:
+        return "under_half_lane"
+    return "one_lane" if lanes <= 1.5 else "over_1_5_lanes"
+
+
 def shift_classes(sset) -> dict:
-    """Counts of the lane changes of ``sset`` by :func:`net_shift_lanes`: ``one_lane``
-    (0.5-1.5 lane widths in the labelled direction), ``under_half_lane``, ``over_1_5_lanes``,
-    ``wrong_direction`` (more than half a lane the other way)."""
-    v = np.asarray(list(net_shift_lanes(sset).values()))
-    return {
-        "one_lane": int(((v >= 0.5) & (v <= 1.5)).sum()),
-        "under_half_lane": int(((v > -0.5) & (v < 0.5)).sum()),
-        "over_1_5_lanes": int((v > 1.5).sum()),
-        "wrong_direction": int((v <= -0.5).sum()),
-    }
+    """Counts of the lane changes of ``sset`` in each :func:`shift_class`."""
+    got = [shift_class(v) for v in net_shift_lanes(sset).values()]
+    return {c: got.count(c) for c in SHIFT_CLASSES}
