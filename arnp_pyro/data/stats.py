@@ -35,12 +35,17 @@ DEFAULT_LANE_WIDTH = 3.66
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
 
+def _end_means(x: np.ndarray, dt: float) -> tuple[float, float]:
+    """Means of the positions ``x`` over their first and their last 0.5 s."""
+    k = min(max(1, int(round(0.5 / dt))), len(x))
+    return float(x[:k].mean()), float(x[-k:].mean())
+
+
 def _shift(vx: np.ndarray, dt: float) -> tuple[np.ndarray, float, float]:
     """(positions integrated from ``vx``, mean of the first 0.5 s, shift to the last 0.5 s)."""
     x = np.concatenate([[0.0], np.cumsum(vx) * dt])
-    k = max(1, int(round(0.5 / dt)))
-    x0 = x[:k].mean()
-    return x, x0, x[-k:].mean() - x0
+    x0, x1 = _end_means(x, dt)
+    return x, x0, x1 - x0
 
 
 def sequence_stats(vx: np.ndarray, dt: float = 0.1) -> tuple[float, float]:
@@ -140,11 +145,10 @@ def net_shift_lanes(sset) -> dict:
     e = tr[tr["is_ego"] & tr["scenario_id"].isin(sc.index[sc["kind"] != "keep"])]
     out = {}
     for sid, g in e.groupby("scenario_id", sort=False):
-        x = g.sort_values("frame")["x"].to_numpy()
-        k = min(max(1, int(round(0.5 / DT))), len(x))  # 0.5 s of frames
+        x0, x1 = _end_means(g.sort_values("frame")["x"].to_numpy(), DT)
         width = float(sc.at[sid, "lane_width"]) or DEFAULT_LANE_WIDTH
         sign = -1.0 if sc.at[sid, "kind"] == "left" else 1.0
-        out[sid] = sign * (x[-k:].mean() - x[:k].mean()) / width
+        out[sid] = sign * (x1 - x0) / width
     return out
 
 
