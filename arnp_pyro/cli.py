@@ -381,6 +381,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="JSON object of SimConfig overrides of its simulated set",
     )
+    r.add_argument(
+        "--sim2real-fit-config",
+        type=_json_object,
+        default=None,
+        help="JSON object of FitConfig overrides of its training from scratch (simulator-trained "
+        "and real-only models), e.g. '{\"lr_decay\": 0.99923}'",
+    )
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_reproduce)
 
@@ -543,6 +550,7 @@ def cmd_reproduce(a) -> int:
         sim2real_steps=a.sim2real_steps,
         sim2real_model_config=a.sim2real_model_config,
         sim2real_sim_config=a.sim2real_sim_config,
+        sim2real_fit_config=a.sim2real_fit_config,
         reuse=not a.no_reuse,
         threads=a.threads,
         device=a.device,

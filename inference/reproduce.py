@@ -100,6 +100,7 @@ class ReproduceConfig:
     sim2real_steps: int | None = None
     sim2real_model_config: dict | None = None  # the model's settings (constructor keywords)
     sim2real_sim_config: dict | None = None  # SimConfig overrides of the simulated set
+    sim2real_fit_config: dict | None = None  # FitConfig overrides of its training from scratch
     # the task: seconds of history (context) and of horizon (targets); history default 3 s, or
     # 2 s on data whose scenarios are short (median ego track under 10 s, e.g. CommonRoad)
     history_s: float | None = None
@@ -634,6 +635,8 @@ def check_sim2real_settings(cfg) -> None:
     from arnp_pyro.models import REGISTRY
     from arnp_pyro.models.base import config_from_dict
 
+    from .sim2real import sim_fit_config
+
     if cfg.sim2real_model not in REGISTRY:
         raise ValueError(f"sim2real_model {cfg.sim2real_model!r}: registered {sorted(REGISTRY)}")
     try:
@@ -644,6 +647,10 @@ def check_sim2real_settings(cfg) -> None:
         SimConfig(**(cfg.sim2real_sim_config or {}))
     except (TypeError, ValueError) as e:
         raise ValueError(f"sim2real_sim_config: {e}") from None
+    try:
+        sim_fit_config(cfg.sim2real_steps or cfg.steps, cfg.seed, cfg.sim2real_fit_config)
+    except ValueError as e:
+        raise ValueError(f"sim2real_{e}") from None
 
 
 def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
@@ -671,6 +678,7 @@ def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
         horizon_s=cfg.horizon_s,
         model_config=cfg.sim2real_model_config,
         sim_config=cfg.sim2real_sim_config,
+        fit_config=cfg.sim2real_fit_config,
     )
     figdir.mkdir(parents=True, exist_ok=True)
     names = []
@@ -1062,6 +1070,11 @@ def write_report(metrics: dict, path) -> None:
             + (
                 f", simulator settings `{json.dumps(s2r['sim_config'])}`"
                 if s2r.get("sim_config")
+                else ""
+            )
+            + (
+                f", training settings `{json.dumps(s2r['fit_config'])}`"
+                if s2r.get("fit_config")
                 else ""
             )
             + ", evaluated on the real test scenarios "

@@ -12,8 +12,11 @@ simulation and in reality. For each number N of real training scenarios (0, 5, 1
   residuals for N = 0).
 
 All are evaluated on the same real test scenarios. ``model_config`` (the model's constructor
-keywords) and ``sim_config`` (``SimConfig`` overrides of the simulated set) are part of every run
-folder's name, so a change of either trains anew instead of reusing another setting's model.
+keywords), ``sim_config`` (``SimConfig`` overrides of the simulated set) and ``fit_config``
+(``FitConfig`` overrides of the training from scratch, the simulator-trained and the real-only
+models alike, e.g. ``{"lr_decay": 0.99923}``: the learning rate falls tenfold over 3000 steps;
+fine-tuning keeps its own short schedule) are part of the run folders' names,
+so a change of any trains anew instead of reusing another setting's model.
 The zero-shot 90 % coverage at 3 s comes with its 95 % interval over real test scenarios.
 """
 
@@ -32,7 +35,7 @@ from .evaluate import collect
 from .metrics import horizon_metrics, trajectory_metrics
 from .svi import FitConfig, fit, fit_config_for
 
-__all__ = ["sim_to_real", "simulated_set", "settings_digest"]
+__all__ = ["sim_to_real", "sim_fit_config", "simulated_set", "settings_digest"]
 
 
 def simulated_set(
@@ -53,6 +56,20 @@ def simulated_set(
 def settings_digest(d: dict) -> str:
     """A short name of a settings dict: 8 hex digits of its JSON, keys sorted."""
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
+
+
+def sim_fit_config(steps: int, seed: int, overrides: dict | None = None) -> FitConfig:
+    """The FitConfig of the simulator-trained model: :func:`fit_config_for` ``(steps, seed)``
+    with ``overrides`` (``FitConfig`` fields other than ``steps`` and ``seed``, which have their
+    own arguments)."""
+    over = dict(overrides or {})
+    own = sorted({"steps", "seed"} & set(over))
+    if own:
+        raise ValueError(f"fit_config: {', '.join(own)} come from their own arguments, not here")
+    try:
+        return fit_config_for(steps, seed, **over)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"fit_config: {e}") from None
 
 
 def _score(model, tasks, num_samples, seed) -> dict:
@@ -96,10 +113,13 @@ def sim_to_real(
     horizon_s: float = 4.0,
     model_config: dict | None = None,
     sim_config: dict | None = None,
+    fit_config: dict | None = None,
 ) -> dict:
     from arnp_pyro.models import build
 
     model_config, sim_config = dict(model_config or {}), dict(sim_config or {})
+    fit_config = dict(fit_config or {})
+    sim_fit = sim_fit_config(steps, seed, fit_config)  # refuses bad keys before any work
 
     out = Path(out_dir)
     tc = TaskConfig(
@@ -124,12 +144,14 @@ def sim_to_real(
     # named by everything the simulated model depends on, so another n_sim, simulator setting
     # or model setting never reuses it
     sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}-h{history_s:g}-H{horizon_s:g}"
+    fit_d = f"-fit{settings_digest(fit_config)}" if fit_config else ""
+    sim_tag += fit_d
     name = model_name + (f"-{settings_digest(model_config)}" if model_config else "")
     sim_model = _fit_or_reuse(
         build(model_name, model_config, seed=seed),
         s_tr,
         s_va,
-        fit_config_for(steps, seed),
+        sim_fit,
         out / "runs" / "sim2real" / f"{name}-sim-{sim_tag}",
         progress,
     )
@@ -142,6 +164,7 @@ def sim_to_real(
         "protocol": "causal",
         "n_sim_scenarios": n_sim,
         "sim_config": sim_config,
+        "fit_config": fit_config,
         "regime": regime,
         "simulated_neighbours": not ego_only,
         "real_scenarios": {k: int(v) for k, v in real.scenarios["split"].value_counts().items()},
@@ -180,9 +203,14 @@ def sim_to_real(
             tr_n,
             real_val,
             FitConfig(
-                steps=steps, val_every=every, log_every=every, checkpoint_every=every, seed=seed
+                steps=steps,
+                val_every=every,
+                log_every=every,
+                checkpoint_every=every,
+                seed=seed,
+                **fit_config,
             ),
-            out / "runs" / "sim2real" / f"{name}-real-{n_eff}",
+            out / "runs" / "sim2real" / f"{name}-real-{n_eff}{fit_d}",
             progress,
         )
         row["real-only"] = _score(scratch, real_test, num_samples, seed)

@@ -212,12 +212,14 @@ def test_sim_to_real_settings_reach_the_reproduce_config(monkeypatch, tmp_path):
     monkeypatch.setattr(rp, "reproduce", fake)
     argv = ["reproduce", "--out", str(tmp_path), "--sim2real", "--sim2real-steps", "7",
             "--sim2real-model-config", '{"latent": false}',
-            "--sim2real-sim-config", '{"p_abort": 0.0}', "--quiet"]  # fmt: skip
+            "--sim2real-sim-config", '{"p_abort": 0.0}',
+            "--sim2real-fit-config", '{"lr_decay": 0.999}', "--quiet"]  # fmt: skip
     assert main(argv) == 0
     c = seen["cfg"]
     assert c.sim2real and c.sim2real_steps == 7
     assert c.sim2real_model_config == {"latent": False}
     assert c.sim2real_sim_config == {"p_abort": 0.0}
+    assert c.sim2real_fit_config == {"lr_decay": 0.999}
 
 
 def test_simulate_takes_further_settings_as_json(tmp_path, capsys):

@@ -48,9 +48,31 @@ def test_bad_sim_to_real_settings_are_refused_before_training(tmp_path):
         ({"sim2real_model_config": {"latnt": False}}, "sim2real_model_config.*latnt"),
         ({"sim2real_sim_config": {"p_abrt": 0.0}}, "sim2real_sim_config.*p_abrt"),
         ({"sim2real_model": "nope"}, "sim2real_model 'nope'"),
+        ({"sim2real_fit_config": {"lr_dcay": 0.9}}, "sim2real_fit_config.*lr_dcay"),
+        ({"sim2real_fit_config": {"lr_decay": 2.0}}, "sim2real_fit_config.*lr_decay"),
+        ({"sim2real_fit_config": {"steps": 5}}, "sim2real_fit_config: steps"),
     )
     for kw, msg in bad:
         cfg = ReproduceConfig(quick=True, sim2real=True, **kw)
         with pytest.raises(ValueError, match=msg):
             reproduce(cfg, tmp_path / "out", progress=False)
         assert not (tmp_path / "out").exists()
+
+
+def test_training_settings_name_their_runs_and_reach_the_fit(tmp_path):
+    from arnp_pyro.inference.checkpoint import load_run
+
+    real = simulate(n_scenarios=12, seed=5).ego_only()
+    kw = dict(n_sim=12, steps=6, sizes=(0, 4), num_samples=4, eval_t0_step_s=2.0)
+    plain = sim_to_real(real, tmp_path, finetune_steps=4, **kw)
+    dec = sim_to_real(real, tmp_path, finetune_steps=4, fit_config={"lr_decay": 0.5}, **kw)
+    runs = sorted(p.name for p in (tmp_path / "runs" / "sim2real").iterdir())
+    assert len(runs) == 6, runs  # sim, finetune and real-only models of each: none reused
+    own = [r for r in runs if "-fit" in r]
+    assert len(own) == 3 and {r.split("-")[1] for r in own} == {"sim", "finetune", "real"}
+    for r in own:
+        cfg = load_run(tmp_path / "runs" / "sim2real" / r)[2]["fit_config"]
+        assert cfg["lr_decay"] == (1.0 if "-finetune-" in r else 0.5)
+    assert dec["fit_config"] == {"lr_decay": 0.5} and plain["fit_config"] == {}
+    # a learning rate halved at every step barely moves the weights: another model
+    assert dec["sim"]["nll_per_point"] != plain["sim"]["nll_per_point"]
