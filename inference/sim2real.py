@@ -61,7 +61,8 @@ def settings_digest(d: dict) -> str:
 def sim_fit_config(steps: int, seed: int, overrides: dict | None = None) -> FitConfig:
     """The FitConfig of the simulator-trained model: :func:`fit_config_for` ``(steps, seed)``
     with ``overrides`` (``FitConfig`` fields other than ``steps`` and ``seed``, which have their
-    own arguments)."""
+    own arguments). :func:`sim_to_real` calls it first, so bad overrides are refused before any
+    work; the real-only models take the same overrides on FitConfig's own defaults."""
     over = dict(overrides or {})
     own = sorted({"steps", "seed"} & set(over))
     if own:
@@ -141,8 +142,8 @@ def sim_to_real(
     sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress, **sim_config)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
-    # named by everything the simulated model depends on, so another n_sim, simulator setting
-    # or model setting never reuses it
+    # named by everything the simulated model depends on, so another n_sim, simulator setting,
+    # model setting or training setting never reuses it
     sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}-h{history_s:g}-H{horizon_s:g}"
     fit_d = f"-fit{settings_digest(fit_config)}" if fit_config else ""
     sim_tag += fit_d
