@@ -58,7 +58,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
-from .schema import DT, ScenarioSet, SchemaError, causal_diff, scenario_row
+from .schema import DT, LANE_WIDTH, ScenarioSet, SchemaError, causal_diff, scenario_row
 
 __all__ = [
     "CommonRoadReport",
@@ -500,7 +500,7 @@ def _road(scenario, main_lanes, where: str) -> _Road:
         for ll in net.lanelets
         if number[ll.lanelet_id] in kinds["main"]
     ]
-    width = float(np.median(widths)) if widths else 3.66
+    width = float(np.median(widths)) if widths else LANE_WIDTH
     return _Road(number, kinds, RoadFrame(_reference_line(net, number)), site, width)
 
 

@@ -47,6 +47,7 @@ from scipy.signal import savgol_coeffs
 
 from .schema import (
     DT,
+    LANE_WIDTH,
     SCHEMA_VERSION,
     ScenarioSet,
     SchemaError,
@@ -446,7 +447,7 @@ def _lane_geometry(loc: _Location, lanes_ok: set) -> tuple[float, float, int]:
     """(x of lane 1's left marking, lane width, number of main lanes) from lane medians."""
     ids = sorted(ln for ln in loc.lane_x_mm if ln in lanes_ok)
     if len(ids) < 2:
-        return 0.0, 3.66, len(ids)
+        return 0.0, LANE_WIDTH, len(ids)
     centres = np.array([loc.lane_centre(ln) for ln in ids])
     w = float(np.median(np.diff(centres) / np.diff(ids)))
     return float(centres[0] - (ids[0] - 0.5) * w), w, int(max(ids))
@@ -843,7 +844,7 @@ def write_ngsim_raw(df: pd.DataFrame, path: str | os.PathLike, header: bool = Fa
 
 def render_worlds_ngsim(worlds, cfg) -> pd.DataFrame:
     """Simulated worlds as one NGSIM raw table (feet), each world on its own frame range."""
-    from .simulator import LANE_WIDTH, world_states
+    from .simulator import world_states
 
     out = []
     vid0 = 1

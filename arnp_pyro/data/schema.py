@@ -54,6 +54,7 @@ __all__ = [
     "VALUE_COLUMNS",
     "KINDS",
     "DT",
+    "LANE_WIDTH",
     "SchemaError",
     "ScenarioSet",
     "validate_tracks",
@@ -81,6 +82,9 @@ SCENARIO_COLUMNS = (
 )
 KINDS = ("left", "right", "keep")
 DT = 0.1
+#: m, the NGSIM sites' lane width (12 ft): the simulator's, and the fallback where a file
+#: gives no lane geometry
+LANE_WIDTH = 3.66
 _REGENERATE = (
     "regenerate it: `arnp simulate --out DIR` for simulated data, or re-import the raw files "
     "(`arnp ngsim extract`, `arnp ngsim import-mat`, `arnp ngsim import-kinematics`)"

@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-from .schema import DT, ScenarioSet, causal_diff, scenario_row
+from .schema import DT, LANE_WIDTH, ScenarioSet, causal_diff, scenario_row
 
 __all__ = [
     "SimConfig",
@@ -60,8 +60,6 @@ __all__ = [
     "world_states",
     "world_tracks",
 ]
-
-LANE_WIDTH = 3.66  # m (12 ft, the NGSIM sites' lane width)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .schema import DT
+from .schema import DT, LANE_WIDTH
 
 __all__ = [
     "sequence_stats",
@@ -28,9 +28,6 @@ __all__ = [
     "shift_classes",
     "SHIFT_CLASSES",
 ]
-
-#: lane width (m) used where a scenario set has no lane geometry (the NGSIM sites' 12 ft)
-DEFAULT_LANE_WIDTH = 3.66
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
@@ -139,14 +136,15 @@ def net_shift_lanes(sset) -> dict:
     direction is positive: about 1 for a clean change, under 0.5 for one that (in the data)
     hardly moves, above 1.5 for a double change, negative for one that moves the other way.
     The shift is between the ego's mean position over its first and last 0.5 s; the lane width
-    is the scenario's, or :data:`DEFAULT_LANE_WIDTH` where the set has no geometry."""
+    is the scenario's, or :data:`~arnp_pyro.data.schema.LANE_WIDTH` where the set has no
+    geometry."""
     sc = sset.scenarios.set_index("scenario_id")
     tr = sset.tracks
     e = tr[tr["is_ego"] & tr["scenario_id"].isin(sc.index[sc["kind"] != "keep"])]
     out = {}
     for sid, g in e.groupby("scenario_id", sort=False):
         x0, x1 = _end_means(g.sort_values("frame")["x"].to_numpy(), DT)
-        width = float(sc.at[sid, "lane_width"]) or DEFAULT_LANE_WIDTH
+        width = float(sc.at[sid, "lane_width"]) or LANE_WIDTH
         sign = -1.0 if sc.at[sid, "kind"] == "left" else 1.0
         out[sid] = sign * (x1 - x0) / width
     return out
