@@ -3,7 +3,8 @@
 Every model's Pyro model ends in the sites ``y_loc``, ``y_scale`` (the Gaussian components) and
 ``y``. With the targets removed (``yt=None``, or Predictive would return the observations),
 ``Predictive`` draws S samples of the latent path (z ~ q(z | s_C)) and of y; the predictive
-distribution is the equally weighted mixture of the S Gaussians. ``latent_at_mean=True`` fixes
+distribution is the equally weighted mixture of the S Gaussians (a K-mode model draws its mode
+too, so the S samples also estimate its mixture over modes). ``latent_at_mean=True`` fixes
 every latent site at the mean of its distribution instead (the "z at its mean" ablation: all S
 components are then the same Gaussian, and the spread is the decoder's alone).
 """
@@ -48,10 +49,13 @@ def _normalised(model, batch):
 
 
 class _LatentAtMean(Messenger):
-    """Every unobserved sample site but the targets ``y`` takes its distribution's mean."""
+    """Every unobserved continuous sample site but the targets ``y`` takes its distribution's
+    mean. A discrete one (the trajectory ``mode`` of a K-mode model) has no mean and is drawn."""
 
     def _pyro_sample(self, msg):
         if isinstance(msg["fn"], _Subsample):  # a plate's index site, not a random variable
+            return
+        if msg["fn"].support.is_discrete:
             return
         if msg["name"] != "y" and not msg["is_observed"] and msg["value"] is None:
             msg["value"] = msg["fn"].mean

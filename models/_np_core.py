@@ -36,7 +36,13 @@ import torch
 from pyro import poutine
 
 from arnp_pyro.data.tasks import N_FEATURES
-from arnp_pyro.nn import DeterministicEncoder, GaussianDecoder, LatentEncoder, WindowEncoder
+from arnp_pyro.nn import (
+    DeterministicEncoder,
+    GaussianDecoder,
+    LatentEncoder,
+    MixtureGaussianDecoder,
+    WindowEncoder,
+)
 
 from .base import BetaNLLNormal, ForecastModel
 
@@ -70,6 +76,10 @@ class NPFamilyConfig:
     # context (a fixed mean function, shared by every learned model); "zero": the decoder gives
     # y itself, as written in the paper
     mean_function: str = "cv"
+    # K > 1: the decoder gives K trajectory modes per task (a Gaussian per target point for
+    # each, and one weight per task), a mixture whose spread can differ between "keeps the
+    # lane" and "is changing"; 1 is the paper's single Gaussian
+    n_modes: int = 1
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
@@ -81,6 +91,13 @@ class NPFamilyConfig:
         if self.likelihood not in ("gaussian", "mse", "beta-nll"):
             raise ValueError(
                 f"likelihood must be 'gaussian', 'mse' or 'beta-nll', got {self.likelihood!r}"
+            )
+        if not isinstance(self.n_modes, int) or isinstance(self.n_modes, bool) or self.n_modes < 1:
+            raise ValueError(f"n_modes must be an integer >= 1, got {self.n_modes!r}")
+        if self.n_modes > 1 and self.likelihood != "gaussian":
+            raise ValueError(
+                f"n_modes={self.n_modes} needs likelihood='gaussian' (a mixture of fixed-variance "
+                f"or beta-weighted Gaussians is not a likelihood), got {self.likelihood!r}"
             )
 
 
@@ -130,7 +147,11 @@ class NeuralProcessFamily(ForecastModel):
         dec_in = (
             h_dim + (c.hidden[-1] if c.deterministic else 0) + (c.latent_dim if c.latent else 0)
         )
-        self.decoder = GaussianDecoder(dec_in, c.y_dim, c.decoder_hidden, c.min_scale)
+        self.decoder = (
+            GaussianDecoder(dec_in, c.y_dim, c.decoder_hidden, c.min_scale)
+            if c.n_modes == 1
+            else MixtureGaussianDecoder(dec_in, c.y_dim, c.n_modes, c.decoder_hidden, c.min_scale)
+        )
         self.kl_beta = 1.0  # KL annealing weight, set by fit
 
     # Φ (eq. 1), once per step, shared by model and guide
@@ -156,7 +177,7 @@ class NeuralProcessFamily(ForecastModel):
         """(hc, ht, r*, prior) of an :meth:`encode` or :meth:`encode_for_prediction` result."""
         return (*enc, None, None) if len(enc) == 2 else tuple(enc)
 
-    def _decode(self, batch, hc, ht, z, r=None):
+    def _decoder_inputs(self, batch, hc, ht, z, r=None):
         parts = [ht]  # [B, Nt, H]
         if self.det_encoder is not None:
             if r is None:
@@ -164,7 +185,21 @@ class NeuralProcessFamily(ForecastModel):
             parts.append(r)
         if z is not None:
             parts.append(z)  # [..., B, 1, dz]
-        loc, scale = self.decoder(*parts)  # [..., B, Nt, d]
+        return parts
+
+    def _decode_modes(self, batch, hc, ht, z, r=None):
+        """The K trajectory modes (``n_modes > 1``): logits [..., B, K], loc and scale
+        [..., B, Nt, K, d]; the mean function is added to every mode."""
+        parts = self._decoder_inputs(batch, hc, ht, z, r)
+        logits, loc, scale = self.decoder(*parts, mask=batch.mask_t)
+        if self.config.mean_function == "cv":
+            loc = loc + self.context_velocity_extrapolation(batch)[..., None, :]  # [B, Nt, 1, d]
+        return logits, loc, scale
+
+    def _decode(self, batch, hc, ht, z, r=None):
+        if self.config.n_modes > 1:
+            raise ValueError(f"{self.name}: n_modes > 1 decodes with _decode_modes")
+        loc, scale = self.decoder(*self._decoder_inputs(batch, hc, ht, z, r))  # [..., B, Nt, d]
         if self.config.mean_function == "cv":
             loc = loc + self.context_velocity_extrapolation(batch)  # [B, Nt, d] broadcast
         if self.config.likelihood == "mse":
@@ -187,8 +222,10 @@ class NeuralProcessFamily(ForecastModel):
                 with poutine.scale(scale=self.kl_beta):  # KL annealing only
                     z = pyro.sample("z", dist.Normal(loc, scale).to_event(1))  # [..., B, 1, dz]
             # decoder p(y_T | h_T, r*_C, z)
-            loc_y, scale_y = self._decode(batch, hc, ht, z, r)
-            self.emit(batch, loc_y, scale_y)
+            if self.config.n_modes > 1:  # a mixture of K trajectory modes
+                self.emit_modes(batch, *self._decode_modes(batch, hc, ht, z, r))
+            else:
+                self.emit(batch, *self._decode(batch, hc, ht, z, r))
 
     def guide(self, batch, enc=None):
         pyro.module(self.name, self)

@@ -147,3 +147,35 @@ class ForecastModel(nn.Module):
             pyro.deterministic("y_loc", loc, event_dim=1)
             pyro.deterministic("y_scale", scale, event_dim=1)
             pyro.sample("y", self.obs_dist(loc, scale).to_event(1).mask(batch.mask_t), obs=batch.yt)
+
+    def emit_modes(self, batch, logits, loc, scale) -> None:
+        """The likelihood block of a mixture of K trajectory modes (inside the ``tasks`` plate,
+        dim -2): ``p(y_T) = sum_k pi_k prod_t N(y_t | mu_kt, sigma_kt)``, one mode per task.
+
+        logits [..., B, K]; loc, scale [..., B, Nt, K, d]. With targets (training, scoring) the
+        mode is summed out exactly, so ``Trace_ELBO`` needs no guide for it and no
+        score-function gradient. Without (``yt=None``, ``Predictive``) the mode is drawn (site
+        ``mode``) and its Gaussians go through :meth:`emit`: the S samples then give the
+        equal-weight mixture every metric reads, a Monte Carlo estimate of the K-mode one.
+        """
+        if batch.yt is None:
+            k = pyro.sample("mode", dist.Categorical(logits=logits[..., None, :]))  # [..., B, 1]
+            shape = torch.broadcast_shapes(k.shape[:-1], loc.shape[:-3])  # [..., B]
+            Nt, d = loc.shape[-3], loc.shape[-1]
+            idx = k.expand(*shape, 1)[..., None, :, None].expand(*shape, Nt, 1, d)
+            pick = [
+                t.expand(*shape, *t.shape[-3:]).gather(-2, idx).squeeze(-2) for t in (loc, scale)
+            ]
+            self.emit(batch, *pick)  # [..., B, Nt, d] each
+            return
+        m = batch.mask_t[:, None, None, :, None]  # [B, 1, 1, Nt, 1]
+        comp = (
+            dist.Normal(
+                loc.transpose(-3, -2)[..., None, :, :, :],
+                scale.transpose(-3, -2)[..., None, :, :, :],
+            )
+            .mask(m)
+            .to_event(2)
+        )  # batch [..., B, 1, K], event [Nt, d]
+        mix = dist.MixtureSameFamily(dist.Categorical(logits=logits[..., None, :]), comp)
+        pyro.sample("y", mix, obs=batch.yt[:, None])  # [B, 1, Nt, d]

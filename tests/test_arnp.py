@@ -299,3 +299,82 @@ def test_iwae_bound_tends_to_the_exact_marginal_likelihood():
     assert b5000 == pytest.approx(exact, abs=0.05)
     with pytest.raises(ValueError, match="num_particles >= 2"):
         TraceIWAE(num_particles=1, max_plate_nesting=2).differentiable_loss(m.model, m.guide, b)
+
+
+MODES = {**SMALL, "latent": False, "n_modes": 3}
+
+
+@torch.no_grad()
+def test_modes_likelihood_is_the_mixture_marginal(nbatch):
+    """y's log-density is log sum_k pi_k prod_{t valid} N(y_t | mu_kt, sigma_kt), by hand."""
+    from pyro import poutine
+
+    m = build("arnp", MODES, seed=0)
+    padded = _pad(nbatch)
+    hc, ht = m.encode(nbatch)
+    logits, loc, scale = m._decode_modes(nbatch, hc, ht, None)  # [B, K], [B, Nt, K, d]
+    assert logits.shape == (nbatch.yt.shape[0], 3) and loc.shape[-2:] == (3, 2)
+    lp = Normal(loc, scale).log_prob(nbatch.yt[:, :, None]).sum(-1)  # [B, Nt, K]
+    lp = (lp * nbatch.mask_t[..., None]).sum(1) + torch.log_softmax(logits, -1)  # [B, K]
+    ref = float(torch.logsumexp(lp, -1).sum())
+    for b in (nbatch, padded):  # padding moves neither the modes' weights nor the likelihood
+        tr = poutine.trace(m.model).get_trace(b)
+        assert "mode" not in tr.nodes  # summed out, not sampled, when the targets are given
+        assert float(tr.log_prob_sum()) == pytest.approx(ref, rel=1e-5)
+
+
+@torch.no_grad()
+def test_modes_predictive_draws_each_mode_at_its_weight(nbatch):
+    m = build("arnp", MODES, seed=0)
+    m.normalizer = Normalizer()
+    with torch.no_grad():  # make the weights far from uniform, differently per task
+        m.decoder.net[-1].bias[:3] = torch.tensor([1.5, 0.0, -1.0])
+    hc, ht = m.encode(nbatch)
+    logits, loc, scale = m._decode_modes(nbatch, hc, ht, None)
+    p = predict(m, nbatch, 3000, seed=2)
+    # which mode each sample drew, read off its component means at the first target point
+    d = (p.loc[:, :, 0, None, :] - loc[None, :, 0]).abs().sum(-1)  # [S, B, K]
+    assert float(d.min(-1).values.max()) < 1e-5  # every component is one of the K modes
+    freq = torch.nn.functional.one_hot(d.argmin(-1), 3).float().mean(0)  # [B, K]
+    assert torch.allclose(freq, torch.softmax(logits, -1), atol=0.03)
+    k = d.argmin(-1)[..., None, None, None].expand(-1, -1, loc.shape[1], 1, 2)  # [S, B, Nt, 1, d]
+    assert torch.allclose(p.scale, scale.expand(3000, *scale.shape).gather(-2, k)[..., 0, :])
+    pm = predict(m, nbatch, 8, seed=2, latent_at_mean=True)  # no z; the mode is still drawn
+    assert torch.isfinite(pm.samples).all()
+
+
+def test_modes_refuse_a_likelihood_that_is_not_gaussian():
+    with pytest.raises(ValueError, match="n_modes"):
+        build("arnp", {**MODES, "likelihood": "mse"})
+    with pytest.raises(ValueError, match="n_modes"):
+        build("arnp", {**MODES, "n_modes": 0})
+
+
+def test_modes_learn_a_bimodal_outcome():
+    """Identical inputs, targets at +1 or -1 (noise 0.05): two modes reach the bimodal density's
+    NLL, far below the best single Gaussian's (variance 1: 0.5 log(2 pi e) = 1.42 a coordinate)."""
+    torch.manual_seed(0)
+    B, Nc, Nt, L = 64, 4, 3, 2
+    sign = torch.randint(0, 2, (B, 1, 1)).float() * 2 - 1
+    b = Batch(
+        xc=torch.zeros(B, Nc, L, 8),
+        yc=torch.zeros(B, Nc, 2),
+        xt=torch.ones(B, Nt, L, 8),
+        yt=sign.expand(B, Nt, 1).repeat(1, 1, 2) + 0.05 * torch.randn(B, Nt, 2),
+        mask_c=torch.ones(B, Nc, dtype=torch.bool),
+        mask_t=torch.ones(B, Nt, dtype=torch.bool),
+        t0=torch.zeros(B),
+        lead=torch.arange(1, Nt + 1).float().expand(B, Nt) * 0.1,
+    )
+    cfg = {**MODES, "n_features": 8, "n_modes": 2, "mean_function": "zero"}
+    res = {}
+    for k in (1, 2):
+        pyro.clear_param_store()
+        pyro.set_rng_seed(0)
+        m = build("arnp", {**cfg, "n_modes": k}, seed=0)
+        svi = SVI(m.model, m.guide, ClippedAdam({"lr": 1e-2}), Trace_ELBO(max_plate_nesting=2))
+        for _ in range(300):
+            svi.step(b)
+        res[k] = Trace_ELBO(max_plate_nesting=2).loss(m.model, m.guide, b) / (B * Nt * 2)
+    assert res[1] > 1.3  # a single Gaussian cannot do better than 1.42 (less the noise)
+    assert res[2] < -1.0  # two modes of spread ~0.05 each (measured: 1.40 and -1.28)

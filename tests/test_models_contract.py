@@ -367,3 +367,39 @@ def test_prediction_encoding_gives_the_models_own_predictive(fitted, split, name
             assert len(pyro.get_param_store()) == 0
             Predictive(m.model, num_samples=2, return_sites=sites)(b, m.encode(b))
             assert len(pyro.get_param_store()) > 0  # the training path does
+
+
+def test_trajectory_modes_fit_save_load_and_are_seeded(split, tmp_path):
+    """ARNP with ``n_modes=3`` speaks the whole interface: fit, checkpoint, load, predict."""
+    tr, va, te = split
+    cfg = {**SMALL["arnp"], "latent": False, "n_modes": 3}
+    models = []
+    for run in (tmp_path / "a", tmp_path / "b"):
+        m = build("arnp", cfg, seed=4)
+        fit(
+            m,
+            tr,
+            va,
+            FitConfig(
+                steps=12,
+                batch_size=8,
+                lr=3e-3,
+                val_every=6,
+                log_every=6,
+                checkpoint_every=6,
+                val_tasks=16,
+                val_samples=4,
+                seed=4,
+            ),
+            run_dir=run,
+            progress=False,
+        )
+        models.append(m)
+    b = te.batch(te.eval_pairs[:5])
+    p = [predict(m, b, 16, seed=1) for m in models]
+    assert torch.equal(p[0].loc, p[1].loc)  # same seed, same numbers
+    loaded, _, saved = load_run(tmp_path / "a", which="last")
+    assert saved["model_config"]["n_modes"] == 3 and loaded.config.n_modes == 3
+    assert torch.equal(predict(loaded, b, 16, seed=1).loc, p[0].loc)
+    ll = log_likelihood(loaded, b, 16, seed=1)
+    assert ll.shape == b.mask_t.shape and torch.isfinite(ll).all()

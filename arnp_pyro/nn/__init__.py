@@ -1,7 +1,7 @@
 """Neural building blocks in plain torch (no Pyro calls): composed into the models."""
 
 from .attention import Attention
-from .decoders import GaussianDecoder
+from .decoders import GaussianDecoder, MixtureGaussianDecoder
 from .encoders import DeterministicEncoder, LatentEncoder, WindowEncoder, masked_mean
 from .mlp import MLP
 
@@ -12,5 +12,6 @@ __all__ = [
     "LatentEncoder",
     "DeterministicEncoder",
     "GaussianDecoder",
+    "MixtureGaussianDecoder",
     "masked_mean",
 ]
