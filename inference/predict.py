@@ -50,12 +50,13 @@ def _normalised(model, batch):
 
 class _LatentAtMean(Messenger):
     """Every unobserved continuous sample site but the targets ``y`` takes its distribution's
-    mean. A discrete one (the trajectory ``mode`` of a K-mode model) has no mean and is drawn."""
+    mean. The draw of a K-mode model's mode (site ``mode`` or ``mode_u``) is no latent of the
+    ablation and stays drawn."""
 
     def _pyro_sample(self, msg):
         if isinstance(msg["fn"], _Subsample):  # a plate's index site, not a random variable
             return
-        if msg["fn"].support.is_discrete:
+        if msg["fn"].support.is_discrete or msg["infer"].get("mode_draw"):
             return
         if msg["name"] != "y" and not msg["is_observed"] and msg["value"] is None:
             msg["value"] = msg["fn"].mean

@@ -76,10 +76,14 @@ class NPFamilyConfig:
     # context (a fixed mean function, shared by every learned model); "zero": the decoder gives
     # y itself, as written in the paper
     mean_function: str = "cv"
-    # K > 1: the decoder gives K trajectory modes per task (a Gaussian per target point for
-    # each, and one weight per task), a mixture whose spread can differ between "keeps the
-    # lane" and "is changing"; 1 is the paper's single Gaussian
+    # K > 1: the decoder gives a mixture of K modes (a Gaussian per target point for each),
+    # whose spread can differ between "keeps the lane" and "is changing"; 1 is the paper's
+    # single Gaussian. mode_weights: "point", the weights of each target point (the
+    # likelihood is the per-point mixture: a composite likelihood whose marginals are the
+    # ones every metric scores), or "trajectory", one weight per task for the whole target
+    # set (the likelihood of the joint trajectory, the points independent within a mode)
     n_modes: int = 1
+    mode_weights: str = "point"
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
@@ -94,6 +98,10 @@ class NPFamilyConfig:
             )
         if not isinstance(self.n_modes, int) or isinstance(self.n_modes, bool) or self.n_modes < 1:
             raise ValueError(f"n_modes must be an integer >= 1, got {self.n_modes!r}")
+        if self.mode_weights not in ("point", "trajectory"):
+            raise ValueError(
+                f"mode_weights must be 'point' or 'trajectory', got {self.mode_weights!r}"
+            )
         if self.n_modes > 1 and self.likelihood != "gaussian":
             raise ValueError(
                 f"n_modes={self.n_modes} needs likelihood='gaussian' (a mixture of fixed-variance "
@@ -150,7 +158,14 @@ class NeuralProcessFamily(ForecastModel):
         self.decoder = (
             GaussianDecoder(dec_in, c.y_dim, c.decoder_hidden, c.min_scale)
             if c.n_modes == 1
-            else MixtureGaussianDecoder(dec_in, c.y_dim, c.n_modes, c.decoder_hidden, c.min_scale)
+            else MixtureGaussianDecoder(
+                dec_in,
+                c.y_dim,
+                c.n_modes,
+                c.decoder_hidden,
+                c.min_scale,
+                per_point=c.mode_weights == "point",
+            )
         )
         self.kl_beta = 1.0  # KL annealing weight, set by fit
 
@@ -188,8 +203,8 @@ class NeuralProcessFamily(ForecastModel):
         return parts
 
     def _decode_modes(self, batch, hc, ht, z, r=None):
-        """The K trajectory modes (``n_modes > 1``): logits [..., B, K], loc and scale
-        [..., B, Nt, K, d]; the mean function is added to every mode."""
+        """The K modes (``n_modes > 1``): logits [..., B, K] (per point: [..., B, Nt, K]), loc
+        and scale [..., B, Nt, K, d]; the mean function is added to every mode."""
         parts = self._decoder_inputs(batch, hc, ht, z, r)
         logits, loc, scale = self.decoder(*parts, mask=batch.mask_t)
         if self.config.mean_function == "cv":
@@ -222,7 +237,7 @@ class NeuralProcessFamily(ForecastModel):
                 with poutine.scale(scale=self.kl_beta):  # KL annealing only
                     z = pyro.sample("z", dist.Normal(loc, scale).to_event(1))  # [..., B, 1, dz]
             # decoder p(y_T | h_T, r*_C, z)
-            if self.config.n_modes > 1:  # a mixture of K trajectory modes
+            if self.config.n_modes > 1:  # a mixture of K modes
                 self.emit_modes(batch, *self._decode_modes(batch, hc, ht, z, r))
             else:
                 self.emit(batch, *self._decode(batch, hc, ht, z, r))

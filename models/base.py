@@ -149,24 +149,45 @@ class ForecastModel(nn.Module):
             pyro.sample("y", self.obs_dist(loc, scale).to_event(1).mask(batch.mask_t), obs=batch.yt)
 
     def emit_modes(self, batch, logits, loc, scale) -> None:
-        """The likelihood block of a mixture of K trajectory modes (inside the ``tasks`` plate,
-        dim -2): ``p(y_T) = sum_k pi_k prod_t N(y_t | mu_kt, sigma_kt)``, one mode per task.
+        """The likelihood block of a mixture of K modes (inside the ``tasks`` plate, dim -2).
 
-        logits [..., B, K]; loc, scale [..., B, Nt, K, d]. With targets (training, scoring) the
-        mode is summed out exactly, so ``Trace_ELBO`` needs no guide for it and no
-        score-function gradient. Without (``yt=None``, ``Predictive``) the mode is drawn (site
-        ``mode``) and its Gaussians go through :meth:`emit`: the S samples then give the
-        equal-weight mixture every metric reads, a Monte Carlo estimate of the K-mode one.
+        loc, scale [..., B, Nt, K, d]; logits [..., B, Nt, K] (weights per target point:
+        ``p(y_t) = sum_k pi_tk N(y_t | mu_tk, sigma_tk)`` for each point) or [..., B, K] (one
+        mode per task: ``p(y_T) = sum_k pi_k prod_t N(y_t | mu_tk, sigma_tk)``).
+
+        With targets (training, scoring) the mode is summed out exactly, so ``Trace_ELBO``
+        needs no guide for it and no score-function gradient. Without (``yt=None``,
+        ``Predictive``) the mode is drawn and its Gaussians go through :meth:`emit`, so the S
+        samples give the equal-weight mixture every metric reads, a Monte Carlo estimate of the
+        K-mode one. Per point, one uniform per task (site ``mode_u``) picks the mode of every
+        point by the inverse CDF of its weights: each point's marginal is exact and a sample's
+        mode changes along the horizon only where the weights do, so trajectories stay whole.
         """
+        Nt, K, d = loc.shape[-3:]
+        per_point = logits.dim() == loc.dim() - 1
         if batch.yt is None:
-            k = pyro.sample("mode", dist.Categorical(logits=logits[..., None, :]))  # [..., B, 1]
-            shape = torch.broadcast_shapes(k.shape[:-1], loc.shape[:-3])  # [..., B]
-            Nt, d = loc.shape[-3], loc.shape[-1]
-            idx = k.expand(*shape, 1)[..., None, :, None].expand(*shape, Nt, 1, d)
-            pick = [
-                t.expand(*shape, *t.shape[-3:]).gather(-2, idx).squeeze(-2) for t in (loc, scale)
-            ]
+            if per_point:
+                u = pyro.sample(  # [..., B, 1]
+                    "mode_u",
+                    dist.Uniform(loc.new_zeros(loc.shape[-4], 1), 1.0),
+                    infer={"mode_draw": True},
+                )
+                cdf = torch.softmax(logits, -1).cumsum(-1)  # [..., B, Nt, K]
+                k = (cdf < u[..., None]).sum(-1).clamp_max(K - 1)  # [..., B, Nt]
+            else:
+                k = pyro.sample(
+                    "mode", dist.Categorical(logits=logits[..., None, :])
+                )  # [..., B, 1]
+            shape = torch.broadcast_shapes(k.shape, loc.shape[:-2])  # [..., B, Nt]
+            idx = k.expand(shape)[..., None, None].expand(*shape, 1, d)  # [..., B, Nt, 1, d]
+            pick = [t.expand(*shape, K, d).gather(-2, idx).squeeze(-2) for t in (loc, scale)]
             self.emit(batch, *pick)  # [..., B, Nt, d] each
+            return
+        if per_point:
+            with pyro.plate("targets", Nt, dim=-1):
+                comp = dist.Normal(loc, scale).to_event(1)  # batch [..., B, Nt, K], event [d]
+                mix = dist.MixtureSameFamily(dist.Categorical(logits=logits), comp)
+                pyro.sample("y", mix.mask(batch.mask_t), obs=batch.yt)
             return
         m = batch.mask_t[:, None, None, :, None]  # [B, 1, 1, Nt, 1]
         comp = (

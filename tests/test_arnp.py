@@ -302,45 +302,73 @@ def test_iwae_bound_tends_to_the_exact_marginal_likelihood():
 
 
 MODES = {**SMALL, "latent": False, "n_modes": 3}
+SCOPES = ["point", "trajectory"]
 
 
+@pytest.mark.parametrize("scope", SCOPES)
 @torch.no_grad()
-def test_modes_likelihood_is_the_mixture_marginal(nbatch):
-    """y's log-density is log sum_k pi_k prod_{t valid} N(y_t | mu_kt, sigma_kt), by hand."""
+def test_modes_likelihood_is_the_mixture_marginal(nbatch, scope):
+    """Per point: sum_t log sum_k pi_tk N(y_t | mu_tk, sigma_tk); per trajectory:
+    log sum_k pi_k prod_{t valid} N(y_t | mu_tk, sigma_tk); both by hand."""
     from pyro import poutine
 
-    m = build("arnp", MODES, seed=0)
-    padded = _pad(nbatch)
+    m = build("arnp", {**MODES, "mode_weights": scope}, seed=0)
     hc, ht = m.encode(nbatch)
-    logits, loc, scale = m._decode_modes(nbatch, hc, ht, None)  # [B, K], [B, Nt, K, d]
-    assert logits.shape == (nbatch.yt.shape[0], 3) and loc.shape[-2:] == (3, 2)
+    logits, loc, scale = m._decode_modes(nbatch, hc, ht, None)  # [B, (Nt,) K], [B, Nt, K, d]
+    B, Nt = nbatch.mask_t.shape
+    assert logits.shape == ((B, Nt, 3) if scope == "point" else (B, 3))
+    assert loc.shape == scale.shape == (B, Nt, 3, 2)
     lp = Normal(loc, scale).log_prob(nbatch.yt[:, :, None]).sum(-1)  # [B, Nt, K]
-    lp = (lp * nbatch.mask_t[..., None]).sum(1) + torch.log_softmax(logits, -1)  # [B, K]
-    ref = float(torch.logsumexp(lp, -1).sum())
-    for b in (nbatch, padded):  # padding moves neither the modes' weights nor the likelihood
+    mt = nbatch.mask_t[..., None]  # [B, Nt, 1]
+    if scope == "point":
+        per = torch.logsumexp(lp + torch.log_softmax(logits, -1), -1)  # [B, Nt]
+        ref = float((per * nbatch.mask_t).sum())
+    else:
+        ref = float(torch.logsumexp((lp * mt).sum(1) + torch.log_softmax(logits, -1), -1).sum())
+    for b in (nbatch, _pad(nbatch)):  # padding moves neither the weights nor the likelihood
         tr = poutine.trace(m.model).get_trace(b)
-        assert "mode" not in tr.nodes  # summed out, not sampled, when the targets are given
+        assert not {"mode", "mode_u"} & set(tr.nodes)  # summed out when the targets are given
         assert float(tr.log_prob_sum()) == pytest.approx(ref, rel=1e-5)
 
 
+@pytest.mark.parametrize("scope", SCOPES)
 @torch.no_grad()
-def test_modes_predictive_draws_each_mode_at_its_weight(nbatch):
-    m = build("arnp", MODES, seed=0)
+def test_modes_predictive_draws_each_mode_at_its_weight(nbatch, scope):
+    m = build("arnp", {**MODES, "mode_weights": scope}, seed=0)
     m.normalizer = Normalizer()
-    with torch.no_grad():  # make the weights far from uniform, differently per task
-        m.decoder.net[-1].bias[:3] = torch.tensor([1.5, 0.0, -1.0])
+    m.decoder.net[-1].bias[:3] = torch.tensor([1.5, 0.0, -1.0])  # weights far from uniform
     hc, ht = m.encode(nbatch)
     logits, loc, scale = m._decode_modes(nbatch, hc, ht, None)
-    p = predict(m, nbatch, 3000, seed=2)
-    # which mode each sample drew, read off its component means at the first target point
-    d = (p.loc[:, :, 0, None, :] - loc[None, :, 0]).abs().sum(-1)  # [S, B, K]
+    pi = torch.softmax(logits, -1)  # [B, (Nt,) K]
+    pi = pi if scope == "point" else pi[:, None].expand(-1, loc.shape[1], -1)  # [B, Nt, K]
+    S = 3000
+    p = predict(m, nbatch, S, seed=2)
+    # which mode each sample drew at each point, read off its component means
+    d = (p.loc[..., None, :] - loc[None]).abs().sum(-1)  # [S, B, Nt, K]
     assert float(d.min(-1).values.max()) < 1e-5  # every component is one of the K modes
-    freq = torch.nn.functional.one_hot(d.argmin(-1), 3).float().mean(0)  # [B, K]
-    assert torch.allclose(freq, torch.softmax(logits, -1), atol=0.03)
-    k = d.argmin(-1)[..., None, None, None].expand(-1, -1, loc.shape[1], 1, 2)  # [S, B, Nt, 1, d]
-    assert torch.allclose(p.scale, scale.expand(3000, *scale.shape).gather(-2, k)[..., 0, :])
+    k = d.argmin(-1)  # [S, B, Nt]
+    freq = torch.nn.functional.one_hot(k, 3).float().mean(0)  # [B, Nt, K]
+    valid = nbatch.mask_t
+    assert torch.allclose(freq[valid], pi[valid], atol=0.035)
+    idx = k[..., None, None].expand(-1, -1, -1, 1, 2)  # [S, B, Nt, 1, d]
+    assert torch.allclose(p.scale, scale.expand(S, *scale.shape).gather(-2, idx)[..., 0, :])
     pm = predict(m, nbatch, 8, seed=2, latent_at_mean=True)  # no z; the mode is still drawn
     assert torch.isfinite(pm.samples).all()
+
+
+@torch.no_grad()
+def test_point_modes_keep_a_sample_in_one_mode_where_the_weights_do_not_change(nbatch):
+    m = build("arnp", MODES, seed=0)
+    m.normalizer = Normalizer()
+    m.decoder.net[-1].weight[:3] = 0.0  # the logits are the bias alone: the same at every point
+    m.decoder.net[-1].bias[:3] = torch.tensor([0.5, 0.0, -0.5])
+    hc, ht = m.encode(nbatch)
+    _, loc, _ = m._decode_modes(nbatch, hc, ht, None)
+    p = predict(m, nbatch, 200, seed=0)
+    k = (p.loc[..., None, :] - loc[None]).abs().sum(-1).argmin(-1)  # [S, B, Nt]
+    first = k[:, :, :1].expand_as(k)
+    assert torch.equal(k[:, nbatch.mask_t], first[:, nbatch.mask_t])  # one mode per sample
+    assert len(torch.unique(k[:, 0, 0])) == 3  # and the samples visit every mode
 
 
 def test_modes_refuse_a_likelihood_that_is_not_gaussian():
@@ -348,6 +376,8 @@ def test_modes_refuse_a_likelihood_that_is_not_gaussian():
         build("arnp", {**MODES, "likelihood": "mse"})
     with pytest.raises(ValueError, match="n_modes"):
         build("arnp", {**MODES, "n_modes": 0})
+    with pytest.raises(ValueError, match="mode_weights"):
+        build("arnp", {**MODES, "mode_weights": "task"})
 
 
 def test_modes_learn_a_bimodal_outcome():
@@ -368,13 +398,20 @@ def test_modes_learn_a_bimodal_outcome():
     )
     cfg = {**MODES, "n_features": 8, "n_modes": 2, "mean_function": "zero"}
     res = {}
-    for k in (1, 2):
+    for k in (1, 2, "trajectory"):
         pyro.clear_param_store()
         pyro.set_rng_seed(0)
-        m = build("arnp", {**cfg, "n_modes": k}, seed=0)
+        m = build(
+            "arnp",
+            {**cfg, "n_modes": 2, "mode_weights": k}
+            if k == "trajectory"
+            else {**cfg, "n_modes": k},
+            seed=0,
+        )
         svi = SVI(m.model, m.guide, ClippedAdam({"lr": 1e-2}), Trace_ELBO(max_plate_nesting=2))
         for _ in range(300):
             svi.step(b)
         res[k] = Trace_ELBO(max_plate_nesting=2).loss(m.model, m.guide, b) / (B * Nt * 2)
     assert res[1] > 1.3  # a single Gaussian cannot do better than 1.42 (less the noise)
-    assert res[2] < -1.0  # two modes of spread ~0.05 each (measured: 1.40 and -1.28)
+    assert res[2] < -1.0  # two modes of spread ~0.05 (measured: 1.40, -1.09, -1.28 trajectory)
+    assert res["trajectory"] < -1.0

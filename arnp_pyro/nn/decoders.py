@@ -68,13 +68,13 @@ class GaussianDecoder(nn.Module):
 
 
 class MixtureGaussianDecoder(GaussianDecoder):
-    """K trajectory modes: per target point a Gaussian for each mode, and per task the modes'
-    logits, the masked mean over the task's valid target points of a per-point logit output.
+    """K modes: per target point a Gaussian for each mode and the modes' logits.
 
-    The same MLP trunk as :class:`GaussianDecoder`, with ``K (2d + 1)`` outputs per point. A
-    mode is a whole-trajectory hypothesis (keep the lane, change to one side, ...): its weight is
-    one per task, shared by all the task's target points, so padded targets (``mask`` False) do
-    not move it.
+    The same MLP trunk as :class:`GaussianDecoder`, with ``K (2d + 1)`` outputs per point.
+    ``per_point=False`` makes a mode a whole-trajectory hypothesis (keep the lane, change to
+    one side, ...): its logits are one per task, the masked mean over the task's valid target
+    points of the per-point logits, so padded targets (``mask`` False) do not move them.
+    ``per_point=True`` keeps the logits of each point (a mixture density network per point).
     """
 
     def __init__(
@@ -85,6 +85,7 @@ class MixtureGaussianDecoder(GaussianDecoder):
         hidden=(128, 128),
         min_scale: float = 0.01,
         dropout: float = 0.0,
+        per_point: bool = False,
     ):
         if not isinstance(n_modes, int) or isinstance(n_modes, bool) or n_modes < 2:
             raise ValueError(
@@ -92,15 +93,18 @@ class MixtureGaussianDecoder(GaussianDecoder):
             )
         super().__init__(in_dim, y_dim, hidden, min_scale, dropout, n_out=n_modes * (2 * y_dim + 1))
         self.n_modes = n_modes
+        self.per_point = per_point
 
     def forward(self, *parts: torch.Tensor, mask: torch.Tensor | None = None):
         """parts as for :class:`GaussianDecoder`, mask [B, Nt] (None: every point valid) ->
-        logits [..., B, K], loc and scale [..., B, Nt, K, d]."""
+        logits [..., B, K] ([..., B, Nt, K] per point), loc and scale [..., B, Nt, K, d]."""
         K, d = self.n_modes, self.y_dim
         out = self._trunk(*parts)  # [..., B, Nt, K(2d+1)]
         logit_pt = out[..., :K]  # [..., B, Nt, K]
         rest = out[..., K:].unflatten(-1, (K, 2 * d))  # [..., B, Nt, K, 2d]
-        if mask is None:
+        if self.per_point:
+            logits = logit_pt
+        elif mask is None:
             logits = logit_pt.mean(-2)  # [..., B, K]
         else:
             w = mask.to(out.dtype)[..., None]  # [B, Nt, 1]
