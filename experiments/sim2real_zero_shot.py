@@ -5,6 +5,9 @@ simulated test scenarios and the real I-80 test split, raw and after variance sc
 
 If the crossing-phase coverage is as low on the simulated training data as on the real test
 data, the shortfall is the model's calibration on the manoeuvre, not the simulator's realism.
+Beside the 90 % coverage, "all" reports the central 50 % coverage, the quantile calibration
+error, the 90 % interval's width and the CRPS at 3 s, so a change of the predictive's shape
+shows.
 
     python experiments/sim2real_zero_shot.py --out runs/s2r-3000 --n-sim 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
@@ -45,13 +48,17 @@ def _row(f, factors, one_lane: set) -> dict:
     lo, scl = apply_variance_scaling(f.loc, f.scale, factors)
     scaled = horizon_metrics(lo, scl, f.samples, f.y, f.mask, f.lead, (3.0,))[3.0]
     pick = ("n", "lateral_rmse", "coverage_90")
-    out = {"all": {k: sc["per_horizon"][3.0][k] for k in pick}}
+    # the shape of the predictive, beside its 90 % coverage: the central 50 % interval, the
+    # mean miscalibration over 19 quantile levels, the 90 % interval's width and the CRPS (a
+    # heavier tail can buy 90 % coverage with a centre that is too narrow)
+    shape = ("coverage_50_lateral", "qce_lateral", "sharpness_90_lateral", "crps_lateral")
+    out = {"all": {k: sc["per_horizon"][3.0][k] for k in pick + shape}}
     out["all"]["coverage_90_variance_scaled"] = scaled["coverage_90"]
     out["all"]["coverage_90_ci95"] = coverage_bootstrap(f, 3.0, 0.9)["ci95"]  # over scenarios
     out["nll_per_point"] = sc["trajectory"]["nll_per_point"]
     for g, v in sc["per_phase"].items():
         if 3.0 in v["per_horizon"]:
-            out[g] = {k: v["per_horizon"][3.0][k] for k in pick}
+            out[g] = {k: v["per_horizon"][3.0][k] for k in pick + shape}
     # a diagnostic slice, not the headline: the forecasts of keeps and one-lane changes only
     idx = [i for i, s in enumerate(f.scenario) if s in one_lane]
     if idx and len(idx) < len(f.scenario):

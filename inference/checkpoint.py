@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -82,13 +83,13 @@ def restore_model(model, state: dict) -> None:
     """Load weights, normaliser and residual scale of a checkpoint into ``model``."""
     if state["model"] != model.name:
         raise CheckpointError(f"checkpoint of model {state['model']!r} given to {model.name!r}")
-    if state["model_config"] != model.config_dict():
-        diff = {
-            k: (v, model.config_dict().get(k))
-            for k, v in state["model_config"].items()
-            if model.config_dict().get(k) != v
-        }
-        raise CheckpointError(f"checkpoint config differs from the model's: {diff}")
+    now = model.config_dict()
+    # a field added to the config after the checkpoint was written counts at its default
+    saved = _with_later_defaults(state["model_config"], now, asdict(type(model.config)()))
+    if saved != now:
+        diff = {k: (saved.get(k), now.get(k)) for k in sorted(set(saved) | set(now))}
+        diff = {k: v for k, v in diff.items() if v[0] != v[1]}
+        raise CheckpointError(f"checkpoint config differs from the model's (saved, model): {diff}")
     try:
         model.load_state_dict(state["state_dict"])
     except RuntimeError as e:
@@ -139,8 +140,6 @@ def matches_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> b
     """Whether ``run_dir`` was written with these settings (fit, task and model config, compared
     as saved: JSON, so tuples are lists; a field newer than the run counts as its default);
     completion is a separate question."""
-    from dataclasses import asdict
-
     cfg_file = Path(run_dir) / "config.json"
     if not cfg_file.exists():
         return False

@@ -34,6 +34,8 @@ def test_sim2real_zero_shot_script(tmp_path):
         assert 0 <= a["coverage_90"] <= 1 and 0 <= a["coverage_90_variance_scaled"] <= 1
         lo, hi = a["coverage_90_ci95"]
         assert lo <= a["coverage_90"] <= hi
+        assert 0 <= a["coverage_50_lateral"] <= a["coverage_90"] and a["qce_lateral"] >= 0
+        assert a["sharpness_90_lateral"] > 0 and a["crps_lateral"] > 0
     # the diagnostic slice leaves the flattened change out; simulated changes all move one
     # lane, so the simulated splits have no slice
     sl = res["real_test"]["one_lane_changes_and_keeps"]

@@ -113,8 +113,14 @@ def test_checkpoint_from_another_model_refused(split_tasks, tmp_path):
         restore_model(build("anp", SMALL), state)
     with pytest.raises(CheckpointError, match="expected 'rmin'"):
         load_checkpoint(tmp_path / "run" / "checkpoint.pt", expect_model="rmin")
-    with pytest.raises(CheckpointError, match="config differs"):
+    with pytest.raises(CheckpointError, match="config differs.*rnn_hidden"):
         restore_model(build("arnp", {**SMALL, "rnn_hidden": 8}), state)
+    # a checkpoint written before the config had ``n_modes``: the same model at its default
+    old = {**state, "model_config": dict(state["model_config"])}
+    del old["model_config"]["n_modes"], old["model_config"]["mode_weights"]
+    restore_model(build("arnp", SMALL), old)
+    with pytest.raises(CheckpointError, match="n_modes"):
+        restore_model(build("arnp", {**SMALL, "n_modes": 2}), old)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_checkpoint(tmp_path / "junk.pt")
