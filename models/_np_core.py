@@ -11,6 +11,11 @@ NP     none (frame t)    yes             none                      Gaussian
 RMIN   GRU/LSTM          none            mean aggregation (CNP)    MSE or Gaussian
 =====  ================  ==============  ========================  ==================
 
+Every one of them can have a mixture decoder instead (``n_modes`` K > 1, :meth:`_decode_modes`,
+likelihood block ``ForecastModel.emit_modes``): K Gaussians per target point with weights per
+point (``mode_weights="point"``) or one per task (``"trajectory"``), the mode summed out in the
+likelihood and drawn by ``Predictive``.
+
 Generative model (eq. 2): ``z ~ q(z | s_C)``, ``y_T ~ N(mu, sigma)(h_T, r*(H_C, Y_C, H_T), z)``;
 guide (eq. 3-5): ``z ~ q(z | s_T)`` with ``s_T = s(H_C ∪ H_T, Y_C ∪ Y_T)``. ``Trace_ELBO`` on
 this pair is eq. 5: ``E_q(z|s_T)[log p(Y_T | z, H_T, r*)] - KL(q(z|s_T) || q(z|s_C))``, the KL
