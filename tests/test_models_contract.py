@@ -44,9 +44,9 @@ def split(small_sim):
     return TaskSet(s.split("train")), TaskSet(s.split("val")), TaskSet(s.split("test"))
 
 
-def _fitted(name, split, tmp=None, steps=30, seed=0):
+def _fitted(name, split, tmp=None, steps=30, seed=0, config=None):
     tr, va, _ = split
-    m = build(name, SMALL[name], seed=seed)
+    m = build(name, SMALL[name] if config is None else config, seed=seed)
     fit(
         m,
         tr,
@@ -369,32 +369,11 @@ def test_prediction_encoding_gives_the_models_own_predictive(fitted, split, name
             assert len(pyro.get_param_store()) > 0  # the training path does
 
 
-def test_trajectory_modes_fit_save_load_and_are_seeded(split, tmp_path):
+def test_mixture_decoder_fits_saves_loads_and_is_seeded(split, tmp_path):
     """ARNP with ``n_modes=3`` speaks the whole interface: fit, checkpoint, load, predict."""
-    tr, va, te = split
+    te = split[2]
     cfg = {**SMALL["arnp"], "latent": False, "n_modes": 3}
-    models = []
-    for run in (tmp_path / "a", tmp_path / "b"):
-        m = build("arnp", cfg, seed=4)
-        fit(
-            m,
-            tr,
-            va,
-            FitConfig(
-                steps=12,
-                batch_size=8,
-                lr=3e-3,
-                val_every=6,
-                log_every=6,
-                checkpoint_every=6,
-                val_tasks=16,
-                val_samples=4,
-                seed=4,
-            ),
-            run_dir=run,
-            progress=False,
-        )
-        models.append(m)
+    models = [_fitted("arnp", split, tmp_path / r, steps=12, seed=4, config=cfg) for r in "ab"]
     b = te.batch(te.eval_pairs[:5])
     p = [predict(m, b, 16, seed=1) for m in models]
     assert torch.equal(p[0].loc, p[1].loc)  # same seed, same numbers
