@@ -1,4 +1,4 @@
-"""Decoders p(y_T | h_T, r*, z): a Gaussian per target point, or a mixture of K trajectory modes."""
+"""Decoders p(y_T | h_T, r*, z): a Gaussian per target point, or a mixture of K Gaussians."""
 
 from __future__ import annotations
 
