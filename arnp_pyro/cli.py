@@ -147,6 +147,7 @@ def _print_stats(sset, real_arg=None) -> None:
             "two-sample Kolmogorov-Smirnov statistic against the real I-80 changes: "
             + ", ".join(f"{k} {v:.3f}" for k, v in ks.items())
         )
+    _print_cv_deviation(sset, folder)
     print(f"kinds: {sset.kind_counts()}")
     if sim_seqs:
         print(f"lane changes by net lateral shift (in lane widths): {shift_classes(sset)}")
@@ -156,6 +157,34 @@ def _print_stats(sset, real_arg=None) -> None:
         f"other vehicles per scenario: median {float(per.median()) if len(per) else 0:.0f} "
         f"(scenarios with none: {len(sset) - len(per)})"
     )
+
+
+def _print_cv_deviation(sset, folder) -> None:
+    """The 3 s lateral deviation from constant velocity by phase, and how much of it the history
+    predicts, beside the real I-80 sequences' (the same stretch of forecast times)."""
+    from .data.kinematics import read_kinematics_folder
+    from .data.stats import (
+        cv_deviation_predictability,
+        cv_deviation_samples,
+        cv_deviation_table,
+        cv_t0_ranges,
+    )
+
+    real = read_kinematics_folder(folder) if folder else None
+    rng = cv_t0_ranges(real) if real is not None else None
+    here = cv_deviation_samples(sset, t0_range=rng)
+    if not here:
+        return
+    print(cv_deviation_table(here, cv_deviation_samples(real) if real is not None else None))
+    for name, d in (("this set", sset), ("real I-80", real)):
+        if d is None:
+            continue
+        p = cv_deviation_predictability(d, t0_range=rng if d is sset else None)
+        print(
+            f"{name}: spread of the deviation the history leaves unexplained (cross-validated "
+            "ridge regression on it; m): "
+            + ", ".join(f"{k} {v['residual_sd']:.2f} of {v['sd']:.2f}" for k, v in p.items())
+        )
 
 
 def cmd_ngsim_extract(a) -> int:

@@ -6,7 +6,10 @@
   the shift measured between the means of the first and last 0.5 s);
 * total lateral shift (m) of each lane change: between the means of the first and last 0.5 s,
   as above (where in the target lane the move ends, and how far it got in the sequence);
-* longitudinal speed (m/s) over all frames.
+* longitudinal speed (m/s) over all frames;
+* the lateral deviation from constant velocity (m) at a lead time (3 s by default), by
+  manoeuvre phase (:func:`cv_deviation_samples`): the part of the lateral motion that every
+  learned forecaster has to predict, read without any model.
 """
 
 from __future__ import annotations
@@ -27,6 +30,10 @@ __all__ = [
     "shift_class",
     "shift_classes",
     "SHIFT_CLASSES",
+    "cv_deviation_samples",
+    "cv_deviation_table",
+    "cv_t0_ranges",
+    "cv_deviation_predictability",
 ]
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
@@ -168,3 +175,169 @@ def shift_classes(sset) -> dict:
     """Counts of the lane changes of ``sset`` in each :func:`shift_class`."""
     got = [shift_class(v) for v in net_shift_lanes(sset).values()]
     return {c: got.count(c) for c in SHIFT_CLASSES}
+
+
+def _slope(t, x) -> float:
+    """Least-squares slope of ``x`` on ``t``."""
+    tc = t - t.mean()
+    return float((tc * (x - x.mean())).sum() / (tc * tc).sum())
+
+
+def _cv_deviations(t, x, kind, c) -> list[tuple[str, float, float, tuple]]:
+    """(phase, t0, deviation, history features) of each forecast time of one ego track (``c``:
+    the settings of :func:`cv_deviation_samples`). The features, read from the history alone,
+    are the constant-velocity slope, its change over the last second, the change over the
+    second before that, and the displacement over the history, all signed towards the change."""
+    from .tasks import phase_of
+
+    order = np.argsort(t)
+    sign = -1.0 if kind == "left" else 1.0
+    t, x = t[order], sign * x[order]
+    k = max(2, int(round(c["window_s"] / DT)) + 1)
+    lead = int(round(c["lead_s"] / DT))
+    hist = max(int(round(c["history_s"] / DT)), 2 * int(round(1.0 / DT)) + k - 1)
+    step = max(1, int(round(c["step_s"] / DT)))
+    one = int(round(1.0 / DT))
+    out = []
+    # a t0 needs a full history and the frame at t0 + lead; the grid is that of the task builder
+    for i in range(hist, len(t) - lead, step):
+        v0, v1, v2 = (
+            _slope(t[j - k + 1 : j + 1], x[j - k + 1 : j + 1]) for j in (i, i - one, i - 2 * one)
+        )
+        dev = x[i + lead] - (x[i] + v0 * (t[i + lead] - t[i]))
+        feats = (v0, v0 - v1, v1 - v2, x[i] - x[i - hist])
+        out.append((phase_of(kind, float(t[i]), c["horizon_s"]), float(t[i]), float(dev), feats))
+    return out
+
+
+def _cv_rows(sset, lead_s, history_s, horizon_s, step_s, window_s, t0_range=None) -> dict:
+    """{phase: [(deviation, features)]} of every ego track of ``sset``."""
+    for name, v in (("lead_s", lead_s), ("history_s", history_s), ("step_s", step_s),
+                    ("window_s", window_s)):  # fmt: skip
+        if not v > 0:
+            raise ValueError(f"{name} must be > 0, got {v}")
+    c = dict(lead_s=lead_s, history_s=history_s, horizon_s=horizon_s, step_s=step_s,
+             window_s=window_s)  # fmt: skip
+    kinds = sset.scenarios.set_index("scenario_id")["kind"]
+    tr = sset.tracks
+    got: dict[str, list] = {}
+    for sid, g in tr[tr["is_ego"]].groupby("scenario_id", sort=False):
+        rows = _cv_deviations(g["t"].to_numpy(float), g["x"].to_numpy(float), kinds[sid], c)
+        for phase, t0, dev, feats in rows:
+            lo, hi = (t0_range or {}).get(phase, (-np.inf, np.inf))
+            if lo - 1e-9 <= t0 <= hi + 1e-9:
+                got.setdefault(phase, []).append((dev, feats, t0))
+    return got
+
+
+def cv_deviation_samples(
+    sset,
+    lead_s: float = 3.0,
+    history_s: float = 3.0,
+    horizon_s: float = 4.0,
+    step_s: float = 0.5,
+    window_s: float = 0.5,
+    t0_range: dict | None = None,
+) -> dict:
+    """The ego's lateral position ``lead_s`` after each forecast time minus its constant-velocity
+    extrapolation, by phase (``before``, ``crossing``, ``after``, ``keep``; arrays, m).
+
+    The velocity is the least-squares slope of the last ``window_s`` of positions, as in the
+    constant-velocity baseline; forecast times are every ``step_s`` with ``history_s`` of history
+    (the task builder's evaluation grid), the phase that of
+    :func:`~arnp_pyro.data.tasks.phase_of` for ``horizon_s``. Deviations are signed towards the
+    change (positive: further than constant velocity in the direction of the change; keeps as
+    recorded). ``t0_range`` {phase: (lo, hi)} keeps only the forecast times in range, so that two
+    sets whose sequences cover different stretches around the crossing are compared on the same
+    stretch (:func:`cv_t0_ranges`).
+    """
+    rows = _cv_rows(sset, lead_s, history_s, horizon_s, step_s, window_s, t0_range)
+    return {p: np.asarray([r[0] for r in v]) for p, v in rows.items()}
+
+
+def cv_t0_ranges(sset, lead_s: float = 3.0, history_s: float = 3.0, horizon_s: float = 4.0,
+                 step_s: float = 0.5, window_s: float = 0.5) -> dict:  # fmt: skip
+    """{phase: (earliest, latest forecast time)} of :func:`cv_deviation_samples` on ``sset``."""
+    rows = _cv_rows(sset, lead_s, history_s, horizon_s, step_s, window_s)
+    return {p: (min(r[2] for r in v), max(r[2] for r in v)) for p, v in rows.items()}
+
+
+MIN_PREDICTABILITY_N = 100  # forecasts of a phase, at the least, for its regression
+RIDGE = 10.0  # ridge penalty of the regression, on standardised features
+
+
+def _quadratic(f: np.ndarray) -> np.ndarray:
+    """[n, 1 + m + m (m + 1) / 2]: a constant, the features and their pairwise products."""
+    m = f.shape[1]
+    cols = [np.ones(len(f))] + [f[:, a] for a in range(m)]
+    cols += [f[:, a] * f[:, b] for a in range(m) for b in range(a, m)]
+    return np.stack(cols, 1)
+
+
+def cv_deviation_predictability(
+    sset, lead_s: float = 3.0, t0_range: dict | None = None, seed: int = 0, **grid
+) -> dict:
+    """How much of the deviation of :func:`cv_deviation_samples` the history predicts, by phase
+    and over the lane changes (``changes``): {phase: {n, sd, residual_sd, r2}}.
+
+    A ridge regression (penalty :data:`RIDGE`), quadratic in the four standardised history
+    features of each forecast (constant-velocity slope, its change over the last second and over
+    the second before, displacement over the history), is fitted on one half of the forecasts
+    and scored on the other, both ways (halves drawn with ``seed``); phases with fewer than
+    :data:`MIN_PREDICTABILITY_N` forecasts are left out. ``residual_sd`` is the spread that no
+    forecaster reading those features removes: a simulator whose residual spread is smaller than
+    the real one's makes the future easier to read from the past than it is. ``grid``: the
+    ``history_s``, ``horizon_s``, ``step_s``, ``window_s`` of :func:`cv_deviation_samples`.
+    """
+    c = dict(history_s=3.0, horizon_s=4.0, step_s=0.5, window_s=0.5)
+    unknown = sorted(set(grid) - set(c))
+    if unknown:
+        raise ValueError(f"unknown grid settings {unknown}; known: {sorted(c)}")
+    rows = _cv_rows(sset, lead_s, t0_range=t0_range, **{**c, **grid})
+    changes = [r for p, v in rows.items() if p != "keep" for r in v]
+    out = {}
+    for name, v in (*rows.items(), ("changes", changes)):
+        y = np.asarray([r[0] for r in v])
+        f = np.asarray([r[1] for r in v], dtype=float).reshape(len(v), 4)
+        if len(y) < MIN_PREDICTABILITY_N:
+            continue
+        idx = np.random.default_rng(seed).permutation(len(y))
+        halves = (idx[: len(y) // 2], idx[len(y) // 2 :])
+        res = []
+        for fit_on, score_on in (halves, halves[::-1]):
+            mu, sd = f[fit_on].mean(0), f[fit_on].std(0) + 1e-9  # standardised on the fitted half
+            X, Xs = _quadratic((f[fit_on] - mu) / sd), _quadratic((f[score_on] - mu) / sd)
+            pen = RIDGE * np.eye(X.shape[1])
+            pen[0, 0] = 0.0  # the constant is not shrunk
+            w = np.linalg.solve(X.T @ X + pen, X.T @ y[fit_on])
+            res.append(y[score_on] - Xs @ w)
+        r = np.concatenate(res)
+        r2 = float(1 - r.var() / y.var()) if y.var() > 0 else float("nan")
+        out[name] = {"n": len(y), "sd": float(y.std()), "residual_sd": float(r.std()), "r2": r2}
+    return out
+
+
+def cv_deviation_table(sim: dict, real: dict | None, lead_s: float = 3.0) -> str:
+    """Markdown table of :func:`cv_deviation_samples` by phase, simulated beside real (quantiles
+    of the absolute deviation, and the K-S statistic of the signed ones where real is given)."""
+    from scipy.stats import ks_2samp
+
+    lines = [
+        f"| phase | source | n | abs. deviation from constant velocity at {lead_s:g} s (m): "
+        "p10 | p25 | p50 | p75 | p90 | K-S (signed) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for phase in ("before", "crossing", "after", "keep"):
+        for src, d in (("simulated", sim), ("real", real)):
+            if d is None or phase not in d or not len(d[phase]):
+                continue
+            q = np.quantile(np.abs(d[phase]), QUANTILES)
+            ks = ""
+            if src == "simulated" and real is not None and len(real.get(phase, ())):
+                ks = f"{ks_2samp(d[phase], real[phase]).statistic:.3f}"
+            lines.append(
+                f"| {phase} | {src} | {len(d[phase])} | "
+                + " | ".join(f"{v:.2f}" for v in q)
+                + f" | {ks} |"
+            )
+    return "\n".join(lines)

@@ -1,0 +1,82 @@
+"""The model-free lateral statistics of :mod:`arnp_pyro.data.stats`, against closed forms."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from arnp_pyro.data.schema import DT, ScenarioSet, scenario_row
+from arnp_pyro.data.stats import (
+    cv_deviation_predictability,
+    cv_deviation_samples,
+    cv_t0_ranges,
+)
+
+
+def _ego_set(tracks: list[tuple[str, np.ndarray, np.ndarray]]) -> ScenarioSet:
+    """An ego-only set of (kind, t, x) tracks."""
+    frames, rows = [], []
+    for i, (kind, t, x) in enumerate(tracks):
+        sid = f"s{i}"
+        n = len(t)
+        frames.append(
+            pd.DataFrame(
+                {
+                    "scenario_id": sid, "agent_id": 1, "is_ego": True, "frame": np.arange(n),
+                    "t": t, "x": x, "y": 8.0 * t, "vx": np.gradient(x, DT), "vy": 8.0,
+                    "ax": 0.0, "ay": 0.0, "length": 4.6, "width": 1.85, "lane_id": -1,
+                }
+            )
+        )  # fmt: skip
+        rows.append(scenario_row(sid, kind, "test", "test"))
+    return ScenarioSet(pd.concat(frames, ignore_index=True), pd.DataFrame(rows), {}, "test")
+
+
+T = np.round(np.arange(-80, 41) * DT, 6)  # -8 .. +4 s
+
+
+def test_deviation_of_a_constant_acceleration_is_10_5_a():
+    """x = a t^2: the slope of the last 0.5 s is the speed at t0 - 0.25 s, so the position 3 s
+    on lies a (9 + 6 * 0.25) = 10.5 a past the extrapolation, at every t0; signed towards the
+    change (left is negative x)."""
+    a = 0.05
+    d = cv_deviation_samples(_ego_set([("right", T, a * T**2), ("left", T, -a * T**2)]))
+    assert set(d) == {"before", "crossing", "after"}
+    got = np.concatenate(list(d.values()))
+    np.testing.assert_allclose(got, 10.5 * a, rtol=1e-9)
+    # t0 every 0.5 s from -5 s (3 s of history) to +1 s (3 s of lead left), twice
+    assert len(got) == 2 * 13
+    assert len(d["before"]) == 2 * 2 and len(d["crossing"]) == 2 * 8  # t0 -5, -4.5 | -4 .. -0.5
+    # a keep keeps the recorded sign
+    assert cv_deviation_samples(_ego_set([("keep", T, -a * T**2)]))["keep"][0] == pytest.approx(
+        -10.5 * a
+    )
+
+
+def test_t0_ranges_select_the_forecast_times():
+    s = _ego_set([("right", T, 0.05 * T**2)])
+    r = cv_t0_ranges(s)
+    assert r == {"before": (-5.0, -4.5), "crossing": (-4.0, -0.5), "after": (0.0, 1.0)}
+    d = cv_deviation_samples(s, t0_range={"crossing": (-2.0, -1.0), "after": (9.0, 9.0)})
+    assert len(d["crossing"]) == 3 and "after" not in d and len(d["before"]) == 2
+    with pytest.raises(ValueError, match="lead_s"):
+        cv_deviation_samples(s, lead_s=0.0)
+
+
+def test_predictability_tells_a_readable_future_from_noise():
+    """Curvatures drawn per track: the history's speed change gives the deviation away (R^2
+    near 1). A speed that takes an independent step each second (a random walk): what it does
+    after t0 is independent of the history, so nothing in it helps (R^2 near 0, residual spread
+    the deviation's own)."""
+    rng = np.random.default_rng(0)
+    readable = [("right", T, a * T**2) for a in rng.uniform(-0.1, 0.1, 60)]
+    p = cv_deviation_predictability(_ego_set(readable))
+    assert p["changes"]["r2"] > 0.97 and p["changes"]["n"] == 60 * 13
+    noisy = []
+    for _ in range(60):
+        steps = rng.normal(0.0, 0.3, len(T) // 10 + 1)
+        v = np.repeat(np.cumsum(steps), 10)[: len(T)]  # a new speed each second
+        noisy.append(("right", T, np.cumsum(v) * DT))
+    q = cv_deviation_predictability(_ego_set(noisy))["changes"]
+    assert q["r2"] < 0.15 and q["residual_sd"] > 0.9 * q["sd"]
+    with pytest.raises(ValueError, match="unknown grid"):
+        cv_deviation_predictability(_ego_set(readable), horizon=4.0)
