@@ -195,3 +195,50 @@ def test_real_i80_changes_by_net_shift(real_folder):
 
     want = {"one_lane": 142, "under_half_lane": 16, "over_1_5_lanes": 3, "wrong_direction": 4}
     assert shift_classes(load_any(real_folder)) == want
+
+
+def test_final_offset_mean_moves_where_every_change_ends():
+    """``final_offset_mean`` -0.4 m ends each change 0.4 m short of the target lane's centre,
+    in its own direction, and changes no other draw: the same scenarios, the same net shifts
+    less 0.4 m (the ego keeps 0.3 of its in-lane weave during the move, and a nearer target
+    moves the crossing, so the window, a little: hence the tolerances)."""
+    from arnp_pyro.data.stats import net_shift_lanes
+
+    over = dict(n_scenarios=12, seed=3, keep_fraction=0.0, final_offset_sd=0.0)
+    a = net_shift_lanes(simulate(**over))
+    b = net_shift_lanes(simulate(**over, final_offset_mean=-0.4))
+    assert a.keys() == b.keys() and len(a) == 12
+    d = np.array([b[k] - a[k] for k in a]) * LANE_WIDTH
+    assert abs(np.median(d) + 0.4) < 0.01 and np.abs(d + 0.4).max() < 0.1, d
+    with pytest.raises(ValueError, match="final_offset_mean"):
+        simulate(n_scenarios=1, final_offset_mean=2.0)
+
+
+def test_progress_rate_varies_the_pace_of_the_move_alone():
+    """``progress_rate_sd`` runs each change on its own clock: the lateral speed profile of a
+    change gets more ups and downs, its median pace stays, and every other draw of the scenario
+    stays what it was (the clock has its own random stream), so keeps are unchanged. (A change
+    may still land on another attempt, where the new pace no longer fits the window.)"""
+    over = dict(n_scenarios=16, seed=8, p_abort=0.0, p_two_phase=0.0, asymmetry_sigma=0.0,
+                weave_sd_median=0.0)  # fmt: skip
+    a, b = simulate(**over), simulate(**over, progress_rate_sd=0.6, progress_rate_tau_s=1.0)
+    assert list(a.scenarios["kind"]) == list(b.scenarios["kind"])
+    keeps = a.scenarios.loc[a.scenarios["kind"] == "keep", "scenario_id"]
+    assert len(keeps)
+    ka, kb = (s.tracks[s.tracks["scenario_id"].isin(keeps)] for s in (a, b))
+    pd.testing.assert_frame_equal(ka, kb)
+
+    def turns(s):  # sign changes of the ego's lateral acceleration within -3..+3 s of changes
+        e = s.ego[(s.ego["t"].abs() <= 3.0)]
+        e = e[~e["scenario_id"].isin(keeps)]
+        return np.mean([
+            (np.diff(np.sign(np.diff(g["vx"].to_numpy()))) != 0).sum()
+            for _, g in e.groupby("scenario_id")
+        ])  # fmt: skip
+
+    assert turns(a) <= 2.0 < 4.0 < turns(b)
+    pa, pb = (summarise(*lane_change_samples(s))["shift_duration_10_90"]["p50"] for s in (a, b))
+    assert abs(pb - pa) < 0.25 * pa
+    for bad in (dict(progress_rate_sd=-0.1), dict(progress_rate_tau_s=0.0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            simulate(n_scenarios=1, **bad)

@@ -101,6 +101,12 @@ class SimConfig:
     p_abort: float = 0.1  # an aborted attempt (towards the target lane and back) comes first
     drift_max: float = 0.6  # m, largest drift towards the marking before the move
     final_offset_sd: float = 0.15  # m, where in the target lane the move ends (off its centre)
+    final_offset_mean: float = 0.0  # m past the target lane's centre, along the change (< 0: short)
+    # the change's pace varies along the way: its clock runs at exp(u - sd^2 / 2) times real time,
+    # u an Ornstein-Uhlenbeck process with this stationary s.d. and correlation time, so the
+    # lateral speed a history shows does not fix the rest of the move (0: one smooth profile)
+    progress_rate_sd: float = 0.0
+    progress_rate_tau_s: float = 1.5
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -124,6 +130,15 @@ class SimConfig:
             v = getattr(self, name)
             if not 0 <= v <= 1:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if not 0 <= self.progress_rate_sd <= 2.0:
+            raise ValueError(f"progress_rate_sd must be in [0, 2], got {self.progress_rate_sd}")
+        if not self.progress_rate_tau_s > 0:
+            raise ValueError(f"progress_rate_tau_s must be > 0, got {self.progress_rate_tau_s}")
+        if not abs(self.final_offset_mean) <= 0.5 * LANE_WIDTH:
+            raise ValueError(
+                f"final_offset_mean must be in [-{0.5 * LANE_WIDTH}, {0.5 * LANE_WIDTH}] m, "
+                f"got {self.final_offset_mean}"
+            )
         if not 0 <= self.final_offset_sd <= 0.5 * LANE_WIDTH:
             raise ValueError(
                 f"final_offset_sd must be in [0, {0.5 * LANE_WIDTH}] m, got {self.final_offset_sd}"
@@ -190,6 +205,28 @@ class _Lateral:
         self.drift_len = rng.uniform(2.0, 5.0)
         self.noise = rng.normal()
         self.final_offset = rng.normal(0.0, cfg.final_offset_sd)
+        self.clock = None  # [steps] the change's own clock (s), where its pace varies
+
+    def vary_pace(self, cfg: SimConfig, rng, steps: int) -> None:
+        """Draw the change's clock (:attr:`SimConfig.progress_rate_sd`) from its own ``rng``, so
+        that every other draw of the scenario stays what it is without it."""
+        if cfg.progress_rate_sd <= 0:
+            return
+        a = np.exp(-DT / cfg.progress_rate_tau_s)
+        e = rng.normal(size=steps) * np.sqrt(1 - a * a)
+        u = np.empty(steps)
+        u[0] = rng.normal()
+        for i in range(1, steps):
+            u[i] = a * u[i - 1] + e[i]
+        sd = cfg.progress_rate_sd
+        rate = np.exp(sd * u - 0.5 * sd * sd)  # mean 1: the median duration stays the same
+        self.clock = np.concatenate([[0.0], np.cumsum(rate[:-1]) * DT])  # [steps]
+
+    def elapsed(self, k: int, start: int) -> float:
+        """Seconds of the change's clock from step ``start`` to step ``k``."""
+        if self.clock is None:
+            return k * DT - start * DT
+        return float(self.clock[k] - self.clock[start])
 
     def duration(self, cfg: SimConfig, speed: float) -> float:
         d = cfg.lc_duration_median * (max(speed, 1.0) / 7.5) ** cfg.duration_speed_exponent
@@ -306,6 +343,7 @@ def simulate_world(
 
     centre = (lane0 - 0.5) * LANE_WIDTH
     lat = _Lateral(cfg, rng, direction)
+    lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
     t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
     politeness = rng.uniform(0.0, 0.5)
     b_safe = rng.uniform(1.0, 2.0)
@@ -332,7 +370,9 @@ def simulate_world(
     abort_done = not lat.abort
     x_start, duration = 0.0, lat.duration(cfg, v_a)
     marking = (min(lane_a, lane_b)) * LANE_WIDTH
-    target_centre = (lane_b - 0.5) * LANE_WIDTH + lat.final_offset
+    target_centre = (
+        (lane_b - 0.5) * LANE_WIDTH + direction * cfg.final_offset_mean + lat.final_offset
+    )
     in_target = lane0 == lane_b
 
     def gaps_to_ego(members):
@@ -368,7 +408,7 @@ def simulate_world(
         xk = centre + wander
         if kind != "keep":
             if started is not None:
-                frac = lat.move_at(tk - started * DT, duration)
+                frac = lat.move_at(lat.elapsed(k, started), duration)
                 xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
             elif tk >= t_int:
                 xk[ego] += lat.drift_at(tk - t_int)
