@@ -26,8 +26,11 @@ Model
   warped (asymmetric profiles: the peak speed early or late), sometimes in two phases with a
   pause between them; a drift towards the marking before the move; durations lognormal and
   shorter at higher speed; aborted attempts (a move towards the target lane and back before the
-  real change); and in-lane weaving of every driver (a smooth offset: an Ornstein-Uhlenbeck
-  lateral speed, integrated and pulled back to the lane centre, its size varying by driver).
+  real change); where in the target lane the change ends (``final_offset_mean``,
+  ``final_offset_sd``); optionally a pace that varies along the move (``progress_rate_sd``: the
+  quintic runs on a clock whose rate is log-Ornstein-Uhlenbeck); and in-lane weaving of every
+  driver (a smooth offset: an Ornstein-Uhlenbeck lateral speed, integrated and pulled back to
+  the lane centre, its size varying by driver).
 * Vehicles: cars and a few trucks (longer, wider, slower to accelerate).
 * Regimes: ``i80`` congested (lane speeds about 4-11 m/s, strong oscillations) and ``us101``
   (about 11-18 m/s).
