@@ -67,3 +67,25 @@ def test_sim2real_zero_shot_script(tmp_path):
     )
     with pytest.raises(SystemExit, match="--model-seed 4"):
         mod.main(args + ["--ensemble-seeds", "0,4"])
+
+
+def test_sim_calibration_script(tmp_path, real_folder):
+    """The settings comparison runs on two small simulated sets and reads the real sequences:
+    the end-offset spread that matches the real total shifts (``tests/test_simulator.py``)
+    shows here as the smaller shift K-S, and nothing is unexplained beyond the whole spread."""
+    path = SCRIPT.parent / "sim_calibration.py"
+    spec = importlib.util.spec_from_file_location("sim_calibration", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    base = {"p_abort": 0.0, "vehicles_per_lane": 3}
+    wide = {**base, "final_offset_sd": 0.8}
+    args = ["--data", str(real_folder), "--out", str(tmp_path), "--n", "40"]
+    assert mod.main(args + [json.dumps(base), json.dumps(wide)]) == 0
+    res = json.loads((tmp_path / "calibration.json").read_text())
+    a, b = (res["settings"][json.dumps(s, sort_keys=True)] for s in (base, wide))
+    assert b["ks_marginals"]["lateral_shift"] < a["ks_marginals"]["lateral_shift"]
+    for r in (a, b, res["real"]):
+        assert r["unexplained_sd"]["changes"] <= 1.05 * r["deviation_sd"]["changes"]
+        assert r["unexplained_sd"]["changes"] > 0.1
+    assert set(a["ks_deviation"]) == {"before", "crossing", "after"}
+    assert len(list(tmp_path.glob("sim-n40-*"))) == 2  # cached for a rerun

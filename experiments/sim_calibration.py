@@ -1,0 +1,122 @@
+"""Simulator settings against the real I-80 sequences, without a model.
+
+For each settings object (``SimConfig`` overrides as JSON), one simulated set is drawn and
+compared with the real train and validation splits (the test split is left for the models):
+
+* the two-sample K-S statistics of the four lane-change marginals of ``arnp simulate --stats``
+  (peak lateral speed, 10-90 % duration, total shift, speed; against every real change, as there);
+* by phase, the K-S statistic of the 3 s lateral deviation from constant velocity, and the
+  spread of it that the history leaves unexplained
+  (:func:`arnp_pyro.data.stats.cv_deviation_predictability`), beside the real one. A simulator
+  whose unexplained spread is smaller than the real one makes the future easier to read from
+  the past than it is, and a model trained on it will be too sure of itself on real data.
+
+    python experiments/sim_calibration.py --data ../shared/data/ngsim_i80_lane_change_kinematics \
+        --out runs/simcal --n 300 '{"p_abort": 0.0, "drift_max": 0.3}' '{"p_abort": 0.0, ...}'
+
+Writes ``OUT/calibration.json`` and prints a markdown table; simulated sets are cached in OUT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["main", "compare"]
+
+PHASES = ("before", "crossing", "after")
+
+
+def compare(sim, real_fit, real_changes) -> dict:
+    """The statistics of one simulated set against the real ones (see the module docstring)."""
+    from scipy.stats import ks_2samp
+
+    from arnp_pyro.data.stats import (
+        cv_deviation_predictability,
+        cv_deviation_samples,
+        cv_t0_ranges,
+        ks_statistics,
+        lane_change_samples,
+        samples,
+    )
+
+    rng = cv_t0_ranges(real_fit)
+    here, there = cv_deviation_samples(sim, t0_range=rng), cv_deviation_samples(real_fit)
+    pred = cv_deviation_predictability(sim, t0_range=rng)
+    return {
+        "ks_marginals": ks_statistics(samples(*lane_change_samples(sim)), samples(*real_changes)),
+        "ks_deviation": {
+            p: float(ks_2samp(here[p], there[p]).statistic)
+            for p in PHASES
+            if len(here.get(p, ())) and len(there.get(p, ()))
+        },
+        "unexplained_sd": {p: v["residual_sd"] for p, v in pred.items()},
+        "deviation_sd": {p: v["sd"] for p, v in pred.items()},
+    }
+
+
+def _table(rows: dict, real: dict) -> str:
+    head = ["settings", "K-S marginals (max)", *(f"K-S dev. {p}" for p in PHASES),
+            *(f"unexplained / total, {p}" for p in (*PHASES, "changes"))]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def cells(r):
+        out = []
+        for p in (*PHASES, "changes"):
+            u, s = r["unexplained_sd"].get(p), r["deviation_sd"].get(p)
+            out.append("-" if u is None else f"{u:.2f} / {s:.2f}")
+        return out
+
+    for name, r in rows.items():
+        ks = [f"{r['ks_deviation'].get(p, float('nan')):.3f}" for p in PHASES]
+        lines.append(f"| `{name}` | {max(r['ks_marginals'].values()):.3f} | "
+                     + " | ".join(ks + cells(r)) + " |")  # fmt: skip
+    lines.append("| real (train + val) | - | - | - | - | " + " | ".join(cells(real)) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("settings", nargs="+", help="SimConfig overrides, one JSON object each")
+    ap.add_argument("--data", required=True, help="the real I-80 kinematics folder")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--n", type=int, default=300, help="simulated scenarios per setting")
+    ap.add_argument("--seed", type=int, default=11, help="simulator seed")
+    ap.add_argument("--split-seed", type=int, default=0, help="the real splits' seed")
+    a = ap.parse_args(argv)
+
+    from arnp_pyro.data import load_any
+    from arnp_pyro.data.kinematics import real_i80_samples
+    from arnp_pyro.data.schema import ScenarioSet
+    from arnp_pyro.data.simulator import simulate
+    from arnp_pyro.data.stats import cv_deviation_predictability
+    from arnp_pyro.inference.sim2real import settings_digest
+
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    real = load_any(a.data).with_split(seed=a.split_seed)
+    test = set(real.split("test").scenarios["scenario_id"])
+    real_fit = real.subset([s for s in real.scenarios["scenario_id"] if s not in test])
+    real_changes = real_i80_samples(a.data)
+    rp = cv_deviation_predictability(real_fit)
+    real_row = {"unexplained_sd": {p: v["residual_sd"] for p, v in rp.items()},
+                "deviation_sd": {p: v["sd"] for p, v in rp.items()}}  # fmt: skip
+    rows = {}
+    for text in a.settings:
+        over = json.loads(text)
+        cache = out / f"sim-n{a.n}-s{a.seed}-{settings_digest(over)}"
+        if cache.exists():
+            sim = ScenarioSet.load(cache)
+        else:
+            sim = simulate(n_scenarios=a.n, seed=a.seed, regime="i80", **over).ego_only()
+            sim.save(cache)
+        rows[json.dumps(over, sort_keys=True)] = compare(sim, real_fit, real_changes)
+    res = {"n": a.n, "seed": a.seed, "split_seed": a.split_seed, "real": real_row, "settings": rows}
+    (out / "calibration.json").write_text(json.dumps(res, indent=1))
+    print(_table(rows, real_row))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
