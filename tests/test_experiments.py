@@ -89,3 +89,31 @@ def test_sim_calibration_script(tmp_path, real_folder):
         assert r["unexplained_sd"]["changes"] > 0.1
     assert set(a["ks_deviation"]) == {"before", "crossing", "after"}
     assert len(list(tmp_path.glob("sim-n40-*"))) == 2  # cached for a rerun
+
+
+def test_phase_spread_reads_the_mixture_of_the_samples_at_3_s():
+    """Two samples with lateral means -1 and +1 and s.d. 1 at every target: the predictive at
+    3 s has mean 0 and s.d. sqrt(2) (mean variance plus variance of the means); a forecast
+    whose 3 s target is padding is left out."""
+    import torch
+
+    from arnp_pyro.inference.evaluate import Forecasts
+
+    path = SCRIPT.parent / "phase_spread.py"
+    spec = importlib.util.spec_from_file_location("phase_spread", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    B, Nt = 3, 40
+    loc = torch.zeros(2, B, Nt, 2)
+    loc[0, ..., 0], loc[1, ..., 0] = -1.0, 1.0
+    lead = (torch.arange(1, Nt + 1) * 0.1).expand(B, Nt)
+    mask = torch.ones(B, Nt, dtype=torch.bool)
+    mask[2, 29] = False  # the 3 s target of the third forecast
+    y = torch.arange(B, dtype=torch.float)[:, None, None].expand(B, Nt, 2).clone()
+    f = Forecasts(loc, torch.ones_like(loc), loc, y, mask, lead, ["a", "b", "c"],
+                  phase=["crossing", "keep", "after"])  # fmt: skip
+    m, sd, truth, ph = mod.at_lead(f)
+    np.testing.assert_allclose(m, 0.0, atol=1e-6)
+    np.testing.assert_allclose(sd, np.sqrt(2.0), rtol=1e-6)
+    np.testing.assert_allclose(truth, [0.0, 1.0])
+    assert list(ph) == ["crossing", "keep"]
