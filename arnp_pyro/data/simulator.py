@@ -106,8 +106,9 @@ class SimConfig:
     final_offset_sd: float = 0.15  # m, where in the target lane the move ends (off its centre)
     final_offset_mean: float = 0.0  # m past the target lane's centre, along the change (< 0: short)
     # the change's pace varies along the way: its clock runs at exp(u - sd^2 / 2) times real time,
-    # u an Ornstein-Uhlenbeck process with this stationary s.d. and correlation time, so the
-    # lateral speed a history shows does not fix the rest of the move (0: one smooth profile)
+    # u an Ornstein-Uhlenbeck process with this stationary s.d. and correlation time (0: one
+    # smooth profile). Meant to keep a history from fixing the rest of the move; measured, the
+    # history still reads the pace (README, "What the history leaves unexplained")
     progress_rate_sd: float = 0.0
     progress_rate_tau_s: float = 1.5
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
