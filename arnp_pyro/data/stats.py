@@ -211,7 +211,7 @@ def _cv_deviations(t, x, kind, c) -> list[tuple[str, float, float, tuple]]:
 
 
 def _cv_rows(sset, lead_s, history_s, horizon_s, step_s, window_s, t0_range=None) -> dict:
-    """{phase: [(deviation, features)]} of every ego track of ``sset``."""
+    """{phase: [(deviation, features, t0)]} of every ego track of ``sset``."""
     for name, v in (("lead_s", lead_s), ("history_s", history_s), ("step_s", step_s),
                     ("window_s", window_s)):  # fmt: skip
         if not v > 0:
