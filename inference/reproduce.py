@@ -42,7 +42,7 @@ from .intent import intent_lines, intent_summary, plot_intent_of
 from .metrics import horizon_index
 from .predict import mixture_draws
 from .study import fit_fields
-from .svi import FitConfig, fit
+from .svi import FitConfig, fit, torch_threads
 
 __all__ = [
     "ReproduceConfig",
@@ -709,8 +709,11 @@ def reproduce(
     cfg = (cfg or ReproduceConfig()).resolved()
     if cfg.sim2real:
         check_sim2real_settings(cfg)
-    torch.set_num_threads(cfg.threads or max(1, min(torch.get_num_threads(), 2)))
-    out = Path(out_dir)
+    with torch_threads(cfg.threads or min(torch.get_num_threads(), 2)):
+        return _reproduce(cfg, Path(out_dir), progress)
+
+
+def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     figdir = out / "figures"
     t_all = time.time()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -48,6 +49,7 @@ __all__ = [
     "TraceIWAE",
     "fit_residual_scale",
     "fit_config_for",
+    "torch_threads",
 ]
 
 
@@ -70,7 +72,7 @@ class FitConfig:
     checkpoint_every: int = 250
     log_every: int = 25
     seed: int = 0
-    num_threads: int | None = None
+    num_threads: int | None = None  # torch threads while fitting (None: the caller's)
 
     def __post_init__(self):
         positive = ("batch_size", "val_every", "val_tasks", "val_samples", "checkpoint_every",
@@ -404,6 +406,20 @@ def _finish(loop: _Loop, train: TaskSet, val: TaskSet | None, end: int) -> None:
         loop.save(end, "best.pt")
 
 
+@contextmanager
+def torch_threads(n: int | None):
+    """Run the block with ``n`` torch intra-op threads (None or 0: as they are), then give the
+    caller back its own number: a library call must not change the process's thread count."""
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
 def fit(
     model,
     train: TaskSet,
@@ -422,11 +438,14 @@ def fit(
     record every ``log_every`` steps with a validation every ``val_every`` (:meth:`_Loop.validate`),
     a checkpoint every ``checkpoint_every`` (:meth:`_Loop.save`), early stopping on patience.
     """
+    cfg = config or FitConfig()
+    with torch_threads(cfg.num_threads):
+        return _fit(model, train, val, cfg, run_dir, resume, progress, run_info)
+
+
+def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info) -> FitResult:
     from tqdm.auto import tqdm
 
-    cfg = config or FitConfig()
-    if cfg.num_threads:
-        torch.set_num_threads(cfg.num_threads)
     run_dir = Path(run_dir) if run_dir is not None else None
     pyro.clear_param_store()
     pyro.set_rng_seed(cfg.seed)

@@ -65,6 +65,27 @@ def test_same_seed_same_numbers(split_tasks):
     assert not torch.equal(_params(a), _params(c))
 
 
+def test_fit_uses_its_threads_and_gives_the_caller_back_its_own(split_tasks, monkeypatch):
+    from pyro.optim.clipped_adam import ClippedAdam
+
+    seen = []
+    step = ClippedAdam.step
+
+    def spy(self, *a, **k):  # the thread count while a training step runs
+        seen.append(torch.get_num_threads())
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(ClippedAdam, "step", spy)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        _fit(split_tasks, steps=3, num_threads=1)
+        assert seen == [1, 1, 1]
+        assert torch.get_num_threads() == 2  # was left at 1: every later test ran on one thread
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_interrupted_and_resumed_equals_uninterrupted(split_tasks, tmp_path):
     full, rfull = _fit(split_tasks, tmp_path / "full", steps=12)
     _fit(split_tasks, tmp_path / "cut", steps=6)  # "interrupted" after its step-6 checkpoint
@@ -163,7 +184,6 @@ def _cv_reference(train, test):
 
 @pytest.mark.slow
 def test_arnp_learns_a_better_predictive_than_constant_velocity(tmp_path):
-    torch.set_num_threads(2)
     s = simulate(n_scenarios=60, seed=11).with_split(seed=0)
     tc = TaskConfig(eval_t0_step_s=1.0)
     tr, va, te = (TaskSet(s.split(k), tc) for k in ("train", "val", "test"))
