@@ -22,8 +22,11 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/arnp reproduce --quick --out $(OUT)
 
+# two pytest-xdist workers, whole files each (a file's module fixtures are built once); the
+# tests' conftest gives each worker its share of the cores. TEST_WORKERS=0: one process
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider tests; rc=$$?; \
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadfile tests; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 
 lint: $(STAMP)

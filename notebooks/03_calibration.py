@@ -38,7 +38,7 @@ from arnp_pyro.inference.intent import intent_samples, intent_summary
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_intent, plot_reliability_diagram
 
-torch.set_num_threads(2)
+torch.set_num_threads(int(os.environ.get("ARNP_THREADS", "2")))  # tests: one per worker
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"
 N_SCENARIOS, STEPS = (40, 150) if SMALL else (300, 2000)
 MODELS = ("arnp", "rkhs", "blr", "cv") if SMALL else ("arnp", "anp", "rmin", "rkhs", "blr", "cv")

@@ -39,7 +39,7 @@ from arnp_pyro.inference.sim2real import sim_to_real
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_curve
 
-torch.set_num_threads(2)
+torch.set_num_threads(int(os.environ.get("ARNP_THREADS", "2")))  # tests: one per worker
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"
 N_SCENARIOS, STEPS, N_NEW, FT_STEPS = (40, 150, 5, 60) if SMALL else (300, 2000, 10, 300)
 root = os.environ.get("ARNP_DATA")

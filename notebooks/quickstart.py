@@ -28,7 +28,7 @@ from arnp_pyro.inference.metrics import horizon_metrics
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_fan_chart
 
-torch.set_num_threads(2)
+torch.set_num_threads(int(os.environ.get("ARNP_THREADS", "2")))  # tests: one per worker
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"
 N_SCENARIOS, STEPS = (40, 150) if SMALL else (300, 2000)
 
