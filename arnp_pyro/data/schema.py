@@ -197,7 +197,8 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
             f"{where}column 'is_ego': agent {a} of scenario {s!r} is the ego on some rows only"
         )
     ego = df[df["is_ego"]]
-    gaps = ego.groupby("scenario_id")["frame"].agg(lambda f: int(f.max() - f.min() + 1 - len(f)))
+    frames = ego.groupby("scenario_id")["frame"]
+    gaps = frames.max() - frames.min() + 1 - frames.size()
     if (gaps != 0).any():
         s = gaps.index[(gaps != 0).to_numpy()][0]
         raise SchemaError(
@@ -205,7 +206,8 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
             "(the ego must be observed at every frame of its scenario)"
         )
     # a frame is one instant for every agent of a scenario
-    tk = df.groupby(["scenario_id", "frame"])["t"].agg(lambda t: float(t.max() - t.min()))
+    times = df.groupby(["scenario_id", "frame"])["t"]
+    tk = times.max() - times.min()
     if (tk > 1e-6).any():
         s, f = tk.index[(tk > 1e-6).to_numpy()][0]
         raise SchemaError(f"{where}column 't': frame {f} of scenario {s!r} has several times")
