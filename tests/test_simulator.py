@@ -214,6 +214,43 @@ def test_final_offset_mean_moves_where_every_change_ends():
         simulate(n_scenarios=1, final_offset_mean=2.0)
 
 
+def test_finish_ratio_varies_the_second_half_alone():
+    """``finish_ratio_sd`` draws the length of a change's second half (from its peak lateral
+    speed to its end) apart from the first: up to the crossing, which falls in the first half
+    here, the ego moves as without it, and never faster; the second half's length over its
+    unvaried length, read from the recorded durations, spreads within the clip that keeps the
+    finish from speeding up again or overshooting; keeps are unchanged."""
+    over = dict(n_scenarios=24, seed=5, p_two_phase=0.0, asymmetry_sigma=0.0, final_offset_sd=0.0,
+                weave_sd_median=0.0)  # fmt: skip
+    a, b = simulate(**over), simulate(**over, finish_ratio_sd=0.6)
+    assert list(a.scenarios["kind"]) == list(b.scenarios["kind"])
+    keeps = a.scenarios.loc[a.scenarios["kind"] == "keep", "scenario_id"]
+    ka, kb = (s.tracks[s.tracks["scenario_id"].isin(keeps)] for s in (a, b))
+    pd.testing.assert_frame_equal(ka, kb)
+    same, moved, ratios = 0, 0, []
+    sa, sb = (s.scenarios.set_index("scenario_id") for s in (a, b))
+    for sid, ga in a.ego.groupby("scenario_id"):
+        if sid in set(keeps):
+            continue
+        gb = b.ego[b.ego["scenario_id"] == sid]
+        xa, xb = (g.set_index("t")["x"] for g in (ga, gb))
+        if not np.allclose(xa[xa.index <= 0], xb[xb.index <= 0]):
+            continue  # the new length no longer fitted the window: another attempt landed
+        same += 1
+        # the finish slows down from the first half's peak lateral speed, never speeds up again
+        assert gb["vx"].abs().max() <= 1.01 * ga["vx"].abs().max(), sid
+        moved += bool(np.abs(xa[xa.index > 0] - xb[xb.index > 0]).max() > 0.05)
+        # total = t1 + r (D - t1), t1 = D / 2 for a plain quintic: r = 2 total / D - 1
+        ratios.append(2 * sb.loc[sid, "lc_duration_s"] / sa.loc[sid, "lc_duration_s"] - 1)
+    changes = int((a.scenarios["kind"] != "keep").sum())
+    assert same >= 0.7 * changes and moved >= 0.7 * same
+    r = np.array(ratios)
+    assert r.min() >= 1.6 / 1.875 - 1e-6 and r.max() <= 2.5 / 1.875 + 1e-6
+    assert np.std(np.log(r)) > 0.1
+    with pytest.raises(ValueError, match="finish_ratio_sd"):
+        simulate(n_scenarios=1, finish_ratio_sd=-0.1)
+
+
 def test_progress_rate_varies_the_pace_of_the_move_alone():
     """``progress_rate_sd`` runs each change on its own clock: the lateral speed profile of a
     change gets more ups and downs, its median pace stays, and every other draw of the scenario

@@ -28,7 +28,9 @@ Model
   shorter at higher speed; aborted attempts (a move towards the target lane and back before the
   real change); where in the target lane the change ends (``final_offset_mean``,
   ``final_offset_sd``); optionally a pace that varies along the move (``progress_rate_sd``: the
-  quintic runs on a clock whose rate is log-Ornstein-Uhlenbeck); and in-lane weaving of every
+  quintic runs on a clock whose rate is log-Ornstein-Uhlenbeck); optionally a second half of the
+  move (from the peak lateral speed on) whose length is drawn apart from the first
+  (``finish_ratio_sd``); and in-lane weaving of every
   driver (a smooth offset: an Ornstein-Uhlenbeck lateral speed, integrated and pulled back to
   the lane centre, its size varying by driver).
 * Vehicles: cars and a few trucks (longer, wider, slower to accelerate).
@@ -111,6 +113,11 @@ class SimConfig:
     # history still reads the pace (README, "What the history leaves unexplained")
     progress_rate_sd: float = 0.0
     progress_rate_tau_s: float = 1.5
+    # the move's second half (from its peak lateral speed to the end) lasts its unvaried length
+    # times exp(sd * N(0, 1)), drawn apart from everything else, so the first half does not fix
+    # the second (0: one profile). Clipped to 0.85-1.33 (plain quintic) where the finish would
+    # speed up again or overshoot, so it adds little: measured in the README ("two halves")
+    finish_ratio_sd: float = 0.0
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -136,6 +143,8 @@ class SimConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
         if not 0 <= self.progress_rate_sd <= 2.0:
             raise ValueError(f"progress_rate_sd must be in [0, 2], got {self.progress_rate_sd}")
+        if not 0 <= self.finish_ratio_sd <= 1.0:
+            raise ValueError(f"finish_ratio_sd must be in [0, 1], got {self.finish_ratio_sd}")
         if not self.progress_rate_tau_s > 0:
             raise ValueError(f"progress_rate_tau_s must be > 0, got {self.progress_rate_tau_s}")
         if not abs(self.final_offset_mean) <= 0.5 * LANE_WIDTH:
@@ -210,6 +219,9 @@ class _Lateral:
         self.noise = rng.normal()
         self.final_offset = rng.normal(0.0, cfg.final_offset_sd)
         self.clock = None  # [steps] the change's own clock (s), where its pace varies
+        self.finish_u = 0.0  # N(0, 1) draw of the second half's length (finish_ratio_sd)
+        self.finish_sd = 0.0
+        self._finish: tuple | None = None  # (duration, t1, d2, coefficients) of the last move
 
     def vary_pace(self, cfg: SimConfig, rng, steps: int) -> None:
         """Draw the change's clock (:attr:`SimConfig.progress_rate_sd`) from its own ``rng``, so
@@ -225,6 +237,50 @@ class _Lateral:
         sd = cfg.progress_rate_sd
         rate = np.exp(sd * u - 0.5 * sd * sd)  # mean 1: the median duration stays the same
         self.clock = np.concatenate([[0.0], np.cumsum(rate[:-1]) * DT])  # [steps]
+
+    def vary_finish(self, cfg: SimConfig, rng) -> None:
+        """Draw the second half's length (:attr:`SimConfig.finish_ratio_sd`) from its own
+        ``rng``, so that every other draw of the scenario stays what it is without it."""
+        if cfg.finish_ratio_sd > 0:
+            self.finish_sd = cfg.finish_ratio_sd
+            self.finish_u = float(rng.normal())
+
+    def finish(self, duration: float) -> tuple[float, float, np.ndarray]:
+        """The move's second half: ``(t1, d2, c)``, from its peak speed at ``t1`` seconds over
+        ``d2`` seconds, the fraction ``0.5 + 0.5 * p((t - t1) / d2)`` with ``p`` the quintic of
+        coefficients ``c`` (powers 0-5) that meets the first half's speed and acceleration at
+        ``t1`` and stops (zero speed and acceleration) at 1."""
+        if self._finish is not None and self._finish[0] == duration:
+            return self._finish[1:]
+        w = self.warp
+        t1 = duration * 0.5 ** (1.0 / w)  # the warped quintic's half-way point, its peak speed
+        tau1 = t1 / duration
+        v1 = 1.875 * w * tau1 ** (w - 1.0) / duration  # fraction / s at t1
+        a1 = 1.875 * w * (w - 1.0) * tau1 ** (w - 2.0) / duration**2  # fraction / s^2 (q''=0)
+        rest = duration - t1  # the unvaried second half
+        # c = the finish's start speed in units of its mean speed (the plain quintic's second
+        # half: 1.875). Below 1.6 the finish speeds up again before it slows (at 1.2 its peak is
+        # 24 % above the start), above 2.5 it overshoots the end: so a finish is at most 15 %
+        # shorter and 33 % longer than unvaried
+        c0 = v1 * rest / 0.5
+        r = float(np.clip(np.exp(self.finish_sd * self.finish_u), 1.6 / c0, 2.5 / c0))
+        d2 = rest * r
+        c, e = v1 * d2 / 0.5, a1 * d2 * d2 / 0.5
+        a345 = np.linalg.solve(
+            np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]]),
+            np.array([1.0 - c - 0.5 * e, -c - e, -e]),
+        )
+        coef = np.concatenate([[0.0, c, 0.5 * e], a345])
+        self._finish = (duration, t1, d2, coef)
+        return t1, d2, coef
+
+    def total(self, duration: float) -> float:
+        """Seconds from the move's start to its end (the drawn ``duration`` unless the second
+        half varies)."""
+        if self.finish_sd <= 0 or self.two_phase:
+            return duration
+        t1, d2, _ = self.finish(duration)
+        return t1 + d2
 
     def elapsed(self, k: int, start: int) -> float:
         """Seconds of the change's clock from step ``start`` to step ``k``."""
@@ -247,6 +303,11 @@ class _Lateral:
     def move_at(self, t_since: float, duration: float) -> float:
         """Fraction of the change done ``t_since`` seconds after its start."""
         if not self.two_phase:
+            if self.finish_sd > 0:
+                t1, d2, coef = self.finish(duration)
+                if t_since > t1:
+                    u = min((t_since - t1) / d2, 1.0)
+                    return float(0.5 + 0.5 * np.polyval(coef[::-1], u))
             return float(_quintic((max(t_since, 0.0) / duration) ** self.warp))
         d1, d2 = self.first * duration, (1 - self.first) * duration
         p1 = _quintic((max(t_since, 0.0) / d1) ** self.warp)
@@ -348,6 +409,7 @@ def simulate_world(
     centre = (lane0 - 0.5) * LANE_WIDTH
     lat = _Lateral(cfg, rng, direction)
     lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
+    lat.vary_finish(cfg, np.random.default_rng([cfg.seed, index, attempt, 3]))
     t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
     politeness = rng.uniform(0.0, 0.5)
     b_safe = rng.uniform(1.0, 2.0)
@@ -521,7 +583,7 @@ def simulate_world(
         ego=ego,
         crossing_step=crossed,
         start_step=started,
-        duration=duration,
+        duration=lat.total(duration),
         info={
             "style": style,
             "has_front": bool(n_ahead),
