@@ -160,10 +160,12 @@ def _print_stats(sset, real_arg=None) -> None:
 
 
 def _print_cv_deviation(sset, folder) -> None:
-    """The 3 s lateral deviation from constant velocity by phase, and how much of it the history
-    predicts, beside the real I-80 sequences' (the same stretch of forecast times)."""
+    """The 3 s lateral deviation from constant velocity by phase, how much of it the history
+    predicts, and how changes go on after their crossing, beside the real I-80 sequences' (the
+    same stretch of forecast times)."""
     from .data.kinematics import read_kinematics_folder
     from .data.stats import (
+        after_crossing_motion,
         cv_deviation_predictability,
         cv_deviation_samples,
         cv_deviation_table,
@@ -185,6 +187,14 @@ def _print_cv_deviation(sset, folder) -> None:
             "ridge regression on it; m): "
             + ", ".join(f"{k} {v['residual_sd']:.2f} of {v['sd']:.2f}" for k, v in p.items())
         )
+        m = after_crossing_motion(d)
+        if m["n"]:
+            print(
+                f"{name}: the 3 s after the crossing ({m['n']} changes): lateral speed reverses "
+                f"{m['reversal']:.3f}, overshoots the end by > 0.3 m {m['overshoot']:.3f}, ends "
+                f"back towards the origin lane {m['back']:.3f}; shift p10/p50/p90 "
+                f"{m['shift_p10']:.2f} / {m['shift_p50']:.2f} / {m['shift_p90']:.2f} m"
+            )
 
 
 def cmd_ngsim_extract(a) -> int:

@@ -238,7 +238,8 @@ def test_simulate_takes_further_settings_as_json(tmp_path, capsys):
 
 def test_simulate_stats_prints_the_deviation_from_constant_velocity(real_folder, capsys):
     """``arnp simulate --stats`` shows the 3 s deviation from constant velocity by phase and
-    what the history leaves of it, beside the real I-80 sequences' when they are found."""
+    what the history leaves of it, and how changes go on after the crossing, beside the real
+    I-80 sequences' when they are found."""
     argv = ["simulate", "--n-scenarios", "8", "--seed", "0", "--stats", "--quiet"]
     assert main(argv + ["--real", str(real_folder)]) == 0
     out = capsys.readouterr().out
@@ -247,3 +248,5 @@ def test_simulate_stats_prints_the_deviation_from_constant_velocity(real_folder,
     assert [r.split("|")[2].strip() for r in rows] == ["simulated", "real"]
     assert float(rows[0].split("|")[-2]) > 0  # a K-S statistic against the real rows
     assert "real I-80: spread of the deviation the history leaves unexplained" in out
+    (line,) = [ln for ln in out.splitlines() if ln.startswith("real I-80: the 3 s after")]
+    assert "(128 changes): lateral speed reverses 0.070" in line  # 9 of the real I-80 changes

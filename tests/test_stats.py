@@ -6,6 +6,7 @@ import pytest
 
 from arnp_pyro.data.schema import DT, ScenarioSet, scenario_row
 from arnp_pyro.data.stats import (
+    after_crossing_motion,
     cv_deviation_predictability,
     cv_deviation_samples,
     cv_t0_ranges,
@@ -80,3 +81,30 @@ def test_predictability_tells_a_readable_future_from_noise():
     assert q["r2"] < 0.15 and q["residual_sd"] > 0.9 * q["sd"]
     with pytest.raises(ValueError, match="unknown grid"):
         cv_deviation_predictability(_ego_set(readable), horizon=4.0)
+
+
+def test_after_crossing_motion_counts_reversals_overshoots_and_returns():
+    """Four changes observed 3 s past their crossing: a plain move (over by t = 1 s), the same
+    one going 0.6 m further and back, one that returns 1 m towards its origin lane, and a plain
+    move to the other side; a keep and a change seen for 2 s only are left out."""
+    t = np.round(np.arange(-5.0, 5.0 + 1e-9, DT), 6)
+    q = lambda u: np.where(u <= 0, 0.0, np.where(u >= 1, 1.0, 10 * u**3 - 15 * u**4 + 6 * u**5))
+    plain = 3.7 * q((t + 3) / 4)
+    bump = 0.6 * np.where((t > 1) & (t < 3), np.sin(np.pi * (t - 1) / 2) ** 2, 0.0)
+    back = plain - 1.0 * q(t - 1.5)
+    short = t <= 2.0
+    tracks = [
+        ("left", t, plain),
+        ("left", t, plain + bump),
+        ("left", t, back),
+        ("right", t, -plain),
+        ("keep", t, 0 * t),
+        ("left", t[short], plain[short]),
+    ]
+    r = after_crossing_motion(_ego_set(tracks))
+    assert r["n"] == 4
+    assert r["reversal"] == 0.5 and r["overshoot"] == 0.5 and r["back"] == 0.25
+    on = 3.7 * (1 - float(q(np.array(0.75))))  # the plain move's shift from t = 0 to its end
+    assert r["shift_p90"] == pytest.approx(on, abs=1e-6)  # three of the four end there
+    assert r["shift_p10"] < 0
+    assert after_crossing_motion(_ego_set(tracks[4:]))["n"] == 0

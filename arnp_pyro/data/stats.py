@@ -34,6 +34,7 @@ __all__ = [
     "cv_deviation_table",
     "cv_t0_ranges",
     "cv_deviation_predictability",
+    "after_crossing_motion",
 ]
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
@@ -341,3 +342,52 @@ def cv_deviation_table(sim: dict, real: dict | None, lead_s: float = 3.0) -> str
                 + f" | {ks} |"
             )
     return "\n".join(lines)
+
+
+REVERSAL_SPEED = 0.05  # m/s: slower lateral motion has no direction to reverse
+OVERSHOOT_M = 0.3  # m past where the ego is at the horizon
+
+
+def after_crossing_motion(sset, horizon_s: float = 3.0, smooth_s: float = 0.5) -> dict:
+    """How a lane change goes on in the ``horizon_s`` seconds after its crossing (t = 0), the
+    stretch a forecast from the after phase must predict. Per change observed that long, signed
+    along the change (the sign of its net lateral shift over the whole sequence):
+
+    * ``reversal``: the share whose lateral speed (moving mean over ``smooth_s``) changes sign,
+      counting only speeds above :data:`REVERSAL_SPEED`: the ego turns back or corrects;
+    * ``overshoot``: the share that is more than :data:`OVERSHOOT_M` further along at some
+      point than where it ends the stretch;
+    * ``back``: the share that ends the stretch nearer the origin lane than at the crossing;
+    * ``shift_p10`` / ``shift_p50`` / ``shift_p90``: quantiles of the shift over the stretch (m).
+
+    Returns ``{"n": 0}`` when no change is observed that long."""
+    kinds = sset.scenarios.set_index("scenario_id")["kind"]
+    rev, over, shift = [], [], []
+    for sid, g in sset.ego.groupby("scenario_id"):
+        if kinds[sid] == "keep":
+            continue
+        t, x = g["t"].to_numpy(), g["x"].to_numpy()
+        m = (t >= -1e-9) & (t <= horizon_s + 1e-9)
+        if t.max() < horizon_s - 0.05 or m.sum() < 3:
+            continue
+        direction = np.sign(x[-1] - x[0]) or 1.0
+        xs = direction * (x[m] - x[m][0])  # [n] m along the change since the crossing
+        dt = float(np.median(np.diff(t[m])))
+        k = max(1, int(round(smooth_s / dt)))
+        v = np.diff(np.convolve(xs, np.ones(k) / k, mode="valid")) / dt  # [n - k]
+        sign = np.sign(v[np.abs(v) > REVERSAL_SPEED])
+        rev.append(bool((np.diff(sign) != 0).any()))
+        over.append(bool(xs.max() - xs[-1] > OVERSHOOT_M))
+        shift.append(float(xs[-1]))
+    if not shift:
+        return {"n": 0}
+    q = np.quantile(shift, (0.1, 0.5, 0.9))
+    return {
+        "n": len(shift),
+        "reversal": float(np.mean(rev)),
+        "overshoot": float(np.mean(over)),
+        "back": float(np.mean(np.array(shift) < 0)),
+        "shift_p10": float(q[0]),
+        "shift_p50": float(q[1]),
+        "shift_p90": float(q[2]),
+    }
