@@ -219,8 +219,7 @@ class _Lateral:
         self.noise = rng.normal()
         self.final_offset = rng.normal(0.0, cfg.final_offset_sd)
         self.clock = None  # [steps] the change's own clock (s), where its pace varies
-        self.finish_u = 0.0  # N(0, 1) draw of the second half's length (finish_ratio_sd)
-        self.finish_sd = 0.0
+        self.finish_ratio = None  # the second half's length over its unvaried one, unclipped
         self._finish: tuple | None = None  # (duration, t1, d2, coefficients) of the last move
 
     def vary_pace(self, cfg: SimConfig, rng, steps: int) -> None:
@@ -242,8 +241,7 @@ class _Lateral:
         """Draw the second half's length (:attr:`SimConfig.finish_ratio_sd`) from its own
         ``rng``, so that every other draw of the scenario stays what it is without it."""
         if cfg.finish_ratio_sd > 0:
-            self.finish_sd = cfg.finish_ratio_sd
-            self.finish_u = float(rng.normal())
+            self.finish_ratio = float(np.exp(cfg.finish_ratio_sd * rng.normal()))
 
     def finish(self, duration: float) -> tuple[float, float, np.ndarray]:
         """The move's second half: ``(t1, d2, c)``, from its peak speed at ``t1`` seconds over
@@ -263,7 +261,7 @@ class _Lateral:
         # 24 % above the start), above 2.5 it overshoots the end: so a finish is at most 15 %
         # shorter and 33 % longer than unvaried
         c0 = v1 * rest / 0.5
-        r = float(np.clip(np.exp(self.finish_sd * self.finish_u), 1.6 / c0, 2.5 / c0))
+        r = float(np.clip(self.finish_ratio, 1.6 / c0, 2.5 / c0))
         d2 = rest * r
         c, e = v1 * d2 / 0.5, a1 * d2 * d2 / 0.5
         a345 = np.linalg.solve(
@@ -277,7 +275,7 @@ class _Lateral:
     def total(self, duration: float) -> float:
         """Seconds from the move's start to its end (the drawn ``duration`` unless the second
         half varies)."""
-        if self.finish_sd <= 0 or self.two_phase:
+        if self.finish_ratio is None or self.two_phase:
             return duration
         t1, d2, _ = self.finish(duration)
         return t1 + d2
@@ -303,7 +301,7 @@ class _Lateral:
     def move_at(self, t_since: float, duration: float) -> float:
         """Fraction of the change done ``t_since`` seconds after its start."""
         if not self.two_phase:
-            if self.finish_sd > 0:
+            if self.finish_ratio is not None:
                 t1, d2, coef = self.finish(duration)
                 if t_since > t1:
                     u = min((t_since - t1) / d2, 1.0)
