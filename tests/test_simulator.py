@@ -251,6 +251,39 @@ def test_finish_ratio_varies_the_second_half_alone():
         simulate(n_scenarios=1, finish_ratio_sd=-0.1)
 
 
+def test_settle_corrects_a_change_after_its_crossing_alone():
+    """``settle_sd`` moves the ego after its crossing by a draw of its own: up to and at the
+    crossing every world is the one without it, nothing but the ego's lateral position moves,
+    and once the correction has run (``settle_max_s`` 5 s < the 10 s after the crossing) the
+    ego sits the drawn distance further along the change (or back, where it is negative)."""
+    from arnp_pyro.data.simulator import SimConfig, simulate_world
+
+    base = dict(seed=4, keep_fraction=0.0, weave_sd_median=0.0)
+    ca, cb = SimConfig(**base), SimConfig(**base, settle_mean=-0.2, settle_sd=0.6)
+    drawn = []
+    for i in range(16):
+        wa, wb = simulate_world(ca, i, window_only=True), simulate_world(cb, i, window_only=True)
+        if wa is None:
+            assert wb is None
+            continue
+        k, e = wa.crossing_step, wa.ego
+        assert wb.crossing_step == k and wa.x.shape == wb.x.shape
+        np.testing.assert_array_equal(wa.y, wb.y)
+        np.testing.assert_array_equal(wa.x[: k + 1], wb.x[: k + 1])
+        others = np.arange(wa.x.shape[1]) != e
+        np.testing.assert_array_equal(wa.x[:, others], wb.x[:, others])
+        d = (wb.x[:, e] - wa.x[:, e]) * (-1 if wa.kind == "left" else 1)  # along the change
+        s = wb.info["settle_m"]
+        assert abs(d[-1] - s) < 1e-9, (i, d[-1], s)
+        assert abs(d[k + 1]) < 0.01 * abs(s) + 1e-9  # it starts smoothly at the crossing
+        drawn.append(s)
+    assert len(drawn) >= 6 and np.std(drawn) > 0.2 and min(drawn) < 0 < max(drawn)
+    with pytest.raises(ValueError, match="settle_sd"):
+        SimConfig(settle_sd=-0.1)
+    with pytest.raises(ValueError, match="settle_min_s"):
+        SimConfig(settle_min_s=3.0, settle_max_s=2.0)
+
+
 def test_progress_rate_varies_the_pace_of_the_move_alone():
     """``progress_rate_sd`` runs each change on its own clock: the lateral speed profile of a
     change gets more ups and downs, its median pace stays, and every other draw of the scenario

@@ -30,7 +30,9 @@ Model
   ``final_offset_sd``); optionally a pace that varies along the move (``progress_rate_sd``: the
   quintic runs on a clock whose rate is log-Ornstein-Uhlenbeck); optionally a second half of the
   move (from the peak lateral speed on) whose length is drawn apart from the first
-  (``finish_ratio_sd``); and in-lane weaving of every
+  (``finish_ratio_sd``); optionally a correction after the crossing, drawn apart from the move
+  (``settle_mean``, ``settle_sd``: the ego goes on further, stops shorter, or turns back); and
+  in-lane weaving of every
   driver (a smooth offset: an Ornstein-Uhlenbeck lateral speed, integrated and pulled back to
   the lane centre, its size varying by driver).
 * Vehicles: cars and a few trucks (longer, wider, slower to accelerate).
@@ -118,6 +120,16 @@ class SimConfig:
     # the second (0: one profile). Clipped to 0.85-1.33 (plain quintic) where the finish would
     # speed up again or overshoot, so it adds little: measured in the README ("two halves")
     finish_ratio_sd: float = 0.0
+    # a correction after the crossing: from the instant the ego crosses the marking, its lateral
+    # position moves by N(settle_mean, settle_sd) m along the change (< 0: back towards the
+    # origin lane) over a minimum-jerk profile of settle_min_s..settle_max_s seconds, drawn
+    # apart from everything else, so the history up to the crossing cannot tell it (0: the
+    # move ends where it was aimed from its start). Real changes keep moving after the
+    # crossing in ways their start does not fix (``stats.after_crossing_motion``)
+    settle_mean: float = 0.0
+    settle_sd: float = 0.0
+    settle_min_s: float = 2.0
+    settle_max_s: float = 5.0
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -145,6 +157,16 @@ class SimConfig:
             raise ValueError(f"progress_rate_sd must be in [0, 2], got {self.progress_rate_sd}")
         if not 0 <= self.finish_ratio_sd <= 1.0:
             raise ValueError(f"finish_ratio_sd must be in [0, 1], got {self.finish_ratio_sd}")
+        if not abs(self.settle_mean) <= LANE_WIDTH or not 0 <= self.settle_sd <= LANE_WIDTH:
+            raise ValueError(
+                f"settle_mean must be in [-{LANE_WIDTH}, {LANE_WIDTH}] m and settle_sd in "
+                f"[0, {LANE_WIDTH}] m, got {self.settle_mean} and {self.settle_sd}"
+            )
+        if not 0 < self.settle_min_s <= self.settle_max_s:
+            raise ValueError(
+                "settle_min_s and settle_max_s must satisfy 0 < settle_min_s <= settle_max_s, "
+                f"got {self.settle_min_s} and {self.settle_max_s}"
+            )
         if not self.progress_rate_tau_s > 0:
             raise ValueError(f"progress_rate_tau_s must be > 0, got {self.progress_rate_tau_s}")
         if not abs(self.final_offset_mean) <= 0.5 * LANE_WIDTH:
@@ -221,6 +243,8 @@ class _Lateral:
         self.clock = None  # [steps] the change's own clock (s), where its pace varies
         self.finish_ratio = None  # the second half's length over its unvaried one, unclipped
         self._finish: tuple | None = None  # (duration, t1, d2, coefficients) of the last move
+        self.settle = 0.0  # m along the change, the correction after the crossing
+        self.settle_len = 1.0  # s
 
     def vary_pace(self, cfg: SimConfig, rng, steps: int) -> None:
         """Draw the change's clock (:attr:`SimConfig.progress_rate_sd`) from its own ``rng``, so
@@ -242,6 +266,21 @@ class _Lateral:
         ``rng``, so that every other draw of the scenario stays what it is without it."""
         if cfg.finish_ratio_sd > 0:
             self.finish_ratio = float(np.exp(cfg.finish_ratio_sd * rng.normal()))
+
+    def vary_settle(self, cfg: SimConfig, rng) -> None:
+        """Draw the correction after the crossing (:attr:`SimConfig.settle_sd`) from its own
+        ``rng``, so that every other draw of the scenario stays what it is without it."""
+        if cfg.settle_sd > 0 or cfg.settle_mean != 0:
+            self.settle = float(cfg.settle_mean + cfg.settle_sd * rng.normal())
+            self.settle_len = float(rng.uniform(cfg.settle_min_s, cfg.settle_max_s))
+
+    def settle_at(self, t_since_crossing: float) -> float:
+        """Lateral offset (m, signed) of the correction ``t_since_crossing`` s after the
+        crossing: zero with zero speed and acceleration at the crossing, so the move stays
+        smooth there."""
+        if self.settle == 0.0 or t_since_crossing <= 0:
+            return 0.0
+        return self.dir * self.settle * float(_quintic(t_since_crossing / self.settle_len))
 
     def finish(self, duration: float) -> tuple[float, float, np.ndarray]:
         """The move's second half: ``(t1, d2, c)``, from its peak speed at ``t1`` seconds over
@@ -408,6 +447,7 @@ def simulate_world(
     lat = _Lateral(cfg, rng, direction)
     lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
     lat.vary_finish(cfg, np.random.default_rng([cfg.seed, index, attempt, 3]))
+    lat.vary_settle(cfg, np.random.default_rng([cfg.seed, index, attempt, 4]))
     t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
     politeness = rng.uniform(0.0, 0.5)
     b_safe = rng.uniform(1.0, 2.0)
@@ -474,6 +514,8 @@ def simulate_world(
             if started is not None:
                 frac = lat.move_at(lat.elapsed(k, started), duration)
                 xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
+                if crossed is not None:  # the correction after the crossing
+                    xk[ego] += lat.settle_at((k - crossed) * DT)
             elif tk >= t_int:
                 xk[ego] += lat.drift_at(tk - t_int)
                 if abort_start is not None:
@@ -590,6 +632,7 @@ def simulate_world(
             "intention_s": t_int,
             "aborted_attempt": bool(lat.abort),
             "two_phase": bool(lat.two_phase and kind != "keep"),
+            "settle_m": lat.settle if kind != "keep" else 0.0,  # the correction after the crossing
         },
     )
 
