@@ -162,8 +162,10 @@ def _print_stats(sset, real_arg=None) -> None:
 def _print_cv_deviation(sset, folder) -> None:
     """The 3 s lateral deviation from constant velocity by phase, how much of it the history
     predicts, and how changes go on after their crossing, beside the real I-80 sequences' (the
-    same stretch of forecast times)."""
-    from .data.kinematics import read_kinematics_folder
+    same stretch of forecast times). A set not read from kinematics files is also shown as
+    their reader sees it (real extents, t = 0 at the half-shift instant), the like-for-like
+    comparison of the by-phase figures."""
+    from .data.kinematics import read_kinematics_folder, through_kinematics_reader
     from .data.stats import (
         after_crossing_motion,
         cv_deviation_predictability,
@@ -178,10 +180,14 @@ def _print_cv_deviation(sset, folder) -> None:
     if not here:
         return
     print(cv_deviation_table(here, cv_deviation_samples(real) if real is not None else None))
-    for name, d in (("this set", sset), ("real I-80", real)):
+    sets = [("this set", sset)]
+    if real is not None and sset.meta.get("reader") != "kinematics":
+        seen = through_kinematics_reader(sset, real)
+        sets.append(("this set as the real files' reader sees it", seen))
+    for name, d in (*sets, ("real I-80", real)):
         if d is None:
             continue
-        p = cv_deviation_predictability(d, t0_range=rng if d is sset else None)
+        p = cv_deviation_predictability(d, t0_range=None if d is real else rng)
         print(
             f"{name}: spread of the deviation the history leaves unexplained (cross-validated "
             "ridge regression on it; m): "

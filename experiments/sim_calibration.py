@@ -9,10 +9,19 @@ compared with the real train and validation splits (the test split is left for t
   spread of it that the history leaves unexplained
   (:func:`arnp_pyro.data.stats.cv_deviation_predictability`), beside the real one. A simulator
   whose unexplained spread is smaller than the real one makes the future easier to read from
-  the past than it is, and a model trained on it will be too sure of itself on real data.
+  the past than it is, and a model trained on it will be too sure of itself on real data;
+* how a change goes on in the 3 s after its crossing
+  (:func:`arnp_pyro.data.stats.after_crossing_motion`: the shift's quantiles and the share whose
+  lateral speed reverses).
 
     python experiments/sim_calibration.py --data ../shared/data/ngsim_i80_lane_change_kinematics \
         --out runs/simcal --n 300 '{"p_abort": 0.0, "drift_max": 0.3}' '{"p_abort": 0.0, ...}'
+
+With ``--reader`` the by-phase and after-crossing statistics are computed on the simulated set
+as the real files' reader sees it (:func:`arnp_pyro.data.kinematics.through_kinematics_reader`:
+cut to the real sequences' extents, t = 0 at the half-shift instant, as for the real files,
+where the simulator's own t = 0 is the marking crossing); the marginals stay those of
+``arnp simulate --stats``.
 
 Writes ``OUT/calibration.json`` and prints a markdown table; simulated sets are cached in OUT.
 """
@@ -28,11 +37,13 @@ __all__ = ["main", "compare"]
 PHASES = ("before", "crossing", "after")
 
 
-def compare(sim, real_fit, real_changes) -> dict:
+def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
     """The statistics of one simulated set against the real ones (see the module docstring)."""
     from scipy.stats import ks_2samp
 
+    from arnp_pyro.data.kinematics import through_kinematics_reader
     from arnp_pyro.data.stats import (
+        after_crossing_motion,
         cv_deviation_predictability,
         cv_deviation_samples,
         cv_t0_ranges,
@@ -41,11 +52,14 @@ def compare(sim, real_fit, real_changes) -> dict:
         samples,
     )
 
+    marginals = ks_statistics(samples(*lane_change_samples(sim)), samples(*real_changes))
+    if reader:
+        sim = through_kinematics_reader(sim, like=real_fit, seed=0)
     rng = cv_t0_ranges(real_fit)
     here, there = cv_deviation_samples(sim, t0_range=rng), cv_deviation_samples(real_fit)
     pred = cv_deviation_predictability(sim, t0_range=rng)
     return {
-        "ks_marginals": ks_statistics(samples(*lane_change_samples(sim)), samples(*real_changes)),
+        "ks_marginals": marginals,
         "ks_deviation": {
             p: float(ks_2samp(here[p], there[p]).statistic)
             for p in PHASES
@@ -53,12 +67,14 @@ def compare(sim, real_fit, real_changes) -> dict:
         },
         "unexplained_sd": {p: v["residual_sd"] for p, v in pred.items()},
         "deviation_sd": {p: v["sd"] for p, v in pred.items()},
+        "after_crossing": after_crossing_motion(sim),
     }
 
 
 def _table(rows: dict, real: dict) -> str:
     head = ["settings", "K-S marginals (max)", *(f"K-S dev. {p}" for p in PHASES),
-            *(f"unexplained / total, {p}" for p in (*PHASES, "changes"))]  # fmt: skip
+            *(f"unexplained / total, {p}" for p in (*PHASES, "changes")),
+            "3 s after the crossing: shift p10 / p50 / p90 (m), reverses"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def cells(r):
@@ -66,6 +82,9 @@ def _table(rows: dict, real: dict) -> str:
         for p in (*PHASES, "changes"):
             u, s = r["unexplained_sd"].get(p), r["deviation_sd"].get(p)
             out.append("-" if u is None else f"{u:.2f} / {s:.2f}")
+        m = r.get("after_crossing", {"n": 0})
+        q = (m[f"shift_p{k}"] for k in (10, 50, 90)) if m["n"] else ()
+        out.append(" / ".join(f"{v:.2f}" for v in q) + f", {m['reversal']:.3f}" if m["n"] else "-")
         return out
 
     for name, r in rows.items():
@@ -84,13 +103,16 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=300, help="simulated scenarios per setting")
     ap.add_argument("--seed", type=int, default=11, help="simulator seed")
     ap.add_argument("--split-seed", type=int, default=0, help="the real splits' seed")
+    ap.add_argument(
+        "--reader", action="store_true", help="by-phase statistics through the real files' reader"
+    )
     a = ap.parse_args(argv)
 
     from arnp_pyro.data import load_any
     from arnp_pyro.data.kinematics import real_i80_samples
     from arnp_pyro.data.schema import ScenarioSet
     from arnp_pyro.data.simulator import simulate
-    from arnp_pyro.data.stats import cv_deviation_predictability
+    from arnp_pyro.data.stats import after_crossing_motion, cv_deviation_predictability
     from arnp_pyro.inference.sim2real import settings_digest
 
     out = Path(a.out)
@@ -101,7 +123,8 @@ def main(argv=None) -> int:
     real_changes = real_i80_samples(a.data)
     rp = cv_deviation_predictability(real_fit)
     real_row = {"unexplained_sd": {p: v["residual_sd"] for p, v in rp.items()},
-                "deviation_sd": {p: v["sd"] for p, v in rp.items()}}  # fmt: skip
+                "deviation_sd": {p: v["sd"] for p, v in rp.items()},
+                "after_crossing": after_crossing_motion(real_fit)}  # fmt: skip
     rows = {}
     for text in a.settings:
         over = json.loads(text)
@@ -111,8 +134,9 @@ def main(argv=None) -> int:
         else:
             sim = simulate(n_scenarios=a.n, seed=a.seed, regime="i80", **over).ego_only()
             sim.save(cache)
-        rows[json.dumps(over, sort_keys=True)] = compare(sim, real_fit, real_changes)
-    res = {"n": a.n, "seed": a.seed, "split_seed": a.split_seed, "real": real_row, "settings": rows}
+        rows[json.dumps(over, sort_keys=True)] = compare(sim, real_fit, real_changes, a.reader)
+    res = {"n": a.n, "seed": a.seed, "split_seed": a.split_seed, "reader": a.reader,
+           "real": real_row, "settings": rows}  # fmt: skip
     (out / "calibration.json").write_text(json.dumps(res, indent=1))
     print(_table(rows, real_row))
     return 0

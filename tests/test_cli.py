@@ -250,3 +250,5 @@ def test_simulate_stats_prints_the_deviation_from_constant_velocity(real_folder,
     assert "real I-80: spread of the deviation the history leaves unexplained" in out
     (line,) = [ln for ln in out.splitlines() if ln.startswith("real I-80: the 3 s after")]
     assert "(128 changes): lateral speed reverses 0.070" in line  # 9 of the real I-80 changes
+    seen = [ln for ln in out.splitlines() if ln.startswith("this set as the real files' reader")]
+    assert len(seen) == 2 and "the 3 s after the crossing" in seen[1]

@@ -89,6 +89,15 @@ def test_sim_calibration_script(tmp_path, real_folder):
         assert r["unexplained_sd"]["changes"] > 0.1
     assert set(a["ks_deviation"]) == {"before", "crossing", "after"}
     assert len(list(tmp_path.glob("sim-n40-*"))) == 2  # cached for a rerun
+    # through the real files' reader (t = 0 at the half-shift instant, real extents), the
+    # spread of how far a change goes on in 3 s shrinks: half of the shift is left by definition
+    assert mod.main(args + ["--reader", json.dumps(wide)]) == 0
+    read = json.loads((tmp_path / "calibration.json").read_text())
+    assert read["reader"] and len(list(tmp_path.glob("sim-n40-*"))) == 2
+    seen = read["settings"][json.dumps(wide, sort_keys=True)]
+    w0, w1 = b["after_crossing"], seen["after_crossing"]
+    assert w1["shift_p90"] - w1["shift_p10"] < 0.8 * (w0["shift_p90"] - w0["shift_p10"]), (w0, w1)
+    assert seen["ks_marginals"] == b["ks_marginals"]
 
 
 def test_phase_spread_reads_the_mixture_of_the_samples_at_3_s():

@@ -240,6 +240,53 @@ def test_kinematics_reader(tmp_path):
         read_kinematics_csv(tmp_path / "leftlc_bad.csv")
 
 
+def test_through_kinematics_reader_reads_a_simulated_set_like_the_real_files(tmp_path):
+    """A simulated set seen through the kinematics reader: each sequence cut to the length of
+    one of ``like``'s sequences of its class, its velocities kept, its positions integrated
+    from them, and t = 0 moved from the simulator's marking crossing to the first frame with
+    half of the lateral shift covered (the middle, for a keep)."""
+    from arnp_pyro.data import read_kinematics_folder
+    from arnp_pyro.data.kinematics import through_kinematics_reader
+
+    def write(name, lengths):
+        parts = []
+        for i, n in enumerate(lengths):
+            t = np.arange(n) * 0.1
+            vx = -0.8 * np.exp(-((t - 0.6 * t[-1]) ** 2) / 2) * name.startswith("left")
+            parts.append(pd.DataFrame({"veh_id": i, "target_vel_x": vx, "target_vel_y": 8.0,
+                                       "target_acc_x": 0.0, "target_acc_y": 0.0}))  # fmt: skip
+        pd.concat(parts).to_csv(tmp_path / name, index=False)
+
+    write("leftlc_like.csv", [60, 80])
+    write("lk_like.csv", [50])
+    like = read_kinematics_folder(tmp_path)
+    sim = simulate(n_scenarios=8, seed=2, vehicles_per_lane=2).ego_only()
+    kinds = sim.scenarios.set_index("scenario_id")["kind"]
+    assert {"keep"} < set(kinds)
+    for ref, sizes in ((None, None), (like, {"keep": {50}, "change": {60, 80}})):
+        got = through_kinematics_reader(sim, like=ref, seed=0)
+        assert list(got.scenarios["scenario_id"]) == list(sim.scenarios["scenario_id"])
+        assert list(got.scenarios["kind"]) == list(sim.scenarios["kind"])
+        for sid, g in got.ego.groupby("scenario_id"):
+            src = sim.ego[sim.ego["scenario_id"] == sid]
+            n = len(g)
+            cls = "keep" if kinds[sid] == "keep" else "change"
+            assert n == len(src) if sizes is None else n in sizes[cls], (sid, n)
+            # the velocities are the simulator's over the cut, in order
+            vs = src["vx"].to_numpy()
+            i = int(np.flatnonzero(np.isclose(vs, g["vx"].iat[0], atol=0, rtol=0))[0])
+            np.testing.assert_array_equal(g["vx"].to_numpy(), vs[i : i + n])
+            t, x = g["t"].to_numpy(), g["x"].to_numpy()
+            k0 = int(np.flatnonzero(np.abs(t) < 1e-9)[0])
+            if cls == "keep":
+                assert k0 == n // 2
+                continue
+            frac = (x - x[0]) / (x[-1] - x[0])
+            assert frac[k0] >= 0.5 > frac[k0 - 1]
+            dx = np.diff(x) - 0.05 * (g["vx"].to_numpy()[1:] + g["vx"].to_numpy()[:-1])
+            assert np.abs(dx).max() < 1e-9  # positions integrated from the velocities
+
+
 def test_real_kinematics_files(real_folder):
     s = load_any(real_folder)
     assert s.kind_counts() == {"left": 124, "right": 41, "keep": 40}

@@ -28,6 +28,7 @@ __all__ = [
     "read_kinematics_folder",
     "real_i80_samples",
     "real_i80_stats",
+    "through_kinematics_reader",
 ]
 
 KINEMATICS_COLUMNS = ("veh_id", "target_vel_x", "target_vel_y", "target_acc_x", "target_acc_y")
@@ -74,6 +75,47 @@ def _kind_from_name(path: Path) -> str | None:
     return None
 
 
+def _sequence(g: pd.DataFrame, kind: str | None, sid: str, agent_id: int):
+    """One sequence's ego track (positions integrated from the velocities, t = 0 at the
+    half-shift instant or, for a keep, the middle) and its kind; None under 10 frames."""
+    vx = g["target_vel_x"].to_numpy()
+    vy = g["target_vel_y"].to_numpy()
+    n = len(g)
+    if n < 10:
+        return None
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * DT)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * DT)])
+    d = kind
+    shift = x[-1] - x[0]
+    if d is None:
+        d = "keep" if abs(shift) < 0.5 else ("left" if shift < 0 else "right")
+    if d == "keep" or abs(shift) < 0.5:
+        k0 = n // 2
+    else:
+        frac = (x - x[0]) / shift
+        k0 = int(np.flatnonzero(frac >= 0.5)[0])
+    fr = np.arange(n)
+    ego = pd.DataFrame(
+        {
+            "scenario_id": sid,
+            "agent_id": agent_id,
+            "is_ego": True,
+            "frame": fr,
+            "t": np.round((fr - k0) * DT, 6),
+            "x": x,
+            "y": y,
+            "vx": vx,
+            "vy": vy,
+            "ax": g["target_acc_x"].to_numpy(),
+            "ay": g["target_acc_y"].to_numpy(),
+            "length": 4.6,
+            "width": 1.85,
+            "lane_id": -1,
+        }
+    )
+    return ego, d
+
+
 def read_kinematics_csv(
     path: str | os.PathLike,
     kind: str | None = None,
@@ -91,47 +133,13 @@ def read_kinematics_csv(
         raise ValueError(f"kind must be 'left', 'right' or 'keep', got {kind!r}")
     kind = kind or _kind_from_name(path)
     frames, rows = [], []
-    stem = path.stem
     for vid, g in df.groupby("veh_id", sort=False):
-        vx = g["target_vel_x"].to_numpy()
-        vy = g["target_vel_y"].to_numpy()
-        n = len(g)
-        if n < 10:
+        seq = _sequence(g, kind, f"{path.stem}-{int(vid)}", int(vid))
+        if seq is None:
             continue
-        x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * DT)])
-        y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * DT)])
-        d = kind
-        shift = x[-1] - x[0]
-        if d is None:
-            d = "keep" if abs(shift) < 0.5 else ("left" if shift < 0 else "right")
-        if d == "keep" or abs(shift) < 0.5:
-            k0 = n // 2
-        else:
-            frac = (x - x[0]) / shift
-            k0 = int(np.flatnonzero(frac >= 0.5)[0])
-        fr = np.arange(n)
-        t = np.round((fr - k0) * DT, 6)
-        sid = f"{stem}-{int(vid)}"
-        ego = pd.DataFrame(
-            {
-                "scenario_id": sid,
-                "agent_id": int(vid),
-                "is_ego": True,
-                "frame": fr,
-                "t": t,
-                "x": x,
-                "y": y,
-                "vx": vx,
-                "vy": vy,
-                "ax": g["target_acc_x"].to_numpy(),
-                "ay": g["target_acc_y"].to_numpy(),
-                "length": 4.6,
-                "width": 1.85,
-                "lane_id": -1,
-            }
-        )
-        frames.append(ego)
-        rows.append(scenario_row(sid, d, source, site, file=path.name))
+        frames.append(seq[0])
+        sid = seq[0]["scenario_id"].iat[0]
+        rows.append(scenario_row(sid, seq[1], source, site, file=path.name))
     if not rows:
         raise SchemaError(f"{path}: no sequence of 10 frames or more")
     meta = {
@@ -175,3 +183,65 @@ def real_i80_stats(folder: str | os.PathLike) -> dict:
     from .stats import summarise
 
     return summarise(*real_i80_samples(folder))
+
+
+# the kinematics file's columns from a track's
+_AS_COLUMNS = {
+    "target_vel_x": "vx",
+    "target_vel_y": "vy",
+    "target_acc_x": "ax",
+    "target_acc_y": "ay",
+}
+
+
+def _extents(sset: ScenarioSet) -> dict[bool, np.ndarray]:
+    """``{is a keep: [n, 2] (first t, last t) of each ego sequence}``."""
+    kinds = sset.scenarios.set_index("scenario_id")["kind"]
+    ext = sset.ego.groupby("scenario_id")["t"].agg(["min", "max"])
+    keep = (kinds.reindex(ext.index) == "keep").to_numpy()
+    return {True: ext.to_numpy()[keep], False: ext.to_numpy()[~keep]}
+
+
+def through_kinematics_reader(
+    sset: ScenarioSet, like: ScenarioSet | None = None, seed: int = 0
+) -> ScenarioSet:
+    """``sset``'s ego motion as the kinematics reader sees a real sequence: its velocities and
+    accelerations alone, the positions integrated from them, t = 0 moved to where half of the
+    sequence's lateral shift is covered (the middle, for a keep).
+
+    With ``like`` (a set read by this module, e.g. the real I-80 files), each sequence is first
+    cut to the extent, relative to its own t = 0, of a sequence of ``like`` of the same class
+    (lane change or keep), drawn with ``seed``; a cut that leaves under 10 frames keeps the
+    whole sequence. So simulated and real sequences compare like with like: the real files
+    define t = 0 by the half-shift rule and stop a few seconds after it, where a simulated
+    sequence's t = 0 is the instant the ego crosses the marking.
+    """
+    rng = np.random.default_rng(seed)
+    pool = _extents(like) if like is not None else None
+    kinds = sset.scenarios.set_index("scenario_id")["kind"]
+    frames, rows = [], []
+    for sid, g in sset.ego.groupby("scenario_id", sort=False):
+        kind = kinds[sid]
+        if pool is not None and len(pool[kind == "keep"]):
+            lo, hi = pool[kind == "keep"][rng.integers(len(pool[kind == "keep"]))]
+            t = g["t"].to_numpy()
+            cut = g[(t >= lo - 1e-6) & (t <= hi + 1e-6)]
+            g = cut if len(cut) >= 10 else g
+        seq = _sequence(
+            pd.DataFrame({k: g[v].to_numpy() for k, v in _AS_COLUMNS.items()}),
+            kind,
+            sid,
+            int(g["agent_id"].iat[0]),
+        )
+        if seq is None:
+            continue
+        frames.append(seq[0])
+        rows.append(scenario_row(sid, kind, "through-kinematics-reader", "", file=""))
+    if not rows:
+        raise SchemaError("through_kinematics_reader: no ego sequence of 10 frames or more")
+    sc = pd.DataFrame(rows).set_index("scenario_id")
+    old = sset.scenarios.set_index("scenario_id")
+    for c in ("site", "split"):
+        sc[c] = old.loc[sc.index, c].to_numpy()
+    meta = {"reader": "kinematics", "through": sset.meta, "like": like is not None, "seed": seed}
+    return ScenarioSet(pd.concat(frames, ignore_index=True), sc.reset_index(), meta)
