@@ -278,8 +278,25 @@ def test_settle_corrects_a_change_after_its_crossing_alone():
         assert abs(d[k + 1]) < 0.01 * abs(s) + 1e-9  # it starts smoothly at the crossing
         drawn.append(s)
     assert len(drawn) >= 6 and np.std(drawn) > 0.2 and min(drawn) < 0 < max(drawn)
+    # settle_start "move": the correction starts within the first half of the move, so it may
+    # move the crossing; up to the move's start nothing changes (whole simulations, aligned)
+    cm = SimConfig(**base, settle_mean=-0.2, settle_sd=0.6, settle_start="move")
+    early = 0
+    for i in range(16):
+        wa, wb = simulate_world(ca, i), simulate_world(cm, i)
+        if wa is None or wb is None:
+            continue
+        k0, e = wa.start_step, wa.ego
+        assert wb.start_step == k0
+        np.testing.assert_array_equal(wa.x[: k0 + 1], wb.x[: k0 + 1])
+        d = (wb.x[:, e] - wa.x[:, e]) * (-1 if wa.kind == "left" else 1)
+        assert abs(d[-1] - wb.info["settle_m"]) < 1e-9
+        early += bool(abs(d[wa.crossing_step]) > 1e-3)  # under way before the crossing
+    assert early >= 4
     with pytest.raises(ValueError, match="settle_sd"):
         SimConfig(settle_sd=-0.1)
+    with pytest.raises(ValueError, match="settle_start"):
+        SimConfig(settle_start="later")
     with pytest.raises(ValueError, match="settle_min_s"):
         SimConfig(settle_min_s=3.0, settle_max_s=2.0)
 

@@ -130,6 +130,10 @@ class SimConfig:
     settle_sd: float = 0.0
     settle_min_s: float = 2.0
     settle_max_s: float = 5.0
+    # when the correction starts: "crossing" (the instant the ego crosses the marking) or
+    # "move" (at a time drawn uniformly over the first half of the move, so that it can act
+    # before the crossing, and move the crossing itself)
+    settle_start: str = "crossing"
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -161,6 +165,10 @@ class SimConfig:
             raise ValueError(
                 f"settle_mean must be in [-{LANE_WIDTH}, {LANE_WIDTH}] m and settle_sd in "
                 f"[0, {LANE_WIDTH}] m, got {self.settle_mean} and {self.settle_sd}"
+            )
+        if self.settle_start not in ("crossing", "move"):
+            raise ValueError(
+                f"settle_start must be 'crossing' or 'move', got {self.settle_start!r}"
             )
         if not 0 < self.settle_min_s <= self.settle_max_s:
             raise ValueError(
@@ -245,6 +253,8 @@ class _Lateral:
         self._finish: tuple | None = None  # (duration, t1, d2, coefficients) of the last move
         self.settle = 0.0  # m along the change, the correction after the crossing
         self.settle_len = 1.0  # s
+        self.settle_from_move = False  # the correction starts during the move, not at the crossing
+        self.settle_u = 0.0  # where in the first half of the move it starts (0-1)
 
     def vary_pace(self, cfg: SimConfig, rng, steps: int) -> None:
         """Draw the change's clock (:attr:`SimConfig.progress_rate_sd`) from its own ``rng``, so
@@ -273,11 +283,13 @@ class _Lateral:
         if cfg.settle_sd > 0 or cfg.settle_mean != 0:
             self.settle = float(cfg.settle_mean + cfg.settle_sd * rng.normal())
             self.settle_len = float(rng.uniform(cfg.settle_min_s, cfg.settle_max_s))
+            self.settle_u = float(rng.random())
+        self.settle_from_move = cfg.settle_start == "move"
 
     def settle_at(self, t_since_crossing: float) -> float:
-        """Lateral offset (m, signed) of the correction ``t_since_crossing`` s after the
-        crossing: zero with zero speed and acceleration at the crossing, so the move stays
-        smooth there."""
+        """Lateral offset (m, signed) of the correction ``t_since_crossing`` s after its start
+        (the crossing, or a time within the move): zero with zero speed and acceleration at its
+        start, so the move stays smooth there."""
         if self.settle == 0.0 or t_since_crossing <= 0:
             return 0.0
         return self.dir * self.settle * float(_quintic(t_since_crossing / self.settle_len))
@@ -514,7 +526,10 @@ def simulate_world(
             if started is not None:
                 frac = lat.move_at(lat.elapsed(k, started), duration)
                 xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
-                if crossed is not None:  # the correction after the crossing
+                if lat.settle_from_move:  # the correction, from a time within the move
+                    since = lat.elapsed(k, started) - lat.settle_u * 0.5 * duration
+                    xk[ego] += lat.settle_at(since)
+                elif crossed is not None:  # the correction after the crossing
                     xk[ego] += lat.settle_at((k - crossed) * DT)
             elif tk >= t_int:
                 xk[ego] += lat.drift_at(tk - t_int)
