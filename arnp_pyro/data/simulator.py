@@ -286,13 +286,13 @@ class _Lateral:
             self.settle_u = float(rng.random())
         self.settle_from_move = cfg.settle_start == "move"
 
-    def settle_at(self, t_since_crossing: float) -> float:
-        """Lateral offset (m, signed) of the correction ``t_since_crossing`` s after its start
+    def settle_at(self, t_since_start: float) -> float:
+        """Lateral offset (m, signed) of the correction ``t_since_start`` s after its start
         (the crossing, or a time within the move): zero with zero speed and acceleration at its
         start, so the move stays smooth there."""
-        if self.settle == 0.0 or t_since_crossing <= 0:
+        if self.settle == 0.0 or t_since_start <= 0:
             return 0.0
-        return self.dir * self.settle * float(_quintic(t_since_crossing / self.settle_len))
+        return self.dir * self.settle * float(_quintic(t_since_start / self.settle_len))
 
     def finish(self, duration: float) -> tuple[float, float, np.ndarray]:
         """The move's second half: ``(t1, d2, c)``, from its peak speed at ``t1`` seconds over
