@@ -222,8 +222,9 @@ def through_kinematics_reader(
     frames, rows = [], []
     for sid, g in sset.ego.groupby("scenario_id", sort=False):
         kind = kinds[sid]
-        if pool is not None and len(pool[kind == "keep"]):
-            lo, hi = pool[kind == "keep"][rng.integers(len(pool[kind == "keep"]))]
+        ext = pool[kind == "keep"] if pool is not None else ()
+        if len(ext):
+            lo, hi = ext[rng.integers(len(ext))]
             t = g["t"].to_numpy()
             cut = g[(t >= lo - 1e-6) & (t <= hi + 1e-6)]
             g = cut if len(cut) >= 10 else g
