@@ -83,8 +83,11 @@ def _table(rows: dict, real: dict) -> str:
             u, s = r["unexplained_sd"].get(p), r["deviation_sd"].get(p)
             out.append("-" if u is None else f"{u:.2f} / {s:.2f}")
         m = r.get("after_crossing", {"n": 0})
-        q = (m[f"shift_p{k}"] for k in (10, 50, 90)) if m["n"] else ()
-        out.append(" / ".join(f"{v:.2f}" for v in q) + f", {m['reversal']:.3f}" if m["n"] else "-")
+        if m["n"]:
+            q = " / ".join(f"{m[f'shift_p{k}']:.2f}" for k in (10, 50, 90))
+            out.append(f"{q}, {m['reversal']:.3f}")
+        else:
+            out.append("-")
         return out
 
     for name, r in rows.items():
