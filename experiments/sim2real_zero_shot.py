@@ -145,7 +145,11 @@ def main(argv=None) -> int:
     ms = a.seed if a.model_seed is None else a.model_seed
     if a.ensemble_seeds:
         seeds = [int(v) for v in a.ensemble_seeds.split(",")]
-        runs = [run_dir(None if s == a.seed else s) for s in seeds]
+        # seed --seed's run may have been trained without --model-seed (no tag) or with it
+        runs = [
+            run_dir(None) if s == a.seed and not (run_dir(s) / "best.pt").exists() else run_dir(s)
+            for s in seeds
+        ]
         for s, r in zip(seeds, runs, strict=True):
             if not (r / "best.pt").exists():
                 raise SystemExit(f"{r} has no trained model: run this first with --model-seed {s}")

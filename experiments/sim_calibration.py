@@ -4,7 +4,9 @@ For each settings object (``SimConfig`` overrides as JSON), one simulated set is
 compared with the real train and validation splits (the test split is left for the models):
 
 * the two-sample K-S statistics of the four lane-change marginals of ``arnp simulate --stats``
-  (peak lateral speed, 10-90 % duration, total shift, speed; against every real change, as there);
+  (peak lateral speed, 10-90 % duration, total shift, speed; against every real change, as there),
+  their largest in the table, and beside it the peak lateral acceleration's (how smooth a move
+  is, which the four do not see);
 * by phase, the K-S statistic of the 3 s lateral deviation from constant velocity, and the
   spread of it that the history leaves unexplained
   (:func:`arnp_pyro.data.stats.cv_deviation_predictability`), beside the real one. A simulator
@@ -72,7 +74,10 @@ def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
 
 
 def _table(rows: dict, real: dict) -> str:
-    head = ["settings", "K-S marginals (max)", *(f"K-S dev. {p}" for p in PHASES),
+    from arnp_pyro.data.stats import MARGINALS
+
+    head = ["settings", "K-S marginals (max)", "K-S peak lateral acceleration",
+            *(f"K-S dev. {p}" for p in PHASES),
             *(f"unexplained / total, {p}" for p in (*PHASES, "changes")),
             "3 s after the crossing: shift p10 / p50 / p90 (m), reverses"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -92,9 +97,11 @@ def _table(rows: dict, real: dict) -> str:
 
     for name, r in rows.items():
         ks = [f"{r['ks_deviation'].get(p, float('nan')):.3f}" for p in PHASES]
-        lines.append(f"| `{name}` | {max(r['ks_marginals'].values()):.3f} | "
+        m = r["ks_marginals"]
+        acc = m.get("peak_lateral_acceleration", float("nan"))
+        lines.append(f"| `{name}` | {max(m[k] for k in MARGINALS):.3f} | {acc:.3f} | "
                      + " | ".join(ks + cells(r)) + " |")  # fmt: skip
-    lines.append("| real (train + val) | - | - | - | - | " + " | ".join(cells(real)) + " |")
+    lines.append("| real (train + val) | - | - | - | - | - | " + " | ".join(cells(real)) + " |")
     return "\n".join(lines)
 
 

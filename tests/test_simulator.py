@@ -5,7 +5,13 @@ import pytest
 from arnp_pyro.data import simulate
 from arnp_pyro.data.kinematics import real_i80_samples
 from arnp_pyro.data.simulator import LANE_WIDTH
-from arnp_pyro.data.stats import ks_statistics, lane_change_samples, samples, summarise
+from arnp_pyro.data.stats import (
+    MARGINALS,
+    ks_statistics,
+    lane_change_samples,
+    samples,
+    summarise,
+)
 
 
 def test_same_seed_same_numbers_different_seed_different():
@@ -133,7 +139,7 @@ def test_end_offset_setting_matches_the_real_total_shift(real_folder, i80_200):
     spread = samples(*lane_change_samples(simulate(cfg)))
     assert ks_statistics(default, real)["lateral_shift"] > 0.2
     ks = ks_statistics(spread, real)
-    assert max(ks.values()) <= 0.15, ks
+    assert max(ks[k] for k in MARGINALS) <= 0.15, ks
     q = np.quantile(spread["lateral_shift"], [0.1, 0.9]) - np.quantile(
         default["lateral_shift"], [0.1, 0.9]
     )
@@ -299,6 +305,35 @@ def test_settle_corrects_a_change_after_its_crossing_alone():
         SimConfig(settle_start="later")
     with pytest.raises(ValueError, match="settle_min_s"):
         SimConfig(settle_min_s=3.0, settle_max_s=2.0)
+
+
+def test_smooth_start_keeps_the_lateral_speed_continuous_at_the_move_start():
+    """``smooth_start`` removes the lateral-speed jump at the move's start (the drift stopped
+    at once, the weaving offset counted 1.3 times): on plain quintic moves (one phase, no
+    warp) the ego's lateral acceleration stays small around the start in every world, while
+    the earlier rule gives spikes of several m/s^2. Everything up to the start is unchanged,
+    and the move still ends where it was aimed."""
+    from arnp_pyro.data.simulator import SimConfig, simulate_world
+
+    base = dict(seed=3, drift_max=1.0, p_abort=0.0, p_two_phase=0.0, asymmetry_sigma=0.0)
+    old, new = SimConfig(**base), SimConfig(**base, smooth_start=True)
+    spikes = {False: [], True: []}
+    for i in range(30):
+        wa, wb = simulate_world(old, i, window_only=True), simulate_world(new, i, window_only=True)
+        if wa is None or wa.kind == "keep":
+            continue
+        s, e = wa.start_step, wa.ego
+        assert wb.start_step == s
+        np.testing.assert_array_equal(wa.x[: s + 1], wb.x[: s + 1])
+        np.testing.assert_array_equal(wa.y[: s + 1], wb.y[: s + 1])
+        for smooth, w in ((False, wa), (True, wb)):
+            v = np.diff(w.x[:, e]) / 0.1  # [steps - 1] lateral speed
+            spikes[smooth].append(np.abs(np.diff(v[s - 3 : s + 3])).max() / 0.1)
+        # both end at the target lane's centre (+ the end offset), up to 0.3 of the weaving
+        assert abs(wb.x[-1, e] - wa.x[-1, e]) < 0.1, (i, wa.x[-1, e], wb.x[-1, e])
+    assert len(spikes[True]) >= 8
+    assert max(spikes[True]) < 1.0, spikes[True]  # a drift of 1 m in 2 s alone reaches 1.4
+    assert max(spikes[False]) > 2.0, spikes[False]
 
 
 def test_progress_rate_varies_the_pace_of_the_move_alone():

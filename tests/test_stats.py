@@ -10,6 +10,8 @@ from arnp_pyro.data.stats import (
     cv_deviation_predictability,
     cv_deviation_samples,
     cv_t0_ranges,
+    peak_lateral_acceleration,
+    samples,
 )
 
 
@@ -108,3 +110,21 @@ def test_after_crossing_motion_counts_reversals_overshoots_and_returns():
     assert r["shift_p90"] == pytest.approx(on, abs=1e-6)  # three of the four end there
     assert r["shift_p10"] < 0
     assert after_crossing_motion(_ego_set(tracks[4:]))["n"] == 0
+
+
+def test_peak_lateral_acceleration_of_a_quintic_move_is_5_77_w_over_d2():
+    """A minimum-jerk move of w metres over d seconds peaks at 10 sqrt(3) / 3 w / d^2 of lateral
+    acceleration; a one-frame jump of the lateral speed shows as jump / dt."""
+    w, d = 3.6, 6.0
+    t = np.arange(0, 61) * DT
+    tau = t / d
+    vx = w / d * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)  # [61] lateral speed
+    got = peak_lateral_acceleration(vx)
+    assert got == pytest.approx(10 * np.sqrt(3) / 3 * w / d**2, rel=0.02)
+    jumped = vx.copy()
+    jumped[30:] += 0.3
+    assert peak_lateral_acceleration(jumped) == pytest.approx(0.3 / DT, rel=0.2)
+    sm = samples([vx, jumped], np.array([8.0, 8.0]))
+    np.testing.assert_allclose(
+        sm["peak_lateral_acceleration"], [got, peak_lateral_acceleration(jumped)]
+    )

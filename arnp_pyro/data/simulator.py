@@ -134,6 +134,13 @@ class SimConfig:
     # "move" (at a time drawn uniformly over the first half of the move, so that it can act
     # before the crossing, and move the crossing itself)
     settle_start: str = "crossing"
+    # the move starts where and as the ego is moving: its drift goes on, fading as the move
+    # takes over, and its weaving fades from full to 0.3 of itself over the move. False: the
+    # earlier simulator, where at the move's start the ego stops drifting at once and its
+    # weaving offset is counted 1.3 times, a jump of lateral speed (an acceleration spike of up
+    # to several m/s^2 that no real I-80 track shows: ``stats.samples``'s peak lateral
+    # acceleration). Off by default so the simulated tables made before it stay reproducible
+    smooth_start: bool = False
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -483,6 +490,7 @@ def simulate_world(
     wander_v = np.zeros(n)
     lane_now = lane0.copy()
     started = crossed = abort_start = None
+    drift_start = 0.0  # the drift done when the move starts (smooth_start)
     abort_done = not lat.abort
     x_start, duration = 0.0, lat.duration(cfg, v_a)
     marking = (min(lane_a, lane_b)) * LANE_WIDTH
@@ -525,7 +533,16 @@ def simulate_world(
         if kind != "keep":
             if started is not None:
                 frac = lat.move_at(lat.elapsed(k, started), duration)
-                xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
+                if cfg.smooth_start:  # continuous position and speed at the move's start
+                    rest = lat.drift_at(tk - t_int) - drift_start  # the drift still to come
+                    xk[ego] = (
+                        x_start
+                        + (target_centre - x_start) * frac
+                        + (1.0 - 0.7 * frac) * wander[ego]
+                        + (1.0 - frac) * rest
+                    )
+                else:
+                    xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
                 if lat.settle_from_move:  # the correction, from a time within the move
                     since = lat.elapsed(k, started) - lat.settle_u * 0.5 * duration
                     xk[ego] += lat.settle_at(since)
@@ -611,6 +628,9 @@ def simulate_world(
                 elif wants:
                     started = k
                     x_start = xk[ego]
+                    if cfg.smooth_start:  # the move's own part starts without the weaving
+                        x_start -= wander[ego]
+                        drift_start = lat.drift_at(tk - t_int)
                     duration = lat.duration(cfg, v[ego])
 
         xi += -xi * DT / 1.0 + xi_e[k]

@@ -7,6 +7,10 @@
 * total lateral shift (m) of each lane change: between the means of the first and last 0.5 s,
   as above (where in the target lane the move ends, and how far it got in the sequence);
 * longitudinal speed (m/s) over all frames;
+* peak absolute lateral acceleration (m/s^2) of each lane change, from the lateral speed's
+  frame-to-frame differences: how smooth a move is (real I-80 changes: 0.31 / 0.54 / 0.78,
+  p10 / p50 / p90). Reported beside the four above, which :data:`MARGINALS` names (the ones
+  the simulator is held to);
 * the lateral deviation from constant velocity (m) at a lead time (3 s by default), by
   manoeuvre phase (:func:`cv_deviation_samples`): the part of the lateral motion that every
   learned forecaster has to predict, read without any model.
@@ -21,6 +25,7 @@ from .schema import DT, LANE_WIDTH
 __all__ = [
     "sequence_stats",
     "lateral_shift",
+    "peak_lateral_acceleration",
     "summarise",
     "compare_table",
     "samples",
@@ -35,7 +40,12 @@ __all__ = [
     "cv_t0_ranges",
     "cv_deviation_predictability",
     "after_crossing_motion",
+    "MARGINALS",
 ]
+
+# the marginal statistics a simulator is held to (K-S at most 0.15 against the real changes);
+# :func:`samples` also gives the peak lateral acceleration, reported beside them
+MARGINALS = ("peak_lateral_speed", "shift_duration_10_90", "lateral_shift", "longitudinal_speed")
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
 
@@ -72,15 +82,24 @@ def lateral_shift(vx: np.ndarray, dt: float = 0.1) -> float:
     return float(abs(_shift(np.asarray(vx, dtype=float), dt)[2]))
 
 
+def peak_lateral_acceleration(vx: np.ndarray, dt: float = 0.1) -> float:
+    """Largest |frame-to-frame change of the lateral speed| / ``dt`` (m/s^2) of one sequence."""
+    vx = np.asarray(vx, dtype=float)
+    return float(np.abs(np.diff(vx)).max() / dt) if len(vx) > 1 else float("nan")
+
+
 def samples(sequences_vx: list[np.ndarray], speeds: np.ndarray, dt: float = 0.1) -> dict:
-    """Per-change peak lateral speeds, shift durations and total shifts, and the speeds (arrays)."""
+    """Per-change peak lateral speeds, shift durations, total shifts and peak lateral
+    accelerations, and the speeds (arrays)."""
     peaks, durs = zip(*(sequence_stats(v, dt) for v in sequences_vx), strict=True)
     durs = np.asarray(durs)
+    acc = np.asarray([peak_lateral_acceleration(v, dt) for v in sequences_vx])
     return {
         "peak_lateral_speed": np.asarray(peaks),
         "shift_duration_10_90": durs[np.isfinite(durs)],
         "lateral_shift": np.asarray([lateral_shift(v, dt) for v in sequences_vx]),
         "longitudinal_speed": np.asarray(speeds, dtype=float),
+        "peak_lateral_acceleration": acc[np.isfinite(acc)],
     }
 
 
@@ -121,6 +140,7 @@ def compare_table(sim: dict, real: dict | None) -> str:
         "shift_duration_10_90": "10-90% lateral-shift duration (s)",
         "lateral_shift": "total lateral shift (m)",
         "longitudinal_speed": "longitudinal speed (m/s)",
+        "peak_lateral_acceleration": "peak |lateral acceleration| (m/s^2)",
     }
     lines = [
         "| statistic | source | p10 | p25 | p50 | p75 | p90 |",
