@@ -336,6 +336,48 @@ def test_smooth_start_keeps_the_lateral_speed_continuous_at_the_move_start():
     assert max(spikes[False]) > 2.0, spikes[False]
 
 
+def test_abandoned_changes_stop_part_way_and_leave_the_rest_alone():
+    """``p_abandon`` gives up some changes part-way, by draws of their own: every world is the
+    one without it up to the move's start, and throughout where the change is not given up. A
+    given-up change goes at most ``abandon_max`` of the way, never crosses into the target lane,
+    has its t = 0 half-way to where it stops, and comes back to where it started when it goes
+    back; its net shift is under half a lane (``stats.shift_class``)."""
+    from arnp_pyro.data.simulator import SimConfig, simulate_world
+
+    base = dict(seed=6, keep_fraction=0.0, p_abort=0.0, weave_sd_median=0.0)
+    ca = SimConfig(**base)
+    cb = SimConfig(**base, p_abandon=0.6, abandon_min=0.2, abandon_max=0.4)
+    given_up = back = 0
+    for i in range(24):
+        wa, wb = simulate_world(ca, i), simulate_world(cb, i)
+        if wa is None or wb is None:
+            continue
+        s, e = wa.start_step, wa.ego
+        assert wb.start_step == s
+        np.testing.assert_array_equal(wa.x[: s + 1], wb.x[: s + 1])
+        if not wb.info["abandoned"]:
+            np.testing.assert_array_equal(wa.x, wb.x)
+            assert wb.crossing_step == wa.crossing_step
+            continue
+        given_up += 1
+        sign = -1 if wb.kind == "left" else 1
+        along = sign * (wb.x[:, e] - wb.x[s, e])  # [steps] towards the target lane
+        way = sign * (wa.x[-1, e] - wa.x[s, e])  # the whole change's way from the same start
+        assert along.max() <= 0.4 * way + 1e-6, (i, along.max(), way)
+        assert (wb.lane_ids()[:, e] == wb.lane_a).all()  # never in the target lane
+        stop = along[s : wb.crossing_step + 200].max()
+        assert abs(along[wb.crossing_step] - 0.5 * stop) < 0.05 * stop + 0.02
+        if abs(along[-1]) < 0.05 * stop:  # went back
+            back += 1
+        else:
+            assert abs(along[-1] - stop) < 1e-6  # held where it stopped
+    assert given_up >= 4 and 0 < back < given_up, (given_up, back)
+    with pytest.raises(ValueError, match="p_abandon"):
+        SimConfig(p_abandon=1.5)
+    with pytest.raises(ValueError, match="abandon_min"):
+        SimConfig(abandon_min=0.6, abandon_max=0.5)
+
+
 def test_progress_rate_varies_the_pace_of_the_move_alone():
     """``progress_rate_sd`` runs each change on its own clock: the lateral speed profile of a
     change gets more ups and downs, its median pace stays, and every other draw of the scenario

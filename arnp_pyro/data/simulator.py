@@ -31,7 +31,10 @@ Model
   quintic runs on a clock whose rate is log-Ornstein-Uhlenbeck); optionally a second half of the
   move (from the peak lateral speed on) whose length is drawn apart from the first
   (``finish_ratio_sd``); optionally a correction after the crossing, drawn apart from the move
-  (``settle_mean``, ``settle_sd``: the ego goes on further, stops shorter, or turns back); and
+  (``settle_mean``, ``settle_sd``: the ego goes on further, stops shorter, or turns back);
+  optionally changes given up part-way (``p_abandon``: the ego stops short of the marking,
+  holds, and may go back); optionally a move that starts as the ego is moving
+  (``smooth_start``: no jump of lateral speed when the drift hands over to the move); and
   in-lane weaving of every
   driver (a smooth offset: an Ornstein-Uhlenbeck lateral speed, integrated and pulled back to
   the lane centre, its size varying by driver).
@@ -141,6 +144,16 @@ class SimConfig:
     # to several m/s^2 that no real I-80 track shows: ``stats.samples``'s peak lateral
     # acceleration). Off by default so the simulated tables made before it stay reproducible
     smooth_start: bool = False
+    # a change given up part-way (drawn apart from everything else): the ego moves
+    # abandon_min..abandon_max of the way to the target lane's centre, holds for 0.5-3 s, and
+    # goes back to where it started with probability abandon_p_back (else it stays there, astride
+    # or short of the marking). Its t = 0 is the instant it is half-way to where it stops, in
+    # place of the crossing, and it keeps its lane for the traffic around it. Real I-80 files
+    # label such sequences lane changes: 16 of their 165 move under half a lane
+    p_abandon: float = 0.0
+    abandon_min: float = 0.25
+    abandon_max: float = 0.5
+    abandon_p_back: float = 0.5
     # m/s, in-lane weaving (OU lateral speed) of the median driver: real I-80 lane keeps have a
     # lateral-velocity s.d. of 0.026 m/s, matched by 0.02 (0.06 gave 0.079)
     weave_sd_median: float = 0.02
@@ -160,7 +173,8 @@ class SimConfig:
             raise ValueError(f"regime must be one of {sorted(REGIMES)}, got {self.regime!r}")
         if self.n_scenarios < 1:
             raise ValueError(f"n_scenarios must be >= 1, got {self.n_scenarios}")
-        for name in ("left_fraction", "keep_fraction", "p_two_phase", "p_abort"):
+        for name in ("left_fraction", "keep_fraction", "p_two_phase", "p_abort", "p_abandon",
+                     "abandon_p_back"):  # fmt: skip
             v = getattr(self, name)
             if not 0 <= v <= 1:
                 raise ValueError(f"{name} must be in [0, 1], got {v}")
@@ -181,6 +195,11 @@ class SimConfig:
             raise ValueError(
                 "settle_min_s and settle_max_s must satisfy 0 < settle_min_s <= settle_max_s, "
                 f"got {self.settle_min_s} and {self.settle_max_s}"
+            )
+        if not 0 < self.abandon_min <= self.abandon_max < 1:
+            raise ValueError(
+                "abandon_min and abandon_max must satisfy 0 < abandon_min <= abandon_max < 1, "
+                f"got {self.abandon_min} and {self.abandon_max}"
             )
         if not self.progress_rate_tau_s > 0:
             raise ValueError(f"progress_rate_tau_s must be > 0, got {self.progress_rate_tau_s}")
@@ -262,6 +281,22 @@ class _Lateral:
         self.settle_len = 1.0  # s
         self.settle_from_move = False  # the correction starts during the move, not at the crossing
         self.settle_u = 0.0  # where in the first half of the move it starts (0-1)
+        self.abandon = False  # the change is given up part-way (vary_abandon)
+        self.abandon_frac = 1.0  # of the way to the target, where it stops
+        self.abandon_hold = 0.0  # s held there
+        self.abandon_back = False  # then back to where it started
+        self.abandon_back_len = 3.0  # s, the way back
+
+    def vary_abandon(self, cfg: SimConfig, rng) -> None:
+        """Draw whether and how the change is given up (:attr:`SimConfig.p_abandon`) from its
+        own ``rng``, so that every other draw of the scenario stays what it is without it."""
+        if cfg.p_abandon <= 0:
+            return
+        self.abandon = bool(rng.random() < cfg.p_abandon)
+        self.abandon_frac = float(rng.uniform(cfg.abandon_min, cfg.abandon_max))
+        self.abandon_hold = float(rng.uniform(0.5, 3.0))
+        self.abandon_back = bool(rng.random() < cfg.abandon_p_back)
+        self.abandon_back_len = float(rng.uniform(2.0, 4.0))
 
     def vary_pace(self, cfg: SimConfig, rng, steps: int) -> None:
         """Draw the change's clock (:attr:`SimConfig.progress_rate_sd`) from its own ``rng``, so
@@ -332,7 +367,10 @@ class _Lateral:
 
     def total(self, duration: float) -> float:
         """Seconds from the move's start to its end (the drawn ``duration`` unless the second
-        half varies)."""
+        half varies, or the change is given up)."""
+        if self.abandon:
+            d1 = duration * np.sqrt(self.abandon_frac)
+            return d1 + (self.abandon_hold + self.abandon_back_len if self.abandon_back else 0.0)
         if self.finish_ratio is None or self.two_phase:
             return duration
         t1, d2, _ = self.finish(duration)
@@ -358,6 +396,13 @@ class _Lateral:
 
     def move_at(self, t_since: float, duration: float) -> float:
         """Fraction of the change done ``t_since`` seconds after its start."""
+        if self.abandon:  # part of the way, in the time that part takes of a whole move, held
+            a, t = self.abandon_frac, max(t_since, 0.0)
+            d1 = duration * np.sqrt(a)  # the peak acceleration of the whole move's
+            out = a * _quintic((t / d1) ** self.warp)
+            if self.abandon_back:
+                out -= a * _quintic((t - d1 - self.abandon_hold) / self.abandon_back_len)
+            return float(out)
         if not self.two_phase:
             if self.finish_ratio is not None:
                 t1, d2, coef = self.finish(duration)
@@ -467,6 +512,8 @@ def simulate_world(
     lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
     lat.vary_finish(cfg, np.random.default_rng([cfg.seed, index, attempt, 3]))
     lat.vary_settle(cfg, np.random.default_rng([cfg.seed, index, attempt, 4]))
+    if kind != "keep":
+        lat.vary_abandon(cfg, np.random.default_rng([cfg.seed, index, attempt, 5]))
     t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
     politeness = rng.uniform(0.0, 0.5)
     b_safe = rng.uniform(1.0, 2.0)
@@ -556,7 +603,12 @@ def simulate_world(
             xk[ego] += lat.abort_at(tk - t_int) * (1 if lat.noise > 0 else -1)
         xs[k] = xk
         if crossed is None and started is not None:
-            if (lane_b < lane_a and xk[ego] < marking) or (lane_b > lane_a and xk[ego] >= marking):
+            if lat.abandon:  # t = 0 half-way to where it stops; it keeps its lane
+                if frac >= 0.5 * lat.abandon_frac:
+                    crossed = k
+            elif (lane_b < lane_a and xk[ego] < marking) or (
+                lane_b > lane_a and xk[ego] >= marking
+            ):
                 crossed = k
                 lane_now[ego] = lane_b
 
@@ -667,6 +719,7 @@ def simulate_world(
             "intention_s": t_int,
             "aborted_attempt": bool(lat.abort),
             "two_phase": bool(lat.two_phase and kind != "keep"),
+            "abandoned": bool(lat.abandon),
             "settle_m": lat.settle if kind != "keep" else 0.0,  # the correction after the crossing
         },
     )
@@ -773,6 +826,7 @@ def simulate(cfg: SimConfig | None = None, progress: bool = False, **kwargs) -> 
                 intention_t=w.info["intention_s"] - w.crossing_step * DT,
                 aborted_attempt=w.info["aborted_attempt"],
                 two_phase=w.info["two_phase"],
+                abandoned=w.info["abandoned"],
             )
         )
     meta = {
