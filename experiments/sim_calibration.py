@@ -12,6 +12,10 @@ compared with the real train and validation splits (the test split is left for t
   (:func:`arnp_pyro.data.stats.cv_deviation_predictability`), beside the real one. A simulator
   whose unexplained spread is smaller than the real one makes the future easier to read from
   the past than it is, and a model trained on it will be too sure of itself on real data;
+* whether the simulator's link from history to future holds on the real sequences
+  (:func:`arnp_pyro.data.stats.cv_deviation_transfer`: the regression fitted on the simulated
+  forecasts, its error on simulated and on real ones; a real error above the simulated one is
+  the overconfidence a model trained on the simulator will show);
 * how a change goes on in the 3 s after its crossing
   (:func:`arnp_pyro.data.stats.after_crossing_motion`: the shift's quantiles and the share whose
   lateral speed reverses).
@@ -48,6 +52,7 @@ def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
         after_crossing_motion,
         cv_deviation_predictability,
         cv_deviation_samples,
+        cv_deviation_transfer,
         cv_t0_ranges,
         ks_statistics,
         lane_change_samples,
@@ -70,6 +75,7 @@ def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
         "unexplained_sd": {p: v["residual_sd"] for p, v in pred.items()},
         "deviation_sd": {p: v["sd"] for p, v in pred.items()},
         "after_crossing": after_crossing_motion(sim),
+        "transfer": cv_deviation_transfer(sim, real_fit, t0_range=rng),
     }
 
 
@@ -79,7 +85,9 @@ def _table(rows: dict, real: dict) -> str:
     head = ["settings", "K-S marginals (max)", "K-S peak lateral acceleration",
             *(f"K-S dev. {p}" for p in PHASES),
             *(f"unexplained / total, {p}" for p in (*PHASES, "changes")),
-            "3 s after the crossing: shift p10 / p50 / p90 (m), reverses"]  # fmt: skip
+            "3 s after the crossing: shift p10 / p50 / p90 (m), reverses",
+            "sim-fitted regression RMSE, crossing: sim / real (m)",
+            "the same, changes: sim / real (m)"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def cells(r):
@@ -93,6 +101,9 @@ def _table(rows: dict, real: dict) -> str:
             out.append(f"{q}, {m['reversal']:.3f}")
         else:
             out.append("-")
+        for p in ("crossing", "changes"):
+            t = r.get("transfer", {}).get(p)
+            out.append("-" if t is None else f"{t['sim_rmse']:.2f} / {t['real_rmse']:.2f}")
         return out
 
     for name, r in rows.items():

@@ -69,6 +69,17 @@ def test_sim2real_zero_shot_script(tmp_path):
         mod.main(args + ["--ensemble-seeds", "0,4"])
 
 
+def real_crossing_forecasts(res, real_folder):
+    """The real train + val forecasts of the crossing phase that the script scores."""
+    from arnp_pyro.data import load_any
+    from arnp_pyro.data.stats import cv_deviation_samples
+
+    real = load_any(str(real_folder)).with_split(seed=res["split_seed"])
+    test = set(real.split("test").scenarios["scenario_id"])
+    fit = real.subset([s for s in real.scenarios["scenario_id"] if s not in test])
+    return cv_deviation_samples(fit)["crossing"]
+
+
 def test_sim_calibration_script(tmp_path, real_folder):
     """The settings comparison runs on two small simulated sets and reads the real sequences:
     the end-offset spread that matches the real total shifts (``tests/test_simulator.py``)
@@ -88,6 +99,11 @@ def test_sim_calibration_script(tmp_path, real_folder):
         assert r["unexplained_sd"]["changes"] <= 1.05 * r["deviation_sd"]["changes"]
         assert r["unexplained_sd"]["changes"] > 0.1
     assert set(a["ks_deviation"]) == {"before", "crossing", "after"}
+    # the simulator's history-to-future link, scored on the real sequences: the real forecasts
+    # of the crossing phase are all scored, and no fit is perfect on either side
+    t = a["transfer"]["crossing"]
+    assert t["n_real"] == len(real_crossing_forecasts(res, real_folder))
+    assert 0.05 < t["sim_rmse"] and 0.05 < t["real_rmse"] < 5.0
     assert len(list(tmp_path.glob("sim-n40-*"))) == 2  # cached for a rerun
     # through the real files' reader (t = 0 at the half-shift instant, real extents), the
     # spread of how far a change goes on in 3 s shrinks: half of the shift is left by definition

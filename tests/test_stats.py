@@ -128,3 +128,21 @@ def test_peak_lateral_acceleration_of_a_quintic_move_is_5_77_w_over_d2():
     np.testing.assert_allclose(
         sm["peak_lateral_acceleration"], [got, peak_lateral_acceleration(jumped)]
     )
+
+
+def test_transfer_of_the_history_future_link():
+    """``cv_deviation_transfer`` fits the regression on the simulator and scores it on real
+    data: a set scored against itself transfers (its real error is its simulated one), and a
+    set whose futures follow another law from the same histories does not."""
+    from arnp_pyro.data.stats import cv_deviation_transfer
+
+    a = np.linspace(0.01, 0.1, 12)
+    sim = _ego_set([("right", T, v * T**2) for v in a])  # deviation 10.5 a, read from the history
+    same = cv_deviation_transfer(sim, sim)["changes"]
+    assert same["n_sim"] == same["n_real"] == 12 * 13
+    assert same["sim_rmse"] < 0.1 * same["real_sd"]
+    assert same["real_rmse"] == pytest.approx(same["sim_rmse"], rel=0.5, abs=0.01)
+    # the same histories up to t = 0, then a lateral speed that keeps growing: a cubic
+    other = _ego_set([("right", T, v * T**2 + 0.02 * np.maximum(T, 0.0) ** 3) for v in a])
+    moved = cv_deviation_transfer(sim, other)["changes"]
+    assert moved["real_rmse"] > 3 * same["real_rmse"] + 0.05, moved

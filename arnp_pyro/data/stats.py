@@ -39,6 +39,7 @@ __all__ = [
     "cv_deviation_table",
     "cv_t0_ranges",
     "cv_deviation_predictability",
+    "cv_deviation_transfer",
     "after_crossing_motion",
     "MARGINALS",
 ]
@@ -295,6 +296,61 @@ def _quadratic(f: np.ndarray) -> np.ndarray:
     return np.stack(cols, 1)
 
 
+def _ridge(f: np.ndarray, y: np.ndarray):
+    """The regression of :func:`cv_deviation_predictability` fitted on features ``f`` [n, 4]
+    and deviations ``y`` [n]: a function of features [m, 4] -> predictions [m]."""
+    mu, sd = f.mean(0), f.std(0) + 1e-9  # standardised on the fitted forecasts
+    X = _quadratic((f - mu) / sd)
+    pen = RIDGE * np.eye(X.shape[1])
+    pen[0, 0] = 0.0  # the constant is not shrunk
+    w = np.linalg.solve(X.T @ X + pen, X.T @ y)
+    return lambda g: _quadratic((np.asarray(g, dtype=float) - mu) / sd) @ w
+
+
+def _features(v: list) -> tuple[np.ndarray, np.ndarray]:
+    """(deviations [n], features [n, 4]) of :func:`_cv_rows`' rows."""
+    return np.asarray([r[0] for r in v]), np.asarray([r[1] for r in v], dtype=float).reshape(-1, 4)
+
+
+def cv_deviation_transfer(
+    sim, real, lead_s: float = 3.0, t0_range: dict | None = None, seed: int = 0
+) -> dict:
+    """Does the simulator's link from history to future hold on real data? By phase and over
+    the lane changes: {phase: {n_sim, n_real, sim_rmse, real_rmse, real_sd}}.
+
+    The regression of :func:`cv_deviation_predictability` is fitted on half of ``sim``'s
+    forecasts (drawn with ``seed``) and scored, as the root mean square error of the deviation,
+    on the other half (``sim_rmse``) and on every forecast of ``real`` (``real_rmse``; the
+    bias counts). A forecaster trained on a simulator makes errors about ``real_rmse`` on real
+    data where ``sim_rmse`` is what it was trained to expect: ``real_rmse / sim_rmse`` is its
+    overconfidence, model-free. ``real_rmse`` above ``real_sd`` (the real deviations' spread)
+    says that the simulator's link predicts the real futures worse than their mean does.
+    ``t0_range`` selects ``sim``'s forecast times (:func:`cv_t0_ranges` of ``real`` matches
+    them); phases with fewer than :data:`MIN_PREDICTABILITY_N` simulated forecasts are left out.
+    """
+    c = dict(lead_s=lead_s, history_s=3.0, horizon_s=4.0, step_s=0.5, window_s=0.5)
+    here, there = _cv_rows(sim, t0_range=t0_range, **c), _cv_rows(real, **c)
+    for rows in (here, there):
+        rows["changes"] = [r for p, v in rows.items() if p != "keep" for r in v]
+    out = {}
+    for name, v in here.items():
+        if len(v) < MIN_PREDICTABILITY_N or not there.get(name):
+            continue
+        y, f = _features(v)
+        yr, fr = _features(there[name])
+        idx = np.random.default_rng(seed).permutation(len(y))
+        fit_on, score_on = idx[: len(y) // 2], idx[len(y) // 2 :]
+        predict = _ridge(f[fit_on], y[fit_on])
+        out[name] = {
+            "n_sim": len(y),
+            "n_real": len(yr),
+            "sim_rmse": float(np.sqrt(np.mean((y[score_on] - predict(f[score_on])) ** 2))),
+            "real_rmse": float(np.sqrt(np.mean((yr - predict(fr)) ** 2))),
+            "real_sd": float(yr.std()),
+        }
+    return out
+
+
 def cv_deviation_predictability(
     sset, lead_s: float = 3.0, t0_range: dict | None = None, seed: int = 0, **grid
 ) -> dict:
@@ -318,20 +374,14 @@ def cv_deviation_predictability(
     changes = [r for p, v in rows.items() if p != "keep" for r in v]
     out = {}
     for name, v in (*rows.items(), ("changes", changes)):
-        y = np.asarray([r[0] for r in v])
-        f = np.asarray([r[1] for r in v], dtype=float).reshape(len(v), 4)
+        y, f = _features(v)
         if len(y) < MIN_PREDICTABILITY_N:
             continue
         idx = np.random.default_rng(seed).permutation(len(y))
         halves = (idx[: len(y) // 2], idx[len(y) // 2 :])
         res = []
         for fit_on, score_on in (halves, halves[::-1]):
-            mu, sd = f[fit_on].mean(0), f[fit_on].std(0) + 1e-9  # standardised on the fitted half
-            X, Xs = _quadratic((f[fit_on] - mu) / sd), _quadratic((f[score_on] - mu) / sd)
-            pen = RIDGE * np.eye(X.shape[1])
-            pen[0, 0] = 0.0  # the constant is not shrunk
-            w = np.linalg.solve(X.T @ X + pen, X.T @ y[fit_on])
-            res.append(y[score_on] - Xs @ w)
+            res.append(y[score_on] - _ridge(f[fit_on], y[fit_on])(f[score_on]))
         r = np.concatenate(res)
         r2 = float(1 - r.var() / y.var()) if y.var() > 0 else float("nan")
         out[name] = {"n": len(y), "sd": float(y.std()), "residual_sd": float(r.std()), "r2": r2}
