@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
 
     from arnp_pyro.data import TaskConfig, TaskSet, load_any
-    from arnp_pyro.inference.checkpoint import load_run
+    from arnp_pyro.inference.checkpoint import completed_run, load_run, read_run_config
     from arnp_pyro.inference.evaluate import collect, mixture
     from arnp_pyro.inference.recalibration import fit_variance_scaling
     from arnp_pyro.inference.sim2real import settings_digest as _digest
@@ -139,6 +139,9 @@ def main(argv=None) -> int:
     fit_tag = "" if not fit_over else "-fit" + _digest(fit_over)
     stem = f"run-{a.model}-{_digest(config)}-steps{a.steps}{sim_tag}{fit_tag}"
 
+    def _finished(r: Path) -> bool:  # trained to the end (a killed run keeps its best.pt)
+        return (r / "best.pt").exists() and bool(read_run_config(r).get("completed"))
+
     def run_dir(model_seed):  # None: the run seeded with --seed (no tag)
         return out / (stem if model_seed is None else f"{stem}-ms{model_seed}")
 
@@ -147,19 +150,20 @@ def main(argv=None) -> int:
         seeds = [int(v) for v in a.ensemble_seeds.split(",")]
         # seed --seed's run may have been trained without --model-seed (no tag) or with it
         runs = [
-            run_dir(None) if s == a.seed and not (run_dir(s) / "best.pt").exists() else run_dir(s)
+            run_dir(None) if s == a.seed and not _finished(run_dir(s)) else run_dir(s)
             for s in seeds
         ]
         for s, r in zip(seeds, runs, strict=True):
-            if not (r / "best.pt").exists():
-                raise SystemExit(f"{r} has no trained model: run this first with --model-seed {s}")
+            if not _finished(r):
+                raise SystemExit(f"{r} has no finished run: run this first with --model-seed {s}")
         name = f"ensemble-{stem}-ms{'_'.join(map(str, seeds))}"
     else:
         runs = [run_dir(a.model_seed)]
-        if not (runs[0] / "best.pt").exists():
-            model = build(a.model, config, seed=ms)
-            fc = fit_config_for(a.steps, ms, **fit_over)
-            fit(model, train, val, fc, run_dir=runs[0], progress=True)
+        model = build(a.model, config, seed=ms)
+        fc = fit_config_for(a.steps, ms, **fit_over)
+        if not completed_run(runs[0], fc, train.config, model):  # an interrupted run goes on
+            resume = (runs[0] / "checkpoint.pt").exists()
+            fit(model, train, val, fc, run_dir=runs[0], progress=True, resume=resume)
         name = runs[0].name
     models = [load_run(r)[0] for r in runs]
 

@@ -67,6 +67,16 @@ def test_sim2real_zero_shot_script(tmp_path):
     )
     with pytest.raises(SystemExit, match="--model-seed 4"):
         mod.main(args + ["--ensemble-seeds", "0,4"])
+    # a run that was stopped before its end (its best.pt kept) is not scored as it is: an
+    # ensemble refuses it, and a rerun trains it on from its checkpoint to the end
+    cfg_path = m3 / "config.json"
+    saved = json.loads(cfg_path.read_text())
+    cfg_path.write_text(json.dumps({**saved, "completed": False}))
+    assert (m3 / "best.pt").exists()
+    with pytest.raises(SystemExit, match="--model-seed 3"):
+        mod.main(args + ["--ensemble-seeds", "0,3"])
+    assert mod.main(args + ["--model-seed", "3"]) == 0
+    assert json.loads(cfg_path.read_text())["completed"] is True
 
 
 def real_crossing_forecasts(res, real_folder):
