@@ -257,6 +257,22 @@ def test_finish_ratio_varies_the_second_half_alone():
         simulate(n_scenarios=1, finish_ratio_sd=-0.1)
 
 
+def _same_until_the_move(ca, cb, n: int, **kw):
+    """(index, world of ``ca``, world of ``cb``) for the first ``n`` indices whose ego starts a
+    move under both settings, each pair checked identical up to and at the move's start."""
+    from arnp_pyro.data.simulator import simulate_world
+
+    for i in range(n):
+        wa, wb = simulate_world(ca, i, **kw), simulate_world(cb, i, **kw)
+        if wa is None or wb is None or wa.start_step is None or wa.kind == "keep":
+            continue
+        s = wa.start_step
+        assert wb.start_step == s
+        np.testing.assert_array_equal(wa.x[: s + 1], wb.x[: s + 1])
+        np.testing.assert_array_equal(wa.y[: s + 1], wb.y[: s + 1])
+        yield i, wa, wb
+
+
 def test_settle_corrects_a_change_after_its_crossing_alone():
     """``settle_sd`` moves the ego after its crossing by a draw of its own: up to and at the
     crossing every world is the one without it, nothing but the ego's lateral position moves,
@@ -288,13 +304,8 @@ def test_settle_corrects_a_change_after_its_crossing_alone():
     # move the crossing; up to the move's start nothing changes (whole simulations, aligned)
     cm = SimConfig(**base, settle_mean=-0.2, settle_sd=0.6, settle_start="move")
     early = 0
-    for i in range(16):
-        wa, wb = simulate_world(ca, i), simulate_world(cm, i)
-        if wa is None or wb is None:
-            continue
-        k0, e = wa.start_step, wa.ego
-        assert wb.start_step == k0
-        np.testing.assert_array_equal(wa.x[: k0 + 1], wb.x[: k0 + 1])
+    for _, wa, wb in _same_until_the_move(ca, cm, 16):
+        e = wa.ego
         d = (wb.x[:, e] - wa.x[:, e]) * (-1 if wa.kind == "left" else 1)
         assert abs(d[-1] - wb.info["settle_m"]) < 1e-9
         early += bool(abs(d[wa.crossing_step]) > 1e-3)  # under way before the crossing
@@ -313,19 +324,13 @@ def test_smooth_start_keeps_the_lateral_speed_continuous_at_the_move_start():
     warp) the ego's lateral acceleration stays small around the start in every world, while
     the earlier rule gives spikes of several m/s^2. Everything up to the start is unchanged,
     and the move still ends where it was aimed."""
-    from arnp_pyro.data.simulator import SimConfig, simulate_world
+    from arnp_pyro.data.simulator import SimConfig
 
     base = dict(seed=3, drift_max=1.0, p_abort=0.0, p_two_phase=0.0, asymmetry_sigma=0.0)
     old, new = SimConfig(**base), SimConfig(**base, smooth_start=True)
     spikes = {False: [], True: []}
-    for i in range(30):
-        wa, wb = simulate_world(old, i, window_only=True), simulate_world(new, i, window_only=True)
-        if wa is None or wa.kind == "keep":
-            continue
+    for i, wa, wb in _same_until_the_move(old, new, 30, window_only=True):
         s, e = wa.start_step, wa.ego
-        assert wb.start_step == s
-        np.testing.assert_array_equal(wa.x[: s + 1], wb.x[: s + 1])
-        np.testing.assert_array_equal(wa.y[: s + 1], wb.y[: s + 1])
         for smooth, w in ((False, wa), (True, wb)):
             v = np.diff(w.x[:, e]) / 0.1  # [steps - 1] lateral speed
             spikes[smooth].append(np.abs(np.diff(v[s - 3 : s + 3])).max() / 0.1)
@@ -342,19 +347,14 @@ def test_abandoned_changes_stop_part_way_and_leave_the_rest_alone():
     given-up change goes at most ``abandon_max`` of the way, never crosses into the target lane,
     has its t = 0 half-way to where it stops, and comes back to where it started when it goes
     back; its net shift is under half a lane (``stats.shift_class``)."""
-    from arnp_pyro.data.simulator import SimConfig, simulate_world
+    from arnp_pyro.data.simulator import SimConfig
 
     base = dict(seed=6, keep_fraction=0.0, p_abort=0.0, weave_sd_median=0.0)
     ca = SimConfig(**base)
     cb = SimConfig(**base, p_abandon=0.6, abandon_min=0.2, abandon_max=0.4)
     given_up = back = 0
-    for i in range(24):
-        wa, wb = simulate_world(ca, i), simulate_world(cb, i)
-        if wa is None or wb is None:
-            continue
+    for i, wa, wb in _same_until_the_move(ca, cb, 24):
         s, e = wa.start_step, wa.ego
-        assert wb.start_step == s
-        np.testing.assert_array_equal(wa.x[: s + 1], wb.x[: s + 1])
         if not wb.info["abandoned"]:
             np.testing.assert_array_equal(wa.x, wb.x)
             assert wb.crossing_step == wa.crossing_step
