@@ -1,7 +1,10 @@
 """Why is the zero-shot sim-to-real coverage low? One model trained on simulated I-80 lane
 changes (ego only, ``causal``), scored by manoeuvre phase on simulated training scenarios,
 simulated test scenarios and the real I-80 test split, raw and after variance scaling fitted on
-*simulated* validation forecasts (so no real data is used).
+*simulated* validation forecasts (so no real data is used). ``crossing_scaled`` is the score
+after a second spread scaling, fitted so that the 90 % intervals of the simulated validation
+crossings cover 0.90 (:func:`arnp_pyro.inference.recalibration.fit_coverage_scaling`), and
+applied to every forecast: also zero-shot.
 
 If the crossing-phase coverage is as low on the simulated training data as on the real test
 data, the shortfall is the model's calibration on the manoeuvre, not the simulator's realism.
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -38,7 +42,37 @@ def _one_lane(sset) -> set:
     return keeps | {s for s, v in net_shift_lanes(sset).items() if shift_class(v) == "one_lane"}
 
 
-def _row(f, factors, one_lane: set) -> dict:
+def _spread_scaled(f, factors):
+    """The forecasts ``f`` with their mixture's spread around its mean scaled by ``factors``
+    [Nt, d]: components and samples alike (a sample of the scaled mixture is the mean plus the
+    factor times a sample's distance from it)."""
+    from arnp_pyro.inference.recalibration import apply_variance_scaling
+
+    lo, scl = apply_variance_scaling(f.loc, f.scale, factors)
+    mean = f.loc.mean(0, keepdim=True)  # [1, B, Nt, d]
+    return replace(f, loc=lo, scale=scl, samples=mean + factors.to(mean.dtype) * (f.samples - mean))
+
+
+def _crossing_scaled(f, factors) -> dict:
+    """Coverage at 3 s after the spread scaling fitted on simulated validation crossings, over
+    all forecasts (with its interval over scenarios) and by phase."""
+    from arnp_pyro.inference.compare import coverage_bootstrap
+    from arnp_pyro.inference.evaluate import scores
+
+    g = _spread_scaled(f, factors)
+    sc = scores(g, (3.0,))
+    keys = ("coverage_90", "coverage_50_lateral", "sharpness_90_lateral", "crps_lateral")
+    out = {"all": {k: sc["per_horizon"][3.0][k] for k in keys}}
+    out["all"]["coverage_90_ci95"] = coverage_bootstrap(g, 3.0, 0.9)["ci95"]
+    out["all"]["nll_lateral"] = sc["per_horizon"][3.0]["nll_lateral"]
+    for p, v in sc["per_phase"].items():
+        if 3.0 in v["per_horizon"]:
+            h = v["per_horizon"][3.0]
+            out[p] = {"n": h["n"], "coverage_90": h["coverage_90"]}
+    return out
+
+
+def _row(f, factors, one_lane: set, cross_factors=None) -> dict:
     from arnp_pyro.inference.compare import coverage_bootstrap
     from arnp_pyro.inference.evaluate import scores
     from arnp_pyro.inference.metrics import horizon_metrics
@@ -70,6 +104,8 @@ def _row(f, factors, one_lane: set) -> dict:
             "coverage_90": c["coverage"],
             "coverage_90_ci95": c["ci95"],
         }
+    if cross_factors is not None:
+        out["crossing_scaled"] = _crossing_scaled(f, cross_factors)
     return out
 
 
@@ -113,7 +149,8 @@ def main(argv=None) -> int:
     from arnp_pyro.data import TaskConfig, TaskSet, load_any
     from arnp_pyro.inference.checkpoint import completed_run, load_run, read_run_config
     from arnp_pyro.inference.evaluate import collect, mixture
-    from arnp_pyro.inference.recalibration import fit_variance_scaling
+    from arnp_pyro.inference.metrics import horizon_index
+    from arnp_pyro.inference.recalibration import fit_coverage_scaling, fit_variance_scaling
     from arnp_pyro.inference.sim2real import settings_digest as _digest
     from arnp_pyro.inference.sim2real import simulated_set
     from arnp_pyro.inference.svi import fit, fit_config_for
@@ -172,16 +209,24 @@ def main(argv=None) -> int:
 
     fv = forecasts(first("val"), a.seed + 7919)
     factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)
+    # the spread that makes the simulated validation crossings' 90 % intervals cover 0.90 (the
+    # manoeuvre, where the model is least calibrated on its own simulator), applied to every
+    # forecast: fitted on simulated data alone, so the real scores stay zero-shot
+    cv = fv.select([i for i, p in enumerate(fv.phase) if p == "crossing"])
+    cross_factors = fit_coverage_scaling(cv.loc, cv.scale, cv.y, cv.mask, 0.9)
+    j3 = horizon_index(fv.lead, 3.0)
     res = {"model": a.model, "config": config, "fit_config": fit_over,
            "model_seed": seeds if a.ensemble_seeds else ms,
            "n_sim": a.n_sim, "steps": a.steps, "sim_config": sim_config,
-           "real_split": a.real_split}  # fmt: skip
+           "real_split": a.real_split,
+           "crossing_scaling_3s": [float(v) for v in cross_factors[j3]]}  # fmt: skip
     for key, sset in (
         ("sim_train", first_set("train")),
         ("sim_test", first_set("test")),
         ("real_" + a.real_split, real.split(a.real_split)),
     ):
-        res[key] = _row(forecasts(TaskSet(sset, tc), a.seed), factors, _one_lane(sset))
+        res[key] = _row(forecasts(TaskSet(sset, tc), a.seed), factors, _one_lane(sset),
+                        cross_factors)  # fmt: skip
     (out / f"result-{name}-real{a.real_split}.json").write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
     return 0

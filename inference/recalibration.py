@@ -3,6 +3,10 @@
 * Variance scaling: per target frame and axis, the spread of the mixture around its mean is
   multiplied by the factor c that minimises the validation NLL of that axis (grid search over
   c in [0.1, 10], log-spaced): ``loc' = mean + c (loc - mean)``, ``scale' = c scale``.
+* Coverage scaling: per target frame and axis, the smallest factor c (the same spread scaling)
+  under which the central ``level`` interval covers at least ``level`` of the validation
+  outcomes, a split-conformal rule on the spread. Fitted on one slice of the validation
+  forecasts (e.g. the manoeuvre's, where a model is least calibrated) and applied to all.
 * Isotonic recalibration (Kuleshov, Fenner & Ermon 2018): per horizon and axis, the map
   R(p) = P_val(PIT <= p), the isotonic regression of the empirical on the predicted CDF
   (``scipy.optimize.isotonic_regression``); test PIT values become R(PIT). It changes quantiles
@@ -17,7 +21,13 @@ import numpy as np
 import torch
 from scipy.optimize import isotonic_regression
 
-__all__ = ["fit_variance_scaling", "apply_variance_scaling", "IsotonicCalibrator", "pav"]
+__all__ = [
+    "fit_variance_scaling",
+    "fit_coverage_scaling",
+    "apply_variance_scaling",
+    "IsotonicCalibrator",
+    "pav",
+]
 
 
 def _axis_nll(loc, scale, y, mask):
@@ -43,6 +53,30 @@ def fit_variance_scaling(loc, scale, y, mask, grid=None) -> torch.Tensor:
             better = nll < best_nll
             best_nll = torch.where(better, nll, best_nll)
             best = torch.where(better, torch.full_like(nll, float(c)), best)
+    return best
+
+
+def fit_coverage_scaling(loc, scale, y, mask, level: float = 0.9, grid=None) -> torch.Tensor:
+    """Factors [Nt, d]: per target frame and axis, the smallest factor of ``grid`` (default
+    0.25-4, log-spaced, 121 values) whose scaled mixture's central ``level`` interval covers at
+    least ``level`` of the outcomes ``y`` where ``mask`` is set; the largest where none does.
+    Coverage grows with the factor, so that is where the interval first covers enough."""
+    from .metrics import pit_values
+
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    grid = torch.logspace(math.log10(0.25), math.log10(4.0), 121) if grid is None else grid
+    grid = torch.sort(torch.as_tensor(grid, dtype=loc.dtype)).values
+    m = mask[..., None].to(loc.dtype)  # [B, Nt, 1]
+    best = torch.full(loc.shape[-2:], float(grid[-1]), dtype=loc.dtype)  # [Nt, d]
+    found = torch.zeros(loc.shape[-2:], dtype=torch.bool)
+    for c in grid:
+        lo, sc = apply_variance_scaling(loc, scale, torch.full(loc.shape[-2:], float(c)))
+        inside = ((pit_values(lo, sc, y) - 0.5).abs() <= level / 2).to(loc.dtype)  # [B, Nt, d]
+        cov = (inside * m).sum(0) / m.sum(0).clamp_min(1)  # [Nt, d]
+        new = (cov >= level) & ~found
+        best = torch.where(new, c, best)
+        found |= new
     return best
 
 

@@ -36,6 +36,17 @@ def test_sim2real_zero_shot_script(tmp_path):
         assert lo <= a["coverage_90"] <= hi
         assert 0 <= a["coverage_50_lateral"] <= a["coverage_90"] and a["qce_lateral"] >= 0
         assert a["sharpness_90_lateral"] > 0 and a["crps_lateral"] > 0
+    # the spread scaling fitted on the simulated validation crossings widens (or narrows) every
+    # 90 % interval at 3 s by its lateral factor there, exactly
+    c_lat = res["crossing_scaling_3s"][0]
+    assert 0.25 <= c_lat <= 4.0
+    for split in ("sim_test", "real_test"):
+        cs = res[split]["crossing_scaled"]["all"]
+        raw = res[split]["all"]["sharpness_90_lateral"]
+        assert cs["sharpness_90_lateral"] == pytest.approx(c_lat * raw, rel=1e-4)
+        assert 0 <= cs["coverage_90"] <= 1 and np.isfinite(cs["nll_lateral"])
+        lo, hi = cs["coverage_90_ci95"]
+        assert lo <= cs["coverage_90"] <= hi
     # the diagnostic slice leaves the flattened change out; simulated changes all move one
     # lane, so the simulated splits have no slice
     sl = res["real_test"]["one_lane_changes_and_keeps"]

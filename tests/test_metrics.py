@@ -258,3 +258,29 @@ def test_mixture_of_forecasts_is_the_equal_weight_mixture():
     two = mixture([a, a])
     with pytest.raises(ValueError, match="same number"):
         mixture([a, two])
+
+
+def test_coverage_scaling_is_the_spread_that_covers_the_level():
+    """Predicted N(0, 1) for outcomes drawn from N(0, 2^2): the 90 % interval covers 0.90 once
+    the spread is doubled; outcomes from N(0, 0.5^2) need it halved. Masked-out outcomes (here
+    far off) do not count, and a level no factor of the grid reaches gets the largest."""
+    from arnp_pyro.inference.recalibration import fit_coverage_scaling
+
+    g = torch.Generator().manual_seed(0)
+    B, Nt = 4000, 3
+    loc, scale = torch.zeros(1, B, Nt, 2), torch.ones(1, B, Nt, 2)
+    y = torch.randn(B, Nt, 2, generator=g) * torch.tensor([2.0, 0.5])
+    mask = torch.ones(B, Nt, dtype=torch.bool)
+    mask[:400] = False
+    y[:400] = 50.0
+    f = fit_coverage_scaling(loc, scale, y, mask, 0.9)
+    assert f.shape == (Nt, 2)
+    np.testing.assert_allclose(f[:, 0], 2.0, rtol=0.06)
+    np.testing.assert_allclose(f[:, 1], 0.5, rtol=0.06)
+    lo, sc = apply_variance_scaling(loc, scale, f)
+    inside = ((pit_values(lo, sc, y) - 0.5).abs() <= 0.45)[400:].float().mean((0, 1))
+    assert (inside >= 0.9).all() and (inside < 0.92).all(), inside
+    wide = torch.randn(B, Nt, 2, generator=g) * 10.0
+    np.testing.assert_allclose(fit_coverage_scaling(loc, scale, wide, mask, 0.9), 4.0, rtol=1e-6)
+    with pytest.raises(ValueError, match="level"):
+        fit_coverage_scaling(loc, scale, y, mask, 1.5)
