@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -42,24 +41,13 @@ def _one_lane(sset) -> set:
     return keeps | {s for s, v in net_shift_lanes(sset).items() if shift_class(v) == "one_lane"}
 
 
-def _spread_scaled(f, factors):
-    """The forecasts ``f`` with their mixture's spread around its mean scaled by ``factors``
-    [Nt, d]: components and samples alike (a sample of the scaled mixture is the mean plus the
-    factor times a sample's distance from it)."""
-    from arnp_pyro.inference.recalibration import apply_variance_scaling
-
-    lo, scl = apply_variance_scaling(f.loc, f.scale, factors)
-    mean = f.loc.mean(0, keepdim=True)  # [1, B, Nt, d]
-    return replace(f, loc=lo, scale=scl, samples=mean + factors.to(mean.dtype) * (f.samples - mean))
-
-
 def _crossing_scaled(f, factors) -> dict:
     """Coverage at 3 s after the spread scaling fitted on simulated validation crossings, over
     all forecasts (with its interval over scenarios) and by phase."""
     from arnp_pyro.inference.compare import coverage_bootstrap
-    from arnp_pyro.inference.evaluate import scores
+    from arnp_pyro.inference.evaluate import scores, spread_scaled
 
-    g = _spread_scaled(f, factors)
+    g = spread_scaled(f, factors)
     sc = scores(g, (3.0,))
     keys = ("coverage_90", "coverage_50_lateral", "sharpness_90_lateral", "crps_lateral")
     out = {"all": {k: sc["per_horizon"][3.0][k] for k in keys}}
@@ -148,9 +136,9 @@ def main(argv=None) -> int:
 
     from arnp_pyro.data import TaskConfig, TaskSet, load_any
     from arnp_pyro.inference.checkpoint import completed_run, load_run, read_run_config
-    from arnp_pyro.inference.evaluate import collect, mixture
+    from arnp_pyro.inference.evaluate import collect, manoeuvre_scaling, mixture
     from arnp_pyro.inference.metrics import horizon_index
-    from arnp_pyro.inference.recalibration import fit_coverage_scaling, fit_variance_scaling
+    from arnp_pyro.inference.recalibration import fit_variance_scaling
     from arnp_pyro.inference.sim2real import settings_digest as _digest
     from arnp_pyro.inference.sim2real import simulated_set
     from arnp_pyro.inference.svi import fit, fit_config_for
@@ -212,8 +200,7 @@ def main(argv=None) -> int:
     # the spread that makes the simulated validation crossings' 90 % intervals cover 0.90 (the
     # manoeuvre, where the model is least calibrated on its own simulator), applied to every
     # forecast: fitted on simulated data alone, so the real scores stay zero-shot
-    cv = fv.select([i for i, p in enumerate(fv.phase) if p == "crossing"])
-    cross_factors = fit_coverage_scaling(cv.loc, cv.scale, cv.y, cv.mask, 0.9)
+    cross_factors = manoeuvre_scaling(fv, 0.9)
     j3 = horizon_index(fv.lead, 3.0)
     res = {"model": a.model, "config": config, "fit_config": fit_over,
            "model_seed": seeds if a.ensemble_seeds else ms,

@@ -18,12 +18,19 @@ from .metrics import (
     trajectory_metrics,
 )
 from .predict import predict
-from .recalibration import IsotonicCalibrator, apply_variance_scaling, fit_variance_scaling
+from .recalibration import (
+    IsotonicCalibrator,
+    apply_variance_scaling,
+    fit_coverage_scaling,
+    fit_variance_scaling,
+)
 
 __all__ = [
     "Forecasts",
     "collect",
     "mixture",
+    "spread_scaled",
+    "manoeuvre_scaling",
     "evaluate",
     "scores",
     "phase_metrics",
@@ -134,6 +141,29 @@ def collect(
         [s for p in parts for s in p[8]],
         [s for p in parts for s in p[9]],
     )
+
+
+def spread_scaled(f: Forecasts, factors: torch.Tensor) -> Forecasts:
+    """``f`` with its mixture's spread around the mean scaled by ``factors`` [Nt, d]:
+    components and samples alike (a sample of the scaled mixture is the mean plus the factor
+    times a sample's distance from it)."""
+    from dataclasses import replace
+
+    lo, sc = apply_variance_scaling(f.loc, f.scale, factors)
+    mean = f.loc.mean(0, keepdim=True)  # [1, B, Nt, d]
+    return replace(f, loc=lo, scale=sc, samples=mean + factors.to(mean.dtype) * (f.samples - mean))
+
+
+def manoeuvre_scaling(f: Forecasts, level: float = 0.9) -> torch.Tensor:
+    """Spread factors [Nt, d] under which the crossing-phase forecasts of ``f`` (validation
+    forecasts; on simulated data, a zero-shot calibration) are covered at ``level``
+    (:func:`~arnp_pyro.inference.recalibration.fit_coverage_scaling`): the manoeuvre is where a
+    model is least calibrated, and the factors are applied to every forecast."""
+    idx = [i for i, p in enumerate(f.phase or ()) if p == "crossing"]
+    if not idx:
+        raise ValueError("manoeuvre_scaling: no crossing-phase forecasts to fit on")
+    g = f.select(idx)
+    return fit_coverage_scaling(g.loc, g.scale, g.y, g.mask, level)
 
 
 def mixture(forecasts: list[Forecasts]) -> Forecasts:

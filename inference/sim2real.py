@@ -31,7 +31,7 @@ from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
 
 from .checkpoint import completed_run, load_run
 from .compare import coverage_bootstrap
-from .evaluate import collect
+from .evaluate import collect, manoeuvre_scaling, spread_scaled
 from .metrics import horizon_metrics, trajectory_metrics
 from .svi import FitConfig, fit, fit_config_for
 
@@ -74,7 +74,10 @@ def sim_fit_config(steps: int, seed: int, overrides: dict | None = None) -> FitC
 
 
 def _score(model, tasks, num_samples, seed) -> dict:
-    f = collect(model, tasks, num_samples, seed)
+    return _score_forecasts(collect(model, tasks, num_samples, seed), seed)
+
+
+def _score_forecasts(f, seed) -> dict:
     ph = horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, (1.0, 2.0, 3.0, 4.0))
     tr = trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask)
     cov = coverage_bootstrap(f, 3.0, 0.9, seed=seed)
@@ -172,12 +175,27 @@ def sim_to_real(
         "sim": _score(sim_model, real_test, num_samples, seed),
         "curves": {},
     }
+    # the same forecasts with their spread fitted on the simulated validation crossings
+    # (evaluate.manoeuvre_scaling): still zero-shot, since no real data is used
+    try:
+        factors = manoeuvre_scaling(collect(sim_model, s_va, num_samples, seed + 7919))
+    except ValueError:  # no simulated validation crossing to fit on (a tiny simulated set)
+        factors = None
+    res["sim_manoeuvre_scaled"] = (
+        None
+        if factors is None
+        else _score_forecasts(
+            spread_scaled(collect(sim_model, real_test, num_samples, seed), factors), seed
+        )
+    )
     ft_every = max(10, min(250, finetune_steps // 4))
     for n in sizes:
         n_eff = len(ids) if n is None else min(n, len(ids))
         key = str(n_eff)
         row = {"sim": res["sim"]}
         if n_eff == 0:
+            if res["sim_manoeuvre_scaled"] is not None:
+                row["sim, spread fitted on simulated crossings"] = res["sim_manoeuvre_scaled"]
             row["cv"] = _score(cv_sim, real_test, num_samples, seed)
             res["curves"][key] = row
             continue

@@ -15,6 +15,15 @@ def test_another_n_sim_trains_its_own_model(tmp_path):
     assert a["sim"]["nll_per_point"] != b["sim"]["nll_per_point"]
     again = sim_to_real(real, tmp_path, n_sim=12, **kw)  # reused: the same numbers
     assert again["sim"] == a["sim"]
+    # the spread fitted on the simulated validation crossings moves the intervals, not the
+    # means: the same errors, another likelihood, and a row of the zero-shot curve
+    sc = a["sim_manoeuvre_scaled"]
+    assert a["curves"]["0"]["sim, spread fitted on simulated crossings"] == sc
+    for h, v in a["sim"]["lateral_rmse"].items():
+        assert abs(sc["lateral_rmse"][h] - v) < 1e-5
+    assert sc["nll_per_point"] != a["sim"]["nll_per_point"]
+    lo, hi = sc["coverage_90_3s_ci95"]
+    assert 0.0 <= lo <= sc["coverage_90_3s"] <= hi <= 1.0
 
 
 def test_model_and_simulator_settings_name_their_runs(tmp_path):
