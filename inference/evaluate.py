@@ -151,7 +151,7 @@ def spread_scaled(f: Forecasts, factors: torch.Tensor) -> Forecasts:
 
     lo, sc = apply_variance_scaling(f.loc, f.scale, factors)
     mean = f.loc.mean(0, keepdim=True)  # [1, B, Nt, d]
-    return replace(f, loc=lo, scale=sc, samples=mean + factors.to(mean.dtype) * (f.samples - mean))
+    return replace(f, loc=lo, scale=sc, samples=mean + factors.to(mean) * (f.samples - mean))
 
 
 def manoeuvre_scaling(f: Forecasts, level: float = 0.9) -> torch.Tensor:

@@ -66,12 +66,12 @@ def fit_coverage_scaling(loc, scale, y, mask, level: float = 0.9, grid=None) -> 
     if not 0 < level < 1:
         raise ValueError(f"level must be in (0, 1), got {level}")
     grid = torch.logspace(math.log10(0.25), math.log10(4.0), 121) if grid is None else grid
-    grid = torch.sort(torch.as_tensor(grid, dtype=loc.dtype)).values
+    grid = torch.sort(torch.as_tensor(grid, dtype=loc.dtype, device=loc.device)).values
     m = mask[..., None].to(loc.dtype)  # [B, Nt, 1]
-    best = torch.full(loc.shape[-2:], float(grid[-1]), dtype=loc.dtype)  # [Nt, d]
-    found = torch.zeros(loc.shape[-2:], dtype=torch.bool)
+    best = torch.full(loc.shape[-2:], float(grid[-1]), dtype=loc.dtype, device=loc.device)
+    found = torch.zeros(loc.shape[-2:], dtype=torch.bool, device=loc.device)  # [Nt, d]
     for c in grid:
-        lo, sc = apply_variance_scaling(loc, scale, torch.full(loc.shape[-2:], float(c)))
+        lo, sc = apply_variance_scaling(loc, scale, torch.full_like(best, float(c)))
         inside = ((pit_values(lo, sc, y) - 0.5).abs() <= level / 2).to(loc.dtype)  # [B, Nt, d]
         cov = (inside * m).sum(0) / m.sum(0).clamp_min(1)  # [Nt, d]
         new = (cov >= level) & ~found

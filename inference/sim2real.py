@@ -162,6 +162,7 @@ def sim_to_real(
     cv_sim = build("cv")
     fit(cv_sim, s_tr, s_va, FitConfig(seed=seed), progress=False)
     ids = list(real_train.scenarios["scenario_id"])
+    f_sim = collect(sim_model, real_test, num_samples, seed)  # the zero-shot forecasts
     res = {
         "model": model_name,
         "model_config": model_config,
@@ -172,7 +173,7 @@ def sim_to_real(
         "regime": regime,
         "simulated_neighbours": not ego_only,
         "real_scenarios": {k: int(v) for k, v in real.scenarios["split"].value_counts().items()},
-        "sim": _score(sim_model, real_test, num_samples, seed),
+        "sim": _score_forecasts(f_sim, seed),
         "curves": {},
     }
     # the same forecasts with their spread fitted on the simulated validation crossings
@@ -182,11 +183,7 @@ def sim_to_real(
     except ValueError:  # no simulated validation crossing to fit on (a tiny simulated set)
         factors = None
     res["sim_manoeuvre_scaled"] = (
-        None
-        if factors is None
-        else _score_forecasts(
-            spread_scaled(collect(sim_model, real_test, num_samples, seed), factors), seed
-        )
+        None if factors is None else _score_forecasts(spread_scaled(f_sim, factors), seed)
     )
     ft_every = max(10, min(250, finetune_steps // 4))
     for n in sizes:
