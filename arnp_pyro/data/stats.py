@@ -284,6 +284,8 @@ def cv_t0_ranges(sset, lead_s: float = 3.0, history_s: float = 3.0, horizon_s: f
     return {p: (min(r[2] for r in v), max(r[2] for r in v)) for p, v in rows.items()}
 
 
+# the forecast grid of the predictability regressions (that of :func:`cv_deviation_samples`)
+_CV_GRID = dict(history_s=3.0, horizon_s=4.0, step_s=0.5, window_s=0.5)
 MIN_PREDICTABILITY_N = 100  # forecasts of a phase, at the least, for its regression
 RIDGE = 10.0  # ridge penalty of the regression, on standardised features
 
@@ -328,7 +330,7 @@ def cv_deviation_transfer(
     ``t0_range`` selects ``sim``'s forecast times (:func:`cv_t0_ranges` of ``real`` matches
     them); phases with fewer than :data:`MIN_PREDICTABILITY_N` simulated forecasts are left out.
     """
-    c = dict(lead_s=lead_s, history_s=3.0, horizon_s=4.0, step_s=0.5, window_s=0.5)
+    c = dict(lead_s=lead_s, **_CV_GRID)
     here, there = _cv_rows(sim, t0_range=t0_range, **c), _cv_rows(real, **c)
     for rows in (here, there):
         rows["changes"] = [r for p, v in rows.items() if p != "keep" for r in v]
@@ -366,7 +368,7 @@ def cv_deviation_predictability(
     the real one's makes the future easier to read from the past than it is. ``grid``: the
     ``history_s``, ``horizon_s``, ``step_s``, ``window_s`` of :func:`cv_deviation_samples`.
     """
-    c = dict(history_s=3.0, horizon_s=4.0, step_s=0.5, window_s=0.5)
+    c = dict(_CV_GRID)
     unknown = sorted(set(grid) - set(c))
     if unknown:
         raise ValueError(f"unknown grid settings {unknown}; known: {sorted(c)}")
