@@ -266,7 +266,7 @@ def lane_change_scene(tasks, pair, prediction=None, index: int = 0) -> dict:
     t = st.t[m, fr] - st.t[m, k0]
     ego = st.ego[m, fr, :2] - st.ego[m, k0, :2]  # [T, 2] lateral, longitudinal
     past = t <= 1e-9
-    slots = (st.causal_t if c.protocol == "causal" else st.paper_t)[m, k0].numpy()
+    slots = (st.causal_t if c.protocol != "paper" else st.paper_t)[m, k0].numpy()
     neighbours = {}
     for s, row in zip(SLOTS, slots, strict=True):
         if row >= st.n_agents:

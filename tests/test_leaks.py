@@ -115,6 +115,40 @@ def test_causal_inputs_ignore_the_ego_future_simulator(sim_base):
     assert ref.mask_c.all() and ref.mask_t.all()
 
 
+def _neighbours_moved(base: ScenarioSet, dy: float = 7.0) -> ScenarioSet:
+    """``base`` with every other vehicle 7 m further along the road at every frame."""
+    tr = base.tracks.copy()
+    tr.loc[~tr["is_ego"], "y"] += dy
+    return ScenarioSet(tr, base.scenarios.copy())
+
+
+class _EgoProtocolKeepsNeighbours(TaskSet):
+    """A mutant: ``causal-ego`` built like ``causal``, the other vehicles left in."""
+
+    def __init__(self, sset, config=None):
+        super().__init__(sset, replace(config, protocol="causal"))
+
+
+@pytest.mark.parametrize("cls", [TaskSet, _EgoProtocolKeepsNeighbours])
+def test_causal_ego_inputs_ignore_the_neighbours_and_the_ego_future(sim_base, cls):
+    """``causal-ego`` (the task builder's protocol, not a copy of the data made by each job):
+    neither the other vehicles nor the ego's future after t0 move its inputs, while the
+    neighbours do move ``causal``'s; the mutant that keeps the neighbours fails."""
+    moved = _neighbours_moved(sim_base)
+    with_nb = [_inputs(x, "causal") for x in (sim_base, moved)]
+    assert not torch.equal(with_nb[0].xc, with_nb[1].xc)  # the change reaches causal's inputs
+    ego = [_inputs(x, "causal-ego", cls=cls) for x in (sim_base, moved)]
+    same = all(_same(*ego).values())
+    assert same == (cls is TaskSet)
+    if cls is TaskSet:
+        alone = _inputs(sim_base.ego_only(), "causal")
+        assert all(_same(ego[0], alone).values())  # the ego alone, as causal sees it
+        futures = [_inputs(sim_variant(sim_base, s, a), "causal-ego") for s, a in SIDES_ACCELS]
+        for (s, a), b in zip(SIDES_ACCELS[1:], futures[1:], strict=True):
+            assert all(_same(futures[0], b).values()), (s, a)
+            assert not torch.equal(futures[0].yt, b.yt)  # the futures really differ
+
+
 class _FutureSpeedFrame(TaskSet):
     """A mutant: the moving frame at the ego's mean speed over the horizon (after t0)."""
 

@@ -73,6 +73,12 @@ def phase_of(kind: str, t0: float, horizon_s: float) -> str:
     return "crossing" if t0 < -1e-9 else "after"
 
 
+#: the task builder's protocols: ``causal`` (the deployable forecast: a side grid of the
+#: surrounding vehicles from frames up to t0), ``causal-ego`` (causal on the ego alone: every other
+#: vehicle removed, how much the neighbours help) and ``paper`` (the paper's conditional setting)
+PROTOCOLS = ("causal", "paper", "causal-ego")
+
+
 @dataclass
 class TaskConfig:
     """How scenarios become tasks; constructor keywords equal the saved config's keys."""
@@ -81,7 +87,7 @@ class TaskConfig:
     horizon_s: float = 4.0
     window: int = 10  # L, frames in each input window (at the downsampled rate)
     stride: int = 1  # downsampling: 1 = 10 Hz, 2 = 5 Hz
-    protocol: str = "causal"  # "causal" or "paper"
+    protocol: str = "causal"  # one of PROTOCOLS
     ego_features: str = "auto"  # "auto", "yes", "no"
     max_range: float = 150.0  # m, neighbours farther away along the road are not seen
     eval_t0_step_s: float = 0.5
@@ -95,8 +101,10 @@ class TaskConfig:
     moving_frame: bool = False
 
     def __post_init__(self):
-        if self.protocol not in ("paper", "causal"):
-            raise ValueError(f"protocol must be 'paper' or 'causal', got {self.protocol!r}")
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(
+                f"protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}"
+            )
         if self.ego_features not in ("auto", "yes", "no"):
             raise ValueError(f"ego_features must be auto/yes/no, got {self.ego_features!r}")
         if self.window < 1 or self.stride < 1:
@@ -382,6 +390,8 @@ class TaskSet:
                     "change, and this data set holds lane keeping only; use protocol='causal'"
                 )
             sset = sset.where(kind=("left", "right"))
+        elif c.protocol == "causal-ego":
+            sset = sset.ego_only()
         elif sset.fixed_roles:
             raise SchemaError(
                 f"{where}: the neighbours of this data set were chosen by the data set from the "
@@ -391,7 +401,7 @@ class TaskSet:
         self.sset = sset
         self.tensors = ScenarioTensors(sset, c.stride, c.max_range)
         if c.ego_features == "auto":
-            self.use_ego = c.protocol == "causal" or not self.tensors.has_neighbours
+            self.use_ego = c.protocol != "paper" or not self.tensors.has_neighbours
         else:
             self.use_ego = c.ego_features == "yes"
         Nc, Nt = c.n_context, c.n_target
@@ -450,7 +460,7 @@ class TaskSet:
         ``paper``: the vehicles chosen at t0, the same at every frame of every window.
         """
         st = self.tensors
-        if self.config.protocol == "causal":
+        if self.config.protocol != "paper":
             return st.causal_t[m[:, None, None], win]
         chosen = st.paper_t[m, k0]  # [B, 8]
         return chosen[:, None, None, :].expand(*win.shape, chosen.shape[-1])
@@ -474,7 +484,7 @@ class TaskSet:
         ag = self.slot_agents(m, k0, winc)  # [B, N, L, 8]
         S = st.agents_t[ag, winc[..., None]]  # [B, N, L, 8, 4]
         P = st.present_t[ag, winc[..., None]] & valid[..., None]  # [B, N, L, 8]
-        if c.protocol == "causal":
+        if c.protocol != "paper":
             P = P & ~after[..., None]
         E = st.ego_t[m[:, None, None], winc]  # [B, N, L, 4]
         Pe = valid & ~after  # the ego is never seen after t0
