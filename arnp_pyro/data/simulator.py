@@ -428,30 +428,56 @@ def _choose_kind(cfg: SimConfig, rng, n_lanes: int) -> tuple[str, int, int]:
     return "right", lane_a, lane_a + 1
 
 
-def simulate_world(
-    cfg: SimConfig, index: int, attempt: int = 0, window_only: bool = False
-) -> World | None:
-    """Simulate scenario ``index``; ``None`` when the manoeuvre did not fit in the window.
+@dataclass
+class _Fleet:
+    """The vehicles of one world (arrays over vehicles): lanes, sizes, IDM parameters."""
 
-    ``window_only`` stops at the end of the -before..+after window, once its place is known
-    (the scenario's tracks need nothing later; every draw is made up front, so what is
-    simulated is the same either way). An attempt whose crossing can no longer fit is given up
-    as soon as that is certain."""
-    reg = REGIMES[cfg.regime]
-    # the manoeuvre depends on (seed, index) alone, so rejected attempts cannot skew the mix
-    kind, lane_a, lane_b = _choose_kind(cfg, np.random.default_rng([cfg.seed, index]), reg.n_lanes)
-    rng = np.random.default_rng([cfg.seed, index, attempt, 1])
-    steps = int(round(cfg.sim_seconds / DT)) + 1
-    direction = {"left": -1, "right": 1, "keep": 0}[kind]
-    lanes = [ln for ln in (lane_a - 1, lane_a, lane_a + 1) if 1 <= ln <= reg.n_lanes]
-    v_a = rng.uniform(*reg.lane_speed)
-    lane_v = {
-        lane_a - 1: max(1.5, v_a + rng.normal(*reg.left_gain)),
-        lane_a: v_a,
-        lane_a + 1: max(1.5, v_a + rng.normal(*reg.right_gain)),
-    }
+    lane0: np.ndarray  # origin lane of each vehicle
+    ego: int
+    n_ahead: int
+    n_behind: int
+    truck: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    T: np.ndarray  # IDM time headway
+    s0: np.ndarray  # IDM standstill gap
+    amax: np.ndarray
+    bcomf: np.ndarray
+    v0: np.ndarray  # desired speed
+    weave: np.ndarray  # in-lane weaving amplitude
+    v_now: np.ndarray | None = None  # the speeds at the current step (set by the loop)
 
-    # vehicles: own lane [ahead..., EGO, behind...], each adjacent lane a platoon
+    def idm(self, i, gap, dv, T=None, s0=None) -> float:
+        """The IDM acceleration of vehicle ``i`` (its own headway and gap unless given)."""
+        T = self.T[i] if T is None else T
+        s0 = self.s0[i] if s0 is None else s0
+        return _idm1(self.v_now[i], self.v0[i], T, s0, self.amax[i], self.bcomf[i], gap, dv)
+
+
+@dataclass
+class _Driver:
+    """The ego's lane-change decision and its progress (mutated step by step)."""
+
+    t_int: float  # intention time (s of simulation)
+    politeness: float
+    b_safe: float
+    style: str  # courteous, assertive or neutral: how the target lane's follower reacts
+    keep_ref: float  # a keep's t = 0
+    duration: float
+    abort_done: bool
+    a_th: float = 0.1
+    urgency_rate: float = 0.12
+    s_min: float = 2.0
+    started: int | None = None
+    crossed: int | None = None
+    abort_start: float | None = None
+    x_start: float = 0.0
+    drift_start: float = 0.0  # the drift done when the move starts (smooth_start)
+    frac: float = 0.0  # the share of the move done
+
+
+def _draw_fleet(cfg: SimConfig, rng, lane_a: int, lanes: list, lane_v: dict) -> _Fleet:
+    """Own lane [ahead..., EGO, behind...], each adjacent lane a platoon."""
     n_ahead = 3 if rng.random() >= cfg.p_no_front else 0
     n_behind = 3 if rng.random() >= cfg.p_no_following else 0
     lane_of_veh = [lane_a] * (n_ahead + 1 + n_behind)
@@ -459,9 +485,7 @@ def simulate_world(
         if ln != lane_a:
             lane_of_veh += [ln] * cfg.vehicles_per_lane
     lane0 = np.array(lane_of_veh)
-    n = len(lane0)
-    ego = n_ahead
-
+    n, ego = len(lane0), n_ahead
     truck = rng.random(n) < cfg.truck_fraction
     truck[ego] = rng.random() < cfg.truck_fraction / 2
     length = np.where(
@@ -475,8 +499,13 @@ def simulate_world(
     v_mean = np.array([lane_v[ln] for ln in lane0])
     v0 = v_mean * rng.uniform(1.25, 1.6, n) + 2.0
     weave = cfg.weave_sd_median * np.exp(cfg.weave_sd_sigma * rng.normal(size=n))
+    return _Fleet(lane0, ego, n_ahead, n_behind, truck, length, width, T, s0, amax, bcomf, v0,
+                  weave)  # fmt: skip
 
-    # lane speed profiles with stop-and-go oscillation and OU variation (head vehicles track them)
+
+def _lane_profiles(rng, reg, lanes: list, lane_v: dict, steps: int) -> dict:
+    """Each lane's speed over time: stop-and-go oscillation and OU variation (the lane's head
+    vehicle tracks it)."""
     t = np.arange(steps) * DT
     prof = {}
     for ln in lanes:
@@ -488,203 +517,242 @@ def simulate_world(
         for i in range(1, steps):
             ou[i] = ou[i - 1] * (1 - DT / 8.0) + e[i]
         prof[ln] = np.maximum(0.5, lane_v[ln] + amp * np.sin(2 * np.pi * t / per + ph) + ou)
-    prof_arr = np.stack([prof.get(ln, np.zeros(steps)) for ln in range(reg.n_lanes + 2)])
+    return prof
 
-    # initial positions: equilibrium gaps s = s0 + vT + exponential slack
-    v = np.array([prof[ln][0] for ln in lane0]) * rng.uniform(0.95, 1.05, n)
+
+def _initial_state(rng, fl: _Fleet, prof: dict, lanes: list, lane_a: int, lane_v: dict, v_a):
+    """Speeds and positions at the first step: equilibrium gaps s = s0 + vT + exponential
+    slack; each adjacent platoon starts ahead and drifts past the ego at the speed difference."""
+    n, ego = len(fl.lane0), fl.ego
+    v = np.array([prof[ln][0] for ln in fl.lane0]) * rng.uniform(0.95, 1.05, n)
     y = np.zeros(n)
     for k in range(ego - 1, -1, -1):  # ahead of the ego
-        y[k] = y[k + 1] + length[k] + s0[k + 1] + v[k + 1] * T[k + 1] + rng.exponential(6.0)
-    for k in range(ego + 1, n_ahead + 1 + n_behind):  # behind
-        y[k] = y[k - 1] - length[k - 1] - s0[k] - v[k] * T[k] - rng.exponential(6.0)
+        y[k] = (
+            y[k + 1] + fl.length[k] + fl.s0[k + 1] + v[k + 1] * fl.T[k + 1] + rng.exponential(6.0)
+        )
+    for k in range(ego + 1, fl.n_ahead + 1 + fl.n_behind):  # behind
+        y[k] = y[k - 1] - fl.length[k - 1] - fl.s0[k] - v[k] * fl.T[k] - rng.exponential(6.0)
     for ln in lanes:
         if ln == lane_a:
             continue
-        idx = np.flatnonzero(lane0 == ln)
-        # the platoon starts ahead and drifts past the ego at the speed difference
+        idx = np.flatnonzero(fl.lane0 == ln)
         y[idx[0]] = rng.uniform(40.0, 110.0) + (v_a - lane_v[ln]) * 25.0
         for j in range(1, len(idx)):
             p, k = idx[j - 1], idx[j]
-            y[k] = y[p] - length[p] - s0[k] - v[k] * T[k] - rng.exponential(7.0)
+            y[k] = y[p] - fl.length[p] - fl.s0[k] - v[k] * fl.T[k] - rng.exponential(7.0)
+    return y, v
 
-    centre = (lane0 - 0.5) * LANE_WIDTH
-    lat = _Lateral(cfg, rng, direction)
-    lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
-    lat.vary_finish(cfg, np.random.default_rng([cfg.seed, index, attempt, 3]))
-    lat.vary_settle(cfg, np.random.default_rng([cfg.seed, index, attempt, 4]))
-    if kind != "keep":
-        lat.vary_abandon(cfg, np.random.default_rng([cfg.seed, index, attempt, 5]))
-    t_int = rng.uniform(18.0, 32.0)  # intention time (s of simulation)
+
+def _draw_driver(cfg: SimConfig, rng, lat: _Lateral, v_a: float) -> _Driver:
+    t_int = rng.uniform(18.0, 32.0)
     politeness = rng.uniform(0.0, 0.5)
     b_safe = rng.uniform(1.0, 2.0)
-    a_th, urgency_rate, s_min = 0.1, 0.12, 2.0
     reaction = rng.random()
     style = (
         "courteous"
         if reaction < cfg.p_courteous
         else ("assertive" if reaction < cfg.p_courteous + cfg.p_assertive else "neutral")
     )
-    keep_ref = t_int + rng.uniform(1.0, 9.0) + 0.5 * lat.duration(cfg, v_a)  # keep: t = 0
+    keep_ref = t_int + rng.uniform(1.0, 9.0) + 0.5 * lat.duration(cfg, v_a)
+    return _Driver(t_int, politeness, b_safe, style, keep_ref, lat.duration(cfg, v_a),
+                   abort_done=not lat.abort)  # fmt: skip
+
+
+def _ego_lateral(cfg, lat: _Lateral, d: _Driver, kind: str, k: int, x, wander, target_centre):
+    """The ego's lateral position at step ``k`` from ``x``, its weaving position: the move once
+    started, its drift and a first attempt given up before, a keep's weaving towards a side."""
+    tk = k * DT
+    if kind != "keep":
+        if d.started is not None:
+            d.frac = frac = lat.move_at(lat.elapsed(k, d.started), d.duration)
+            if cfg.smooth_start:  # continuous position and speed at the move's start
+                rest = lat.drift_at(tk - d.t_int) - d.drift_start  # the drift still to come
+                x = (
+                    d.x_start
+                    + (target_centre - d.x_start) * frac
+                    + (1.0 - 0.7 * frac) * wander
+                    + (1.0 - frac) * rest
+                )
+            else:
+                x = d.x_start + (target_centre - d.x_start) * frac + 0.3 * wander
+            if lat.settle_from_move:  # the correction, from a time within the move
+                x += lat.settle_at(lat.elapsed(k, d.started) - lat.settle_u * 0.5 * d.duration)
+            elif d.crossed is not None:  # the correction after the crossing
+                x += lat.settle_at((k - d.crossed) * DT)
+        elif tk >= d.t_int:
+            x += lat.drift_at(tk - d.t_int)
+            if d.abort_start is not None:
+                x += lat.abort_at(tk - d.abort_start)
+    elif lat.abort and tk >= d.t_int:  # a keep may still weave towards a side and back
+        x += lat.abort_at(tk - d.t_int) * (1 if lat.noise > 0 else -1)
+    return x
+
+
+def _lane_accelerations(fl: _Fleet, y, v, lane_now, prof_arr, k: int) -> np.ndarray:
+    """IDM for every vehicle behind its lane's leader; a lane's head tracks the lane's speed."""
+    order = np.lexsort((-y, lane_now))
+    lo = lane_now[order]
+    has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
+    lead_of = np.concatenate((order[:1], order[:-1]))
+    a = np.empty(len(y))
+    fo, ld = order[has_leader], lead_of[has_leader]
+    a[fo] = _idm(
+        v[fo], fl.v0[fo], fl.T[fo], fl.s0[fo], fl.amax[fo], fl.bcomf[fo],
+        y[ld] - fl.length[ld] - y[fo], v[fo] - v[ld],
+    )  # fmt: skip
+    heads = order[~has_leader]
+    # np.minimum(np.maximum(.)) is np.clip without its per-call overhead (same values)
+    a[heads] = np.minimum(
+        np.maximum((prof_arr[lane_now[heads], k] - v[heads]) / 1.5, -3.0), fl.amax[heads]
+    )
+    return a
+
+
+def _gaps_to_ego(fl: _Fleet, y, v, members):
+    """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``."""
+    ego = fl.ego
+    yy = y[members]
+    ahead, behind = members[yy > y[ego]], members[yy < y[ego]]
+    if len(ahead):
+        j = ahead[np.argmin(y[ahead])]
+        lead = (j, y[j] - fl.length[j] - y[ego], v[ego] - v[j])
+    else:
+        lead = (-1, np.inf, 0.0)
+    if len(behind):
+        f = behind[np.argmax(y[behind])]
+        foll = (f, y[ego] - fl.length[ego] - y[f])
+    else:
+        foll = (-1, np.inf)
+    return lead, foll
+
+
+def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, members, f, gap_f, tk) -> None:
+    """How the target lane's follower reacts to the ego: it brakes for a started move, a
+    courteous one opens a gap, an assertive one closes it for a while."""
+    dv = v[f] - v[fl.ego]
+    if d.started is not None:
+        a[f] = min(a[f], fl.idm(f, gap_f, dv))
+    elif d.style == "courteous":
+        a[f] = min(a[f], fl.idm(f, gap_f, dv, T=0.5 * fl.T[f], s0=0.5 * fl.s0[f]))
+    elif d.style == "assertive" and tk < d.t_int + 5.0:
+        ahead = members[y[members] > y[f]]
+        if len(ahead):
+            j = ahead[np.argmin(y[ahead])]
+            a[f] = fl.idm(f, y[j] - fl.length[j] - y[f], v[f] - v[j], T=0.6 * fl.T[f])
+
+
+def _gap_acceptance(cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_ego, wander_ego):
+    """MOBIL-style: the ego starts its move when the target gap is safe and the incentive beats
+    a threshold that falls with the time since its intention; a first attempt may be given up."""
+    tk, ego = k * DT, fl.ego
+    members = np.flatnonzero(in_target)
+    (lj, lgap, ldv), (f, gap_f) = _gaps_to_ego(fl, y, v, members)
+    if f >= 0:
+        _target_lane_follower(fl, d, a, y, v, members, f, gap_f, tk)
+    a_new = fl.idm(ego, lgap, ldv) if lj >= 0 else fl.amax[ego]
+    if d.started is not None:
+        a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
+        return
+    if f >= 0:
+        a_f_new, a_f_old = fl.idm(f, gap_f, v[f] - v[ego]), a[f]
+    else:
+        a_f_new = a_f_old = 0.0
+    b_eff = d.b_safe + 0.1 * (tk - d.t_int)
+    safe = lgap > d.s_min and gap_f > d.s_min and a_f_new > -b_eff and a_new > -b_eff
+    incentive = a_new - a[ego] + d.politeness * (a_f_new - a_f_old)
+    wants = safe and incentive > d.a_th - d.urgency_rate * (tk - d.t_int)
+    if wants and not d.abort_done and d.abort_start is None:
+        d.abort_start = tk  # a first attempt that the driver gives up
+    elif d.abort_start is not None and not d.abort_done:
+        d.abort_done = tk > d.abort_start + lat.abort_len + 1.0
+    elif wants:
+        d.started = k
+        d.x_start = x_ego
+        if cfg.smooth_start:  # the move's own part starts without the weaving
+            d.x_start -= wander_ego
+            d.drift_start = lat.drift_at(tk - d.t_int)
+        d.duration = lat.duration(cfg, v[ego])
+
+
+def _crossed_now(lat, d: _Driver, x_ego: float, lane_a: int, lane_b: int, marking: float) -> bool:
+    if lat.abandon:  # t = 0 half-way to where it stops; it keeps its lane
+        return d.frac >= 0.5 * lat.abandon_frac
+    return (lane_b < lane_a and x_ego < marking) or (lane_b > lane_a and x_ego >= marking)
+
+
+def simulate_world(
+    cfg: SimConfig, index: int, attempt: int = 0, window_only: bool = False
+) -> World | None:
+    """Simulate scenario ``index``; ``None`` when the manoeuvre did not fit in the window.
+
+    ``window_only`` stops at the end of the -before..+after window, once its place is known
+    (the scenario's tracks need nothing later; every draw is made up front, so what is
+    simulated is the same either way). An attempt whose crossing can no longer fit is given up
+    as soon as that is certain. The phases: the manoeuvre, the fleet, the lanes' speeds, the
+    start, the driver, then a loop of lateral motion, crossing and longitudinal motion."""
+    reg = REGIMES[cfg.regime]
+    # the manoeuvre depends on (seed, index) alone, so rejected attempts cannot skew the mix
+    kind, lane_a, lane_b = _choose_kind(cfg, np.random.default_rng([cfg.seed, index]), reg.n_lanes)
+    rng = np.random.default_rng([cfg.seed, index, attempt, 1])
+    steps = int(round(cfg.sim_seconds / DT)) + 1
+    direction = {"left": -1, "right": 1, "keep": 0}[kind]
+    lanes = [ln for ln in (lane_a - 1, lane_a, lane_a + 1) if 1 <= ln <= reg.n_lanes]
+    v_a = rng.uniform(*reg.lane_speed)
+    lane_v = {
+        lane_a - 1: max(1.5, v_a + rng.normal(*reg.left_gain)),
+        lane_a: v_a,
+        lane_a + 1: max(1.5, v_a + rng.normal(*reg.right_gain)),
+    }
+    fl = _draw_fleet(cfg, rng, lane_a, lanes, lane_v)
+    prof = _lane_profiles(rng, reg, lanes, lane_v, steps)
+    prof_arr = np.stack([prof.get(ln, np.zeros(steps)) for ln in range(reg.n_lanes + 2)])
+    y, v = _initial_state(rng, fl, prof, lanes, lane_a, lane_v, v_a)
+    n, ego = len(fl.lane0), fl.ego
+
+    centre = (fl.lane0 - 0.5) * LANE_WIDTH
+    lat = _Lateral(cfg, rng, direction)
+    lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
+    lat.vary_finish(cfg, np.random.default_rng([cfg.seed, index, attempt, 3]))
+    lat.vary_settle(cfg, np.random.default_rng([cfg.seed, index, attempt, 4]))
+    if kind != "keep":
+        lat.vary_abandon(cfg, np.random.default_rng([cfg.seed, index, attempt, 5]))
+    d = _draw_driver(cfg, rng, lat, v_a)
 
     xi_e = rng.normal(size=(steps, n)) * 0.15 * np.sqrt(2 * DT / 1.0)
     w_e = rng.normal(size=(steps, n)) * np.sqrt(2 * DT / 1.5)
-    xs = np.zeros((steps, n))
-    ys = np.zeros((steps, n))
-    vs = np.zeros((steps, n))
-    acc = np.zeros((steps, n))
-    xi = np.zeros(n)
-    wander = np.zeros(n)
-    wander_v = np.zeros(n)
-    lane_now = lane0.copy()
-    started = crossed = abort_start = None
-    drift_start = 0.0  # the drift done when the move starts (smooth_start)
-    abort_done = not lat.abort
-    x_start, duration = 0.0, lat.duration(cfg, v_a)
+    xs, ys, vs, acc = (np.zeros((steps, n)) for _ in range(4))
+    xi, wander, wander_v = np.zeros(n), np.zeros(n), np.zeros(n)
+    lane_now = fl.lane0.copy()
     marking = (min(lane_a, lane_b)) * LANE_WIDTH
     target_centre = (
         (lane_b - 0.5) * LANE_WIDTH + direction * cfg.final_offset_mean + lat.final_offset
     )
-    in_target = lane0 == lane_b
-
-    def gaps_to_ego(members):
-        """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``."""
-        yy = y[members]
-        ahead, behind = members[yy > y[ego]], members[yy < y[ego]]
-        if len(ahead):
-            j = ahead[np.argmin(y[ahead])]
-            lead = (j, y[j] - length[j] - y[ego], v[ego] - v[j])
-        else:
-            lead = (-1, np.inf, 0.0)
-        if len(behind):
-            f = behind[np.argmax(y[behind])]
-            foll = (f, y[ego] - length[ego] - y[f])
-        else:
-            foll = (-1, np.inf)
-        return lead, foll
-
-    before = int(round(cfg.before_s / DT))
-    after = int(round(cfg.after_s / DT))
+    in_target = fl.lane0 == lane_b
+    before, after = int(round(cfg.before_s / DT)), int(round(cfg.after_s / DT))
     end = steps  # one past the last simulated step
     for k in range(steps):
-        known = int(round(keep_ref / DT)) if kind == "keep" else crossed
+        known = int(round(d.keep_ref / DT)) if kind == "keep" else d.crossed
         if known is not None and window_only and k > known + after:
             end = k  # the window is complete
             break
-        if kind != "keep" and crossed is None and k + after >= steps:
+        if kind != "keep" and d.crossed is None and k + after >= steps:
             return None  # a crossing from now on would leave the window past the end
-        tk = k * DT
-        # --- lateral positions: every driver weaves in its lane
-        wander_v += -wander_v * DT / 1.5 + weave * w_e[k]
+        # --- lateral positions: every driver weaves in its lane, the ego moves
+        wander_v += -wander_v * DT / 1.5 + fl.weave * w_e[k]
         wander += wander_v * DT - wander * DT / 4.0
         xk = centre + wander
-        if kind != "keep":
-            if started is not None:
-                frac = lat.move_at(lat.elapsed(k, started), duration)
-                if cfg.smooth_start:  # continuous position and speed at the move's start
-                    rest = lat.drift_at(tk - t_int) - drift_start  # the drift still to come
-                    xk[ego] = (
-                        x_start
-                        + (target_centre - x_start) * frac
-                        + (1.0 - 0.7 * frac) * wander[ego]
-                        + (1.0 - frac) * rest
-                    )
-                else:
-                    xk[ego] = x_start + (target_centre - x_start) * frac + 0.3 * wander[ego]
-                if lat.settle_from_move:  # the correction, from a time within the move
-                    since = lat.elapsed(k, started) - lat.settle_u * 0.5 * duration
-                    xk[ego] += lat.settle_at(since)
-                elif crossed is not None:  # the correction after the crossing
-                    xk[ego] += lat.settle_at((k - crossed) * DT)
-            elif tk >= t_int:
-                xk[ego] += lat.drift_at(tk - t_int)
-                if abort_start is not None:
-                    xk[ego] += lat.abort_at(tk - abort_start)
-        elif lat.abort and tk >= t_int:  # a keep may still weave towards a side and back
-            xk[ego] += lat.abort_at(tk - t_int) * (1 if lat.noise > 0 else -1)
+        xk[ego] = _ego_lateral(cfg, lat, d, kind, k, xk[ego], wander[ego], target_centre)
         xs[k] = xk
-        if crossed is None and started is not None:
-            if lat.abandon:  # t = 0 half-way to where it stops; it keeps its lane
-                if frac >= 0.5 * lat.abandon_frac:
-                    crossed = k
-            elif (lane_b < lane_a and xk[ego] < marking) or (
-                lane_b > lane_a and xk[ego] >= marking
-            ):
-                crossed = k
-                lane_now[ego] = lane_b
-
-        # --- longitudinal accelerations: IDM for every vehicle behind its lane's leader
-        order = np.lexsort((-y, lane_now))
-        lo = lane_now[order]
-        has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
-        lead_of = np.concatenate((order[:1], order[:-1]))
-        a = np.empty(n)
-        fo, ld = order[has_leader], lead_of[has_leader]
-        a[fo] = _idm(
-            v[fo],
-            v0[fo],
-            T[fo],
-            s0[fo],
-            amax[fo],
-            bcomf[fo],
-            y[ld] - length[ld] - y[fo],
-            v[fo] - v[ld],
-        )
-        heads = order[~has_leader]
-        # np.minimum(np.maximum(.)) is np.clip without its per-call overhead (same values)
-        a[heads] = np.minimum(
-            np.maximum((prof_arr[lane_now[heads], k] - v[heads]) / 1.5, -3.0), amax[heads]
-        )
-        if kind != "keep" and crossed is None and tk >= t_int:
-            members = np.flatnonzero(in_target)
-            (lj, lgap, ldv), (f, gap_f) = gaps_to_ego(members)
-            if f >= 0:
-                dv = v[f] - v[ego]
-                if started is not None:
-                    a[f] = min(a[f], _idm1(v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, dv))
-                elif style == "courteous":
-                    a[f] = min(
-                        a[f],
-                        _idm1(v[f], v0[f], 0.5 * T[f], 0.5 * s0[f], amax[f], bcomf[f], gap_f, dv),
-                    )
-                elif style == "assertive" and tk < t_int + 5.0:  # closes the gap for a while
-                    ahead = members[y[members] > y[f]]
-                    if len(ahead):
-                        j = ahead[np.argmin(y[ahead])]
-                        a[f] = _idm1(
-                            v[f], v0[f], 0.6 * T[f], s0[f], amax[f], bcomf[f],
-                            y[j] - length[j] - y[f], v[f] - v[j],
-                        )  # fmt: skip
-            a_new = (
-                _idm1(v[ego], v0[ego], T[ego], s0[ego], amax[ego], bcomf[ego], lgap, ldv)
-                if lj >= 0
-                else amax[ego]
-            )
-            if started is not None:
-                a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
-            else:
-                if f >= 0:
-                    a_f_new = _idm1(
-                        v[f], v0[f], T[f], s0[f], amax[f], bcomf[f], gap_f, v[f] - v[ego]
-                    )
-                    a_f_old = a[f]
-                else:
-                    a_f_new = a_f_old = 0.0
-                b_eff = b_safe + 0.1 * (tk - t_int)
-                safe = lgap > s_min and gap_f > s_min and a_f_new > -b_eff and a_new > -b_eff
-                incentive = a_new - a[ego] + politeness * (a_f_new - a_f_old)
-                wants = safe and incentive > a_th - urgency_rate * (tk - t_int)
-                if wants and not abort_done and abort_start is None:
-                    abort_start = tk  # a first attempt that the driver gives up
-                elif abort_start is not None and not abort_done:
-                    abort_done = tk > abort_start + lat.abort_len + 1.0
-                elif wants:
-                    started = k
-                    x_start = xk[ego]
-                    if cfg.smooth_start:  # the move's own part starts without the weaving
-                        x_start -= wander[ego]
-                        drift_start = lat.drift_at(tk - t_int)
-                    duration = lat.duration(cfg, v[ego])
-
+        if d.crossed is None and d.started is not None:
+            if _crossed_now(lat, d, xk[ego], lane_a, lane_b, marking):
+                d.crossed = k
+                if not lat.abandon:
+                    lane_now[ego] = lane_b
+        # --- longitudinal accelerations
+        fl.v_now = v
+        a = _lane_accelerations(fl, y, v, lane_now, prof_arr, k)
+        if kind != "keep" and d.crossed is None and k * DT >= d.t_int:
+            _gap_acceptance(cfg, lat, fl, d, a, y, v, in_target, k, xk[ego], wander[ego])
         xi += -xi * DT / 1.0 + xi_e[k]
         a = np.minimum(np.maximum(a + xi, -6.0), 3.0)
         a = np.where(v + a * DT < 0, -v / DT, a)
@@ -692,8 +760,7 @@ def simulate_world(
         y = y + v * DT + 0.5 * a * DT**2
         v = np.maximum(0.0, v + a * DT)
 
-    if kind == "keep":
-        crossed = int(round(keep_ref / DT))
+    crossed = int(round(d.keep_ref / DT)) if kind == "keep" else d.crossed
     if crossed is None or crossed - before < 0 or crossed + after >= steps:
         return None
     return World(
@@ -701,22 +768,22 @@ def simulate_world(
         v=vs[:end],
         a=acc[:end],
         x=xs[:end],
-        length=length,
-        width=width,
+        length=fl.length,
+        width=fl.width,
         kind=kind,
         lane_a=lane_a,
         lane_b=lane_b,
         n_lanes=reg.n_lanes,
         ego=ego,
         crossing_step=crossed,
-        start_step=started,
-        duration=lat.total(duration),
+        start_step=d.started,
+        duration=lat.total(d.duration),
         info={
-            "style": style,
-            "has_front": bool(n_ahead),
-            "has_following": bool(n_behind),
-            "truck_ego": bool(truck[ego]),
-            "intention_s": t_int,
+            "style": d.style,
+            "has_front": bool(fl.n_ahead),
+            "has_following": bool(fl.n_behind),
+            "truck_ego": bool(fl.truck[ego]),
+            "intention_s": d.t_int,
             "aborted_attempt": bool(lat.abort),
             "two_phase": bool(lat.two_phase and kind != "keep"),
             "abandoned": bool(lat.abandon),
