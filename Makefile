@@ -31,7 +31,7 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check arnp_pyro models inference tests bench experiments
+	$(BIN)/ruff format --check arnp_pyro models inference tests bench
 
 # the performance targets (bench/run.py) and the GP-task step times, under 15 minutes
 bench: $(STAMP)

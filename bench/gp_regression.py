@@ -15,22 +15,27 @@ from pathlib import Path
 import torch
 
 from arnp_pyro.data.schema import atomic_write_bytes
-from arnp_pyro.inference.gp_bench import GPBenchConfig, gp_bench
+from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_bench
+from arnp_pyro.inference.tables import markdown_table, num
 
 
 def _table(results: dict) -> str:
-    lines = [
-        "| model | kernel | context LL | target LL | exact GP ctx / tar | GP prior tar | ms/step |",
-        "|---|---|---|---|---|---|---|",
+    rows = [
+        [
+            name,
+            k,
+            num(v["model"]["context_ll"]),
+            num(v["model"]["target_ll"]),
+            f"{num(v['exact_gp']['context_ll'])} / {num(v['exact_gp']['target_ll'])}",
+            num(v["gp_prior"]["target_ll"]),
+            num(r["training"]["ms_per_step"], 1),
+        ]
+        for name, r in results.items()
+        for k, v in r["kernels"].items()
     ]
-    for name, r in results.items():
-        for k, v in r["kernels"].items():
-            lines.append(
-                f"| {name} | {k} | {v['model']['context_ll']:.3f} | {v['model']['target_ll']:.3f}"
-                f" | {v['exact_gp']['context_ll']:.3f} / {v['exact_gp']['target_ll']:.3f}"
-                f" | {v['gp_prior']['target_ll']:.3f} | {r['training']['ms_per_step']:.1f} |"
-            )
-    return "\n".join(lines)
+    header = ("model", "kernel", "context LL", "target LL", "exact GP ctx / tar", "GP prior tar",
+              "ms/step")  # fmt: skip
+    return "\n".join(markdown_table(header, rows))
 
 
 def main(argv=None) -> int:

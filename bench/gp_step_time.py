@@ -28,8 +28,9 @@ from pyro.optim import Adam
 
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
 from arnp_pyro.data.schema import atomic_write_bytes
-from arnp_pyro.inference.gp_bench import GP_MODEL_DEFAULTS, GPBenchConfig, _identity_normalizer
-from arnp_pyro.inference.svi import FitConfig, PerPointELBO, _make_elbo
+from arnp_pyro.experiments.gp_bench import GP_MODEL_DEFAULTS, GPBenchConfig, identity_normalizer
+from arnp_pyro.inference.svi import FitConfig, PerPointELBO, make_elbo
+from arnp_pyro.inference.tables import markdown_table, num
 from arnp_pyro.models import build
 
 VARIANTS = {
@@ -43,9 +44,9 @@ VARIANTS = {
 def _stepper(overrides, elbo, particles, loop, seed=0):
     cfg = GPBenchConfig()
     model = build("anp", {**GP_MODEL_DEFAULTS, **cfg.model_config, **overrides}, seed=seed)
-    model.normalizer = _identity_normalizer()
+    model.normalizer = identity_normalizer()
     model.train()
-    loss_fn = PerPointELBO(_make_elbo(FitConfig(elbo=elbo, num_particles=particles)))
+    loss_fn = PerPointELBO(make_elbo(FitConfig(elbo=elbo, num_particles=particles)))
     gen = torch.Generator().manual_seed(seed)
     task = GPTaskConfig()
     if loop == "svi":
@@ -91,8 +92,8 @@ def main(argv=None) -> int:
             ms[name].append(1000 * (time.perf_counter() - t) / a.block)
     med = {name: statistics.median(v) for name, v in ms.items()}
     base = med["plain+svi"]
-    lines = ["| variant | ms per step (median) | vs plain+svi |", "|---|---|---|"]
-    lines += [f"| {n} | {m:.1f} | {m / base:.2f} |" for n, m in med.items()]
+    rows = [[n, num(m, 1), num(m / base, 2)] for n, m in med.items()]
+    lines = markdown_table(("variant", "ms per step (median)", "vs plain+svi"), rows)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(

@@ -31,7 +31,7 @@ from torch.nn.parallel import DistributedDataParallel
 from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import save_checkpoint, write_run_config
-from .svi import FitConfig, _make_elbo, run_record
+from .svi import FitConfig, make_elbo, run_record
 
 __all__ = ["ELBOLoss", "fit_distributed", "init_from_env"]
 
@@ -83,7 +83,7 @@ def fit_distributed(
         model.normalizer = Normalizer.fit(train, seed=cfg.seed)
     norm = model.normalizer
     model.to(device)
-    loss_mod = ELBOLoss(model, _make_elbo(cfg))
+    loss_mod = ELBOLoss(model, make_elbo(cfg))
     ddp = DistributedDataParallel(
         loss_mod, device_ids=[device.index] if device.type == "cuda" else None
     )

@@ -29,6 +29,7 @@ import torch
 from .evaluate import Forecasts
 from .metrics import horizon_index
 from .predict import mixture_draws
+from .tables import markdown_table, num
 
 __all__ = [
     "OUTCOMES",
@@ -123,9 +124,6 @@ def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", l
     if first.get("mass_correct") is None:
         return []
 
-    def _f(v, nd=2):
-        return "—" if v is None else f"{v:.{nd}f}"
-
     lines = [
         "",
         f"{level} Intent: forecasts at t0 = {first['t0']:g} s, lateral offset "
@@ -138,16 +136,15 @@ def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", l
         "'top = truth' how often the outcome with the most mass is the true one. Figure: "
         f"`{figure}`.",
         "",
-        "| model | balanced | left | keep | right | top = truth |",
-        "|---|---|---|---|---|---|",
     ]
-    for m, v in summaries.items():
-        b = v["by_outcome"]
-        lines.append(
-            f"| {m} | {_f(v['mass_correct'])} | {_f(b.get('left'))} | {_f(b.get('keep'))} | "
-            f"{_f(b.get('right'))} | {_f(v['accuracy'])} |"
-        )
-    return [*lines, ""]
+    rows = [
+        [m, num(v["mass_correct"], 2)]
+        + [num(v["by_outcome"].get(k), 2) for k in ("left", "keep", "right")]
+        + [num(v["accuracy"], 2)]
+        for m, v in summaries.items()
+    ]
+    header = ("model", "balanced", "left", "keep", "right", "top = truth")
+    return [*lines, *markdown_table(header, rows), ""]
 
 
 def plot_intent_of(forecasts: dict, path, title: str, seed: int = 0) -> bool:

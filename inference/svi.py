@@ -50,6 +50,7 @@ __all__ = [
     "fit_residual_scale",
     "fit_config_for",
     "torch_threads",
+    "make_elbo",
 ]
 
 
@@ -167,7 +168,8 @@ class TraceIWAE(Trace_ELBO):
         return -iw.sum()
 
 
-def _make_elbo(cfg: FitConfig):
+def make_elbo(cfg: FitConfig):
+    """The ELBO estimator of ``cfg.elbo`` (Trace_ELBO, TraceMeanField_ELBO or TraceIWAE)."""
     if cfg.elbo == "iwae":
         return TraceIWAE(
             num_particles=cfg.num_particles, vectorize_particles=True, max_plate_nesting=2
@@ -460,7 +462,7 @@ def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info)
         return _fit_closed_form(model, train, val, cfg, run_dir, t_start)
 
     optim = ClippedAdam(model.parameters(), lr=cfg.lr, lrd=cfg.lr_decay, clip_norm=cfg.clip_norm)
-    loss_fn = PerPointELBO(_make_elbo(cfg))
+    loss_fn = PerPointELBO(make_elbo(cfg))
     device = _device(model)
     loop = _Loop(model, cfg, run_dir, optim, gen)
     if resume:

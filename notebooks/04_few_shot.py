@@ -35,7 +35,7 @@ import torch
 
 from arnp_pyro.data import TaskConfig, TaskSet, read_kinematics_folder, simulate
 from arnp_pyro.inference import FitConfig, fit, log_likelihood, predict
-from arnp_pyro.inference.sim2real import sim_to_real
+from arnp_pyro.experiments.sim2real import sim_to_real
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_curve
 

@@ -200,7 +200,7 @@ def test_real_data_location_from_argument_or_environment(tmp_path, monkeypatch):
 
 
 def test_sim_to_real_settings_reach_the_reproduce_config(monkeypatch, tmp_path):
-    import arnp_pyro.inference.reproduce as rp
+    import arnp_pyro.experiments.reproduce as rp
 
     seen = {}
 

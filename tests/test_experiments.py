@@ -10,7 +10,7 @@ import pytest
 
 from arnp_pyro.data import simulate
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "sim2real_zero_shot.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "arnp_pyro" / "experiments" / "sim2real_zero_shot.py"
 
 
 def test_sim2real_zero_shot_script(tmp_path):

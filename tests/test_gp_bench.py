@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from arnp_pyro.data.gp import GPTaskConfig, gp_predictive_ll, kernel_matrix, sample_gp_batch
-from arnp_pyro.inference.gp_bench import GPBenchConfig, gp_bench
+from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_bench
 
 
 def test_sampler_follows_the_protocol():

@@ -2,7 +2,7 @@
 
 import pytest
 
-from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 
 
 def _pooled(groups, h):

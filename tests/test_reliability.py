@@ -188,7 +188,7 @@ REPRODUCE_WORKER = """
 import sys
 import torch
 torch.set_num_threads(1)
-from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 cfg = ReproduceConfig(quick=True, n_scenarios=16, steps=40, models=("arnp", "cv"),
                       protocols=("causal",), data_efficiency=(), few_shot_points=(),
                       num_samples=4, eval_t0_step_s=2.0, threads=1)

@@ -2,7 +2,7 @@
 
 import json
 
-from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 
 REQUIRED = (
     "lateral_mean_error",

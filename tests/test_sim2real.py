@@ -1,7 +1,7 @@
 """Sim-to-real reuses a simulator-trained model only for the same simulated data."""
 
 from arnp_pyro.data import simulate
-from arnp_pyro.inference.sim2real import sim_to_real
+from arnp_pyro.experiments.sim2real import sim_to_real
 
 
 def test_another_n_sim_trains_its_own_model(tmp_path):
@@ -51,7 +51,7 @@ def test_model_and_simulator_settings_name_their_runs(tmp_path):
 def test_bad_sim_to_real_settings_are_refused_before_training(tmp_path):
     import pytest
 
-    from arnp_pyro.inference.reproduce import ReproduceConfig, reproduce
+    from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 
     bad = (
         ({"sim2real_model_config": {"latnt": False}}, "sim2real_model_config.*latnt"),

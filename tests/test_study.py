@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("optuna")
 
 from arnp_pyro.data import SchemaError  # noqa: E402
-from arnp_pyro.inference.reproduce import _read_tuned  # noqa: E402
-from arnp_pyro.inference.study import StudyConfig, fit_fields, study  # noqa: E402
+from arnp_pyro.experiments.common import fit_fields, read_tuned  # noqa: E402
+from arnp_pyro.experiments.study import StudyConfig, study  # noqa: E402
 
 TINY = dict(
     n_scenarios=30,
@@ -95,14 +95,14 @@ def test_fit_fields_are_independent_of_the_steps():
 
 def test_reproduce_reads_tuned_settings(done, tmp_path):
     out, _ = done
-    t = _read_tuned(out / "tuned.json")
+    t = read_tuned(out / "tuned.json")
     assert t["arnp"]["model"]["hidden"][0] in (64, 128, 256)
     with pytest.raises(SchemaError, match="no such file"):
-        _read_tuned(tmp_path / "missing.json")
+        read_tuned(tmp_path / "missing.json")
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     with pytest.raises(SchemaError, match="bad.json: not a tuned.json"):
-        _read_tuned(bad)
+        read_tuned(bad)
 
 
 def _children(pid: int) -> set[int]:
@@ -129,7 +129,7 @@ def test_workers_end_when_the_study_is_killed():
     import time
 
     code = (
-        "import time; from arnp_pyro.inference.study import _run_parallel; "
+        "import time; from arnp_pyro.experiments.study import _run_parallel; "
         "_run_parallel(time.sleep, [(120,), (120,)], 2, 'x', False)"
     )
     main = subprocess.Popen([sys.executable, "-c", code])
@@ -164,7 +164,7 @@ def test_only_the_first_trials_count():
     """Workers finishing together may complete more trials than asked: they are not used."""
     import optuna
 
-    from arnp_pyro.inference.study import _best
+    from arnp_pyro.experiments.study import _best
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     st = optuna.create_study()
@@ -189,7 +189,7 @@ def test_a_study_killed_during_a_trial_marks_it_and_completes(tmp_path):
 
     kw = {**TINY, "models": ("arnp",), "trial_steps": 40, "seeds": (0,), "heartbeat_s": 1}
     code = (
-        "from arnp_pyro.inference.study import StudyConfig, study; "
+        "from arnp_pyro.experiments.study import StudyConfig, study; "
         f"study(StudyConfig(**{kw!r}), {str(tmp_path)!r}, progress=False)"
     )
     proc = subprocess.Popen([sys.executable, "-c", code])
@@ -238,7 +238,7 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed(tmp_path):
     import optuna
     from optuna.trial import TrialState
 
-    from arnp_pyro.inference.study import _fail_unstarted
+    from arnp_pyro.experiments.study import _fail_unstarted
 
     storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 's.db'}", heartbeat_interval=1)
     st = optuna.create_study(study_name="s", storage=storage)

@@ -23,9 +23,8 @@ import torch
 
 from arnp_pyro.data.gp import KERNELS, GPTaskConfig, gp_predictive_ll, sample_gp_batch
 from arnp_pyro.data.tasks import Normalizer
-
-from .predict import log_likelihood
-from .svi import FitConfig, PerPointELBO, _make_elbo
+from arnp_pyro.inference.predict import log_likelihood
+from arnp_pyro.inference.svi import FitConfig, PerPointELBO, make_elbo
 
 __all__ = ["GPBenchConfig", "GP_MODEL_DEFAULTS", "train_on_gp", "evaluate_on_gp", "gp_bench"]
 
@@ -53,7 +52,7 @@ class GPBenchConfig:
     threads: int | None = 1
 
 
-def _identity_normalizer() -> Normalizer:
+def identity_normalizer() -> Normalizer:
     return Normalizer(x_mean=[0.0], x_std=[1.0], y_scale=[1.0])
 
 
@@ -61,14 +60,14 @@ def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
     """SVI on freshly sampled GP tasks; returns the final losses and the ms per step."""
     from tqdm.auto import tqdm
 
-    model.normalizer = _identity_normalizer()
+    model.normalizer = identity_normalizer()
     model.train()
     task = GPTaskConfig(kernel=cfg.train_kernel)
     gen = torch.Generator().manual_seed(cfg.seed)
     pyro.set_rng_seed(cfg.seed)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(cfg.steps, 1))
-    loss_fn = PerPointELBO(_make_elbo(FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)))
+    loss_fn = PerPointELBO(make_elbo(FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)))
     losses = []
     with pyro.get_param_store().scope():
         t = time.perf_counter()

@@ -20,7 +20,8 @@ compared with the real train and validation splits (the test split is left for t
   (:func:`arnp_pyro.data.stats.after_crossing_motion`: the shift's quantiles and the share whose
   lateral speed reverses).
 
-    python experiments/sim_calibration.py --data ../shared/data/ngsim_i80_lane_change_kinematics \
+    python -m arnp_pyro.experiments.sim_calibration \
+        --data ../shared/data/ngsim_i80_lane_change_kinematics \
         --out runs/simcal --n 300 '{"p_abort": 0.0, "drift_max": 0.3}' '{"p_abort": 0.0, ...}'
 
 With ``--reader`` the by-phase and after-crossing statistics are computed on the simulated set
@@ -81,6 +82,7 @@ def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
 
 def _table(rows: dict, real: dict) -> str:
     from arnp_pyro.data.stats import MARGINALS
+    from arnp_pyro.inference.tables import markdown_table
 
     head = ["settings", "K-S marginals (max)", "K-S peak lateral acceleration",
             *(f"K-S dev. {p}" for p in PHASES),
@@ -88,7 +90,6 @@ def _table(rows: dict, real: dict) -> str:
             "3 s after the crossing: shift p10 / p50 / p90 (m), reverses",
             "sim-fitted regression RMSE, crossing: sim / real (m)",
             "the same, changes: sim / real (m)"]  # fmt: skip
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def cells(r):
         out = []
@@ -106,14 +107,15 @@ def _table(rows: dict, real: dict) -> str:
             out.append("-" if t is None else f"{t['sim_rmse']:.2f} / {t['real_rmse']:.2f}")
         return out
 
+    table = []
     for name, r in rows.items():
         ks = [f"{r['ks_deviation'].get(p, float('nan')):.3f}" for p in PHASES]
         m = r["ks_marginals"]
         acc = m.get("peak_lateral_acceleration", float("nan"))
-        lines.append(f"| `{name}` | {max(m[k] for k in MARGINALS):.3f} | {acc:.3f} | "
-                     + " | ".join(ks + cells(r)) + " |")  # fmt: skip
-    lines.append("| real (train + val) | - | - | - | - | - | " + " | ".join(cells(real)) + " |")
-    return "\n".join(lines)
+        table.append([f"`{name}`", f"{max(m[k] for k in MARGINALS):.3f}", f"{acc:.3f}", *ks,
+                      *cells(r)])  # fmt: skip
+    table.append(["real (train + val)", "-", "-", *(["-"] * len(PHASES)), *cells(real)])
+    return "\n".join(markdown_table(head, table))
 
 
 def main(argv=None) -> int:
@@ -134,7 +136,7 @@ def main(argv=None) -> int:
     from arnp_pyro.data.schema import ScenarioSet
     from arnp_pyro.data.simulator import simulate
     from arnp_pyro.data.stats import after_crossing_motion, cv_deviation_predictability
-    from arnp_pyro.inference.sim2real import settings_digest
+    from arnp_pyro.experiments.sim2real import settings_digest
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

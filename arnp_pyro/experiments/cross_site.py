@@ -9,27 +9,40 @@ split; the pair (B, B) is the in-site reference that a transfer is measured agai
 All sites get the same task: ``causal`` when every site has neighbours, else ``causal-ego`` (the
 ego alone everywhere, so that no model sees inputs at test that it never had in training), and
 one history length for all (the shortest any site needs, see
-:func:`arnp_pyro.inference.reproduce._with_task_seconds`). Each site's ego speeds are reported
+:func:`arnp_pyro.experiments.common.with_task_seconds`). Each site's ego speeds are reported
 beside the table: a site faster than any training site is the first suspect when a transfer
 fails (inputs and outputs that scale with speed, a normaliser fitted on the slower site).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from arnp_pyro.data import ScenarioSet, load_any, simulate
-from arnp_pyro.data.schema import SchemaError, atomic_write_bytes
+from arnp_pyro.data.schema import SchemaError
+from arnp_pyro.inference.evaluate import collect, scores
+from arnp_pyro.inference.svi import FitConfig
+from arnp_pyro.inference.tables import markdown_table, num
 
-from .evaluate import collect, scores
-from .study import _f, _summary, fit_fields
+from .common import (
+    LEARNED_AND_FLOORS,
+    JobSettings,
+    fit_fields,
+    job_fit_config,
+    jsonable,
+    read_tuned,
+    score_summary,
+    task_sets,
+    train_or_reuse,
+    with_task_seconds,
+    write_json,
+)
 
 __all__ = [
     "CrossSiteConfig",
@@ -44,24 +57,29 @@ SIM_REGIMES = ("i80", "us101")
 
 
 @dataclass
-class CrossSiteConfig:
-    """Settings of ``arnp cross-site``."""
+class CrossSiteConfig(JobSettings):
+    """Settings of ``arnp cross-site``: the shared ones (:class:`JobSettings`) and its own."""
 
-    sites: tuple = ("sim:i80", "sim:us101")
-    models: tuple = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
-    steps: int = 1200
-    seed: int = 0
-    batch_size: int = 16
-    num_samples: int = 16
-    eval_t0_step_s: float = 1.0
-    n_sim: int = 300  # scenarios of each simulated site
-    history_s: float | None = None
-    horizon_s: float = 4.0
-    tuned: str | None = None  # tuned.json of `arnp study`
-    protocol: str | None = None  # default: causal, or causal-ego when a site has no neighbours
+    sites: tuple = field(
+        default=("sim:i80", "sim:us101"),
+        metadata={"help": "sites: sim:i80, sim:us101 or a data path, each optionally NAME=SPEC"},
+    )
+    models: tuple = field(default=LEARNED_AND_FLOORS, metadata={"help": "registry names"})
+    steps: int = field(default=1200, metadata={"help": "SVI steps of each model"})
+    lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
+    n_sim: int = field(default=300, metadata={"help": "scenarios of each simulated site"})
+    protocol: str | None = field(
+        default=None,
+        metadata={
+            "help": "causal or causal-ego; default: causal-ego when a site has no neighbours"
+        },
+    )
     # input frames to compare: "road" (positions and velocities on the road) and/or "moving"
     # (TaskConfig.moving_frame: a frame moving at the ego's speed at t0, speed-invariant inputs)
-    frames: tuple = ("road",)
+    frames: tuple = field(
+        default=("road",),
+        metadata={"help": "input frames to compare: road, moving (speed-invariant inputs)"},
+    )
 
     def __post_init__(self):
         if len(self.sites) < 2:
@@ -133,16 +151,6 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
     """Train on each site, test on every site; returns the dict written to ``cross_site.json``."""
     from tqdm.auto import tqdm
 
-    from .reproduce import (
-        ReproduceConfig,
-        _fit_config,
-        _jsonable,
-        _read_tuned,
-        _task_sets,
-        _train_or_reuse,
-        _with_task_seconds,
-    )
-
     cfg = cfg or CrossSiteConfig()
     for spec in cfg.sites:
         check_site(parse_site(spec)[1])
@@ -154,19 +162,11 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
     }
     protocol = _protocol(cfg, sets)
     history = cfg.history_s or min(
-        _with_task_seconds(ReproduceConfig(), s).history_s for s in sets.values()
+        with_task_seconds(JobSettings(), s).history_s for s in sets.values()
     )
-    rcfg = ReproduceConfig(
-        seed=cfg.seed,
-        steps=cfg.steps,
-        batch_size=cfg.batch_size,
-        history_s=history,
-        horizon_s=cfg.horizon_s,
-        eval_t0_step_s=cfg.eval_t0_step_s,
-        reuse=True,
-    )
-    tuned = _read_tuned(cfg.tuned)
-    fcfg = _fit_config(rcfg, cfg.steps)
+    task = replace(cfg, history_s=history)
+    tuned = read_tuned(cfg.tuned)
+    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
     results: dict = {fr: {m: {} for m in cfg.models} for fr in cfg.frames}
     jobs = [(fr, a, m) for fr in cfg.frames for a in sets for m in cfg.models]
     bar = tqdm(jobs, disable=not progress, desc="cross-site", unit="model")
@@ -175,25 +175,25 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
         bar.set_postfix(frame=fr, train=a, model=m)
         if fr not in tasks:  # [train, val, test] per site
             over = {"moving_frame": fr == "moving"}
-            tasks[fr] = {n: _task_sets(s, rcfg, protocol, task_over=over) for n, s in sets.items()}
+            tasks[fr] = {n: task_sets(s, task, protocol, task_over=over) for n, s in sets.items()}
         tr, va, _ = tasks[fr][a]
         t = tuned.get(m, {})
-        model, _ = _train_or_reuse(
+        model, _ = train_or_reuse(
             m,
             out / "runs" / f"{protocol}-h{history:g}-{fr}" / a / m,
             tr,
             va,
             replace(fcfg, **fit_fields(t.get("fit", {}), cfg.steps)),
-            rcfg,
-            False,
-            t.get("model"),
+            seed=cfg.seed,
+            device=cfg.device,
+            model_overrides=t.get("model"),
         )
         for b in sets:
             f = collect(model, tasks[fr][b][2], cfg.num_samples, cfg.seed)
-            results[fr][m][f"{a}->{b}"] = _summary(_jsonable(scores(f)))
+            results[fr][m][f"{a}->{b}"] = score_summary(jsonable(scores(f)))
     doc = {
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "config": _jsonable({**asdict(cfg), "history_s": history}),
+        "config": jsonable({**asdict(cfg), "history_s": history}),
         "protocol": protocol,
         "torch_threads": torch.get_num_threads(),
         "sites": {
@@ -210,16 +210,14 @@ def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", pro
         "results": results,
     }
     doc["seconds"] = round(time.time() - t_all, 1)
-    atomic_write_bytes(out / "cross_site.json", json.dumps(_jsonable(doc), indent=2).encode())
+    write_json(out / "cross_site.json", doc)
     write_cross_site_report(doc, out / "cross_site.md")
     return doc
 
 
 def _table(res: dict, pairs: list, cell) -> list[str]:
-    lines = ["| model | " + " | ".join(pairs) + " |", "|---|" + "---|" * len(pairs)]
-    for m, r in res.items():
-        lines.append(f"| {m} | " + " | ".join(cell(r.get(p) or {}) for p in pairs) + " |")
-    return lines
+    rows = [[m, *(cell(r.get(p) or {}) for p in pairs)] for m, r in res.items()]
+    return markdown_table(["model", *pairs], rows)
 
 
 def write_cross_site_report(doc: dict, path) -> None:
@@ -235,15 +233,19 @@ def write_cross_site_report(doc: dict, path) -> None:
         "`road` (inputs as measured on the road), `moving` (inputs and outputs in a frame moving "
         "at the ego's speed at t0, so that a uniformly faster site gives the same inputs).",
         "",
-        "| site | source | scenarios | test kinds | ego speed p05 / p50 / p95 (m/s) |",
-        "|---|---|---|---|---|",
     ]
-    for n, s in doc["sites"].items():
-        v = s["ego_speed"]
-        lines.append(
-            f"| {n} | `{s['spec']}` | {s['scenarios']} | {s['test_kinds']} | "
-            f"{v['p05']:.1f} / {v['p50']:.1f} / {v['p95']:.1f} |"
-        )
+    rows = [
+        [
+            n,
+            f"`{s['spec']}`",
+            s["scenarios"],
+            s["test_kinds"],
+            " / ".join(f"{s['ego_speed'][q]:.1f}" for q in ("p05", "p50", "p95")),
+        ]
+        for n, s in doc["sites"].items()
+    ]
+    header = ("site", "source", "scenarios", "test kinds", "ego speed p05 / p50 / p95 (m/s)")
+    lines += markdown_table(header, rows)
     for fr, res in doc["results"].items():
         for group, title in (("all", "all forecasts"), ("crossing", "forecasts over the crossing")):
             for h in ("3", "4"):
@@ -251,7 +253,7 @@ def write_cross_site_report(doc: dict, path) -> None:
                 lines += _table(
                     res,
                     pairs,
-                    lambda r, g=group, h=h: _f((r.get(g) or {}).get("lateral_rmse", {}).get(h)),
+                    lambda r, g=group, h=h: num((r.get(g) or {}).get("lateral_rmse", {}).get(h), 2),
                 )
         lines += [
             "",
@@ -262,8 +264,8 @@ def write_cross_site_report(doc: dict, path) -> None:
             res,
             pairs,
             lambda r: (
-                f"{_f((r.get('all') or {}).get('nll'))} / "
-                f"{_f((r.get('all') or {}).get('coverage_90_3s'))}"
+                f"{num((r.get('all') or {}).get('nll'), 2)} / "
+                f"{num((r.get('all') or {}).get('coverage_90_3s'), 2)}"
             ),
         )
     Path(path).write_text("\n".join(lines) + "\n")

@@ -12,7 +12,8 @@ Beside the 90 % coverage, "all" reports the central 50 % coverage, the quantile 
 error, the 90 % interval's width and the CRPS at 3 s, so a change of the predictive's shape
 shows.
 
-    python experiments/sim2real_zero_shot.py --out runs/s2r-3000 --n-sim 3000 --steps 3000 \
+    python -m arnp_pyro.experiments.sim2real_zero_shot --out runs/s2r-3000 \
+        --n-sim 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
         [--model arnp --config '{"latent": false}'] [--fit-config '{"elbo": "meanfield"}']
         [--model-seed 1]  [--ensemble-seeds 0,1,2  (after the seeds' runs: their mixture)]
@@ -135,12 +136,12 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
 
     from arnp_pyro.data import TaskConfig, TaskSet, load_any
+    from arnp_pyro.experiments.sim2real import settings_digest as _digest
+    from arnp_pyro.experiments.sim2real import simulated_set
     from arnp_pyro.inference.checkpoint import completed_run, load_run, read_run_config
     from arnp_pyro.inference.evaluate import collect, manoeuvre_scaling, mixture
     from arnp_pyro.inference.metrics import horizon_index
     from arnp_pyro.inference.recalibration import fit_variance_scaling
-    from arnp_pyro.inference.sim2real import settings_digest as _digest
-    from arnp_pyro.inference.sim2real import simulated_set
     from arnp_pyro.inference.svi import fit, fit_config_for
     from arnp_pyro.models import build
 

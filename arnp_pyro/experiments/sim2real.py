@@ -28,12 +28,11 @@ import json
 from pathlib import Path
 
 from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
-
-from .checkpoint import completed_run, load_run
-from .compare import coverage_bootstrap
-from .evaluate import collect, manoeuvre_scaling, spread_scaled
-from .metrics import horizon_metrics, trajectory_metrics
-from .svi import FitConfig, fit, fit_config_for
+from arnp_pyro.inference.checkpoint import completed_run, load_run
+from arnp_pyro.inference.compare import coverage_bootstrap
+from arnp_pyro.inference.evaluate import collect, manoeuvre_scaling, spread_scaled
+from arnp_pyro.inference.metrics import horizon_metrics, trajectory_metrics
+from arnp_pyro.inference.svi import FitConfig, fit, fit_config_for
 
 __all__ = ["sim_to_real", "sim_fit_config", "simulated_set", "settings_digest"]
 

@@ -21,7 +21,7 @@ Three stages, each resumable (a killed study continues where it stopped):
    ``DIR/intent.png``.
 
 ``workers`` processes share the storage and the run folders (trainings run in
-``DIR/runs/...`` and reuse completed runs: see :func:`reproduce._train_or_reuse`).
+``DIR/runs/...`` and reuse completed runs: see :func:`arnp_pyro.experiments.common.train_or_reuse`).
 """
 
 from __future__ import annotations
@@ -40,12 +40,25 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import ScenarioSet
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.inference.compare import paired_bootstrap
+from arnp_pyro.inference.evaluate import collect, scores
+from arnp_pyro.inference.intent import intent_lines
+from arnp_pyro.inference.svi import FitConfig, fit_config_for
+from arnp_pyro.inference.tables import interval, markdown_table, mean_sd, num
 
-from .compare import paired_bootstrap
-from .evaluate import collect, scores
-from .intent import intent_lines
-from .svi import FitConfig, fit_config_for
+from .common import (
+    LEARNED_AND_FLOORS,
+    PROTOCOLS,
+    JobSettings,
+    fit_fields,
+    jsonable,
+    load_data,
+    score_summary,
+    task_sets,
+    train_or_reuse,
+    with_task_seconds,
+    write_json,
+)
 
 __all__ = [
     "StudyConfig",
@@ -113,18 +126,6 @@ def _blr(trial, steps: int) -> tuple[dict, dict]:
     }, {}
 
 
-def fit_fields(fit: dict, steps: int) -> dict:
-    """FitConfig keywords of tuned fit settings (saved as data, independent of the steps):
-    ``lr_schedule`` ``constant`` or ``decay`` (to 10 % over the run), ``kl_anneal`` the share of
-    the steps over which the KL weight rises, and plain FitConfig fields."""
-    out = {k: v for k, v in fit.items() if k not in ("lr_schedule", "kl_anneal")}
-    if fit.get("lr_schedule") == "decay":
-        out["lr_decay"] = 0.1 ** (1 / max(steps, 1))
-    if "kl_anneal" in fit:
-        out["kl_anneal_steps"] = int(fit["kl_anneal"] * steps)
-    return out
-
-
 #: model name -> ``space(trial, steps) -> (model config overrides, fit settings)``
 SEARCH_SPACES = {
     "arnp": _np_family("arnp"),
@@ -159,27 +160,23 @@ PREDICT_ABLATIONS = {
 
 
 @dataclass
-class StudyConfig:
-    """Settings of ``arnp study``; ``budget`` scales the trials and the training steps."""
+class StudyConfig(JobSettings):
+    """Settings of ``arnp study``: the shared ones (:class:`JobSettings`) and the study's own;
+    ``budget`` scales the trials and the training steps."""
 
-    data: str | None = None
-    n_scenarios: int = 300  # simulated scenarios when ``data`` is None
-    protocol: str = "causal"
-    models: tuple = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
-    trials: int = 6  # completed trials per learned model (the same for all)
-    trial_steps: int = 400
-    final_steps: int = 1200
-    seeds: tuple = (0, 1, 2)
+    n_scenarios: int = field(default=300, metadata={"help": "simulated scenarios"})
+    protocol: str = field(default="causal", metadata={"help": f"of {', '.join(PROTOCOLS)}"})
+    models: tuple = field(default=LEARNED_AND_FLOORS, metadata={"help": "registry names"})
+    trials: int = field(default=6, metadata={"help": "completed trials per learned model"})
+    trial_steps: int = field(default=400, metadata={"help": "SVI steps of a tuning trial"})
+    final_steps: int = field(default=1200, metadata={"help": "SVI steps of a final training"})
+    seeds: tuple = field(default=(0, 1, 2), metadata={"help": "training seeds"})
     ablations: tuple = field(default_factory=lambda: tuple(ABLATIONS))
-    budget: float = 1.0
-    workers: int = 1
-    seed: int = 0
-    batch_size: int = 16
-    num_samples: int = 16
-    eval_t0_step_s: float = 1.0
-    history_s: float | None = None  # default: as arnp reproduce chooses for the data
-    horizon_s: float = 4.0
-    storage: str | None = None  # default sqlite:///DIR/study.db
+    budget: float = field(default=1.0, metadata={"help": "scales trials and steps"})
+    workers: int = field(default=1, metadata={"help": "processes sharing the study"})
+    storage: str | None = field(
+        default=None, metadata={"help": "Optuna storage URL (default sqlite:///OUT/study.db)"}
+    )
     # Optuna heartbeat of running trials (s); a trial silent for 3 beats is failed (a dead worker)
     heartbeat_s: int = 30
 
@@ -210,17 +207,13 @@ class StudyConfig:
 
 def _data(cfg: StudyConfig, out: Path) -> ScenarioSet:
     """The study's data: read, or simulated once and cached in ``DIR/data`` (as reproduce)."""
-    from .reproduce import _load_data
-
-    return _load_data(cfg, out)  # reads cfg.data, cfg.n_scenarios and cfg.seed
+    return load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
 
 
 def _tasks(cfg: StudyConfig, sset: ScenarioSet, task_over: dict | None = None):
     """Train, val and test TaskSets, as reproduce builds them (``cfg.history_s`` resolved by
     :func:`study`)."""
-    from .reproduce import _task_sets
-
-    return _task_sets(sset, cfg, cfg.protocol, task_over=task_over)
+    return task_sets(sset, cfg, cfg.protocol, task_over=task_over)
 
 
 def _fit_config(cfg: StudyConfig, steps: int, seed: int, over: dict | None = None) -> FitConfig:
@@ -269,9 +262,8 @@ def tune_model(name: str, cfg: StudyConfig, out: Path, threads: int = 1) -> dict
     from optuna.study import MaxTrialsCallback
     from optuna.trial import TrialState
 
+    from arnp_pyro.inference.svi import fit
     from arnp_pyro.models import build
-
-    from .svi import fit
 
     torch.set_num_threads(threads)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -334,16 +326,6 @@ def _best(st, trials: int) -> dict:
     }
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
-
-
 def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
     """Worker initializer: end this process when the study's main process is gone (killed), so
     that no orphan goes on training and writing into the study after it."""
@@ -394,35 +376,15 @@ def tune(cfg: StudyConfig, out: Path, progress: bool = True) -> dict:
         "selected_on": "best validation NLL (nats per point)",
         "models": tuned,
     }
-    atomic_write_bytes(out / "tuned.json", json.dumps(_jsonable(doc), indent=2).encode())
+    write_json(out / "tuned.json", doc)
     return doc
 
 
 # --------------------------------------------------------------------------- stages 2 and 3
 
 
-def _summary(res: dict) -> dict:
-    """The numbers of one evaluation the tables show."""
-
-    def block(b):
-        if not b:
-            return None
-        ph = b["per_horizon"]
-        return {
-            "lateral_rmse": {h: ph.get(h, {}).get("lateral_rmse") for h in ("1", "2", "3", "4")},
-            "coverage_90_3s": ph.get("3", {}).get("coverage_90"),
-            "nll": b["trajectory"]["nll_per_point"],
-            "n": b["trajectory"].get("n_tasks"),
-        }
-
-    return {"all": block(res), "crossing": block(res.get("per_phase", {}).get("crossing"))}
-
-
 def train_and_score(job: dict, cfg: StudyConfig, out: Path, threads: int = 1) -> dict:
     """One training (resumable in its run folder) and its test scores, saved as JSON."""
-    from .reproduce import ReproduceConfig, _train_or_reuse
-    from .reproduce import _jsonable as rj
-
     torch.set_num_threads(threads)
     res_file = out / "results" / f"{job['key']}.json"
     if res_file.exists():
@@ -430,14 +392,19 @@ def train_and_score(job: dict, cfg: StudyConfig, out: Path, threads: int = 1) ->
     sset = _data(cfg, out)
     train, val, test = _tasks(cfg, sset, job.get("task"))
     fcfg = _fit_config(cfg, cfg.final_steps, job["seed"], job.get("fit"))
-    rcfg = ReproduceConfig(seed=job["seed"], reuse=True)
-    model, info = _train_or_reuse(
-        job["model"], out / "runs" / job["key"], train, val, fcfg, rcfg, False, job.get("overrides")
+    model, info = train_or_reuse(
+        job["model"],
+        out / "runs" / job["key"],
+        train,
+        val,
+        fcfg,
+        seed=job["seed"],
+        model_overrides=job.get("overrides"),
     )
     res = scores(collect(model, test, cfg.num_samples, job["seed"]))
-    doc = {"job": job, "training": info, "scores": _summary(rj(res))}
+    doc = {"job": job, "training": info, "scores": score_summary(jsonable(res))}
     res_file.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(res_file, json.dumps(_jsonable(doc), indent=2).encode())
+    write_json(res_file, doc)
     return doc
 
 
@@ -477,14 +444,13 @@ def _jobs(cfg: StudyConfig, tuned: dict) -> list[dict]:
 
 def _first_seed_model(cfg: StudyConfig, out: Path, name: str):
     """The trained model of the seeds stage for ``name`` and the first seed."""
-    from .checkpoint import load_run
+    from arnp_pyro.inference.checkpoint import load_run
 
     return load_run(out / "runs" / "seeds" / f"{name}-s{cfg.seeds[0]}")[0]
 
 
 def predict_ablations(cfg: StudyConfig, out: Path, test) -> list[dict]:
     """:data:`PREDICT_ABLATIONS` on the first seed's tuned ARNP (cached in ``results/``)."""
-    from .reproduce import _jsonable as rj
 
     res = []
     for i, (name, kw) in enumerate(PREDICT_ABLATIONS.items()):
@@ -494,9 +460,14 @@ def predict_ablations(cfg: StudyConfig, out: Path, test) -> list[dict]:
             continue
         model = _first_seed_model(cfg, out, "arnp")
         sc = scores(collect(model, test, cfg.num_samples, cfg.seeds[0], **kw))
-        doc = {"ablation": name, "predict": kw, "scores": _summary(rj(sc)), "training": None}
+        doc = {
+            "ablation": name,
+            "predict": kw,
+            "scores": score_summary(jsonable(sc)),
+            "training": None,
+        }
         f.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(f, json.dumps(_jsonable(doc), indent=2).encode())
+        write_json(f, doc)
         res.append(doc)
     return res
 
@@ -504,7 +475,7 @@ def predict_ablations(cfg: StudyConfig, out: Path, test) -> list[dict]:
 def intent(cfg: StudyConfig, out: Path, test, models) -> dict:
     """Intent at t0 = -2 s (:mod:`.intent`) for the first seed of every model, and its figure
     ``DIR/intent.png`` (predictive samples 3 s ahead by true outcome)."""
-    from .intent import INTENT_T0, intent_summary, pairs_at_t0, plot_intent_of
+    from arnp_pyro.inference.intent import INTENT_T0, intent_summary, pairs_at_t0, plot_intent_of
 
     pairs = pairs_at_t0(test, INTENT_T0)
     if not pairs:
@@ -557,7 +528,8 @@ def _mean_sd(vals) -> dict:
 
 
 def _seed_table(results: list[dict]) -> dict:
-    """Per model: mean and standard deviation over seeds of every number of :func:`_summary`."""
+    """Per model: mean and standard deviation over seeds of every number of
+    :func:`~arnp_pyro.experiments.common.score_summary`."""
     by = {}
     for r in results:
         if r["job"]["stage"] == "seeds":
@@ -589,10 +561,7 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     sset = _data(cfg, out)  # generated once, cached for the workers
-    if cfg.history_s is None:
-        from .reproduce import ReproduceConfig, _with_task_seconds
-
-        cfg = replace(cfg, history_s=_with_task_seconds(ReproduceConfig(), sset).history_s)
+    cfg = with_task_seconds(cfg, sset)
     tuned = tune(cfg, out, progress)
     threads = 1 if cfg.workers > 1 else max(1, min(torch.get_num_threads(), 2))
     jobs = _jobs(cfg, tuned)
@@ -619,7 +588,7 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
         ablations += predict_ablations(cfg, out, test)
     doc = {
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "config": _jsonable(asdict(cfg)),
+        "config": jsonable(asdict(cfg)),
         "data": {
             "source": cfg.data or f"simulator (i80 regime, {cfg.n_scenarios} scenarios)",
             "scenarios": sset.scenarios["split"].value_counts().to_dict(),
@@ -633,7 +602,7 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
         "intent": intent(cfg, out, test, list(seeds_tab)),
     }
     doc["seconds"] = round(time.time() - t0, 1)
-    atomic_write_bytes(out / "study.json", json.dumps(_jsonable(doc), indent=2).encode())
+    write_json(out / "study.json", doc)
     write_study_report(doc, out / "study.md")
     return doc
 
@@ -641,14 +610,113 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
 # --------------------------------------------------------------------------- report
 
 
-def _f(v, nd=2):
-    return "—" if v is None else f"{v:.{nd}f}"
+def _tuning_lines(doc: dict) -> list[str]:
+    rows = [
+        [
+            m,
+            t.get("trials", 0),
+            num(t.get("best_val_nll"), 3),
+            f"`{json.dumps(t.get('params', {}))}`",
+        ]
+        for m, t in doc["tuned"]["models"].items()
+    ]
+    return [
+        "## Tuning (Optuna TPE, selected on validation NLL)",
+        "",
+        *markdown_table(("model", "trials", "best val NLL", "chosen settings"), rows),
+    ]
 
 
-def _ms(d, nd=2):
-    if not d or d.get("mean") is None:
-        return "—"
-    return f"{d['mean']:.{nd}f} ± {d['sd']:.{nd}f}"
+def _seeds_lines(doc: dict) -> list[str]:
+    rows = []
+    for m, t in doc["seeds"].items():
+        cr, al = t.get("crossing") or {}, t.get("all") or {}
+        rows.append(
+            [
+                m,
+                t["seeds"],
+                mean_sd(cr.get("lateral_rmse", {}).get("3")),
+                mean_sd(cr.get("lateral_rmse", {}).get("4")),
+                mean_sd(al.get("lateral_rmse", {}).get("3")),
+                mean_sd(al.get("lateral_rmse", {}).get("4")),
+                mean_sd(cr.get("nll")),
+                mean_sd(cr.get("coverage_90_3s")),
+            ]
+        )
+    header = (
+        "model",
+        "seeds",
+        "crossing 3 s",
+        "crossing 4 s",
+        "all 3 s",
+        "all 4 s",
+        "NLL",
+        "cov90 3 s",
+    )
+    lines = [
+        "",
+        "## Over seeds: mean ± standard deviation",
+        "",
+        "Lateral RMSE (m) on the forecasts whose horizon contains the crossing and on all "
+        "forecasts; NLL in nats per point (crossing); 90 % coverage at 3 s (crossing).",
+        "",
+        *markdown_table(header, rows),
+    ]
+    pb = doc.get("paired_bootstrap") or {}
+    if pb:
+        rows = [
+            [
+                f"{h} s",
+                v["against"],
+                f"{v['difference']:+.2f}",
+                interval(v["ci95"], sign=True),
+                v["n_scenarios"],
+            ]
+            for h, v in pb.items()
+        ]
+        lines += [
+            "",
+            "ARNP minus the best other model (by mean over seeds), first seed, crossing "
+            "forecasts, paired bootstrap over test scenarios:",
+            "",
+            *markdown_table(
+                ("horizon", "against", "difference (m)", "95 % interval", "scenarios"), rows
+            ),
+        ]
+    return lines
+
+
+def _ablation_lines(doc: dict) -> list[str]:
+    base = (doc.get("ablation_base") or {}).get("crossing")
+    if not (doc.get("ablations") and base):
+        return []
+
+    def d(v, b, nd=2):
+        return "—" if v is None or b is None else f"{v:.{nd}f} ({v - b:+.{nd}f})"
+
+    rows = []
+    for a in doc["ablations"]:
+        s = a["scores"].get("crossing")
+        if s:
+            rows.append(
+                [
+                    a["ablation"],
+                    d(s["lateral_rmse"]["3"], base["lateral_rmse"]["3"]),
+                    d(s["lateral_rmse"]["4"], base["lateral_rmse"]["4"]),
+                    d(s["nll"], base["nll"], 3),
+                    d(s["coverage_90_3s"], base["coverage_90_3s"]),
+                ]
+            )
+    return [
+        "",
+        "## Ablations of the tuned ARNP (first seed, crossing forecasts)",
+        "",
+        f"Tuned ARNP: lateral RMSE 3 s {num(base['lateral_rmse']['3'], 2)} m, 4 s "
+        f"{num(base['lateral_rmse']['4'], 2)} m, NLL {num(base['nll'], 3)}, cov90 "
+        f"{num(base['coverage_90_3s'], 2)}. Each line: the value, and its change against it.",
+        "",
+        *markdown_table(("ablation", "lat RMSE 3 s", "lat RMSE 4 s", "NLL", "cov90 3 s"), rows),
+    ]
 
 
 def write_study_report(doc: dict, path) -> None:
@@ -661,76 +729,9 @@ def write_study_report(doc: dict, path) -> None:
         f"learned model of {c['trial_steps']} steps; final trainings {c['final_steps']} steps; "
         f"seeds {c['seeds']}; {doc['seconds']} s.",
         "",
-        "## Tuning (Optuna TPE, selected on validation NLL)",
-        "",
-        "| model | trials | best val NLL | chosen settings |",
-        "|---|---|---|---|",
     ]
-    for m, t in doc["tuned"]["models"].items():
-        lines.append(
-            f"| {m} | {t.get('trials', 0)} | {_f(t.get('best_val_nll'), 3)} | "
-            f"`{json.dumps(t.get('params', {}))}` |"
-        )
-    lines += [
-        "",
-        "## Over seeds: mean ± standard deviation",
-        "",
-        "Lateral RMSE (m) on the forecasts whose horizon contains the crossing and on all "
-        "forecasts; NLL in nats per point (crossing); 90 % coverage at 3 s (crossing).",
-        "",
-        "| model | seeds | crossing 3 s | crossing 4 s | all 3 s | all 4 s | NLL | cov90 3 s |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for m, t in doc["seeds"].items():
-        cr, al = t.get("crossing") or {}, t.get("all") or {}
-        lines.append(
-            f"| {m} | {t['seeds']} | {_ms(cr.get('lateral_rmse', {}).get('3'))} | "
-            f"{_ms(cr.get('lateral_rmse', {}).get('4'))} | "
-            f"{_ms(al.get('lateral_rmse', {}).get('3'))} | "
-            f"{_ms(al.get('lateral_rmse', {}).get('4'))} | {_ms(cr.get('nll'))} | "
-            f"{_ms(cr.get('coverage_90_3s'))} |"
-        )
-    pb = doc.get("paired_bootstrap") or {}
-    if pb:
-        lines += [
-            "",
-            "ARNP minus the best other model (by mean over seeds), first seed, crossing "
-            "forecasts, paired bootstrap over test scenarios:",
-            "",
-            "| horizon | against | difference (m) | 95 % interval | scenarios |",
-            "|---|---|---|---|---|",
-        ]
-        lines += [
-            f"| {h} s | {v['against']} | {v['difference']:+.2f} | "
-            f"[{v['ci95'][0]:+.2f}, {v['ci95'][1]:+.2f}] | {v['n_scenarios']} |"
-            for h, v in pb.items()
-        ]
-    base = (doc.get("ablation_base") or {}).get("crossing")
-    if doc.get("ablations") and base:
-        lines += [
-            "",
-            "## Ablations of the tuned ARNP (first seed, crossing forecasts)",
-            "",
-            f"Tuned ARNP: lateral RMSE 3 s {_f(base['lateral_rmse']['3'])} m, 4 s "
-            f"{_f(base['lateral_rmse']['4'])} m, NLL {_f(base['nll'], 3)}, cov90 "
-            f"{_f(base['coverage_90_3s'])}. Each line: the value, and its change against it.",
-            "",
-            "| ablation | lat RMSE 3 s | lat RMSE 4 s | NLL | cov90 3 s |",
-            "|---|---|---|---|---|",
-        ]
-        for a in doc["ablations"]:
-            s = a["scores"].get("crossing")
-            if not s:
-                continue
-
-            def d(v, b, nd=2):
-                return "—" if v is None or b is None else f"{v:.{nd}f} ({v - b:+.{nd}f})"
-
-            lines.append(
-                f"| {a['ablation']} | {d(s['lateral_rmse']['3'], base['lateral_rmse']['3'])} | "
-                f"{d(s['lateral_rmse']['4'], base['lateral_rmse']['4'])} | "
-                f"{d(s['nll'], base['nll'], 3)} | "
-                f"{d(s['coverage_90_3s'], base['coverage_90_3s'])} |"
-            )
+    lines += _tuning_lines(doc)
+    lines += _seeds_lines(doc)
+    lines += _ablation_lines(doc)
     lines += intent_lines(doc.get("intent") or {}, "first seed")
     Path(path).write_text("\n".join(lines) + "\n")

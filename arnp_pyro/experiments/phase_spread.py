@@ -7,7 +7,8 @@ the median predictive s.d., the s.d. of the standardised errors (1 for a calibra
 the 90 % coverage, the model's lateral RMSE at 3 s and that of constant velocity on the same
 scenarios (:func:`arnp_pyro.data.stats.cv_deviation_samples`, the same forecast-time grid).
 
-    python experiments/phase_spread.py --run runs/s2r/run-arnp-... --sim runs/s2r/sim-... \
+    python -m arnp_pyro.experiments.phase_spread --run runs/s2r/run-arnp-... \
+        --sim runs/s2r/sim-... \
         --data ../shared/data/ngsim_i80_lane_change_kinematics
 
 Writes ``RUN/phase_spread.json`` and prints a markdown table.
@@ -78,6 +79,7 @@ def main(argv=None) -> int:
     from arnp_pyro.data.schema import ScenarioSet
     from arnp_pyro.inference.checkpoint import load_run
     from arnp_pyro.inference.evaluate import collect
+    from arnp_pyro.inference.tables import markdown_table, num
 
     tc = TaskConfig(protocol="causal", history_s=3.0, horizon_s=4.0, eval_t0_step_s=0.5)
     sim = ScenarioSet.load(a.sim)
@@ -93,12 +95,12 @@ def main(argv=None) -> int:
                     ("real_test", real.split("test"))):  # fmt: skip
         res[name] = _rows(collect(model, TaskSet(s, tc), 32, a.seed), s)
     Path(a.run, "phase_spread.json").write_text(json.dumps(res, indent=1))
-    print("| set | phase | n | median s.d. (m) | s.d. of z | cov90 | RMSE (m) | CV RMSE (m) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, rows in res.items():
-        for p, r in rows.items():
-            print(f"| {name} | {p} | {r['n']} | {r['median_sd']:.2f} | {r['z_sd']:.2f} | "
-                  f"{r['coverage_90']:.2f} | {r['rmse']:.2f} | {r['cv_rmse']:.2f} |")  # fmt: skip
+    keys = ("median_sd", "z_sd", "coverage_90", "rmse", "cv_rmse")
+    table = [[name, p, r["n"], *(num(r[k], 2) for k in keys)]
+             for name, rows in res.items() for p, r in rows.items()]  # fmt: skip
+    header = ("set", "phase", "n", "median s.d. (m)", "s.d. of z", "cov90", "RMSE (m)",
+              "CV RMSE (m)")  # fmt: skip
+    print("\n".join(markdown_table(header, table)))
     return 0
 
 

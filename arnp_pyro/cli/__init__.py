@@ -1,0 +1,54 @@
+"""The ``arnp`` command line: argument parsing only; the work is done by the library.
+
+``arnp --help`` lists the commands, ``arnp COMMAND --help`` their options with defaults; the
+job options are generated from the settings dataclasses (:mod:`arnp_pyro.cli.options`). Any
+argument or input error is one line on stderr and exit status 2 (``--debug``: the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from arnp_pyro import __version__
+
+from .data_commands import add_data_parsers
+from .job_commands import add_job_parsers
+from .options import HelpFormatter, _real_folder
+
+__all__ = ["main", "build_parser", "_real_folder"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="arnp",
+        description="Probabilistic lane-change forecasts (ARNP in Pyro) against baselines.",
+        formatter_class=HelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"arnp-pyro {__version__}")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    sub = p.add_subparsers(dest="command", required=True)
+    add_data_parsers(sub)
+    add_job_parsers(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    """Run a subcommand; an error is one line on stderr and exit status 2 (``--debug``: the
+    traceback)."""
+    from arnp_pyro.data.schema import SchemaError
+    from arnp_pyro.inference.checkpoint import CheckpointError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (SchemaError, CheckpointError, ValueError, OSError, KeyError) as e:
+        if args.debug:
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,250 @@
+"""The data commands of ``arnp``: simulate, the real-data readers, and statistics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .options import POS_FLOAT, _json_object, _range, _real_folder
+
+
+def cmd_simulate(a) -> int:
+    from arnp_pyro.data.simulator import SimConfig, simulate
+
+    base = dict(n_scenarios=a.n_scenarios, seed=a.seed, regime=a.regime, noise=a.noise)
+    clash = sorted(set(a.config or {}) & set(base))
+    if clash:
+        raise ValueError(f"--config: set {clash} with their own options")
+    try:
+        cfg = SimConfig(**base, **(a.config or {}))
+    except TypeError as e:
+        raise ValueError(f"--config: {e}") from None
+    sset = simulate(cfg, progress=not a.quiet)
+    if a.out:
+        sset.save(a.out)
+        print(f"wrote {len(sset)} scenarios to {a.out}")
+    if a.stats or not a.out:
+        _print_stats(sset, a.real)
+    return 0
+
+
+def _print_stats(sset, real_arg=None) -> None:
+    from arnp_pyro.data.kinematics import real_i80_samples
+    from arnp_pyro.data.stats import (
+        compare_table,
+        ks_statistics,
+        lane_change_samples,
+        samples,
+        shift_classes,
+        summarise,
+    )
+
+    sim_seqs, sim_speeds = lane_change_samples(sset)
+    folder = _real_folder(real_arg)
+    real = real_i80_samples(folder) if folder else None
+    if sim_seqs:
+        print(compare_table(summarise(sim_seqs, sim_speeds), summarise(*real) if real else None))
+    if real is None:
+        print("(real I-80 statistics not shown: pass --real FOLDER or set ARNP_DATA)")
+    elif sim_seqs:
+        ks = ks_statistics(samples(sim_seqs, sim_speeds), samples(*real))
+        print(
+            "two-sample Kolmogorov-Smirnov statistic against the real I-80 changes: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in ks.items())
+        )
+    _print_cv_deviation(sset, folder)
+    print(f"kinds: {sset.kind_counts()}")
+    if sim_seqs:
+        print(f"lane changes by net lateral shift (in lane widths): {shift_classes(sset)}")
+    tr = sset.tracks
+    per = tr[~tr["is_ego"]].groupby("scenario_id")["agent_id"].nunique()
+    print(
+        f"other vehicles per scenario: median {float(per.median()) if len(per) else 0:.0f} "
+        f"(scenarios with none: {len(sset) - len(per)})"
+    )
+
+
+def _print_cv_deviation(sset, folder) -> None:
+    """The 3 s lateral deviation from constant velocity by phase, how much of it the history
+    predicts, and how changes go on after their crossing, beside the real I-80 sequences' (the
+    same stretch of forecast times). A set not read from kinematics files is also shown as
+    their reader sees it (real extents, t = 0 at the half-shift instant), the like-for-like
+    comparison of the by-phase figures."""
+    from arnp_pyro.data.kinematics import read_kinematics_folder, through_kinematics_reader
+    from arnp_pyro.data.stats import (
+        after_crossing_motion,
+        cv_deviation_predictability,
+        cv_deviation_samples,
+        cv_deviation_table,
+        cv_t0_ranges,
+    )
+
+    real = read_kinematics_folder(folder) if folder else None
+    rng = cv_t0_ranges(real) if real is not None else None
+    here = cv_deviation_samples(sset, t0_range=rng)
+    if not here:
+        return
+    print(cv_deviation_table(here, cv_deviation_samples(real) if real is not None else None))
+    sets = [("this set", sset)]
+    if real is not None and sset.meta.get("reader") != "kinematics":
+        seen = through_kinematics_reader(sset, real)
+        sets.append(("this set as the real files' reader sees it", seen))
+    for name, d in (*sets, ("real I-80", real)):
+        if d is None:
+            continue
+        p = cv_deviation_predictability(d, t0_range=None if d is real else rng)
+        print(
+            f"{name}: spread of the deviation the history leaves unexplained (cross-validated "
+            "ridge regression on it; m): "
+            + ", ".join(f"{k} {v['residual_sd']:.2f} of {v['sd']:.2f}" for k, v in p.items())
+        )
+        m = after_crossing_motion(d)
+        if m["n"]:
+            print(
+                f"{name}: the 3 s after the crossing ({m['n']} changes): lateral speed reverses "
+                f"{m['reversal']:.3f}, overshoots the end by > 0.3 m {m['overshoot']:.3f}, ends "
+                f"back towards the origin lane {m['back']:.3f}; shift p10/p50/p90 "
+                f"{m['shift_p10']:.2f} / {m['shift_p50']:.2f} / {m['shift_p90']:.2f} m"
+            )
+
+
+def cmd_ngsim_extract(a) -> int:
+    from arnp_pyro.data.ngsim import extract_ngsim
+
+    lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
+    counts, rep = extract_ngsim(
+        a.input,
+        a.out,
+        site=a.site,
+        main_lanes=lanes,
+        keeps_per_change=None if a.keeps_per_change < 0 else a.keeps_per_change,
+        seed=a.seed,
+        progress=not a.quiet,
+    )
+    print(json.dumps(rep.as_dict(), indent=2))
+    print(f"wrote {sum(counts.values())} scenarios {counts} to {a.out}")
+    return 0
+
+
+def cmd_import_mat(a) -> int:
+    from arnp_pyro.data.lcmat import read_lc_mat
+
+    sset = read_lc_mat(a.input, crossing_index=a.crossing_index, lateral_sign=a.lateral_sign)
+    sset.save(a.out)
+    print(f"wrote {len(sset)} scenarios to {a.out}")
+    return 0
+
+
+def cmd_import_kinematics(a) -> int:
+    from arnp_pyro.data import read_kinematics_csv, read_kinematics_folder
+
+    p = Path(a.input)
+    sset = read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)
+    sset.save(a.out)
+    print(f"wrote {len(sset)} ego-only scenarios to {a.out}")
+    return 0
+
+
+def cmd_commonroad_import(a) -> int:
+    from arnp_pyro.data.commonroad import read_commonroad
+
+    lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
+    sset, rep = read_commonroad(
+        a.input,
+        main_lanes=lanes,
+        min_track_s=a.min_track_s,
+        split_seed=a.seed,
+        progress=not a.quiet,
+    )
+    sset.save(a.out)
+    print(json.dumps(rep.as_dict(), indent=2, default=str))
+    print(f"wrote {len(sset)} scenarios {sset.kind_counts()} to {a.out}")
+    return 0
+
+
+def cmd_data_stats(a) -> int:
+    from arnp_pyro.data import load_any
+
+    _print_stats(load_any(a.data), a.real)
+    return 0
+
+
+def add_data_parsers(sub) -> None:
+    """``simulate``, ``ngsim``, ``commonroad`` and ``stats``."""
+    from .options import HelpFormatter as H
+
+    s = sub.add_parser(
+        "simulate", help="simulate lane-change scenarios (the built-in data)", formatter_class=H
+    )
+    s.add_argument(
+        "--n-scenarios", type=_range(int, 1, 10_000_000), default=200, help="scenarios to simulate"
+    )
+    s.add_argument("--seed", type=int, default=0, help="the simulator's seed")
+    s.add_argument("--regime", choices=["i80", "us101"], default="i80", help="traffic regime")
+    s.add_argument("--noise", action="store_true", help="NGSIM-like measurement noise")
+    s.add_argument("--out", help="scenario-set folder to write")
+    s.add_argument(
+        "--stats", action="store_true", help="print statistics beside the real I-80 ones"
+    )
+    s.add_argument("--real", help="folder of the real I-80 kinematics CSVs")
+    s.add_argument(
+        "--config",
+        type=_json_object,
+        default=None,
+        help="JSON object of further SimConfig settings, e.g. '{\"p_abort\": 0.0}'",
+    )
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_simulate)
+
+    n = sub.add_parser("ngsim", help="real-data readers")
+    nsub = n.add_subparsers(dest="ngsim_command", required=True)
+    e = nsub.add_parser(
+        "extract",
+        formatter_class=H,
+        help="lane changes and lane keeping from a raw NGSIM trajectory file",
+    )
+    e.add_argument("--input", required=True, help="raw NGSIM trajectory file")
+    e.add_argument("--out", required=True, help="scenario-set folder to write")
+    e.add_argument("--site", choices=["i80", "us101", "default"], help="site (default: guessed)")
+    e.add_argument("--main-lanes", help="comma-separated main lane ids, e.g. 1,2,3,4,5")
+    e.add_argument(
+        "--keeps-per-change",
+        type=float,
+        default=1.0,
+        help="lane-keeping windows kept per lane change (negative: keep them all)",
+    )
+    e.add_argument("--seed", type=int, default=0, help="draws the lane-keeping windows kept")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=cmd_ngsim_extract)
+    m = nsub.add_parser("import-mat", help="an LC_NGSIM .mat scenario file", formatter_class=H)
+    m.add_argument("--input", required=True, help="the .mat file")
+    m.add_argument("--out", required=True, help="scenario-set folder to write")
+    m.add_argument("--crossing-index", type=int, default=100, help="frame of the crossing")
+    m.add_argument("--lateral-sign", type=float, default=1.0, help="sign of the lateral axis")
+    m.set_defaults(func=cmd_import_mat)
+    k = nsub.add_parser("import-kinematics", help="ego-kinematics CSV file or folder")
+    k.add_argument("--input", required=True, help="a CSV file or a folder of them")
+    k.add_argument("--out", required=True, help="scenario-set folder to write")
+    k.set_defaults(func=cmd_import_kinematics)
+
+    c = sub.add_parser("commonroad", help="CommonRoad scenario files (XML)")
+    csub = c.add_subparsers(dest="commonroad_command", required=True)
+    ci = csub.add_parser(
+        "import",
+        formatter_class=H,
+        help="every vehicle of CommonRoad files as an ego, with its neighbours",
+    )
+    ci.add_argument("--input", required=True, help="a CommonRoad XML file or a folder of them")
+    ci.add_argument("--out", required=True, help="scenario-set folder to write")
+    ci.add_argument("--main-lanes", help="comma-separated main lane numbers (default by site)")
+    ci.add_argument(
+        "--min-track-s", type=POS_FLOAT, default=6.0, help="shortest piece of a track kept (s)"
+    )
+    ci.add_argument("--seed", type=int, default=0, help="split seed (train/val/test by map)")
+    ci.add_argument("--quiet", action="store_true", help="no progress bar")
+    ci.set_defaults(func=cmd_commonroad_import)
+
+    d = sub.add_parser("stats", help="lane-change statistics of any data set")
+    d.add_argument("--data", required=True, help="any readable data set")
+    d.add_argument("--real", help="folder of the real I-80 kinematics CSVs")
+    d.set_defaults(func=cmd_data_stats)

@@ -1,0 +1,348 @@
+"""The model and job commands of ``arnp``: train, reproduce, study, cross-site, evaluate,
+predict. Each job's options are generated from its settings dataclass
+(:func:`~arnp_pyro.cli.options.add_settings`); a command only builds the settings and calls the
+library."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .options import (
+    NONNEG_INT,
+    POS_FLOAT,
+    POS_INT,
+    HelpFormatter,
+    _device,
+    _json_object,
+    _model_names,
+    _range,
+    add_settings,
+    settings_from,
+)
+
+#: the TaskConfig fields ``arnp train`` takes, with their help
+TASK_HELP = {
+    "protocol": "the task's protocol",
+    "history_s": "seconds of history (context)",
+    "horizon_s": "seconds of horizon (targets)",
+    "window": "frames in each input window (L)",
+    "stride": "downsampling: 1 = 10 Hz, 2 = 5 Hz",
+    "moving_frame": "inputs in a frame moving at the ego's speed at t0",
+}
+
+
+def _load_data(path, seed: int, n_sim: int, split_seed: int | None = None):
+    """A data set with a train/val/test split (assigned by scenario if it has none)."""
+    from arnp_pyro.data import load_any, simulate
+
+    if path:
+        sset = load_any(path)
+    else:
+        sset = simulate(n_scenarios=n_sim, seed=seed, progress=True)
+    if not set(sset.scenarios["split"]) >= {"train", "val"}:
+        sset = sset.with_split(seed=seed if split_seed is None else split_seed)
+    return sset
+
+
+def cmd_train(a) -> int:
+    import torch
+
+    from arnp_pyro.data import TaskConfig, TaskSet
+    from arnp_pyro.inference import FitConfig, fit
+    from arnp_pyro.models import build
+
+    torch.set_num_threads(a.threads or torch.get_num_threads())
+    sset = _load_data(a.data, a.seed, a.sim_scenarios)
+    tc = settings_from(a, TaskConfig, a.task_fields)
+    train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
+    overrides = a.model_config or {}
+    model = build(a.model, overrides, seed=a.seed).to(a.device)  # fit follows the model
+    cfg = FitConfig(
+        steps=a.steps,
+        batch_size=a.batch_size,
+        lr=a.lr,
+        elbo=a.elbo,
+        num_particles=a.particles,
+        kl_anneal_steps=a.kl_anneal_steps,
+        patience=a.patience,
+        seed=a.seed,
+    )
+    info = {
+        "data": a.data or f"simulate(n_scenarios={a.sim_scenarios}, seed={a.seed})",
+        "sim_scenarios": None if a.data else a.sim_scenarios,
+        "seed": a.seed,
+        "n_train": len(train),
+        "n_val": len(val),
+    }
+    if a.distributed:
+        from arnp_pyro.inference.distributed import fit_distributed, init_from_env
+
+        rank, world = init_from_env()
+        losses = fit_distributed(model, train, cfg, run_dir=a.out)
+        if rank == 0:
+            print(json.dumps({"run": a.out, "processes": world, "final_loss": losses[-1]}))
+        return 0
+    r = fit(
+        model, train, val, cfg, run_dir=a.out, resume=a.resume, progress=not a.quiet, run_info=info
+    )
+    print(
+        json.dumps(
+            {
+                "run": a.out,
+                "step": r.step,
+                "best_val_nll": r.best_val_nll,
+                "steps_per_second": round(r.steps_per_second, 2),
+                "stopped_early": r.stopped_early,
+            },
+            indent=2,
+        )
+    )
+    return 0
+
+
+def cmd_reproduce(a) -> int:
+    from arnp_pyro.experiments import reproduce as job
+
+    cfg = settings_from(a, job.ReproduceConfig, a.fields)
+    m = job.reproduce(cfg, a.out, progress=not a.quiet)
+    print(Path(a.out, "report.md").read_text())
+    print(f"wrote {a.out}/report.md, {a.out}/metrics.json and {a.out}/figures/ in {m['seconds']} s")
+    return 0
+
+
+def cmd_study(a) -> int:
+    from arnp_pyro.experiments.study import StudyConfig, study
+
+    doc = study(settings_from(a, StudyConfig, a.fields), a.out, progress=not a.quiet)
+    print(Path(a.out, "study.md").read_text())
+    print(f"wrote {a.out}/study.md, study.json and tuned.json in {doc['seconds']} s")
+    return 0
+
+
+def cmd_cross_site(a) -> int:
+    import torch
+
+    from arnp_pyro.experiments.cross_site import CrossSiteConfig, cross_site
+
+    torch.set_num_threads(a.threads or max(1, min(torch.get_num_threads(), 2)))
+    doc = cross_site(settings_from(a, CrossSiteConfig, a.fields), a.out, progress=not a.quiet)
+    print(Path(a.out, "cross_site.md").read_text())
+    print(f"wrote {a.out}/cross_site.md and cross_site.json in {doc['seconds']} s")
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    from arnp_pyro.experiments.reproduce import evaluate_runs
+
+    evaluate_runs(a.runs, a.data, a.out, a.num_samples, a.seed, a.split, device=a.device)
+    print(Path(a.out, "report.md").read_text())
+    return 0
+
+
+def cmd_predict(a) -> int:
+    import io
+
+    import pandas as pd
+
+    from arnp_pyro.data import TaskSet
+    from arnp_pyro.data.schema import atomic_write_bytes
+    from arnp_pyro.inference import Prediction, load_run, log_likelihood, predict
+
+    model, tc, cfg = load_run(a.run, device=a.device)
+    if a.data:
+        sset = _load_data(a.data, cfg.get("seed", 0), 0)
+    elif cfg.get("sim_scenarios"):
+        sset = _load_data(None, cfg.get("seed", 0), cfg["sim_scenarios"])  # same seed, same data
+    else:
+        raise SystemExit("error: --data is needed (the run was not trained on simulated data)")
+    if a.split != "all":
+        sset = sset.split(a.split)
+    tasks = TaskSet(sset, tc)
+    rows = []
+    for i in range(0, len(tasks.eval_pairs), 256):
+        b = tasks.batch(tasks.eval_pairs[i : i + 256])
+        p = predict(model, b, a.num_samples, seed=a.seed + i)
+        ll = log_likelihood(model, b, prediction=p).cpu()
+        p = Prediction(p.samples.cpu(), p.loc.cpu(), p.scale.cpu(), p.mask.cpu())
+        B, Nt = b.mask_t.shape
+        for j in range(B):
+            m = b.mask_t[j]
+            rows.append(
+                pd.DataFrame(
+                    {
+                        "scenario_id": b.scenario[j],
+                        "t0": float(b.t0[j]),
+                        "lead": b.lead[j][m].numpy(),
+                        "lat_mean": p.mean[j, m, 0].numpy(),
+                        "lon_mean": p.mean[j, m, 1].numpy(),
+                        "lat_std": p.std[j, m, 0].numpy(),
+                        "lon_std": p.std[j, m, 1].numpy(),
+                        "lat_true": b.yt[j, m, 0].numpy(),
+                        "lon_true": b.yt[j, m, 1].numpy(),
+                        "loglik": ll[j, m].numpy(),
+                    }
+                )
+            )
+    df = pd.concat(rows, ignore_index=True)
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
+    atomic_write_bytes(a.out, buf.getvalue())
+    print(
+        f"wrote {len(df)} predictions ({len(tasks.eval_pairs)} tasks) to {a.out}; "
+        f"mean NLL {-df['loglik'].mean():.3f} nats/point"
+    )
+    return 0
+
+
+def _add_train(sub) -> None:
+    from arnp_pyro.data import TaskConfig
+    from arnp_pyro.data.tasks import PROTOCOLS
+    from arnp_pyro.inference import FitConfig
+
+    fit = FitConfig()
+    t = sub.add_parser(
+        "train", help="train a registered model into a run directory", formatter_class=HelpFormatter
+    )
+    t.add_argument("--model", required=True, choices=_model_names(), help="registry name")
+    t.add_argument("--data", help="any readable data set; default: simulate --sim-scenarios")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--seed", type=int, default=0, help="data, split and training seed")
+    t.add_argument("--steps", type=_range(int, 1, 10_000_000), default=fit.steps, help="SVI steps")
+    t.add_argument("--batch-size", type=POS_INT, default=fit.batch_size, help="tasks per step")
+    t.add_argument("--lr", type=POS_FLOAT, default=fit.lr, help="learning rate")
+    t.add_argument(
+        "--elbo",
+        choices=["trace", "meanfield", "iwae"],
+        default=fit.elbo,
+        help="the ELBO estimator",
+    )
+    t.add_argument(
+        "--particles", type=POS_INT, default=fit.num_particles, help="samples of z per step"
+    )
+    t.add_argument(
+        "--kl-anneal-steps",
+        type=NONNEG_INT,
+        default=fit.kl_anneal_steps,
+        help="steps over which the KL weight rises to 1",
+    )
+    t.add_argument(
+        "--patience",
+        type=POS_INT,
+        default=None,
+        help="validations without improvement before stopping",
+    )
+    t.add_argument(
+        "--model-config",
+        type=_json_object,
+        default=None,
+        help="JSON object of model config overrides",
+    )
+    t.add_argument(
+        "--sim-scenarios",
+        type=_range(int, 3, 10_000_000),
+        default=300,
+        help="simulated scenarios when --data is not given",
+    )
+    t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    t.add_argument(
+        "--distributed",
+        action="store_true",
+        help="data-parallel over the torchrun process group (launch with torchrun; "
+        "rank 0 writes OUT; no validation or resumption)",
+    )
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    task = add_settings(
+        t, TaskConfig, only=tuple(TASK_HELP), helps=TASK_HELP, choices={"protocol": PROTOCOLS}
+    )
+    t.set_defaults(func=cmd_train, task_fields=task)
+
+
+def _add_jobs(sub) -> None:
+    from arnp_pyro.data.tasks import PROTOCOLS
+    from arnp_pyro.experiments.cross_site import CrossSiteConfig
+    from arnp_pyro.experiments.reproduce import ReproduceConfig
+    from arnp_pyro.experiments.study import StudyConfig
+
+    for name, cls, text, func, out, over in (
+        (
+            "reproduce",
+            ReproduceConfig,
+            "the main job: train and compare every model",
+            cmd_reproduce,
+            "output folder (reuses finished runs)",
+            {},
+        ),
+        (
+            "study",
+            StudyConfig,
+            "equal tuning (Optuna), seeds with intervals and ARNP ablations",
+            cmd_study,
+            "study folder (resumes what is there)",
+            {"protocol": PROTOCOLS},
+        ),
+        (
+            "cross-site",
+            CrossSiteConfig,
+            "train on one site, test on another (every pair)",
+            cmd_cross_site,
+            "output folder (reuses finished runs)",
+            {"protocol": ("causal", "causal-ego")},
+        ),
+    ):
+        p = sub.add_parser(name, help=text, formatter_class=HelpFormatter)
+        p.add_argument("--out", required=True, help=out)
+        p.add_argument("--quiet", action="store_true", help="no progress bars")
+        skip = ("ablations",) if cls is StudyConfig else ()
+        if cls is CrossSiteConfig:
+            skip = ("data",)  # its data are the sites
+        fields = add_settings(p, cls, skip=skip, choices=over)
+        p.set_defaults(func=func, fields=fields)
+
+
+def _add_evaluate_predict(sub) -> None:
+    from arnp_pyro.experiments.common import JobSettings
+
+    samples = JobSettings.num_samples
+    ev = sub.add_parser(
+        "evaluate", help="evaluate trained runs on any data set", formatter_class=HelpFormatter
+    )
+    ev.add_argument("--runs", nargs="+", required=True, help="run directories")
+    ev.add_argument("--data", required=True, help="any readable data set")
+    ev.add_argument("--out", required=True, help="output folder")
+    ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
+    ev.add_argument(
+        "--num-samples",
+        "--samples",
+        type=_range(int, 1, 100_000),
+        default=samples,
+        help="predictive samples per forecast",
+    )
+    ev.add_argument("--seed", type=int, default=0, help="sampling seed")
+    ev.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    ev.set_defaults(func=cmd_evaluate)
+
+    pr = sub.add_parser("predict", help="predict with a trained run", formatter_class=HelpFormatter)
+    pr.add_argument("--run", required=True, help="run directory")
+    pr.add_argument("--data", help="data set (default: the run's own data, test split)")
+    pr.add_argument("--split", default="test", help="split to predict ('all' for every scenario)")
+    pr.add_argument("--out", required=True, help="Parquet file of predictions")
+    pr.add_argument(
+        "--num-samples",
+        "--samples",
+        type=_range(int, 1, 100_000),
+        default=samples,
+        help="predictive samples per forecast",
+    )
+    pr.add_argument("--seed", type=int, default=0, help="sampling seed")
+    pr.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    pr.set_defaults(func=cmd_predict)
+
+
+def add_job_parsers(sub) -> None:
+    """``train``, ``reproduce``, ``study``, ``cross-site``, ``evaluate`` and ``predict``."""
+    _add_train(sub)
+    _add_jobs(sub)
+    _add_evaluate_predict(sub)

@@ -1,0 +1,281 @@
+"""What every job shares: one base of settings, and the public steps the jobs compose.
+
+Every job (``reproduce``, ``study``, ``cross_site``, ``sim2real``) reads its data, builds its task
+sets per protocol, trains a model or reuses a finished run, reads a study's ``tuned.json`` and
+writes JSON through these functions; no job imports another job's private names.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+from arnp_pyro.data import ScenarioSet, SchemaError, TaskConfig, TaskSet, load_any, simulate
+from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.tasks import PROTOCOLS
+from arnp_pyro.inference.checkpoint import completed_run, load_run, matches_run
+from arnp_pyro.inference.svi import FitConfig, fit
+
+__all__ = [
+    "JobSettings",
+    "PROTOCOLS",
+    "all_models",
+    "LEARNED_AND_FLOORS",
+    "load_data",
+    "with_task_seconds",
+    "task_sets",
+    "read_tuned",
+    "job_fit_config",
+    "fit_fields",
+    "train_or_reuse",
+    "score_summary",
+    "site_regime",
+    "jsonable",
+    "write_json",
+    "public",
+]
+
+
+def all_models() -> tuple:
+    """Every registered model, the paper's first and the floors last."""
+    from arnp_pyro.models import REGISTRY
+
+    order = ["arnp", "anp", "np", "rmin", "lstm", "rkhs", "cv", "ca"]
+    return tuple([m for m in order if m in REGISTRY] + sorted(set(REGISTRY) - set(order)))
+
+
+#: the learned models and the floors a study or a cross-site comparison trains by default
+LEARNED_AND_FLOORS = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
+
+_TASK = TaskConfig()
+
+
+@dataclass
+class JobSettings:
+    """The settings every job shares; each default is stated here once.
+
+    A job's config inherits these fields (``ReproduceConfig(JobSettings)``), and the CLI makes
+    one option of each (``--seed``, ``--history-s``, ...), with these defaults in ``--help``.
+    """
+
+    data: str | None = field(
+        default=None, metadata={"help": "a data set (folder or file); default: the simulator"}
+    )
+    seed: int = field(default=0, metadata={"help": "data, split, training and sampling seed"})
+    history_s: float | None = field(
+        default=None,
+        metadata={"help": "seconds of history; default 3 s, or 2 s on short scenarios"},
+    )
+    horizon_s: float = field(default=_TASK.horizon_s, metadata={"help": "seconds of horizon"})
+    eval_t0_step_s: float = field(
+        default=1.0, metadata={"help": "seconds between evaluated forecast times t0"}
+    )
+    batch_size: int = field(default=16, metadata={"help": "tasks per training step"})
+    num_samples: int = field(default=16, metadata={"help": "predictive samples per forecast"})
+    device: str = field(default="cpu", metadata={"help": "where models train and predict"})
+    threads: int | None = field(default=None, metadata={"help": "torch threads (default: 2)"})
+    tuned: str | None = field(
+        default=None, metadata={"help": "tuned.json of `arnp study`: each model's settings"}
+    )
+
+    @classmethod
+    def shared_fields(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(JobSettings))
+
+
+def load_data(
+    data: str | None, n_scenarios: int, seed: int, cache_dir: Path | None = None
+) -> ScenarioSet:
+    """``data`` read from disk, or ``n_scenarios`` simulated with ``seed`` (cached in
+    ``cache_dir`` when given: evaluation sets are generated once); with a train/val/test split
+    by scenario when the set has none."""
+    if data:
+        sset = load_any(data)
+    else:
+        cache = (
+            Path(cache_dir) / f"sim-i80-v2-n{n_scenarios}-s{seed}"
+            if cache_dir is not None
+            else None
+        )
+        if cache is not None and cache.exists():
+            sset = ScenarioSet.load(cache)
+        else:
+            sset = simulate(n_scenarios=n_scenarios, seed=seed, progress=True)
+            if cache is not None:
+                sset.save(cache)
+    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
+        sset = sset.with_split(seed=seed)
+    return sset
+
+
+def with_task_seconds(settings, sset: ScenarioSet):
+    """``settings`` with ``history_s`` chosen for the data when it was left open: 3 s, or 2 s
+    where the median ego track is under 10 s (CommonRoad windows)."""
+    if settings.history_s is not None:
+        return settings
+    ego = sset.tracks[sset.tracks["is_ego"]]
+    span = ego.groupby("scenario_id")["t"].agg(lambda t: t.max() - t.min())
+    return replace(settings, history_s=2.0 if float(span.median()) < 10.0 else 3.0)
+
+
+def task_sets(
+    sset: ScenarioSet,
+    settings,
+    protocol: str,
+    splits=("train", "val", "test"),
+    task_over: dict | None = None,
+) -> list[TaskSet]:
+    """TaskSets of ``splits`` under ``protocol`` (one of :data:`PROTOCOLS`); ``settings`` gives
+    ``history_s``, ``horizon_s`` and ``eval_t0_step_s``, ``task_over`` other TaskConfig fields."""
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol {protocol!r}: expected one of {', '.join(PROTOCOLS)}")
+    tc = TaskConfig(
+        protocol=protocol,
+        history_s=settings.history_s,
+        horizon_s=settings.horizon_s,
+        eval_t0_step_s=settings.eval_t0_step_s,
+        **(task_over or {}),
+    )
+    return [TaskSet(sset.split(s), tc) for s in splits]
+
+
+def read_tuned(path) -> dict:
+    """Per model ``{"model": overrides, "fit": settings}`` from a study's ``tuned.json``."""
+    if not path:
+        return {}
+    p = Path(path)
+    if not p.exists():
+        raise SchemaError(f"{p}: no such file (the tuned.json written by `arnp study`)")
+    try:
+        doc = json.loads(p.read_text())
+        models = doc["models"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise SchemaError(f"{p}: not a tuned.json of `arnp study` ({e})") from None
+    return {m: {"model": v.get("model", {}), "fit": v.get("fit", {})} for m, v in models.items()}
+
+
+def job_fit_config(steps: int, batch_size: int, lr: float, seed: int) -> FitConfig:
+    """The training settings of a job's run: about six validations and checkpoints a run."""
+    every = max(10, min(250, steps // 6))
+    return FitConfig(
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        val_every=every,
+        log_every=max(1, every // 2) if every % 2 == 0 else every,
+        checkpoint_every=every,
+        val_tasks=128,
+        val_samples=8,
+        seed=seed,
+    )
+
+
+def fit_fields(fit: dict, steps: int) -> dict:
+    """FitConfig keywords of tuned fit settings (saved as data, independent of the steps):
+    ``lr_schedule`` ``constant`` or ``decay`` (to 10 % over the run), ``kl_anneal`` the share of
+    the steps over which the KL weight rises, and plain FitConfig fields."""
+    out = {k: v for k, v in fit.items() if k not in ("lr_schedule", "kl_anneal")}
+    if fit.get("lr_schedule") == "decay":
+        out["lr_decay"] = 0.1 ** (1 / max(steps, 1))
+    if "kl_anneal" in fit:
+        out["kl_anneal_steps"] = int(fit["kl_anneal"] * steps)
+    return out
+
+
+def train_or_reuse(
+    name: str,
+    run_dir: Path,
+    train: TaskSet,
+    val: TaskSet,
+    fcfg: FitConfig,
+    *,
+    seed: int,
+    device: str = "cpu",
+    reuse: bool = True,
+    progress: bool = False,
+    model_overrides: dict | None = None,
+):
+    """Model ``name`` trained into ``run_dir``, or loaded from it where a finished run of the
+    same settings is there; a run of the same settings cut off by a kill continues from its
+    last checkpoint. Returns ``(model at its best validation checkpoint, training info)``."""
+    from arnp_pyro.models import build
+
+    model = build(name, model_overrides or {}, seed=seed).to(device)
+    same = reuse and matches_run(run_dir, fcfg, train.config, model)
+    if same and completed_run(run_dir, fcfg, train.config, model):
+        model, _, _ = load_run(run_dir, device=device)
+        return model, {
+            "reused": True,
+            "seconds": None,
+            "steps": fcfg.steps,
+            "steps_per_second": None,
+        }
+    resume = same and model.trainable and (run_dir / "checkpoint.pt").exists()
+    t = time.time()
+    r = fit(
+        model,
+        train,
+        val,
+        fcfg,
+        run_dir=run_dir,
+        resume=resume,
+        progress=progress,
+        run_info={"seed": seed, "n_train": len(train), "n_val": len(val)},
+    )
+    model, _, _ = load_run(run_dir, device=device)  # the best validation checkpoint
+    return model, {
+        "reused": False,
+        "seconds": round(time.time() - t, 1),
+        "steps": r.step,
+        "steps_per_second": round(r.steps_per_second, 2) if model.trainable else None,
+        "best_val_nll": r.best_val_nll,
+    }
+
+
+def score_summary(res: dict) -> dict:
+    """The numbers of one evaluation that the study and cross-site tables show, on all
+    forecasts and on the crossing ones."""
+
+    def block(b):
+        if not b:
+            return None
+        ph = b["per_horizon"]
+        return {
+            "lateral_rmse": {h: ph.get(h, {}).get("lateral_rmse") for h in ("1", "2", "3", "4")},
+            "coverage_90_3s": ph.get("3", {}).get("coverage_90"),
+            "nll": b["trajectory"]["nll_per_point"],
+            "n": b["trajectory"].get("n_tasks"),
+        }
+
+    return {"all": block(res), "crossing": block(res.get("per_phase", {}).get("crossing"))}
+
+
+def site_regime(sset: ScenarioSet) -> str:
+    """The simulator regime nearest a data set's site (``us101`` or ``i80``)."""
+    sites = set(sset.scenarios["site"].astype(str))
+    return "us101" if any("101" in x for x in sites) else "i80"
+
+
+def jsonable(o):
+    """``o`` as JSON data: keys as strings (floats as ``%g``), tuples as lists, NaN and inf as
+    null."""
+    if isinstance(o, dict):
+        return {str(k if not isinstance(k, float) else f"{k:g}"): jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def write_json(path, doc) -> None:
+    """``doc`` written atomically to ``path`` as indented JSON (see :func:`jsonable`)."""
+    atomic_write_bytes(path, json.dumps(jsonable(doc), indent=2).encode())
+
+
+def public(res: dict) -> dict:
+    """``res`` without its private (``_``) entries, such as the forecasts kept for figures."""
+    return {k: v for k, v in res.items() if not k.startswith("_")}

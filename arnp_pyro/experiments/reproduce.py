@@ -1,0 +1,541 @@
+"""``arnp reproduce``: simulate (or read) data, train every registered model, evaluate all on the
+same held-out scenarios, and write ``report.md``, ``metrics.json`` and figures.
+
+``metrics.json`` schema (version 2; version 1's keys are kept, ``per_phase`` is new):
+
+* ``schema_version``, ``created``, ``config`` (the run's settings), ``versions``, ``data``
+  (source, scenario counts per split, split seed);
+* ``protocols.<paper|causal>.models.<name>``:
+  ``per_horizon.<h>`` (h = "1".."5", seconds) with at least ``lateral_mean_error``,
+  ``lateral_error_std``, ``lateral_mae``, ``lateral_rmse``, ``nll`` (nats per point, joint over
+  both axes, metres), ``crps_lateral``, ``coverage_50``, ``coverage_90`` (lateral central
+  intervals) and ``n`` (forecasts); ``trajectory`` (``ade``, ``fde``, ``nll_per_point``,
+  ``energy_score_trajectory``); ``calibration`` (``before``, ``variance_scaled``, ``isotonic``);
+  ``training`` (``seconds``, ``steps``, ``steps_per_second``, ``reused``);
+  ``per_phase.<group>`` (``crossing``: t0 in [-horizon, 0) of a change, the paper's manoeuvre;
+  ``before``, ``after``, ``keep``, ``crossing_left``, ``crossing_right``) with ``per_horizon``
+  and ``trajectory`` as above;
+* ``protocols.<p>.skipped``: reason, where a protocol could not run;
+* ``data_efficiency``: per model, per number of training scenarios, lateral RMSE at 3 s and NLL;
+* ``few_shot``: per model, per number of context points, lateral RMSE at 3 s and NLL.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import torch
+
+from arnp_pyro import __version__
+from arnp_pyro.data import ScenarioSet, SchemaError, TaskSet, load_any
+from arnp_pyro.inference.checkpoint import load_run
+from arnp_pyro.inference.compare import paired_bootstrap
+from arnp_pyro.inference.diagnostics import arviz_versions
+from arnp_pyro.inference.evaluate import collect, evaluate
+from arnp_pyro.inference.intent import intent_summary, plot_intent_of
+from arnp_pyro.inference.svi import torch_threads
+
+from .common import (
+    PROTOCOLS,
+    JobSettings,
+    all_models,
+    fit_fields,
+    job_fit_config,
+    jsonable,
+    load_data,
+    public,
+    read_tuned,
+    site_regime,
+    task_sets,
+    train_or_reuse,
+    with_task_seconds,
+    write_json,
+)
+from .reproduce_figures import (
+    PIT_SETTING,
+    by_horizon,
+    curve_figures,
+    protocol_figures,
+    sim_to_real_figures,
+)
+from .reproduce_report import write_report
+
+__all__ = [
+    "ReproduceConfig",
+    "reproduce",
+    "main_experiment",
+    "comparison_figures",
+    "data_efficiency_experiment",
+    "few_shot_experiment",
+    "sim2real_experiment",
+    "write_report",
+    "evaluate_runs",
+]
+
+
+#: the two sizes of ``arnp reproduce``: a field left at None takes its value from the size chosen
+#: (``--quick``: under five minutes on two cores; full: the paper-scale run)
+PROFILES = {
+    "quick": dict(
+        n_scenarios=160,
+        steps=200,
+        num_samples=16,
+        eval_t0_step_s=1.0,
+        data_efficiency=(25, 100),
+        data_efficiency_steps=150,
+        sim2real_n_sim=150,
+        sim2real_finetune_steps=100,
+    ),
+    "full": dict(
+        n_scenarios=1000,
+        steps=3000,
+        num_samples=32,
+        eval_t0_step_s=0.5,
+        data_efficiency=(25, 50, 100, 200, 400, 700),
+        data_efficiency_steps=1500,
+        sim2real_n_sim=600,
+        sim2real_finetune_steps=500,
+    ),
+}
+
+
+def _sized(text: str, key: str) -> dict:
+    """Field metadata whose help names the value of each size."""
+    q, f = PROFILES["quick"][key], PROFILES["full"][key]
+    show = (lambda v: ",".join(map(str, v))) if isinstance(q, tuple) else str
+    return {"help": f"{text} (default: {show(f)}; --quick {show(q)})"}
+
+
+@dataclass
+class ReproduceConfig(JobSettings):
+    """Settings of ``arnp reproduce``: the shared ones (:class:`JobSettings`) and the job's own;
+    a field left at None takes its value from :data:`PROFILES`."""
+
+    quick: bool = field(default=False, metadata={"help": "the small setting (< 5 min, 2 cores)"})
+    n_scenarios: int | None = field(
+        default=None, metadata=_sized("simulated scenarios", "n_scenarios")
+    )
+    models: tuple = field(default_factory=all_models, metadata={"help": "registry names"})
+    protocols: tuple = field(
+        default=("causal", "paper"), metadata={"help": f"of {', '.join(PROTOCOLS)}"}
+    )
+    steps: int | None = field(default=None, metadata=_sized("SVI steps of each model", "steps"))
+    lr: float = field(default=1e-3, metadata={"help": "learning rate"})
+    # a None here takes the profile's value (the shared defaults are the quick ones)
+    num_samples: int | None = field(
+        default=None, metadata=_sized("predictive samples", "num_samples")
+    )
+    eval_t0_step_s: float | None = field(
+        default=None, metadata=_sized("seconds between evaluated forecast times", "eval_t0_step_s")
+    )
+    data_efficiency: tuple | None = field(
+        default=None,
+        metadata=_sized("training-set sizes of the data-efficiency curve", "data_efficiency"),
+    )
+    data_efficiency_models: tuple = ("arnp", "rmin", "cv")
+    data_efficiency_steps: int | None = field(
+        default=None, metadata=_sized("their SVI steps", "data_efficiency_steps")
+    )
+    few_shot_points: tuple = (0, 1, 2, 5, 10, 20, 31)
+    few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
+    reuse: bool = field(default=True, metadata={"help": "reuse finished runs of the same settings"})
+    sim2real: bool = field(
+        default=False,
+        metadata={"help": "with --data: also train on simulated data and adapt to the real set"},
+    )
+    sim2real_model: str = "arnp"
+    sim2real_n_sim: int | None = field(
+        default=None, metadata=_sized("simulated scenarios behind --sim2real", "sim2real_n_sim")
+    )
+    sim2real_finetune_steps: int | None = field(
+        default=None, metadata=_sized("SVI steps of its fine-tuning", "sim2real_finetune_steps")
+    )
+    sim2real_regime: str | None = None  # simulator regime; default: the data's site (us101/i80)
+    sim2real_steps: int | None = field(
+        default=None,
+        metadata={"help": "SVI steps of the simulator-trained and real-only models (--steps)"},
+    )
+    sim2real_model_config: dict | None = field(
+        default=None, metadata={"help": "its model settings, e.g. '{\"latent\": false}'"}
+    )
+    sim2real_sim_config: dict | None = field(
+        default=None, metadata={"help": "SimConfig overrides of its simulated set"}
+    )
+    sim2real_fit_config: dict | None = field(
+        default=None, metadata={"help": "FitConfig overrides of its training from scratch"}
+    )
+
+    def resolved(self) -> ReproduceConfig:
+        q = self.quick
+        d = dict(asdict(self))
+        for k, v in PROFILES["quick" if q else "full"].items():
+            if d[k] is None:
+                d[k] = v
+        if q and self.few_shot_points == ReproduceConfig.few_shot_points:
+            d["few_shot_points"] = (0, 2, 10, 31)
+        if q and self.data_efficiency_models == ReproduceConfig.data_efficiency_models:
+            d["data_efficiency_models"] = ("arnp", "cv")
+        return ReproduceConfig(**d)
+
+
+def _paired_against_best(
+    models: dict, forecasts: dict, seed: int, focus: str = "arnp", group: str = "crossing"
+) -> dict:
+    """Per horizon, ARNP's lateral RMSE minus that of the best other model there, with the 95 %
+    interval of a paired bootstrap over test scenarios; on the forecasts of one phase
+    (``crossing``: the manoeuvre) or on ``all`` of them."""
+    if focus not in forecasts or len(forecasts) < 2:
+        return {}
+
+    def block(r):
+        return r if group == "all" else r.get("per_phase", {}).get(group)
+
+    out = {}
+    f = forecasts[focus]
+    idx = [i for i, ph in enumerate(f.phase or []) if group == "all" or ph == group]
+    if not idx:
+        return {}
+    for h in ("1", "2", "3", "4"):
+        rmse = {
+            n: block(r)["per_horizon"].get(h, {}).get("lateral_rmse")
+            for n, r in models.items()
+            if n != focus and n in forecasts and block(r)
+        }
+        rmse = {n: v for n, v in rmse.items() if v is not None}
+        if not rmse:
+            continue
+        best = min(rmse, key=rmse.get)
+        r = paired_bootstrap(f.select(idx), forecasts[best].select(idx), float(h), seed=seed)
+        if r is not None:
+            out[h] = {"against": best, **r}
+    return out
+
+
+def _neighbour_bootstrap(trained: dict, models, seed: int) -> dict:
+    """Per model and horizon (3 s, 4 s), lateral RMSE with the neighbours (``causal``) minus
+    without them (``causal-ego``), paired over test scenarios, on all forecasts and on the
+    crossing ones."""
+    out = {}
+    for name in models:
+        if ("causal", name) not in trained or ("causal-ego", name) not in trained:
+            continue
+        fw, fe = trained[("causal", name)][1], trained[("causal-ego", name)][1]
+        res = {}
+        for group in ("all", "crossing"):
+            idx = [i for i, ph in enumerate(fw.phase or []) if group == "all" or ph == group]
+            if not idx:
+                continue
+            for h in ("3", "4"):
+                r = paired_bootstrap(fw.select(idx), fe.select(idx), float(h), seed=seed)
+                if r is not None:
+                    res.setdefault(group, {})[h] = r
+        out[name] = res
+    return out
+
+
+def _curve_metrics(model, tasks, cfg, context_points=None) -> dict:
+    from arnp_pyro.inference.metrics import horizon_metrics
+
+    f = collect(model, tasks, cfg.num_samples, cfg.seed, context_points=context_points)
+    ph = horizon_metrics(f.loc, f.scale, f.samples, f.y, f.mask, f.lead, (3.0,))
+    from arnp_pyro.inference.metrics import trajectory_metrics
+
+    tr = trajectory_metrics(f.loc, f.scale, f.samples, f.y, f.mask)
+    r3 = ph.get(3.0, {})
+    return {
+        "lateral_rmse_3s": r3.get("lateral_rmse"),
+        "nll_3s": r3.get("nll"),
+        "nll_per_point": tr["nll_per_point"],
+        "ade": tr["ade"],
+    }
+
+
+def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
+    """The metrics' preamble: settings, versions and data."""
+    return {
+        "schema_version": 2,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": jsonable(asdict(cfg)),
+        "versions": {
+            "arnp-pyro": __version__,
+            "torch": torch.__version__,
+            "pyro-ppl": __import__("pyro").__version__,
+            **arviz_versions(),
+            "python": platform.python_version(),
+        },
+        "data": {
+            "source": cfg.data
+            or f"simulator (i80 regime, {cfg.n_scenarios} scenarios, seed {cfg.seed})",
+            "scenarios": sset.scenarios["split"].value_counts().to_dict(),
+            "split_seed": cfg.seed,
+            "has_neighbours": sset.has_neighbours,
+            "kinds": sset.kind_counts(),
+        },
+    }
+
+
+def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
+    """Every model under every protocol, trained (or reused) and evaluated on the test split.
+
+    Returns the ``protocols`` section and ``trained``: ``(protocol, model) -> (model,
+    forecasts, test tasks)`` for the experiments that build on it.
+    """
+    from tqdm.auto import tqdm
+
+    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
+    tuned = read_tuned(cfg.tuned)
+    section = {p: {"models": {}} for p in cfg.protocols}
+    trained = {}
+    jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
+    bar = tqdm(jobs, disable=not progress, desc="reproduce", unit="model")
+    for protocol, name in bar:
+        bar.set_postfix(protocol=protocol, model=name)
+        pm = section[protocol]
+        if "skipped" in pm:
+            continue
+        try:
+            tr, va, te = task_sets(sset, cfg, protocol)
+        except SchemaError as e:
+            pm["skipped"] = str(e)
+            continue
+        t = tuned.get(name, {})
+        model, info = train_or_reuse(
+            name,
+            out / "runs" / protocol / name,
+            tr,
+            va,
+            replace(fcfg, **fit_fields(t.get("fit", {}), fcfg.steps)),
+            seed=cfg.seed,
+            device=cfg.device,
+            reuse=cfg.reuse,
+            model_overrides=t.get("model"),
+        )
+        res = evaluate(model, te, va, cfg.num_samples, cfg.seed)
+        trained[(protocol, name)] = (model, res.pop("_forecasts"), te)
+        pm["models"][name] = {**jsonable(public(res)), "training": info}
+    bar.close()
+    return section, trained
+
+
+def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
+    """Per protocol: the figures, and ARNP against the best other model (paired bootstrap on
+    the crossing forecasts and on all), added to ``section``. Returns the figure names."""
+    figs = {}
+    for protocol in cfg.protocols:
+        fc = {n: trained[(protocol, n)][1] for n in cfg.models if (protocol, n) in trained}
+        if not fc:
+            continue
+        res = {}
+        for n in fc:
+            r = section[protocol]["models"][n]
+            cal = r["calibration"]
+            res[n] = {
+                "per_horizon": by_horizon(r["per_horizon"]),
+                "calibration": {k: by_horizon(cal[k]) for k in ("before", "isotonic") if k in cal},
+                "per_phase": {
+                    g: {"per_horizon": by_horizon(v["per_horizon"])}
+                    for g, v in r.get("per_phase", {}).items()
+                },
+            }
+        te = next(iter(trained[(protocol, n)][2] for n in fc))
+        pit = PIT_SETTING["quick" if cfg.quick else "full"]
+        figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit)
+        if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
+            name = f"{protocol}_intent.png"
+            title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"
+            if plot_intent_of(fc, figdir / name, title, seed=cfg.seed):
+                section[protocol]["intent"] = {n: intent_summary(f) for n, f in fc.items()}
+                figs[protocol].append(name)
+        for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
+            paired = _paired_against_best(section[protocol]["models"], fc, cfg.seed, group=group)
+            if paired:
+                section[protocol][key] = paired
+    return figs
+
+
+def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
+    """Lateral RMSE at 3 s and NLL against the number of training scenarios."""
+    from tqdm.auto import tqdm
+
+    va, te = task_sets(sset, cfg, protocol, ("val", "test"))
+    train_set = sset.split("train")  # the task builder removes the neighbours in causal-ego
+    ids = list(train_set.scenarios["scenario_id"])
+    de = {"protocol": protocol, "models": {}}
+    sizes = [n for n in cfg.data_efficiency if n <= len(ids)]
+    fde = job_fit_config(cfg.data_efficiency_steps, cfg.batch_size, cfg.lr, cfg.seed)
+    for name in [m for m in cfg.data_efficiency_models if m in cfg.models]:
+        de["models"][name] = {}
+        for n in tqdm(sizes, disable=not progress, desc=f"data efficiency {name}"):
+            tr_n = TaskSet(train_set.subset(ids[:n]), te.config)
+            model, _ = train_or_reuse(
+                name,
+                out / "runs" / "data_efficiency" / f"{name}-{n}",
+                tr_n,
+                va,
+                fde,
+                seed=cfg.seed,
+                device=cfg.device,
+                reuse=cfg.reuse,
+            )
+            de["models"][name][str(n)] = _curve_metrics(model, te, cfg)
+    return de
+
+
+def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
+    """The main models of ``protocol`` given only the last k context points."""
+    (te,) = task_sets(sset, cfg, protocol, ("test",))
+    fs = {"protocol": protocol, "models": {}}
+    for name in [m for m in cfg.few_shot_models if (protocol, m) in trained]:
+        model = trained[(protocol, name)][0]
+        fs["models"][name] = {
+            str(k): _curve_metrics(model, te, cfg, context_points=k) for k in cfg.few_shot_points
+        }
+    return fs
+
+
+def check_sim2real_settings(cfg) -> None:
+    """Refuse a bad sim-to-real model or simulator setting before anything trains (the
+    experiment runs last, after the main comparison)."""
+    from arnp_pyro.data.simulator import SimConfig
+    from arnp_pyro.models import REGISTRY
+    from arnp_pyro.models.base import config_from_dict
+
+    from .sim2real import sim_fit_config
+
+    if cfg.sim2real_model not in REGISTRY:
+        raise ValueError(f"sim2real_model {cfg.sim2real_model!r}: registered {sorted(REGISTRY)}")
+    try:
+        config_from_dict(REGISTRY[cfg.sim2real_model].config_cls, cfg.sim2real_model_config or {})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"sim2real_model_config: {e}") from None
+    try:
+        SimConfig(**(cfg.sim2real_sim_config or {}))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"sim2real_sim_config: {e}") from None
+    try:
+        sim_fit_config(cfg.sim2real_steps or cfg.steps, cfg.seed, cfg.sim2real_fit_config)
+    except ValueError as e:
+        raise ValueError(f"sim2real_{e}") from None
+
+
+def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
+    """Trained on the simulator, tested on the real data, adapted with a few real scenarios;
+    returns the ``sim_to_real`` section and its figure names."""
+    from .sim2real import sim_to_real
+
+    sizes = (0, 5, 25, None) if cfg.quick else (0, 5, 10, 25, 50, None)
+    s2r = sim_to_real(
+        sset,
+        out,
+        cfg.sim2real_model,
+        cfg.sim2real_n_sim,
+        cfg.sim2real_steps or cfg.steps,
+        cfg.sim2real_finetune_steps,
+        sizes,
+        cfg.seed,
+        cfg.num_samples,
+        cfg.eval_t0_step_s,
+        progress,
+        regime=cfg.sim2real_regime or site_regime(sset),
+        history_s=cfg.history_s,
+        horizon_s=cfg.horizon_s,
+        model_config=cfg.sim2real_model_config,
+        sim_config=cfg.sim2real_sim_config,
+        fit_config=cfg.sim2real_fit_config,
+    )
+    names = sim_to_real_figures(s2r, figdir)
+    return s2r, names
+
+
+def reproduce(
+    cfg: ReproduceConfig | None = None, out_dir="reproduce_out", progress: bool = True
+) -> dict:
+    """The main job, a composition of the experiments above; returns the metrics dict also
+    written to ``out_dir/metrics.json`` (and ``report.md``, ``figures/``)."""
+    cfg = (cfg or ReproduceConfig()).resolved()
+    if cfg.sim2real:
+        check_sim2real_settings(cfg)
+    with torch_threads(cfg.threads or min(torch.get_num_threads(), 2)):
+        return _reproduce(cfg, Path(out_dir), progress)
+
+
+def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    figdir = out / "figures"
+    t_all = time.time()
+    sset = load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
+    cfg = with_task_seconds(cfg, sset)
+    metrics = _header(cfg, sset)
+    metrics["protocols"], trained = main_experiment(cfg, sset, out, progress)
+    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir)
+    nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
+    if nb:
+        metrics["neighbours_paired"] = nb
+    # the paper's other claims, measured on the first protocol that ran
+    main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
+    if main_p is not None:
+        metrics["data_efficiency"] = data_efficiency_experiment(cfg, sset, main_p, out, progress)
+        metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
+        figs.setdefault("curves", []).extend(
+            curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
+        )
+    if cfg.sim2real:
+        metrics["sim_to_real"], names = sim2real_experiment(cfg, sset, out, figdir, progress)
+        figs.setdefault("curves", []).extend(names)
+    metrics["seconds"] = round(time.time() - t_all, 1)
+    metrics["figures"] = figs
+    write_json(out / "metrics.json", metrics)
+    write_report(metrics, out / "report.md")
+    return metrics
+
+
+def evaluate_runs(
+    runs: list,
+    data,
+    out_dir,
+    num_samples: int = 32,
+    seed: int = 0,
+    split: str = "test",
+    device: str = "cpu",
+) -> dict:
+    """Evaluate existing run directories on any readable data set (``arnp evaluate``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sset = load_any(data)
+    if split != "all":
+        if not set(sset.scenarios["split"]) >= {split}:
+            sset = sset.with_split(seed=seed)
+        sset = sset.split(split)
+    metrics = {
+        "schema_version": 2,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": {"runs": [str(r) for r in runs], "data": str(data), "split": split},
+        "versions": {"arnp-pyro": __version__},
+        "protocols": {},
+        "data": {
+            "source": str(data),
+            "scenarios": {split: len(sset)},
+            "split_seed": seed,
+            "has_neighbours": sset.has_neighbours,
+        },
+    }
+    t = time.time()
+    for run in runs:
+        model, tc, cfg = load_run(run, device=device)
+        tc.eval_t0_step_s = 0.5
+        pm = metrics["protocols"].setdefault(tc.protocol, {"models": {}})
+        try:
+            tasks = TaskSet(sset, tc)
+        except SchemaError as e:
+            pm.setdefault("skipped_runs", {})[str(run)] = str(e)
+            continue
+        res = evaluate(model, tasks, None, num_samples, seed)
+        res.pop("_forecasts")
+        pm["models"][f"{cfg['model']}"] = {**jsonable(res), "training": {"run": str(run)}}
+    metrics["seconds"] = round(time.time() - t, 1)
+    write_json(out / "metrics.json", metrics)
+    write_report(metrics, out / "report.md")
+    return metrics
