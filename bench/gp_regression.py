@@ -16,7 +16,7 @@ import torch
 
 from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_bench
-from arnp_pyro.inference.tables import markdown_table, num
+from arnp_pyro.tables import markdown_table, num
 
 
 def _table(results: dict) -> str:

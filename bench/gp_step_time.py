@@ -30,8 +30,8 @@ from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
 from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.experiments.gp_bench import GP_MODEL_DEFAULTS, GPBenchConfig, identity_normalizer
 from arnp_pyro.inference.svi import FitConfig, PerPointELBO, make_elbo
-from arnp_pyro.inference.tables import markdown_table, num
 from arnp_pyro.models import build
+from arnp_pyro.tables import markdown_table, num
 
 VARIANTS = {
     "plain+svi": ({"attention_residual": False}, "trace", 1, "svi"),

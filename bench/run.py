@@ -41,6 +41,7 @@ from steps import prepared_batches, time_steps  # noqa: E402
 
 from arnp_pyro.data import SimConfig, TaskConfig, TaskSet, simulate  # noqa: E402
 from arnp_pyro.data.schema import atomic_write_bytes  # noqa: E402
+from arnp_pyro.tables import markdown_table  # noqa: E402
 
 SECTIONS = ("overhead", "throughput", "latency", "simulator", "memory", "scaling", "extract",
             "reproduce")  # fmt: skip
@@ -416,70 +417,71 @@ def _met(value, target, below=True) -> str:
     return "met" if ok else "not met"
 
 
-def report(res: dict) -> list[str]:
-    T = TARGETS
-    lines = ["# arnp-pyro benchmarks", "", f"Command: `{res['command']}`", "",
-             f"Machine: {res['machine']}", "", "| target | measured | goal | |",
-             "|---|---|---|---|"]  # fmt: skip
+def _target_rows(res: dict) -> list[list[str]]:
+    """(target, measured, goal, met) of each measured performance target."""
+    T, rows = TARGETS, []
     o = res.get("overhead")
     if o:
         ms = o["ms_per_step"]
-        lines += [
-            f"| ARNP step, `SVI.step` (batch 16, 1 thread) | {ms['pyro_svi']:.1f} ms | <= "
-            f"{T['step_ms']:g} ms | {_met(ms['pyro_svi'], T['step_ms'])} |",
-            f"| Pyro overhead: `SVI.step` / plain torch ({ms['torch']:.1f} ms) | "
-            f"{o['ratio_svi_to_torch']:.3f} | <= {T['overhead_ratio']} | "
-            f"{_met(o['ratio_svi_to_torch'], T['overhead_ratio'])} |",
-            f"| Pyro overhead: `Trace_ELBO` loss in a torch loop ({ms['pyro_loss']:.1f} ms) | "
-            f"{o['ratio_loss_to_torch']:.3f} | <= {T['overhead_ratio']} | "
-            f"{_met(o['ratio_loss_to_torch'], T['overhead_ratio'])} |",
-        ]
+        rows += [
+            ["ARNP step, `SVI.step` (batch 16, 1 thread)", f"{ms['pyro_svi']:.1f} ms",
+             f"<= {T['step_ms']:g} ms", _met(ms["pyro_svi"], T["step_ms"])],
+            [f"Pyro overhead: `SVI.step` / plain torch ({ms['torch']:.1f} ms)",
+             f"{o['ratio_svi_to_torch']:.3f}", f"<= {T['overhead_ratio']}",
+             _met(o["ratio_svi_to_torch"], T["overhead_ratio"])],
+            [f"Pyro overhead: `Trace_ELBO` loss in a torch loop ({ms['pyro_loss']:.1f} ms)",
+             f"{o['ratio_loss_to_torch']:.3f}", f"<= {T['overhead_ratio']}",
+             _met(o["ratio_loss_to_torch"], T["overhead_ratio"])],
+        ]  # fmt: skip
     la = res.get("latency")
     if la:
-        lines.append(
-            f"| prediction latency p50 (1 scenario, 100 samples x {la['targets']} targets, "
-            f"1 thread) | {la['p50_ms']:.1f} ms (p99 {la['p99_ms']:.1f}) | <= "
-            f"{T['latency_p50_ms']:g} ms | {_met(la['p50_ms'], T['latency_p50_ms'])} |"
-        )
+        rows.append([
+            f"prediction latency p50 (1 scenario, 100 samples x {la['targets']} targets, 1 thread)",
+            f"{la['p50_ms']:.1f} ms (p99 {la['p99_ms']:.1f})", f"<= {T['latency_p50_ms']:g} ms",
+            _met(la["p50_ms"], T["latency_p50_ms"]),
+        ])  # fmt: skip
     s = res.get("simulator")
     if s:
-        lines.append(
-            f"| simulator, 1 core | {s['scenarios_per_s']:.1f} scenarios/s | >= "
-            f"{T['simulator_per_s']:g} | "
-            f"{_met(s['scenarios_per_s'], T['simulator_per_s'], below=False)} |"
-        )
+        rows.append(["simulator, 1 core", f"{s['scenarios_per_s']:.1f} scenarios/s",
+                     f">= {T['simulator_per_s']:g}",
+                     _met(s["scenarios_per_s"], T["simulator_per_s"], below=False)])  # fmt: skip
     r = res.get("reproduce")
     if r:
         sec = r.get("seconds")
-        lines.append(
-            f"| `arnp reproduce --quick` wall time | {sec if sec is not None else '-'} s | <= "
-            f"{T['reproduce_quick_s']:g} s | {_met(sec, T['reproduce_quick_s'])} |"
-        )
+        shown = f"{sec if sec is not None else '-'} s"
+        goal = f"<= {T['reproduce_quick_s']:g} s"
+        rows.append(["`arnp reproduce --quick` wall time", shown, goal,
+                     _met(sec, T["reproduce_quick_s"])])  # fmt: skip
     e = res.get("extract")
     if e:
-        lines.append(
-            f"| `arnp ngsim extract`, {e['rows'] / 1e6:.1f} M rows ({e['file_mb']:.0f} MB) | "
-            f"{e['wall_s']:.0f} s, peak {e['peak_rss_mb']:.0f} MB | peak < "
-            f"{T['extract_peak_mb']:g} MB | {_met(e['peak_rss_mb'], T['extract_peak_mb'])} |"
-        )
+        rows.append([f"`arnp ngsim extract`, {e['rows'] / 1e6:.1f} M rows ({e['file_mb']:.0f} MB)",
+                     f"{e['wall_s']:.0f} s, peak {e['peak_rss_mb']:.0f} MB",
+                     f"peak < {T['extract_peak_mb']:g} MB",
+                     _met(e["peak_rss_mb"], T["extract_peak_mb"])])  # fmt: skip
         if e.get("tenth"):
             t10 = e["tenth"]
-            lines.append(
-                f"| the same, {t10['rows'] / 1e6:.1f} M rows | {t10['wall_s']:.0f} s, peak "
-                f"{t10['peak_rss_mb']:.0f} MB | the same peak (bounded) | "
-                f"{_met(e['peak_rss_mb'], 1.25 * t10['peak_rss_mb'])} |"
-            )
+            rows.append([f"the same, {t10['rows'] / 1e6:.1f} M rows",
+                         f"{t10['wall_s']:.0f} s, peak {t10['peak_rss_mb']:.0f} MB",
+                         "the same peak (bounded)",
+                         _met(e["peak_rss_mb"], 1.25 * t10["peak_rss_mb"])])  # fmt: skip
+    return rows
+
+
+def report(res: dict) -> list[str]:
+    lines = ["# arnp-pyro benchmarks", "", f"Command: `{res['command']}`", "",
+             f"Machine: {res['machine']}", ""]  # fmt: skip
+    lines += markdown_table(("target", "measured", "goal", ""), _target_rows(res))
+    o, la = res.get("overhead"), res.get("latency")
     lines.append("")
     if o:
         blocks = {k: [round(x, 1) for x in v] for k, v in o["blocks_ms"].items()}
         lines += [f"Per-block step times (ms): {json.dumps(blocks)}; building one batch of 16 "
                   f"tasks: {o['data_ms_per_batch']:.1f} ms.", ""]  # fmt: skip
     if res.get("throughput"):
-        lines += ["| model | parameters | training tasks/s (batch 16, 1 thread) | ms per step |",
-                  "|---|---|---|---|"]  # fmt: skip
-        for n, v in res["throughput"].items():
-            lines.append(f"| {n} | {v['parameters']} | {v['tasks_per_s']} | {v['ms_per_step']} |")
-        lines.append("")
+        rows = [[n, v["parameters"], v["tasks_per_s"], v["ms_per_step"]]
+                for n, v in res["throughput"].items()]  # fmt: skip
+        header = ("model", "parameters", "training tasks/s (batch 16, 1 thread)", "ms per step")
+        lines += [*markdown_table(header, rows), ""]
     if la:
         b = la["batched"]
         lines += [f"Batched prediction: {b['forecasts_per_s']:.0f} forecasts/s (100 samples, "

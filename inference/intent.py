@@ -26,10 +26,11 @@ import math
 import numpy as np
 import torch
 
+from arnp_pyro.tables import markdown_table, num
+
 from .evaluate import Forecasts
 from .metrics import horizon_index
 from .predict import mixture_draws
-from .tables import markdown_table, num
 
 __all__ = [
     "OUTCOMES",

@@ -17,7 +17,10 @@ FOLDERS = {
 }
 
 #: layer -> the layers it may import (itself included); bottom to top
+#: ``arnp_pyro.tables`` (the one table writer, standard library only) may serve every layer
+BASE = {"arnp_pyro.tables"}
 LAYERS = {
+    "arnp_pyro.tables": set(),
     "arnp_pyro.data": {"arnp_pyro.data"},
     "arnp_pyro.nn": {"arnp_pyro.nn"},
     "arnp_pyro.models": {"arnp_pyro.data", "arnp_pyro.nn", "arnp_pyro.models"},
@@ -89,7 +92,7 @@ def layer_violations(mods: dict[str, Path]) -> list[str]:
             continue
         for mod, _ in imports(name, path):
             target = layer_of(mod)
-            if target is not None and target not in LAYERS[own]:
+            if target is not None and target not in LAYERS[own] | BASE and target != own:
                 bad.append(f"{name} imports {mod} ({target} is not below {own})")
             if own != "arnp_pyro.cli" and mod == "argparse" and not name.endswith("__main__"):
                 if not name.startswith("arnp_pyro.experiments."):  # scripts parse their own

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from arnp_pyro.tables import markdown_table, num
+
 from .schema import DT, LANE_WIDTH
 
 __all__ = [
@@ -143,21 +145,14 @@ def compare_table(sim: dict, real: dict | None) -> str:
         "longitudinal_speed": "longitudinal speed (m/s)",
         "peak_lateral_acceleration": "peak |lateral acceleration| (m/s^2)",
     }
-    lines = [
-        "| statistic | source | p10 | p25 | p50 | p75 | p90 |",
-        "|---|---|---|---|---|---|---|",
+    qs = ("p10", "p25", "p50", "p75", "p90")
+    rows = [
+        [label, f"{src} (n={d['n_sequences']})", *(num(d[key][p], 2) for p in qs)]
+        for key, label in names.items()
+        for src, d in (("simulated", sim), ("real", real))
+        if d is not None
     ]
-    for key, label in names.items():
-        for src, d in (("simulated", sim), ("real", real)):
-            if d is None:
-                continue
-            v = d[key]
-            lines.append(
-                f"| {label} | {src} (n={d['n_sequences']}) | "
-                + " | ".join(f"{v[p]:.2f}" for p in ("p10", "p25", "p50", "p75", "p90"))
-                + " |"
-            )
-    return "\n".join(lines)
+    return "\n".join(markdown_table(("statistic", "source", *qs), rows))
 
 
 def net_shift_lanes(sset) -> dict:
@@ -395,11 +390,7 @@ def cv_deviation_table(sim: dict, real: dict | None, lead_s: float = 3.0) -> str
     of the absolute deviation, and the K-S statistic of the signed ones where real is given)."""
     from scipy.stats import ks_2samp
 
-    lines = [
-        f"| phase | source | n | abs. deviation from constant velocity at {lead_s:g} s (m): "
-        "p10 | p25 | p50 | p75 | p90 | K-S (signed) |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+    rows = []
     for phase in ("before", "crossing", "after", "keep"):
         for src, d in (("simulated", sim), ("real", real)):
             if d is None or phase not in d or not len(d[phase]):
@@ -408,12 +399,11 @@ def cv_deviation_table(sim: dict, real: dict | None, lead_s: float = 3.0) -> str
             ks = ""
             if src == "simulated" and real is not None and len(real.get(phase, ())):
                 ks = f"{ks_2samp(d[phase], real[phase]).statistic:.3f}"
-            lines.append(
-                f"| {phase} | {src} | {len(d[phase])} | "
-                + " | ".join(f"{v:.2f}" for v in q)
-                + f" | {ks} |"
-            )
-    return "\n".join(lines)
+            rows.append([phase, src, len(d[phase]), *(num(v, 2) for v in q), ks])
+    header = ("phase", "source", "n",
+              f"abs. deviation from constant velocity at {lead_s:g} s (m): p10", "p25", "p50",
+              "p75", "p90", "K-S (signed)")  # fmt: skip
+    return "\n".join(markdown_table(header, rows))
 
 
 REVERSAL_SPEED = 0.05  # m/s: slower lateral motion has no direction to reverse

@@ -28,7 +28,7 @@ from arnp_pyro.data import ScenarioSet, load_any, simulate
 from arnp_pyro.data.schema import SchemaError
 from arnp_pyro.inference.evaluate import collect, scores
 from arnp_pyro.inference.svi import FitConfig
-from arnp_pyro.inference.tables import markdown_table, num
+from arnp_pyro.tables import markdown_table, num
 
 from .common import (
     LEARNED_AND_FLOORS,

@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     from arnp_pyro.data.schema import ScenarioSet
     from arnp_pyro.inference.checkpoint import load_run
     from arnp_pyro.inference.evaluate import collect
-    from arnp_pyro.inference.tables import markdown_table, num
+    from arnp_pyro.tables import markdown_table, num
 
     tc = TaskConfig(protocol="causal", history_s=3.0, horizon_s=4.0, eval_t0_step_s=0.5)
     sim = ScenarioSet.load(a.sim)

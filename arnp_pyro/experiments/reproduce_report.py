@@ -1,5 +1,5 @@
 """``report.md`` of ``arnp reproduce`` and ``arnp evaluate``: the metrics dict as markdown, one
-section a function, every table through :func:`arnp_pyro.inference.tables.markdown_table`."""
+section a function, every table through :func:`arnp_pyro.tables.markdown_table`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 
 from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.inference.intent import intent_lines
-from arnp_pyro.inference.tables import diff_ci, interval, markdown_table, num
+from arnp_pyro.tables import diff_ci, interval, markdown_table, num
 
 __all__ = ["write_report", "GROUP_TITLES"]
 

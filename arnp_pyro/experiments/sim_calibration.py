@@ -82,7 +82,7 @@ def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
 
 def _table(rows: dict, real: dict) -> str:
     from arnp_pyro.data.stats import MARGINALS
-    from arnp_pyro.inference.tables import markdown_table
+    from arnp_pyro.tables import markdown_table
 
     head = ["settings", "K-S marginals (max)", "K-S peak lateral acceleration",
             *(f"K-S dev. {p}" for p in PHASES),

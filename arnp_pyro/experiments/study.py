@@ -44,7 +44,7 @@ from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, scores
 from arnp_pyro.inference.intent import intent_lines
 from arnp_pyro.inference.svi import FitConfig, fit_config_for
-from arnp_pyro.inference.tables import interval, markdown_table, mean_sd, num
+from arnp_pyro.tables import interval, markdown_table, mean_sd, num
 
 from .common import (
     LEARNED_AND_FLOORS,
