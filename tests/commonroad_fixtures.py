@@ -26,6 +26,10 @@ class Road:
     radius: float | None = None  # a left bend of this radius instead of a straight road
     origin: tuple = (10.0, -20.0)
     lanelet_length: float = 100.0  # each lane is a chain of lanelets of this length
+    opposite: int = 0  # lanes of a carriageway the other way, left of lane 1 (x < -median)
+    median: float = 2.0  # m between the two carriageways
+    ends: dict | None = None  # lane -> number of lanelet segments it has (a lane that ends)
+    lone_segment: int | None = None  # a segment written without adjacency links (as MONA's)
 
     def to_map(self, x, y):
         """Map coordinates of road coordinates (x right of lane 1's left marking, y along)."""
@@ -63,11 +67,21 @@ def _lanelets(road: Road):
     def lid(lane, seg):
         return 100 * lane + seg + 1
 
+    ends = road.ends or {}
+
+    def exists(lane, seg):
+        return 1 <= lane <= road.n_lanes and seg < ends.get(lane, n_seg)
+
+    def lone(seg):
+        return road.lone_segment is not None and seg == road.lone_segment
+
     for lane in range(1, road.n_lanes + 1):
-        for seg in range(n_seg):
+        for seg in range(ends.get(lane, n_seg)):
             ys = np.linspace(cuts[seg], cuts[seg + 1], 41)
             left = road.to_map(np.full_like(ys, (lane - 1) * road.width), ys)
             right = road.to_map(np.full_like(ys, lane * road.width), ys)
+            has_l, has_r = exists(lane - 1, seg) and not lone(seg), exists(lane + 1, seg)
+            has_r = has_r and not lone(seg)
             out.append(
                 Lanelet(
                     left_vertices=left,
@@ -75,20 +89,46 @@ def _lanelets(road: Road):
                     right_vertices=right,
                     lanelet_id=lid(lane, seg),
                     predecessor=[lid(lane, seg - 1)] if seg > 0 else None,
-                    successor=[lid(lane, seg + 1)] if seg < n_seg - 1 else None,
-                    adjacent_left=lid(lane - 1, seg) if lane > 1 else None,
-                    adjacent_left_same_direction=True if lane > 1 else None,
-                    adjacent_right=lid(lane + 1, seg) if lane < road.n_lanes else None,
-                    adjacent_right_same_direction=True if lane < road.n_lanes else None,
+                    successor=[lid(lane, seg + 1)] if exists(lane, seg + 1) else None,
+                    adjacent_left=lid(lane - 1, seg) if has_l else None,
+                    adjacent_left_same_direction=True if has_l else None,
+                    adjacent_right=lid(lane + 1, seg) if has_r else None,
+                    adjacent_right_same_direction=True if has_r else None,
+                    lanelet_type={LaneletType.HIGHWAY},
+                )
+            )
+    for lane in range(
+        1, road.opposite + 1
+    ):  # driving towards decreasing y, its left at x > its right
+        for seg in range(n_seg):
+            ys = np.linspace(cuts[seg + 1], cuts[seg], 41)
+            xl, xr = -road.median - (lane - 1) * road.width, -road.median - lane * road.width
+            left, right = (
+                road.to_map(np.full_like(ys, xl), ys),
+                road.to_map(np.full_like(ys, xr), ys),
+            )
+            oid = 5000 + lid(lane, seg)
+            out.append(
+                Lanelet(
+                    left_vertices=left,
+                    center_vertices=(left + right) / 2,
+                    right_vertices=right,
+                    lanelet_id=oid,
+                    predecessor=[oid + 1] if seg < n_seg - 1 else None,
+                    successor=[oid - 1] if seg > 0 else None,
+                    adjacent_left=lid(1, seg) if lane == 1 else oid - 100,
+                    adjacent_left_same_direction=lane != 1,
+                    adjacent_right=oid + 100 if lane < road.opposite else None,
+                    adjacent_right_same_direction=True if lane < road.opposite else None,
                     lanelet_type={LaneletType.HIGHWAY},
                 )
             )
     return out
 
 
-def vehicle_states(road: Road, x_of_t, y_of_t, steps, length: float):
+def vehicle_states(road: Road, x_of_t, y_of_t, steps, length: float, dt: float = DT):
     """CommonRoad states (centre, orientation, speed) of a front centre moving as given."""
-    t = np.asarray(steps, float) * DT
+    t = np.asarray(steps, float) * dt
     h = 1e-3
     front = road.to_map(x_of_t(t), y_of_t(t))
     # a one-sided derivative: the state of a step depends on nothing after it
@@ -96,13 +136,19 @@ def vehicle_states(road: Road, x_of_t, y_of_t, steps, length: float):
     theta = np.arctan2(vel[:, 1], vel[:, 0])
     speed = np.linalg.norm(vel, axis=1)
     centre = front - length / 2 * np.stack([np.cos(theta), np.sin(theta)], -1)
-    acc = np.r_[0.0, np.diff(speed) / DT] if len(speed) > 1 else np.zeros(1)  # backward
+    acc = np.r_[0.0, np.diff(speed) / dt] if len(speed) > 1 else np.zeros(1)  # backward
     return centre, theta, speed, acc
 
 
-def write_scenario(path, road: Road, vehicles: list[dict], benchmark_id="DEU_Test-1_1_T-1", dt=DT):
-    """Write a CommonRoad XML file. Each vehicle: ``id``, ``steps`` (time steps), ``x``, ``y``
-    (functions of t, front centre in road coordinates), optional ``length`` / ``width``."""
+def write_scenario(
+    path, road: Road, vehicles: list[dict], benchmark_id="DEU_Test-1_1_T-1", dt=DT, t0_step=0,
+    turn=0.0,
+):  # fmt: skip
+    """Write a CommonRoad XML file. Each vehicle: ``id``, ``steps`` (time steps of the file),
+    ``x``, ``y`` (functions of t, front centre in road coordinates), optional ``length`` /
+    ``width``. The file's step k is at time ``(t0_step + k) * dt`` of the functions (a window of
+    a longer recording); ``turn`` (rad) is added to every recorded orientation (a file whose
+    orientations are measured in another projection than its positions)."""
     from commonroad.common.common_scenario import ScenarioID
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import FileFormat
@@ -119,7 +165,8 @@ def write_scenario(path, road: Road, vehicles: list[dict], benchmark_id="DEU_Tes
     for v in vehicles:
         length, width = v.get("length", 4.5), v.get("width", 1.9)
         steps = np.asarray(v["steps"])
-        c, th, sp, acc = vehicle_states(road, v["x"], v["y"], steps, length)
+        c, th, sp, acc = vehicle_states(road, v["x"], v["y"], steps + t0_step, length, dt)
+        th = th + turn
         states = [
             ExtendedPMState(
                 time_step=int(k),

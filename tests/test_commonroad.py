@@ -216,8 +216,8 @@ def test_bad_files_are_refused_with_file_and_element(tmp_path):
         SchemaError, match=r"nan.xml: dynamicObstacle id=3 time step \d+: a non-fin"
     ):
         _read(nan)
-    dt = _edit(good, tmp_path / "dt.xml", r'timeStepSize="0.1"', 'timeStepSize="0.04"')
-    with pytest.raises(SchemaError, match=r'dt.xml: <commonRoad timeStepSize="0.04">'):
+    dt = _edit(good, tmp_path / "dt.xml", r'timeStepSize="0.1"', 'timeStepSize="2.5"')
+    with pytest.raises(SchemaError, match=r'dt.xml: <commonRoad timeStepSize="2.5">: expected'):
         _read(dt)
     gap = tmp_path / "gap.xml"
     k = text.index("<time>", text.index("<trajectory>", i))

@@ -155,6 +155,8 @@ def cmd_commonroad_import(a) -> int:
         min_track_s=a.min_track_s,
         split_seed=a.seed,
         progress=not a.quiet,
+        stitch=not a.no_stitch,
+        block_s=a.block_s,
     )
     sset.save(a.out)
     print(json.dumps(rep.as_dict(), indent=2, default=str))
@@ -240,7 +242,19 @@ def add_data_parsers(sub) -> None:
     ci.add_argument(
         "--min-track-s", type=POS_FLOAT, default=6.0, help="shortest piece of a track kept (s)"
     )
-    ci.add_argument("--seed", type=int, default=0, help="split seed (train/val/test by map)")
+    ci.add_argument("--seed", type=int, default=0, help="split seed (train/val/test by block)")
+    ci.add_argument(
+        "--no-stitch",
+        action="store_true",
+        help="read each file alone (default: consecutive windows of a recording are "
+        "joined by vehicle id)",
+    )
+    ci.add_argument(
+        "--block-s",
+        type=POS_FLOAT,
+        default=48.0,
+        help="seconds of a stitched recording per split block",
+    )
     ci.add_argument("--quiet", action="store_true", help="no progress bar")
     ci.set_defaults(func=cmd_commonroad_import)
 

@@ -49,6 +49,7 @@ Errors name the file and the XML element (``dynamicObstacle id=...``, ``lanelet 
 from __future__ import annotations
 
 import os
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,6 +75,8 @@ _INSTALL = (
     "the CommonRoad reader needs commonroad-io: pip install 'arnp-pyro[commonroad]' "
     "(or pip install commonroad-io)"
 )
+#: a recording's orientation offset from its direction of motion above this is corrected (deg)
+ORIENTATION_TOLERANCE_DEG = 0.5
 #: resampling step and smoothing scale of the reference line, m
 _REF_STEP = 0.5
 _REF_SMOOTH = 2.0
@@ -98,11 +101,12 @@ def is_commonroad_file(path) -> bool:
 
 
 def commonroad_files(path) -> list[Path]:
-    """The CommonRoad XML files of a file or a folder (sorted), or a clear error."""
+    """The CommonRoad XML files of a file or a folder and its subfolders (sorted), or a clear
+    error."""
     p = Path(path)
     if not p.exists():
         raise SchemaError(f"{p}: no such file or folder")
-    files = sorted(f for f in p.glob("*.xml") if is_commonroad_file(f)) if p.is_dir() else [p]
+    files = sorted(f for f in p.rglob("*.xml") if is_commonroad_file(f)) if p.is_dir() else [p]
     if not files:
         raise SchemaError(f"{p}: no CommonRoad XML file (root element <commonRoad>) in it")
     for f in files:
@@ -125,6 +129,11 @@ class CommonRoadReport:
     skipped_unstable: int = 0
     skipped_not_adjacent: int = 0
     keeps: int = 0
+    stitched_windows: int = 0  # files joined into longer recordings
+    # recordings whose orientations were turned to the direction of motion (deg)
+    orientation_offsets_deg: dict = field(default_factory=dict)
+    across_blocks: int = 0  # scenarios left out: their ego track crosses two split blocks
+    lane_changes_across_blocks: int = 0
     velocity_check: dict = field(default_factory=dict)
     lanes: dict = field(default_factory=dict)
 
@@ -165,6 +174,28 @@ def lane_numbers(network, main_lanes=None) -> tuple[dict[int, int], dict[str, li
     isolated = [
         lid for lid, ll in lanelets.items() if not same(ll, "left") and not same(ll, "right")
     ]
+    # a lanelet without neighbours between two pieces of one lane (MONA's maps have such
+    # segments where the lane count changes) is a piece of that lane, not a ramp
+    alone = set(isolated)
+
+    def reach(lid, attr):
+        cur, seen = lid, {lid}
+        while True:
+            nxt = [n for n in getattr(lanelets[cur], attr) if n in lanelets and n not in seen]
+            if len(nxt) != 1:
+                return None
+            cur = nxt[0]
+            if cur not in alone:
+                return cur
+            seen.add(cur)
+
+    within = {}
+    for lid in isolated:
+        a, b = reach(lid, "predecessor"), reach(lid, "successor")
+        if a is not None and b is not None and number[a] == number[b]:
+            within[lid] = number[a]
+    number.update(within)
+    isolated = [lid for lid in isolated if lid not in within]
     n_lanes = max(number.values())
     ramp = n_lanes + 1
     if parallel:
@@ -269,6 +300,96 @@ def _reference_line(network, number: dict[int, int]) -> np.ndarray:
     return best
 
 
+# --------------------------------------------------------------------------- frame rate
+
+
+def resample_causal(t: np.ndarray, rec: dict, dt_out: float = DT) -> tuple[np.ndarray, dict]:
+    """States recorded at times ``t`` [n] (s, increasing, one contiguous track) at every
+    multiple of ``dt_out`` from the first to the last, **causally**: each output frame takes
+    the latest recorded state at or before it and moves its position on along the recorded
+    heading at the recorded speed for the time since (orientation, speed and acceleration
+    held). No frame depends on a state recorded after it, so the task builder's cut between
+    history and future stays honest at any recording rate; a frame on a recorded instant is
+    that state exactly. Returns ``(frame index [m], states [m] of px, py, theta, v, acc)``.
+    """
+    t = np.asarray(t, np.float64)
+    first, last = int(np.ceil(t[0] / dt_out - 1e-6)), int(np.floor(t[-1] / dt_out + 1e-6))
+    frames = np.arange(first, last + 1)
+    tf = frames * dt_out
+    i = np.searchsorted(t, tf + 1e-6, side="right") - 1  # the latest recorded state <= tf
+    tau = np.clip(tf - t[i], 0.0, None)
+    out = {k: np.asarray(rec[k])[i] for k in ("px", "py", "theta", "v", "acc")}
+    out["px"] = out["px"] + out["v"] * np.cos(out["theta"]) * tau
+    out["py"] = out["py"] + out["v"] * np.sin(out["theta"]) * tau
+    return frames, out
+
+
+# --------------------------------------------------------------------------- carriageways
+
+
+class _Subnetwork:
+    """The lanelets of one carriageway, read like a lanelet network (``.lanelets``)."""
+
+    def __init__(self, network, ids):
+        self.lanelets = [ll for ll in network.lanelets if ll.lanelet_id in ids]
+
+
+def _directions(ll) -> tuple[np.ndarray, np.ndarray]:
+    """Centre points [K, 2] and unit driving directions [K, 2] of a lanelet's segments."""
+    c = np.asarray(ll.center_vertices, np.float64)
+    d = np.diff(c, axis=0)
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    ok = n[:, 0] > 1e-9
+    return c[:-1][ok], d[ok] / n[ok]
+
+
+def carriageways(network) -> list[set[int]]:
+    """The lanelet ids of each driving direction, the main one first.
+
+    Lanelets joined by a same-direction ``adjacentLeft``/``adjacentRight`` or by a
+    ``predecessor``/``successor`` link drive one way together; each such group goes with the
+    group of the longest road when it drives the same way there (its segments' directions agree
+    with the nearest segments of that road: mean cosine > 0), else with the other carriageway.
+    The other carriageway is never a neighbour lane of the first.
+    """
+    lanelets = {ll.lanelet_id: ll for ll in network.lanelets}
+    parent = {k: k for k in lanelets}
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for lid, ll in lanelets.items():
+        links = [s for s in (*ll.successor, *ll.predecessor) if s in lanelets]
+        for side in ("left", "right"):
+            adj = getattr(ll, f"adj_{side}")
+            if adj in lanelets and getattr(ll, f"adj_{side}_same_direction"):
+                links.append(adj)
+        for other in links:
+            parent[find(lid)] = find(other)
+    groups: dict[int, set[int]] = {}
+    for lid in lanelets:
+        groups.setdefault(find(lid), set()).add(lid)
+
+    def length(ids):
+        return sum(
+            float(np.linalg.norm(np.diff(lanelets[i].center_vertices, axis=0), axis=1).sum())
+            for i in ids
+        )
+
+    ordered = sorted(groups.values(), key=lambda g: (-length(g), min(g)))
+    main = ordered[0]
+    pts, dirs = map(np.concatenate, zip(*(_directions(lanelets[i]) for i in sorted(main))))
+    same, other = set(main), set()
+    for g in ordered[1:]:
+        p, d = map(np.concatenate, zip(*(_directions(lanelets[i]) for i in sorted(g))))
+        near = np.argmin(np.linalg.norm(p[:, None] - pts[None], axis=-1), axis=1)
+        (same if float(np.mean(np.sum(d * dirs[near], axis=1))) > 0 else other).update(g)
+    return [same, other] if other else [same]
+
+
 # --------------------------------------------------------------------------- vehicles
 
 
@@ -327,41 +448,119 @@ def _states(obstacle, where: str) -> dict[str, np.ndarray]:
     return rec
 
 
-def _vehicle_table(scenario, frame: RoadFrame, number: dict[int, int], where: str) -> pd.DataFrame:
-    """One row per (vehicle, frame): road-frame front-centre states and lane."""
-    parts = []
+def _samples(scenario, where: str, offset: int = 0) -> dict[int, dict]:
+    """Every vehicle's recorded states (:func:`_states`), with ``t`` the recording's time (s)
+    of each: ``(offset + time step) * timeStepSize``."""
+    out = {}
     for ob in sorted(scenario.dynamic_obstacles, key=lambda o: o.obstacle_id):
         r = _states(ob, where)
-        c, s_ = np.cos(r["theta"]), np.sin(r["theta"])
-        ahead = r["length"] / 2 - r["shift"]  # from the state's position to the front centre
-        front = np.stack([r["px"] + ahead * c, r["py"] + ahead * s_], -1)
-        x, y, _ = frame.project(front)
-        psi, kappa = frame.heading_at(y), frame.curvature_at(y)
-        dpsi = np.angle(np.exp(1j * (r["theta"] - psi)))
-        vx = r["v"] * np.sin(-dpsi)
-        vy = r["v"] * np.cos(dpsi) / np.clip(1.0 + kappa * x, 0.5, 2.0)
-        hits = scenario.lanelet_network.find_lanelet_by_position(list(front))
-        lane = np.array([min((number[h] for h in hs if h in number), default=-1) for hs in hits])
-        parts.append(
-            pd.DataFrame(
-                {
-                    "vid": ob.obstacle_id,
-                    "frame": r["step"],
-                    "x": x,
-                    "y": y,
-                    "vx": vx,
-                    "vy": vy,
-                    "ax": causal_diff(vx),
-                    "ay": r["acc"] * np.cos(dpsi),
-                    "length": r["length"],
-                    "width": r["width"],
-                    "lane": lane,
-                }
+        r["t"] = (r["step"] + offset) * float(scenario.dt)
+        out[ob.obstacle_id] = r
+    return out
+
+
+def _merge_samples(parts: list[dict]) -> dict[int, dict]:
+    """One vehicle's states from several windows of a recording, in time order, each instant
+    once (vehicle ids persist across the windows of a recording)."""
+    out: dict[int, dict] = {}
+    for part in parts:
+        for vid, r in part.items():
+            if vid not in out:
+                out[vid] = dict(r)
+                continue
+            o = out[vid]
+            keep = ~np.isin(np.round(r["t"], 6), np.round(o["t"], 6))
+            for k, v in r.items():
+                if isinstance(v, np.ndarray) and len(v) == len(r["t"]):
+                    o[k] = np.concatenate([o[k], v[keep]])
+            order = np.argsort(o["t"], kind="stable")
+            for k, v in list(o.items()):
+                if isinstance(v, np.ndarray) and len(v) == len(order):
+                    o[k] = v[order]
+    return out
+
+
+def orientation_offset(samples: dict, min_speed: float = 2.0) -> float:
+    """The recording's constant offset (rad) of the direction of motion from the recorded
+    orientation: the median over every pair of consecutive states of a vehicle moving faster
+    than ``min_speed``. A file whose orientations were measured in another map projection than
+    its positions (MONA: about -1.9 deg, the meridian convergence between UTM zone 32 and the
+    site's own transverse Mercator) shows it as a steady sideways drift of 0.5 m/s at 16 m/s."""
+    out = []
+    for r in samples.values():
+        if len(r["t"]) < 2:
+            continue
+        d = np.diff(np.stack([r["px"], r["py"]], -1), axis=0)
+        dt = np.diff(r["t"])
+        fast = (np.linalg.norm(d, axis=1) / dt > min_speed) & (np.diff(r["t"]) > 0)
+        heading = np.arctan2(d[:, 1], d[:, 0])
+        out.append(np.angle(np.exp(1j * (heading - r["theta"][:-1])))[fast])
+    diffs = np.concatenate(out) if out else np.zeros(0)
+    return float(np.median(diffs)) if len(diffs) else 0.0
+
+
+def _tracks_on_map(samples: dict, network, dt: float) -> list[dict]:
+    """Each vehicle's contiguous runs resampled to the project's frames
+    (:func:`resample_causal`), with their front centres and the lanelets under them."""
+    out = []
+    for vid in sorted(samples):
+        r = samples[vid]
+        t = r["t"]
+        cut = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1  # a vehicle missing from a window
+        for a, b in zip(np.r_[0, cut], np.r_[cut, len(t)], strict=True):
+            frames, st = resample_causal(
+                t[a:b], {k: r[k][a:b] for k in ("px", "py", "theta", "v", "acc")}
             )
-        )
+            length, width = float(r["length"][a]), float(r["width"][a])
+            c, s_ = np.cos(st["theta"]), np.sin(st["theta"])
+            ahead = length / 2 - r["shift"]  # from the state's position to the front centre
+            front = np.stack([st["px"] + ahead * c, st["py"] + ahead * s_], -1)
+            hits = network.find_lanelet_by_position(list(front))
+            out.append(dict(vid=vid, frame=frames, front=front, hits=hits, length=length,
+                            width=width, **st))  # fmt: skip
+    return out
+
+
+def _lanes_on(track: dict, road) -> np.ndarray:
+    """The lane number of each frame of a track on ``road`` (-1: not on its lanelets)."""
+    return np.array(
+        [min((road.number[h] for h in hs if h in road.number), default=-1) for hs in track["hits"]]
+    )
+
+
+_TABLE = ("vid", "frame", "x", "y", "vx", "vy", "ax", "ay", "length", "width", "lane")
+
+
+def _road_table(tracks: list[dict], road, owner: list[int], index: int) -> pd.DataFrame:
+    """One row per (vehicle, frame) of the tracks that ``owner`` gives to road ``index``:
+    road-frame front-centre states and lane."""
+    parts = []
+    for tr, own in zip(tracks, owner, strict=True):
+        if own != index:
+            continue
+        lane = _lanes_on(tr, road)
+        x, y, _ = road.frame.project(tr["front"])
+        psi, kappa = road.frame.heading_at(y), road.frame.curvature_at(y)
+        dpsi = np.angle(np.exp(1j * (tr["theta"] - psi)))
+        vx = tr["v"] * np.sin(-dpsi)
+        vy = tr["v"] * np.cos(dpsi) / np.clip(1.0 + kappa * x, 0.5, 2.0)
+        n = len(x)
+        cols = (tr["vid"], tr["frame"], x, y, vx, vy, causal_diff(vx), tr["acc"] * np.cos(dpsi),
+                np.full(n, tr["length"]), np.full(n, tr["width"]), lane)  # fmt: skip
+        parts.append(pd.DataFrame(dict(zip(_TABLE, cols, strict=True))))
     if not parts:
-        raise SchemaError(f"{where}: no dynamicObstacle (no vehicle) in the file")
+        return pd.DataFrame({c: [] for c in _TABLE})
     return pd.concat(parts, ignore_index=True)
+
+
+def _owners(tracks: list[dict], roads: list) -> list[int]:
+    """The road (carriageway) of each track: the one whose lanelets hold most of its frames;
+    a track on no lanelet goes with the main road (and is reported off the lanes there)."""
+    out = []
+    for tr in tracks:
+        on = [int((_lanes_on(tr, r) >= 0).sum()) for r in roads]
+        out.append(int(np.argmax(on)) if max(on) > 0 else 0)
+    return out
 
 
 def _velocity_check(tab: pd.DataFrame) -> dict:
@@ -469,39 +668,47 @@ def _open(path: Path):
             f"{path}: not a readable CommonRoad file ({type(e).__name__}: {e})"
         ) from e
     dt = float(getattr(scenario, "dt", DT) or 0.0)
-    if abs(dt - DT) > 1e-9:
-        raise SchemaError(
-            f'{path}: <commonRoad timeStepSize="{dt}">: the project\'s frames are {DT} s; '
-            "resample the scenario first"
-        )
+    if not (0.0 < dt <= 1.0):
+        raise SchemaError(f'{path}: <commonRoad timeStepSize="{dt}">: expected 0 < step <= 1 s')
     return scenario
 
 
 @dataclass
 class _Road:
+    """One carriageway: its lanes, numbered from its own left, and its road frame."""
+
     number: dict  # lanelet id -> lane number
     kinds: dict  # "main", "auxiliary", "ramp" -> lane numbers
     frame: RoadFrame
     site: str
     width: float  # median width of the main lanes, m
+    name: str = ""  # "" for the main carriageway, "-opposite" for the other
 
 
-def _road(scenario, main_lanes, where: str) -> _Road:
+def _road(scenario, main_lanes, where: str) -> list[_Road]:
+    """The carriageways of a file's map (:func:`carriageways`), the main one first."""
     bench = str(scenario.scenario_id).upper()
     site = "us101" if "US101" in bench else "i80" if "I80" in bench else "default"
     lanes_main = main_lanes or (MAIN_LANES[site] if site != "default" else None)
     net = scenario.lanelet_network
-    try:
-        number, kinds = lane_numbers(net, lanes_main)
-    except SchemaError as e:
-        raise SchemaError(f"{where}: {e}") from None
-    widths = [
-        float(np.median(np.linalg.norm(ll.left_vertices - ll.right_vertices, axis=1)))
-        for ll in net.lanelets
-        if number[ll.lanelet_id] in kinds["main"]
-    ]
-    width = float(np.median(widths)) if widths else LANE_WIDTH
-    return _Road(number, kinds, RoadFrame(_reference_line(net, number)), site, width)
+    if not net.lanelets:
+        raise SchemaError(f"{where}: the lanelet network is empty (no <lanelet> element)")
+    roads = []
+    for i, ids in enumerate(carriageways(net)):
+        sub = _Subnetwork(net, ids)
+        try:
+            number, kinds = lane_numbers(sub, lanes_main)
+        except SchemaError as e:
+            raise SchemaError(f"{where}: {e}") from None
+        widths = [
+            float(np.median(np.linalg.norm(ll.left_vertices - ll.right_vertices, axis=1)))
+            for ll in sub.lanelets
+            if number[ll.lanelet_id] in kinds["main"]
+        ]
+        width = float(np.median(widths)) if widths else LANE_WIDTH
+        frame = RoadFrame(_reference_line(sub, number))
+        roads.append(_Road(number, kinds, frame, site, width, "" if i == 0 else "-opposite"))
+    return roads
 
 
 def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, report):
@@ -515,7 +722,8 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
     by_frame = rows_by_frame(rec["frame"])
     aux = set(road.kinds["auxiliary"])
     driving = list(set(road.kinds["main"]) | aux)
-    starts = np.flatnonzero(np.r_[True, rec["vid"][1:] != rec["vid"][:-1]])
+    new_run = (rec["vid"][1:] != rec["vid"][:-1]) | (np.diff(rec["frame"]) != 1)
+    starts = np.flatnonzero(np.r_[True, new_run])
     stops = np.r_[starts[1:], len(tab)]
     tracks, rows = [], []
     for a, b in zip(starts, stops, strict=True):
@@ -546,11 +754,83 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
                     n_lanes=len(road.kinds["main"]),
                     recording=meta["file"],
                     map=meta["map"],
+                    block=_block(meta, rec["frame"][a + lo], rec["frame"][a + hi - 1]),
                     ego_vehicle_id=v,
                     reference_frame_id=ref,
                 )
             )
     return tracks, rows
+
+
+def _block(meta: dict, first: int, last: int) -> str:
+    """The split block of a scenario whose ego frames run ``first``..``last``: its map, or in a
+    stitched recording the block of consecutive windows holding all of them ("" when they
+    cross from one block into the next: :func:`read_commonroad` leaves such a scenario out)."""
+    size = meta.get("block_frames")
+    if not size:
+        return meta["map"]
+    b0, b1 = int(first) // size, int(last) // size
+    return f"{meta['map']}-b{b0}" if b0 == b1 else ""
+
+
+def _window(scenario) -> int | None:
+    """The first time step, on the recording's clock, of a file that is one window of a
+    longer recording (a benchmark id ending ``_<first>_T-<last>`` whose own steps 0..n end at
+    ``last``, as MONA's: ``C-DEU_MONAWest-2_80_T-159``); None for any other file."""
+    m = re.search(r"_(\d+)_T-(\d+)$", str(scenario.scenario_id))
+    if not m or not scenario.dynamic_obstacles:
+        return None
+    first, last = int(m.group(1)), int(m.group(2))
+    if last <= first:
+        return None
+    start = last - (_n_steps(scenario) - 1)
+    return start if abs(start - first) <= 1 else None
+
+
+def _map_id(scenario) -> str:
+    sid = scenario.scenario_id
+    return f"{sid.country_id}_{sid.map_name}-{sid.map_id}"
+
+
+def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block_s, report):
+    """Tracks, scenario rows and velocity checks of one recording: one file, or consecutive
+    windows of one map stitched by vehicle id (``items``: (path, scenario, first step))."""
+    path0, sc0, _ = items[0]
+    where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
+    roads = _road(sc0, main_lanes, where)
+    samples = _merge_samples([_samples(sc, str(p), off) for p, sc, off in items])
+    offset = orientation_offset(samples)
+    if abs(offset) > np.radians(ORIENTATION_TOLERANCE_DEG):  # orientations turned to the motion
+        for r in samples.values():
+            r["theta"] = r["theta"] + offset
+        report.orientation_offsets_deg[str(sc0.scenario_id)] = round(float(np.degrees(offset)), 3)
+    dt = float(sc0.dt)
+    tracks_map = _tracks_on_map(samples, sc0.lanelet_network, dt)
+    owner = _owners(tracks_map, roads)
+    report.files += len(items)
+    report.vehicles += len(samples)
+    if len(items) > 1:
+        report.stitched_windows += len(items)
+    sid = sc0.scenario_id
+    stay = int(round(min_stay_s / DT))
+    min_len = int(round(min_track_s / DT)) + 1
+    tracks, rows, checks = [], [], []
+    for i, road in enumerate(roads):
+        tab = _road_table(tracks_map, road, owner, i)
+        if not len(tab):
+            continue
+        meta = {
+            "bench": f"{sid}{road.name}",
+            "file": path0.name if len(items) == 1 else f"{path0.name}..{items[-1][0].name}",
+            "map": _map_id(sc0) + road.name,
+            "block_frames": int(round(block_s / DT)) if len(items) > 1 else None,
+        }
+        report.lanes[meta["bench"]] = road.kinds
+        tr, ro = _file_scenarios(tab, road, meta, stay, min_len, max_range, report)
+        tracks += tr
+        rows += ro
+        checks.append(_velocity_check(tab))
+    return tracks, rows, checks
 
 
 def read_commonroad_file(
@@ -561,29 +841,75 @@ def read_commonroad_file(
     max_range: float = 150.0,
     report: CommonRoadReport | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """Tracks, scenario rows and the velocity check of one CommonRoad file (no split)."""
+    """Tracks, scenario rows and the velocity check of one CommonRoad file (no split, no
+    stitching)."""
     path = Path(path)
     report = report if report is not None else CommonRoadReport()
-    scenario = _open(path)
-    road = _road(scenario, main_lanes, str(path))
-    tab = _vehicle_table(scenario, road.frame, road.number, str(path))
-    sid = scenario.scenario_id
-    report.files += 1
-    report.vehicles += int(tab["vid"].nunique())
-    report.lanes[str(sid)] = road.kinds
-    meta = {
-        "bench": str(sid),
-        "file": path.name,
-        "map": f"{sid.country_id}_{sid.map_name}-{sid.map_id}",
-    }
-    stay = int(round(min_stay_s / DT))
-    min_len = int(round(min_track_s / DT)) + 1
-    tracks, rows = _file_scenarios(tab, road, meta, stay, min_len, max_range, report)
+    items = [(path, _open(path), 0)]
+    tracks, rows, checks = _read_recording(
+        items, main_lanes, min_track_s, min_stay_s, max_range, 0.0, report
+    )
     return (
         pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame(),
         pd.DataFrame(rows),
-        _velocity_check(tab),
+        _sum_checks(checks),
     )
+
+
+def _recordings(files: list[Path], stitch: bool, progress: bool) -> list[list]:
+    """The files opened and grouped into recordings: runs of consecutive windows of one map
+    and lanelet network (:func:`_window`) when ``stitch``, every other file alone."""
+    from tqdm.auto import tqdm
+
+    alone, windows = [], {}
+    for f in tqdm(files, disable=not progress, desc="commonroad files"):
+        sc = _open(f)
+        start = _window(sc) if stitch else None
+        if start is None:
+            alone.append([(f, sc, 0)])
+            continue
+        net = tuple(sorted(ll.lanelet_id for ll in sc.lanelet_network.lanelets))
+        windows.setdefault((_map_id(sc), net, float(sc.dt)), []).append((f, sc, start))
+    out = []
+    for items in windows.values():
+        items.sort(key=lambda it: it[2])
+        run = [items[0]]
+        for it in items[1:]:
+            prev_last = run[-1][2] + _n_steps(run[-1][1]) - 1
+            if it[2] == prev_last + 1:
+                run.append(it)
+            else:
+                out.append(run)
+                run = [it]
+        out.append(run)
+    return alone + out
+
+
+def _n_steps(scenario) -> int:
+    """Time steps of a file: one more than the last state's."""
+    last = 0
+    for ob in scenario.dynamic_obstacles:
+        traj = getattr(getattr(ob, "prediction", None), "trajectory", None)
+        states = [ob.initial_state, *(traj.state_list if traj is not None else [])]
+        last = max(last, *(int(st.time_step) for st in states))
+    return last + 1
+
+
+def _sum_checks(checks: list[dict]) -> dict:
+    """The velocity checks of several tables as one (weighted by their frame pairs)."""
+    n = sum(c["pairs"] for c in checks)
+    out = {
+        k: float(np.sqrt(sum(c[k] ** 2 * c["pairs"] for c in checks) / max(n, 1)))
+        for k in ("rms_vx", "rms_vy")
+    }
+    out.update(
+        {
+            k: float(sum(c[k] * c["pairs"] for c in checks) / max(n, 1))
+            for k in ("mean_vx", "mean_vy")
+        }
+    )
+    out["pairs"] = n
+    return out
 
 
 def read_commonroad(
@@ -595,56 +921,64 @@ def read_commonroad(
     split_seed: int | None = 0,
     split_fractions=(0.6, 0.2, 0.2),
     progress: bool = False,
+    stitch: bool = True,
+    block_s: float = 48.0,
 ) -> tuple[ScenarioSet, CommonRoadReport]:
     """Read a CommonRoad file or a folder of them into one scenario set (schema version 2).
 
-    ``split_seed`` assigns train/val/test per map id (``None``: no split). Returns the set and
-    a :class:`CommonRoadReport`.
+    Any ``timeStepSize`` is read, resampled causally to the project's 0.1 s frames
+    (:func:`resample_causal`). With ``stitch``, consecutive windows of one recording (MONA's
+    16 s files) are joined by vehicle id, so tracks run across them; their scenarios are cut
+    into blocks of ``block_s`` seconds of the recording, and a scenario whose ego track crosses
+    from one block into the next is left out (counted), so that no moment of traffic is in two
+    blocks. ``split_seed`` assigns train/val/test per block (a map, for files read alone),
+    stratified by lane changes (``None``: no split). Returns the set and a
+    :class:`CommonRoadReport`.
     """
-    from tqdm.auto import tqdm
-
     files = commonroad_files(path)
     report = CommonRoadReport()
     tracks, rows, checks = [], [], []
-    for f in tqdm(files, disable=not progress, desc="commonroad files"):
-        tr, sc, chk = read_commonroad_file(
-            f, main_lanes, min_track_s, min_stay_s, max_range, report
+    for items in _recordings(files, stitch, progress):
+        tr, ro, ch = _read_recording(
+            items, main_lanes, min_track_s, min_stay_s, max_range, block_s, report
         )
-        if len(sc):
-            tracks.append(tr)
-            rows.append(sc)
-        checks.append(chk)
+        tracks += tr
+        rows += ro
+        checks += ch
     if not rows:
         raise SchemaError(
             f"{path}: no vehicle with a usable piece of at least {min_track_s} s on the lanes "
             f"(vehicles {report.vehicles}, too short {report.pieces_too_short}, unstable changes "
             f"{report.skipped_unstable})"
         )
-    n = sum(c["pairs"] for c in checks)
-    report.velocity_check = {
-        k: float(np.sqrt(sum(c[k] ** 2 * c["pairs"] for c in checks) / max(n, 1)))
-        for k in ("rms_vx", "rms_vy")
-    }
-    report.velocity_check.update(
-        {
-            k: float(sum(c[k] * c["pairs"] for c in checks) / max(n, 1))
-            for k in ("mean_vx", "mean_vy")
-        }
-    )
-    report.velocity_check["pairs"] = n
+    report.velocity_check = _sum_checks(checks)
+    scen = pd.DataFrame(rows)
+    across = scen["block"] == ""
+    report.across_blocks = int(across.sum())
+    report.lane_changes_across_blocks = int((across & (scen["kind"] != "keep")).sum())
+    tr_all = pd.concat(tracks, ignore_index=True)
+    if across.any():
+        gone = set(scen.loc[across, "scenario_id"])
+        scen = scen[~across].reset_index(drop=True)
+        tr_all = tr_all[~tr_all["scenario_id"].isin(gone)].reset_index(drop=True)
     meta = {
         "reader": "commonroad",
         "file": str(path),
         "report": report.as_dict(),
         "road_frame": (
-            "curvilinear along lane 1's left bound (0.5 m resampling, 2 m Gaussian smoothing); "
-            "x right of it, y arc length; front centres"
+            "curvilinear along lane 1's left bound of each carriageway (0.5 m resampling, 2 m "
+            "Gaussian smoothing); x right of it, y arc length; front centres; frames resampled "
+            "causally to 0.1 s"
         ),
-        "settings": {"min_track_s": min_track_s, "min_stay_s": min_stay_s, "max_range": max_range},
+        "settings": {
+            "min_track_s": min_track_s,
+            "min_stay_s": min_stay_s,
+            "max_range": max_range,
+            "stitch": stitch,
+            "block_s": block_s,
+        },
     }
-    sset = ScenarioSet(
-        pd.concat(tracks, ignore_index=True), pd.concat(rows, ignore_index=True), meta, str(path)
-    )
+    sset = ScenarioSet(tr_all, scen, meta, str(path))
     if split_seed is not None:
-        sset = sset.with_split(split_fractions, seed=split_seed, group="map", stratify=True)
+        sset = sset.with_split(split_fractions, seed=split_seed, group="block", stratify=True)
     return sset, report

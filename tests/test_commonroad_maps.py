@@ -1,0 +1,141 @@
+"""The CommonRoad reader on real-map features, on files written here with ``commonroad-io``:
+other frame rates (resampled causally), two carriageways, a lane that ends, a lane segment
+without adjacency links, windows of one recording stitched by vehicle id, and orientations
+measured in another projection than the positions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("commonroad")
+
+from commonroad_fixtures import Road, change_x, const, line, write_scenario  # noqa: E402
+
+from arnp_pyro.data.commonroad import read_commonroad, resample_causal  # noqa: E402
+
+W = 3.5
+
+
+def _linear(t, rec, dt_out=0.1):
+    """A mutant: linear interpolation between recorded states (reads the next one)."""
+    frames = np.arange(int(np.ceil(t[0] / dt_out - 1e-6)), int(np.floor(t[-1] / dt_out + 1e-6)) + 1)
+    return frames, {k: np.interp(frames * dt_out, t, rec[k]) for k in rec}
+
+
+@pytest.mark.parametrize("fn", [resample_causal, _linear])
+def test_resampling_to_the_project_frames_is_causal(fn):
+    """A recorded state after T moves no resampled frame at or before T; frames on recorded
+    instants are those states. The linear interpolation, which reads the next state, fails."""
+    t = np.arange(0, 30) * 0.2  # 5 Hz
+    rec = {
+        "px": 3.0 * t + 0.1 * t**2,
+        "py": np.sin(t),
+        "theta": np.full_like(t, 0.1),
+        "v": 3.0 + 0.2 * t,
+        "acc": np.full_like(t, 0.2),
+    }
+    later = {k: v.copy() for k, v in rec.items()}
+    T = 2.1  # a frame between two recorded states
+    for k in later:
+        later[k][t > T + 1e-9] += 1.0
+    f1, a = fn(t, rec)
+    f2, b = fn(t, later)
+    assert np.array_equal(f1, f2) and f1[0] == 0 and f1[-1] == 58
+    upto = f1 * 0.1 <= T + 1e-9
+    same = all(np.array_equal(a[k][upto], b[k][upto]) for k in rec)
+    assert same == (fn is resample_causal)
+    if fn is resample_causal:
+        on = f1 % 2 == 0  # recorded instants
+        assert np.allclose(a["px"][on], rec["px"]) and np.allclose(a["v"][on], rec["v"])
+        assert not np.allclose(a["px"][upto], b["px"][upto] + 1.0)  # nothing moved before T
+
+
+def _scenario(sset, vid):
+    sc = sset.scenarios
+    return sc[sc["ego_vehicle_id"] == vid].iloc[0]
+
+
+def test_two_carriageways_are_kept_apart(tmp_path):
+    """A vehicle on the other carriageway, beside the ego, is no neighbour of it; it is an ego
+    of its own carriageway, its lanes numbered from that carriageway's left and its road
+    coordinate growing the way it drives."""
+    road = Road(n_lanes=2, opposite=2, length=300.0)
+    cars = [
+        {"id": 1, "steps": np.arange(0, 101), "x": const(0.5 * W), "y": line(60.0, 15.0)},
+        {"id": 2, "steps": np.arange(0, 101), "x": const(1.5 * W), "y": line(70.0, 15.0)},
+        {"id": 3, "steps": np.arange(0, 101), "x": const(-2.0 - 0.5 * W), "y": line(220.0, -15.0)},
+    ]  # fmt: skip
+    sset, rep = read_commonroad(write_scenario(tmp_path / "two.xml", road, cars), split_seed=None)
+    assert set(rep.lanes) == {"DEU_Test-1_1_T-1", "DEU_Test-1_1_T-1-opposite"}
+    ego = _scenario(sset, 1)
+    agents = set(sset.tracks.loc[sset.tracks["scenario_id"] == ego["scenario_id"], "agent_id"])
+    assert agents == {1, 2}  # not vehicle 3, 2 m across the median from lane 1
+    other = _scenario(sset, 3)
+    assert {other["map"], ego["map"]} == {"DEU_Test-1", "DEU_Test-1-opposite"}
+    assert other["origin_lane"] == 1
+    tr = sset.tracks[(sset.tracks["scenario_id"] == other["scenario_id"]) & sset.tracks["is_ego"]]
+    assert np.allclose(tr["vy"], 15.0, atol=0.05) and np.all(np.diff(tr["y"]) > 0)
+    assert np.allclose(tr["x"], 0.5 * W, atol=0.05)  # the middle of its lane 1
+
+
+def test_a_lane_that_ends_and_a_segment_without_links(tmp_path):
+    """A merge from a lane that ends is a change to the next lane; a lane segment written
+    without adjacency links (MONA's maps have them) stays part of its lane, not a ramp."""
+    road = Road(n_lanes=3, length=400.0, ends={3: 2}, lone_segment=2)
+    cars = [  # 3 -> 2 before lane 3 ends at y = 200; a keep of lane 2 through segment 3
+        {"id": 1, "steps": np.arange(0, 101), "x": change_x(2.5 * W, 1.5 * W, 5.0),
+         "y": line(40.0, 20.0)},
+        {"id": 2, "steps": np.arange(0, 121), "x": const(1.5 * W), "y": line(20.0, 20.0)},
+    ]  # fmt: skip
+    sset, rep = read_commonroad(write_scenario(tmp_path / "ends.xml", road, cars), split_seed=None)
+    merge, keep = _scenario(sset, 1), _scenario(sset, 2)
+    assert (merge["kind"], merge["origin_lane"], merge["target_lane"]) == ("left", 3, 2)
+    assert (keep["kind"], keep["origin_lane"]) == ("keep", 2)
+    assert rep.lanes["DEU_Test-1_1_T-1"]["ramp"] == []
+
+
+def _windows(tmp_path, turn=0.0):
+    """Two consecutive 8 s windows at 5 Hz of one recording (ids persist): the ego changes
+    from lane 2 to lane 1 across the boundary, a vehicle keeps lane 3 throughout."""
+    road = Road(n_lanes=3, length=400.0)
+    cars = [
+        {"id": 1, "x": change_x(1.5 * W, 0.5 * W, 8.0, duration=3.0), "y": line(20.0, 20.0)},
+        {"id": 2, "x": const(2.5 * W), "y": line(40.0, 19.0)},
+    ]
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    for first, name in ((0, "DEU_Test-1_1_T-39"), (40, "DEU_Test-1_40_T-79")):
+        vs = [dict(c, steps=np.arange(0, 40)) for c in cars]
+        write_scenario(folder / f"{name}.xml", road, vs, name, dt=0.2, t0_step=first, turn=turn)
+    return folder, road
+
+
+def test_windows_of_a_recording_are_stitched_at_the_project_rate(tmp_path):
+    folder, road = _windows(tmp_path)
+    sset, rep = read_commonroad(folder, split_seed=None)
+    assert rep.files == 2 and rep.stitched_windows == 2 and rep.vehicles == 2
+    ego = _scenario(sset, 1)
+    assert ego["kind"] == "left"
+    tr = sset.tracks[(sset.tracks["scenario_id"] == ego["scenario_id"]) & sset.tracks["is_ego"]]
+    assert len(tr) == 159 and np.all(np.diff(tr["frame"]) == 1)  # 0 .. 15.8 s at 0.1 s
+    on = tr["frame"].to_numpy() % 2 == 0  # recorded instants: the true front centre
+    t = tr["frame"].to_numpy()[on] * 0.1
+    assert np.allclose(tr["y"].to_numpy()[on], 20.0 + 20.0 * t, atol=1e-3)
+    x_true = change_x(1.5 * W, 0.5 * W, 8.0, duration=3.0)(t)
+    assert np.allclose(tr["x"].to_numpy()[on], x_true, atol=1e-3)
+    alone, rep1 = read_commonroad(folder, split_seed=None, stitch=False)
+    assert rep1.stitched_windows == 0
+    assert "left" not in set(alone.scenarios["kind"])  # 8 s windows cut the change apart
+
+
+def test_orientations_of_another_projection_are_turned_to_the_motion(tmp_path):
+    """Orientations 1.9 deg off the direction of motion (MONA's) would read as a sideways
+    speed of 0.66 m/s at 20 m/s; the reader measures the offset and turns them back."""
+    folder, _ = _windows(tmp_path, turn=np.radians(-1.9))
+    sset, rep = read_commonroad(folder, split_seed=None)
+    (off,) = rep.orientation_offsets_deg.values()
+    assert off == pytest.approx(1.9, abs=0.05)
+    keep = _scenario(sset, 2)
+    tr = sset.tracks[(sset.tracks["scenario_id"] == keep["scenario_id"]) & sset.tracks["is_ego"]]
+    assert np.abs(tr["vx"]).max() < 0.05 and np.allclose(tr["x"], 2.5 * W, atol=0.01)
