@@ -48,8 +48,8 @@ def detect_format(path) -> str:
             return "scenarios"
         if list(p.glob("*.csv")):
             return "kinematics"
-        if any(is_commonroad_file(f) for f in p.glob("*.xml")):
-            return "commonroad"
+        if any(is_commonroad_file(f) for f in p.rglob("*.xml")):
+            return "commonroad"  # in the folder or its subfolders (MONA's East/, West/)
         raise SchemaError(
             f"{p}: a folder, but neither a scenario set (tracks.parquet, scenarios.parquet), "
             "a folder of ego-kinematics CSV files nor a folder of CommonRoad XML files"
