@@ -48,6 +48,7 @@ Errors name the file and the XML element (``dynamicObstacle id=...``, ``lanelet 
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import warnings
@@ -660,9 +661,16 @@ def _open(path: Path):
     """The ``Scenario`` of a CommonRoad file, its time step checked."""
     Reader = _reader()
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            scenario, _ = Reader(str(path)).open()
+        # commonroad-io logs a warning per deprecated successor tag (MONA's files): kept quiet
+        log = logging.getLogger("commonroad")
+        level = log.level
+        log.setLevel(logging.ERROR)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                scenario, _ = Reader(str(path)).open()
+        finally:
+            log.setLevel(level)
     except Exception as e:
         raise SchemaError(
             f"{path}: not a readable CommonRoad file ({type(e).__name__}: {e})"
