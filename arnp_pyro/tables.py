@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["markdown_table", "num", "signed", "mean_sd", "interval", "diff_ci"]
+__all__ = ["markdown_table", "paired_table", "num", "signed", "mean_sd", "interval", "diff_ci"]
 
 MISSING = "—"
 
@@ -61,3 +61,14 @@ def markdown_table(header, rows) -> list[str]:
             raise ValueError(f"a row of {len(cells)} cells under {len(header)} columns: {cells}")
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def paired_table(pb: dict, difference: str = "difference") -> list[str]:
+    """The lines of a table of paired comparisons by horizon: ``{h: {"against", "difference",
+    "ci95", "n_scenarios"}}``, as :func:`arnp_pyro.inference.compare.paired_bootstrap` gives."""
+    rows = [
+        [f"{h} s", v["against"], signed(v["difference"]), interval(v["ci95"], sign=True),
+         v["n_scenarios"]]
+        for h, v in pb.items()
+    ]  # fmt: skip
+    return markdown_table(("horizon", "against", difference, "95 % interval", "scenarios"), rows)

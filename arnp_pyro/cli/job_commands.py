@@ -302,6 +302,14 @@ def _add_jobs(sub) -> None:
         p.set_defaults(func=func, fields=fields)
 
 
+def _add_sampling(p, samples: int) -> None:
+    """The options of prediction: samples, seed and device."""
+    p.add_argument("--num-samples", "--samples", type=_range(int, 1, 100_000), default=samples,
+                   help="predictive samples per forecast")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+
+
 def _add_evaluate_predict(sub) -> None:
     from arnp_pyro.experiments.common import JobSettings
 
@@ -313,15 +321,7 @@ def _add_evaluate_predict(sub) -> None:
     ev.add_argument("--data", required=True, help="any readable data set")
     ev.add_argument("--out", required=True, help="output folder")
     ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
-    ev.add_argument(
-        "--num-samples",
-        "--samples",
-        type=_range(int, 1, 100_000),
-        default=samples,
-        help="predictive samples per forecast",
-    )
-    ev.add_argument("--seed", type=int, default=0, help="sampling seed")
-    ev.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    _add_sampling(ev, samples)
     ev.set_defaults(func=cmd_evaluate)
 
     pr = sub.add_parser("predict", help="predict with a trained run", formatter_class=HelpFormatter)
@@ -329,15 +329,7 @@ def _add_evaluate_predict(sub) -> None:
     pr.add_argument("--data", help="data set (default: the run's own data, test split)")
     pr.add_argument("--split", default="test", help="split to predict ('all' for every scenario)")
     pr.add_argument("--out", required=True, help="Parquet file of predictions")
-    pr.add_argument(
-        "--num-samples",
-        "--samples",
-        type=_range(int, 1, 100_000),
-        default=samples,
-        help="predictive samples per forecast",
-    )
-    pr.add_argument("--seed", type=int, default=0, help="sampling seed")
-    pr.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    _add_sampling(pr, samples)
     pr.set_defaults(func=cmd_predict)
 
 

@@ -125,28 +125,6 @@ POS_FLOAT = _range(float, 1e-12)
 
 
 def _model_names() -> list[str]:
-    from .models import REGISTRY
-
-    return sorted(REGISTRY)
-
-
-def _model_list(text: str) -> tuple:
-    """An argparse type: comma-separated registry names, refused up front when one is unknown."""
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in _model_names()]
-    if not names or unknown:
-        raise argparse.ArgumentTypeError(
-            f"unknown model(s) {unknown or [text]}; known: {', '.join(_model_names())}"
-        )
-    return names
-
-
-POS_INT = _range(int, 1)
-NONNEG_INT = _range(int, 0)
-POS_FLOAT = _range(float, 1e-12)
-
-
-def _model_names() -> list[str]:
     from arnp_pyro.models import REGISTRY
 
     return sorted(REGISTRY)

@@ -7,7 +7,7 @@ import json
 
 from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.inference.intent import intent_lines
-from arnp_pyro.tables import diff_ci, interval, markdown_table, num
+from arnp_pyro.tables import diff_ci, interval, markdown_table, num, paired_table
 
 __all__ = ["write_report", "GROUP_TITLES"]
 
@@ -40,18 +40,7 @@ def _has_training(r: dict) -> bool:
 
 
 def _paired_lines(pb: dict, intro: str) -> list[str]:
-    rows = [
-        (
-            f"{h} s",
-            v["against"],
-            f"{v['difference']:+.2f}",
-            interval(v["ci95"], sign=True),
-            v["n_scenarios"],
-        )
-        for h, v in pb.items()
-    ]
-    header = ("horizon", "against", "difference", "95 % interval", "scenarios")
-    return [intro, "", *markdown_table(header, rows), ""]
+    return [intro, "", *paired_table(pb), ""]
 
 
 def _preamble(metrics: dict, title: str) -> list[str]:

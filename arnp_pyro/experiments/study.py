@@ -44,7 +44,7 @@ from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, scores
 from arnp_pyro.inference.intent import intent_lines
 from arnp_pyro.inference.svi import FitConfig, fit_config_for
-from arnp_pyro.tables import interval, markdown_table, mean_sd, num
+from arnp_pyro.tables import markdown_table, mean_sd, num, paired_table
 
 from .common import (
     LEARNED_AND_FLOORS,
@@ -664,25 +664,9 @@ def _seeds_lines(doc: dict) -> list[str]:
     ]
     pb = doc.get("paired_bootstrap") or {}
     if pb:
-        rows = [
-            [
-                f"{h} s",
-                v["against"],
-                f"{v['difference']:+.2f}",
-                interval(v["ci95"], sign=True),
-                v["n_scenarios"],
-            ]
-            for h, v in pb.items()
-        ]
-        lines += [
-            "",
-            "ARNP minus the best other model (by mean over seeds), first seed, crossing "
-            "forecasts, paired bootstrap over test scenarios:",
-            "",
-            *markdown_table(
-                ("horizon", "against", "difference (m)", "95 % interval", "scenarios"), rows
-            ),
-        ]
+        lines += ["", "ARNP minus the best other model (by mean over seeds), first seed, crossing "
+                  "forecasts, paired bootstrap over test scenarios:", "",
+                  *paired_table(pb, "difference (m)")]  # fmt: skip
     return lines
 
 
