@@ -532,14 +532,14 @@ def _lanes_on(track: dict, road) -> np.ndarray:
 _TABLE = ("vid", "frame", "x", "y", "vx", "vy", "ax", "ay", "length", "width", "lane")
 
 
-def _road_table(tracks: list[dict], road, owner: list[int], index: int) -> pd.DataFrame:
+def _road_table(tracks: list[dict], road, owner: list[int], lanes: list, index: int):
     """One row per (vehicle, frame) of the tracks that ``owner`` gives to road ``index``:
-    road-frame front-centre states and lane."""
+    road-frame front-centre states and lane (``lanes``: each track's lanes on each road)."""
     parts = []
-    for tr, own in zip(tracks, owner, strict=True):
+    for tr, own, ln in zip(tracks, owner, lanes, strict=True):
         if own != index:
             continue
-        lane = _lanes_on(tr, road)
+        lane = ln[index]
         x, y, _ = road.frame.project(tr["front"])
         psi, kappa = road.frame.heading_at(y), road.frame.curvature_at(y)
         dpsi = np.angle(np.exp(1j * (tr["theta"] - psi)))
@@ -554,14 +554,17 @@ def _road_table(tracks: list[dict], road, owner: list[int], index: int) -> pd.Da
     return pd.concat(parts, ignore_index=True)
 
 
-def _owners(tracks: list[dict], roads: list) -> list[int]:
-    """The road (carriageway) of each track: the one whose lanelets hold most of its frames;
-    a track on no lanelet goes with the main road (and is reported off the lanes there)."""
-    out = []
+def _owners(tracks: list[dict], roads: list) -> tuple[list[int], list[list[np.ndarray]]]:
+    """The road (carriageway) of each track, the one whose lanelets hold most of its frames (a
+    track on no lanelet goes with the main road, and is reported off the lanes there), and each
+    track's lane numbers on every road."""
+    owner, lanes = [], []
     for tr in tracks:
-        on = [int((_lanes_on(tr, r) >= 0).sum()) for r in roads]
-        out.append(int(np.argmax(on)) if max(on) > 0 else 0)
-    return out
+        ln = [_lanes_on(tr, r) for r in roads]
+        on = [int((x >= 0).sum()) for x in ln]
+        owner.append(int(np.argmax(on)) if max(on) > 0 else 0)
+        lanes.append(ln)
+    return owner, lanes
 
 
 def _velocity_check(tab: pd.DataFrame) -> dict:
@@ -781,17 +784,18 @@ def _block(meta: dict, first: int, last: int) -> str:
     return f"{meta['map']}-b{b0}" if b0 == b1 else ""
 
 
-def _window(scenario) -> int | None:
+def _window(scenario, n_steps: int) -> int | None:
     """The first time step, on the recording's clock, of a file that is one window of a
     longer recording (a benchmark id ending ``_<first>_T-<last>`` whose own steps 0..n end at
-    ``last``, as MONA's: ``C-DEU_MONAWest-2_80_T-159``); None for any other file."""
+    ``last``, as MONA's: ``C-DEU_MONAWest-2_80_T-159``); None for any other file. ``n_steps``:
+    the file's time steps (:func:`_n_steps`)."""
     m = re.search(r"_(\d+)_T-(\d+)$", str(scenario.scenario_id))
     if not m or not scenario.dynamic_obstacles:
         return None
     first, last = int(m.group(1)), int(m.group(2))
     if last <= first:
         return None
-    start = last - (_n_steps(scenario) - 1)
+    start = last - (n_steps - 1)
     return start if abs(start - first) <= 1 else None
 
 
@@ -814,7 +818,7 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
         report.orientation_offsets_deg[str(sc0.scenario_id)] = round(float(np.degrees(offset)), 3)
     dt = float(sc0.dt)
     tracks_map = _tracks_on_map(samples, sc0.lanelet_network, dt)
-    owner = _owners(tracks_map, roads)
+    owner, lanes = _owners(tracks_map, roads)
     report.files += len(items)
     report.vehicles += len(samples)
     if len(items) > 1:
@@ -824,7 +828,7 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
     min_len = int(round(min_track_s / DT)) + 1
     tracks, rows, checks = [], [], []
     for i, road in enumerate(roads):
-        tab = _road_table(tracks_map, road, owner, i)
+        tab = _road_table(tracks_map, road, owner, lanes, i)
         if not len(tab):
             continue
         meta = {
@@ -872,25 +876,26 @@ def _recordings(files: list[Path], stitch: bool, progress: bool) -> list[list]:
     alone, windows = [], {}
     for f in tqdm(files, disable=not progress, desc="commonroad files"):
         sc = _open(f)
-        start = _window(sc) if stitch else None
+        n = _n_steps(sc) if stitch and sc.dynamic_obstacles else 0
+        start = _window(sc, n) if stitch else None
         if start is None:
             alone.append([(f, sc, 0)])
             continue
         net = tuple(sorted(ll.lanelet_id for ll in sc.lanelet_network.lanelets))
-        windows.setdefault((_map_id(sc), net, float(sc.dt)), []).append((f, sc, start))
+        windows.setdefault((_map_id(sc), net, float(sc.dt)), []).append((f, sc, start, n))
     out = []
     for items in windows.values():
         items.sort(key=lambda it: it[2])
         run = [items[0]]
         for it in items[1:]:
-            prev_last = run[-1][2] + _n_steps(run[-1][1]) - 1
+            prev_last = run[-1][2] + run[-1][3] - 1
             if it[2] == prev_last + 1:
                 run.append(it)
             else:
                 out.append(run)
                 run = [it]
         out.append(run)
-    return alone + out
+    return alone + [[it[:3] for it in run] for run in out]
 
 
 def _n_steps(scenario) -> int:
