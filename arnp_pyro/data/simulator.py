@@ -445,13 +445,13 @@ class _Fleet:
     bcomf: np.ndarray
     v0: np.ndarray  # desired speed
     weave: np.ndarray  # in-lane weaving amplitude
-    v_now: np.ndarray | None = None  # the speeds at the current step (set by the loop)
 
-    def idm(self, i, gap, dv, T=None, s0=None) -> float:
-        """The IDM acceleration of vehicle ``i`` (its own headway and gap unless given)."""
+    def idm(self, i, v, gap, dv, T=None, s0=None) -> float:
+        """The IDM acceleration of vehicle ``i`` at speeds ``v`` (its own headway and gap unless
+        given)."""
         T = self.T[i] if T is None else T
         s0 = self.s0[i] if s0 is None else s0
-        return _idm1(self.v_now[i], self.v0[i], T, s0, self.amax[i], self.bcomf[i], gap, dv)
+        return _idm1(v[i], self.v0[i], T, s0, self.amax[i], self.bcomf[i], gap, dv)
 
 
 @dataclass
@@ -631,14 +631,14 @@ def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, members, f, gap_f, tk
     courteous one opens a gap, an assertive one closes it for a while."""
     dv = v[f] - v[fl.ego]
     if d.started is not None:
-        a[f] = min(a[f], fl.idm(f, gap_f, dv))
+        a[f] = min(a[f], fl.idm(f, v, gap_f, dv))
     elif d.style == "courteous":
-        a[f] = min(a[f], fl.idm(f, gap_f, dv, T=0.5 * fl.T[f], s0=0.5 * fl.s0[f]))
+        a[f] = min(a[f], fl.idm(f, v, gap_f, dv, T=0.5 * fl.T[f], s0=0.5 * fl.s0[f]))
     elif d.style == "assertive" and tk < d.t_int + 5.0:
         ahead = members[y[members] > y[f]]
         if len(ahead):
             j = ahead[np.argmin(y[ahead])]
-            a[f] = fl.idm(f, y[j] - fl.length[j] - y[f], v[f] - v[j], T=0.6 * fl.T[f])
+            a[f] = fl.idm(f, v, y[j] - fl.length[j] - y[f], v[f] - v[j], T=0.6 * fl.T[f])
 
 
 def _gap_acceptance(cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_ego, wander_ego):
@@ -649,12 +649,12 @@ def _gap_acceptance(cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_e
     (lj, lgap, ldv), (f, gap_f) = _gaps_to_ego(fl, y, v, members)
     if f >= 0:
         _target_lane_follower(fl, d, a, y, v, members, f, gap_f, tk)
-    a_new = fl.idm(ego, lgap, ldv) if lj >= 0 else fl.amax[ego]
+    a_new = fl.idm(ego, v, lgap, ldv) if lj >= 0 else fl.amax[ego]
     if d.started is not None:
         a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
         return
     if f >= 0:
-        a_f_new, a_f_old = fl.idm(f, gap_f, v[f] - v[ego]), a[f]
+        a_f_new, a_f_old = fl.idm(f, v, gap_f, v[f] - v[ego]), a[f]
     else:
         a_f_new = a_f_old = 0.0
     b_eff = d.b_safe + 0.1 * (tk - d.t_int)
@@ -749,7 +749,6 @@ def simulate_world(
                 if not lat.abandon:
                     lane_now[ego] = lane_b
         # --- longitudinal accelerations
-        fl.v_now = v
         a = _lane_accelerations(fl, y, v, lane_now, prof_arr, k)
         if kind != "keep" and d.crossed is None and k * DT >= d.t_int:
             _gap_acceptance(cfg, lat, fl, d, a, y, v, in_target, k, xk[ego], wander[ego])
