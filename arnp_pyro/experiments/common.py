@@ -87,23 +87,27 @@ class JobSettings:
 
 
 def load_data(
-    data: str | None, n_scenarios: int, seed: int, cache_dir: Path | None = None
+    data: str | None,
+    n_scenarios: int,
+    seed: int,
+    cache_dir: Path | None = None,
+    regime: str = "i80",
 ) -> ScenarioSet:
-    """``data`` read from disk, or ``n_scenarios`` simulated with ``seed`` (cached in
-    ``cache_dir`` when given: evaluation sets are generated once); with a train/val/test split
-    by scenario when the set has none."""
+    """``data`` read from disk, or ``n_scenarios`` simulated with ``seed`` in the simulator's
+    ``regime`` (cached in ``cache_dir`` when given: evaluation sets are generated once); with a
+    train/val/test split by scenario when the set has none."""
     if data:
         sset = load_any(data)
     else:
         cache = (
-            Path(cache_dir) / f"sim-i80-v2-n{n_scenarios}-s{seed}"
+            Path(cache_dir) / f"sim-{regime}-v2-n{n_scenarios}-s{seed}"
             if cache_dir is not None
             else None
         )
         if cache is not None and cache.exists():
             sset = ScenarioSet.load(cache)
         else:
-            sset = simulate(n_scenarios=n_scenarios, seed=seed, progress=True)
+            sset = simulate(n_scenarios=n_scenarios, seed=seed, regime=regime, progress=True)
             if cache is not None:
                 sset.save(cache)
     if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arnp_pyro.data import ScenarioSet, load_any, simulate
+from arnp_pyro.data import ScenarioSet
 from arnp_pyro.data.schema import SchemaError
 from arnp_pyro.inference.evaluate import collect, scores
 from arnp_pyro.inference.svi import FitConfig
@@ -36,6 +36,7 @@ from .common import (
     fit_fields,
     job_fit_config,
     jsonable,
+    load_data,
     read_tuned,
     score_summary,
     task_sets,
@@ -119,18 +120,8 @@ def load_site(spec: str, cache: Path, n_sim: int, seed: int) -> ScenarioSet:
     """The scenarios of one site, split into train/val/test (simulated sets cached)."""
     check_site(spec)
     if spec.startswith("sim:"):
-        regime = spec[4:]
-        path = cache / f"sim-{regime}-v2-n{n_sim}-s{seed}"
-        if path.exists():
-            return ScenarioSet.load(path)
-        sset = simulate(n_scenarios=n_sim, seed=seed, regime=regime, progress=True)
-        sset = sset.with_split(seed=seed)
-        sset.save(path)
-        return sset
-    sset = load_any(spec)
-    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
-        sset = sset.with_split(seed=seed)
-    return sset
+        return load_data(None, n_sim, seed, cache, regime=spec[4:])
+    return load_data(spec, n_sim, seed)
 
 
 def _speeds(sset: ScenarioSet) -> dict:
