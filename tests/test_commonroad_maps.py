@@ -139,3 +139,60 @@ def test_orientations_of_another_projection_are_turned_to_the_motion(tmp_path):
     keep = _scenario(sset, 2)
     tr = sset.tracks[(sset.tracks["scenario_id"] == keep["scenario_id"]) & sset.tracks["is_ego"]]
     assert np.abs(tr["vx"]).max() < 0.05 and np.allclose(tr["x"], 2.5 * W, atol=0.01)
+
+
+def _long_recording(tmp_path):
+    """Four consecutive 8 s windows at 5 Hz (8 s to 40 s of a recording, ids persist): vehicle
+    1 changes 2 -> 1 at 12 s, vehicle 3 changes 1 -> 2 at 36 s, vehicle 4 (from 18 s) changes
+    3 -> 2 at 25 s, and vehicle 2 keeps lane 3 beside them all: with 16 s blocks it is in every
+    block."""
+    road = Road(n_lanes=3, length=900.0)
+    cars = [
+        (1, change_x(1.5 * W, 0.5 * W, 12.0, duration=3.0), line(-130.0, 20.0), 0.0),
+        (2, const(2.5 * W), line(-100.0, 20.0), 0.0),
+        (3, change_x(0.5 * W, 1.5 * W, 36.0, duration=3.0), line(-70.0, 20.0), 0.0),
+        (4, change_x(2.5 * W, 1.5 * W, 25.0, duration=3.0), line(50.0, 20.0), 18.0),
+    ]
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    for first in (40, 80, 120, 160):
+        name = f"DEU_Test-1_{first}_T-{first + 39}"
+        vs = []
+        for vid, x, y, t_in in cars:
+            steps = np.arange(40)[(first + np.arange(40)) * 0.2 >= t_in - 1e-9]
+            if len(steps):
+                vs.append({"id": vid, "x": x, "y": y, "steps": steps})
+        write_scenario(folder / f"{name}.xml", road, vs, name, dt=0.2, t0_step=first)
+    return folder
+
+
+def _vehicle_splits(sset):
+    tr = sset.tracks.merge(sset.scenarios[["scenario_id", "recording", "split"]], on="scenario_id")
+    return tr.groupby(["recording", "agent_id"])["split"].nunique()
+
+
+def test_split_blocks_keep_traffic_and_vehicles_apart(tmp_path):
+    """Each scenario is cut to the block of its reference frame, less half the gap at each
+    edge that borders another block (not at the recording's ends), so scenarios of two blocks
+    are ``gap_s`` apart; after the split no vehicle, in any role, is in two splits. Mutants:
+    without the cut at the edges, or without :func:`keep_vehicles_apart`, this fails."""
+    folder = _long_recording(tmp_path)
+    block, gap, first, last = 160, 20, 80, 398  # frames: 16 s blocks, 2 s gap, 8 s .. 39.8 s
+    unsplit, rep0 = read_commonroad(folder, split_seed=None, block_s=16.0, gap_s=2.0)
+    assert set(unsplit.scenarios["ego_vehicle_id"]) == {1, 2, 3, 4}
+    assert rep0.trimmed_to_block == 4 and rep0.dropped_at_blocks == 0
+    ego = unsplit.tracks[unsplit.tracks["is_ego"]]
+    for sid, fr in ego.groupby("scenario_id")["frame"]:
+        b = int(unsplit.scenarios.set_index("scenario_id").loc[sid, "block"].rsplit("-b", 1)[1])
+        lo = b * block + gap // 2 if b * block > first else first
+        hi = (b + 1) * block - gap // 2 if (b + 1) * block <= last else last + 1
+        assert lo <= fr.min() and fr.max() < hi, (sid, b, fr.min(), fr.max())
+    assert sorted(unsplit.scenarios["block"].str[-2:]) == ["b0", "b1", "b1", "b2"]
+    assert len(unsplit.tracks.groupby("agent_id")["scenario_id"].nunique()) == 4
+    assert (_vehicle_splits(unsplit) == 1).all()  # one split ("") before the split
+
+    sset, rep = read_commonroad(folder, split_seed=0, block_s=16.0, gap_s=2.0)
+    assert rep.vehicles_in_two_splits >= 1 and rep.dropped_shared_vehicle >= 1
+    assert (_vehicle_splits(sset) == 1).all()
+    assert len(sset) == len(unsplit) - rep.dropped_shared_vehicle
+    assert sset.meta["report"]["dropped_shared_vehicle"] == rep.dropped_shared_vehicle

@@ -157,6 +157,7 @@ def cmd_commonroad_import(a) -> int:
         progress=not a.quiet,
         stitch=not a.no_stitch,
         block_s=a.block_s,
+        gap_s=a.gap_s,
     )
     sset.save(a.out)
     print(json.dumps(rep.as_dict(), indent=2, default=str))
@@ -252,8 +253,14 @@ def add_data_parsers(sub) -> None:
     ci.add_argument(
         "--block-s",
         type=POS_FLOAT,
-        default=48.0,
+        default=96.0,
         help="seconds of a stitched recording per split block",
+    )
+    ci.add_argument(
+        "--gap-s",
+        type=_range(float, 0.0),
+        default=8.0,
+        help="seconds between scenarios of two blocks (under half of --block-s)",
     )
     ci.add_argument("--quiet", action="store_true", help="no progress bar")
     ci.set_defaults(func=cmd_commonroad_import)

@@ -70,6 +70,7 @@ __all__ = [
     "read_commonroad_file",
     "is_commonroad_file",
     "commonroad_files",
+    "keep_vehicles_apart",
 ]
 
 _INSTALL = (
@@ -133,8 +134,13 @@ class CommonRoadReport:
     stitched_windows: int = 0  # files joined into longer recordings
     # recordings whose orientations were turned to the direction of motion (deg)
     orientation_offsets_deg: dict = field(default_factory=dict)
-    across_blocks: int = 0  # scenarios left out: their ego track crosses two split blocks
-    lane_changes_across_blocks: int = 0
+    # split blocks of stitched recordings (:func:`read_commonroad`)
+    trimmed_to_block: int = 0  # scenarios whose ego track was cut to its block, less the gap
+    dropped_at_blocks: int = 0  # ... and then too short, or its crossing in the gap: left out
+    lane_changes_dropped_at_blocks: int = 0
+    vehicles_in_two_splits: int = 0  # in any role, before the scenarios sharing them went
+    dropped_shared_vehicle: int = 0  # scenarios left out: a vehicle of theirs is in another split
+    lane_changes_dropped_shared_vehicle: int = 0
     velocity_check: dict = field(default_factory=dict)
     lanes: dict = field(default_factory=dict)
 
@@ -739,7 +745,11 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
     tracks, rows = [], []
     for a, b in zip(starts, stops, strict=True):
         on = np.isin(rec["lane"][a:b], driving)
-        for lo, hi, k, kind, la, lb in _pieces(rec["lane"][a:b], on, stay, min_len, report):
+        for piece in _pieces(rec["lane"][a:b], on, stay, min_len, report):
+            piece = _in_block(piece, int(rec["frame"][a]), meta, min_len, report)
+            if piece is None:
+                continue
+            lo, hi, k, kind, la, lb, block = piece
             v, ref = int(rec["vid"][a]), int(rec["frame"][a + k])
             name = f"cr-{meta['bench']}-{v}-{ref}" + ("-keep" if kind == "keep" else "")
             near = np.arange(min(la, lb) - 1, max(la, lb) + 2)
@@ -765,7 +775,7 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
                     n_lanes=len(road.kinds["main"]),
                     recording=meta["file"],
                     map=meta["map"],
-                    block=_block(meta, rec["frame"][a + lo], rec["frame"][a + hi - 1]),
+                    block=block,
                     ego_vehicle_id=v,
                     reference_frame_id=ref,
                 )
@@ -773,15 +783,30 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
     return tracks, rows
 
 
-def _block(meta: dict, first: int, last: int) -> str:
-    """The split block of a scenario whose ego frames run ``first``..``last``: its map, or in a
-    stitched recording the block of consecutive windows holding all of them ("" when they
-    cross from one block into the next: :func:`read_commonroad` leaves such a scenario out)."""
+def _in_block(piece, frame0: int, meta: dict, min_len: int, report: CommonRoadReport):
+    """A piece of a track (:func:`_pieces`, rows from the run's first frame ``frame0``) with its
+    split block: its map, or in a stitched recording the block of ``block_frames`` frames
+    holding its reference frame, the piece cut to that block less half the gap at each edge
+    that borders another block (not at the recording's ends). None, counted, when what is left
+    is shorter than ``min_len`` frames or no longer holds its crossing."""
+    lo, hi, k, kind, la, lb = piece
     size = meta.get("block_frames")
     if not size:
-        return meta["map"]
-    b0, b1 = int(first) // size, int(last) // size
-    return f"{meta['map']}-b{b0}" if b0 == b1 else ""
+        return lo, hi, k, kind, la, lb, meta["map"]
+    b = (frame0 + k) // size
+    half = meta["gap_frames"] // 2
+    start = b * size + half if b * size > meta["first_frame"] else meta["first_frame"]
+    stop = (b + 1) * size - half if (b + 1) * size <= meta["last_frame"] else meta["last_frame"] + 1
+    lo2, hi2 = max(lo, start - frame0), min(hi, stop - frame0)
+    if (lo2, hi2) != (lo, hi):
+        report.trimmed_to_block += 1
+        if kind == "keep":
+            k = lo2 + (hi2 - lo2) // 2
+        if hi2 - lo2 < min_len or not lo2 <= k < hi2:
+            report.dropped_at_blocks += 1
+            report.lane_changes_dropped_at_blocks += int(kind != "keep")
+            return None
+    return lo2, hi2, k, kind, la, lb, f"{meta['map']}-b{b}"
 
 
 def _window(scenario, n_steps: int) -> int | None:
@@ -804,9 +829,10 @@ def _map_id(scenario) -> str:
     return f"{sid.country_id}_{sid.map_name}-{sid.map_id}"
 
 
-def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block_s, report):
+def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, blocks, report):
     """Tracks, scenario rows and velocity checks of one recording: one file, or consecutive
-    windows of one map stitched by vehicle id (``items``: (path, scenario, first step))."""
+    windows of one map stitched by vehicle id (``items``: (path, scenario, first step));
+    ``blocks``: the split blocks' length and gap (s) of a stitched recording."""
     path0, sc0, _ = items[0]
     where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
     roads = _road(sc0, main_lanes, where)
@@ -835,7 +861,10 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
             "bench": f"{sid}{road.name}",
             "file": path0.name if len(items) == 1 else f"{path0.name}..{items[-1][0].name}",
             "map": _map_id(sc0) + road.name,
-            "block_frames": int(round(block_s / DT)) if len(items) > 1 else None,
+            "block_frames": int(round(blocks[0] / DT)) if len(items) > 1 else None,
+            "gap_frames": int(round(blocks[1] / DT)),
+            "first_frame": int(min(t["frame"][0] for t in tracks_map)),
+            "last_frame": int(max(t["frame"][-1] for t in tracks_map)),
         }
         report.lanes[meta["bench"]] = road.kinds
         tr, ro = _file_scenarios(tab, road, meta, stay, min_len, max_range, report)
@@ -859,7 +888,7 @@ def read_commonroad_file(
     report = report if report is not None else CommonRoadReport()
     items = [(path, _open(path), 0)]
     tracks, rows, checks = _read_recording(
-        items, main_lanes, min_track_s, min_stay_s, max_range, 0.0, report
+        items, main_lanes, min_track_s, min_stay_s, max_range, (0.0, 0.0), report
     )
     return (
         pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame(),
@@ -935,25 +964,32 @@ def read_commonroad(
     split_fractions=(0.6, 0.2, 0.2),
     progress: bool = False,
     stitch: bool = True,
-    block_s: float = 48.0,
+    block_s: float = 96.0,
+    gap_s: float = 8.0,
 ) -> tuple[ScenarioSet, CommonRoadReport]:
     """Read a CommonRoad file or a folder of them into one scenario set (schema version 2).
 
     Any ``timeStepSize`` is read, resampled causally to the project's 0.1 s frames
     (:func:`resample_causal`). With ``stitch``, consecutive windows of one recording (MONA's
-    16 s files) are joined by vehicle id, so tracks run across them; their scenarios are cut
-    into blocks of ``block_s`` seconds of the recording, and a scenario whose ego track crosses
-    from one block into the next is left out (counted), so that no moment of traffic is in two
-    blocks. ``split_seed`` assigns train/val/test per block (a map, for files read alone),
-    stratified by lane changes (``None``: no split). Returns the set and a
-    :class:`CommonRoadReport`.
+    16 s files) are joined by vehicle id, so tracks run across them, and the recording's clock
+    is cut into split blocks of ``block_s`` seconds: a scenario belongs to the block of its
+    reference frame (the crossing; a keep's middle) and its ego track is cut to that block, less
+    ``gap_s / 2`` at each edge that borders another block, so that scenarios of two blocks are
+    at least ``gap_s`` apart (too short then: left out, counted). ``split_seed`` assigns
+    train/val/test per block (a map, for files read alone), stratified by lane changes, and
+    then every scenario holding a vehicle (in any role) that also appears in a scenario of
+    another split is left out, the vehicle staying in the split where it is an ego most often,
+    else where it appears most (:func:`keep_vehicles_apart`); ``None``: no split, nothing left
+    out. Returns the set and a :class:`CommonRoadReport`.
     """
+    if block_s < 0 or gap_s < 0 or (block_s > 0 and gap_s >= block_s / 2):
+        raise ValueError(f"gap_s={gap_s} must be >= 0 and under half of block_s={block_s}")
     files = commonroad_files(path)
     report = CommonRoadReport()
     tracks, rows, checks = [], [], []
     for items in _recordings(files, stitch, progress):
         tr, ro, ch = _read_recording(
-            items, main_lanes, min_track_s, min_stay_s, max_range, block_s, report
+            items, main_lanes, min_track_s, min_stay_s, max_range, (block_s, gap_s), report
         )
         tracks += tr
         rows += ro
@@ -965,19 +1001,9 @@ def read_commonroad(
             f"{report.skipped_unstable})"
         )
     report.velocity_check = _sum_checks(checks)
-    scen = pd.DataFrame(rows)
-    across = scen["block"] == ""
-    report.across_blocks = int(across.sum())
-    report.lane_changes_across_blocks = int((across & (scen["kind"] != "keep")).sum())
-    tr_all = pd.concat(tracks, ignore_index=True)
-    if across.any():
-        gone = set(scen.loc[across, "scenario_id"])
-        scen = scen[~across].reset_index(drop=True)
-        tr_all = tr_all[~tr_all["scenario_id"].isin(gone)].reset_index(drop=True)
     meta = {
         "reader": "commonroad",
         "file": str(path),
-        "report": report.as_dict(),
         "road_frame": (
             "curvilinear along lane 1's left bound of each carriageway (0.5 m resampling, 2 m "
             "Gaussian smoothing); x right of it, y arc length; front centres; frames resampled "
@@ -989,9 +1015,46 @@ def read_commonroad(
             "max_range": max_range,
             "stitch": stitch,
             "block_s": block_s,
+            "gap_s": gap_s,
         },
     }
-    sset = ScenarioSet(tr_all, scen, meta, str(path))
+    sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path))
     if split_seed is not None:
         sset = sset.with_split(split_fractions, seed=split_seed, group="block", stratify=True)
+        sset = keep_vehicles_apart(sset, report)
+    sset.meta["report"] = report.as_dict()
     return sset, report
+
+
+def keep_vehicles_apart(sset: ScenarioSet, report: CommonRoadReport | None = None) -> ScenarioSet:
+    """The set without the scenarios that share a vehicle with another split.
+
+    A vehicle is one ``agent_id`` of one ``recording``. Each vehicle found in the tracks of
+    scenarios of two or more splits stays in one: the split where it is an ego most often,
+    else where it appears in most scenarios (ties: train, val, test); every scenario of
+    another split that holds it, in any role, is left out. Decided from the memberships before
+    anything is left out, so afterwards no vehicle is in two splits. Counted in ``report``.
+    """
+    sc, tr = sset.scenarios, sset.tracks
+    info = sc.set_index("scenario_id")[["recording", "split"]]
+    who = tr[["scenario_id", "agent_id", "is_ego"]].drop_duplicates(["scenario_id", "agent_id"])
+    who = who.join(info, on="scenario_id")
+    order = {"train": 0, "val": 1, "test": 2}
+    n = who.groupby(["recording", "agent_id", "split"]).agg(ego=("is_ego", "sum"),
+                                                            seen=("is_ego", "size"))  # fmt: skip
+    n = n.reset_index()
+    shared = n.groupby(["recording", "agent_id"])["split"].transform("nunique") > 1
+    n = n[shared].assign(rank=lambda d: d["split"].map(order))
+    n = n.sort_values(["recording", "agent_id", "ego", "seen", "rank"],
+                      ascending=[True, True, False, False, True])  # fmt: skip
+    home = n.drop_duplicates(["recording", "agent_id"]).set_index(["recording", "agent_id"])
+    m = who.join(home["split"].rename("home"), on=["recording", "agent_id"], how="inner")
+    gone = set(m.loc[m["split"] != m["home"], "scenario_id"])
+    if report is not None:
+        report.vehicles_in_two_splits = len(home)
+        report.dropped_shared_vehicle = len(gone)
+        kinds = sc.loc[sc["scenario_id"].isin(gone), "kind"]
+        report.lane_changes_dropped_shared_vehicle = int((kinds != "keep").sum())
+    keep_sc = sc[~sc["scenario_id"].isin(gone)].reset_index(drop=True)
+    keep_tr = tr[~tr["scenario_id"].isin(gone)].reset_index(drop=True)
+    return ScenarioSet(keep_tr, keep_sc, sset.meta, sset.source)
