@@ -196,3 +196,51 @@ def test_split_blocks_keep_traffic_and_vehicles_apart(tmp_path):
     assert (_vehicle_splits(sset) == 1).all()
     assert len(sset) == len(unsplit) - rep.dropped_shared_vehicle
     assert sset.meta["report"]["dropped_shared_vehicle"] == rep.dropped_shared_vehicle
+
+
+def _rts(series, dt, noise):
+    """A mutant of the causal filter: the Rauch-Tung-Striebel smoother (reads the future)."""
+    from pykalman import KalmanFilter
+
+    from arnp_pyro.data.smoothing import transition
+
+    F, Q = transition(dt, noise.q)
+    out = []
+    for z in series:
+        kf = KalmanFilter(F, np.eye(2, 3), Q, observation_covariance=np.diag([noise.r_p**2,
+                          noise.r_v**2]), initial_state_mean=np.r_[z[0], 0.0],
+                          initial_state_covariance=np.diag([noise.r_p**2, noise.r_v**2,
+                          noise.a0**2]))  # fmt: skip
+        out.append(kf.smooth(z)[0])
+    return out, 0.0
+
+
+@pytest.mark.parametrize("mutant", [False, True])
+def test_smoothing_is_causal_on_read(tmp_path, monkeypatch, mutant):
+    """Read with ``smooth``, two recordings that differ only after 9 s (the ego speeds up)
+    give the same tracks, every vehicle and column, at every frame before 9 s, and other ones
+    after; the smoothed states differ from the recorded ones. The RTS smoother fails."""
+    pytest.importorskip("pykalman")
+    if mutant:
+        monkeypatch.setattr("arnp_pyro.data.smoothing.filter_tracks", _rts)
+    road = Road(n_lanes=3, length=600.0)
+    later = lambda t: 20.0 + 20.0 * t + np.clip(np.asarray(t) - 9.0, 0, None) ** 2  # noqa: E731
+    sets = []
+    for i, y in enumerate((line(20.0, 20.0), later)):
+        cars = [
+            {"id": 1, "x": change_x(1.5 * W, 0.5 * W, 5.0), "y": y, "steps": np.arange(70)},
+            {"id": 2, "x": const(2.5 * W), "y": line(50.0, 19.0), "steps": np.arange(70)},
+        ]
+        f = write_scenario(tmp_path / f"r{i}.xml", road, cars, dt=0.2)
+        sets.append(read_commonroad(f, split_seed=None, smooth=True)[0].tracks)
+    raw = read_commonroad(tmp_path / "r0.xml", split_seed=None)[0].tracks
+    a, b = (s.sort_values(["scenario_id", "agent_id", "frame"]).reset_index(drop=True)
+            for s in sets)  # fmt: skip
+    assert list(a["scenario_id"]) == list(b["scenario_id"])
+    cols = ["x", "y", "vx", "vy", "ax", "ay"]
+    before = a["frame"] < 90
+    same = np.allclose(a.loc[before, cols], b.loc[before, cols], atol=1e-12, rtol=0)
+    assert same != mutant
+    assert not np.allclose(a.loc[~before, "y"], b.loc[~before, "y"])
+    raw = raw.sort_values(["scenario_id", "agent_id", "frame"]).reset_index(drop=True)
+    assert not np.allclose(a[cols], raw[cols])

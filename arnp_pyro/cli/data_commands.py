@@ -146,9 +146,16 @@ def cmd_import_kinematics(a) -> int:
 
 
 def cmd_commonroad_import(a) -> int:
-    from arnp_pyro.data.commonroad import read_commonroad
+    from arnp_pyro.data.commonroad import check_blocks, read_commonroad
 
+    check_blocks(a.block_s, a.gap_s)
     lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
+    noise = None
+    if a.smooth == "fit":
+        from arnp_pyro.data.commonroad import estimate_kalman_noise
+
+        noise = estimate_kalman_noise(a.input, seed=a.seed)
+        print("kalman noise (lateral, longitudinal):", [n.as_dict() for n in noise])
     sset, rep = read_commonroad(
         a.input,
         main_lanes=lanes,
@@ -158,6 +165,8 @@ def cmd_commonroad_import(a) -> int:
         stitch=not a.no_stitch,
         block_s=a.block_s,
         gap_s=a.gap_s,
+        smooth=a.smooth is not None,
+        kalman_noise=noise,
     )
     sset.save(a.out)
     print(json.dumps(rep.as_dict(), indent=2, default=str))
@@ -261,6 +270,12 @@ def add_data_parsers(sub) -> None:
         type=_range(float, 0.0),
         default=8.0,
         help="seconds between scenarios of two blocks (under half of --block-s)",
+    )
+    ci.add_argument(
+        "--smooth",
+        choices=("mona", "fit"),
+        help="positions and velocities from a causal Kalman filter of the recorded states, "
+        "its noise fitted to MONA (mona) or to these files (fit); default: as recorded",
     )
     ci.add_argument("--quiet", action="store_true", help="no progress bar")
     ci.set_defaults(func=cmd_commonroad_import)

@@ -61,6 +61,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
 from .schema import DT, LANE_WIDTH, ScenarioSet, SchemaError, causal_diff, scenario_row
+from .smoothing import KalmanNoise
 
 __all__ = [
     "CommonRoadReport",
@@ -71,6 +72,10 @@ __all__ = [
     "is_commonroad_file",
     "commonroad_files",
     "keep_vehicles_apart",
+    "check_blocks",
+    "recorded_motion",
+    "estimate_kalman_noise",
+    "KALMAN_NOISE",
 ]
 
 _INSTALL = (
@@ -79,6 +84,12 @@ _INSTALL = (
 )
 #: a recording's orientation offset from its direction of motion above this is corrected (deg)
 ORIENTATION_TOLERANCE_DEG = 0.5
+#: the causal filter's noise (lateral, longitudinal) when a read smooths and is given none:
+#: fitted by maximum likelihood to 400 tracks of MONA's 46 files at 5 Hz (seed 0,
+#: :func:`estimate_kalman_noise`; docs/data.md). Lateral positions are near exact and lateral
+#: velocities noisy; longitudinal speeds exact (the fit's lower bound) and positions not.
+KALMAN_NOISE = (KalmanNoise(q=0.133, r_p=0.00401, r_v=0.125),
+                KalmanNoise(q=0.565, r_p=0.245, r_v=0.001))  # fmt: skip
 #: resampling step and smoothing scale of the reference line, m
 _REF_STEP = 0.5
 _REF_SMOOTH = 2.0
@@ -508,7 +519,8 @@ def orientation_offset(samples: dict, min_speed: float = 2.0) -> float:
 
 def _tracks_on_map(samples: dict, network, dt: float) -> list[dict]:
     """Each vehicle's contiguous runs resampled to the project's frames
-    (:func:`resample_causal`), with their front centres and the lanelets under them."""
+    (:func:`resample_causal`), with their front centres and the lanelets under them, and the
+    recorded instants they came from (``rec``: times, front centres, orientations, speeds)."""
     out = []
     for vid in sorted(samples):
         r = samples[vid]
@@ -519,13 +531,19 @@ def _tracks_on_map(samples: dict, network, dt: float) -> list[dict]:
                 t[a:b], {k: r[k][a:b] for k in ("px", "py", "theta", "v", "acc")}
             )
             length, width = float(r["length"][a]), float(r["width"][a])
-            c, s_ = np.cos(st["theta"]), np.sin(st["theta"])
             ahead = length / 2 - r["shift"]  # from the state's position to the front centre
-            front = np.stack([st["px"] + ahead * c, st["py"] + ahead * s_], -1)
+            front = _front(st["px"], st["py"], st["theta"], ahead)
             hits = network.find_lanelet_by_position(list(front))
+            rec = {"t": t[a:b], "theta": r["theta"][a:b], "v": r["v"][a:b],
+                   "front": _front(r["px"][a:b], r["py"][a:b], r["theta"][a:b], ahead)}  # fmt: skip
             out.append(dict(vid=vid, frame=frames, front=front, hits=hits, length=length,
-                            width=width, **st))  # fmt: skip
+                            width=width, rec=rec, **st))  # fmt: skip
     return out
+
+
+def _front(px, py, theta, ahead: float) -> np.ndarray:
+    """Front centres [n, 2] of states at ``(px, py)`` heading ``theta``."""
+    return np.stack([px + ahead * np.cos(theta), py + ahead * np.sin(theta)], -1)
 
 
 def _lanes_on(track: dict, road) -> np.ndarray:
@@ -538,25 +556,64 @@ def _lanes_on(track: dict, road) -> np.ndarray:
 _TABLE = ("vid", "frame", "x", "y", "vx", "vy", "ax", "ay", "length", "width", "lane")
 
 
-def _road_table(tracks: list[dict], road, owner: list[int], lanes: list, index: int):
+def _road_velocities(road, xy, theta, v):
+    """Road-frame front centres ``x``, ``y`` and velocities ``vx``, ``vy`` of states at map
+    points ``xy`` [n, 2] heading ``theta`` at speed ``v``."""
+    x, y, _ = road.frame.project(xy)
+    psi, kappa = road.frame.heading_at(y), road.frame.curvature_at(y)
+    dpsi = np.angle(np.exp(1j * (theta - psi)))
+    vx = v * np.sin(-dpsi)
+    vy = v * np.cos(dpsi) / np.clip(1.0 + kappa * x, 0.5, 2.0)
+    return x, y, vx, vy, dpsi
+
+
+def _filtered(tracks: list[dict], road, smooth: tuple, dt: float) -> list[tuple]:
+    """Each track's ``x, y, vx, vy, ax, ay`` at its frames from the causal Kalman filter of
+    its recorded instants (:mod:`arnp_pyro.data.smoothing`; ``smooth``: the lateral and the
+    longitudinal :class:`KalmanNoise`): at a frame between two instants, the filter's state
+    at the earlier one, moved on at constant acceleration."""
+    from .smoothing import filter_tracks
+
+    meas = [_road_velocities(road, tr["rec"]["front"], tr["rec"]["theta"], tr["rec"]["v"])
+            for tr in tracks]  # fmt: skip
+    lat, _ = filter_tracks([np.stack([m[0], m[2]], -1) for m in meas], dt, smooth[0])
+    lon, _ = filter_tracks([np.stack([m[1], m[3]], -1) for m in meas], dt, smooth[1])
+    out = []
+    for tr, s_x, s_y in zip(tracks, lat, lon, strict=True):
+        tf = tr["frame"] * DT
+        j = np.searchsorted(tr["rec"]["t"], tf + 1e-6, side="right") - 1  # latest instant <= tf
+        tau = np.clip(tf - tr["rec"]["t"][j], 0.0, None)[:, None]
+        sx, sy = s_x[j], s_y[j]  # [m, 3]
+        out.append((sx[:, 0] + sx[:, 1] * tau[:, 0] + sx[:, 2] * tau[:, 0] ** 2 / 2,
+                    sy[:, 0] + sy[:, 1] * tau[:, 0] + sy[:, 2] * tau[:, 0] ** 2 / 2,
+                    sx[:, 1] + sx[:, 2] * tau[:, 0], sy[:, 1] + sy[:, 2] * tau[:, 0],
+                    sx[:, 2], sy[:, 2]))  # fmt: skip
+    return out
+
+
+def _road_table(tracks: list[dict], road, owner: list[int], lanes: list, index: int,
+                smooth: tuple | None = None, dt: float = DT):  # fmt: skip
     """One row per (vehicle, frame) of the tracks that ``owner`` gives to road ``index``:
-    road-frame front-centre states and lane (``lanes``: each track's lanes on each road)."""
-    parts = []
-    for tr, own, ln in zip(tracks, owner, lanes, strict=True):
-        if own != index:
-            continue
-        lane = ln[index]
-        x, y, _ = road.frame.project(tr["front"])
-        psi, kappa = road.frame.heading_at(y), road.frame.curvature_at(y)
-        dpsi = np.angle(np.exp(1j * (tr["theta"] - psi)))
-        vx = tr["v"] * np.sin(-dpsi)
-        vy = tr["v"] * np.cos(dpsi) / np.clip(1.0 + kappa * x, 0.5, 2.0)
-        n = len(x)
-        cols = (tr["vid"], tr["frame"], x, y, vx, vy, causal_diff(vx), tr["acc"] * np.cos(dpsi),
-                np.full(n, tr["length"]), np.full(n, tr["width"]), lane)  # fmt: skip
-        parts.append(pd.DataFrame(dict(zip(_TABLE, cols, strict=True))))
-    if not parts:
+    road-frame front-centre states and lane (``lanes``: each track's lanes on each road);
+    with ``smooth``, positions, velocities and accelerations from the causal Kalman filter
+    of the recorded instants (``dt`` apart) instead (:func:`_filtered`)."""
+    mine = [(tr, ln[index]) for tr, own, ln in zip(tracks, owner, lanes, strict=True)
+            if own == index]  # fmt: skip
+    if not mine:
         return pd.DataFrame({c: [] for c in _TABLE})
+    if smooth is not None:
+        states = _filtered([tr for tr, _ in mine], road, smooth, dt)
+    else:
+        states = []
+        for tr, _ in mine:
+            x, y, vx, vy, dpsi = _road_velocities(road, tr["front"], tr["theta"], tr["v"])
+            states.append((x, y, vx, vy, causal_diff(vx), tr["acc"] * np.cos(dpsi)))
+    parts = []
+    for (tr, lane), (x, y, vx, vy, ax, ay) in zip(mine, states, strict=True):
+        n = len(x)
+        cols = (tr["vid"], tr["frame"], x, y, vx, vy, ax, ay, np.full(n, tr["length"]),
+                np.full(n, tr["width"]), lane)  # fmt: skip
+        parts.append(pd.DataFrame(dict(zip(_TABLE, cols, strict=True))))
     return pd.concat(parts, ignore_index=True)
 
 
@@ -829,10 +886,13 @@ def _map_id(scenario) -> str:
     return f"{sid.country_id}_{sid.map_name}-{sid.map_id}"
 
 
-def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, blocks, report):
+def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, blocks, report,
+                    smooth=None):  # fmt: skip
     """Tracks, scenario rows and velocity checks of one recording: one file, or consecutive
     windows of one map stitched by vehicle id (``items``: (path, scenario, first step));
-    ``blocks``: the split blocks' length and gap (s) of a stitched recording."""
+    ``blocks``: the split blocks' length and gap (s) of a stitched recording; ``smooth``: the
+    lateral and longitudinal :class:`~arnp_pyro.data.smoothing.KalmanNoise` of the causal
+    filter, or None (the recorded states)."""
     path0, sc0, _ = items[0]
     where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
     roads = _road(sc0, main_lanes, where)
@@ -854,7 +914,7 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
     min_len = int(round(min_track_s / DT)) + 1
     tracks, rows, checks = [], [], []
     for i, road in enumerate(roads):
-        tab = _road_table(tracks_map, road, owner, lanes, i)
+        tab = _road_table(tracks_map, road, owner, lanes, i, smooth, dt)
         if not len(tab):
             continue
         meta = {
@@ -966,6 +1026,8 @@ def read_commonroad(
     stitch: bool = True,
     block_s: float = 96.0,
     gap_s: float = 8.0,
+    smooth: bool = False,
+    kalman_noise: tuple | None = None,
 ) -> tuple[ScenarioSet, CommonRoadReport]:
     """Read a CommonRoad file or a folder of them into one scenario set (schema version 2).
 
@@ -980,16 +1042,27 @@ def read_commonroad(
     then every scenario holding a vehicle (in any role) that also appears in a scenario of
     another split is left out, the vehicle staying in the split where it is an ego most often,
     else where it appears most (:func:`keep_vehicles_apart`); ``None``: no split, nothing left
-    out. Returns the set and a :class:`CommonRoadReport`.
+    out. With ``smooth``, every track's positions, velocities and accelerations are those of
+    a causal Kalman filter of its recorded states (:mod:`arnp_pyro.data.smoothing`; lanes,
+    scenarios and splits are the same), its noise ``kalman_noise`` (lateral, longitudinal
+    :class:`~arnp_pyro.data.smoothing.KalmanNoise`), by default :data:`KALMAN_NOISE`.
+    Returns the set and a :class:`CommonRoadReport`.
     """
-    if block_s < 0 or gap_s < 0 or (block_s > 0 and gap_s >= block_s / 2):
-        raise ValueError(f"gap_s={gap_s} must be >= 0 and under half of block_s={block_s}")
+    check_blocks(block_s, gap_s)
     files = commonroad_files(path)
     report = CommonRoadReport()
     tracks, rows, checks = [], [], []
+    noise = (kalman_noise or KALMAN_NOISE) if smooth else None
     for items in _recordings(files, stitch, progress):
         tr, ro, ch = _read_recording(
-            items, main_lanes, min_track_s, min_stay_s, max_range, (block_s, gap_s), report
+            items,
+            main_lanes,
+            min_track_s,
+            min_stay_s,
+            max_range,
+            (block_s, gap_s),
+            report,
+            noise,
         )
         tracks += tr
         rows += ro
@@ -1008,6 +1081,7 @@ def read_commonroad(
             "curvilinear along lane 1's left bound of each carriageway (0.5 m resampling, 2 m "
             "Gaussian smoothing); x right of it, y arc length; front centres; frames resampled "
             "causally to 0.1 s"
+            + ("; causal Kalman filter of the recorded states" if smooth else "")
         ),
         "settings": {
             "min_track_s": min_track_s,
@@ -1016,6 +1090,7 @@ def read_commonroad(
             "stitch": stitch,
             "block_s": block_s,
             "gap_s": gap_s,
+            "kalman_noise": [n.as_dict() for n in noise] if noise else None,
         },
     }
     sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path))
@@ -1024,6 +1099,13 @@ def read_commonroad(
         sset = keep_vehicles_apart(sset, report)
     sset.meta["report"] = report.as_dict()
     return sset, report
+
+
+def check_blocks(block_s: float, gap_s: float) -> None:
+    """ValueError unless ``block_s >= 0`` and ``0 <= gap_s < block_s / 2`` (``block_s`` 0: one
+    block per map, no gap)."""
+    if block_s < 0 or gap_s < 0 or (block_s > 0 and gap_s >= block_s / 2):
+        raise ValueError(f"gap_s={gap_s} must be >= 0 and under half of block_s={block_s}")
 
 
 def keep_vehicles_apart(sset: ScenarioSet, report: CommonRoadReport | None = None) -> ScenarioSet:
@@ -1058,3 +1140,43 @@ def keep_vehicles_apart(sset: ScenarioSet, report: CommonRoadReport | None = Non
     keep_sc = sc[~sc["scenario_id"].isin(gone)].reset_index(drop=True)
     keep_tr = tr[~tr["scenario_id"].isin(gone)].reset_index(drop=True)
     return ScenarioSet(keep_tr, keep_sc, sset.meta, sset.source)
+
+
+def recorded_motion(path: str | os.PathLike, main_lanes=None) -> tuple[list, list, float]:
+    """Every track's road-frame measurements at its recorded instants, lateral ``[n, 2]``
+    (``x``, ``vx``) and longitudinal (``y``, ``vy``), and the recording period (s): what
+    :func:`estimate_kalman_noise` fits. Windows of a recording are stitched."""
+    lat, lon, dts = [], [], set()
+    for items in _recordings(commonroad_files(path), True, False):
+        sc0 = items[0][1]
+        roads = _road(sc0, main_lanes, str(items[0][0]))
+        samples = _merge_samples([_samples(sc, str(p), off) for p, sc, off in items])
+        offset = orientation_offset(samples)
+        if abs(offset) > np.radians(ORIENTATION_TOLERANCE_DEG):
+            for r in samples.values():
+                r["theta"] = r["theta"] + offset
+        tracks = _tracks_on_map(samples, sc0.lanelet_network, float(sc0.dt))
+        owner, _ = _owners(tracks, roads)
+        dts.add(round(float(sc0.dt), 9))
+        for tr, own in zip(tracks, owner, strict=True):
+            if len(tr["rec"]["t"]) < 10:
+                continue
+            x, y, vx, vy, _ = _road_velocities(
+                roads[own], tr["rec"]["front"], tr["rec"]["theta"], tr["rec"]["v"]
+            )
+            lat.append(np.stack([x, vx], -1))
+            lon.append(np.stack([y, vy], -1))
+    if len(dts) != 1:
+        raise SchemaError(f"{path}: recordings of several time steps {sorted(dts)}; fit each")
+    return lat, lon, dts.pop()
+
+
+def estimate_kalman_noise(path: str | os.PathLike, max_tracks: int = 400, seed: int = 0):
+    """The causal filter's noise (lateral, longitudinal :class:`KalmanNoise`) fitted by maximum
+    likelihood (:func:`arnp_pyro.data.smoothing.fit_noise`) to up to ``max_tracks`` tracks of
+    the CommonRoad files at ``path``, drawn with ``seed``."""
+    from .smoothing import fit_noise
+
+    lat, lon, dt = recorded_motion(path)
+    pick = np.random.default_rng(seed).permutation(len(lat))[:max_tracks]
+    return (fit_noise([lat[i] for i in pick], dt), fit_noise([lon[i] for i in pick], dt))
