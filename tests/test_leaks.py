@@ -307,3 +307,43 @@ def test_ngsim_reader_smoothing_is_causal(ngsim_world, tmp_path):
         return e.sort_values("frame")[cols].reset_index(drop=True)
 
     pd.testing.assert_frame_equal(upto(a), upto(b))
+
+
+# ------------------------------------------------------------------ the scenario's cut (padding)
+def _crossing_moved(base: ScenarioSet, frames: int = 5) -> ScenarioSet:
+    """The same world with only its crossing annotated ``frames`` later (0.5 s): the scenario,
+    cut from 10 s before the crossing, starts that much later, and every ``t`` is smaller."""
+    tr = base.tracks
+    tr = tr[tr["frame"] >= tr["frame"].min() + frames].copy()
+    tr["t"] = np.round(tr["t"] - frames * 0.1, 6)
+    return ScenarioSet(tr, base.scenarios.copy())
+
+
+class _PaddedTaskSet(TaskSet):
+    """A mutant: t0 from the first full history on, its first windows padded (the old start)."""
+
+    def first_t0_index(self) -> int:
+        return self.config.n_context - 1
+
+
+@pytest.mark.parametrize("cls", [TaskSet, _PaddedTaskSet])
+def test_inputs_ignore_where_the_scenario_was_cut(sim_base, cls):
+    """Moving only the crossing annotation (so the scenario's start) changes no input at any
+    t0 both sets have, down to the earliest one used, in training and in evaluation. The
+    mutant that pads the first windows fails at the moved set's earliest t0s."""
+    cfg = TaskConfig(protocol="causal")
+    a, b = cls(sim_base, cfg), cls(_crossing_moved(sim_base), cfg)
+    sid = sim_base.scenarios["scenario_id"].iloc[0]
+    frames = {int(b.tensors.frame[0, k]) for _, k in b.train_pairs + b.eval_pairs}
+    earliest = int(b.tensors.frame[0, b.train_pairs[0][1]])
+    assert earliest in frames and int(b.tensors.frame[0, b.eval_pairs[0][1]]) in frames
+    differ = []
+    for f in sorted(frames):
+        ba, bb = a.batch([a.pair_at(sid, f)]), b.batch([b.pair_at(sid, f)])
+        if not all(_same(ba, bb).values()):
+            differ.append(f)
+    if cls is _PaddedTaskSet:
+        assert earliest in differ  # the padding tells where the scenario starts
+        return
+    assert differ == []
+    assert earliest == int(a.tensors.frame[0, a.train_pairs[0][1]]) + 5  # its start moved

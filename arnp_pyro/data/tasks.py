@@ -91,7 +91,7 @@ class TaskConfig:
     ego_features: str = "auto"  # "auto", "yes", "no"
     max_range: float = 150.0  # m, neighbours farther away along the road are not seen
     eval_t0_step_s: float = 0.5
-    eval_t0_min_s: float | None = None  # None: earliest t0 with a full history
+    eval_t0_min_s: float | None = None  # None: the earliest t0 of any task (first_t0_index)
     eval_t0_max_s: float | None = None
     # True: positions and longitudinal velocities of every input in a frame moving along the road
     # at the ego's longitudinal speed at t0 (a Galilean change of frame), so that no input
@@ -404,23 +404,24 @@ class TaskSet:
             self.use_ego = c.protocol != "paper" or not self.tensors.has_neighbours
         else:
             self.use_ego = c.ego_features == "yes"
-        Nc, Nt = c.n_context, c.n_target
+        Nt = c.n_target
+        first = self.first_t0_index()
         lengths = self.tensors.length
-        # training t0: full history and full horizon inside the scenario
+        # training t0: full history, every context window and full horizon inside the scenario
         self.train_pairs = [
-            (mi, k0) for mi, n in enumerate(lengths) for k0 in range(Nc - 1, int(n) - Nt)
+            (mi, k0) for mi, n in enumerate(lengths) for k0 in range(first, int(n) - Nt)
         ]
         if not self.train_pairs:
             raise SchemaError(
                 f"{where}: no scenario is long enough for {c.history_s} s of "
                 f"history and {c.horizon_s} s of horizon"
             )
-        # evaluation grid: t0 every eval_t0_step_s, full history, at least one target frame
+        # evaluation grid: t0 every eval_t0_step_s, as training's start, at least one target
         step = max(1, int(round(c.eval_t0_step_s / c.dt)))
         grid = []
         for mi, n in enumerate(lengths):
             tt = self.tensors.t[mi]
-            for k0 in range(Nc - 1, int(n) - 1):
+            for k0 in range(first, int(n) - 1):
                 t0 = tt[k0]
                 if c.eval_t0_min_s is not None and t0 < c.eval_t0_min_s - 1e-9:
                     continue
@@ -429,6 +430,14 @@ class TaskSet:
                 if int(round(t0 / c.dt)) % step == 0:
                     grid.append((mi, k0))
         self.eval_pairs = grid
+
+    def first_t0_index(self) -> int:
+        """The earliest t0 (frame index on a scenario's grid) of any task: its history's
+        ``n_context`` points and each point's window of ``window`` frames all inside the
+        scenario. An earlier t0 would pad the first windows with absent frames, and how many
+        tells how far the scenario's cut, and so its annotated crossing, lies (the padding
+        counterfactual test in tests/test_leaks.py)."""
+        return self.config.n_context - 1 + self.config.window - 1
 
     def __len__(self) -> int:
         return len(self.tensors.ids)
