@@ -172,8 +172,10 @@ def test_moving_frame_predictions_move_with_the_boost(small_sim, name):
     ba, bb = a.batch(pairs), b.batch(pairs)
     norm = Normalizer.fit(a)
     na, nb = norm.transform(ba), norm.transform(bb)
-    for k in ("xc", "xt", "yc", "yt"):
+    for k in ("xc", "xt", "yc"):
         assert torch.allclose(getattr(na, k), getattr(nb, k), atol=1e-4), k
+    on = na.mask_t  # targets past the scenario's end are zeros that the frame moves: not seen
+    assert torch.allclose(na.yt[on], nb.yt[on], atol=1e-4)
     assert torch.allclose(na.ego_state_t0[:, 2:], nb.ego_state_t0[:, 2:], atol=1e-5)  # velocity
     m = build(name, {"rnn_hidden": 16, "hidden": [32], "decoder_hidden": [32]} if name == "arnp"
               else {})  # fmt: skip
