@@ -146,3 +146,31 @@ def test_transfer_of_the_history_future_link():
     other = _ego_set([("right", T, v * T**2 + 0.02 * np.maximum(T, 0.0) ** 3) for v in a])
     moved = cv_deviation_transfer(sim, other)["changes"]
     assert moved["real_rmse"] > 3 * same["real_rmse"] + 0.05, moved
+
+
+def test_velocity_noise_measures_jitter_and_consistency():
+    """Velocities that are the positions' backward differences are consistent (RMS 0); a
+    jitter of +-0.05 m/s alternating frame to frame gives a change of 0.1 m/s every frame."""
+    import pandas as pd
+
+    from arnp_pyro.data import ScenarioSet
+    from arnp_pyro.data.schema import causal_diff, scenario_row
+    from arnp_pyro.data.stats import velocity_noise
+
+    n = 50
+    t = np.arange(n) * 0.1
+    x, y = 0.5 * t, 20.0 * t
+    rows = []
+    for sid, jitter in (("a", 0.0), ("b", 0.05)):
+        vx = causal_diff(x) + jitter * (-1.0) ** np.arange(n)
+        rows.append(pd.DataFrame({"scenario_id": sid, "agent_id": 1, "is_ego": True,
+                                  "frame": np.arange(n), "t": t, "x": x, "y": y, "vx": vx,
+                                  "vy": causal_diff(y), "ax": 0.0, "ay": 0.0, "length": 4.5,
+                                  "width": 1.8, "lane_id": 1}))  # fmt: skip
+    sc = pd.DataFrame([scenario_row(s, "keep", "test", "test") for s in ("a", "b")])
+    clean = velocity_noise(ScenarioSet(rows[0], sc.iloc[:1]))
+    assert clean["vx_vs_dx_rms"] < 1e-9 and clean["vy_vs_dy_rms"] < 1e-9
+    noisy = velocity_noise(ScenarioSet(rows[1], sc.iloc[1:].reset_index(drop=True)))
+    assert noisy["dvx_p99"] == pytest.approx(0.1, abs=1e-9)
+    assert noisy["dvx_sd"] == pytest.approx(0.1, abs=0.003)
+    assert noisy["dvy_sd"] < 1e-9

@@ -37,6 +37,7 @@ def _print_stats(sset, real_arg=None) -> None:
         samples,
         shift_classes,
         summarise,
+        velocity_noise,
     )
 
     sim_seqs, sim_speeds = lane_change_samples(sset)
@@ -61,6 +62,13 @@ def _print_stats(sset, real_arg=None) -> None:
     print(
         f"other vehicles per scenario: median {float(per.median()) if len(per) else 0:.0f} "
         f"(scenarios with none: {len(sset) - len(per)})"
+    )
+    noise = velocity_noise(sset)
+    print(
+        "ego velocities, frame to frame (sd / p99, m/s): "
+        f"vx {noise['dvx_sd']:.3f} / {noise['dvx_p99']:.3f}, "
+        f"vy {noise['dvy_sd']:.3f} / {noise['dvy_p99']:.3f}; against the positions' backward "
+        f"differences (RMS): vx {noise['vx_vs_dx_rms']:.3f}, vy {noise['vy_vs_dy_rms']:.3f}"
     )
 
 

@@ -43,6 +43,7 @@ __all__ = [
     "cv_deviation_predictability",
     "cv_deviation_transfer",
     "after_crossing_motion",
+    "velocity_noise",
     "MARGINALS",
 ]
 
@@ -453,3 +454,26 @@ def after_crossing_motion(sset, horizon_s: float = 3.0, smooth_s: float = 0.5) -
         "shift_p50": float(q[1]),
         "shift_p90": float(q[2]),
     }
+
+
+def velocity_noise(sset) -> dict:
+    """How noisy the ego's velocities are, over its consecutive frames: the sd and the 99th
+    percentile of the frame-to-frame change of ``vx`` and ``vy`` (m/s), and their consistency
+    with the positions, the RMS of ``vx`` (``vy``) against the backward difference of ``x``
+    (``y``) (m/s)."""
+    tr = sset.tracks
+    e = tr[tr["is_ego"]].sort_values(["scenario_id", "frame"])
+    sid, fr = e["scenario_id"].to_numpy(), e["frame"].to_numpy()
+    same = (sid[1:] == sid[:-1]) & (np.diff(fr) == 1)
+    out = {"frame_pairs": int(same.sum())}
+    for p, v in (("x", "vx"), ("y", "vy")):
+        vel = e[v].to_numpy()
+        d = np.diff(vel)[same]
+        fd = np.diff(e[p].to_numpy())[same] / DT
+        avg = ((vel[1:] + vel[:-1]) / 2)[same]
+        out[f"d{v}_sd"] = float(d.std()) if len(d) else float("nan")
+        out[f"d{v}_p99"] = float(np.percentile(np.abs(d), 99)) if len(d) else float("nan")
+        out[f"{v}_vs_d{p}_rms"] = (
+            float(np.sqrt(np.mean((avg - fd) ** 2))) if len(d) else float("nan")
+        )
+    return out
