@@ -175,7 +175,8 @@ def test_split_blocks_keep_traffic_and_vehicles_apart(tmp_path):
     """Each scenario is cut to the block of its reference frame, less half the gap at each
     edge that borders another block (not at the recording's ends), so scenarios of two blocks
     are ``gap_s`` apart; after the split no vehicle, in any role, is in two splits. Mutants:
-    without the cut at the edges, or without :func:`keep_vehicles_apart`, this fails."""
+    without the cut at the edges, or without :func:`~arnp_pyro.data.schema.keep_vehicles_apart`,
+    this fails."""
     folder = _long_recording(tmp_path)
     block, gap, first, last = 160, 20, 80, 398  # frames: 16 s blocks, 2 s gap, 8 s .. 39.8 s
     unsplit, rep0 = read_commonroad(folder, split_seed=None, block_s=16.0, gap_s=2.0)

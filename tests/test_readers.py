@@ -70,12 +70,40 @@ def test_ngsim_round_trip_recovers_scenarios(ngsim_truth):
     assert rep.keep_windows_found > rep.keep_windows == 4  # at most one keep per change
     assert rep.keep_windows == (got.scenarios["kind"] == "keep").sum()
     everything, rep2 = read_ngsim(path, site="i80", keeps_per_change=None)
-    assert rep2.keep_windows == rep.keep_windows_found == everything.kind_counts()["keep"]
+    assert rep2.keep_windows == rep.keep_windows_found
+    kept_keeps = rep2.keep_windows - rep2.dropped_at_blocks + rep2.lane_changes_dropped_at_blocks
+    assert kept_keeps == everything.kind_counts()["keep"]  # the rest cross a block's edge
     agree, rms, close = _compare(truth, got)
     assert agree > 0.99 and close > 0.99, (agree, close)
     # within the causal smoother's error (a polynomial over the past 2.1 s, read at its end)
     assert rms["x"] < 0.05 and rms["y"] < 0.05, rms
     assert rms["vx"] < 0.1 and rms["vy"] < 0.25, rms
+
+
+def test_raw_ngsim_is_split_by_recording_time(ngsim_truth):
+    """Each scenario's window lies in the block of the recording's clock of its reference
+    frame, less half the gap at edges between blocks; split by block, no vehicle (in any
+    role) is in two splits. Mutants: keeping every window, or splitting by scenario, fail."""
+    path = ngsim_truth[2]
+    block, gap = 600, 40  # frames: 60 s blocks, 4 s gap
+    got, rep = read_ngsim(path, site="i80", keeps_per_change=None, block_s=60.0, gap_s=4.0)
+    assert rep.dropped_at_blocks > 0
+    sc = got.scenarios.set_index("scenario_id")
+    span = got.tracks.groupby("scenario_id")["frame"].agg(["min", "max"])
+    first = got.tracks["frame"].min()
+    for sid, (lo, hi) in span.iterrows():
+        b = int(sc.loc[sid, "block"].rsplit("-b", 1)[1])
+        assert int(sc.loc[sid, "reference_frame_id"]) // block == b
+        assert lo >= (b * block + gap // 2 if b * block > first else first)
+        assert hi <= (b + 1) * block - 1 - gap // 2 or (b + 1) * block > span["max"].max()
+    split = got.with_split(seed=0)
+    assert split.scenarios["block"].groupby(split.scenarios["split"]).nunique().min() >= 1
+    tr = split.tracks.merge(split.scenarios[["scenario_id", "recording", "split"]])
+    assert (tr.groupby(["recording", "agent_id"])["split"].nunique() == 1).all()
+    assert "vehicles_apart" in split.meta
+    by_scenario = got.with_split(seed=0, group="scenario_id")  # the mutant: no blocks
+    tr = by_scenario.tracks.merge(by_scenario.scenarios[["scenario_id", "recording", "split"]])
+    assert (tr.groupby(["recording", "agent_id"])["split"].nunique() > 1).any()
 
 
 def test_ngsim_csv_with_header_and_small_chunks(ngsim_truth, tmp_path):

@@ -128,6 +128,8 @@ def cmd_ngsim_extract(a) -> int:
         keeps_per_change=None if a.keeps_per_change < 0 else a.keeps_per_change,
         seed=a.seed,
         progress=not a.quiet,
+        block_s=a.block_s,
+        gap_s=a.gap_s,
     )
     print(json.dumps(rep.as_dict(), indent=2))
     print(f"wrote {sum(counts.values())} scenarios {counts} to {a.out}")
@@ -234,6 +236,18 @@ def add_data_parsers(sub) -> None:
         help="lane-keeping windows kept per lane change (negative: keep them all)",
     )
     e.add_argument("--seed", type=int, default=0, help="draws the lane-keeping windows kept")
+    e.add_argument(
+        "--block-s",
+        type=POS_FLOAT,
+        default=180.0,
+        help="seconds of the recording's clock per split block (the split is by block)",
+    )
+    e.add_argument(
+        "--gap-s",
+        type=_range(float, 0.0),
+        default=8.0,
+        help="seconds between scenarios of two blocks (under half of --block-s)",
+    )
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_ngsim_extract)
     m = nsub.add_parser("import-mat", help="an LC_NGSIM .mat scenario file", formatter_class=H)

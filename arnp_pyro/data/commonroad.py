@@ -60,7 +60,14 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
-from .schema import DT, LANE_WIDTH, ScenarioSet, SchemaError, causal_diff, scenario_row
+from .schema import (
+    DT,
+    LANE_WIDTH,
+    ScenarioSet,
+    SchemaError,
+    causal_diff,
+    scenario_row,
+)
 from .smoothing import KalmanNoise
 
 __all__ = [
@@ -71,7 +78,6 @@ __all__ = [
     "read_commonroad_file",
     "is_commonroad_file",
     "commonroad_files",
-    "keep_vehicles_apart",
     "check_blocks",
     "recorded_motion",
     "estimate_kalman_noise",
@@ -1041,10 +1047,11 @@ def read_commonroad(
     train/val/test per block (a map, for files read alone), stratified by lane changes, and
     then every scenario holding a vehicle (in any role) that also appears in a scenario of
     another split is left out, the vehicle staying in the split where it is an ego most often,
-    else where it appears most (:func:`keep_vehicles_apart`); ``None``: no split, nothing left
-    out. With ``smooth``, every track's positions, velocities and accelerations are those of
-    a causal Kalman filter of its recorded states (:mod:`arnp_pyro.data.smoothing`; lanes,
-    scenarios and splits are the same), its noise ``kalman_noise`` (lateral, longitudinal
+    else where it appears most (:func:`~arnp_pyro.data.schema.keep_vehicles_apart`); ``None``:
+    no split, nothing left out. With ``smooth``, every track's positions, velocities and
+    accelerations are those of a causal Kalman filter of its recorded states
+    (:mod:`arnp_pyro.data.smoothing`; lanes, scenarios and splits are the same), its noise
+    ``kalman_noise`` (lateral, longitudinal
     :class:`~arnp_pyro.data.smoothing.KalmanNoise`), by default :data:`KALMAN_NOISE`.
     Returns the set and a :class:`CommonRoadReport`.
     """
@@ -1096,7 +1103,10 @@ def read_commonroad(
     sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path))
     if split_seed is not None:
         sset = sset.with_split(split_fractions, seed=split_seed, group="block", stratify=True)
-        sset = keep_vehicles_apart(sset, report)
+        apart = sset.meta["vehicles_apart"]
+        report.vehicles_in_two_splits = apart["vehicles_in_two_splits"]
+        report.dropped_shared_vehicle = apart["scenarios_left_out"]
+        report.lane_changes_dropped_shared_vehicle = apart["lane_changes_left_out"]
     sset.meta["report"] = report.as_dict()
     return sset, report
 
@@ -1106,40 +1116,6 @@ def check_blocks(block_s: float, gap_s: float) -> None:
     block per map, no gap)."""
     if block_s < 0 or gap_s < 0 or (block_s > 0 and gap_s >= block_s / 2):
         raise ValueError(f"gap_s={gap_s} must be >= 0 and under half of block_s={block_s}")
-
-
-def keep_vehicles_apart(sset: ScenarioSet, report: CommonRoadReport | None = None) -> ScenarioSet:
-    """The set without the scenarios that share a vehicle with another split.
-
-    A vehicle is one ``agent_id`` of one ``recording``. Each vehicle found in the tracks of
-    scenarios of two or more splits stays in one: the split where it is an ego most often,
-    else where it appears in most scenarios (ties: train, val, test); every scenario of
-    another split that holds it, in any role, is left out. Decided from the memberships before
-    anything is left out, so afterwards no vehicle is in two splits. Counted in ``report``.
-    """
-    sc, tr = sset.scenarios, sset.tracks
-    info = sc.set_index("scenario_id")[["recording", "split"]]
-    who = tr[["scenario_id", "agent_id", "is_ego"]].drop_duplicates(["scenario_id", "agent_id"])
-    who = who.join(info, on="scenario_id")
-    order = {"train": 0, "val": 1, "test": 2}
-    n = who.groupby(["recording", "agent_id", "split"]).agg(ego=("is_ego", "sum"),
-                                                            seen=("is_ego", "size"))  # fmt: skip
-    n = n.reset_index()
-    shared = n.groupby(["recording", "agent_id"])["split"].transform("nunique") > 1
-    n = n[shared].assign(rank=lambda d: d["split"].map(order))
-    n = n.sort_values(["recording", "agent_id", "ego", "seen", "rank"],
-                      ascending=[True, True, False, False, True])  # fmt: skip
-    home = n.drop_duplicates(["recording", "agent_id"]).set_index(["recording", "agent_id"])
-    m = who.join(home["split"].rename("home"), on=["recording", "agent_id"], how="inner")
-    gone = set(m.loc[m["split"] != m["home"], "scenario_id"])
-    if report is not None:
-        report.vehicles_in_two_splits = len(home)
-        report.dropped_shared_vehicle = len(gone)
-        kinds = sc.loc[sc["scenario_id"].isin(gone), "kind"]
-        report.lane_changes_dropped_shared_vehicle = int((kinds != "keep").sum())
-    keep_sc = sc[~sc["scenario_id"].isin(gone)].reset_index(drop=True)
-    keep_tr = tr[~tr["scenario_id"].isin(gone)].reset_index(drop=True)
-    return ScenarioSet(keep_tr, keep_sc, sset.meta, sset.source)
 
 
 def recorded_motion(path: str | os.PathLike, main_lanes=None) -> tuple[list, list, float]:

@@ -141,6 +141,10 @@ class NgsimReport:
     kept: int = 0
     keep_windows_found: int = 0
     keep_windows: int = 0
+    # scenarios left out because their window does not lie in one block of the recording's
+    # time, less half the gap at its edges (NgsimOptions.block_s, gap_s)
+    dropped_at_blocks: int = 0
+    lane_changes_dropped_at_blocks: int = 0
     locations: list = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -630,12 +634,20 @@ class NgsimOptions:
     progress: bool = False
     bucket_s: float = 300.0
     spill_dir: str | os.PathLike | None = None
+    # split blocks: the recording's clock cut into blocks of block_s; a scenario belongs to the
+    # block of its reference frame and is kept only when its whole window lies in that block,
+    # less gap_s / 2 at each edge that borders another block (ScenarioSet.with_split then
+    # splits by block and keeps vehicles apart)
+    block_s: float = 180.0
+    gap_s: float = 8.0
 
     def __post_init__(self):
         for name in ("before_s", "after_s", "min_stay_s", "smoothing_window_s", "keep_every_s",
-                     "max_range", "bucket_s", "chunksize"):  # fmt: skip
+                     "max_range", "bucket_s", "chunksize", "block_s"):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 <= self.gap_s < self.block_s / 2:
+            raise ValueError(f"gap_s={self.gap_s} must be >= 0 and under half of block_s")
 
     def plan(self) -> _Plan:
         p = _Plan(
@@ -704,8 +716,30 @@ class _Read:
         )
         return chosen, bucket_of
 
-    def rows(self, loc: _Location, chosen: list) -> list[dict]:
-        """The scenarios-table rows of a location's chosen events."""
+    def in_blocks(self, loc: _Location, chosen: list) -> tuple[list, dict]:
+        """The chosen events whose window lies in the block of their reference frame, less
+        half the gap at each edge that borders another block, and the block of each."""
+        size = int(round(self.opts.block_s / DT))
+        half = int(round(self.opts.gap_s / DT)) // 2
+        first = min(lo for lo, _ in loc.span.values())
+        last = max(hi for _, hi in loc.span.values())
+        tag = f"{self.path.name}{':' + loc.name if loc.name != 'recording' else ''}"
+        kept, block = [], {}
+        for e in chosen:
+            v, f, kind = e[:3]
+            b = int(f) // size
+            lo = b * size + half if b * size > first else first
+            hi = (b + 1) * size - 1 - half if (b + 1) * size <= last else last
+            if f - self.plan.before < lo or f + self.plan.after > hi:
+                self.report.dropped_at_blocks += 1
+                self.report.lane_changes_dropped_at_blocks += int(kind != "keep")
+                continue
+            kept.append(e)
+            block[(v, f)] = f"{tag}-b{b}"
+        return kept, block
+
+    def rows(self, loc: _Location, chosen: list, block: dict) -> list[dict]:
+        """The scenarios-table rows of a location's chosen events (``block``: of each)."""
         x0, width, n_lanes = _lane_geometry(loc, self.lanes_ok)
         tag = "" if loc.name == "recording" else f"{loc.name}-"
         return [
@@ -720,6 +754,7 @@ class _Read:
                 lane_width=width,
                 n_lanes=n_lanes,
                 recording=f"{self.path.name}{':' + loc.name if tag else ''}",
+                block=block[(v, f)],
                 ego_vehicle_id=v,
                 reference_frame_id=f,
             )
@@ -764,7 +799,8 @@ class _Read:
                 self.report.vehicles += len(loc.span)
                 _check_units(self.path, loc)
                 chosen, bucket_of = self.events(loc)
-                rows += self.rows(loc, chosen)
+                chosen, block = self.in_blocks(loc, chosen)
+                rows += self.rows(loc, chosen, block)
                 for tracks in self.tracks(loc, chosen, bucket_of):
                     emit(tracks)
         r = self.report

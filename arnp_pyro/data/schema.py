@@ -62,6 +62,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_dir",
     "scenario_row",
+    "keep_vehicles_apart",
     "causal_diff",
 ]
 
@@ -382,11 +383,18 @@ class ScenarioSet:
         the seed's order and those with the most lane changes first, each go to the split
         furthest below its share of lane changes (ties: of scenarios), so that a few groups
         holding most changes do not all land in one split.
+
+        A set whose readers cut its recordings into blocks of time (a ``block`` column: MONA's
+        and raw NGSIM's) is split by block, stratified, when no ``group`` is given. Split by
+        block, the scenarios that share a vehicle with another split are then left out
+        (:func:`keep_vehicles_apart`; its counts in ``meta["vehicles_apart"]``).
         """
         if len(fractions) != 3 or abs(sum(fractions) - 1) > 1e-6 or min(fractions) < 0:
             raise ValueError(
                 f"fractions must be three non-negative numbers summing to 1: {fractions}"
             )
+        if group is None and "block" in self.scenarios.columns:
+            group, stratify = "block", True
         key = self.scenarios[group] if group else self.scenarios["scenario_id"]
         ids = np.array(sorted(key.astype(str).unique()))
         rng = np.random.default_rng(seed)
@@ -403,7 +411,11 @@ class ScenarioSet:
         sc = self.scenarios.copy()
         sc["split"] = key.astype(str).map(lab)
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
-        return ScenarioSet(self.tracks, sc, meta, self.source)
+        out = ScenarioSet(self.tracks, sc, meta, self.source)
+        if group == "block" and "recording" in sc.columns:
+            out, counts = keep_vehicles_apart(out)
+            out.meta["vehicles_apart"] = counts
+        return out
 
     def _stratified(self, key: pd.Series, ids: np.ndarray, fractions) -> dict:
         change = (self.scenarios["kind"] != "keep").to_numpy()
@@ -516,3 +528,39 @@ def causal_diff(v: np.ndarray, dt: float = DT, axis: int = 0) -> np.ndarray:
         else np.zeros_like(np.take(v, [0], axis=axis))
     )
     return np.concatenate([first, d], axis=axis)
+
+
+def keep_vehicles_apart(sset: ScenarioSet) -> tuple[ScenarioSet, dict]:
+    """The set without the scenarios that share a vehicle with another split.
+
+    A vehicle is one ``agent_id`` of one ``recording``. Each vehicle found in the tracks of
+    scenarios of two or more splits stays in one: the split where it is an ego most often,
+    else where it appears in most scenarios (ties: train, val, test); every scenario of
+    another split that holds it, in any role, is left out. Decided from the memberships before
+    anything is left out, so afterwards no vehicle is in two splits. Returns the set and the
+    counts: vehicles in two splits before, scenarios and lane changes left out.
+    """
+    sc, tr = sset.scenarios, sset.tracks
+    info = sc.set_index("scenario_id")[["recording", "split"]]
+    who = tr[["scenario_id", "agent_id", "is_ego"]].drop_duplicates(["scenario_id", "agent_id"])
+    who = who.join(info, on="scenario_id")
+    order = {"train": 0, "val": 1, "test": 2}
+    n = who.groupby(["recording", "agent_id", "split"]).agg(ego=("is_ego", "sum"),
+                                                            seen=("is_ego", "size"))  # fmt: skip
+    n = n.reset_index()
+    shared = n.groupby(["recording", "agent_id"])["split"].transform("nunique") > 1
+    n = n[shared].assign(rank=lambda d: d["split"].map(order))
+    n = n.sort_values(["recording", "agent_id", "ego", "seen", "rank"],
+                      ascending=[True, True, False, False, True])  # fmt: skip
+    home = n.drop_duplicates(["recording", "agent_id"]).set_index(["recording", "agent_id"])
+    m = who.join(home["split"].rename("home"), on=["recording", "agent_id"], how="inner")
+    gone = set(m.loc[m["split"] != m["home"], "scenario_id"])
+    kinds = sc.loc[sc["scenario_id"].isin(gone), "kind"]
+    counts = {
+        "vehicles_in_two_splits": len(home),
+        "scenarios_left_out": len(gone),
+        "lane_changes_left_out": int((kinds != "keep").sum()),
+    }
+    keep_sc = sc[~sc["scenario_id"].isin(gone)].reset_index(drop=True)
+    keep_tr = tr[~tr["scenario_id"].isin(gone)].reset_index(drop=True)
+    return ScenarioSet(keep_tr, keep_sc, sset.meta, sset.source), counts
