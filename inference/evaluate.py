@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,7 +164,14 @@ def manoeuvre_scaling(f: Forecasts, level: float = 0.9) -> torch.Tensor:
     if not idx:
         raise ValueError("manoeuvre_scaling: no crossing-phase forecasts to fit on")
     g = f.select(idx)
-    return fit_coverage_scaling(g.loc, g.scale, g.y, g.mask, level)
+    factors = fit_coverage_scaling(g.loc, g.scale, g.y, g.mask, level)
+    if torch.isinf(factors).any():
+        n = int(g.mask.sum(0).min())
+        raise ValueError(
+            f"manoeuvre_scaling: {n} crossing-phase forecasts at some target frame, too few for "
+            f"a {level:.0%} conformal factor (it needs at least {math.ceil(level / (1 - level))})"
+        )
+    return factors
 
 
 def mixture(forecasts: list[Forecasts]) -> Forecasts:
@@ -275,6 +283,20 @@ def evaluate(
             for h, r in after_var.items()
         }
         res["calibration"]["isotonic"] = _calibration(f, horizons, iso=iso)
+        # split-conformal at 90 %: per target frame and axis, the spread factor whose central
+        # 90 % interval covers a new validation-like outcome with probability >= 0.9
+        conf = fit_coverage_scaling(fv.loc, fv.scale, fv.y, fv.mask, 0.9)
+        lo, sc = apply_variance_scaling(f.loc, f.scale, conf)
+        after_conf = horizon_metrics(lo, sc, f.samples, f.y, f.mask, f.lead, horizons)
+        res["calibration"]["conformal_90"] = {
+            h: {k: v for k, v in r.items() if k.startswith(("coverage", "qce", "nll", "sharp"))}
+            for h, r in after_conf.items()
+        }
+        res["calibration"]["conformal_factors"] = {
+            h: conf[horizon_index(f.lead, h)].tolist()
+            for h in horizons
+            if horizon_index(f.lead, h) is not None
+        }
         res["calibration"]["variance_factors"] = {
             h: factors[horizon_index(f.lead, h)].tolist()
             for h in horizons

@@ -3,10 +3,13 @@
 * Variance scaling: per target frame and axis, the spread of the mixture around its mean is
   multiplied by the factor c that minimises the validation NLL of that axis (grid search over
   c in [0.1, 10], log-spaced): ``loc' = mean + c (loc - mean)``, ``scale' = c scale``.
-* Coverage scaling: per target frame and axis, the smallest factor c (the same spread scaling)
-  under which the central ``level`` interval covers at least ``level`` of the validation
-  outcomes, a split-conformal rule on the spread. Fitted on one slice of the validation
-  forecasts (e.g. the manoeuvre's, where a model is least calibrated) and applied to all.
+* Coverage scaling, split-conformal: per target frame and axis, the spread factor c (the same
+  scaling) whose central ``level`` interval covers a new exchangeable outcome with probability
+  at least ``level``: the ``ceil((n + 1) level)``-th smallest of the n validation outcomes'
+  scores, each the smallest c whose interval holds it (:func:`fit_coverage_scaling`). Fitted on
+  all validation forecasts, or on one slice of them (the manoeuvre's, where a model is least
+  calibrated) and applied to all. Forecasts of one scenario at several t0 are not independent,
+  so the guarantee holds across scenarios, not point by point.
 * Isotonic recalibration (Kuleshov, Fenner & Ermon 2018): per horizon and axis, the map
   R(p) = P_val(PIT <= p), the isotonic regression of the empirical on the predicted CDF
   (``scipy.optimize.isotonic_regression``); test PIT values become R(PIT). It changes quantiles
@@ -24,6 +27,7 @@ from scipy.optimize import isotonic_regression
 __all__ = [
     "fit_variance_scaling",
     "fit_coverage_scaling",
+    "conformal_scores",
     "apply_variance_scaling",
     "IsotonicCalibrator",
     "pav",
@@ -56,28 +60,43 @@ def fit_variance_scaling(loc, scale, y, mask, grid=None) -> torch.Tensor:
     return best
 
 
-def fit_coverage_scaling(loc, scale, y, mask, level: float = 0.9, grid=None) -> torch.Tensor:
-    """Factors [Nt, d]: per target frame and axis, the smallest factor of ``grid`` (default
-    0.25-4, log-spaced, 121 values) whose scaled mixture's central ``level`` interval covers at
-    least ``level`` of the outcomes ``y`` where ``mask`` is set; the largest where none does.
-    Coverage grows with the factor, so that is where the interval first covers enough."""
-    from .metrics import pit_values
+def conformal_scores(loc, scale, y, level: float = 0.9) -> torch.Tensor:
+    """Each outcome's score [B, Nt, d]: the smallest factor ``c`` for which the central
+    ``level`` interval of the mixture scaled by ``c`` around its mean holds it."""
+    from .metrics import mixture_quantile
 
     if not 0 < level < 1:
         raise ValueError(f"level must be in (0, 1), got {level}")
-    grid = torch.logspace(math.log10(0.25), math.log10(4.0), 121) if grid is None else grid
-    grid = torch.sort(torch.as_tensor(grid, dtype=loc.dtype, device=loc.device)).values
-    m = mask[..., None].to(loc.dtype)  # [B, Nt, 1]
-    best = torch.full(loc.shape[-2:], float(grid[-1]), dtype=loc.dtype, device=loc.device)
-    found = torch.zeros(loc.shape[-2:], dtype=torch.bool, device=loc.device)  # [Nt, d]
-    for c in grid:
-        lo, sc = apply_variance_scaling(loc, scale, torch.full_like(best, float(c)))
-        inside = ((pit_values(lo, sc, y) - 0.5).abs() <= level / 2).to(loc.dtype)  # [B, Nt, d]
-        cov = (inside * m).sum(0) / m.sum(0).clamp_min(1)  # [Nt, d]
-        new = (cov >= level) & ~found
-        best = torch.where(new, c, best)
-        found |= new
-    return best
+    mean = loc.mean(0)  # [B, Nt, d]
+    q_lo = mixture_quantile(loc, scale, (1 - level) / 2)
+    q_hi = mixture_quantile(loc, scale, (1 + level) / 2)
+    tiny = torch.finfo(loc.dtype).tiny
+    above = (y - mean) / (q_hi - mean).clamp_min(tiny)
+    below = (mean - y) / (mean - q_lo).clamp_min(tiny)
+    return torch.where(y >= mean, above, below)
+
+
+def fit_coverage_scaling(loc, scale, y, mask, level: float = 0.9) -> torch.Tensor:
+    """Split-conformal spread factors [Nt, d]: per target frame and axis, the factor that
+    scales the mixture's spread around its mean (:func:`apply_variance_scaling`) so that its
+    central ``level`` interval covers a new outcome with probability at least ``level``, for
+    outcomes exchangeable with the calibration ones ``y`` (where ``mask`` is set).
+
+    Scaling around the mean is an affine map of the predictive, so its central interval is
+    ``mean + c (Q - mean)`` for the mixture's own quantiles ``Q``. The score of an outcome is
+    the smallest ``c`` whose interval holds it: ``(y - mean) / (Q_hi - mean)`` above the mean,
+    ``(mean - y) / (mean - Q_lo)`` below. The factor is the ``ceil((n + 1) level)``-th smallest
+    of the ``n`` scores (the finite-sample conformal quantile); ``inf`` when that exceeds ``n``
+    (too few outcomes for the level). For continuous scores the coverage is then at least
+    ``level`` and below ``level + 1 / (n + 1)``."""
+    score = conformal_scores(loc, scale, y, level)  # [B, Nt, d]
+    score = torch.where(mask[..., None], score, torch.full_like(score, math.inf))
+    n = mask.sum(0)  # [Nt] outcomes per target frame
+    k = torch.ceil((n + 1).to(loc.dtype) * level).long()  # [Nt] the rank, 1-based
+    ordered = torch.sort(score, dim=0).values  # [B, Nt, d], masked ones (inf) last
+    idx = (k - 1).clamp(0, max(score.shape[0] - 1, 0))[None, :, None].expand(1, *score.shape[1:])
+    out = torch.gather(ordered, 0, idx)[0]  # [Nt, d]
+    return torch.where((k > n)[:, None], torch.full_like(out, math.inf), out)
 
 
 def apply_variance_scaling(loc, scale, factors):

@@ -281,6 +281,43 @@ def test_coverage_scaling_is_the_spread_that_covers_the_level():
     inside = ((pit_values(lo, sc, y) - 0.5).abs() <= 0.45)[400:].float().mean((0, 1))
     assert (inside >= 0.9).all() and (inside < 0.92).all(), inside
     wide = torch.randn(B, Nt, 2, generator=g) * 10.0
-    np.testing.assert_allclose(fit_coverage_scaling(loc, scale, wide, mask, 0.9), 4.0, rtol=1e-6)
+    np.testing.assert_allclose(fit_coverage_scaling(loc, scale, wide, mask, 0.9), 10.0, rtol=0.06)
+    few = torch.zeros(B, Nt, dtype=torch.bool)
+    few[:5] = True  # 5 outcomes: the 90 % conformal rank ceil(6 * 0.9) = 6 is past them
+    assert torch.isinf(fit_coverage_scaling(loc, scale, y, few, 0.9)).all()
     with pytest.raises(ValueError, match="level"):
         fit_coverage_scaling(loc, scale, y, mask, 1.5)
+
+
+def _empirical_rule(loc, scale, y, mask, level):
+    """A mutant of the conformal rule: the smallest factor covering ``level`` of the n
+    calibration outcomes (rank ceil(n level), not ceil((n + 1) level))."""
+    from arnp_pyro.inference.recalibration import conformal_scores
+
+    n = int(mask[:, 0].sum())
+    ordered = torch.sort(conformal_scores(loc, scale, y, level), dim=0).values
+    return ordered[int(np.ceil(n * level)) - 1]
+
+
+@pytest.mark.parametrize("mutant", [False, True])
+def test_conformal_factors_cover_a_new_exchangeable_outcome(mutant):
+    """20,000 independent trials (one per target frame), each 10 calibration outcomes and one
+    new outcome from N(0, 2^2) under a predicted two-component mixture: the conformal factor's
+    90 % interval covers the new outcome with probability ceil(11 * 0.9) / 11 = 0.909, at
+    least 0.9 as guaranteed. The empirical rule (9 of 10 covered) gives 9 / 11 = 0.818."""
+    from arnp_pyro.inference.recalibration import apply_variance_scaling, fit_coverage_scaling
+
+    g = torch.Generator().manual_seed(1)
+    n, R = 10, 20000
+    loc = torch.tensor([-0.5, 0.5]).view(2, 1, 1, 1).expand(2, n + 1, R, 1).contiguous()
+    scale = torch.ones(2, n + 1, R, 1)
+    y = 2.0 * torch.randn(n + 1, R, 1, generator=g)
+    mask = torch.ones(n, R, dtype=torch.bool)
+    fit = _empirical_rule if mutant else fit_coverage_scaling
+    f = fit(loc[:, :n], scale[:, :n], y[:n], mask, 0.9)  # [R, 1]
+    lo, sc = apply_variance_scaling(loc[:, n:], scale[:, n:], f)
+    covered = ((pit_values(lo, sc, y[n:]) - 0.5).abs() <= 0.45).float().mean().item()
+    if mutant:
+        assert covered < 0.85
+        return
+    assert 0.9 - 0.006 <= covered <= 10 / 11 + 0.006, covered

@@ -10,7 +10,8 @@ same held-out scenarios, and write ``report.md``, ``metrics.json`` and figures.
   ``lateral_error_std``, ``lateral_mae``, ``lateral_rmse``, ``nll`` (nats per point, joint over
   both axes, metres), ``crps_lateral``, ``coverage_50``, ``coverage_90`` (lateral central
   intervals) and ``n`` (forecasts); ``trajectory`` (``ade``, ``fde``, ``nll_per_point``,
-  ``energy_score_trajectory``); ``calibration`` (``before``, ``variance_scaled``, ``isotonic``);
+  ``energy_score_trajectory``); ``calibration`` (``before``, ``variance_scaled``, ``isotonic``,
+  ``conformal_90``: split-conformal spread factors fitted on validation);
   ``training`` (``seconds``, ``steps``, ``steps_per_second``, ``reused``);
   ``per_phase.<group>`` (``crossing``: t0 in [-horizon, 0) of a change, the paper's manoeuvre;
   ``before``, ``after``, ``keep``, ``crossing_left``, ``crossing_right``) with ``per_horizon``

@@ -276,6 +276,7 @@ def _recalibration_table(pm: dict) -> list[str]:
         c = r["calibration"]
         b, v = c["before"].get("3", {}), c.get("variance_scaled", {}).get("3", {})
         i, ph = c.get("isotonic", {}).get("3", {}), r["per_horizon"].get("3", {})
+        cf = c.get("conformal_90", {}).get("3", {})
         rows.append(
             [
                 name,
@@ -287,6 +288,8 @@ def _recalibration_table(pm: dict) -> list[str]:
                 num(v.get("nll_lateral")),
                 num(i.get("coverage_90_lateral"), 2),
                 num(i.get("qce_lateral")),
+                num(cf.get("coverage_90_lateral"), 2),
+                num(cf.get("nll_lateral")),
             ]
         )
     if not rows:
@@ -301,6 +304,8 @@ def _recalibration_table(pm: dict) -> list[str]:
         "NLL lat var-scaled",
         "cov90 isotonic",
         "QCE isotonic",
+        "cov90 conformal",
+        "NLL lat conformal",
     )
     return [
         "",
