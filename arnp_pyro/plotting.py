@@ -12,6 +12,7 @@ __all__ = [
     "plot_reliability_diagram",
     "plot_sharpness_calibration",
     "plot_curve",
+    "plot_curves_panel",
     "plot_fan_chart",
     "plot_fan_charts",
     "plot_error_by_phase",
@@ -138,6 +139,39 @@ def plot_curve(curves: dict, path, xlabel: str, ylabel: str, logx: bool = False)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_curves_panel(panels: dict, path, xlabel: str, refs: dict | None = None):
+    """One panel per metric, side by side: ``panels`` title -> {label: (xs, means, sds)}, sds
+    drawn as error bars where given; a log x axis; ``refs`` title -> a dashed reference level
+    (a nominal coverage)."""
+    plt = _plt()
+    n = len(panels)
+    cols = min(n, 2)
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False)
+    for ax, (title, curves) in zip(axes.flat, panels.items(), strict=False):
+        for label, (xs, ys, sds) in curves.items():
+            ok = [i for i, y in enumerate(ys) if y is not None and np.isfinite(y)]
+            if not ok:
+                continue
+            err = [sds[i] if sds[i] is not None else 0.0 for i in ok]
+            ax.errorbar([xs[i] for i in ok], [ys[i] for i in ok], yerr=err, marker="o",
+                        capsize=3, label=label)  # fmt: skip
+        if refs and title in refs:
+            ax.axhline(refs[title], color="grey", ls="--", lw=1, label="nominal")
+        ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 7), fontsize=8,
+               frameon=False)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

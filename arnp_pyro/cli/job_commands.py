@@ -120,6 +120,16 @@ def cmd_study(a) -> int:
     return 0
 
 
+def cmd_learning_curve(a) -> int:
+    from arnp_pyro.experiments.learning_curve import LearningCurveConfig, learning_curve
+
+    cfg = settings_from(a, LearningCurveConfig, a.fields)
+    doc = learning_curve(cfg, a.out, progress=not a.quiet)
+    print(Path(a.out, "learning_curve.md").read_text())
+    print(f"wrote {a.out}/learning_curve.md, .png and .json in {doc['seconds']} s")
+    return 0
+
+
 def cmd_cross_site(a) -> int:
     import torch
 
@@ -263,6 +273,7 @@ def _add_train(sub) -> None:
 def _add_jobs(sub) -> None:
     from arnp_pyro.data.tasks import PROTOCOLS
     from arnp_pyro.experiments.cross_site import CrossSiteConfig
+    from arnp_pyro.experiments.learning_curve import LearningCurveConfig
     from arnp_pyro.experiments.reproduce import ReproduceConfig
     from arnp_pyro.experiments.study import StudyConfig
 
@@ -291,13 +302,21 @@ def _add_jobs(sub) -> None:
             "output folder (reuses finished runs)",
             {"protocol": ("causal", "causal-ego")},
         ),
+        (
+            "learning-curve",
+            LearningCurveConfig,
+            "each model against the size of its simulated training set (resumable)",
+            cmd_learning_curve,
+            "output folder (resumes what is there)",
+            {"protocol": ("causal", "causal-ego")},
+        ),
     ):
         p = sub.add_parser(name, help=text, formatter_class=HelpFormatter)
         p.add_argument("--out", required=True, help=out)
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         skip = ("ablations",) if cls is StudyConfig else ()
-        if cls is CrossSiteConfig:
-            skip = ("data",)  # its data are the sites
+        if cls in (CrossSiteConfig, LearningCurveConfig):
+            skip = ("data",)  # its data are the sites, or simulated
         fields = add_settings(p, cls, skip=skip, choices=over)
         p.set_defaults(func=func, fields=fields)
 

@@ -1,0 +1,335 @@
+"""Learning curves: each model against the size of its simulated training set (issue 33).
+
+Closed-form regressors win a toy-sized comparison by construction, so the head-to-head has to
+be measured where a neural process has data: training sets of ``sizes`` simulated scenarios
+(nested: the simulator's scenario ``i`` depends only on its seed and ``i``, so the first 300
+of a 1 000-scenario set are the 300-scenario set), one validation set and one test set
+simulated apart with their own seeds, the same for every size. Each model is trained to
+convergence: a step budget that grows with the data (``steps_per_scenario`` times the size,
+between ``min_steps`` and ``max_steps``), a validation every sixth of it, and a stop after
+``patience`` validations without improvement; the best validation checkpoint is scored.
+
+Every training is resumable and every result is saved as it is made (``OUT/results/*.json``),
+so the curve grows over several sittings and an interrupted run costs at most the steps since
+its last checkpoint; a rerun with more sizes or seeds trains only what is new. The report
+(``OUT/learning_curve.md``) and its figure (``OUT/learning_curve.png``) are written from the
+results there, whatever has finished.
+
+    arnp learning-curve --out lc --sizes 300,1000,3000 --seeds 0,1,2
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from arnp_pyro.data import ScenarioSet, TaskSet, simulate
+from arnp_pyro.data.tasks import TaskConfig
+from arnp_pyro.inference.compare import paired_bootstrap
+from arnp_pyro.inference.evaluate import collect, scores
+from arnp_pyro.inference.svi import FitConfig
+from arnp_pyro.tables import diff_ci, markdown_table, mean_sd, num
+
+from .common import (
+    JobSettings,
+    fit_fields,
+    jsonable,
+    read_tuned,
+    score_summary,
+    train_or_reuse,
+    write_json,
+)
+
+__all__ = [
+    "LearningCurveConfig",
+    "steps_for",
+    "curve_jobs",
+    "learning_curve",
+    "curve_table",
+    "write_curve_report",
+]
+
+
+@dataclass
+class LearningCurveConfig(JobSettings):
+    """Settings of ``arnp learning-curve``: the shared ones (:class:`JobSettings`) and its own."""
+
+    sizes: tuple = field(
+        default=(300, 1000, 3000, 10000), metadata={"help": "simulated training scenarios"}
+    )
+    seeds: tuple = field(default=(0, 1, 2), metadata={"help": "model seeds (init, batches)"})
+    one_seed_above: int = field(
+        default=3000, metadata={"help": "sizes above this train the first seed only"}
+    )
+    models: tuple = field(
+        default=("arnp", "anp", "rmin", "blr", "rkhs", "cv"), metadata={"help": "registry names"}
+    )
+    steps_per_scenario: float = field(
+        default=5.0, metadata={"help": "step budget per training scenario"}
+    )
+    min_steps: int = field(default=1500, metadata={"help": "smallest step budget"})
+    max_steps: int = field(default=30000, metadata={"help": "largest step budget"})
+    patience: int = field(
+        default=4, metadata={"help": "validations without improvement before a run stops"}
+    )
+    lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
+    n_val: int = field(default=300, metadata={"help": "simulated validation scenarios"})
+    n_test: int = field(default=600, metadata={"help": "simulated test scenarios"})
+    protocol: str = field(default="causal", metadata={"help": "causal or causal-ego"})
+
+    def __post_init__(self):
+        if not self.sizes or min(self.sizes) < 1:
+            raise ValueError(f"sizes: positive scenario counts, got {list(self.sizes)}")
+        if not self.seeds:
+            raise ValueError("seeds: at least one")
+        if not 1 <= self.min_steps <= self.max_steps:
+            raise ValueError(f"steps: need 1 <= min_steps <= max_steps, got "
+                             f"{self.min_steps}, {self.max_steps}")  # fmt: skip
+        if self.steps_per_scenario <= 0 or self.patience < 1:
+            raise ValueError("steps_per_scenario must be > 0 and patience >= 1")
+        if self.n_val < 1 or self.n_test < 1:
+            raise ValueError("n_val and n_test must be >= 1")
+        if self.protocol not in ("causal", "causal-ego"):
+            raise ValueError(f"protocol: causal or causal-ego, got {self.protocol!r}")
+        if self.data:
+            raise ValueError("learning-curve simulates its data; --data is not taken")
+
+
+def steps_for(cfg: LearningCurveConfig, n: int) -> int:
+    """The step budget of a training set of ``n`` scenarios."""
+    return int(np.clip(round(cfg.steps_per_scenario * n), cfg.min_steps, cfg.max_steps))
+
+
+def curve_jobs(cfg: LearningCurveConfig) -> list[dict]:
+    """One job per (size, model, seed): the first seed only above ``one_seed_above``."""
+    out = []
+    for n in sorted(set(cfg.sizes)):
+        seeds = cfg.seeds if n <= cfg.one_seed_above else cfg.seeds[:1]
+        for m in cfg.models:
+            for s in seeds:
+                out.append({"key": f"{m}-n{n}-s{s}", "model": m, "size": n, "seed": s})
+    return out
+
+
+def _sim(out: Path, name: str, n: int, seed: int, split: str, progress: bool) -> ScenarioSet:
+    """``n`` simulated scenarios of ``seed``, all in ``split``, cached under ``out/data``."""
+    path = out / "data" / f"{name}-n{n}-s{seed}"
+    if path.exists():
+        return ScenarioSet.load(path)
+    sset = simulate(n_scenarios=n, seed=seed, progress=progress)
+    sc = sset.scenarios.copy()
+    sc["split"] = split
+    sset = ScenarioSet(sset.tracks, sc, sset.meta, sset.source)
+    sset.save(path)
+    return sset
+
+
+def _task_config(cfg: LearningCurveConfig) -> TaskConfig:
+    return TaskConfig(
+        protocol=cfg.protocol,
+        history_s=cfg.history_s if cfg.history_s is not None else 3.0,
+        horizon_s=cfg.horizon_s,
+        eval_t0_step_s=cfg.eval_t0_step_s,
+    )
+
+
+def _eval_sets(cfg: LearningCurveConfig, out: Path, progress: bool):
+    """The validation and test task sets, the same for every size (seeds apart from the
+    training pool's)."""
+    tc = _task_config(cfg)
+    val = _sim(out, "val", cfg.n_val, cfg.seed + 1000, "val", progress)
+    test = _sim(out, "test", cfg.n_test, cfg.seed + 2000, "test", progress)
+    return TaskSet(val, tc), TaskSet(test, tc)
+
+
+def _fit_config(cfg: LearningCurveConfig, n: int, seed: int, tuned_fit: dict) -> FitConfig:
+    steps = steps_for(cfg, n)
+    every = max(10, min(500, steps // 6))
+    kw = dict(steps=steps, batch_size=cfg.batch_size, lr=cfg.lr, val_every=every,
+              log_every=every, checkpoint_every=every, val_tasks=256, val_samples=8,
+              seed=seed, patience=cfg.patience)  # fmt: skip
+    kw.update(fit_fields(tuned_fit, steps))
+    return FitConfig(**kw)
+
+
+def run_job(job: dict, cfg: LearningCurveConfig, out: Path, sets, progress: bool) -> dict:
+    """One training (resumable) and its test scores, saved; a saved result is read back."""
+    res_file = out / "results" / f"{job['key']}.json"
+    if res_file.exists():
+        return json.loads(res_file.read_text())
+    val, test = sets
+    train = TaskSet(_sim(out, "train", job["size"], cfg.seed, "train", progress),
+                    _task_config(cfg))  # fmt: skip
+    tuned = read_tuned(cfg.tuned).get(job["model"], {})
+    fcfg = _fit_config(cfg, job["size"], job["seed"], tuned.get("fit", {}))
+    model, info = train_or_reuse(
+        job["model"], out / "runs" / job["key"], train, val, fcfg, seed=job["seed"],
+        device=cfg.device, progress=progress, model_overrides=tuned.get("model"),
+    )  # fmt: skip
+    t = time.time()
+    f = collect(model, test, cfg.num_samples, job["seed"])
+    predict_s = time.time() - t
+    doc = {
+        "job": job,
+        "steps_budget": fcfg.steps,
+        "training": info,
+        "predict_seconds": round(predict_s, 2),
+        "predict_tasks_per_second": round(len(test.eval_pairs) / max(predict_s, 1e-9), 1),
+        "scores": score_summary(jsonable(scores(f))),
+    }
+    write_json(res_file, doc)
+    return doc
+
+
+def _results(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / "results").glob("*.json"))]
+
+
+def _metric(doc: dict, group: str, name: str, h: str = "3"):
+    b = doc["scores"].get(group) or {}
+    if name == "lateral_rmse":
+        return (b.get("lateral_rmse") or {}).get(h)
+    return b.get(name)
+
+
+def curve_table(results: list[dict]) -> dict:
+    """Per model, per size: mean and sd over seeds of each metric, and the times."""
+    cols = {
+        "rmse3_crossing": ("crossing", "lateral_rmse", "3"),
+        "rmse4_crossing": ("crossing", "lateral_rmse", "4"),
+        "nll_crossing": ("crossing", "nll", None),
+        "cov90_crossing": ("crossing", "coverage_90_3s", None),
+        "rmse3_all": ("all", "lateral_rmse", "3"),
+        "nll_all": ("all", "nll", None),
+        "cov90_all": ("all", "coverage_90_3s", None),
+    }
+    tab: dict = {}
+    for d in results:
+        row = tab.setdefault(d["job"]["model"], {}).setdefault(str(d["job"]["size"]), {})
+        for k, (g, n, h) in cols.items():
+            row.setdefault(k, []).append(_metric(d, g, n, h or "3"))
+        row.setdefault("train_s", []).append(d["training"].get("seconds"))
+        row.setdefault("steps", []).append(d["training"].get("steps"))
+        row.setdefault("predict_s", []).append(d.get("predict_seconds"))
+    out = {}
+    for m, sizes in tab.items():
+        out[m] = {}
+        for n, row in sizes.items():
+            out[m][n] = {}
+            for k, v in row.items():
+                vals = [x for x in v if x is not None]
+                out[m][n][k] = {
+                    "mean": float(np.mean(vals)) if vals else None,
+                    "sd": float(np.std(vals, ddof=1)) if len(vals) > 1 else None,
+                    "n": len(vals),
+                }
+    return out
+
+
+def _paired_at(cfg, out: Path, sets, size: int, against: str) -> dict:
+    """ARNP minus ``against`` at ``size`` (first seed), lateral RMSE paired over the test
+    scenarios, on the crossing forecasts and on all, at 3 s and 4 s."""
+    from arnp_pyro.inference.checkpoint import load_run
+
+    s0 = cfg.seeds[0]
+    runs = {m: out / "runs" / f"{m}-n{size}-s{s0}" for m in ("arnp", against)}
+    if not all((p / "config.json").exists() for p in runs.values()):
+        return {}
+    test = sets[1]
+    fc = {m: collect(load_run(p, device=cfg.device)[0], test, cfg.num_samples, s0)
+          for m, p in runs.items()}  # fmt: skip
+    res = {}
+    for group in ("crossing", "all"):
+        if group == "crossing":
+            idx = [i for i, p in enumerate(fc["arnp"].phase or []) if p == "crossing"]
+            a, b = fc["arnp"].select(idx), fc[against].select(idx)
+        else:
+            a, b = fc["arnp"], fc[against]
+        for h in ("3", "4"):
+            r = paired_bootstrap(a, b, float(h), seed=s0)
+            if r is not None:
+                res[f"{group}_{h}"] = r
+    return res
+
+
+def learning_curve(cfg: LearningCurveConfig, out_dir, progress: bool = True) -> dict:
+    """Every job of :func:`curve_jobs` (finished ones read back), then the table, the paired
+    comparison at the largest finished size, the report and the figure."""
+    torch.set_num_threads(cfg.threads or 2)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "config.json", asdict(cfg))
+    sets = _eval_sets(cfg, out, progress)
+    t = time.time()
+    for job in curve_jobs(cfg):
+        run_job(job, cfg, out, sets, progress)
+    results = _results(out)
+    table = curve_table(results)
+    sizes = sorted({d["job"]["size"] for d in results if d["job"]["model"] == "arnp"})
+    paired = {}
+    if sizes:
+        for against in ("blr", "rkhs"):
+            if against in table and str(sizes[-1]) in table[against]:
+                paired[against] = _paired_at(cfg, out, sets, sizes[-1], against)
+    doc = {"config": asdict(cfg), "table": table, "paired_size": sizes[-1] if sizes else None,
+           "paired": paired, "seconds": round(time.time() - t, 1)}  # fmt: skip
+    write_json(out / "learning_curve.json", doc)
+    write_curve_report(doc, out)
+    return doc
+
+
+def _cell(v: dict | None, digits: int = 2) -> str:
+    """``mean ± sd`` over seeds, the mean alone for one seed, "—" for none."""
+    if v and v.get("mean") is not None and v.get("sd") is None:
+        return num(v["mean"], digits)
+    return mean_sd(v, digits)
+
+
+def write_curve_report(doc: dict, out: Path) -> None:
+    """``learning_curve.md`` and ``learning_curve.png`` from :func:`learning_curve`'s doc."""
+    from arnp_pyro.plotting import plot_curves_panel
+
+    table = doc["table"]
+    lines = ["# Learning curves", "", "Mean ± sd over seeds; crossing: the forecasts whose "
+             "horizon holds the crossing.", ""]  # fmt: skip
+    header = ("model", "train scenarios", "seeds", "RMSE 3 s crossing", "RMSE 4 s crossing",
+              "NLL crossing", "cov90 crossing", "RMSE 3 s all", "NLL all", "cov90 all",
+              "steps", "train s", "predict s")  # fmt: skip
+    rows = []
+    for m, sizes in table.items():
+        for n in sorted(sizes, key=int):
+            r = sizes[n]
+            rows.append([m, n, r["rmse3_crossing"]["n"], _cell(r["rmse3_crossing"]),
+                         _cell(r["rmse4_crossing"]), _cell(r["nll_crossing"]),
+                         _cell(r["cov90_crossing"]), _cell(r["rmse3_all"]), _cell(r["nll_all"]),
+                         _cell(r["cov90_all"]), _cell(r["steps"], 0), _cell(r["train_s"], 0),
+                         _cell(r["predict_s"], 1)])  # fmt: skip
+    lines += markdown_table(header, rows)
+    if doc.get("paired"):
+        lines += ["", f"ARNP minus each floor at {doc['paired_size']} training scenarios "
+                  "(first seed), lateral RMSE paired over the test scenarios, 95 % interval:",
+                  ""]  # fmt: skip
+        prow = [[k] + [diff_ci(v.get(g)) for g in ("crossing_3", "crossing_4", "all_3", "all_4")]
+                for k, v in doc["paired"].items()]  # fmt: skip
+        lines += markdown_table(("against", "crossing 3 s", "crossing 4 s", "all 3 s",
+                                 "all 4 s"), prow)  # fmt: skip
+    (out / "learning_curve.md").write_text("\n".join(lines) + "\n")
+    panels = {}
+    for key, label in (("rmse3_crossing", "lateral RMSE 3 s, crossing (m)"),
+                       ("nll_crossing", "NLL per point, crossing"),
+                       ("cov90_crossing", "90 % coverage 3 s, crossing"),
+                       ("rmse3_all", "lateral RMSE 3 s, all (m)")):  # fmt: skip
+        panels[label] = {
+            m: ([int(n) for n in sorted(s, key=int)],
+                [s[n][key]["mean"] for n in sorted(s, key=int)],
+                [s[n][key]["sd"] for n in sorted(s, key=int)])
+            for m, s in table.items()
+        }  # fmt: skip
+    if table:
+        plot_curves_panel(panels, out / "learning_curve.png", xlabel="training scenarios",
+                          refs={"90 % coverage 3 s, crossing": 0.9})  # fmt: skip

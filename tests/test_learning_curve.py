@@ -1,0 +1,58 @@
+"""The learning-curve job on a toy budget: nested training sets, one seed above the threshold,
+every result saved as made and read back on a rerun (which trains only what is new), the
+table, the paired comparison at the largest size, the report and its figure."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from arnp_pyro.data import ScenarioSet
+from arnp_pyro.experiments.learning_curve import (
+    LearningCurveConfig,
+    curve_jobs,
+    learning_curve,
+    steps_for,
+)
+
+KW = dict(models=("arnp", "blr", "cv"), seeds=(0, 1), one_seed_above=8, min_steps=4,
+          max_steps=8, steps_per_scenario=0.5, n_val=6, n_test=8, num_samples=4,
+          eval_t0_step_s=2.0, threads=1)  # fmt: skip
+
+
+def test_jobs_and_budgets():
+    cfg = LearningCurveConfig(sizes=(8, 16), **KW)
+    keys = [j["key"] for j in curve_jobs(cfg)]
+    assert "arnp-n8-s1" in keys and "arnp-n16-s0" in keys and "arnp-n16-s1" not in keys
+    assert len(keys) == 3 * 2 + 3 * 1
+    assert steps_for(cfg, 8) == 4 and steps_for(cfg, 16) == 8 and steps_for(cfg, 1000) == 8
+    with pytest.raises(ValueError, match="data"):
+        LearningCurveConfig(data="x", **KW)
+    with pytest.raises(ValueError, match="sizes"):
+        LearningCurveConfig(sizes=(0,), **KW)
+
+
+def test_the_curve_grows_over_sittings(tmp_path):
+    torch.manual_seed(0)
+    first = learning_curve(LearningCurveConfig(sizes=(8,), **KW), tmp_path, progress=False)
+    assert set(first["table"]) == {"arnp", "blr", "cv"}
+    assert first["table"]["arnp"]["8"]["rmse3_all"]["n"] == 2  # two seeds
+    saved = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "results").iterdir()}
+    doc = learning_curve(LearningCurveConfig(sizes=(8, 16), **KW), tmp_path, progress=False)
+    again = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "results").iterdir()}
+    assert all(again[k] == v for k, v in saved.items())  # nothing trained twice
+    assert len(again) == 9
+    assert doc["table"]["arnp"]["16"]["rmse3_all"]["n"] == 1 and doc["paired_size"] == 16
+    r = json.loads((tmp_path / "results" / "arnp-n16-s0.json").read_text())
+    assert r["steps_budget"] == 8 and r["predict_seconds"] >= 0
+    assert r["scores"]["all"]["lateral_rmse"]["3"] > 0
+    small = ScenarioSet.load(tmp_path / "data" / "train-n8-s0").scenarios["scenario_id"]
+    big = ScenarioSet.load(tmp_path / "data" / "train-n16-s0").scenarios["scenario_id"]
+    assert list(big[:8]) == list(small)  # nested training sets
+    p = doc["paired"]["blr"]
+    assert "all_3" in p and p["all_3"]["ci95"][0] <= p["all_3"]["ci95"][1]
+    text = (tmp_path / "learning_curve.md").read_text()
+    assert "| arnp | 16 | 1 |" in text and "ARNP minus each floor at 16" in text
+    assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
