@@ -191,8 +191,27 @@ def cmd_data_stats(a) -> int:
     return 0
 
 
+def _add_blocks(p, block_s: float, gap_s: float) -> None:
+    """``--block-s`` and ``--gap-s``: the split blocks of a recording's clock."""
+    p.add_argument(
+        "--block-s",
+        type=POS_FLOAT,
+        default=block_s,
+        help="seconds of a recording's clock per split block (the split is by block)",
+    )
+    p.add_argument(
+        "--gap-s",
+        type=_range(float, 0.0),
+        default=gap_s,
+        help="seconds between scenarios of two blocks (under half of --block-s)",
+    )
+
+
 def add_data_parsers(sub) -> None:
     """``simulate``, ``ngsim``, ``commonroad`` and ``stats``."""
+    from arnp_pyro.data.commonroad import BLOCK_S, GAP_S
+    from arnp_pyro.data.ngsim import NgsimOptions
+
     from .options import HelpFormatter as H
 
     s = sub.add_parser(
@@ -236,18 +255,7 @@ def add_data_parsers(sub) -> None:
         help="lane-keeping windows kept per lane change (negative: keep them all)",
     )
     e.add_argument("--seed", type=int, default=0, help="draws the lane-keeping windows kept")
-    e.add_argument(
-        "--block-s",
-        type=POS_FLOAT,
-        default=180.0,
-        help="seconds of the recording's clock per split block (the split is by block)",
-    )
-    e.add_argument(
-        "--gap-s",
-        type=_range(float, 0.0),
-        default=8.0,
-        help="seconds between scenarios of two blocks (under half of --block-s)",
-    )
+    _add_blocks(e, NgsimOptions.block_s, NgsimOptions.gap_s)
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_ngsim_extract)
     m = nsub.add_parser("import-mat", help="an LC_NGSIM .mat scenario file", formatter_class=H)
@@ -281,18 +289,7 @@ def add_data_parsers(sub) -> None:
         help="read each file alone (default: consecutive windows of a recording are "
         "joined by vehicle id)",
     )
-    ci.add_argument(
-        "--block-s",
-        type=POS_FLOAT,
-        default=96.0,
-        help="seconds of a stitched recording per split block",
-    )
-    ci.add_argument(
-        "--gap-s",
-        type=_range(float, 0.0),
-        default=8.0,
-        help="seconds between scenarios of two blocks (under half of --block-s)",
-    )
+    _add_blocks(ci, BLOCK_S, GAP_S)
     ci.add_argument(
         "--smooth",
         choices=("mona", "fit"),

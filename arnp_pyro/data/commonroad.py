@@ -82,6 +82,8 @@ __all__ = [
     "recorded_motion",
     "estimate_kalman_noise",
     "KALMAN_NOISE",
+    "BLOCK_S",
+    "GAP_S",
 ]
 
 _INSTALL = (
@@ -96,6 +98,10 @@ ORIENTATION_TOLERANCE_DEG = 0.5
 #: velocities noisy; longitudinal speeds exact (the fit's lower bound) and positions not.
 KALMAN_NOISE = (KalmanNoise(q=0.133, r_p=0.00401, r_v=0.125),
                 KalmanNoise(q=0.565, r_p=0.245, r_v=0.001))  # fmt: skip
+#: split blocks of a stitched recording and the gap between them, s (docs/data.md: chosen by
+#: measuring what each keeps on MONA)
+BLOCK_S = 96.0
+GAP_S = 8.0
 #: resampling step and smoothing scale of the reference line, m
 _REF_STEP = 0.5
 _REF_SMOOTH = 2.0
@@ -1030,8 +1036,8 @@ def read_commonroad(
     split_fractions=(0.6, 0.2, 0.2),
     progress: bool = False,
     stitch: bool = True,
-    block_s: float = 96.0,
-    gap_s: float = 8.0,
+    block_s: float = BLOCK_S,
+    gap_s: float = GAP_S,
     smooth: bool = False,
     kalman_noise: tuple | None = None,
 ) -> tuple[ScenarioSet, CommonRoadReport]:
