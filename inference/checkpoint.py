@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -22,6 +23,8 @@ from arnp_pyro.data.tasks import Normalizer, TaskConfig
 
 __all__ = [
     "CheckpointError",
+    "RunLocked",
+    "run_lock",
     "save_checkpoint",
     "load_checkpoint",
     "write_run_config",
@@ -37,6 +40,33 @@ FORMAT_VERSION = 2
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, damaged, or from another model or format version."""
+
+
+class RunLocked(CheckpointError):
+    """Another process is writing the run folder (:func:`run_lock`)."""
+
+
+@contextmanager
+def run_lock(run_dir: str | os.PathLike):
+    """Hold ``run_dir/.lock`` (the OS's file lock, through ``filelock``) for the block, or raise
+    :class:`RunLocked` at once if another process holds it: one writer per run folder. The OS
+    lets go of it when the holder exits, killed or not."""
+    from filelock import FileLock, Timeout
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(run_dir / ".lock")
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise RunLocked(
+            f"{run_dir}: another process is writing this run folder (it holds {run_dir}/.lock); "
+            "wait for it to finish or choose another --out"
+        ) from None
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def save_checkpoint(path: str | os.PathLike, model, extra: dict) -> None:

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import json
 import math
+import signal
+import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -35,6 +37,7 @@ from .checkpoint import (
     load_checkpoint,
     read_run_config,
     restore_model,
+    run_lock,
     save_checkpoint,
     write_run_config,
 )
@@ -44,6 +47,7 @@ __all__ = [
     "FitConfig",
     "FitResult",
     "TrainingDiverged",
+    "TrainingInterrupted",
     "fit",
     "PerPointELBO",
     "TraceIWAE",
@@ -120,6 +124,36 @@ class FitResult:
     stopped_early: bool = False
     seconds: float = 0.0
     steps_per_second: float = 0.0
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped by SIGINT or SIGTERM, its checkpoint and log saved first
+    (``resume=True`` continues it to the uninterrupted result)."""
+
+    def __init__(self, run_dir, step: int, signum: int):
+        super().__init__(f"{signal.Signals(signum).name} at step {step}")
+        self.run_dir, self.step, self.signum = run_dir, step, signum
+
+
+@contextmanager
+def _signals_stop_training(active: bool):
+    """While active (in the main thread), SIGINT and SIGTERM set a flag that the loop reads
+    after each step, so it saves and stops between steps, not in one; the earlier handlers come
+    back afterwards. Returns the flag: ``{"signal": None or the signal number}``."""
+    flag = {"signal": None}
+    if not active or threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum, frame):
+        flag["signal"] = signum
+
+    before = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield flag
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
 
 
 class TrainingDiverged(RuntimeError):
@@ -287,6 +321,7 @@ class _Loop:
     best: float = math.inf
     bad_evals: int = 0
     history: list = field(default_factory=list)
+    run_loss: float = 0.0  # the loss summed since the last log record
 
     def save(self, step: int, name: str = "checkpoint.pt") -> None:
         """An atomic checkpoint of the model, optimiser, RNG streams and loop state."""
@@ -301,6 +336,7 @@ class _Loop:
                 "best_val_nll": None if math.isinf(self.best) else self.best,
                 "bad_evals": self.bad_evals,
                 "history": self.history,
+                "run_loss": self.run_loss,
                 "fit_config": asdict(self.cfg),
                 "optim_state": self.optim.state_dict(),
                 "param_store": ps,
@@ -334,6 +370,7 @@ class _Loop:
         self.step = state["step"]
         self.best = state["best_val_nll"] if state["best_val_nll"] else math.inf
         self.bad_evals, self.history = state["bad_evals"], state["history"]
+        self.run_loss = float(state.get("run_loss", 0.0))
 
     def validate(self, val: TaskSet, done: int) -> float:
         """Validation NLL; a new best is saved as ``best.pt``."""
@@ -441,7 +478,8 @@ def fit(
     a checkpoint every ``checkpoint_every`` (:meth:`_Loop.save`), early stopping on patience.
     """
     cfg = config or FitConfig()
-    with torch_threads(cfg.num_threads):
+    lock = run_lock(run_dir) if run_dir is not None else nullcontext()
+    with torch_threads(cfg.num_threads), lock:
         return _fit(model, train, val, cfg, run_dir, resume, progress, run_info)
 
 
@@ -472,19 +510,37 @@ def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info)
     model.train()
     bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, disable=not progress,
                desc=f"fit {model.name}", unit="step")  # fmt: skip
-    stopped, step, run_loss, t_loop = False, start, 0.0, time.time()
+    t_loop = time.time()
+    with _signals_stop_training(run_dir is not None) as interrupt:
+        stopped, step = _loop_steps(
+            loop, bar, loss_fn, train, val, device, log_f, t_start, interrupt
+        )
+    end = step + 1 if cfg.steps > start else start
+    elapsed = time.time() - t_loop  # the steps alone (not the residual rule of _finish)
+    _finish(loop, train, val, end)
+    _mark_completed(run_dir, end)
+    best = None if math.isinf(loop.best) else loop.best
+    return FitResult(end, best, loop.history, stopped, time.time() - t_start,
+                     (end - start) / max(elapsed, 1e-9))  # fmt: skip
+
+
+def _loop_steps(loop: _Loop, bar, loss_fn, train, val, device, log_f, t_start, interrupt):
+    """The steps of :func:`fit`; returns (stopped early, last step). A signal seen after a
+    step saves the checkpoint and raises :class:`TrainingInterrupted`."""
+    model, cfg = loop.model, loop.cfg
+    stopped, step = False, loop.step
     try:
         for step in bar:
-            run_loss += _svi_step(loss_fn, loop, train, device, step)
+            loop.run_loss += _svi_step(loss_fn, loop, train, device, step)
             done = step + 1
             if done % cfg.log_every == 0:
                 rec = {
                     "step": done,
-                    "loss": run_loss / cfg.log_every,
+                    "loss": loop.run_loss / cfg.log_every,
                     "kl_beta": model.kl_beta,
                     "seconds": round(time.time() - t_start, 2),
                 }
-                run_loss = 0.0
+                loop.run_loss = 0.0
                 bar.set_postfix(elbo_per_point=f"{-rec['loss']:.3f}")
                 if val is not None and done % cfg.val_every == 0:
                     rec["val_nll"] = loop.validate(val, done)
@@ -498,14 +554,11 @@ def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info)
                 stopped = True
                 loop.save(done)
                 break
+            if interrupt["signal"] is not None:
+                loop.save(done)
+                raise TrainingInterrupted(loop.run_dir, done, interrupt["signal"])
     finally:
         bar.close()
         if log_f:
             log_f.close()
-    end = step + 1 if cfg.steps > start else start
-    elapsed = time.time() - t_loop  # the steps alone (not the residual rule of _finish)
-    _finish(loop, train, val, end)
-    _mark_completed(run_dir, end)
-    best = None if math.isinf(loop.best) else loop.best
-    return FitResult(end, best, loop.history, stopped, time.time() - t_start,
-                     (end - start) / max(elapsed, 1e-9))  # fmt: skip
+    return stopped, step

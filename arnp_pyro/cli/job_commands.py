@@ -6,6 +6,7 @@ library."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from .options import (
@@ -45,28 +46,61 @@ def _load_data(path, seed: int, n_sim: int, split_seed: int | None = None):
     return sset
 
 
+def check_run_out(out, resume: bool, force: bool) -> None:
+    """Refuse, before any work, an ``--out`` that cannot take this run: a file, a folder that
+    cannot be written, a run another process is writing, a completed run (without ``--force``
+    or ``--resume``), or ``--resume`` where there is no checkpoint."""
+    import os
+
+    from arnp_pyro.inference.checkpoint import read_run_config, run_lock
+
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"--out {p}: a file is there; a run needs a folder")
+    parent = p if p.exists() else next(q for q in p.absolute().parents if q.exists())
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {p}: {parent} cannot be written")
+    if resume and not (p / "checkpoint.pt").exists():
+        raise ValueError(f"--resume: {p} holds no checkpoint.pt; train without --resume")
+    if p.exists():
+        with run_lock(p):  # RunLocked when another process is writing it
+            pass
+    if not (resume or force) and (p / "config.json").exists():
+        try:
+            done = bool(read_run_config(p).get("completed"))
+        except (ValueError, OSError):
+            done = False
+        if done:
+            raise ValueError(
+                f"--out {p}: a completed run is there; --force trains it again (its files are "
+                "replaced), --resume continues it"
+            )
+
+
 def cmd_train(a) -> int:
     import torch
 
     from arnp_pyro.data import TaskConfig, TaskSet
-    from arnp_pyro.inference import FitConfig, fit
+    from arnp_pyro.inference import fit
+    from arnp_pyro.inference.svi import TrainingInterrupted, fit_config_for
     from arnp_pyro.models import build
 
+    check_run_out(a.out, a.resume, a.force)
     torch.set_num_threads(a.threads or torch.get_num_threads())
     sset = _load_data(a.data, a.seed, a.sim_scenarios)
     tc = settings_from(a, TaskConfig, a.task_fields)
     train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
     overrides = a.model_config or {}
     model = build(a.model, overrides, seed=a.seed).to(a.device)  # fit follows the model
-    cfg = FitConfig(
-        steps=a.steps,
+    cfg = fit_config_for(  # about six validations and checkpoints, whatever --steps
+        a.steps,
+        a.seed,
         batch_size=a.batch_size,
         lr=a.lr,
         elbo=a.elbo,
         num_particles=a.particles,
         kl_anneal_steps=a.kl_anneal_steps,
         patience=a.patience,
-        seed=a.seed,
     )
     info = {
         "data": a.data or f"simulate(n_scenarios={a.sim_scenarios}, seed={a.seed})",
@@ -83,9 +117,19 @@ def cmd_train(a) -> int:
         if rank == 0:
             print(json.dumps({"run": a.out, "processes": world, "final_loss": losses[-1]}))
         return 0
-    r = fit(
-        model, train, val, cfg, run_dir=a.out, resume=a.resume, progress=not a.quiet, run_info=info
-    )
+    if a.force:  # nothing of the run trained again may be mistaken for the new one's
+        for name in ("checkpoint.pt", "best.pt", "log.jsonl"):
+            Path(a.out, name).unlink(missing_ok=True)
+    try:
+        r = fit(model, train, val, cfg, run_dir=a.out, resume=a.resume, progress=not a.quiet,
+                run_info=info)  # fmt: skip
+    except TrainingInterrupted as e:
+        print(
+            f"interrupted ({e}): saved {a.out}/checkpoint.pt and its log; continue with the "
+            "same command and --resume",
+            file=sys.stderr,
+        )
+        return 128 + e.signum
     print(
         json.dumps(
             {
@@ -256,6 +300,9 @@ def _add_train(sub) -> None:
     )
     t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    t.add_argument(
+        "--force", action="store_true", help="train again into OUT where a completed run is"
+    )
     t.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
     t.add_argument(
         "--distributed",
