@@ -196,6 +196,7 @@ def test_arnp_learns_a_better_predictive_than_constant_velocity(tmp_path):
             "latent_dim": 32,
             "n_heads": 4,
         },
+        seed=0,
     )
     r = fit(
         m,
