@@ -198,23 +198,9 @@ def test_arnp_learns_a_better_predictive_than_constant_velocity(tmp_path):
         },
         seed=0,
     )
-    r = fit(
-        m,
-        tr,
-        va,
-        FitConfig(
-            steps=500,
-            batch_size=16,
-            lr=2e-3,
-            val_every=50,
-            log_every=25,
-            val_tasks=128,
-            seed=0,
-            num_threads=1,
-        ),
-        run_dir=tmp_path / "run",
-        progress=False,
-    )
+    cfg = FitConfig(steps=500, batch_size=16, lr=2e-3, val_every=50, log_every=25, val_tasks=128,
+                    seed=0, num_threads=1)  # fmt: skip
+    r = fit(m, tr, va, cfg, run_dir=tmp_path / "run", progress=False)
     m, _, _ = load_run(tmp_path / "run")  # the best validation checkpoint
     bte, cv_mu, cv_nll = _cv_reference(tr, te)
     p = predict(m, bte, 32, seed=0)
