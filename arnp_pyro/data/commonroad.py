@@ -60,14 +60,7 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
-from .schema import (
-    DT,
-    LANE_WIDTH,
-    ScenarioSet,
-    SchemaError,
-    causal_diff,
-    scenario_row,
-)
+from .schema import DT, LANE_WIDTH, ScenarioSet, SchemaError, causal_diff, scenario_row
 from .smoothing import KalmanNoise
 
 __all__ = [
@@ -594,13 +587,17 @@ def _filtered(tracks: list[dict], road, smooth: tuple, dt: float) -> list[tuple]
     for tr, s_x, s_y in zip(tracks, lat, lon, strict=True):
         tf = tr["frame"] * DT
         j = np.searchsorted(tr["rec"]["t"], tf + 1e-6, side="right") - 1  # latest instant <= tf
-        tau = np.clip(tf - tr["rec"]["t"][j], 0.0, None)[:, None]
-        sx, sy = s_x[j], s_y[j]  # [m, 3]
-        out.append((sx[:, 0] + sx[:, 1] * tau[:, 0] + sx[:, 2] * tau[:, 0] ** 2 / 2,
-                    sy[:, 0] + sy[:, 1] * tau[:, 0] + sy[:, 2] * tau[:, 0] ** 2 / 2,
-                    sx[:, 1] + sx[:, 2] * tau[:, 0], sy[:, 1] + sy[:, 2] * tau[:, 0],
-                    sx[:, 2], sy[:, 2]))  # fmt: skip
+        tau = np.clip(tf - tr["rec"]["t"][j], 0.0, None)  # [m] s since it
+        (x, vx, ax), (y, vy, ay) = _moved_on(s_x[j], tau), _moved_on(s_y[j], tau)
+        out.append((x, y, vx, vy, ax, ay))
     return out
+
+
+def _moved_on(state: np.ndarray, tau: np.ndarray):
+    """Position, velocity and acceleration of filtered states ``[m, 3]`` moved on ``tau`` [m]
+    seconds at constant acceleration."""
+    p, v, a = state[:, 0], state[:, 1], state[:, 2]
+    return p + v * tau + a * tau**2 / 2, v + a * tau, a
 
 
 def _road_table(tracks: list[dict], road, owner: list[int], lanes: list, index: int,
@@ -898,13 +895,10 @@ def _map_id(scenario) -> str:
     return f"{sid.country_id}_{sid.map_name}-{sid.map_id}"
 
 
-def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, blocks, report,
-                    smooth=None):  # fmt: skip
-    """Tracks, scenario rows and velocity checks of one recording: one file, or consecutive
-    windows of one map stitched by vehicle id (``items``: (path, scenario, first step));
-    ``blocks``: the split blocks' length and gap (s) of a stitched recording; ``smooth``: the
-    lateral and longitudinal :class:`~arnp_pyro.data.smoothing.KalmanNoise` of the causal
-    filter, or None (the recorded states)."""
+def _recording_on_map(items, main_lanes, report: CommonRoadReport | None = None):
+    """A recording's roads (:func:`_road`), its vehicles' states (orientations turned to the
+    motion where they are off it, :func:`orientation_offset`), their tracks on the map
+    (:func:`_tracks_on_map`), and each track's road and lanes (:func:`_owners`)."""
     path0, sc0, _ = items[0]
     where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
     roads = _road(sc0, main_lanes, where)
@@ -913,10 +907,24 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
     if abs(offset) > np.radians(ORIENTATION_TOLERANCE_DEG):  # orientations turned to the motion
         for r in samples.values():
             r["theta"] = r["theta"] + offset
-        report.orientation_offsets_deg[str(sc0.scenario_id)] = round(float(np.degrees(offset)), 3)
+        if report is not None:
+            deg = round(float(np.degrees(offset)), 3)
+            report.orientation_offsets_deg[str(sc0.scenario_id)] = deg
+    tracks = _tracks_on_map(samples, sc0.lanelet_network, float(sc0.dt))
+    owner, lanes = _owners(tracks, roads)
+    return roads, samples, tracks, owner, lanes
+
+
+def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, blocks, report,
+                    smooth=None):  # fmt: skip
+    """Tracks, scenario rows and velocity checks of one recording: one file, or consecutive
+    windows of one map stitched by vehicle id (``items``: (path, scenario, first step));
+    ``blocks``: the split blocks' length and gap (s) of a stitched recording; ``smooth``: the
+    lateral and longitudinal :class:`~arnp_pyro.data.smoothing.KalmanNoise` of the causal
+    filter, or None (the recorded states)."""
+    path0, sc0, _ = items[0]
+    roads, samples, tracks_map, owner, lanes = _recording_on_map(items, main_lanes, report)
     dt = float(sc0.dt)
-    tracks_map = _tracks_on_map(samples, sc0.lanelet_network, dt)
-    owner, lanes = _owners(tracks_map, roads)
     report.files += len(items)
     report.vehicles += len(samples)
     if len(items) > 1:
@@ -1130,16 +1138,8 @@ def recorded_motion(path: str | os.PathLike, main_lanes=None) -> tuple[list, lis
     :func:`estimate_kalman_noise` fits. Windows of a recording are stitched."""
     lat, lon, dts = [], [], set()
     for items in _recordings(commonroad_files(path), True, False):
-        sc0 = items[0][1]
-        roads = _road(sc0, main_lanes, str(items[0][0]))
-        samples = _merge_samples([_samples(sc, str(p), off) for p, sc, off in items])
-        offset = orientation_offset(samples)
-        if abs(offset) > np.radians(ORIENTATION_TOLERANCE_DEG):
-            for r in samples.values():
-                r["theta"] = r["theta"] + offset
-        tracks = _tracks_on_map(samples, sc0.lanelet_network, float(sc0.dt))
-        owner, _ = _owners(tracks, roads)
-        dts.add(round(float(sc0.dt), 9))
+        roads, _, tracks, owner, _ = _recording_on_map(items, main_lanes)
+        dts.add(round(float(items[0][1].dt), 9))
         for tr, own in zip(tracks, owner, strict=True):
             if len(tr["rec"]["t"]) < 10:
                 continue

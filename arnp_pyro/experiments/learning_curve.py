@@ -32,7 +32,7 @@ from arnp_pyro.data import ScenarioSet, TaskSet, simulate
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, scores
-from arnp_pyro.inference.svi import FitConfig
+from arnp_pyro.inference.svi import FitConfig, fit_config_for
 from arnp_pyro.tables import diff_ci, markdown_table, mean_sd, num
 
 from .common import (
@@ -148,13 +148,13 @@ def _eval_sets(cfg: LearningCurveConfig, out: Path, progress: bool):
 
 
 def _fit_config(cfg: LearningCurveConfig, n: int, seed: int, tuned_fit: dict) -> FitConfig:
+    """The budget of ``n`` scenarios, validated about six times (every 10 to 250 steps,
+    :func:`~arnp_pyro.inference.svi.fit_config_for`), stopping after ``patience`` validations
+    without improvement; a study's tuned fit settings on top."""
     steps = steps_for(cfg, n)
-    every = max(10, min(500, steps // 6))
-    kw = dict(steps=steps, batch_size=cfg.batch_size, lr=cfg.lr, val_every=every,
-              log_every=every, checkpoint_every=every, val_tasks=256, val_samples=8,
-              seed=seed, patience=cfg.patience)  # fmt: skip
-    kw.update(fit_fields(tuned_fit, steps))
-    return FitConfig(**kw)
+    kw = {"batch_size": cfg.batch_size, "lr": cfg.lr, "patience": cfg.patience,
+          **fit_fields(tuned_fit, steps)}  # fmt: skip
+    return fit_config_for(steps, seed, **kw)
 
 
 def run_job(job: dict, cfg: LearningCurveConfig, out: Path, sets, progress: bool) -> dict:
