@@ -6,8 +6,9 @@ be measured where a neural process has data: training sets of ``sizes`` simulate
 of a 1 000-scenario set are the 300-scenario set), one validation set and one test set
 simulated apart with their own seeds, the same for every size. Each model is trained to
 convergence: a step budget that grows with the data (``steps_per_scenario`` times the size,
-between ``min_steps`` and ``max_steps``), a validation every sixth of it, and a stop after
-``patience`` validations without improvement; the best validation checkpoint is scored.
+between ``min_steps`` and ``max_steps``), a validation every sixth of it (at most every 250
+steps), and a stop after ``patience`` validations without improvement; the best validation
+checkpoint is scored.
 
 Every training is resumable and every result is saved as it is made (``OUT/results/*.json``),
 so the curve grows over several sittings and an interrupted run costs at most the steps since
