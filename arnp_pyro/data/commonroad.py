@@ -60,7 +60,15 @@ import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
 from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
-from .schema import DT, LANE_WIDTH, ScenarioSet, SchemaError, causal_diff, scenario_row
+from .schema import (
+    DT,
+    LANE_WIDTH,
+    ScenarioSet,
+    SchemaError,
+    block_bounds,
+    causal_diff,
+    scenario_row,
+)
 from .smoothing import KalmanNoise
 
 __all__ = [
@@ -859,10 +867,8 @@ def _in_block(piece, frame0: int, meta: dict, min_len: int, report: CommonRoadRe
     size = meta.get("block_frames")
     if not size:
         return lo, hi, k, kind, la, lb, meta["map"]
-    b = (frame0 + k) // size
-    half = meta["gap_frames"] // 2
-    start = b * size + half if b * size > meta["first_frame"] else meta["first_frame"]
-    stop = (b + 1) * size - half if (b + 1) * size <= meta["last_frame"] else meta["last_frame"] + 1
+    b, start, stop = block_bounds(frame0 + k, size, meta["gap_frames"], meta["first_frame"],
+                                  meta["last_frame"])  # fmt: skip
     lo2, hi2 = max(lo, start - frame0), min(hi, stop - frame0)
     if (lo2, hi2) != (lo, hi):
         report.trimmed_to_block += 1

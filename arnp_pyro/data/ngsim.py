@@ -52,6 +52,7 @@ from .schema import (
     ScenarioSet,
     SchemaError,
     atomic_dir,
+    block_bounds,
     scenario_row,
     validate_scenarios,
     validate_tracks,
@@ -720,23 +721,24 @@ class _Read:
         """The chosen events whose window lies in the block of their reference frame, less
         half the gap at each edge that borders another block, and the block of each."""
         size = int(round(self.opts.block_s / DT))
-        half = int(round(self.opts.gap_s / DT)) // 2
+        gap = int(round(self.opts.gap_s / DT))
         first = min(lo for lo, _ in loc.span.values())
         last = max(hi for _, hi in loc.span.values())
-        tag = f"{self.path.name}{':' + loc.name if loc.name != 'recording' else ''}"
         kept, block = [], {}
         for e in chosen:
             v, f, kind = e[:3]
-            b = int(f) // size
-            lo = b * size + half if b * size > first else first
-            hi = (b + 1) * size - 1 - half if (b + 1) * size <= last else last
-            if f - self.plan.before < lo or f + self.plan.after > hi:
+            b, start, stop = block_bounds(f, size, gap, first, last)
+            if f - self.plan.before < start or f + self.plan.after >= stop:
                 self.report.dropped_at_blocks += 1
                 self.report.lane_changes_dropped_at_blocks += int(kind != "keep")
                 continue
             kept.append(e)
-            block[(v, f)] = f"{tag}-b{b}"
+            block[(v, f)] = f"{self._recording(loc)}-b{b}"
         return kept, block
+
+    def _recording(self, loc: _Location) -> str:
+        """The recording's name: the file, and the location where the file holds several."""
+        return f"{self.path.name}{':' + loc.name if loc.name != 'recording' else ''}"
 
     def rows(self, loc: _Location, chosen: list, block: dict) -> list[dict]:
         """The scenarios-table rows of a location's chosen events (``block``: of each)."""
@@ -753,7 +755,7 @@ class _Read:
                 lane_x0=x0,
                 lane_width=width,
                 n_lanes=n_lanes,
-                recording=f"{self.path.name}{':' + loc.name if tag else ''}",
+                recording=self._recording(loc),
                 block=block[(v, f)],
                 ego_vehicle_id=v,
                 reference_frame_id=f,

@@ -63,6 +63,7 @@ __all__ = [
     "atomic_dir",
     "scenario_row",
     "keep_vehicles_apart",
+    "block_bounds",
     "causal_diff",
 ]
 
@@ -564,3 +565,14 @@ def keep_vehicles_apart(sset: ScenarioSet) -> tuple[ScenarioSet, dict]:
     keep_sc = sc[~sc["scenario_id"].isin(gone)].reset_index(drop=True)
     keep_tr = tr[~tr["scenario_id"].isin(gone)].reset_index(drop=True)
     return ScenarioSet(keep_tr, keep_sc, sset.meta, sset.source), counts
+
+
+def block_bounds(frame: int, size: int, gap: int, first: int, last: int) -> tuple[int, int, int]:
+    """``(block, start, stop)`` of the split block of ``size`` frames holding ``frame``, on a
+    recording whose frames run ``first``..``last``: the frames a scenario of that block may
+    use, ``start`` <= f < ``stop``, less ``gap // 2`` at each edge that borders another block
+    (none at the recording's own ends)."""
+    b, half = int(frame) // size, gap // 2
+    start = b * size + half if b * size > first else first
+    stop = (b + 1) * size - half if (b + 1) * size <= last else last + 1
+    return b, start, stop
