@@ -31,7 +31,7 @@ from torch.nn.parallel import DistributedDataParallel
 from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import save_checkpoint, write_run_config
-from .svi import FitConfig, make_elbo, run_record
+from .svi import FitConfig, guide_for, make_elbo, run_record
 
 __all__ = ["ELBOLoss", "fit_distributed", "init_from_env"]
 
@@ -40,16 +40,15 @@ class ELBOLoss(nn.Module):
     """``forward(batch, n_points)``: the negative ELBO of ``batch`` over ``n_points`` (the global
     number of valid target points), as a module for DDP to wrap."""
 
-    def __init__(self, model, elbo):
+    def __init__(self, model, elbo, guide=None):
         super().__init__()
         self.model = model
         self.elbo = elbo
+        self.guide = guide or model.guide  # :func:`guide_for` the objective
 
     def forward(self, batch, n_points):
         enc = self.model.encode(batch)
-        return self.elbo.differentiable_loss(self.model.model, self.model.guide, batch, enc) / (
-            n_points
-        )
+        return self.elbo.differentiable_loss(self.model.model, self.guide, batch, enc) / n_points
 
 
 def init_from_env(backend: str | None = None) -> tuple[int, int]:
@@ -83,7 +82,7 @@ def fit_distributed(
         model.normalizer = Normalizer.fit(train, seed=cfg.seed)
     norm = model.normalizer
     model.to(device)
-    loss_mod = ELBOLoss(model, make_elbo(cfg))
+    loss_mod = ELBOLoss(model, make_elbo(cfg), guide_for(model, cfg))
     ddp = DistributedDataParallel(
         loss_mod, device_ids=[device.index] if device.type == "cuda" else None
     )

@@ -55,6 +55,8 @@ __all__ = [
     "fit_config_for",
     "torch_threads",
     "make_elbo",
+    "guide_for",
+    "TracePredictive",
 ]
 
 
@@ -65,8 +67,9 @@ class FitConfig:
     lr: float = 1e-3
     lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
     clip_norm: float = 10.0
-    # "trace" (Trace_ELBO, MC KL), "meanfield" (analytic KL) or "iwae" (importance-weighted
-    # bound over num_particles >= 2 samples of z, :class:`TraceIWAE`)
+    # "trace" (Trace_ELBO, MC KL), "meanfield" (analytic KL), "iwae" (importance-weighted
+    # bound over num_particles >= 2 samples of z, :class:`TraceIWAE`) or "ml" (the predictive
+    # log-likelihood, z from the conditional prior, :class:`TracePredictive`)
     elbo: str = "trace"
     num_particles: int = 1
     kl_anneal_steps: int = 0  # KL weight rises linearly from 0 to 1 over these steps
@@ -182,9 +185,15 @@ class TraceIWAE(Trace_ELBO):
     the z of a posterior that has seen the targets. Reparameterised latent sites only.
     """
 
+    min_particles = 2
+
     def differentiable_loss(self, model, guide, *args, **kwargs):
-        if self.num_particles < 2 or not self.vectorize_particles:
-            raise ValueError("TraceIWAE needs num_particles >= 2 with vectorize_particles=True")
+        if self.num_particles < self.min_particles or (
+            self.num_particles > 1 and not self.vectorize_particles
+        ):
+            raise ValueError(
+                f"{type(self).__name__} needs num_particles >= {self.min_particles}, vectorised"
+            )
         model_tr, guide_tr = self._get_vectorized_trace(model, guide, args, kwargs)
         K = self.num_particles
         lw = 0.0
@@ -202,15 +211,47 @@ class TraceIWAE(Trace_ELBO):
         return -iw.sum()
 
 
+class TracePredictive(TraceIWAE):
+    """The predictive log-likelihood, the forecast's own score, as the training objective:
+
+    ``log 1/K sum_k p(y_T | z_k, s_C)``, ``z_k ~ q(z | s_C)`` (the conditional prior),
+
+    which is :class:`TraceIWAE` with the conditional prior as the guide (``prior_guide`` of the
+    model, :func:`guide_for`): the prior and the proposal cancel in every weight. It is the
+    "ML" objective of Foong et al. (NeurIPS 2020) and the one the bootstrapped NPs of Lee et al.
+    (NeurIPS 2020) train with. Unlike eq. 5, the decoder is trained with z as a forecast draws it,
+    from a latent path that has not seen the targets. K = 1 is allowed (a single-sample,
+    biased-low estimate); a model without a latent path gets its plain log-likelihood.
+    """
+
+    min_particles = 1
+
+
+#: ``FitConfig.elbo`` -> the model's guide that the objective pairs with the model
+GUIDES = {"trace": "guide", "meanfield": "guide", "iwae": "guide", "ml": "prior_guide"}
+
+
+def guide_for(model, cfg: FitConfig):
+    """The guide the objective ``cfg.elbo`` pairs with ``model.model``: q(z | s_T) (eq. 3-5)
+    for the ELBOs, the conditional prior q(z | s_C) for ``"ml"``."""
+    if cfg.elbo not in GUIDES:
+        raise ValueError(f"elbo must be one of {sorted(GUIDES)}, got {cfg.elbo!r}")
+    return getattr(model, GUIDES[cfg.elbo])
+
+
 def make_elbo(cfg: FitConfig):
-    """The ELBO estimator of ``cfg.elbo`` (Trace_ELBO, TraceMeanField_ELBO or TraceIWAE)."""
-    if cfg.elbo == "iwae":
-        return TraceIWAE(
-            num_particles=cfg.num_particles, vectorize_particles=True, max_plate_nesting=2
+    """The estimator of ``cfg.elbo`` (Trace_ELBO, TraceMeanField_ELBO, TraceIWAE or
+    TracePredictive); pair it with :func:`guide_for`'s guide."""
+    if cfg.elbo in ("iwae", "ml"):
+        cls = TraceIWAE if cfg.elbo == "iwae" else TracePredictive
+        return cls(
+            num_particles=cfg.num_particles,
+            vectorize_particles=cfg.num_particles > 1,
+            max_plate_nesting=2,
         )
     cls = {"trace": Trace_ELBO, "meanfield": TraceMeanField_ELBO}.get(cfg.elbo)
     if cls is None:
-        raise ValueError(f"elbo must be 'trace', 'meanfield' or 'iwae', got {cfg.elbo!r}")
+        raise ValueError(f"elbo must be one of {sorted(GUIDES)}, got {cfg.elbo!r}")
     return cls(
         num_particles=cfg.num_particles,
         vectorize_particles=cfg.num_particles > 1,
@@ -323,6 +364,11 @@ class _Loop:
     history: list = field(default_factory=list)
     run_loss: float = 0.0  # the loss summed since the last log record
 
+    @property
+    def guide(self):
+        """The guide that ``cfg.elbo`` pairs with the model (:func:`guide_for`)."""
+        return guide_for(self.model, self.cfg)
+
     def save(self, step: int, name: str = "checkpoint.pt") -> None:
         """An atomic checkpoint of the model, optimiser, RNG streams and loop state."""
         if self.run_dir is None:
@@ -423,7 +469,7 @@ def _svi_step(loss_fn, loop: _Loop, train: TaskSet, device, step: int) -> float:
     def step_once():
         loop.optim.zero_grad(set_to_none=True)
         enc = model.encode(batch)  # Φ once per step, shared by model and guide
-        loss = loss_fn(model.model, model.guide, batch, enc)  # -ELBO per target point
+        loss = loss_fn(model.model, loop.guide, batch, enc)  # -ELBO per target point
         value = float(loss.detach())
         if math.isfinite(value):
             loss.backward()

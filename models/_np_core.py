@@ -263,3 +263,15 @@ class NeuralProcessFamily(ForecastModel):
             loc, scale = self.latent_encoder(h_all, y_all, m_all)  # [B, 1, dz]
             with poutine.scale(scale=self.kl_beta):
                 pyro.sample("z", dist.Normal(loc, scale).to_event(1))
+
+    def prior_guide(self, batch, enc=None):
+        pyro.module(self.name, self)
+        if self.latent_encoder is None:
+            return
+        hc, _, _, prior = self._unpack(self.encode(batch) if enc is None else enc)
+        with pyro.plate("tasks", hc.shape[0], dim=-2):
+            # eq. 2 as the guide: q(z | s_C), the distribution a forecast draws z from, so that
+            # p(z | s_C) / q(z | s_C) = 1 and the importance weights are the likelihoods alone
+            loc, scale = prior or self.latent_encoder(hc, batch.yc, batch.mask_c)  # [B, 1, dz]
+            with poutine.scale(scale=self.kl_beta):
+                pyro.sample("z", dist.Normal(loc, scale).to_event(1))

@@ -86,6 +86,12 @@ class ForecastModel(nn.Module):
         """Empty guide (no latent variable)."""
         pyro.module(self.name, self)
 
+    def prior_guide(self, batch, enc=None):
+        """The guide of a forecast: z from the conditional prior q(z | s_C), never from the
+        targets (empty without a latent variable). ``Predictive(m.model, guide=m.prior_guide)``
+        and the ``"ml"`` objective use it."""
+        pyro.module(self.name, self)
+
     def fit_closed_form(self, tasks, normalizer) -> None:  # pragma: no cover - closed form only
         raise NotImplementedError
 

@@ -301,6 +301,69 @@ def test_iwae_bound_tends_to_the_exact_marginal_likelihood():
         TraceIWAE(num_particles=1, max_plate_nesting=2).differentiable_loss(m.model, m.guide, b)
 
 
+class _ConjugateWithPrior(_Conjugate):
+    """:class:`_Conjugate` whose ``prior_guide`` is its prior N(0, 1), as a forecast draws z."""
+
+    def prior_guide(self, batch, enc=None):
+        with pyro.plate("tasks", batch.yc.shape[0], dim=-2):
+            pyro.sample("z", dist.Normal(torch.zeros(1, 1, 1), 1.0).to_event(1))
+
+
+def test_predictive_objective_is_the_marginal_likelihood_with_z_from_the_prior():
+    """The "ml" objective: with the prior as the guide, log 1/K sum_k p(y | z_k) is below
+    log p(y) for K = 1 (Jensen) and reaches it in closed form as K grows, whatever the
+    (posterior) guide's parameters; eq. 5's ELBO with a guide at the posterior's wrong place
+    does not."""
+    from arnp_pyro.inference.svi import FitConfig, TracePredictive, guide_for
+
+    torch.manual_seed(3)
+    n, sigma = 5, 0.6
+    y = -0.8 + sigma * torch.randn(1, n, 1)
+    b = _observations(y)
+    m = _ConjugateWithPrior(sigma)
+    with torch.no_grad():
+        m.loc.fill_(3.0)  # a posterior guide far from the posterior: ml must not read it
+    guide = guide_for(m, FitConfig(elbo="ml"))
+    assert guide == m.prior_guide and guide_for(m, FitConfig()) == m.guide
+    cov = sigma**2 * torch.eye(n) + torch.ones(n, n)
+    exact = float(dist.MultivariateNormal(torch.zeros(n), cov).log_prob(y[0, :, 0]))
+
+    def objective(k, reps):
+        loss = TracePredictive(num_particles=k, vectorize_particles=k > 1, max_plate_nesting=2)
+        with torch.no_grad():
+            return sum(-float(loss.differentiable_loss(m.model, guide, b)) for _ in range(reps))
+
+    k1 = objective(1, 4000) / 4000
+    big = objective(20000, 4) / 4
+    assert k1 < exact - 0.3
+    assert big == pytest.approx(exact, abs=0.03)
+    elbo = -float(
+        Trace_ELBO(
+            num_particles=2000, vectorize_particles=True, max_plate_nesting=2
+        ).differentiable_loss(m.model, m.guide, b)
+    )
+    assert elbo < exact - 1.0  # the mutant: the same estimator over eq. 5's guide
+
+
+def test_prior_guide_reads_the_context_only(nbatch):
+    """Counterfactual: other targets leave the prior guide's q(z | s_C) where it was, and move
+    the posterior guide's q(z | s_T) (so the check can fail)."""
+    m = build("arnp", SMALL)
+    other = Batch(**{**nbatch.__dict__, "yt": nbatch.yt + 1.5})
+
+    def z_site(guide, batch):
+        with torch.no_grad():
+            site = pyro.poutine.trace(guide).get_trace(batch).nodes["z"]["fn"].base_dist
+        return site.loc, site.scale
+
+    for a, b in zip(z_site(m.prior_guide, nbatch), z_site(m.prior_guide, other)):
+        assert torch.equal(a, b)
+    assert not torch.allclose(z_site(m.guide, nbatch)[0], z_site(m.guide, other)[0])
+    want = m.latent_encoder(m.encode(nbatch)[0], nbatch.yc, nbatch.mask_c)
+    with torch.no_grad():
+        assert torch.allclose(z_site(m.prior_guide, nbatch)[0], want[0])
+
+
 MODES = {**SMALL, "latent": False, "n_modes": 3}
 SCOPES = ["point", "trajectory"]
 

@@ -24,7 +24,7 @@ import torch
 from arnp_pyro.data.gp import KERNELS, GPTaskConfig, gp_predictive_ll, sample_gp_batch
 from arnp_pyro.data.tasks import Normalizer
 from arnp_pyro.inference.predict import log_likelihood
-from arnp_pyro.inference.svi import FitConfig, PerPointELBO, make_elbo
+from arnp_pyro.inference.svi import FitConfig, PerPointELBO, guide_for, make_elbo
 
 __all__ = ["GPBenchConfig", "GP_MODEL_DEFAULTS", "train_on_gp", "evaluate_on_gp", "gp_bench"]
 
@@ -67,14 +67,15 @@ def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
     pyro.set_rng_seed(cfg.seed)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(cfg.steps, 1))
-    loss_fn = PerPointELBO(make_elbo(FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)))
+    fit_cfg = FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)
+    loss_fn, guide = PerPointELBO(make_elbo(fit_cfg)), guide_for(model, fit_cfg)
     losses = []
     with pyro.get_param_store().scope():
         t = time.perf_counter()
         for _ in tqdm(range(cfg.steps), disable=not progress, desc=f"{cfg.model} on GP"):
             batch, _ = sample_gp_batch(task, cfg.batch_size, gen)
             optim.zero_grad(set_to_none=True)
-            loss = loss_fn(model.model, model.guide, batch, model.encode(batch))
+            loss = loss_fn(model.model, guide, batch, model.encode(batch))
             loss.backward()
             optim.step()
             schedule.step()
