@@ -22,4 +22,14 @@ vehicles are computed by the task builder from what is known at the forecast tim
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "load_run"]
+
+
+def __getattr__(name):
+    # the forecasting API at the top (``arnp_pyro.load_run``), imported when first used: the
+    # package's lower layers (data, nn) must import without the models and inference above them
+    if name == "load_run":
+        from arnp_pyro.inference.forecast import load_run
+
+        return load_run
+    raise AttributeError(f"module 'arnp_pyro' has no attribute {name!r}")

@@ -14,6 +14,7 @@ import numpy as np
 
 __all__ = [
     "to_datatree",
+    "forecast_datatree",
     "plot_pit_ecdf",
     "pit_envelope_exceedance",
     "interval_summary",
@@ -65,6 +66,40 @@ def to_datatree(samples, y, mask, lead, horizons=(1.0, 2.0, 3.0, 4.0), scenario=
     return azb.from_dict(
         {"posterior_predictive": pp, "observed_data": obs}, dims=dims, coords=coords or None
     )
+
+
+def forecast_datatree(f, attrs: dict | None = None):
+    """A DataTree of every forecast of ``f`` (:class:`~arnp_pyro.inference.evaluate.Forecasts`):
+    ``posterior_predictive`` and ``observed_data`` hold ``lateral`` and ``longitudinal`` in metres
+    with dimensions (chain, draw,) ``forecast``, ``lead``; ``forecast`` has the coordinates
+    ``scenario`` and ``t0`` (s), ``lead`` is the target time in seconds after t0. Target times
+    past a scenario's end are NaN (and ``observed_data.valid`` is False there)."""
+    import arviz_base as azb
+
+    from .metrics import AXES
+
+    mask = np.asarray(f.mask)  # [B, Nt]
+    samples = np.where(mask[None, ..., None], np.asarray(f.samples, dtype=float), np.nan)
+    y = np.where(mask[..., None], np.asarray(f.y, dtype=float), np.nan)
+    lead = np.asarray(f.lead, dtype=float)[0]  # the same for every task
+    dims = ["forecast", "lead"]
+    pp = {a: samples[None, ..., k] for k, a in enumerate(AXES)}  # [1, S, B, Nt]
+    obs = {a: y[..., k] for k, a in enumerate(AXES)}  # [B, Nt]
+    obs["valid"] = mask
+    B = mask.shape[0]
+    coords = {"forecast": np.arange(B), "lead": np.round(lead, 6)}
+    dt = azb.from_dict(
+        {"posterior_predictive": pp, "observed_data": obs},
+        dims={k: dims for k in obs},
+        coords=coords,
+    )
+    extra = {"scenario": ("forecast", np.asarray([str(s) for s in f.scenario]))}
+    if f.t0 is not None:
+        extra["t0"] = ("forecast", np.asarray(f.t0, dtype=float))
+    for group in ("posterior_predictive", "observed_data"):
+        dt[group] = dt[group].to_dataset().assign_coords(extra)
+    dt.attrs.update(attrs or {})
+    return dt
 
 
 def plot_pit_ecdf(

@@ -38,7 +38,7 @@ def _load_data(path, seed: int, n_sim: int, split_seed: int | None = None):
     from arnp_pyro.data import load_any, simulate
 
     if path:
-        sset = load_any(path)
+        sset = load_any(path, split_seed=None)
     else:
         sset = simulate(n_scenarios=n_sim, seed=seed, progress=True)
     if not set(sset.scenarios["split"]) >= {"train", "val"}:
@@ -253,6 +253,7 @@ def _add_train(sub) -> None:
     from arnp_pyro.data import TaskConfig
     from arnp_pyro.data.tasks import PROTOCOLS
     from arnp_pyro.inference import FitConfig
+    from arnp_pyro.inference.svi import GUIDES
 
     fit = FitConfig()
     t = sub.add_parser(
@@ -267,9 +268,10 @@ def _add_train(sub) -> None:
     t.add_argument("--lr", type=POS_FLOAT, default=fit.lr, help="learning rate")
     t.add_argument(
         "--elbo",
-        choices=["trace", "meanfield", "iwae"],
+        choices=sorted(GUIDES),
         default=fit.elbo,
-        help="the ELBO estimator",
+        help="the training objective: an ELBO (trace, meanfield, iwae) or ml, the predictive "
+        "log-likelihood with z from the conditional prior",
     )
     t.add_argument(
         "--particles", type=POS_INT, default=fit.num_particles, help="samples of z per step"

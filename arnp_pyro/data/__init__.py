@@ -71,16 +71,26 @@ def detect_format(path) -> str:
     )
 
 
-def load_any(path, **kwargs) -> ScenarioSet:
-    """Read any supported data set into a :class:`ScenarioSet` (format detected)."""
+def load_any(path, split_seed: int | None = 0, **kwargs) -> ScenarioSet:
+    """Read any supported data set into a :class:`ScenarioSet` (format detected).
+
+    A set without a train/val/test split (one written by ``arnp simulate``, the I-80 files)
+    gets one by scenario, :meth:`ScenarioSet.with_split` with ``split_seed``, and its
+    ``meta["split"]`` (and so its printed form) says so; ``split_seed=None`` leaves it
+    without, for a caller that splits with its own seed."""
     fmt = detect_format(path)
     if fmt == "scenarios":
-        return ScenarioSet.load(path)
-    if fmt == "mat":
-        return read_lc_mat(path, **kwargs)
-    if fmt == "ngsim":
-        return read_ngsim(path, **kwargs)[0]
-    if fmt == "commonroad":
-        return read_commonroad(path, **kwargs)[0]
-    p = Path(path)
-    return read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)
+        sset = ScenarioSet.load(path)
+    elif fmt == "mat":
+        sset = read_lc_mat(path, **kwargs)
+    elif fmt == "ngsim":
+        sset = read_ngsim(path, **kwargs)[0]
+    elif fmt == "commonroad":
+        sset = read_commonroad(path, **kwargs)[0]
+    else:
+        p = Path(path)
+        sset = read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)
+    if split_seed is not None and not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
+        sset = sset.with_split(seed=split_seed)
+        sset.meta["split"] = f"assigned on load: by scenario, seed {split_seed}"
+    return sset

@@ -336,6 +336,19 @@ class ScenarioSet:
     def __len__(self) -> int:
         return len(self.scenarios)
 
+    def __repr__(self) -> str:
+        sc = self.scenarios
+        kinds = sc["kind"].value_counts()
+        kind = ", ".join(f"{int(kinds.get(k, 0))} {k}" for k in ("left", "right", "keep"))
+        splits = sc.loc[sc["split"].astype(str) != "", "split"].value_counts()
+        if splits.empty:
+            split = "no split (ScenarioSet.with_split assigns one)"
+        else:
+            split = " / ".join(f"{k} {int(n)}" for k, n in splits.items())
+            split += f" ({self.meta['split']})" if self.meta.get("split") else ""
+        where = f" from {self.source}" if self.source else ""
+        return f"ScenarioSet({len(sc)} scenarios{where}: {kind}; splits {split})"
+
     @property
     def has_neighbours(self) -> bool:
         return bool((~self.tracks["is_ego"]).any())
@@ -412,6 +425,7 @@ class ScenarioSet:
         sc = self.scenarios.copy()
         sc["split"] = key.astype(str).map(lab)
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
+        meta.pop("split", None)  # a note of how an earlier split was made
         out = ScenarioSet(self.tracks, sc, meta, self.source)
         if group == "block" and "recording" in sc.columns:
             out, counts = keep_vehicles_apart(out)

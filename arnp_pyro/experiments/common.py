@@ -97,7 +97,7 @@ def load_data(
     ``regime`` (cached in ``cache_dir`` when given: evaluation sets are generated once); with a
     train/val/test split by scenario when the set has none."""
     if data:
-        sset = load_any(data)
+        sset = load_any(data, split_seed=None)
     else:
         cache = (
             Path(cache_dir) / f"sim-{regime}-v2-n{n_scenarios}-s{seed}"

@@ -83,7 +83,7 @@ def main(argv=None) -> int:
 
     tc = TaskConfig(protocol="causal", history_s=3.0, horizon_s=4.0, eval_t0_step_s=0.5)
     sim = ScenarioSet.load(a.sim)
-    real = load_any(a.data).with_split(seed=a.seed)
+    real = load_any(a.data, split_seed=None).with_split(seed=a.seed)
     model = load_run(a.run)[0]
 
     def first(split):

@@ -505,7 +505,7 @@ def evaluate_runs(
     """Evaluate existing run directories on any readable data set (``arnp evaluate``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sset = load_any(data)
+    sset = load_any(data, split_seed=None)
     if split != "all":
         if not set(sset.scenarios["split"]) >= {split}:
             sset = sset.with_split(seed=seed)

@@ -147,7 +147,7 @@ def main(argv=None) -> int:
 
     out = Path(a.out)
     tc = TaskConfig(protocol="causal", history_s=3.0, horizon_s=4.0, eval_t0_step_s=0.5)
-    real = load_any(a.data).with_split(seed=a.seed)
+    real = load_any(a.data, split_seed=None).with_split(seed=a.seed)
     sim_config = json.loads(a.sim_config)
     sim_tag = "" if not sim_config else "-" + _digest(sim_config)
     cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}{sim_tag}"

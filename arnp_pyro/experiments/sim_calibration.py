@@ -140,7 +140,7 @@ def main(argv=None) -> int:
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    real = load_any(a.data).with_split(seed=a.split_seed)
+    real = load_any(a.data, split_seed=None).with_split(seed=a.split_seed)
     test = set(real.split("test").scenarios["scenario_id"])
     real_fit = real.subset([s for s in real.scenarios["scenario_id"] if s not in test])
     real_changes = real_i80_samples(a.data)
