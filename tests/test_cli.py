@@ -98,11 +98,9 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     assert (
         main(
             [
-                "predict",
+                "predict",  # --data left out: the run's own data, from its config.json
                 "--run",
                 str(tmp_path / "arnp"),
-                "--data",
-                str(tmp_path / "data"),
                 "--out",
                 str(tmp_path / "pred.parquet"),
                 "--samples",
@@ -132,6 +130,65 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     )
     m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert set(m["protocols"]["causal"]["models"]) == {"arnp", "cv"}
+    # a complete command: figures, its own title, the task settings, the report not on stdout
+    report = (tmp_path / "ev" / "report.md").read_text()
+    assert report.startswith("# arnp-pyro: evaluation report")
+    assert "Task: 3.0 s of history (context), 4.0 s of horizon" in report
+    figs = m["figures"]["causal"]
+    assert "causal_error_vs_horizon.png" in figs and all(
+        (tmp_path / "ev" / "figures" / f).stat().st_size > 0 for f in figs
+    )
+    out = capsys.readouterr().out
+    assert "# arnp-pyro" not in out and "figures in figures/" in out
+    assert "variance_scaled" in m["protocols"]["causal"]["models"]["arnp"]["calibration"]
+
+
+def test_outputs_have_ordinary_modes(tmp_path):
+    import os
+    import stat
+
+    before = os.umask(0o022)
+    try:
+        assert (
+            main(["simulate", "--n-scenarios", "3", "--out", str(tmp_path / "d"), "--quiet"]) == 0
+        )
+    finally:
+        os.umask(before)
+    mode = lambda p: stat.S_IMODE(p.stat().st_mode)  # noqa: E731
+    assert mode(tmp_path / "d") == 0o755
+    assert {mode(f) for f in (tmp_path / "d").iterdir()} == {0o644}
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["predict", "--run", "{missing}", "--out", "{folder}"], "a folder is there"),
+        (["evaluate", "--runs", "{missing}", "--data", "x", "--out", "{file}"], "a file is there"),
+        (["reproduce", "--quick", "--out", "{file}"], "a file is there"),
+        (["simulate", "--n-scenarios", "3", "--out", "{file}/sub"], "cannot be written"),
+    ],
+)
+def test_output_paths_refused_before_any_work(tmp_path, capsys, argv, message):
+    """Checked before anything is read: the run named does not even exist."""
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file").write_text("x")
+    where = {
+        "missing": tmp_path / "no-run",
+        "folder": tmp_path / "folder",
+        "file": tmp_path / "file",
+    }
+    argv = [a.format(**where) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: --out") and message in err and len(err.splitlines()) == 1
+
+
+def test_debug_after_the_subcommand(tmp_path):
+    from arnp_pyro.inference import CheckpointError
+
+    with pytest.raises(CheckpointError, match="not a run directory"):
+        main(["predict", "--run", str(tmp_path / "none"), "--out", str(tmp_path / "p"), "--debug"])
+    assert main(["predict", "--run", str(tmp_path / "none"), "--out", str(tmp_path / "p")]) == 2
 
 
 def test_bad_data_path_is_a_clear_error(tmp_path, capsys):

@@ -14,7 +14,7 @@ from arnp_pyro import __version__
 
 from .data_commands import add_data_parsers
 from .job_commands import add_job_parsers
-from .options import HelpFormatter, _real_folder
+from .options import HelpFormatter, _real_folder, check_out
 
 __all__ = ["main", "build_parser", "_real_folder"]
 
@@ -30,7 +30,25 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     add_data_parsers(sub)
     add_job_parsers(sub)
+    _debug_anywhere(sub)
     return p
+
+
+def _debug_anywhere(sub) -> None:
+    """``--debug`` after the subcommand too (``arnp train ... --debug``), in every subcommand
+    and sub-subcommand; left out, it keeps the value given before the subcommand."""
+    for parser in sub.choices.values():
+        nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if nested:
+            for n in nested:
+                _debug_anywhere(n)
+            continue
+        parser.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="show the traceback of an error",
+        )
 
 
 def main(argv=None) -> int:
@@ -41,6 +59,8 @@ def main(argv=None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
+        if getattr(args, "out", None) is not None:  # before any work: the output's place
+            check_out(args.out, "--out", "file" if args.command == "predict" else "folder")
         return int(args.func(args) or 0)
     except (SchemaError, CheckpointError, ValueError, OSError, KeyError) as e:
         if args.debug:

@@ -19,6 +19,7 @@ from .options import (
     _model_names,
     _range,
     add_settings,
+    check_out,
     settings_from,
 )
 
@@ -50,16 +51,10 @@ def check_run_out(out, resume: bool, force: bool) -> None:
     """Refuse, before any work, an ``--out`` that cannot take this run: a file, a folder that
     cannot be written, a run another process is writing, a completed run (without ``--force``
     or ``--resume``), or ``--resume`` where there is no checkpoint."""
-    import os
-
     from arnp_pyro.inference.checkpoint import read_run_config, run_lock
 
     p = Path(out)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"--out {p}: a file is there; a run needs a folder")
-    parent = p if p.exists() else next(q for q in p.absolute().parents if q.exists())
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {p}: {parent} cannot be written")
+    check_out(p, "--out", "folder")
     if resume and not (p / "checkpoint.pt").exists():
         raise ValueError(f"--resume: {p} holds no checkpoint.pt; train without --resume")
     if p.exists():
@@ -189,8 +184,11 @@ def cmd_cross_site(a) -> int:
 def cmd_evaluate(a) -> int:
     from arnp_pyro.experiments.reproduce import evaluate_runs
 
-    evaluate_runs(a.runs, a.data, a.out, a.num_samples, a.seed, a.split, device=a.device)
-    print(Path(a.out, "report.md").read_text())
+    m = evaluate_runs(a.runs, a.data, a.out, a.num_samples, a.seed, a.split, device=a.device)
+    if a.print:
+        print(Path(a.out, "report.md").read_text())
+    n = sum(len(v) for v in m.get("figures", {}).values())
+    print(f"wrote {a.out}/report.md, metrics.json and {n} figures in figures/ in {m['seconds']} s")
     return 0
 
 
@@ -204,12 +202,13 @@ def cmd_predict(a) -> int:
     from arnp_pyro.inference import Prediction, load_run, log_likelihood, predict
 
     model, tc, cfg = load_run(a.run, device=a.device)
-    if a.data:
-        sset = _load_data(a.data, cfg.get("seed", 0), 0)
+    data = a.data or cfg.get("data")  # the run's own data when --data is left out
+    if data:
+        sset = _load_data(data, cfg.get("seed", 0), 0)
     elif cfg.get("sim_scenarios"):
         sset = _load_data(None, cfg.get("seed", 0), cfg["sim_scenarios"])  # same seed, same data
     else:
-        raise SystemExit("error: --data is needed (the run was not trained on simulated data)")
+        raise ValueError(f"--data: {a.run}/config.json records no data set; name one")
     if a.split != "all":
         sset = sset.split(a.split)
     tasks = TaskSet(sset, tc)
@@ -389,6 +388,7 @@ def _add_evaluate_predict(sub) -> None:
     ev.add_argument("--data", required=True, help="any readable data set")
     ev.add_argument("--out", required=True, help="output folder")
     ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
+    ev.add_argument("--print", action="store_true", help="print the report on stdout too")
     _add_sampling(ev, samples)
     ev.set_defaults(func=cmd_evaluate)
 

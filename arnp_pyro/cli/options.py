@@ -25,6 +25,7 @@ __all__ = [
     "MAX_STEPS",
     "MAX_SAMPLES",
     "MAX_SCENARIOS",
+    "check_out",
 ]
 
 REAL_I80 = "ngsim_i80_lane_change_kinematics"
@@ -62,6 +63,22 @@ def _real_folder(arg: str | None) -> Path | None:
     if root and (Path(root) / REAL_I80).exists():
         return Path(root) / REAL_I80
     return None
+
+
+def check_out(path, flag: str = "--out", want: str = "folder") -> None:
+    """Refuse, before any work, an output path that cannot take what a command writes there:
+    a file where a folder is wanted (``want="folder"``), a folder where a file is
+    (``want="file"``), or a place that cannot be written (the nearest existing folder above
+    it, or the folder itself, is not writable)."""
+    p = Path(path)
+    if want == "folder" and p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {p}: a file is there; a folder is needed")
+    if want == "file" and p.is_dir():
+        raise ValueError(f"{flag} {p}: a folder is there; a file name is needed")
+    here = p if (want == "folder" and p.is_dir()) else p.absolute().parent
+    parent = next((q for q in (here, *here.parents) if q.exists()), None)
+    if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {p}: {parent} cannot be written")
 
 
 def _device(text: str) -> str:

@@ -262,12 +262,26 @@ def validate_scenarios(scen: pd.DataFrame, source=None) -> pd.DataFrame:
     return df
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def ordinary_mode(path: str | os.PathLike, folder: bool = False) -> None:
+    """Give a file (0666) or folder (0777) the mode the user's umask gives a new one:
+    ``tempfile`` makes its files 0600 and folders 0700, which a renamed result keeps."""
+    os.chmod(path, (0o777 if folder else 0o666) & ~_umask())
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (never half-written)."""
+    """Write ``data`` to ``path`` through a temporary file and a rename (never half-written),
+    with the mode of an ordinary new file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        ordinary_mode(tmp)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -294,6 +308,7 @@ class atomic_dir:
     def __enter__(self) -> Path:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = Path(tempfile.mkdtemp(dir=self.path.parent, prefix=f".{self.path.name}."))
+        ordinary_mode(self.tmp, folder=True)
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb):

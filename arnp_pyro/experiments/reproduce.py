@@ -32,7 +32,7 @@ import torch
 
 from arnp_pyro import __version__
 from arnp_pyro.data import ScenarioSet, SchemaError, TaskSet, load_any
-from arnp_pyro.inference.checkpoint import load_run
+from arnp_pyro.inference.checkpoint import load_run, read_run_config
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.diagnostics import arviz_versions
 from arnp_pyro.inference.evaluate import collect, evaluate
@@ -501,15 +501,23 @@ def evaluate_runs(
     seed: int = 0,
     split: str = "test",
     device: str = "cpu",
+    figures: bool = True,
 ) -> dict:
-    """Evaluate existing run directories on any readable data set (``arnp evaluate``)."""
+    """Evaluate existing run directories on any readable data set (``arnp evaluate``): the
+    metrics of ``reproduce`` for each run (recalibrations fitted on the set's validation split
+    when ``split`` is ``test``), its figures and paired comparisons for the models given, and
+    ``report.md`` (an evaluation report)."""
+    from types import SimpleNamespace
+
     out = Path(out_dir)
+    names = [read_run_config(r)["model"] for r in runs]  # every run readable, before any work
     out.mkdir(parents=True, exist_ok=True)
-    sset = load_any(data, split_seed=None)
-    if split != "all":
-        if not set(sset.scenarios["split"]) >= {split}:
-            sset = sset.with_split(seed=seed)
-        sset = sset.split(split)
+    full = load_any(data, split_seed=None)
+    if split != "all" and not set(full.scenarios["split"]) >= {split}:
+        full = full.with_split(seed=seed)
+    sset = full if split == "all" else full.split(split)
+    has_val = split == "test" and "val" in set(full.scenarios["split"])
+    val = full.split("val") if has_val else None
     metrics = {
         "schema_version": 2,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -518,25 +526,37 @@ def evaluate_runs(
         "protocols": {},
         "data": {
             "source": str(data),
-            "scenarios": {split: len(sset)},
+            "scenarios": {split: len(sset), **({"val": len(val)} if val is not None else {})},
             "split_seed": seed,
             "has_neighbours": sset.has_neighbours,
         },
     }
     t = time.time()
-    for run in runs:
+    trained, task_settings = {}, {}
+    labels = [f"{n}@{Path(r).name}" if names.count(n) > 1 else n for r, n in zip(runs, names)]
+    for run, name in zip(runs, labels, strict=True):  # two runs of one model: by their folders
         model, tc, cfg = load_run(run, device=device)
         tc.eval_t0_step_s = 0.5
         pm = metrics["protocols"].setdefault(tc.protocol, {"models": {}})
         try:
             tasks = TaskSet(sset, tc)
+            vt = TaskSet(val, tc) if val is not None else None
         except SchemaError as e:
             pm.setdefault("skipped_runs", {})[str(run)] = str(e)
             continue
-        res = evaluate(model, tasks, None, num_samples, seed)
-        res.pop("_forecasts")
-        pm["models"][f"{cfg['model']}"] = {**jsonable(res), "training": {"run": str(run)}}
+        for k in ("history_s", "horizon_s"):
+            task_settings.setdefault(k, set()).add(getattr(tc, k))
+        res = evaluate(model, tasks, vt, num_samples, seed)
+        trained[(tc.protocol, name)] = (model, res.pop("_forecasts"), tasks)
+        pm["models"][name] = {**jsonable(res), "training": {"run": str(run)}}
+    for k, v in task_settings.items():  # one value, or each run's
+        metrics["config"][k] = next(iter(v)) if len(v) == 1 else sorted(v)
+    if figures and trained:
+        jobs = SimpleNamespace(protocols=list(metrics["protocols"]), models=labels, quick=False,
+                               seed=seed)  # fmt: skip
+        figdir = out / "figures"
+        metrics["figures"] = comparison_figures(jobs, metrics["protocols"], trained, figdir)
     metrics["seconds"] = round(time.time() - t, 1)
     write_json(out / "metrics.json", metrics)
-    write_report(metrics, out / "report.md")
+    write_report(metrics, out / "report.md", title="evaluation report")
     return metrics

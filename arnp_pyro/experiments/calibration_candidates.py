@@ -1,0 +1,165 @@
+"""Candidate fixes of ARNP's overconfidence, one at a time at the same budget (issue 33, item 3).
+
+Every candidate is ARNP with one change, trained on the same simulated training set with the
+same steps, batch and seeds, its best validation checkpoint scored on the same test tasks
+(``causal``, with neighbours), beside BLR and constant velocity:
+
+* ``eq5``: the default, Trace_ELBO (eq. 5): the decoder is fitted with z from q(z | s_T);
+* ``ml``: the predictive log-likelihood, z from the conditional prior (``elbo="ml"``, K = 8):
+  the forecast is trained as it is made;
+* ``iwae``: the importance-weighted bound over q(z | s_T) (K = 8);
+* ``floor``: the reference's scale floor, ``min_scale`` 0.1 (normalised units);
+* ``modes3``: the mixture decoder, 3 modes per point;
+* ``ensemble``: the equal-weight mixture of the ``eq5`` runs over the seeds (no training of
+  its own; needs two seeds or more).
+
+The numbers: the central 90 % interval's coverage of the lateral outcome 3 s ahead and the NLL
+per point (nats, both axes), on the crossing forecasts and on all, and the lateral RMSE 3 s
+ahead, mean and sd over the seeds. The goal of the issue: crossing coverage in [0.85, 0.95]
+with an NLL at most BLR's, without post-hoc scaling.
+
+    python -m arnp_pyro.experiments.calibration_candidates --data SIM --out OUT \\
+        --candidates eq5,ml,iwae --seeds 0,1,2 --steps 3000
+
+Each training is resumable and each result is saved as it is made (``OUT/results``), so that
+two processes with other ``--seeds`` or ``--candidates`` can share one ``OUT``; the report
+(``OUT/candidates.md``) is written from whatever has finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from arnp_pyro.data import TaskSet
+from arnp_pyro.data.tasks import TaskConfig
+from arnp_pyro.inference.evaluate import Forecasts, collect, mixture, scores
+from arnp_pyro.inference.svi import fit_config_for
+from arnp_pyro.tables import markdown_table, mean_sd, num
+
+from .common import jsonable, load_data, score_summary, train_or_reuse, write_json
+
+__all__ = ["CANDIDATES", "candidate_result", "candidates_table", "main"]
+
+#: candidate -> (ARNP config overrides, FitConfig overrides)
+CANDIDATES = {
+    "eq5": ({}, {}),
+    "ml": ({}, {"elbo": "ml", "num_particles": 8}),
+    "iwae": ({}, {"elbo": "iwae", "num_particles": 8}),
+    "floor": ({"min_scale": 0.1}, {}),
+    "modes3": ({"n_modes": 3}, {}),
+}
+BASELINES = ("blr", "cv")
+
+
+def _summary(f) -> dict:
+    return score_summary(jsonable(scores(f)))
+
+
+def candidate_result(name, sset, task_config, out: Path, seed: int, steps: int,
+                     num_samples: int) -> tuple[dict, object]:  # fmt: skip
+    """Train (or reuse) one candidate or baseline for one seed; its summary and forecasts."""
+    model_over, fit_over = CANDIDATES.get(name, ({}, {}))
+    model_name = "arnp" if name in CANDIDATES else name
+    train = TaskSet(sset.split("train"), task_config)
+    val = TaskSet(sset.split("val"), task_config)
+    test = TaskSet(sset.split("test"), task_config)
+    fcfg = fit_config_for(steps, seed, **fit_over)
+    model, info = train_or_reuse(
+        model_name, out / "runs" / f"{name}-s{seed}", train, val, fcfg, seed=seed,
+        model_overrides=model_over, progress=True,
+    )  # fmt: skip
+    f = collect(model, test, num_samples, seed)
+    return {"candidate": name, "seed": seed, "steps": steps, "training": info,
+            **_summary(f)}, f  # fmt: skip
+
+
+FIELDS = ("loc", "scale", "samples", "y", "mask", "lead", "scenario", "t0", "phase", "kind")
+
+
+def _save_forecasts(f: Forecasts, path: Path) -> None:
+    torch.save({k: getattr(f, k) for k in FIELDS}, path)
+
+
+def _load_forecasts(path: Path) -> Forecasts:
+    d = torch.load(path, weights_only=True)  # tensors and lists of strings: no code
+    return Forecasts(**{k: d[k] for k in FIELDS})
+
+
+def _row(name: str, results: list[dict]) -> list:
+    def stat(group, key, sub=None):
+        v = [r[group][key] if sub is None else r[group][key][sub] for r in results]
+        v = [x for x in v if x is not None]
+        if len(v) == 1:
+            return num(v[0], 2)
+        return mean_sd({"mean": float(np.mean(v)), "sd": float(np.std(v, ddof=1))} if v else None)
+
+    return [name, len(results), stat("crossing", "coverage_90_3s"), stat("crossing", "nll"),
+            stat("crossing", "lateral_rmse", "3"), stat("all", "coverage_90_3s"),
+            stat("all", "nll"), stat("all", "lateral_rmse", "3"),
+            results[0]["crossing"]["n"]]  # fmt: skip
+
+
+def candidates_table(results: dict[str, list[dict]]) -> list[str]:
+    header = ("candidate", "seeds", "crossing cov90 3 s", "crossing NLL", "crossing RMSE 3 s (m)",
+              "all cov90 3 s", "all NLL", "all RMSE 3 s (m)", "crossing forecasts")  # fmt: skip
+    return markdown_table(header, [_row(k, v) for k, v in results.items() if v])
+
+
+def _saved(out: Path) -> dict[str, list[dict]]:
+    res: dict[str, list[dict]] = {}
+    for p in sorted((out / "results").glob("*.json")):
+        r = json.loads(p.read_text())
+        res.setdefault(r["candidate"], []).append(r)
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", help="a simulated set (default: --n-scenarios simulated)")
+    p.add_argument("--n-scenarios", type=int, default=1000)
+    p.add_argument("--out", required=True)
+    p.add_argument("--candidates", default="eq5,ml,iwae,floor,modes3,ensemble")
+    p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--samples", type=int, default=16)
+    p.add_argument("--threads", type=int, default=1)
+    a = p.parse_args(argv)
+    names = a.candidates.split(",")
+    unknown = set(names) - set(CANDIDATES) - {"ensemble"}
+    if unknown:
+        p.error(f"--candidates: unknown {sorted(unknown)}; known {sorted(CANDIDATES)}, ensemble")
+    seeds = [int(s) for s in a.seeds.split(",")]
+    torch.set_num_threads(a.threads)
+    out = Path(a.out)
+    (out / "results").mkdir(parents=True, exist_ok=True)
+    sset = load_data(a.data, a.n_scenarios, 0, out / "data")
+    tc = TaskConfig(eval_t0_step_s=0.5)
+    for name in [*BASELINES, *[n for n in names if n != "ensemble"]]:
+        for seed in seeds[:1] if name in BASELINES else seeds:
+            path = out / "results" / f"{name}-s{seed}.json"
+            if path.exists():
+                continue
+            res, f = candidate_result(name, sset, tc, out, seed, a.steps, a.samples)
+            write_json(path, res)
+            if name == "eq5":  # the ensemble's members
+                _save_forecasts(f, out / "runs" / f"eq5-s{seed}" / "test_forecasts.pt")
+    if "ensemble" in names:
+        parts = [out / "runs" / f"eq5-s{s}" / "test_forecasts.pt" for s in seeds]
+        if len(parts) > 1 and all(q.exists() for q in parts):
+            members = [_load_forecasts(q) for q in parts]
+            res = {"candidate": "ensemble", "seed": seeds, "steps": a.steps,
+                   **_summary(mixture(members))}  # fmt: skip
+            write_json(out / "results" / "ensemble.json", res)
+    table = candidates_table(_saved(out))
+    (out / "candidates.md").write_text("\n".join(table) + "\n")
+    print("\n".join(table))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
