@@ -237,11 +237,15 @@ def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = Non
                 ax.set_xlabel("time from t0 (s)", fontsize=8)
             ax.tick_params(labelsize=7)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
+    # as many legend columns as the figure's width holds (about 1.3 in an entry at this size)
+    ncol = max(1, min(len(labels), int(fig.get_figwidth() / 1.3)))
+    lines = -(-len(labels) // ncol)
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.06 if len(rows) > 1 else 0.1, 1, 0.95 if title else 1))
-    fig.savefig(path, dpi=120)
+    bottom = (0.2 * lines + 0.15) / fig.get_figheight()  # inches of legend, as a share
+    fig.tight_layout(rect=(0, bottom, 1, 0.95 if title else 1))
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # nothing cut at the edges
     plt.close(fig)
 
 

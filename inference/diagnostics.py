@@ -48,21 +48,22 @@ def to_datatree(samples, y, mask, lead, horizons=(1.0, 2.0, 3.0, 4.0), scenario=
     y = np.asarray(y)
     mask = np.asarray(mask)
     pp, obs, dims, coords = {}, {}, {}, {}
-    for h in horizons:
-        j = horizon_index(lead, h)
-        if j is None:
-            continue
-        m = mask[:, j]
-        if not m.any():
-            continue
-        tdim = f"task_{h:g}s"
-        for a, axis in enumerate(AXES):
+    # axis-major: a plot of every variable shows the lateral panels first, then the longitudinal
+    for a, axis in enumerate(AXES):
+        for h in horizons:
+            j = horizon_index(lead, h)
+            if j is None:
+                continue
+            m = mask[:, j]
+            if not m.any():
+                continue
+            tdim = f"task_{h:g}s"
             name = f"{axis}_{h:g}s"
             pp[name] = samples[None, :, m, j, a]  # [chain=1, draw=S, task]
             obs[name] = y[m, j, a]
             dims[name] = [tdim]
-        if scenario is not None:
-            coords[tdim] = [f"{scenario[i]}" for i in np.flatnonzero(m)]
+            if scenario is not None:
+                coords[tdim] = [f"{scenario[i]}" for i in np.flatnonzero(m)]
     return azb.from_dict(
         {"posterior_predictive": pp, "observed_data": obs}, dims=dims, coords=coords or None
     )

@@ -90,3 +90,31 @@ def test_phase_curves_keep_phases_and_drop_missing_values():
     }
     c = phase_curves(results, "lateral_rmse")
     assert c == {"all": {"m": {1.0: 0.1}}, "crossing": {"m": {1.0: 0.3}}}
+
+
+@pytest.mark.parametrize("n_models", [1, 3])
+def test_fan_chart_legend_fits_inside_the_figure(tmp_path, monkeypatch, n_models):
+    """The legend's entries, in as many columns as the width holds, lie inside the figure
+    (they were cut at both edges: "predictive media")."""
+    import matplotlib.figure
+    import numpy as np
+
+    from arnp_pyro.plotting import plot_fan_charts
+
+    seen = {}
+    save = matplotlib.figure.Figure.savefig
+
+    def spy(fig, *a, **k):
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        seen["legend"] = fig.legends[0].get_window_extent(r)
+        seen["figure"] = fig.bbox
+        return save(fig, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    t, th = np.linspace(0.1, 4, 40), np.linspace(-3, 0, 30)
+    s = {"t_hist": th, "hist": 0 * th, "t": t, "truth": t / 10, "median": t / 20,
+         "bands": {0.9: (-t / 2, t / 2), 0.5: (-t / 4, t / 4)}}  # fmt: skip
+    plot_fan_charts({"t0 = -1 s": {f"m{i}": s for i in range(n_models)}}, tmp_path / "f.png")
+    lg, fg = seen["legend"], seen["figure"]
+    assert fg.x0 <= lg.x0 and lg.x1 <= fg.x1 and fg.y0 <= lg.y0, (lg, fg)

@@ -118,7 +118,8 @@ def test_arviz_datatree_and_pit_plot(tmp_path):
     mask[:10, 30:] = False  # padded targets are left out of the 4 s variable
     dt = to_datatree(samples[:, :200], y[:200], mask[:200], lead[:200], (1.0, 4.0))
     pp = dt.posterior_predictive
-    assert set(pp.data_vars) == {"lateral_1s", "longitudinal_1s", "lateral_4s", "longitudinal_4s"}
+    # axis-major, so that the PIT panels show the lateral ones first (not alternating)
+    assert list(pp.data_vars) == ["lateral_1s", "lateral_4s", "longitudinal_1s", "longitudinal_4s"]
     assert pp["lateral_1s"].shape == (1, S, 200) and pp["lateral_4s"].shape == (1, S, 190)
     plot_pit_ecdf(dt, tmp_path / "pit.png", "test")
     assert (tmp_path / "pit.png").stat().st_size > 10_000

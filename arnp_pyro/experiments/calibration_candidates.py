@@ -10,8 +10,8 @@ same steps, batch and seeds, its best validation checkpoint scored on the same t
 * ``iwae``: the importance-weighted bound over q(z | s_T) (K = 8);
 * ``floor``: the reference's scale floor, ``min_scale`` 0.1 (normalised units);
 * ``modes3``: the mixture decoder, 3 modes per point;
-* ``ensemble``: the equal-weight mixture of the ``eq5`` runs over the seeds (no training of
-  its own; needs two seeds or more).
+* ``ensemble`` (``ensemble_ml``): the equal-weight mixture of the ``eq5`` (``ml``) runs over
+  the seeds (no training of its own; needs two seeds or more).
 
 The numbers: the central 90 % interval's coverage of the lateral outcome 3 s ahead and the NLL
 per point (nats, both axes), on the crossing forecasts and on all, and the lateral RMSE 3 s
@@ -54,6 +54,8 @@ CANDIDATES = {
     "modes3": ({"n_modes": 3}, {}),
 }
 BASELINES = ("blr", "cv")
+#: ensemble -> the candidate whose seeds it mixes
+ENSEMBLES = {"ensemble": "eq5", "ensemble_ml": "ml"}
 
 
 def _summary(f) -> dict:
@@ -130,31 +132,34 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args(argv)
     names = a.candidates.split(",")
-    unknown = set(names) - set(CANDIDATES) - {"ensemble"}
+    unknown = set(names) - set(CANDIDATES) - set(ENSEMBLES)
     if unknown:
-        p.error(f"--candidates: unknown {sorted(unknown)}; known {sorted(CANDIDATES)}, ensemble")
+        p.error(f"--candidates: unknown {sorted(unknown)}; known {sorted(CANDIDATES)}, "
+                f"{', '.join(ENSEMBLES)}")  # fmt: skip
     seeds = [int(s) for s in a.seeds.split(",")]
     torch.set_num_threads(a.threads)
     out = Path(a.out)
     (out / "results").mkdir(parents=True, exist_ok=True)
     sset = load_data(a.data, a.n_scenarios, 0, out / "data")
     tc = TaskConfig(eval_t0_step_s=0.5)
-    for name in [*BASELINES, *[n for n in names if n != "ensemble"]]:
+    for name in [*BASELINES, *[n for n in names if n not in ENSEMBLES]]:
         for seed in seeds[:1] if name in BASELINES else seeds:
             path = out / "results" / f"{name}-s{seed}.json"
             if path.exists():
                 continue
             res, f = candidate_result(name, sset, tc, out, seed, a.steps, a.samples)
             write_json(path, res)
-            if name == "eq5":  # the ensemble's members
+            if name in ENSEMBLES.values():  # an ensemble's members
                 _save_forecasts(f, out / "runs" / f"eq5-s{seed}" / "test_forecasts.pt")
-    if "ensemble" in names:
-        parts = [out / "runs" / f"eq5-s{s}" / "test_forecasts.pt" for s in seeds]
+    for ens, base in ENSEMBLES.items():
+        if ens not in names:
+            continue
+        parts = [out / "runs" / f"{base}-s{s}" / "test_forecasts.pt" for s in seeds]
         if len(parts) > 1 and all(q.exists() for q in parts):
             members = [_load_forecasts(q) for q in parts]
-            res = {"candidate": "ensemble", "seed": seeds, "steps": a.steps,
+            res = {"candidate": ens, "seed": seeds, "steps": a.steps,
                    **_summary(mixture(members))}  # fmt: skip
-            write_json(out / "results" / "ensemble.json", res)
+            write_json(out / "results" / f"{ens}.json", res)
     table = candidates_table(_saved(out))
     (out / "candidates.md").write_text("\n".join(table) + "\n")
     print("\n".join(table))
