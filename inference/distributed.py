@@ -82,7 +82,7 @@ def fit_distributed(
         model.normalizer = Normalizer.fit(train, seed=cfg.seed)
     norm = model.normalizer
     model.to(device)
-    loss_mod = ELBOLoss(model, make_elbo(cfg), guide_for(model, cfg))
+    loss_mod = ELBOLoss(model, make_elbo(cfg, model.has_latent), guide_for(model, cfg))
     ddp = DistributedDataParallel(
         loss_mod, device_ids=[device.index] if device.type == "cuda" else None
     )

@@ -67,11 +67,15 @@ class FitConfig:
     lr: float = 1e-3
     lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
     clip_norm: float = 10.0
-    # "trace" (Trace_ELBO, MC KL), "meanfield" (analytic KL), "iwae" (importance-weighted
-    # bound over num_particles >= 2 samples of z, :class:`TraceIWAE`) or "ml" (the predictive
-    # log-likelihood, z from the conditional prior, :class:`TracePredictive`)
-    elbo: str = "trace"
-    num_particles: int = 1
+    # the training objective: "ml" (the default: the predictive log-likelihood, z from the
+    # conditional prior, :class:`TracePredictive`), or an ELBO: "trace" (eq. 5, Trace_ELBO with
+    # a Monte Carlo KL), "meanfield" (analytic KL), "iwae" (importance-weighted bound over
+    # num_particles >= 2 samples of z, :class:`TraceIWAE`). "ml" is the default because it was
+    # measured to calibrate ARNP where eq. 5 does not (docs/results.md, "Calibration from
+    # training"); eq. 5 is the paper's, one particle.
+    elbo: str = "ml"
+    # samples of z per step (a model without a latent path always takes one)
+    num_particles: int = 8
     kl_anneal_steps: int = 0  # KL weight rises linearly from 0 to 1 over these steps
     val_every: int = 250
     val_tasks: int = 256
@@ -239,24 +243,20 @@ def guide_for(model, cfg: FitConfig):
     return getattr(model, GUIDES[cfg.elbo])
 
 
-def make_elbo(cfg: FitConfig):
+def make_elbo(cfg: FitConfig, latent: bool = True):
     """The estimator of ``cfg.elbo`` (Trace_ELBO, TraceMeanField_ELBO, TraceIWAE or
-    TracePredictive); pair it with :func:`guide_for`'s guide."""
+    TracePredictive); pair it with :func:`guide_for`'s guide. ``latent=False`` (a model without
+    a latent path, whose particles would all be the same): one particle."""
+    k = cfg.num_particles if latent else 1
     if cfg.elbo in ("iwae", "ml"):
+        if cfg.elbo == "iwae" and not latent:  # no z to weight: the bound is the likelihood
+            return TracePredictive(num_particles=1, max_plate_nesting=2)
         cls = TraceIWAE if cfg.elbo == "iwae" else TracePredictive
-        return cls(
-            num_particles=cfg.num_particles,
-            vectorize_particles=cfg.num_particles > 1,
-            max_plate_nesting=2,
-        )
+        return cls(num_particles=k, vectorize_particles=k > 1, max_plate_nesting=2)
     cls = {"trace": Trace_ELBO, "meanfield": TraceMeanField_ELBO}.get(cfg.elbo)
     if cls is None:
         raise ValueError(f"elbo must be one of {sorted(GUIDES)}, got {cfg.elbo!r}")
-    return cls(
-        num_particles=cfg.num_particles,
-        vectorize_particles=cfg.num_particles > 1,
-        max_plate_nesting=2,
-    )
+    return cls(num_particles=k, vectorize_particles=k > 1, max_plate_nesting=2)
 
 
 def _device(model):
@@ -546,7 +546,7 @@ def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info)
         return _fit_closed_form(model, train, val, cfg, run_dir, t_start)
 
     optim = ClippedAdam(model.parameters(), lr=cfg.lr, lrd=cfg.lr_decay, clip_norm=cfg.clip_norm)
-    loss_fn = PerPointELBO(make_elbo(cfg))
+    loss_fn = PerPointELBO(make_elbo(cfg, model.has_latent))
     device = _device(model)
     loop = _Loop(model, cfg, run_dir, optim, gen)
     if resume:

@@ -324,7 +324,7 @@ def test_predictive_objective_is_the_marginal_likelihood_with_z_from_the_prior()
     with torch.no_grad():
         m.loc.fill_(3.0)  # a posterior guide far from the posterior: ml must not read it
     guide = guide_for(m, FitConfig(elbo="ml"))
-    assert guide == m.prior_guide and guide_for(m, FitConfig()) == m.guide
+    assert guide == m.prior_guide and guide_for(m, FitConfig(elbo="trace")) == m.guide
     cov = sigma**2 * torch.eye(n) + torch.ones(n, n)
     exact = float(dist.MultivariateNormal(torch.zeros(n), cov).log_prob(y[0, :, 0]))
 
@@ -478,3 +478,20 @@ def test_modes_learn_a_bimodal_outcome():
     assert res[1] > 1.3  # a single Gaussian cannot do better than 1.42 (less the noise)
     assert res[2] < -1.0  # two modes of spread ~0.05 (measured: 1.40, -1.09, -1.28 trajectory)
     assert res["trajectory"] < -1.0
+
+
+def test_the_default_objective_and_its_particles():
+    """ "ml" with 8 particles by default; a model without a latent path takes one (its 8 would
+    be the same), and the paper's eq. 5 stays one argument away."""
+    from arnp_pyro.inference.svi import FitConfig, TracePredictive, make_elbo
+
+    cfg = FitConfig()
+    assert (cfg.elbo, cfg.num_particles) == ("ml", 8)
+    assert make_elbo(cfg).num_particles == 8 and isinstance(make_elbo(cfg), TracePredictive)
+    assert make_elbo(cfg, latent=False).num_particles == 1
+    assert make_elbo(FitConfig(elbo="iwae"), latent=False).num_particles == 1
+    eq5 = make_elbo(FitConfig(elbo="trace", num_particles=1))
+    assert type(eq5) is Trace_ELBO and eq5.num_particles == 1
+    assert (
+        build("arnp", SMALL).has_latent and not build("arnp", {**SMALL, "latent": False}).has_latent
+    )

@@ -221,20 +221,25 @@ def test_arnp_learns_a_better_predictive_than_constant_velocity(tmp_path):
     assert lat < lat_cv + 0.1, (lat, lat_cv)
 
 
-def test_the_training_step_is_the_svi_step_of_pyro(split_tasks):
-    """fit's torch loop (Trace_ELBO's differentiable loss, one ClippedAdam over the module)
-    follows pyro.infer.SVI with Pyro's per-parameter ClippedAdam step for step."""
+@pytest.mark.parametrize("objective", ["trace", "ml"])
+def test_the_training_step_is_the_svi_step_of_pyro(split_tasks, objective):
+    """fit's torch loop (the objective's differentiable loss, one ClippedAdam over the module)
+    follows pyro.infer.SVI with Pyro's per-parameter ClippedAdam step for step: eq. 5
+    (Trace_ELBO with the guide q(z | s_T)) and the default "ml" (TracePredictive, 8 particles,
+    with the conditional prior as the guide)."""
     import pyro
     from pyro.infer import SVI, Trace_ELBO
     from pyro.optim import ClippedAdam
 
     from arnp_pyro.data import Normalizer
-    from arnp_pyro.inference.svi import PerPointELBO
+    from arnp_pyro.inference.svi import PerPointELBO, TracePredictive
 
     tr, _ = split_tasks
     big = 10**9
+    k = 1 if objective == "trace" else 8
     cfg = FitConfig(steps=8, batch_size=4, lr=3e-3, lr_decay=0.99, clip_norm=0.5, val_every=big,
-                    log_every=1, checkpoint_every=big, seed=3, kl_anneal_steps=4)  # fmt: skip
+                    log_every=1, checkpoint_every=big, seed=3, kl_anneal_steps=4,
+                    elbo=objective, num_particles=k)  # fmt: skip
     ours = build("arnp", SMALL, seed=0)
     r = fit(ours, tr, None, cfg, progress=False)
     # the same steps by pyro.infer.SVI
@@ -243,8 +248,13 @@ def test_the_training_step_is_the_svi_step_of_pyro(split_tasks):
     pyro.clear_param_store()
     pyro.set_rng_seed(3)
     gen = torch.Generator().manual_seed(3)
-    svi = SVI(ref.model, ref.guide, ClippedAdam({"lr": 3e-3, "lrd": 0.99, "clip_norm": 0.5}),
-              loss=PerPointELBO(Trace_ELBO(max_plate_nesting=2)))  # fmt: skip
+    if objective == "trace":
+        guide, loss = ref.guide, Trace_ELBO(max_plate_nesting=2)
+    else:
+        guide = ref.prior_guide
+        loss = TracePredictive(num_particles=k, vectorize_particles=True, max_plate_nesting=2)
+    svi = SVI(ref.model, guide, ClippedAdam({"lr": 3e-3, "lrd": 0.99, "clip_norm": 0.5}),
+              loss=PerPointELBO(loss))  # fmt: skip
     losses = []
     for step in range(8):
         batch = ref.normalizer.transform(tr.batch(tr.sample_pairs(4, gen)))

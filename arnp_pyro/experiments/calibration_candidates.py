@@ -45,13 +45,15 @@ from .common import jsonable, load_data, score_summary, train_or_reuse, write_js
 
 __all__ = ["CANDIDATES", "candidate_result", "candidates_table", "main"]
 
+#: eq. 5 as the paper trains it: Trace_ELBO, one particle (each candidate is one change from it)
+EQ5 = {"elbo": "trace", "num_particles": 1}
 #: candidate -> (ARNP config overrides, FitConfig overrides)
 CANDIDATES = {
-    "eq5": ({}, {}),
+    "eq5": ({}, EQ5),
     "ml": ({}, {"elbo": "ml", "num_particles": 8}),
     "iwae": ({}, {"elbo": "iwae", "num_particles": 8}),
-    "floor": ({"min_scale": 0.1}, {}),
-    "modes3": ({"n_modes": 3}, {}),
+    "floor": ({"min_scale": 0.1}, EQ5),
+    "modes3": ({"n_modes": 3}, EQ5),
 }
 BASELINES = ("blr", "cv")
 #: ensemble -> the candidate whose seeds it mixes

@@ -68,7 +68,8 @@ def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(cfg.steps, 1))
     fit_cfg = FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)
-    loss_fn, guide = PerPointELBO(make_elbo(fit_cfg)), guide_for(model, fit_cfg)
+    loss_fn = PerPointELBO(make_elbo(fit_cfg, model.has_latent))
+    guide = guide_for(model, fit_cfg)
     losses = []
     with pyro.get_param_store().scope():
         t = time.perf_counter()
