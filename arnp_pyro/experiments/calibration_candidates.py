@@ -152,7 +152,7 @@ def main(argv=None) -> int:
             res, f = candidate_result(name, sset, tc, out, seed, a.steps, a.samples)
             write_json(path, res)
             if name in ENSEMBLES.values():  # an ensemble's members
-                _save_forecasts(f, out / "runs" / f"eq5-s{seed}" / "test_forecasts.pt")
+                _save_forecasts(f, out / "runs" / f"{name}-s{seed}" / "test_forecasts.pt")
     for ens, base in ENSEMBLES.items():
         if ens not in names:
             continue
