@@ -10,6 +10,8 @@ same steps, batch and seeds, its best validation checkpoint scored on the same t
 * ``iwae``: the importance-weighted bound over q(z | s_T) (K = 8);
 * ``floor``: the reference's scale floor, ``min_scale`` 0.1 (normalised units);
 * ``modes3``: the mixture decoder, 3 modes per point;
+* ``ml_modes3``: ``ml`` and ``modes3`` together (under ``ml`` a single Gaussian per point must
+  widen on lane keeping to cover the changes that may start, and a mixture need not);
 * ``ensemble`` (``ensemble_ml``): the equal-weight mixture of the ``eq5`` (``ml``) runs over
   the seeds (no training of its own; needs two seeds or more).
 
@@ -54,6 +56,7 @@ CANDIDATES = {
     "iwae": ({}, {"elbo": "iwae", "num_particles": 8}),
     "floor": ({"min_scale": 0.1}, EQ5),
     "modes3": ({"n_modes": 3}, EQ5),
+    "ml_modes3": ({"n_modes": 3}, {"elbo": "ml", "num_particles": 8}),  # two changes
 }
 BASELINES = ("blr", "cv")
 #: ensemble -> the candidate whose seeds it mixes
