@@ -45,8 +45,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--eval-batches", type=int, default=300)
     ap.add_argument("--samples", type=int, default=50)
-    ap.add_argument("--elbo", default="trace", choices=["trace", "meanfield", "iwae", "ml"])
-    ap.add_argument("--particles", type=int, default=1)
+    ap.add_argument(
+        "--elbo", default=GPBenchConfig.elbo, choices=["trace", "meanfield", "iwae", "ml"]
+    )
+    ap.add_argument("--particles", type=int, default=GPBenchConfig.num_particles)
     ap.add_argument(
         "--model-config",
         default="{}",

@@ -15,7 +15,8 @@ from arnp_pyro.inference.checkpoint import read_run_config
 
 def test_candidates_end_to_end_and_resumable(tmp_path, monkeypatch, capsys):
     torch.set_num_threads(1)
-    argv = ["--n-scenarios", "30", "--out", str(tmp_path), "--candidates", "eq5,ml,ensemble,ensemble_ml",
+    names = "eq5,ml,ensemble,ensemble_ml"
+    argv = ["--n-scenarios", "30", "--out", str(tmp_path), "--candidates", names,
             "--seeds", "0,1", "--steps", "10", "--samples", "2"]  # fmt: skip
     assert cc.main(argv) == 0
     names = sorted(p.stem for p in (tmp_path / "results").glob("*.json"))

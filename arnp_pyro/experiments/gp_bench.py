@@ -44,8 +44,10 @@ class GPBenchConfig:
     steps: int = 5000
     batch_size: int = 16
     lr: float = 5e-4
-    elbo: str = "trace"
-    num_particles: int = 1
+    # the project's default objective (FitConfig.elbo), at the 4 particles measured on this
+    # benchmark (docs/models.md); "trace" with 1 is the reference ANP's ELBO
+    elbo: str = "ml"
+    num_particles: int = 4
     eval_batches: int = 300
     eval_samples: int = 50
     seed: int = 0
