@@ -10,6 +10,9 @@ same steps, batch and seeds, its best validation checkpoint scored on the same t
 * ``iwae``: the importance-weighted bound over q(z | s_T) (K = 8);
 * ``floor``: the reference's scale floor, ``min_scale`` 0.1 (normalised units);
 * ``modes3``: the mixture decoder, 3 modes per point;
+* ``ml_floor_low``: ``ml`` with the decoder's floor at 0.001 instead of 0.01 (normalised units):
+  the longitudinal unit is the spread of 4 s displacements (about 15 m), so 0.01 is 0.15 m,
+  wider than the errors 0.1-0.5 s ahead;
 * ``ml_modes3``: ``ml`` and ``modes3`` together (under ``ml`` a single Gaussian per point must
   widen on lane keeping to cover the changes that may start, and a mixture need not);
 * ``ensemble`` (``ensemble_ml``): the equal-weight mixture of the ``eq5`` (``ml``) runs over
@@ -57,6 +60,7 @@ CANDIDATES = {
     "floor": ({"min_scale": 0.1}, EQ5),
     "modes3": ({"n_modes": 3}, EQ5),
     "ml_modes3": ({"n_modes": 3}, {"elbo": "ml", "num_particles": 8}),  # two changes
+    "ml_floor_low": ({"min_scale": 0.001}, {"elbo": "ml", "num_particles": 8}),
 }
 BASELINES = ("blr", "cv")
 #: ensemble -> the candidate whose seeds it mixes
