@@ -34,6 +34,7 @@ two processes with other ``--seeds`` or ``--candidates`` can share one ``OUT``; 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 from pathlib import Path
 
@@ -41,6 +42,7 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import TaskSet
+from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.evaluate import Forecasts, collect, mixture, scores
 from arnp_pyro.inference.svi import fit_config_for
@@ -93,7 +95,9 @@ FIELDS = ("loc", "scale", "samples", "y", "mask", "lead", "scenario", "t0", "pha
 
 
 def _save_forecasts(f: Forecasts, path: Path) -> None:
-    torch.save({k: getattr(f, k) for k in FIELDS}, path)
+    buf = io.BytesIO()
+    torch.save({k: getattr(f, k) for k in FIELDS}, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _load_forecasts(path: Path) -> Forecasts:
@@ -134,7 +138,7 @@ def main(argv=None) -> int:
     p.add_argument("--data", help="a simulated set (default: --n-scenarios simulated)")
     p.add_argument("--n-scenarios", type=int, default=1000)
     p.add_argument("--out", required=True)
-    p.add_argument("--candidates", default="eq5,ml,iwae,floor,modes3,ensemble")
+    p.add_argument("--candidates", default=",".join([*CANDIDATES, *ENSEMBLES]))
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--samples", type=int, default=16)
@@ -157,9 +161,10 @@ def main(argv=None) -> int:
             if path.exists():
                 continue
             res, f = candidate_result(name, sset, tc, out, seed, a.steps, a.samples)
-            write_json(path, res)
-            if name in ENSEMBLES.values():  # an ensemble's members
+            if name in ENSEMBLES.values():  # an ensemble's members, before the result that
+                # marks the job done (a run cut in between is scored again)
                 _save_forecasts(f, out / "runs" / f"{name}-s{seed}" / "test_forecasts.pt")
+            write_json(path, res)
     for ens, base in ENSEMBLES.items():
         if ens not in names:
             continue
@@ -170,7 +175,7 @@ def main(argv=None) -> int:
                    **_summary(mixture(members))}  # fmt: skip
             write_json(out / "results" / f"{ens}.json", res)
     table = candidates_table(_saved(out))
-    (out / "candidates.md").write_text("\n".join(table) + "\n")
+    atomic_write_bytes(out / "candidates.md", ("\n".join(table) + "\n").encode())
     print("\n".join(table))
     return 0
 
