@@ -39,6 +39,8 @@ def test_a_set_without_split_gets_one_on_load_and_says_so(run):
     s = load_any(data)
     assert set(s.scenarios["split"]) == {"train", "val", "test"}
     assert "assigned on load: by scenario, seed 0" in repr(s)
+    n = s.scenarios["split"].value_counts()
+    assert f"splits train {n['train']} / val {n['val']} / test {n['test']} (" in repr(s)
     assert len(s.split("train")) > 0
     bare = load_any(data, split_seed=None)
     assert set(bare.scenarios["split"]) == {""} and "no split" in repr(bare)

@@ -359,7 +359,9 @@ class ScenarioSet:
         if splits.empty:
             split = "no split (ScenarioSet.with_split assigns one)"
         else:
-            split = " / ".join(f"{k} {int(n)}" for k, n in splits.items())
+            order = [k for k in ("train", "val", "test") if k in splits]
+            order += sorted(set(splits.index) - set(order))
+            split = " / ".join(f"{k} {int(splits[k])}" for k in order)
             split += f" ({self.meta['split']})" if self.meta.get("split") else ""
         where = f" from {self.source}" if self.source else ""
         return f"ScenarioSet({len(sc)} scenarios{where}: {kind}; splits {split})"
