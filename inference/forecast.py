@@ -156,6 +156,7 @@ class Forecaster:
 
         if calibration not in CALIBRATIONS:
             raise ValueError(f"calibration must be one of {CALIBRATIONS}, got {calibration!r}")
+        data = self.data(data)  # read (or simulated) once, for the test and validation splits
         f = self.forecasts(data, split, num_samples, seed)
         f = self.calibrate(f, calibration, data, level, num_samples, seed)
         attrs = {"model": self.model.name, "run": str(self.run_dir), "split": split,
