@@ -56,3 +56,20 @@ def test_the_curve_grows_over_sittings(tmp_path):
     text = (tmp_path / "learning_curve.md").read_text()
     assert "| arnp | 16 | 1 |" in text and "ARNP minus each floor at 16" in text
     assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
+
+
+def test_the_worker_count_does_not_change_the_results(tmp_path):
+    """Every job seeds itself: one process and two workers give the same scores, job by job
+    (a sampling stream carried from one job of a process to its next fails this)."""
+    cfg = dict(sizes=(8,), **KW)
+    one = learning_curve(LearningCurveConfig(**cfg), tmp_path / "one", progress=False)
+    two = learning_curve(LearningCurveConfig(workers=2, **cfg), tmp_path / "two", progress=False)
+    files = sorted(p.name for p in (tmp_path / "one" / "results").iterdir())
+    assert files == sorted(p.name for p in (tmp_path / "two" / "results").iterdir())
+    assert len(files) == 6
+    for name in files:
+        a = json.loads((tmp_path / "one" / "results" / name).read_text())
+        b = json.loads((tmp_path / "two" / "results" / name).read_text())
+        assert a["scores"] == b["scores"], name
+    assert one["table"]["arnp"]["8"]["nll_all"] == two["table"]["arnp"]["8"]["nll_all"]
+    assert two["config"]["workers"] == 2

@@ -129,8 +129,8 @@ def test_workers_end_when_the_study_is_killed():
     import time
 
     code = (
-        "import time; from arnp_pyro.experiments.study import _run_parallel; "
-        "_run_parallel(time.sleep, [(120,), (120,)], 2, 'x', False)"
+        "import time; from arnp_pyro.experiments.common import run_parallel; "
+        "run_parallel(time.sleep, [(120,), (120,)], 2, 'x', False)"
     )
     main = subprocess.Popen([sys.executable, "-c", code])
     try:

@@ -9,9 +9,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, fields, replace
+from multiprocessing import get_context
 from pathlib import Path
+
+import torch
 
 from arnp_pyro.data import ScenarioSet, SchemaError, TaskConfig, TaskSet, load_any, simulate
 from arnp_pyro.data.schema import atomic_write_bytes
@@ -36,6 +42,8 @@ __all__ = [
     "jsonable",
     "write_json",
     "public",
+    "worker_threads",
+    "run_parallel",
 ]
 
 
@@ -283,3 +291,45 @@ def write_json(path, doc) -> None:
 def public(res: dict) -> dict:
     """``res`` without its private (``_``) entries, such as the forecasts kept for figures."""
     return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+def worker_threads(workers: int) -> int:
+    """Torch threads of each job's process: one where ``workers`` processes share the cores,
+    else this process's (at most 2)."""
+    return 1 if workers > 1 else max(1, min(torch.get_num_threads(), 2))
+
+
+def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
+    """Worker initializer: end this process when the job's main process is gone (killed), so
+    that no orphan goes on training and writing into the job's folder after it."""
+
+    def watch():
+        while True:
+            time.sleep(every_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool) -> list:
+    """``fn(*job)`` for every job, in ``workers`` spawned processes; the results in the order
+    of the jobs. Each job must seed itself (its results then do not depend on the worker
+    count) and save what it makes; on the first failure the jobs not yet started are cancelled
+    and the error is raised."""
+    from tqdm.auto import tqdm
+
+    if workers == 1:
+        return [fn(*j) for j in tqdm(jobs, desc=desc, disable=not progress)]
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
+    ) as ex:
+        futs = [ex.submit(fn, *j) for j in jobs]
+        try:
+            for f in tqdm(futs, desc=desc, disable=not progress):
+                f.result()
+        except BaseException:
+            ex.shutdown(wait=True, cancel_futures=True)
+            raise
+        return [f.result() for f in futs]

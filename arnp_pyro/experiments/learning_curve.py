@@ -16,7 +16,11 @@ its last checkpoint; a rerun with more sizes or seeds trains only what is new. T
 (``OUT/learning_curve.md``) and its figure (``OUT/learning_curve.png``) are written from the
 results there, whatever has finished.
 
-    arnp learning-curve --out lc --sizes 300,1000,3000 --seeds 0,1,2
+``workers`` processes train the jobs side by side (one torch thread each); every job seeds
+itself, so its result does not depend on the worker count. The jobs go seed by seed (the first
+seed's whole curve first), so a sitting cut short still leaves a complete curve of one seed.
+
+    arnp learning-curve --out lc --sizes 300,1000,3000 --seeds 0,1,2 --workers 2
 """
 
 from __future__ import annotations
@@ -41,8 +45,10 @@ from .common import (
     fit_fields,
     jsonable,
     read_tuned,
+    run_parallel,
     score_summary,
     train_or_reuse,
+    worker_threads,
     write_json,
 )
 
@@ -50,6 +56,7 @@ __all__ = [
     "LearningCurveConfig",
     "steps_for",
     "curve_jobs",
+    "curve_job",
     "learning_curve",
     "curve_table",
     "write_curve_report",
@@ -82,6 +89,7 @@ class LearningCurveConfig(JobSettings):
     n_val: int = field(default=300, metadata={"help": "simulated validation scenarios"})
     n_test: int = field(default=600, metadata={"help": "simulated test scenarios"})
     protocol: str = field(default="causal", metadata={"help": "causal or causal-ego"})
+    workers: int = field(default=1, metadata={"help": "processes training side by side"})
 
     def __post_init__(self):
         if not self.sizes or min(self.sizes) < 1:
@@ -99,6 +107,8 @@ class LearningCurveConfig(JobSettings):
             raise ValueError(f"protocol: causal or causal-ego, got {self.protocol!r}")
         if self.data:
             raise ValueError("learning-curve simulates its data; --data is not taken")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
 
 def steps_for(cfg: LearningCurveConfig, n: int) -> int:
@@ -107,12 +117,14 @@ def steps_for(cfg: LearningCurveConfig, n: int) -> int:
 
 
 def curve_jobs(cfg: LearningCurveConfig) -> list[dict]:
-    """One job per (size, model, seed): the first seed only above ``one_seed_above``."""
+    """One job per (seed, size, model), seed by seed: the first seed only above
+    ``one_seed_above``."""
     out = []
-    for n in sorted(set(cfg.sizes)):
-        seeds = cfg.seeds if n <= cfg.one_seed_above else cfg.seeds[:1]
-        for m in cfg.models:
-            for s in seeds:
+    for i, s in enumerate(cfg.seeds):
+        for n in sorted(set(cfg.sizes)):
+            if i and n > cfg.one_seed_above:
+                continue
+            for m in cfg.models:
                 out.append({"key": f"{m}-n{n}-s{s}", "model": m, "size": n, "seed": s})
     return out
 
@@ -158,9 +170,28 @@ def _fit_config(cfg: LearningCurveConfig, n: int, seed: int, tuned_fit: dict) ->
     return fit_config_for(steps, seed, **kw)
 
 
+def _result_file(out: Path, job: dict) -> Path:
+    return out / "results" / f"{job['key']}.json"
+
+
+_SETS: dict = {}  # per process: the evaluation task sets of an output folder, built once
+
+
+def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> dict:
+    """:func:`run_job` in a worker: ``threads`` torch threads, the evaluation sets read from
+    ``out/data`` (simulated there before the workers start) once per process."""
+    torch.set_num_threads(threads)
+    if _result_file(out, job).exists():
+        return json.loads(_result_file(out, job).read_text())
+    key = str(Path(out).resolve())
+    if key not in _SETS:
+        _SETS[key] = _eval_sets(cfg, out, progress=False)
+    return run_job(job, cfg, out, _SETS[key], progress=False)
+
+
 def run_job(job: dict, cfg: LearningCurveConfig, out: Path, sets, progress: bool) -> dict:
     """One training (resumable) and its test scores, saved; a saved result is read back."""
-    res_file = out / "results" / f"{job['key']}.json"
+    res_file = _result_file(out, job)
     if res_file.exists():
         return json.loads(res_file.read_text())
     val, test = sets
@@ -261,14 +292,22 @@ def _paired_at(cfg, out: Path, sets, size: int, against: str) -> dict:
 def learning_curve(cfg: LearningCurveConfig, out_dir, progress: bool = True) -> dict:
     """Every job of :func:`curve_jobs` (finished ones read back), then the table, the paired
     comparison at the largest finished size, the report and the figure."""
-    torch.set_num_threads(cfg.threads or 2)
+    threads = cfg.threads or worker_threads(cfg.workers)
+    torch.set_num_threads(threads)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "config.json", asdict(cfg))
     sets = _eval_sets(cfg, out, progress)
     t = time.time()
-    for job in curve_jobs(cfg):
-        run_job(job, cfg, out, sets, progress)
+    jobs = [j for j in curve_jobs(cfg) if not _result_file(out, j).exists()]
+    for n in sorted({j["size"] for j in jobs}):  # every training set simulated before the workers
+        _sim(out, "train", n, cfg.seed, "train", progress)
+    if cfg.workers == 1:
+        for job in jobs:
+            run_job(job, cfg, out, sets, progress)
+    else:
+        run_parallel(curve_job, [(j, cfg, out, threads) for j in jobs], cfg.workers,
+                     "learning curve", progress)  # fmt: skip
     results = _results(out)
     table = curve_table(results)
     sizes = sorted({d["job"]["size"] for d in results if d["job"]["model"] == "arnp"})

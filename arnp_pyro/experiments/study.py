@@ -28,12 +28,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -53,10 +49,12 @@ from .common import (
     fit_fields,
     jsonable,
     load_data,
+    run_parallel,
     score_summary,
     task_sets,
     train_or_reuse,
     with_task_seconds,
+    worker_threads,
     write_json,
 )
 
@@ -327,43 +325,14 @@ def _best(st, trials: int) -> dict:
     }
 
 
-def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
-    """Worker initializer: end this process when the study's main process is gone (killed), so
-    that no orphan goes on training and writing into the study after it."""
-
-    def watch():
-        while True:
-            time.sleep(every_s)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
-def _run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool) -> list:
-    """``fn(*job)`` for every job, in ``workers`` spawned processes (in order of the jobs)."""
-    from tqdm.auto import tqdm
-
-    if workers == 1:
-        return [fn(*j) for j in tqdm(jobs, desc=desc, disable=not progress)]
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
-    ) as ex:
-        futs = [ex.submit(fn, *j) for j in jobs]
-        for _ in tqdm(futs, desc=desc, disable=not progress):
-            _.result()
-        return [f.result() for f in futs]
-
-
 def tune(cfg: StudyConfig, out: Path, progress: bool = True) -> dict:
     """Stage 1: every learned model tuned with ``cfg.trials`` trials; writes ``tuned.json``."""
     names = [m for m in cfg.models if m in SEARCH_SPACES]
-    threads = 1 if cfg.workers > 1 else max(1, min(torch.get_num_threads(), 2))
+    threads = worker_threads(cfg.workers)
     # with several workers each model's study gets one process per worker; they share its
     # storage, and Optuna's MaxTrialsCallback stops them at cfg.trials completed trials
     jobs = [(n, cfg, out, threads) for n in names for _ in range(cfg.workers)]
-    _run_parallel(tune_model, jobs, cfg.workers, "tuning", progress)
+    run_parallel(tune_model, jobs, cfg.workers, "tuning", progress)
     import optuna
 
     tuned = {}
@@ -564,9 +533,9 @@ def study(cfg: StudyConfig | None = None, out_dir="study_out", progress: bool = 
     sset = _data(cfg, out)  # generated once, cached for the workers
     cfg = with_task_seconds(cfg, sset)
     tuned = tune(cfg, out, progress)
-    threads = 1 if cfg.workers > 1 else max(1, min(torch.get_num_threads(), 2))
+    threads = worker_threads(cfg.workers)
     jobs = _jobs(cfg, tuned)
-    results = _run_parallel(
+    results = run_parallel(
         train_and_score,
         [(j, cfg, out, threads) for j in jobs],
         cfg.workers,
