@@ -71,6 +71,11 @@ def _valid_tracks():
         (lambda f: f.assign(vy=f["vy"].astype(object).where(f.index != 3, "fast")), "'vy' row 3"),
         (lambda f: f.assign(frame=f["frame"].where(f.index != 4, 4.5)), "'frame' row 4"),
         (lambda f: pd.concat([f, f.iloc[[3]]], ignore_index=True), "duplicate"),
+        # a duplicate next to its twin, the rest in order: the in-order fast path must see it
+        (
+            lambda f: pd.concat([f.iloc[:4], f.iloc[[3]], f.iloc[4:]], ignore_index=True),
+            "duplicate",
+        ),
         (lambda f: f.assign(is_ego=False), "has no ego"),
         (lambda f: f.assign(is_ego=True), "more than one ego"),
         (lambda f: f.drop(index=[7]), "ego of scenario 's' is missing at some frames"),
@@ -82,6 +87,18 @@ def test_bad_tracks_are_refused_with_file_and_column(mutate, match):
     with pytest.raises(SchemaError, match=match) as ei:
         validate_tracks(bad, source="bad.parquet")
     assert "bad.parquet" in str(ei.value)
+
+
+def test_tracks_in_any_row_order_validate_to_the_same_table(small_sim):
+    """Rows already in key order skip the sort; shuffled rows are sorted: the same table."""
+    tr = small_sim.tracks
+    shuffled = tr.sample(frac=1.0, random_state=0)
+    pd.testing.assert_frame_equal(validate_tracks(shuffled), validate_tracks(tr))
+    pd.testing.assert_frame_equal(validate_tracks(tr), tr)
+    # one scenario's block moved to the front: each block is in order, the table is not
+    sids = tr["scenario_id"].unique()
+    moved = pd.concat([tr[tr["scenario_id"] == sids[-1]], tr[tr["scenario_id"] != sids[-1]]])
+    pd.testing.assert_frame_equal(validate_tracks(moved), tr)
 
 
 def test_out_of_order_times_refused():

@@ -406,3 +406,59 @@ def test_progress_rate_varies_the_pace_of_the_move_alone():
     for bad in (dict(progress_rate_sd=-0.1), dict(progress_rate_tau_s=0.0)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             simulate(n_scenarios=1, **bad)
+
+
+def _reference_worlds(cfg, window_only: bool):
+    """Each scenario simulated alone, attempt after attempt (:func:`simulate_world`)."""
+    from arnp_pyro.data.simulator import simulate_world
+
+    out, rejected = [], 0
+    for i in range(cfg.n_scenarios):
+        for attempt in range(50):
+            w = simulate_world(cfg, i, attempt, window_only)
+            if w is not None:
+                break
+            rejected += 1
+        out.append(w)
+    return out, rejected
+
+
+@pytest.mark.parametrize(
+    "kw, window_only",
+    [
+        ({}, True),
+        ({}, False),
+        ({"progress_rate_sd": 0.5, "finish_ratio_sd": 0.3, "settle_sd": 0.3, "p_abandon": 0.3,
+          "smooth_start": True, "settle_start": "move", "p_abort": 0.4}, True),  # fmt: skip
+        ({"regime": "us101", "noise": True}, True),
+    ],
+)
+def test_batched_worlds_are_the_reference_worlds(kw, window_only):
+    """Worlds advanced together in arrays (any batch size, rejected attempts retried in later
+    batches) are, value for value, the worlds simulated one by one."""
+    from arnp_pyro.data import SimConfig
+    from arnp_pyro.data.simulator import simulate_worlds
+
+    cfg = SimConfig(n_scenarios=10, seed=3, **kw)
+    ref, rej = _reference_worlds(cfg, window_only)
+    assert rej > 0  # the retry path is exercised
+    for batch in (1, 4, 64):
+        got, r = simulate_worlds(cfg, window_only=window_only, batch=batch)
+        assert r == rej
+        for (sid, g), w in zip(got, ref, strict=True):
+            for name in ("x", "y", "v", "a"):
+                assert np.array_equal(getattr(g, name), getattr(w, name)), (batch, sid, name)
+            assert (g.kind, g.crossing_step, g.start_step, g.duration, g.info) == (
+                w.kind, w.crossing_step, w.start_step, w.duration, w.info)  # fmt: skip
+
+
+def test_workers_simulate_the_same_set():
+    from arnp_pyro.data import simulate
+
+    one = simulate(n_scenarios=9, seed=4)
+    two = simulate(n_scenarios=9, seed=4, workers=2)
+    pd.testing.assert_frame_equal(one.tracks, two.tracks, check_exact=True)
+    pd.testing.assert_frame_equal(one.scenarios, two.scenarios, check_exact=True)
+    assert one.meta == two.meta
+    with pytest.raises(ValueError, match="workers"):
+        simulate(n_scenarios=2, workers=0)

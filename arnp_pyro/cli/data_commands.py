@@ -19,7 +19,7 @@ def cmd_simulate(a) -> int:
         cfg = SimConfig(**base, **(a.config or {}))
     except TypeError as e:
         raise ValueError(f"--config: {e}") from None
-    sset = simulate(cfg, progress=not a.quiet)
+    sset = simulate(cfg, progress=not a.quiet, workers=a.workers)
     if a.out:
         sset.save(a.out)
         print(f"wrote {len(sset)} scenarios to {a.out}")
@@ -234,6 +234,10 @@ def add_data_parsers(sub) -> None:
         default=None,
         help="JSON object of further SimConfig settings, e.g. '{\"p_abort\": 0.0}'",
     )
+    s.add_argument(
+        "--workers", type=_range(int, 1, 1024), default=1,
+        help="processes simulating shares of the scenarios (the same set for any count)",
+    )  # fmt: skip
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
 

@@ -141,6 +141,17 @@ def _finite(df: pd.DataFrame, col: str, where: str) -> None:
     df[col] = vals
 
 
+def _in_key_order(df: pd.DataFrame) -> bool:
+    """Whether the rows are in strictly increasing (scenario_id, agent_id, frame) order."""
+    codes, uniques = pd.factorize(df["scenario_id"], sort=False)
+    if np.any(np.diff(codes) < 0) or not pd.Index(uniques).is_monotonic_increasing:
+        return False
+    aid, fr = df["agent_id"].to_numpy(), df["frame"].to_numpy()
+    da = aid[1:] - aid[:-1]
+    later = (codes[1:] != codes[:-1]) | (da > 0) | ((da == 0) & (fr[1:] > fr[:-1]))
+    return bool(later.all())
+
+
 def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
     """Check a tracks table and return it with canonical dtypes, sorted by scenario, agent, frame.
 
@@ -167,15 +178,19 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
         _finite(df, col, where)
     if "fixed_role" in df.columns:
         df["fixed_role"] = df["fixed_role"].fillna("").astype(str)
-    dup = df.duplicated(["scenario_id", "agent_id", "frame"])
-    if dup.any():
-        row = _first(dup.to_numpy())
-        r = df.iloc[row]
-        raise SchemaError(
-            f"{where}duplicate (scenario_id, agent_id, frame) = ({r.scenario_id}, {r.agent_id}, "
-            f"{r.frame}) at row {row}"
-        )
-    df = df.sort_values(["scenario_id", "agent_id", "frame"], kind="stable").reset_index(drop=True)
+    if _in_key_order(df):  # then no duplicate, nothing to sort (a simulated set, a saved one)
+        df = df.reset_index(drop=True)
+    else:
+        dup = df.duplicated(["scenario_id", "agent_id", "frame"])
+        if dup.any():
+            row = _first(dup.to_numpy())
+            r = df.iloc[row]
+            raise SchemaError(
+                f"{where}duplicate (scenario_id, agent_id, frame) = ({r.scenario_id}, "
+                f"{r.agent_id}, {r.frame}) at row {row}"
+            )
+        df = df.sort_values(["scenario_id", "agent_id", "frame"], kind="stable")
+        df = df.reset_index(drop=True)
     sid = df["scenario_id"].to_numpy()
     aid = df["agent_id"].to_numpy()
     same = (sid[1:] == sid[:-1]) & (aid[1:] == aid[:-1])

@@ -52,10 +52,13 @@ only on ``(seed, i)``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
+from scipy.signal import lfilter
 
 from .schema import DT, LANE_WIDTH, ScenarioSet, causal_diff, scenario_row
 
@@ -305,10 +308,8 @@ class _Lateral:
             return
         a = np.exp(-DT / cfg.progress_rate_tau_s)
         e = rng.normal(size=steps) * np.sqrt(1 - a * a)
-        u = np.empty(steps)
-        u[0] = rng.normal()
-        for i in range(1, steps):
-            u[i] = a * u[i - 1] + e[i]
+        e[0] = rng.normal()  # u[0], then u[i] = a u[i - 1] + e[i]: a first-order filter
+        u = lfilter([1.0], [1.0, -a], e)
         sd = cfg.progress_rate_sd
         rate = np.exp(sd * u - 0.5 * sd * sd)  # mean 1: the median duration stays the same
         self.clock = np.concatenate([[0.0], np.cumsum(rate[:-1]) * DT])  # [steps]
@@ -513,9 +514,8 @@ def _lane_profiles(rng, reg, lanes: list, lane_v: dict, steps: int) -> dict:
         per = rng.uniform(*reg.osc_period)
         ph = rng.uniform(0, 2 * np.pi)
         e = rng.normal(size=steps) * 0.6 * np.sqrt(2 * DT / 8.0)
-        ou = np.zeros(steps)
-        for i in range(1, steps):
-            ou[i] = ou[i - 1] * (1 - DT / 8.0) + e[i]
+        e[0] = 0.0  # ou[0] = 0, ou[i] = ou[i - 1] (1 - DT / 8) + e[i]: a first-order filter
+        ou = lfilter([1.0], [1.0, -(1 - DT / 8.0)], e)
         prof[ln] = np.maximum(0.5, lane_v[ln] + amp * np.sin(2 * np.pi * t / per + ph) + ou)
     return prof
 
@@ -588,10 +588,14 @@ def _ego_lateral(cfg, lat: _Lateral, d: _Driver, kind: str, k: int, x, wander, t
     return x
 
 
-def _lane_accelerations(fl: _Fleet, y, v, lane_now, prof_arr, k: int) -> np.ndarray:
-    """IDM for every vehicle behind its lane's leader; a lane's head tracks the lane's speed."""
-    order = np.lexsort((-y, lane_now))
-    lo = lane_now[order]
+def _lane_accelerations(key, fl, y, v, prof, k: int, order=None) -> np.ndarray:
+    """IDM for every vehicle behind its lane's leader; a lane's head tracks the lane's speed.
+
+    ``key`` [n] is each vehicle's lane (in a batch of worlds one integer of world and lane),
+    ``prof`` [keys, steps] the head speed of each; ``fl`` holds the IDM parameters [n];
+    ``order`` is ``np.lexsort((-y, key))`` where known."""
+    order = np.lexsort((-y, key)) if order is None else order
+    lo = key[order]
     has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
     lead_of = np.concatenate((order[:1], order[:-1]))
     a = np.empty(len(y))
@@ -602,9 +606,7 @@ def _lane_accelerations(fl: _Fleet, y, v, lane_now, prof_arr, k: int) -> np.ndar
     )  # fmt: skip
     heads = order[~has_leader]
     # np.minimum(np.maximum(.)) is np.clip without its per-call overhead (same values)
-    a[heads] = np.minimum(
-        np.maximum((prof_arr[lane_now[heads], k] - v[heads]) / 1.5, -3.0), fl.amax[heads]
-    )
+    a[heads] = np.minimum(np.maximum((prof[key[heads], k] - v[heads]) / 1.5, -3.0), fl.amax[heads])
     return a
 
 
@@ -626,7 +628,7 @@ def _gaps_to_ego(fl: _Fleet, y, v, members):
     return lead, foll
 
 
-def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, members, f, gap_f, tk) -> None:
+def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, in_target, f, gap_f, tk) -> None:
     """How the target lane's follower reacts to the ego: it brakes for a started move, a
     courteous one opens a gap, an assertive one closes it for a while."""
     dv = v[f] - v[fl.ego]
@@ -635,20 +637,23 @@ def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, members, f, gap_f, tk
     elif d.style == "courteous":
         a[f] = min(a[f], fl.idm(f, v, gap_f, dv, T=0.5 * fl.T[f], s0=0.5 * fl.s0[f]))
     elif d.style == "assertive" and tk < d.t_int + 5.0:
+        members = np.flatnonzero(in_target)
         ahead = members[y[members] > y[f]]
         if len(ahead):
             j = ahead[np.argmin(y[ahead])]
             a[f] = fl.idm(f, v, y[j] - fl.length[j] - y[f], v[f] - v[j], T=0.6 * fl.T[f])
 
 
-def _gap_acceptance(cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_ego, wander_ego):
+def _gap_acceptance(
+    cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_ego, wander_ego, gaps=None
+):
     """MOBIL-style: the ego starts its move when the target gap is safe and the incentive beats
-    a threshold that falls with the time since its intention; a first attempt may be given up."""
+    a threshold that falls with the time since its intention; a first attempt may be given up.
+    ``gaps``: :func:`_gaps_to_ego` of the target lane where it is known already."""
     tk, ego = k * DT, fl.ego
-    members = np.flatnonzero(in_target)
-    (lj, lgap, ldv), (f, gap_f) = _gaps_to_ego(fl, y, v, members)
+    (lj, lgap, ldv), (f, gap_f) = gaps or _gaps_to_ego(fl, y, v, np.flatnonzero(in_target))
     if f >= 0:
-        _target_lane_follower(fl, d, a, y, v, members, f, gap_f, tk)
+        _target_lane_follower(fl, d, a, y, v, in_target, f, gap_f, tk)
     a_new = fl.idm(ego, v, lgap, ldv) if lj >= 0 else fl.amax[ego]
     if d.started is not None:
         a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
@@ -680,16 +685,116 @@ def _crossed_now(lat, d: _Driver, x_ego: float, lane_a: int, lane_b: int, markin
     return (lane_b < lane_a and x_ego < marking) or (lane_b > lane_a and x_ego >= marking)
 
 
-def simulate_world(
-    cfg: SimConfig, index: int, attempt: int = 0, window_only: bool = False
-) -> World | None:
-    """Simulate scenario ``index``; ``None`` when the manoeuvre did not fit in the window.
+@dataclass
+class _Attempt:
+    """One attempt at a scenario, every draw made up front, and its state while it runs
+    (mutated step by step: by :func:`simulate_world`, or by :func:`_run_batch` beside others)."""
 
-    ``window_only`` stops at the end of the -before..+after window, once its place is known
-    (the scenario's tracks need nothing later; every draw is made up front, so what is
-    simulated is the same either way). An attempt whose crossing can no longer fit is given up
-    as soon as that is certain. The phases: the manoeuvre, the fleet, the lanes' speeds, the
-    start, the driver, then a loop of lateral motion, crossing and longitudinal motion."""
+    cfg: SimConfig
+    index: int
+    attempt: int
+    kind: str
+    lane_a: int
+    lane_b: int
+    n_lanes: int
+    fl: _Fleet
+    prof_arr: np.ndarray  # [n_lanes + 2, steps] each lane's head speed (row 0 and unused: 0)
+    lat: _Lateral
+    d: _Driver
+    xi_e: np.ndarray  # [steps, n] acceleration noise increments
+    w_e: np.ndarray  # [steps, n] weaving noise increments
+    y: np.ndarray  # [n] the state at the current step
+    v: np.ndarray
+    centre: np.ndarray  # [n] each vehicle's lane centre
+    marking: float
+    target_centre: float
+    in_target: np.ndarray  # [n] in the target lane
+    xs: np.ndarray  # [steps, n] the record
+    ys: np.ndarray
+    vs: np.ndarray
+    acc: np.ndarray
+    end: int  # one past the last simulated step
+    xi: np.ndarray = None  # [n] acceleration noise (OU)
+    wander: np.ndarray = None  # [n] in-lane weaving offset
+    wander_v: np.ndarray = None  # [n] its speed
+    lane_now: np.ndarray = None  # [n] each vehicle's lane now
+    rejected: bool = False
+    done: bool = False  # stopped: its window complete, or rejected
+
+    def __post_init__(self):
+        n = len(self.fl.lane0)
+        self.xi, self.wander, self.wander_v = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.lane_now = self.fl.lane0.copy()
+        # the first step at which the ego's own motion differs from its weaving: its intention
+        # (a change's drift, or a keep's weaving towards a side); never for a plain keep
+        self.acts_from = self.steps
+        if self.kind != "keep" or self.lat.abort:
+            k = max(0, int(self.d.t_int / DT) - 1)
+            while k * DT < self.d.t_int:  # the same test as the step's own (tk >= t_int)
+                k += 1
+            self.acts_from = k
+
+    @property
+    def steps(self) -> int:
+        return self.xi_e.shape[0]
+
+    @property
+    def known(self) -> int | None:
+        """The step of t = 0 once it is known: a keep's reference instant, or the crossing."""
+        return int(round(self.d.keep_ref / DT)) if self.kind == "keep" else self.d.crossed
+
+    def stops_before(self, k: int, window_only: bool, after: int) -> bool:
+        """Whether step ``k`` is past the attempt's end: its window complete (``window_only``),
+        or no crossing can fit in the window any more (then it is rejected)."""
+        known = self.known
+        if known is not None and window_only and k > known + after:
+            self.end, self.done = k, True  # the window is complete
+        elif self.kind != "keep" and self.d.crossed is None and k + after >= self.steps:
+            # a crossing from now on would leave the window past the end
+            self.rejected = self.done = True
+        return self.done
+
+    def stops_from(self, window_only: bool, after: int) -> int:
+        """The first step at which :meth:`stops_before` holds, as things stand (it moves only
+        when the ego crosses)."""
+        out, known = self.steps + 1, self.known
+        if known is not None and window_only:
+            out = known + after + 1
+        if self.kind != "keep" and self.d.crossed is None:
+            out = min(out, self.steps - after)
+        return out
+
+    def ego_step(self, k: int, xk, wander, lane_now) -> bool:
+        """The ego's lateral position at step ``k`` into ``xk``, and its crossing (``xk``,
+        ``wander`` and ``lane_now`` are this world's vehicles); whether it crossed now."""
+        d, ego = self.d, self.fl.ego
+        xk[ego] = _ego_lateral(self.cfg, self.lat, d, self.kind, k, xk[ego], wander[ego],
+                               self.target_centre)  # fmt: skip
+        if d.crossed is None and d.started is not None:
+            if _crossed_now(self.lat, d, xk[ego], self.lane_a, self.lane_b, self.marking):
+                d.crossed = k
+                if not self.lat.abandon:
+                    lane_now[ego] = self.lane_b
+                return True
+        return False
+
+    def deciding(self, k: int) -> bool:
+        """Whether the ego weighs the target lane's gap at step ``k`` (from its intention on,
+        until it crosses)."""
+        return self.kind != "keep" and self.d.crossed is None and k * DT >= self.d.t_int
+
+    def decide(self, k: int, a, y, v, xk, wander, gaps=None) -> None:
+        """The ego's gap acceptance and the target lane's reaction at step ``k`` (into ``a``);
+        ``gaps`` as :func:`_gaps_to_ego` gives them, where known."""
+        if self.deciding(k):
+            ego = self.fl.ego
+            _gap_acceptance(self.cfg, self.lat, self.fl, self.d, a, y, v, self.in_target, k,
+                            xk[ego], wander[ego], gaps)  # fmt: skip
+
+
+def _draw_attempt(cfg: SimConfig, index: int, attempt: int) -> _Attempt:
+    """Every draw of one attempt: the manoeuvre, the fleet, the lanes' speeds, the start, the
+    driver and the noise of every step."""
     reg = REGIMES[cfg.regime]
     # the manoeuvre depends on (seed, index) alone, so rejected attempts cannot skew the mix
     kind, lane_a, lane_b = _choose_kind(cfg, np.random.default_rng([cfg.seed, index]), reg.n_lanes)
@@ -707,9 +812,7 @@ def simulate_world(
     prof = _lane_profiles(rng, reg, lanes, lane_v, steps)
     prof_arr = np.stack([prof.get(ln, np.zeros(steps)) for ln in range(reg.n_lanes + 2)])
     y, v = _initial_state(rng, fl, prof, lanes, lane_a, lane_v, v_a)
-    n, ego = len(fl.lane0), fl.ego
-
-    centre = (fl.lane0 - 0.5) * LANE_WIDTH
+    n = len(fl.lane0)
     lat = _Lateral(cfg, rng, direction)
     lat.vary_pace(cfg, np.random.default_rng([cfg.seed, index, attempt, 2]), steps)
     lat.vary_finish(cfg, np.random.default_rng([cfg.seed, index, attempt, 3]))
@@ -717,63 +820,39 @@ def simulate_world(
     if kind != "keep":
         lat.vary_abandon(cfg, np.random.default_rng([cfg.seed, index, attempt, 5]))
     d = _draw_driver(cfg, rng, lat, v_a)
-
     xi_e = rng.normal(size=(steps, n)) * 0.15 * np.sqrt(2 * DT / 1.0)
     w_e = rng.normal(size=(steps, n)) * np.sqrt(2 * DT / 1.5)
-    xs, ys, vs, acc = (np.zeros((steps, n)) for _ in range(4))
-    xi, wander, wander_v = np.zeros(n), np.zeros(n), np.zeros(n)
-    lane_now = fl.lane0.copy()
-    marking = (min(lane_a, lane_b)) * LANE_WIDTH
     target_centre = (
         (lane_b - 0.5) * LANE_WIDTH + direction * cfg.final_offset_mean + lat.final_offset
     )
-    in_target = fl.lane0 == lane_b
-    before, after = int(round(cfg.before_s / DT)), int(round(cfg.after_s / DT))
-    end = steps  # one past the last simulated step
-    for k in range(steps):
-        known = int(round(d.keep_ref / DT)) if kind == "keep" else d.crossed
-        if known is not None and window_only and k > known + after:
-            end = k  # the window is complete
-            break
-        if kind != "keep" and d.crossed is None and k + after >= steps:
-            return None  # a crossing from now on would leave the window past the end
-        # --- lateral positions: every driver weaves in its lane, the ego moves
-        wander_v += -wander_v * DT / 1.5 + fl.weave * w_e[k]
-        wander += wander_v * DT - wander * DT / 4.0
-        xk = centre + wander
-        xk[ego] = _ego_lateral(cfg, lat, d, kind, k, xk[ego], wander[ego], target_centre)
-        xs[k] = xk
-        if d.crossed is None and d.started is not None:
-            if _crossed_now(lat, d, xk[ego], lane_a, lane_b, marking):
-                d.crossed = k
-                if not lat.abandon:
-                    lane_now[ego] = lane_b
-        # --- longitudinal accelerations
-        a = _lane_accelerations(fl, y, v, lane_now, prof_arr, k)
-        if kind != "keep" and d.crossed is None and k * DT >= d.t_int:
-            _gap_acceptance(cfg, lat, fl, d, a, y, v, in_target, k, xk[ego], wander[ego])
-        xi += -xi * DT / 1.0 + xi_e[k]
-        a = np.minimum(np.maximum(a + xi, -6.0), 3.0)
-        a = np.where(v + a * DT < 0, -v / DT, a)
-        ys[k], vs[k], acc[k] = y, v, a
-        y = y + v * DT + 0.5 * a * DT**2
-        v = np.maximum(0.0, v + a * DT)
+    return _Attempt(
+        cfg, index, attempt, kind, lane_a, lane_b, reg.n_lanes, fl, prof_arr, lat, d, xi_e, w_e,
+        y, v, centre=(fl.lane0 - 0.5) * LANE_WIDTH, marking=min(lane_a, lane_b) * LANE_WIDTH,
+        target_centre=target_centre, in_target=fl.lane0 == lane_b,
+        xs=np.zeros((steps, n)), ys=np.zeros((steps, n)), vs=np.zeros((steps, n)),
+        acc=np.zeros((steps, n)), end=steps,
+    )  # fmt: skip
 
-    crossed = int(round(d.keep_ref / DT)) if kind == "keep" else d.crossed
-    if crossed is None or crossed - before < 0 or crossed + after >= steps:
+
+def _world_of(at: _Attempt) -> World | None:
+    """The finished attempt as a :class:`World`, ``None`` where its manoeuvre did not fit."""
+    cfg, d, lat, fl, end = at.cfg, at.d, at.lat, at.fl, at.end
+    before, after = int(round(cfg.before_s / DT)), int(round(cfg.after_s / DT))
+    crossed = at.known
+    if at.rejected or crossed is None or crossed - before < 0 or crossed + after >= at.steps:
         return None
     return World(
-        y=ys[:end],
-        v=vs[:end],
-        a=acc[:end],
-        x=xs[:end],
+        y=at.ys[:end].copy(),  # copies: the steps after the window are not kept alive
+        v=at.vs[:end].copy(),
+        a=at.acc[:end].copy(),
+        x=at.xs[:end].copy(),
         length=fl.length,
         width=fl.width,
-        kind=kind,
-        lane_a=lane_a,
-        lane_b=lane_b,
-        n_lanes=reg.n_lanes,
-        ego=ego,
+        kind=at.kind,
+        lane_a=at.lane_a,
+        lane_b=at.lane_b,
+        n_lanes=at.n_lanes,
+        ego=fl.ego,
         crossing_step=crossed,
         start_step=d.started,
         duration=lat.total(d.duration),
@@ -781,14 +860,203 @@ def simulate_world(
             "style": d.style,
             "has_front": bool(fl.n_ahead),
             "has_following": bool(fl.n_behind),
-            "truck_ego": bool(fl.truck[ego]),
+            "truck_ego": bool(fl.truck[fl.ego]),
             "intention_s": d.t_int,
             "aborted_attempt": bool(lat.abort),
-            "two_phase": bool(lat.two_phase and kind != "keep"),
+            "two_phase": bool(lat.two_phase and at.kind != "keep"),
             "abandoned": bool(lat.abandon),
-            "settle_m": lat.settle if kind != "keep" else 0.0,  # the correction after the crossing
+            "settle_m": lat.settle if at.kind != "keep" else 0.0,  # the correction after crossing
         },
     )
+
+
+def _accelerate(a, y, v, xi, xi_e_k):
+    """The step's noisy accelerations (clipped, never reversing), and the next y and v."""
+    xi += -xi * DT / 1.0 + xi_e_k
+    a = np.minimum(np.maximum(a + xi, -6.0), 3.0)
+    a = np.where(v + a * DT < 0, -v / DT, a)
+    return a, y + v * DT + 0.5 * a * DT**2, np.maximum(0.0, v + a * DT)
+
+
+def simulate_world(
+    cfg: SimConfig, index: int, attempt: int = 0, window_only: bool = False
+) -> World | None:
+    """Simulate scenario ``index`` alone (the reference of :func:`simulate_worlds`' batches);
+    ``None`` when the manoeuvre did not fit in the window.
+
+    ``window_only`` stops at the end of the -before..+after window, once its place is known
+    (the scenario's tracks need nothing later; every draw is made up front, so what is
+    simulated is the same either way). An attempt whose crossing can no longer fit is given up
+    as soon as that is certain. Each step: lateral motion, crossing, longitudinal motion."""
+    at = _draw_attempt(cfg, index, attempt)
+    fl, y, v = at.fl, at.y, at.v
+    xi, wander, wander_v, lane_now = at.xi, at.wander, at.wander_v, at.lane_now
+    after = int(round(cfg.after_s / DT))
+    for k in range(at.steps):
+        if at.stops_before(k, window_only, after):
+            break
+        # --- lateral positions: every driver weaves in its lane, the ego moves
+        wander_v += -wander_v * DT / 1.5 + fl.weave * at.w_e[k]
+        wander += wander_v * DT - wander * DT / 4.0
+        xk = at.centre + wander
+        at.ego_step(k, xk, wander, lane_now)
+        at.xs[k] = xk
+        # --- longitudinal accelerations
+        a = _lane_accelerations(lane_now, fl, y, v, at.prof_arr, k)
+        at.decide(k, a, y, v, xk, wander)
+        at.ys[k], at.vs[k] = y, v
+        at.acc[k], y, v = _accelerate(a, y, v, xi, at.xi_e[k])
+    return _world_of(at)
+
+
+class _Batch:
+    """Attempts advanced together: their vehicles' arrays concatenated world after world, the
+    per-world logic (the ego's move, its gap acceptance) on each world's slice of them. Built
+    at step ``k0`` from the attempts' states; :meth:`run` writes the states and the records
+    back."""
+
+    def __init__(self, ats: list[_Attempt], k0: int):
+        self.ats, self.k0 = ats, k0
+        sizes = [len(at.fl.lane0) for at in ats]
+        self.off = np.concatenate([[0], np.cumsum(sizes)])  # world w: off[w]:off[w + 1]
+        cat = np.concatenate
+        self.fl = _IdmParams(*(cat([getattr(at.fl, f) for at in ats]) for f in _IdmParams._fields))
+        for f in ("y", "v", "xi", "wander", "wander_v", "lane_now", "centre"):
+            setattr(self, f, cat([getattr(at, f) for at in ats]))
+        rows = ats[0].prof_arr.shape[0]  # lanes + 2, one regime per batch
+        self.base = np.repeat(np.arange(len(ats)) * rows, sizes)  # [N] world's first key
+        self.prof = cat([at.prof_arr for at in ats])  # [worlds * rows, steps]
+        self.w_e = cat([at.w_e[k0:] for at in ats], axis=1)  # [steps - k0, N]
+        self.xi_e = cat([at.xi_e[k0:] for at in ats], axis=1)
+        shape = self.w_e.shape
+        self.rec = {f: np.empty(shape) for f in ("xs", "ys", "vs", "acc")}
+        self.wid = np.repeat(np.arange(len(ats)), sizes)  # [N] each vehicle's world
+        self.ego = self.off[:-1] + np.array([at.fl.ego for at in ats])  # [W]
+        self.in_target = cat([at.in_target for at in ats])  # [N]
+        self._sorted = self._sorted_key = None  # the lanes' order of the last step
+
+    def _order(self, key, y) -> np.ndarray:
+        """``np.lexsort((-y, key))``: last step's order where it still holds (no lane change,
+        each lane's y strictly decreasing along it, so the sort is unique), else sorted anew."""
+        o = self._sorted
+        if o is not None and np.array_equal(key, self._sorted_key):
+            ko, yo = key[o], y[o]
+            if not np.any((ko[1:] == ko[:-1]) & (yo[1:] >= yo[:-1])):
+                return o
+        self._sorted, self._sorted_key = np.lexsort((-y, key)), key
+        return self._sorted
+
+    def _target_gaps(self, dec: list[int], y, v) -> list[tuple]:
+        """:func:`_gaps_to_ego` of the worlds ``dec``, all at once: the ego's nearest leader
+        (the least y above its own, the first vehicle of a tie) and follower (the greatest y
+        below) in its target lane, with local indices, as Python numbers."""
+        if not dec:
+            return []
+        W = len(self.ats)
+        on = np.zeros(W, bool)
+        on[dec] = True
+        wid, ego = self.wid, self.ego
+        ye = y[ego][wid]  # [N] the ego's y in each vehicle's world
+        tgt = on[wid] & self.in_target
+        out = {}
+        for name, mask, sign in (("lead", tgt & (y > ye), 1.0), ("foll", tgt & (y < ye), -1.0)):
+            pos = np.flatnonzero(mask)
+            order = np.lexsort((pos, sign * y[pos], wid[pos]))  # per world: nearest first
+            pos, w = pos[order], wid[pos[order]]
+            first = np.concatenate(([True], w[1:] != w[:-1]))[: len(w)]
+            j = np.full(W, -1)
+            j[w[first]] = pos[first]
+            out[name] = j
+        length, o = self.fl.length, self.off[dec]
+        e, j, f = ego[dec], out["lead"][dec], out["foll"][dec]
+        has_j, has_f = j >= 0, f >= 0  # (index -1 below reads a vehicle that is masked out)
+        lead = zip(np.where(has_j, j - o, -1).tolist(),
+                   np.where(has_j, y[j] - length[j] - y[e], np.inf).tolist(),
+                   np.where(has_j, v[e] - v[j], 0.0).tolist())  # fmt: skip
+        foll = zip(np.where(has_f, f - o, -1).tolist(),
+                   np.where(has_f, y[e] - length[e] - y[f], np.inf).tolist())  # fmt: skip
+        return list(zip(lead, foll))
+
+    def run(self, window_only: bool, after: int, stop_after: int) -> int:
+        """Steps from ``k0`` until ``stop_after`` of the attempts have stopped (or the last
+        step); returns the next step to simulate."""
+        ats, off, fl = self.ats, self.off, self.fl
+        sl = [slice(off[w], off[w + 1]) for w in range(len(ats))]
+        y, v, xi, wander, wander_v = self.y, self.v, self.xi, self.wander, self.wander_v
+        lane_now, rec, k0 = self.lane_now, self.rec, self.k0
+        stopped = sum(at.done for at in ats)
+        live = [w for w, at in enumerate(ats) if not at.done]
+        # each world's stop is checked from the step it can come (moved by a crossing), and
+        # its ego moved from the step its motion can differ from its weaving
+        check = {w: ats[w].stops_from(window_only, after) for w in live}
+        k = k0
+        for k in range(k0, ats[0].steps + 1):
+            due = [w for w in live if check[w] <= k]
+            if due:
+                stopped += sum(ats[w].stops_before(k, window_only, after) for w in due)
+                live = [w for w in live if not ats[w].done]
+            if k == ats[0].steps or stopped >= stop_after:
+                break
+            i = k - k0
+            # --- lateral positions: every driver weaves in its lane, the egos move
+            wander_v += -wander_v * DT / 1.5 + fl.weave * self.w_e[i]
+            wander += wander_v * DT - wander * DT / 4.0
+            xk = self.centre + wander
+            for w in live:
+                at = ats[w]
+                if k >= at.acts_from and at.ego_step(k, xk[sl[w]], wander[sl[w]], lane_now[sl[w]]):
+                    check[w] = at.stops_from(window_only, after)
+            rec["xs"][i] = xk
+            # --- longitudinal accelerations
+            key = self.base + lane_now
+            a = _lane_accelerations(key, fl, y, v, self.prof, k, self._order(key, y))
+            dec = [w for w in live if ats[w].deciding(k)]
+            for w, gaps in zip(dec, self._target_gaps(dec, y, v), strict=True):
+                ats[w].decide(k, a[sl[w]], y[sl[w]], v[sl[w]], xk[sl[w]], wander[sl[w]], gaps)
+            rec["ys"][i], rec["vs"][i] = y, v
+            rec["acc"][i], y, v = _accelerate(a, y, v, xi, self.xi_e[i])
+        self.y, self.v = y, v
+        self._write_back(k, sl)
+        return k
+
+    def _write_back(self, k: int, sl: list) -> None:
+        """The records of steps ``k0``..``k`` into each attempt, and the state of those still
+        running."""
+        for w, at in enumerate(self.ats):
+            upto = min(k, at.end)
+            for f, r in self.rec.items():
+                getattr(at, f)[self.k0 : upto] = r[: upto - self.k0, sl[w]]
+            if not at.done:
+                for f in ("y", "v", "xi", "wander", "wander_v", "lane_now"):
+                    setattr(at, f, getattr(self, f)[sl[w]].copy())
+
+
+class _IdmParams(NamedTuple):
+    """The per-vehicle parameters of the batched step, concatenated over worlds."""
+
+    v0: np.ndarray
+    T: np.ndarray
+    s0: np.ndarray
+    amax: np.ndarray
+    bcomf: np.ndarray
+    length: np.ndarray
+    weave: np.ndarray
+
+
+def _run_batch(ats: list[_Attempt], window_only: bool) -> None:
+    """Run the attempts (of one config) to their ends side by side, step by step exactly as
+    :func:`simulate_world` runs one: the same draws, the same operations per vehicle, so the
+    same worlds. Whenever a quarter of the attempts still in the arrays have stopped (their
+    window complete, or rejected), the arrays are rebuilt without them."""
+    cfg = ats[0].cfg
+    after = int(round(cfg.after_s / DT))
+    k, running = 0, list(ats)
+    while running and k < running[0].steps:
+        batch = _Batch(running, k)
+        k = batch.run(window_only, after, stop_after=max(1, len(running) // 4))
+        running = [at for at in running if not at.done]
+    for at in running:  # ran to the last step
+        at.done = True
 
 
 def _add_noise(x, rng, sd):
@@ -820,8 +1088,8 @@ def world_states(world: World, cfg: SimConfig, index: int) -> dict[str, np.ndarr
     return {"x": x, "y": y, "vx": vx, "vy": vy, "ax": ax, "ay": ay}
 
 
-def world_tracks(world: World, cfg: SimConfig, index: int, sid: str) -> pd.DataFrame:
-    """The tracks (schema version 2) of one world's -before..+after window."""
+def _track_columns(world: World, cfg: SimConfig, index: int, sid: str) -> dict:
+    """The columns (schema version 2) of one world's -before..+after window, as arrays."""
     st = world_states(world, cfg, index)
     steps, n = world.x.shape
     before = int(round(cfg.before_s / DT))
@@ -842,62 +1110,131 @@ def world_tracks(world: World, cfg: SimConfig, index: int, sid: str) -> pd.DataF
     d["length"] = np.repeat(world.length, K)
     d["width"] = np.repeat(world.width, K)
     d["lane_id"] = lanes.T.ravel()
-    return pd.DataFrame(d)
+    return d
+
+
+def world_tracks(world: World, cfg: SimConfig, index: int, sid: str) -> pd.DataFrame:
+    """The tracks (schema version 2) of one world's -before..+after window."""
+    return pd.DataFrame(_track_columns(world, cfg, index, sid))
 
 
 def simulate_worlds(
-    cfg: SimConfig, progress: bool = False, window_only: bool = False
+    cfg: SimConfig,
+    progress: bool = False,
+    window_only: bool = False,
+    batch: int = 64,
+    indices: range | None = None,
 ) -> tuple[list[tuple[str, World]], int]:
     """Simulated worlds (every vehicle; the whole simulation, or up to the end of the scenario's
-    window with ``window_only``) with their scenario ids."""
+    window with ``window_only``) with their scenario ids, and the count of rejected attempts;
+    of the scenarios ``indices`` (default: all ``cfg.n_scenarios``).
+
+    ``batch`` attempts run side by side (:func:`_run_batch`); a rejected attempt's next one
+    joins a later batch. Scenario ``i`` is what :func:`simulate_world` gives for ``(cfg, i)``
+    at its first accepted attempt, whatever the batch size."""
     from tqdm.auto import tqdm
 
-    worlds, rejected = [], 0
-    for i in tqdm(range(cfg.n_scenarios), disable=not progress, desc="simulating", unit="scen"):
-        world = None
-        for attempt in range(50):
-            world = simulate_world(cfg, i, attempt, window_only)
-            if world is not None:
-                break
-            rejected += 1
-        if world is None:
-            raise RuntimeError(f"scenario {i}: no manoeuvre in 50 attempts (regime {cfg.regime})")
-        worlds.append((f"sim-{cfg.regime}-s{cfg.seed}-{i:05d}", world))
-    return worlds, rejected
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
+    indices = range(cfg.n_scenarios) if indices is None else indices
+    worlds: dict[int, World] = {}
+    rejected = 0
+    queue = deque((i, 0) for i in indices)
+    with tqdm(total=len(indices), disable=not progress, desc="simulating", unit="scen") as bar:
+        while queue:
+            ats = [_draw_attempt(cfg, *queue.popleft()) for _ in range(min(batch, len(queue)))]
+            _run_batch(ats, window_only)
+            for at in ats:
+                w = _world_of(at)
+                if w is not None:
+                    worlds[at.index] = w
+                    bar.update()
+                    continue
+                rejected += 1
+                if at.attempt + 1 >= 50:
+                    raise RuntimeError(
+                        f"scenario {at.index}: no manoeuvre in 50 attempts (regime {cfg.regime})"
+                    )
+                queue.append((at.index, at.attempt + 1))
+    return [(f"sim-{cfg.regime}-s{cfg.seed}-{i:05d}", worlds[i]) for i in indices], rejected
 
 
-def simulate(cfg: SimConfig | None = None, progress: bool = False, **kwargs) -> ScenarioSet:
-    """Simulate ``cfg.n_scenarios`` scenarios; keywords override fields of ``cfg``."""
+def _scenario_row(sid: str, w: World, cfg: SimConfig) -> dict:
+    """The scenarios-table row of one world."""
+    return scenario_row(
+        sid,
+        w.kind,
+        "simulator",
+        REGIMES[cfg.regime].site,
+        origin_lane=w.lane_a,
+        target_lane=w.lane_b,
+        lane_x0=0.0,
+        lane_width=LANE_WIDTH,
+        n_lanes=w.n_lanes,
+        lc_duration_s=w.duration if w.kind != "keep" else np.nan,
+        reaction=w.info["style"],
+        maneuver_start_t=(
+            (w.start_step - w.crossing_step) * DT if w.start_step is not None else np.nan
+        ),
+        intention_t=w.info["intention_s"] - w.crossing_step * DT,
+        aborted_attempt=w.info["aborted_attempt"],
+        two_phase=w.info["two_phase"],
+        abandoned=w.info["abandoned"],
+    )
+
+
+def _simulate_part(cfg: SimConfig, indices: range, progress: bool = False):
+    """The scenarios ``indices``: their tracks' columns (one array each, in scenario order),
+    their scenario rows and the rejected attempts. A worker's share of :func:`simulate`."""
+    worlds, rejected = simulate_worlds(cfg, progress, window_only=True, indices=indices)
+    cols = [_track_columns(w, cfg, i, sid) for i, (sid, w) in zip(indices, worlds, strict=True)]
+    rows = [_scenario_row(sid, w, cfg) for sid, w in worlds]
+    return {c: np.concatenate([d[c] for d in cols]) for c in cols[0]}, rows, rejected
+
+
+def simulate(
+    cfg: SimConfig | None = None, progress: bool = False, workers: int = 1, **kwargs
+) -> ScenarioSet:
+    """Simulate ``cfg.n_scenarios`` scenarios; keywords override fields of ``cfg``.
+
+    ``workers`` processes simulate contiguous shares of the scenarios; scenario ``i`` depends
+    on ``(seed, i)`` alone, so the set is the same whatever the count."""
     cfg = SimConfig(**{**(asdict(cfg) if cfg else {}), **kwargs})
-    worlds, rejected = simulate_worlds(cfg, progress, window_only=True)
-    tracks, rows = [], []
-    for i, (sid, w) in enumerate(worlds):
-        tracks.append(world_tracks(w, cfg, i, sid))
-        rows.append(
-            scenario_row(
-                sid,
-                w.kind,
-                "simulator",
-                REGIMES[cfg.regime].site,
-                origin_lane=w.lane_a,
-                target_lane=w.lane_b,
-                lane_x0=0.0,
-                lane_width=LANE_WIDTH,
-                n_lanes=w.n_lanes,
-                lc_duration_s=w.duration if w.kind != "keep" else np.nan,
-                reaction=w.info["style"],
-                maneuver_start_t=(
-                    (w.start_step - w.crossing_step) * DT if w.start_step is not None else np.nan
-                ),
-                intention_t=w.info["intention_s"] - w.crossing_step * DT,
-                aborted_attempt=w.info["aborted_attempt"],
-                two_phase=w.info["two_phase"],
-                abandoned=w.info["abandoned"],
-            )
-        )
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    n = cfg.n_scenarios
+    if workers == 1 or n < 2:
+        parts = [_simulate_part(cfg, range(n), progress)]
+    else:
+        parts = _simulate_parallel(cfg, workers, progress)
     meta = {
         "generator": "arnp_pyro.data.simulator",
         "config": asdict(cfg),
-        "rejected_attempts": rejected,
+        "rejected_attempts": sum(p[2] for p in parts),
     }
-    return ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta)
+    tracks = pd.DataFrame({c: np.concatenate([p[0][c] for p in parts]) for c in parts[0][0]})
+    rows = [r for p in parts for r in p[1]]
+    return ScenarioSet(tracks, pd.DataFrame(rows), meta)  # the table built once for all worlds
+
+
+def _simulate_parallel(cfg: SimConfig, workers: int, progress: bool) -> list:
+    """:func:`_simulate_part` of about four contiguous shares a worker, in ``workers`` spawned
+    processes, in scenario order."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    from tqdm.auto import tqdm
+
+    n = cfg.n_scenarios
+    edges = np.linspace(0, n, min(n, 4 * workers) + 1).round().astype(int)
+    shares = [range(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+        futs = [ex.submit(_simulate_part, cfg, r) for r in shares]
+        bar = tqdm(total=n, disable=not progress, desc=f"simulating ({workers} workers)",
+                   unit="scen")  # fmt: skip
+        parts = []
+        for f, r in zip(futs, shares, strict=True):
+            parts.append(f.result())
+            bar.update(len(r))
+        bar.close()
+    return parts
