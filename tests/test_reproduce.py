@@ -91,3 +91,32 @@ def test_reproduce_tiny(tmp_path):
     assert c["training"]["reused"] is False
     assert json.loads((run / "config.json").read_text())["completed"] is True
     assert c["per_horizon"] == a["per_horizon"]
+
+
+_CLOCK = ("seconds", "per_second", "figures", "created")
+
+
+def _without_times(o):
+    """``o`` without its wall-clock entries (seconds, rates, date) and its output paths."""
+    if isinstance(o, dict):
+        return {k: _without_times(v) for k, v in o.items() if not any(w in k for w in _CLOCK)}
+    if isinstance(o, list):
+        return [_without_times(v) for v in o]
+    return o
+
+
+def test_two_workers_give_the_numbers_of_one(tmp_path):
+    """Every training and evaluation seeds itself: one process and two workers write the same
+    metrics (wall-clock times aside) at the same torch threads per job, the data-efficiency
+    curve included."""
+    kw = dict(quick=True, n_scenarios=16, steps=6, models=("arnp", "cv"), protocols=("causal",),
+              data_efficiency=(6, 10), data_efficiency_models=("arnp",),
+              data_efficiency_steps=4, few_shot_points=(0,), few_shot_models=("arnp",),
+              num_samples=4, eval_t0_step_s=2.0, threads=1)  # fmt: skip
+    one = reproduce(ReproduceConfig(**kw), tmp_path / "one", progress=False)
+    two = reproduce(ReproduceConfig(workers=2, **kw), tmp_path / "two", progress=False)
+    assert two["config"]["workers"] == 2
+    a, b = _without_times(one), _without_times(two)
+    a["config"].pop("workers"), b["config"].pop("workers")
+    assert a["data_efficiency"]["models"]["arnp"].keys() == {"6", "10"}
+    assert a == b

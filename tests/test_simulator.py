@@ -428,8 +428,18 @@ def _reference_worlds(cfg, window_only: bool):
     [
         ({}, True),
         ({}, False),
-        ({"progress_rate_sd": 0.5, "finish_ratio_sd": 0.3, "settle_sd": 0.3, "p_abandon": 0.3,
-          "smooth_start": True, "settle_start": "move", "p_abort": 0.4}, True),  # fmt: skip
+        (
+            {
+                "progress_rate_sd": 0.5,
+                "finish_ratio_sd": 0.3,
+                "settle_sd": 0.3,
+                "p_abandon": 0.3,
+                "smooth_start": True,
+                "settle_start": "move",
+                "p_abort": 0.4,
+            },
+            True,
+        ),  # fmt: skip
         ({"regime": "us101", "noise": True}, True),
     ],
 )

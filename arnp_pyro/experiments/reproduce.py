@@ -49,10 +49,12 @@ from .common import (
     load_data,
     public,
     read_tuned,
+    run_parallel,
     site_regime,
     task_sets,
     train_or_reuse,
     with_task_seconds,
+    worker_threads,
     write_json,
 )
 from .reproduce_figures import (
@@ -143,6 +145,9 @@ class ReproduceConfig(JobSettings):
     few_shot_points: tuple = (0, 1, 2, 5, 10, 20, 31)
     few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
     reuse: bool = field(default=True, metadata={"help": "reuse finished runs of the same settings"})
+    workers: int = field(
+        default=1, metadata={"help": "processes training and evaluating the models side by side"}
+    )
     sim2real: bool = field(
         default=False,
         metadata={"help": "with --data: also train on simulated data and adapt to the real set"},
@@ -168,6 +173,10 @@ class ReproduceConfig(JobSettings):
     sim2real_fit_config: dict | None = field(
         default=None, metadata={"help": "FitConfig overrides of its training from scratch"}
     )
+
+    def __post_init__(self):
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
     def resolved(self) -> ReproduceConfig:
         q = self.quick
@@ -278,46 +287,62 @@ def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
     }
 
 
+def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads: int,
+             sset: ScenarioSet | None = None) -> dict:  # fmt: skip
+    """One model under one protocol, trained (or reused) and evaluated on the test split, in
+    this process or a worker (``sset`` read again from ``cfg.data`` or the job's cache when not
+    given): ``{"training", "result"}`` (the result with its forecasts), or ``{"skipped"}``
+    where the protocol does not apply to the data."""
+    torch.set_num_threads(threads)
+    if sset is None:
+        sset = load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
+    try:
+        tr, va, te = task_sets(sset, cfg, protocol)
+    except SchemaError as e:
+        return {"skipped": str(e)}
+    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
+    t = read_tuned(cfg.tuned).get(name, {})
+    model, info = train_or_reuse(
+        name,
+        out / "runs" / protocol / name,
+        tr,
+        va,
+        replace(fcfg, **fit_fields(t.get("fit", {}), fcfg.steps)),
+        seed=cfg.seed,
+        device=cfg.device,
+        reuse=cfg.reuse,
+        model_overrides=t.get("model"),
+    )
+    return {"training": info, "result": evaluate(model, te, va, cfg.num_samples, cfg.seed)}
+
+
 def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
-    """Every model under every protocol, trained (or reused) and evaluated on the test split.
+    """Every model under every protocol, trained (or reused) and evaluated on the test split,
+    in ``cfg.workers`` processes (each job seeds itself: the same numbers for any count).
 
     Returns the ``protocols`` section and ``trained``: ``(protocol, model) -> (model,
     forecasts, test tasks)`` for the experiments that build on it.
     """
-    from tqdm.auto import tqdm
-
-    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
-    tuned = read_tuned(cfg.tuned)
-    section = {p: {"models": {}} for p in cfg.protocols}
-    trained = {}
     jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
-    bar = tqdm(jobs, disable=not progress, desc="reproduce", unit="model")
-    for protocol, name in bar:
-        bar.set_postfix(protocol=protocol, model=name)
+    threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
+    if cfg.workers > 1:  # the workers read the data from the job's cache (or cfg.data)
+        args = [(p, m, cfg, out, threads) for p, m in jobs]
+    else:
+        args = [(p, m, cfg, out, threads, sset) for p, m in jobs]
+    done = run_parallel(main_job, args, cfg.workers, "reproduce", progress)
+    section = {p: {"models": {}} for p in cfg.protocols}
+    trained, tests = {}, {}
+    for (protocol, name), r in zip(jobs, done, strict=True):
         pm = section[protocol]
-        if "skipped" in pm:
+        if "skipped" in r:
+            pm["skipped"] = r["skipped"]
             continue
-        try:
-            tr, va, te = task_sets(sset, cfg, protocol)
-        except SchemaError as e:
-            pm["skipped"] = str(e)
-            continue
-        t = tuned.get(name, {})
-        model, info = train_or_reuse(
-            name,
-            out / "runs" / protocol / name,
-            tr,
-            va,
-            replace(fcfg, **fit_fields(t.get("fit", {}), fcfg.steps)),
-            seed=cfg.seed,
-            device=cfg.device,
-            reuse=cfg.reuse,
-            model_overrides=t.get("model"),
-        )
-        res = evaluate(model, te, va, cfg.num_samples, cfg.seed)
-        trained[(protocol, name)] = (model, res.pop("_forecasts"), te)
-        pm["models"][name] = {**jsonable(public(res)), "training": info}
-    bar.close()
+        if protocol not in tests:
+            (tests[protocol],) = task_sets(sset, cfg, protocol, ("test",))
+        res = r["result"]
+        model, _, _ = load_run(out / "runs" / protocol / name, device=cfg.device)
+        trained[(protocol, name)] = (model, res.pop("_forecasts"), tests[protocol])
+        pm["models"][name] = {**jsonable(public(res)), "training": r["training"]}
     return section, trained
 
 
@@ -357,31 +382,43 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
     return figs
 
 
-def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
-    """Lateral RMSE at 3 s and NLL against the number of training scenarios."""
-    from tqdm.auto import tqdm
-
+def efficiency_job(protocol: str, name: str, n: int, cfg: ReproduceConfig, out: Path,
+                   threads: int, sset: ScenarioSet | None = None) -> dict:  # fmt: skip
+    """One point of the data-efficiency curve: ``name`` trained on the first ``n`` training
+    scenarios (or reused), its lateral RMSE at 3 s and NLL on the test split."""
+    torch.set_num_threads(threads)
+    if sset is None:
+        sset = load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
     va, te = task_sets(sset, cfg, protocol, ("val", "test"))
     train_set = sset.split("train")  # the task builder removes the neighbours in causal-ego
     ids = list(train_set.scenarios["scenario_id"])
-    de = {"protocol": protocol, "models": {}}
-    sizes = [n for n in cfg.data_efficiency if n <= len(ids)]
-    fde = job_fit_config(cfg.data_efficiency_steps, cfg.batch_size, cfg.lr, cfg.seed)
-    for name in [m for m in cfg.data_efficiency_models if m in cfg.models]:
-        de["models"][name] = {}
-        for n in tqdm(sizes, disable=not progress, desc=f"data efficiency {name}"):
-            tr_n = TaskSet(train_set.subset(ids[:n]), te.config)
-            model, _ = train_or_reuse(
-                name,
-                out / "runs" / "data_efficiency" / f"{name}-{n}",
-                tr_n,
-                va,
-                fde,
-                seed=cfg.seed,
-                device=cfg.device,
-                reuse=cfg.reuse,
-            )
-            de["models"][name][str(n)] = _curve_metrics(model, te, cfg)
+    model, _ = train_or_reuse(
+        name,
+        out / "runs" / "data_efficiency" / f"{name}-{n}",
+        TaskSet(train_set.subset(ids[:n]), te.config),
+        va,
+        job_fit_config(cfg.data_efficiency_steps, cfg.batch_size, cfg.lr, cfg.seed),
+        seed=cfg.seed,
+        device=cfg.device,
+        reuse=cfg.reuse,
+    )
+    return _curve_metrics(model, te, cfg)
+
+
+def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
+    """Lateral RMSE at 3 s and NLL against the number of training scenarios (in
+    ``cfg.workers`` processes)."""
+    n_train = int((sset.scenarios["split"] == "train").sum())
+    sizes = [n for n in cfg.data_efficiency if n <= n_train]
+    names = [m for m in cfg.data_efficiency_models if m in cfg.models]
+    jobs = [(name, n) for name in names for n in sizes]
+    threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
+    extra = () if cfg.workers > 1 else (sset,)
+    args = [(protocol, name, n, cfg, out, threads, *extra) for name, n in jobs]
+    done = run_parallel(efficiency_job, args, cfg.workers, "data efficiency", progress)
+    de = {"protocol": protocol, "models": {name: {} for name in names}}
+    for (name, n), r in zip(jobs, done, strict=True):
+        de["models"][name][str(n)] = r
     return de
 
 
