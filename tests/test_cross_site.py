@@ -78,3 +78,15 @@ def test_sites_are_named_and_checked(tmp_path, capsys):
         main(["cross-site", "--out", str(tmp_path), "--models", "arnp,nosuch"])
     assert e.value.code == 2 and "unknown model(s) ['nosuch']" in capsys.readouterr().err
     assert not (tmp_path / "data").exists()
+
+
+def test_two_workers_give_the_results_of_one(tmp_path):
+    """Each training seeds itself: the same scores from one process and from two workers, at
+    the same torch threads per job (an ARNP included, so that a training is compared)."""
+    kw = dict(TINY, models=("arnp", "blr"), threads=1)
+    one = cross_site(CrossSiteConfig(**kw), tmp_path / "one", progress=False)
+    two = cross_site(CrossSiteConfig(workers=2, **kw), tmp_path / "two", progress=False)
+    assert set(one["results"]["road"]["arnp"]) == set(two["results"]["road"]["arnp"])
+    assert len(one["results"]["road"]["arnp"]) == 4
+    assert one["results"] == two["results"]
+    assert (one["workers"], two["workers"]) == (1, 2)

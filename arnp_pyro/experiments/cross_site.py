@@ -38,10 +38,12 @@ from .common import (
     jsonable,
     load_data,
     read_tuned,
+    run_parallel,
     score_summary,
     task_sets,
     train_or_reuse,
     with_task_seconds,
+    worker_threads,
     write_json,
 )
 
@@ -82,7 +84,11 @@ class CrossSiteConfig(JobSettings):
         metadata={"help": "input frames to compare: road, moving (speed-invariant inputs)"},
     )
 
+    workers: int = field(default=1, metadata={"help": "processes training side by side"})
+
     def __post_init__(self):
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
         if len(self.sites) < 2:
             raise ValueError(f"sites: at least two are needed, got {list(self.sites)}")
         names = [parse_site(s)[0] for s in self.sites]
@@ -138,55 +144,70 @@ def _protocol(cfg: CrossSiteConfig, sets: dict) -> str:
     return "causal" if all(s.has_neighbours for s in sets.values()) else "causal-ego"
 
 
-def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", progress=True):
-    """Train on each site, test on every site; returns the dict written to ``cross_site.json``."""
-    from tqdm.auto import tqdm
+def _load_sites(cfg: CrossSiteConfig, out: Path) -> dict:
+    """Each site's scenario set (simulated ones cached in ``out/data``)."""
+    return {
+        n: load_site(s, out / "data", cfg.n_sim, cfg.seed) for n, s in map(parse_site, cfg.sites)
+    }
 
+
+def site_job(fr: str, a: str, m: str, cfg: CrossSiteConfig, out: Path, protocol: str,
+             history: float, threads: int, sets: dict | None = None) -> dict:  # fmt: skip
+    """Model ``m`` trained on site ``a`` in input frame ``fr`` (or reused), scored on the test
+    split of every site: ``{"a->b": scores}``. In this process or a worker (``sets`` read
+    again when not given)."""
+    torch.set_num_threads(threads)
+    sets = sets if sets is not None else _load_sites(cfg, out)
+    task, over = replace(cfg, history_s=history), {"moving_frame": fr == "moving"}
+    tasks = {n: task_sets(s, task, protocol, task_over=over) for n, s in sets.items()}
+    tr, va, _ = tasks[a]
+    t = read_tuned(cfg.tuned).get(m, {})
+    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
+    model, _ = train_or_reuse(
+        m,
+        out / "runs" / f"{protocol}-h{history:g}-{fr}" / a / m,
+        tr,
+        va,
+        replace(fcfg, **fit_fields(t.get("fit", {}), cfg.steps)),
+        seed=cfg.seed,
+        device=cfg.device,
+        model_overrides=t.get("model"),
+    )
+    return {
+        f"{a}->{b}": score_summary(jsonable(scores(collect(model, tasks[b][2], cfg.num_samples,
+                                                           cfg.seed))))
+        for b in sets
+    }  # fmt: skip
+
+
+def cross_site(cfg: CrossSiteConfig | None = None, out_dir="cross_site_out", progress=True):
+    """Train on each site, test on every site (the trainings in ``cfg.workers`` processes);
+    returns the dict written to ``cross_site.json``."""
     cfg = cfg or CrossSiteConfig()
     for spec in cfg.sites:
         check_site(parse_site(spec)[1])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.time()
-    sets = {
-        n: load_site(s, out / "data", cfg.n_sim, cfg.seed) for n, s in map(parse_site, cfg.sites)
-    }
+    sets = _load_sites(cfg, out)
     protocol = _protocol(cfg, sets)
     history = cfg.history_s or min(
         with_task_seconds(JobSettings(), s).history_s for s in sets.values()
     )
-    task = replace(cfg, history_s=history)
-    tuned = read_tuned(cfg.tuned)
-    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
     results: dict = {fr: {m: {} for m in cfg.models} for fr in cfg.frames}
     jobs = [(fr, a, m) for fr in cfg.frames for a in sets for m in cfg.models]
-    bar = tqdm(jobs, disable=not progress, desc="cross-site", unit="model")
-    tasks = {}
-    for fr, a, m in bar:
-        bar.set_postfix(frame=fr, train=a, model=m)
-        if fr not in tasks:  # [train, val, test] per site
-            over = {"moving_frame": fr == "moving"}
-            tasks[fr] = {n: task_sets(s, task, protocol, task_over=over) for n, s in sets.items()}
-        tr, va, _ = tasks[fr][a]
-        t = tuned.get(m, {})
-        model, _ = train_or_reuse(
-            m,
-            out / "runs" / f"{protocol}-h{history:g}-{fr}" / a / m,
-            tr,
-            va,
-            replace(fcfg, **fit_fields(t.get("fit", {}), cfg.steps)),
-            seed=cfg.seed,
-            device=cfg.device,
-            model_overrides=t.get("model"),
-        )
-        for b in sets:
-            f = collect(model, tasks[fr][b][2], cfg.num_samples, cfg.seed)
-            results[fr][m][f"{a}->{b}"] = score_summary(jsonable(scores(f)))
+    threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
+    extra = () if cfg.workers > 1 else (sets,)
+    args = [(fr, a, m, cfg, out, protocol, history, threads, *extra) for fr, a, m in jobs]
+    for (fr, _, m), r in zip(jobs, run_parallel(site_job, args, cfg.workers, "cross-site",
+                                                progress), strict=True):  # fmt: skip
+        results[fr][m].update(r)
     doc = {
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "config": jsonable({**asdict(cfg), "history_s": history}),
         "protocol": protocol,
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": threads,  # per training job
+        "workers": cfg.workers,
         "sites": {
             n: {
                 "spec": dict(map(parse_site, cfg.sites))[n],
