@@ -20,7 +20,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/arnp reproduce --quick --out $(OUT)
+	$(BIN)/arnp reproduce --quick --workers 2 --out $(OUT)
 
 # two pytest-xdist workers, whole files each (a file's module fixtures are built once); the
 # tests' conftest gives each worker its share of the cores. TEST_WORKERS=0: one process

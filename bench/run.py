@@ -14,6 +14,9 @@ Sections (each a function returning its part of ``bench.json``; ``--only`` picks
 * ``extract``: ``arnp ngsim extract`` on a generated NGSIM-format file of ``--extract-rows``
   rows (default 10 million) and on one of a tenth of that: wall time and peak memory, each in
   its own process (bounded memory: the same peak for both);
+* ``data``: the data path against the number of simulated scenarios (``--data-sizes``):
+  simulating, building the task set, fitting the normaliser and making 20 training batches of
+  16, each size in its own process (wall time and peak memory);
 * ``reproduce``: the wall time of ``arnp reproduce --quick`` read from a finished run's
   ``metrics.json`` (``--reproduce-metrics``, default ``demo_out/metrics.json``; ``make demo``).
 
@@ -44,7 +47,7 @@ from arnp_pyro.data.schema import atomic_write_bytes  # noqa: E402
 from arnp_pyro.tables import markdown_table  # noqa: E402
 
 SECTIONS = ("overhead", "throughput", "latency", "simulator", "memory", "scaling", "extract",
-            "reproduce")  # fmt: skip
+            "data", "reproduce")  # fmt: skip
 TARGETS = {
     "step_ms": 60.0,
     "overhead_ratio": 1.05,
@@ -240,6 +243,40 @@ def memory(a) -> dict:
         "note": "peak RSS of a fresh process: simulated data + model, then + training "
         f"({a.fit_steps} steps, batch 16), or + predicting 256 forecasts x 100 samples",
     }
+
+
+_DATA_CODE = """
+import time, torch
+torch.set_num_threads(1)
+from arnp_pyro.data import Normalizer, TaskConfig, TaskSet, simulate
+t = time.perf_counter()
+s = simulate(n_scenarios={n}, seed={seed})
+t_sim = time.perf_counter() - t
+rows = len(s.tracks)
+t = time.perf_counter()
+ts = TaskSet(s, TaskConfig(protocol="causal"))
+t_tasks = time.perf_counter() - t
+del s
+t = time.perf_counter()
+norm = Normalizer.fit(ts, seed={seed})
+t_norm = time.perf_counter() - t
+g = torch.Generator().manual_seed({seed})
+t = time.perf_counter()
+for _ in range(20):
+    idx = torch.randint(len(ts.train_pairs), (16,), generator=g).tolist()
+    b = ts.batch([ts.train_pairs[i] for i in idx])
+t_batch = (time.perf_counter() - t) / 20
+RESULT = dict(scenarios={n}, track_rows=rows, train_pairs=len(ts.train_pairs),
+              simulate_s=t_sim, tasks_s=t_tasks, normaliser_s=t_norm, batch_ms=1e3 * t_batch)
+"""
+
+
+def data_scale(a) -> dict:
+    """The data path at each of ``--data-sizes``, each in a fresh process (1 thread)."""
+    sizes = [int(x) for x in a.data_sizes.split(",") if x]
+    rows = [_child(_DATA_CODE.format(n=n, seed=a.seed), timeout=3600) for n in sizes]
+    return {"sizes": rows, "note": "simulate (1 core) -> TaskSet(causal) -> Normalizer.fit -> "
+            "20 training batches of 16; peak_rss_mb: the process's high-water mark"}  # fmt: skip
 
 
 def _synthetic_batch(B, Nc, Nt, L, F, gen):
@@ -503,6 +540,16 @@ def report(res: dict) -> list[str]:
             cells = ", ".join(f"{r['value']}: {r['ms']:.1f} ms" for r in sc["predict_samples"])
             lines.append(f"- predict, samples S: {cells}")
         lines.append("")
+    d = res.get("data")
+    if d:
+        header = ("scenarios", "track rows", "training pairs", "simulate s", "task set s",
+                  "normaliser s", "batch of 16 (ms)", "peak MB", "MB per 1000 scenarios")  # fmt: skip
+        rows = [[r["scenarios"], r["track_rows"], r["train_pairs"], f"{r['simulate_s']:.1f}",
+                 f"{r['tasks_s']:.1f}", f"{r['normaliser_s']:.1f}", f"{r['batch_ms']:.1f}",
+                 f"{r['peak_rss_mb']:.0f}", f"{1000 * r['peak_rss_mb'] / r['scenarios']:.0f}"]
+                for r in d["sizes"]]  # fmt: skip
+        lines += [f"The data path against its size ({d['note']}):", "",
+                  *markdown_table(header, rows), ""]  # fmt: skip
     return lines
 
 
@@ -517,7 +564,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fit-steps", type=int, default=40)
     ap.add_argument("--tasks-scenarios", type=int, default=40)
     ap.add_argument("--latency-calls", type=int, default=200)
-    ap.add_argument("--sim-scenarios", type=int, default=20)
+    ap.add_argument("--sim-scenarios", type=int, default=256)
+    ap.add_argument("--data-sizes", default="300,1000,3000")
     ap.add_argument("--scaling-reps", type=int, default=3)
     ap.add_argument("--extract-rows", type=int, default=10_000_000)
     ap.add_argument("--reproduce-metrics", default="demo_out/metrics.json")
@@ -546,6 +594,7 @@ def main(argv=None) -> int:
         "memory": lambda: memory(a),
         "scaling": lambda: scaling(a, out),
         "extract": lambda: extract(a, out),
+        "data": lambda: data_scale(a),
         "reproduce": lambda: reproduce_time(a),
     }
     for name in only:

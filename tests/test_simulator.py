@@ -470,5 +470,13 @@ def test_workers_simulate_the_same_set():
     pd.testing.assert_frame_equal(one.tracks, two.tracks, check_exact=True)
     pd.testing.assert_frame_equal(one.scenarios, two.scenarios, check_exact=True)
     assert one.meta == two.meta
+    # simulated a few scenarios at a time (the worlds of each chunk dropped): the same rows
+    from arnp_pyro.data.simulator import SimConfig, _simulate_part
+
+    cfg = SimConfig(n_scenarios=9, seed=4)
+    whole, small = _simulate_part(cfg, range(9)), _simulate_part(cfg, range(9), chunk=4)
+    assert whole[1] == small[1] and whole[2] == small[2] == one.meta["rejected_attempts"]
+    for c, v in whole[0].items():
+        assert np.array_equal(v, small[0][c]), c
     with pytest.raises(ValueError, match="workers"):
         simulate(n_scenarios=2, workers=0)

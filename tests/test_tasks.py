@@ -209,3 +209,31 @@ def test_normaliser_standardises_present_features_only(small_sim):
             assert torch.allclose(out[..., c], want, atol=1e-6)
     assert torch.equal(out[..., -1], x[..., -1])  # time from t0
     assert (x[..., 4 : 5 * N_GROUPS : 5] == 0).any() and (x[..., 4 : 5 * N_GROUPS : 5] == 1).any()
+
+
+def test_normaliser_in_chunks_is_the_moments_of_the_present_entries(small_sim):
+    """The normaliser accumulated a few tasks at a time (bounded memory) is the mean and s.d.
+    of each feature over the entries where its group is present, and the RMS of the outputs,
+    computed here directly over one batch of all the tasks."""
+    import numpy as np
+
+    from arnp_pyro.data import Normalizer
+    from arnp_pyro.data.tasks import N_FEATURES, N_GROUPS, _in_frame
+
+    ts = TaskSet(small_sim, TaskConfig(protocol="causal"))
+    b = ts.batch(ts.eval_pairs)
+    x = np.concatenate([b.xc.flatten(0, 2).numpy(), b.xt.flatten(0, 2).numpy()]).astype(float)
+    mean, std = np.zeros(N_FEATURES), np.ones(N_FEATURES)
+    for r in range(N_GROUPS):
+        p = x[:, r * 5 + 4] > 0.5
+        if p.sum() >= 2:
+            mean[r * 5 : r * 5 + 4] = x[p, r * 5 : r * 5 + 4].mean(0)
+            std[r * 5 : r * 5 + 4] = np.maximum(x[p, r * 5 : r * 5 + 4].std(0, ddof=1), 1e-3)
+    yc, yt = _in_frame(b)
+    y = np.concatenate([yt[b.mask_t].numpy(), yc[b.mask_c].numpy()]).astype(float)
+    assert std[:20].min() < 0.9 or std[:20].max() > 1.1  # real moments, not the defaults
+    for chunk in (7, 100_000):
+        n = Normalizer.fit(ts, chunk=chunk)
+        np.testing.assert_allclose(n.x_mean, mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(n.x_std, std, rtol=1e-9)
+        np.testing.assert_allclose(n.y_scale, np.sqrt((y**2).mean(0)), rtol=1e-9)

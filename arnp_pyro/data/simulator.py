@@ -1183,12 +1183,24 @@ def _scenario_row(sid: str, w: World, cfg: SimConfig) -> dict:
     )
 
 
-def _simulate_part(cfg: SimConfig, indices: range, progress: bool = False):
+def _simulate_part(cfg: SimConfig, indices: range, progress: bool = False, chunk: int = 256):
     """The scenarios ``indices``: their tracks' columns (one array each, in scenario order),
-    their scenario rows and the rejected attempts. A worker's share of :func:`simulate`."""
-    worlds, rejected = simulate_worlds(cfg, progress, window_only=True, indices=indices)
-    cols = [_track_columns(w, cfg, i, sid) for i, (sid, w) in zip(indices, worlds, strict=True)]
-    rows = [_scenario_row(sid, w, cfg) for sid, w in worlds]
+    their scenario rows and the rejected attempts. A worker's share of :func:`simulate`.
+
+    Simulated ``chunk`` scenarios at a time, each chunk's worlds dropped once its rows are
+    made: the memory is that of the rows, not of every vehicle's whole simulation."""
+    from tqdm.auto import tqdm
+
+    cols, rows, rejected = [], [], 0
+    with tqdm(total=len(indices), disable=not progress, desc="simulating", unit="scen") as bar:
+        for lo in range(0, len(indices), chunk):
+            part = indices[lo : lo + chunk]
+            worlds, r = simulate_worlds(cfg, window_only=True, indices=part)
+            rejected += r
+            cols += [_track_columns(w, cfg, i, sid) for i, (sid, w) in zip(part, worlds,
+                                                                          strict=True)]  # fmt: skip
+            rows += [_scenario_row(sid, w, cfg) for sid, w in worlds]
+            bar.update(len(part))
     return {c: np.concatenate([d[c] for d in cols]) for c in cols[0]}, rows, rejected
 
 

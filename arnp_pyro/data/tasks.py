@@ -556,26 +556,44 @@ class Normalizer:
     y_scale: list = field(default_factory=lambda: [1.0, 1.0])
 
     @classmethod
-    def fit(cls, tasks: TaskSet, max_tasks: int = 4000, seed: int = 0) -> Normalizer:
+    def fit(
+        cls, tasks: TaskSet, max_tasks: int = 4000, seed: int = 0, chunk: int = 256
+    ) -> Normalizer:
+        """Mean and s.d. of each feature over its present entries, and the RMS of each output
+        dimension, on up to ``max_tasks`` tasks (the evaluation grid, else the training
+        pairs), accumulated ``chunk`` tasks at a time in float64: the memory of one batch of
+        ``chunk``, whatever the data's size."""
         pairs = tasks.eval_pairs or tasks.train_pairs
         rng = np.random.default_rng(seed)
         if len(pairs) > max_tasks:
             pairs = [pairs[i] for i in rng.choice(len(pairs), max_tasks, replace=False)]
-        b = tasks.batch(pairs)
-        x = torch.cat([b.xc.flatten(0, 2), b.xt.flatten(0, 2)])  # [n, F]
+        n = torch.zeros(N_GROUPS, dtype=torch.float64)  # present entries per group
+        s1 = torch.zeros(N_GROUPS, 4, dtype=torch.float64)  # their sums
+        s2 = torch.zeros(N_GROUPS, 4, dtype=torch.float64)  # and sums of squares
+        y2, ny = torch.zeros(2, dtype=torch.float64), 0
+        for i in range(0, len(pairs), chunk):
+            b = tasks.batch(pairs[i : i + chunk])
+            x = torch.cat([b.xc.flatten(0, 2), b.xt.flatten(0, 2)]).double()  # [n, F]
+            g = x[:, : N_GROUPS * 5].reshape(-1, N_GROUPS, 5)  # [n, groups, 4 states + flag]
+            w = (g[..., 4] > 0.5).double()  # [n, groups]
+            n += w.sum(0)
+            s1 += (g[..., :4] * w[..., None]).sum(0)
+            s2 += (g[..., :4] ** 2 * w[..., None]).sum(0)
+            yc, yt = _in_frame(b)
+            y = torch.cat([yt[b.mask_t], yc[b.mask_c]]).double()
+            y2 += y.pow(2).sum(0)
+            ny += len(y)
         mean = [0.0] * N_FEATURES
         std = [1.0] * N_FEATURES
         for r in range(N_GROUPS):
-            pres = x[:, r * 5 + 4] > 0.5
-            if pres.sum() < 2:
+            if n[r] < 2:
                 continue
+            m = s1[r] / n[r]
+            var = ((s2[r] - n[r] * m**2) / (n[r] - 1)).clamp_min(0.0)  # unbiased, as torch.std
             for c in range(4):
-                v = x[pres, r * 5 + c]
-                mean[r * 5 + c] = float(v.mean())
-                std[r * 5 + c] = float(v.std().clamp_min(1e-3))
-        yc, yt = _in_frame(b)
-        y = torch.cat([yt[b.mask_t], yc[b.mask_c]])
-        ys = y.pow(2).mean(0).sqrt().clamp_min(1e-3)
+                mean[r * 5 + c] = float(m[c])
+                std[r * 5 + c] = max(float(var[c].sqrt()), 1e-3)
+        ys = (y2 / max(ny, 1)).sqrt().clamp_min(1e-3)
         return cls(mean, std, ys.tolist())
 
     def as_dict(self) -> dict:
