@@ -543,7 +543,7 @@ def report(res: dict) -> list[str]:
     d = res.get("data")
     if d:
         header = ("scenarios", "track rows", "training pairs", "simulate s", "task set s",
-                  "normaliser s", "batch of 16 (ms)", "peak MB", "MB per 1000 scenarios")  # fmt: skip
+                  "normaliser s", "batch of 16 (ms)", "peak MB", "MB per 1000")  # fmt: skip
         rows = [[r["scenarios"], r["track_rows"], r["train_pairs"], f"{r['simulate_s']:.1f}",
                  f"{r['tasks_s']:.1f}", f"{r['normaliser_s']:.1f}", f"{r['batch_ms']:.1f}",
                  f"{r['peak_rss_mb']:.0f}", f"{1000 * r['peak_rss_mb'] / r['scenarios']:.0f}"]

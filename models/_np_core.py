@@ -231,7 +231,7 @@ class NeuralProcessFamily(ForecastModel):
             # registers the parameters for SVI; a prediction's runs (``enc`` from
             # :meth:`encode_for_prediction`, under no_grad) optimise nothing and read them from
             # the module, and registering 37 parameters was a quarter of a prediction's time
-            pyro.module(self.name, self)
+            self.register()
         hc, ht, r, prior = self._unpack(self.encode(batch) if enc is None else enc)
         B = hc.shape[0]
         with pyro.plate("tasks", B, dim=-2):
@@ -248,7 +248,7 @@ class NeuralProcessFamily(ForecastModel):
                 self.emit(batch, *self._decode(batch, hc, ht, z, r))
 
     def guide(self, batch, enc=None):
-        pyro.module(self.name, self)
+        self.register()
         if self.latent_encoder is None:
             return
         if batch.yt is None:
@@ -265,7 +265,7 @@ class NeuralProcessFamily(ForecastModel):
                 pyro.sample("z", dist.Normal(loc, scale).to_event(1))
 
     def prior_guide(self, batch, enc=None):
-        pyro.module(self.name, self)
+        self.register()
         if self.latent_encoder is None:
             return
         hc, _, _, prior = self._unpack(self.encode(batch) if enc is None else enc)

@@ -73,7 +73,7 @@ class FeatureRegressor(ForecastModel):
         self.state = dict(state)
 
     def model(self, batch, enc=None):
-        pyro.module(self.name, self)
+        self.register()
         self.check_batch(batch)
         B, Nt = batch.mask_t.shape
         d = batch.yc.shape[-1]

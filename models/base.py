@@ -69,6 +69,15 @@ class ForecastModel(nn.Module):
         self.config = config
         self.normalizer = None  # arnp_pyro.data.Normalizer, set by fit
         self.residual_scale: torch.Tensor | None = None  # [Nt, d], normalised units
+        # model and guide register the module's parameters with Pyro's param store, which
+        # ``SVI`` with Pyro's optimisers needs; ``fit``'s own step (one ClippedAdam over the
+        # module's parameters) reads them from the module and turns this off for its loop
+        self.registers = True
+
+    def register(self) -> None:
+        """``pyro.module`` of this model, unless :attr:`registers` is off."""
+        if self.registers:
+            pyro.module(self.name, self)
 
     # -- interface -------------------------------------------------------------------------
     def encode(self, batch):
@@ -84,13 +93,13 @@ class ForecastModel(nn.Module):
 
     def guide(self, batch, enc=None):
         """Empty guide (no latent variable)."""
-        pyro.module(self.name, self)
+        self.register()
 
     def prior_guide(self, batch, enc=None):
         """The guide of a forecast: z from the conditional prior q(z | s_C), never from the
         targets (empty without a latent variable). ``Predictive(m.model, guide=m.prior_guide)``
         and the ``"ml"`` objective use it."""
-        pyro.module(self.name, self)
+        self.register()
 
     def fit_closed_form(self, tasks, normalizer) -> None:  # pragma: no cover - closed form only
         raise NotImplementedError

@@ -72,7 +72,7 @@ class LSTMForecaster(ForecastModel):
         return pyro.sample("dropout", dist.Bernoulli(keep).to_event(1))  # [..., B, 1, H]
 
     def model(self, batch, enc=None):
-        pyro.module(self.name, self)
+        self.register()
         hs = self.encode(batch) if enc is None else enc  # [B, Nt, H]
         with pyro.plate("tasks", hs.shape[0], dim=-2):
             mask = self._dropout_mask(hs.shape[0], hs.device)
@@ -84,6 +84,6 @@ class LSTMForecaster(ForecastModel):
             self.emit(batch, loc, self.predictive_scale(loc))
 
     def guide(self, batch, enc=None):
-        pyro.module(self.name, self)
+        self.register()
         with pyro.plate("tasks", batch.xc.shape[0], dim=-2):
             self._dropout_mask(batch.xc.shape[0], batch.xc.device)  # same Bernoulli: zero KL

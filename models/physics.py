@@ -47,7 +47,7 @@ class ExtrapolationModel(ForecastModel):
         return (Vt @ coef).to(batch.yc.dtype)  # [B, Nt, d]
 
     def model(self, batch, enc=None):
-        pyro.module(self.name, self)
+        self.register()
         self.check_batch(batch)
         loc = self.extrapolate(batch)
         with pyro.plate("tasks", loc.shape[0], dim=-2):

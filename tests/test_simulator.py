@@ -477,6 +477,6 @@ def test_workers_simulate_the_same_set():
     whole, small = _simulate_part(cfg, range(9)), _simulate_part(cfg, range(9), chunk=4)
     assert whole[1] == small[1] and whole[2] == small[2] == one.meta["rejected_attempts"]
     for c, v in whole[0].items():
-        assert np.array_equal(v, small[0][c]), c
+        assert np.array_equal(np.concatenate(v), np.concatenate(small[0][c])), c
     with pytest.raises(ValueError, match="workers"):
         simulate(n_scenarios=2, workers=0)

@@ -242,6 +242,9 @@ def test_the_training_step_is_the_svi_step_of_pyro(split_tasks, objective):
                     elbo=objective, num_particles=k)  # fmt: skip
     ours = build("arnp", SMALL, seed=0)
     r = fit(ours, tr, None, cfg, progress=False)
+    # fit's loop optimises the module's parameters and registers none (pyro.module per step was
+    # a share of Pyro's overhead); SVI with Pyro's optimisers needs them registered, below
+    assert len(pyro.get_param_store()) == 0 and ours.registers
     # the same steps by pyro.infer.SVI
     ref = build("arnp", SMALL, seed=0)
     ref.normalizer = Normalizer.fit(tr, seed=3)
@@ -260,6 +263,7 @@ def test_the_training_step_is_the_svi_step_of_pyro(split_tasks, objective):
         batch = ref.normalizer.transform(tr.batch(tr.sample_pairs(4, gen)))
         ref.kl_beta = min(1.0, (step + 1) / 4)
         losses.append(svi.step(batch, ref.encode(batch)))
+    assert len(pyro.get_param_store()) > 0  # SVI's steps registered the module's parameters
     assert [h["loss"] for h in r.history] == pytest.approx(losses, rel=1e-5, abs=1e-6)
     assert torch.allclose(_params(ours), _params(ref), atol=1e-6)
     assert not torch.allclose(_params(ours), _params(build("arnp", SMALL, seed=0)), atol=1e-3)

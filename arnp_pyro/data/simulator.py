@@ -1184,24 +1184,29 @@ def _scenario_row(sid: str, w: World, cfg: SimConfig) -> dict:
 
 
 def _simulate_part(cfg: SimConfig, indices: range, progress: bool = False, chunk: int = 256):
-    """The scenarios ``indices``: their tracks' columns (one array each, in scenario order),
-    their scenario rows and the rejected attempts. A worker's share of :func:`simulate`.
+    """The scenarios ``indices``: their tracks' columns (a list of arrays each, one array a
+    chunk, in scenario order), their scenario rows and the rejected attempts. A worker's share
+    of :func:`simulate`.
 
-    Simulated ``chunk`` scenarios at a time, each chunk's worlds dropped once its rows are
-    made: the memory is that of the rows, not of every vehicle's whole simulation."""
+    Simulated ``chunk`` scenarios at a time, each chunk's worlds and per-world columns dropped
+    once its rows are joined: the memory is about that of the rows."""
     from tqdm.auto import tqdm
 
-    cols, rows, rejected = [], [], 0
+    cols: dict[str, list] = {}
+    rows, rejected = [], 0
     with tqdm(total=len(indices), disable=not progress, desc="simulating", unit="scen") as bar:
         for lo in range(0, len(indices), chunk):
             part = indices[lo : lo + chunk]
             worlds, r = simulate_worlds(cfg, window_only=True, indices=part)
             rejected += r
-            cols += [_track_columns(w, cfg, i, sid) for i, (sid, w) in zip(part, worlds,
-                                                                          strict=True)]  # fmt: skip
+            per = [_track_columns(w, cfg, i, sid)
+                   for i, (sid, w) in zip(part, worlds, strict=True)]  # fmt: skip
             rows += [_scenario_row(sid, w, cfg) for sid, w in worlds]
+            del worlds
+            for c in per[0]:
+                cols.setdefault(c, []).append(np.concatenate([d[c] for d in per]))
             bar.update(len(part))
-    return {c: np.concatenate([d[c] for d in cols]) for c in cols[0]}, rows, rejected
+    return cols, rows, rejected
 
 
 def simulate(
@@ -1224,9 +1229,15 @@ def simulate(
         "config": asdict(cfg),
         "rejected_attempts": sum(p[2] for p in parts),
     }
-    tracks = pd.DataFrame({c: np.concatenate([p[0][c] for p in parts]) for c in parts[0][0]})
+    tracks = pd.DataFrame({c: _joined([a for p in parts for a in p[0].pop(c)])
+                           for c in list(parts[0][0])})  # fmt: skip
     rows = [r for p in parts for r in p[1]]
     return ScenarioSet(tracks, pd.DataFrame(rows), meta)  # the table built once for all worlds
+
+
+def _joined(arrays: list) -> np.ndarray:
+    """The arrays end to end (the one array itself, without a copy)."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
 def _simulate_parallel(cfg: SimConfig, workers: int, progress: bool) -> list:
