@@ -163,3 +163,22 @@ def test_phase_spread_reads_the_mixture_of_the_samples_at_3_s():
     np.testing.assert_allclose(sd, np.sqrt(2.0), rtol=1e-6)
     np.testing.assert_allclose(truth, [0.0, 1.0])
     assert list(ph) == ["crossing", "keep"]
+
+
+def test_a_shared_normaliser_is_the_one_fit_computes(small_sim, tmp_path):
+    """A job fits each protocol's normaliser once for all its models: the model trained with
+    it is the model trained without it (fit computing its own)."""
+    import torch
+
+    from arnp_pyro.data import Normalizer
+    from arnp_pyro.experiments.common import JobSettings, job_fit_config, task_sets, train_or_reuse
+
+    sset = small_sim.with_split(seed=0)
+    tr, va = task_sets(sset, JobSettings(history_s=3.0), "causal", ("train", "val"))
+    fcfg = job_fit_config(6, 4, 1e-3, seed=2)
+    a, _ = train_or_reuse("arnp", tmp_path / "a", tr, va, fcfg, seed=2)
+    shared = Normalizer.fit(tr, seed=2)
+    b, _ = train_or_reuse("arnp", tmp_path / "b", tr, va, fcfg, seed=2, normalizer=shared)
+    assert a.normalizer == b.normalizer == shared
+    for (k, p), q in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        assert torch.equal(p, q), k

@@ -209,13 +209,18 @@ def train_or_reuse(
     reuse: bool = True,
     progress: bool = False,
     model_overrides: dict | None = None,
+    normalizer=None,
 ):
     """Model ``name`` trained into ``run_dir``, or loaded from it where a finished run of the
     same settings is there; a run of the same settings cut off by a kill continues from its
-    last checkpoint. Returns ``(model at its best validation checkpoint, training info)``."""
+    last checkpoint. Returns ``(model at its best validation checkpoint, training info)``.
+
+    ``normalizer``: ``Normalizer.fit(train, seed=fcfg.seed)``, what ``fit`` would compute,
+    where the caller has it already (several models on one training set share it)."""
     from arnp_pyro.models import build
 
     model = build(name, model_overrides or {}, seed=seed).to(device)
+    model.normalizer = normalizer
     same = reuse and matches_run(run_dir, fcfg, train.config, model)
     if same and completed_run(run_dir, fcfg, train.config, model):
         model, _, _ = load_run(run_dir, device=device)

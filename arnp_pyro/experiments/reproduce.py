@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 
 from arnp_pyro import __version__
-from arnp_pyro.data import ScenarioSet, SchemaError, TaskSet, load_any
+from arnp_pyro.data import Normalizer, ScenarioSet, SchemaError, TaskSet, load_any
 from arnp_pyro.inference.checkpoint import load_run, read_run_config
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.diagnostics import arviz_versions
@@ -288,7 +288,7 @@ def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
 
 
 def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads: int,
-             sset: ScenarioSet | None = None) -> dict:  # fmt: skip
+             normalizer=None, sset: ScenarioSet | None = None) -> dict:  # fmt: skip
     """One model under one protocol, trained (or reused) and evaluated on the test split, in
     this process or a worker (``sset`` read again from ``cfg.data`` or the job's cache when not
     given): ``{"training", "result"}`` (the result with its forecasts), or ``{"skipped"}``
@@ -312,8 +312,22 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
         device=cfg.device,
         reuse=cfg.reuse,
         model_overrides=t.get("model"),
+        normalizer=normalizer,
     )
     return {"training": info, "result": evaluate(model, te, va, cfg.num_samples, cfg.seed)}
+
+
+def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
+    """Per protocol, the normaliser that ``fit`` computes from its training split (the same
+    for every model of the protocol, so computed once)."""
+    out = {}
+    for p in cfg.protocols:
+        try:
+            (tr,) = task_sets(sset, cfg, p, ("train",))
+        except SchemaError:
+            continue  # the protocol does not apply: its jobs say so
+        out[p] = Normalizer.fit(tr, seed=cfg.seed)
+    return out
 
 
 def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
@@ -325,10 +339,11 @@ def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress
     """
     jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
     threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
+    norms = _normalizers(cfg, sset)  # one per protocol, shared by its models
     if cfg.workers > 1:  # the workers read the data from the job's cache (or cfg.data)
-        args = [(p, m, cfg, out, threads) for p, m in jobs]
+        args = [(p, m, cfg, out, threads, norms.get(p)) for p, m in jobs]
     else:
-        args = [(p, m, cfg, out, threads, sset) for p, m in jobs]
+        args = [(p, m, cfg, out, threads, norms.get(p), sset) for p, m in jobs]
     done = run_parallel(main_job, args, cfg.workers, "reproduce", progress)
     section = {p: {"models": {}} for p in cfg.protocols}
     trained, tests = {}, {}
