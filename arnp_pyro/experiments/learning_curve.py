@@ -7,8 +7,8 @@ of a 1 000-scenario set are the 300-scenario set), one validation set and one te
 simulated apart with their own seeds, the same for every size. Each model is trained to
 convergence: a step budget that grows with the data (``steps_per_scenario`` times the size,
 between ``min_steps`` and ``max_steps``), a validation every sixth of it (at most every 250
-steps), and a stop after ``patience`` validations without improvement; the best validation
-checkpoint is scored.
+steps), and a stop after ``patience`` validations without improvement (12: 3000 steps at the
+larger sizes); the best validation checkpoint is scored.
 
 Every training is resumable and every result is saved as it is made (``OUT/results/*.json``),
 so the curve grows over several sittings and an interrupted run costs at most the steps since
@@ -82,8 +82,10 @@ class LearningCurveConfig(JobSettings):
     )
     min_steps: int = field(default=1500, metadata={"help": "smallest step budget"})
     max_steps: int = field(default=30000, metadata={"help": "largest step budget"})
+    # 4 stopped ARNP at 3000 scenarios after 4250 of 15 000 steps, on a validation NLL that
+    # swings by 0.5 nats between validations; given 12, it went on to a better one (results.md)
     patience: int = field(
-        default=4, metadata={"help": "validations without improvement before a run stops"}
+        default=12, metadata={"help": "validations without improvement before a run stops"}
     )
     lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
     n_val: int = field(default=300, metadata={"help": "simulated validation scenarios"})
