@@ -466,7 +466,7 @@ def _target_rows(res: dict) -> list[list[str]]:
             [f"Pyro overhead: `SVI.step` / plain torch ({ms['torch']:.1f} ms)",
              f"{o['ratio_svi_to_torch']:.3f}", f"<= {T['overhead_ratio']}",
              _met(o["ratio_svi_to_torch"], T["overhead_ratio"])],
-            [f"Pyro overhead: `Trace_ELBO` loss in a torch loop ({ms['pyro_loss']:.1f} ms)",
+            [f"Pyro overhead: fit's step (loss in a torch loop, {ms['pyro_loss']:.1f} ms)",
              f"{o['ratio_loss_to_torch']:.3f}", f"<= {T['overhead_ratio']}",
              _met(o["ratio_loss_to_torch"], T["overhead_ratio"])],
         ]  # fmt: skip

@@ -3,9 +3,10 @@
 Three ways to take the same step (the same modules, batch, optimiser and eq. 5):
 
 * ``pyro_svi``: ``pyro.infer.SVI.step`` with :class:`PerPointELBO` (``Trace_ELBO``) and Pyro's
-  ``ClippedAdam``, the step :func:`arnp_pyro.inference.fit` takes;
+  ``ClippedAdam`` (one optimiser per parameter, every parameter registered each step);
 * ``pyro_loss``: ``Trace_ELBO().differentiable_loss`` inside a torch loop with the same
-  ``ClippedAdam`` as a torch optimiser (the data-parallel path);
+  ``ClippedAdam`` as a torch optimiser, no parameter registered with the param store: the step
+  that :func:`arnp_pyro.inference.fit` takes;
 * ``torch``: eq. 5 written by hand with ``torch.distributions`` (``z ~ q(z | s_T)`` by
   reparameterisation, the Gaussian log-likelihood of the valid targets, the Monte-Carlo KL
   ``log q(z | s_T) - log q(z | s_C)`` at that z), the same optimiser.
@@ -86,6 +87,7 @@ def _stepper(variant: str, norm, batches, model_config: dict, seed: int):
         return block
     optim = TorchClippedAdam(model.parameters(), lr=LR)
     loss_fn = PerPointELBO(Trace_ELBO())
+    model.registers = False  # as in fit's loop: the optimiser holds the module's parameters
 
     def block(n):
         with store.scope():
