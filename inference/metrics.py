@@ -33,10 +33,15 @@ def mixture_cdf(loc, scale, y):
     return torch.distributions.Normal(loc, scale, validate_args=False).cdf(y).mean(0)
 
 
-def mixture_quantile(loc, scale, q: float, iters: int = 40):
-    """The q-quantile of the mixture per element, by bisection: [S, ...] -> [...]."""
-    lo = (loc - 8 * scale).min(0).values
-    hi = (loc + 8 * scale).max(0).values
+def mixture_quantile(loc, scale, q: float, iters: int = 30):
+    """The q-quantile of the mixture per element, by bisection: [S, ...] -> [...].
+
+    It lies between the least and the greatest of the components' own q-quantiles (there the
+    mixture's CDF is at most and at least q), so the bisection starts from them: after 30
+    halvings the bracket is under 1e-9 of its width, below float32's resolution."""
+    zq = float(torch.distributions.Normal(0.0, 1.0).icdf(torch.tensor(q)))
+    comp = loc + zq * scale  # [S, ...] each component's q-quantile
+    lo, hi = comp.min(0).values, comp.max(0).values
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
         below = mixture_cdf(loc, scale, mid) < q

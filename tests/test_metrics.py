@@ -97,6 +97,19 @@ def test_mixture_quantile_and_trajectory_metrics():
     scale = torch.full_like(loc, 0.5)
     q = mixture_quantile(loc, scale, 0.5)
     assert torch.allclose(q, torch.zeros_like(q), atol=1e-4)  # symmetric mixture
+    # against scipy: one component (its own quantile), and an unequal mixture (the CDF at q)
+    from scipy.stats import norm
+
+    g = torch.Generator().manual_seed(0)
+    lo_ = torch.randn(8, 50, generator=g) * 3
+    sc_ = torch.rand(8, 50, generator=g) + 0.05
+    for level in (0.05, 0.5, 0.95):
+        one = mixture_quantile(lo_[:1], sc_[:1], level)
+        exact = torch.from_numpy(norm.ppf(level, lo_[0].double(), sc_[0].double()))
+        assert torch.allclose(one.double(), exact, atol=1e-4, rtol=1e-5)
+        m = mixture_quantile(lo_, sc_, level).double()
+        cdf = norm.cdf(m.numpy()[None], lo_.double().numpy(), sc_.double().numpy()).mean(0)
+        assert np.allclose(cdf, level, atol=1e-5)
     y = torch.zeros(3, 5, 2)
     mask = torch.ones(3, 5, dtype=torch.bool)
     mask[2, 3:] = False
