@@ -12,6 +12,7 @@ import math
 import os
 import threading
 import time
+from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, fields, replace
 from multiprocessing import get_context
@@ -44,6 +45,7 @@ __all__ = [
     "public",
     "worker_threads",
     "run_parallel",
+    "per_process",
 ]
 
 
@@ -338,3 +340,20 @@ def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool)
             ex.shutdown(wait=True, cancel_futures=True)
             raise
         return [f.result() for f in futs]
+
+
+_MEMO: OrderedDict = OrderedDict()
+
+
+def per_process(key, make, keep: int = 4):
+    """``make()``, made once per process for ``key`` (a job's data and task sets, which every
+    training of the job in this process, or in this worker, shares); the ``keep`` latest keys
+    are kept."""
+    if key in _MEMO:
+        _MEMO.move_to_end(key)
+        return _MEMO[key]
+    value = make()
+    _MEMO[key] = value
+    while len(_MEMO) > keep:
+        _MEMO.popitem(last=False)
+    return value

@@ -37,6 +37,7 @@ from .common import (
     job_fit_config,
     jsonable,
     load_data,
+    per_process,
     read_tuned,
     run_parallel,
     score_summary,
@@ -157,9 +158,15 @@ def site_job(fr: str, a: str, m: str, cfg: CrossSiteConfig, out: Path, protocol:
     split of every site: ``{"a->b": scores}``. In this process or a worker (``sets`` read
     again when not given)."""
     torch.set_num_threads(threads)
-    sets = sets if sets is not None else _load_sites(cfg, out)
-    task, over = replace(cfg, history_s=history), {"moving_frame": fr == "moving"}
-    tasks = {n: task_sets(s, task, protocol, task_over=over) for n, s in sets.items()}
+
+    def make():  # every site's task sets in frame fr, once per process
+        task, over = replace(cfg, history_s=history), {"moving_frame": fr == "moving"}
+        data = sets if sets is not None else _load_sites(cfg, out)
+        return {n: task_sets(s, task, protocol, task_over=over) for n, s in data.items()}
+
+    key = ("cross-site", str(out), cfg.sites, cfg.n_sim, cfg.seed, protocol, history, fr,
+           cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
+    tasks = per_process(key, make)
     tr, va, _ = tasks[a]
     t = read_tuned(cfg.tuned).get(m, {})
     fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
@@ -176,7 +183,7 @@ def site_job(fr: str, a: str, m: str, cfg: CrossSiteConfig, out: Path, protocol:
     return {
         f"{a}->{b}": score_summary(jsonable(scores(collect(model, tasks[b][2], cfg.num_samples,
                                                            cfg.seed))))
-        for b in sets
+        for b in tasks
     }  # fmt: skip
 
 

@@ -44,6 +44,7 @@ from .common import (
     JobSettings,
     fit_fields,
     jsonable,
+    per_process,
     read_tuned,
     run_parallel,
     score_summary,
@@ -176,19 +177,16 @@ def _result_file(out: Path, job: dict) -> Path:
     return out / "results" / f"{job['key']}.json"
 
 
-_SETS: dict = {}  # per process: the evaluation task sets of an output folder, built once
-
-
 def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> dict:
     """:func:`run_job` in a worker: ``threads`` torch threads, the evaluation sets read from
     ``out/data`` (simulated there before the workers start) once per process."""
     torch.set_num_threads(threads)
     if _result_file(out, job).exists():
         return json.loads(_result_file(out, job).read_text())
-    key = str(Path(out).resolve())
-    if key not in _SETS:
-        _SETS[key] = _eval_sets(cfg, out, progress=False)
-    return run_job(job, cfg, out, _SETS[key], progress=False)
+    key = ("learning-curve", str(Path(out).resolve()), cfg.seed, cfg.n_val, cfg.n_test,
+           cfg.protocol, cfg.history_s, cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
+    sets = per_process(key, lambda: _eval_sets(cfg, out, progress=False))
+    return run_job(job, cfg, out, sets, progress=False)
 
 
 def run_job(job: dict, cfg: LearningCurveConfig, out: Path, sets, progress: bool) -> dict:

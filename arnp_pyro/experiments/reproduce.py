@@ -47,6 +47,7 @@ from .common import (
     job_fit_config,
     jsonable,
     load_data,
+    per_process,
     public,
     read_tuned,
     run_parallel,
@@ -287,6 +288,25 @@ def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
     }
 
 
+def _job_tasks(cfg: ReproduceConfig, out: Path, protocol: str, sset=None) -> list:
+    """The train, val and test task sets of ``protocol``, built once per process: every job of
+    this process reads them (``sset`` given, or read again from ``cfg.data`` or the job's cache
+    in a worker)."""
+
+    def make():
+        data = sset if sset is not None else load_data(cfg.data, cfg.n_scenarios, cfg.seed,
+                                                       out / "data")  # fmt: skip
+        return task_sets(data, cfg, protocol)
+
+    return per_process(("tasks", *_data_key(cfg, out), protocol, cfg.history_s, cfg.horizon_s,
+                        cfg.eval_t0_step_s), make)  # fmt: skip
+
+
+def _data_key(cfg: ReproduceConfig, out: Path) -> tuple:
+    """What decides a job's data set: its file, or the simulated set of its size and seed."""
+    return (str(out), cfg.data, cfg.n_scenarios, cfg.seed)
+
+
 def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads: int,
              normalizer=None, sset: ScenarioSet | None = None) -> dict:  # fmt: skip
     """One model under one protocol, trained (or reused) and evaluated on the test split, in
@@ -294,10 +314,8 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
     given): ``{"training", "result"}`` (the result with its forecasts), or ``{"skipped"}``
     where the protocol does not apply to the data."""
     torch.set_num_threads(threads)
-    if sset is None:
-        sset = load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
     try:
-        tr, va, te = task_sets(sset, cfg, protocol)
+        tr, va, te = _job_tasks(cfg, out, protocol, sset)
     except SchemaError as e:
         return {"skipped": str(e)}
     fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
@@ -317,13 +335,13 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
     return {"training": info, "result": evaluate(model, te, va, cfg.num_samples, cfg.seed)}
 
 
-def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
+def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> dict:
     """Per protocol, the normaliser that ``fit`` computes from its training split (the same
     for every model of the protocol, so computed once)."""
     out = {}
     for p in cfg.protocols:
         try:
-            (tr,) = task_sets(sset, cfg, p, ("train",))
+            tr = _job_tasks(cfg, out, p, sset)[0]
         except SchemaError:
             continue  # the protocol does not apply: its jobs say so
         out[p] = Normalizer.fit(tr, seed=cfg.seed)
@@ -339,7 +357,7 @@ def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress
     """
     jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
     threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
-    norms = _normalizers(cfg, sset)  # one per protocol, shared by its models
+    norms = _normalizers(cfg, sset, out)  # one per protocol, shared by its models
     if cfg.workers > 1:  # the workers read the data from the job's cache (or cfg.data)
         args = [(p, m, cfg, out, threads, norms.get(p)) for p, m in jobs]
     else:
@@ -353,7 +371,7 @@ def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress
             pm["skipped"] = r["skipped"]
             continue
         if protocol not in tests:
-            (tests[protocol],) = task_sets(sset, cfg, protocol, ("test",))
+            tests[protocol] = _job_tasks(cfg, out, protocol, sset)[2]
         res = r["result"]
         model, _, _ = load_run(out / "runs" / protocol / name, device=cfg.device)
         trained[(protocol, name)] = (model, res.pop("_forecasts"), tests[protocol])
@@ -403,8 +421,9 @@ def efficiency_job(protocol: str, name: str, n: int, cfg: ReproduceConfig, out: 
     scenarios (or reused), its lateral RMSE at 3 s and NLL on the test split."""
     torch.set_num_threads(threads)
     if sset is None:
-        sset = load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
-    va, te = task_sets(sset, cfg, protocol, ("val", "test"))
+        sset = per_process(("data", *_data_key(cfg, out)), lambda: load_data(
+            cfg.data, cfg.n_scenarios, cfg.seed, out / "data"))  # fmt: skip
+    _, va, te = _job_tasks(cfg, out, protocol, sset)
     train_set = sset.split("train")  # the task builder removes the neighbours in causal-ego
     ids = list(train_set.scenarios["scenario_id"])
     model, _ = train_or_reuse(
