@@ -312,7 +312,7 @@ def lane_change_scene(tasks, pair, prediction=None, index: int = 0) -> dict:
         pres = st.present_t[row, fr].numpy()
         xy = st.agents_t[row, fr, :2].numpy() - st.ego[m, k0, :2]
         neighbours[s] = np.c_[xy[pres], t[pres]]  # [n, 3]
-    sc = tasks.sset.scenarios
+    sc = tasks.scenarios
     row = sc[sc["scenario_id"] == st.ids[m]].iloc[0]
     markers = []
     if int(row["n_lanes"]) > 0:

@@ -14,9 +14,10 @@ Sections (each a function returning its part of ``bench.json``; ``--only`` picks
 * ``extract``: ``arnp ngsim extract`` on a generated NGSIM-format file of ``--extract-rows``
   rows (default 10 million) and on one of a tenth of that: wall time and peak memory, each in
   its own process (bounded memory: the same peak for both);
-* ``data``: the data path against the number of simulated scenarios (``--data-sizes``):
-  simulating, building the task set, fitting the normaliser and making 20 training batches of
-  16, each size in its own process (wall time and peak memory);
+* ``data``: the data path against the number of simulated scenarios (``--data-sizes``, up to
+  10 000): simulating into a folder part by part, building the task set from it part by part,
+  fitting the normaliser and making 20 training batches of 16, each size in its own process
+  (wall time and peak memory: bounded by a part, whatever the size);
 * ``reproduce``: the wall time of ``arnp reproduce --quick`` read from a finished run's
   ``metrics.json`` (``--reproduce-metrics``, default ``demo_out/metrics.json``; ``make demo``).
 
@@ -246,28 +247,36 @@ def memory(a) -> dict:
 
 
 _DATA_CODE = """
-import time, torch
+import shutil, tempfile, time, torch
 torch.set_num_threads(1)
-from arnp_pyro.data import Normalizer, TaskConfig, TaskSet, simulate
-t = time.perf_counter()
-s = simulate(n_scenarios={n}, seed={seed})
-t_sim = time.perf_counter() - t
-rows = len(s.tracks)
-t = time.perf_counter()
-ts = TaskSet(s, TaskConfig(protocol="causal"))
-t_tasks = time.perf_counter() - t
-del s
-t = time.perf_counter()
-norm = Normalizer.fit(ts, seed={seed})
-t_norm = time.perf_counter() - t
-g = torch.Generator().manual_seed({seed})
-t = time.perf_counter()
-for _ in range(20):
-    idx = torch.randint(len(ts.train_pairs), (16,), generator=g).tolist()
-    b = ts.batch([ts.train_pairs[i] for i in idx])
-t_batch = (time.perf_counter() - t) / 20
+from arnp_pyro.data import Normalizer, TaskConfig, TaskSet, simulate_to
+def hwm():
+    return int([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]) / 1024
+tmp = tempfile.mkdtemp(prefix="arnp-bench-data-")
+try:
+    t = time.perf_counter()
+    folder = simulate_to(tmp + "/set", n_scenarios={n}, seed={seed})
+    t_sim = time.perf_counter() - t
+    sim_mb = hwm()
+    rows = folder.n_rows
+    t = time.perf_counter()
+    ts = TaskSet(folder, TaskConfig(protocol="causal"))
+    t_tasks = time.perf_counter() - t
+    tensor_mb = ts.tensors.nbytes / 1e6
+    t = time.perf_counter()
+    norm = Normalizer.fit(ts, seed={seed})
+    t_norm = time.perf_counter() - t
+    g = torch.Generator().manual_seed({seed})
+    t = time.perf_counter()
+    for _ in range(20):
+        idx = torch.randint(len(ts.train_pairs), (16,), generator=g).tolist()
+        b = ts.batch([ts.train_pairs[i] for i in idx])
+    t_batch = (time.perf_counter() - t) / 20
+finally:
+    shutil.rmtree(tmp, ignore_errors=True)
 RESULT = dict(scenarios={n}, track_rows=rows, train_pairs=len(ts.train_pairs),
-              simulate_s=t_sim, tasks_s=t_tasks, normaliser_s=t_norm, batch_ms=1e3 * t_batch)
+              simulate_s=t_sim, tasks_s=t_tasks, normaliser_s=t_norm, batch_ms=1e3 * t_batch,
+              simulate_peak_mb=sim_mb, tensors_mb=tensor_mb)
 """
 
 
@@ -275,8 +284,10 @@ def data_scale(a) -> dict:
     """The data path at each of ``--data-sizes``, each in a fresh process (1 thread)."""
     sizes = [int(x) for x in a.data_sizes.split(",") if x]
     rows = [_child(_DATA_CODE.format(n=n, seed=a.seed), timeout=3600) for n in sizes]
-    return {"sizes": rows, "note": "simulate (1 core) -> TaskSet(causal) -> Normalizer.fit -> "
-            "20 training batches of 16; peak_rss_mb: the process's high-water mark"}  # fmt: skip
+    return {"sizes": rows, "note": "simulate_to a folder, part by part (1 core) -> "
+            "TaskSet(folder, causal), read part by part -> Normalizer.fit -> 20 training "
+            "batches of 16; peak MB: the process's high-water mark, after simulating and at the "
+            "end; tensors MB: what the task set holds"}  # fmt: skip
 
 
 def _synthetic_batch(B, Nc, Nt, L, F, gen):
@@ -543,10 +554,12 @@ def report(res: dict) -> list[str]:
     d = res.get("data")
     if d:
         header = ("scenarios", "track rows", "training pairs", "simulate s", "task set s",
-                  "normaliser s", "batch of 16 (ms)", "peak MB", "MB per 1000")  # fmt: skip
+                  "normaliser s", "batch of 16 (ms)", "peak MB simulating", "peak MB",
+                  "tensors MB")  # fmt: skip
         rows = [[r["scenarios"], r["track_rows"], r["train_pairs"], f"{r['simulate_s']:.1f}",
                  f"{r['tasks_s']:.1f}", f"{r['normaliser_s']:.1f}", f"{r['batch_ms']:.1f}",
-                 f"{r['peak_rss_mb']:.0f}", f"{1000 * r['peak_rss_mb'] / r['scenarios']:.0f}"]
+                 f"{r.get('simulate_peak_mb', float('nan')):.0f}", f"{r['peak_rss_mb']:.0f}",
+                 f"{r.get('tensors_mb', float('nan')):.0f}"]
                 for r in d["sizes"]]  # fmt: skip
         lines += [f"The data path against its size ({d['note']}):", "",
                   *markdown_table(header, rows), ""]  # fmt: skip
@@ -565,7 +578,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tasks-scenarios", type=int, default=40)
     ap.add_argument("--latency-calls", type=int, default=200)
     ap.add_argument("--sim-scenarios", type=int, default=256)
-    ap.add_argument("--data-sizes", default="300,1000,3000")
+    ap.add_argument("--data-sizes", default="300,1000,10000")
     ap.add_argument("--scaling-reps", type=int, default=3)
     ap.add_argument("--extract-rows", type=int, default=10_000_000)
     ap.add_argument("--reproduce-metrics", default="demo_out/metrics.json")

@@ -8,6 +8,8 @@ from arnp_pyro.data import ScenarioSet, SchemaError
 from arnp_pyro.data.schema import (
     SCHEMA_VERSION,
     TRACK_COLUMNS,
+    ScenarioFolder,
+    ScenarioWriter,
     causal_diff,
     scenario_row,
     validate_scenarios,
@@ -22,6 +24,54 @@ def test_save_load_roundtrip(small_sim, tmp_path):
     assert list(back.scenarios["scenario_id"]) == list(small_sim.scenarios["scenario_id"])
     assert json.loads((tmp_path / "set" / "meta.json").read_text())["schema_version"] == 2
     assert not list(tmp_path.glob(".set*")), "temporary folder left behind"
+
+
+def test_written_part_by_part_and_read_part_by_part(small_sim, tmp_path):
+    """A set written in parts (ScenarioWriter) is the set saved whole; read in parts
+    (ScenarioFolder) each part is the subset of its scenarios, in the order asked."""
+    ids = list(small_sim.scenarios["scenario_id"])
+    with ScenarioWriter(tmp_path / "w", {"note": 1}) as w:
+        for lo in range(0, len(ids), 5):
+            w.write(small_sim.subset(ids[lo : lo + 5]))
+    back = ScenarioSet.load(tmp_path / "w")
+    pd.testing.assert_frame_equal(back.tracks, small_sim.tracks)
+    pd.testing.assert_frame_equal(back.scenarios, small_sim.scenarios)
+    assert back.meta == {"note": 1, "schema_version": SCHEMA_VERSION}
+    f = ScenarioFolder(tmp_path / "w")
+    assert len(f) == len(ids) and f.has_neighbours and not f.fixed_roles
+    asked = ids[::-2]
+    parts = list(f.parts(4, asked))
+    assert [len(p) for p in parts] == [4, 2]
+    for p, lo in zip(parts, (0, 4), strict=True):
+        want = small_sim.subset(asked[lo : lo + 4])
+        pd.testing.assert_frame_equal(p.tracks, want.tracks)
+        pd.testing.assert_frame_equal(p.scenarios, want.scenarios)
+    pd.testing.assert_frame_equal(f.load().tracks, small_sim.tracks)
+
+
+def test_writer_refuses_a_scenario_twice_and_leaves_nothing_when_interrupted(small_sim, tmp_path):
+    one = small_sim.subset(list(small_sim.scenarios["scenario_id"])[:2])
+    with pytest.raises(SchemaError, match="written twice"):
+        with ScenarioWriter(tmp_path / "w") as w:
+            w.write(one)
+            w.write(one)
+    with pytest.raises(KeyboardInterrupt):
+        with ScenarioWriter(tmp_path / "w") as w:
+            w.write(one)
+            raise KeyboardInterrupt
+    assert not list(tmp_path.iterdir()), "a half-written set or its temporary folder is left"
+    with pytest.raises(SchemaError, match="no part was written"):
+        with ScenarioWriter(tmp_path / "w"):
+            pass
+    assert not list(tmp_path.iterdir())
+
+
+def test_folder_refuses_a_tracks_file_without_a_column(small_sim, tmp_path):
+    small_sim.save(tmp_path / "s")
+    p = tmp_path / "s" / "tracks.parquet"
+    pd.read_parquet(p).drop(columns=["lane_id"]).to_parquet(p, index=False)
+    with pytest.raises(SchemaError, match=r"tracks.parquet: missing column\(s\) \['lane_id'\]"):
+        ScenarioFolder(tmp_path / "s")
 
 
 def test_tracks_hold_the_ego_and_the_three_lanes(small_sim):

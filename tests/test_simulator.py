@@ -480,3 +480,23 @@ def test_workers_simulate_the_same_set():
         assert np.array_equal(np.concatenate(v), np.concatenate(small[0][c])), c
     with pytest.raises(ValueError, match="workers"):
         simulate(n_scenarios=2, workers=0)
+
+
+def test_simulated_into_a_folder_part_by_part_is_the_set_saved_whole(tmp_path):
+    """simulate_to (bounded memory: each part written as it is made, here or in workers) gives
+    the set simulate gives, saved; the split named where asked."""
+    from arnp_pyro.data import ScenarioSet, simulate
+    from arnp_pyro.data.simulator import simulate_to
+
+    whole = simulate(n_scenarios=9, seed=4)
+    whole.save(tmp_path / "whole")
+    want = ScenarioSet.load(tmp_path / "whole")
+    for name, kw in (("one", {"part": 4}), ("two", {"part": 2, "workers": 2})):
+        f = simulate_to(tmp_path / name, n_scenarios=9, seed=4, **kw)
+        got = ScenarioSet.load(f.path)
+        pd.testing.assert_frame_equal(got.tracks, want.tracks, check_exact=True)
+        pd.testing.assert_frame_equal(got.scenarios, want.scenarios, check_exact=True)
+        assert got.meta == want.meta, name
+    f = simulate_to(tmp_path / "val", n_scenarios=3, seed=4, split="val")
+    assert (f.scenarios["split"] == "val").all()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one", "two", "val", "whole"]

@@ -237,3 +237,55 @@ def test_normaliser_in_chunks_is_the_moments_of_the_present_entries(small_sim):
         np.testing.assert_allclose(n.x_mean, mean, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(n.x_std, std, rtol=1e-9)
         np.testing.assert_allclose(n.y_scale, np.sqrt((y**2).mean(0)), rtol=1e-9)
+
+
+_TENSORS = ("ego_t", "valid_t", "t_t", "agents_t", "present_t", "causal_t", "paper_t")
+
+
+@pytest.mark.parametrize("protocol", ["causal", "paper", "causal-ego"])
+def test_task_set_built_in_parts_or_from_a_folder_is_the_one_built_whole(
+    small_sim, tmp_path, protocol
+):
+    """Built a few scenarios at a time, in memory or read part by part from a saved folder
+    (the bounded-memory path of large sets): the same tensors, tasks and scenarios table."""
+    cfg = TaskConfig(protocol=protocol)
+    whole = TaskSet(small_sim, cfg, part=len(small_sim))
+    small_sim.save(tmp_path / "s")
+    for ts in (TaskSet(small_sim, cfg, part=5), TaskSet(tmp_path / "s", cfg, part=1),
+               TaskSet(str(tmp_path / "s"), cfg, part=5)):  # fmt: skip
+        for k in _TENSORS:
+            assert torch.equal(getattr(ts.tensors, k), getattr(whole.tensors, k)), k
+        assert ts.tensors.ids == whole.tensors.ids and ts.tensors.kind == whole.tensors.kind
+        assert ts.tensors.has_neighbours == whole.tensors.has_neighbours
+        assert ts.train_pairs == whole.train_pairs and ts.eval_pairs == whole.eval_pairs
+        pd.testing.assert_frame_equal(ts.scenarios, whole.scenarios)
+        b, w = ts.batch(ts.eval_pairs[::7]), whole.batch(whole.eval_pairs[::7])
+        assert torch.equal(b.xt, w.xt) and torch.equal(b.yt, w.yt)
+    if protocol == "paper":
+        assert (whole.scenarios["kind"] != "keep").all() and len(whole) < len(small_sim)
+
+
+def test_task_set_keeps_no_tracks_table(small_sim):
+    """The tracks table is not held by the task set (its memory is the tensors')."""
+    import gc
+    import weakref
+
+    from arnp_pyro.data import ScenarioSet
+
+    s = ScenarioSet(small_sim.tracks.copy(), small_sim.scenarios)
+    ref = weakref.ref(s.tracks)
+    ts = TaskSet(s, TaskConfig())
+    del s
+    gc.collect()
+    assert ref() is None and len(ts.scenarios) == len(small_sim)
+
+
+def test_task_set_from_a_folder_refuses_like_one_in_memory(tmp_path, small_sim):
+    keeps = small_sim.scenarios.assign(kind="keep", target_lane=small_sim.scenarios["origin_lane"])
+    from arnp_pyro.data import ScenarioSet
+
+    ScenarioSet(small_sim.tracks, keeps).save(tmp_path / "keeps")
+    with pytest.raises(SchemaError, match="lane keeping only"):
+        TaskSet(tmp_path / "keeps", TaskConfig(protocol="paper"))
+    with pytest.raises(SchemaError, match="not a scenario-set folder"):
+        TaskSet(tmp_path / "nothing", TaskConfig())

@@ -9,7 +9,7 @@ from .options import POS_FLOAT, _json_object, _range, _real_folder
 
 
 def cmd_simulate(a) -> int:
-    from arnp_pyro.data.simulator import SimConfig, simulate
+    from arnp_pyro.data.simulator import SimConfig, simulate, simulate_to
 
     base = dict(n_scenarios=a.n_scenarios, seed=a.seed, regime=a.regime, noise=a.noise)
     clash = sorted(set(a.config or {}) & set(base))
@@ -19,6 +19,10 @@ def cmd_simulate(a) -> int:
         cfg = SimConfig(**base, **(a.config or {}))
     except TypeError as e:
         raise ValueError(f"--config: {e}") from None
+    if a.out and not a.stats:  # written part by part: the memory of a part, whatever the size
+        f = simulate_to(a.out, cfg, progress=not a.quiet, workers=a.workers)
+        print(f"wrote {len(f)} scenarios to {a.out}")
+        return 0
     sset = simulate(cfg, progress=not a.quiet, workers=a.workers)
     if a.out:
         sset.save(a.out)

@@ -7,8 +7,8 @@ from .kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_st
 from .lcmat import read_lc_mat, write_lc_mat
 from .neighbours import PAPER_ROLES, SLOTS
 from .ngsim import read_ngsim, render_worlds_ngsim, write_ngsim_raw
-from .schema import KINDS, ScenarioSet, SchemaError
-from .simulator import SimConfig, simulate
+from .schema import KINDS, ScenarioFolder, ScenarioSet, SchemaError
+from .simulator import SimConfig, simulate, simulate_to
 from .tasks import Batch, Normalizer, TaskConfig, TaskSet
 
 __all__ = [
@@ -16,9 +16,11 @@ __all__ = [
     "PAPER_ROLES",
     "KINDS",
     "ScenarioSet",
+    "ScenarioFolder",
     "SchemaError",
     "SimConfig",
     "simulate",
+    "simulate_to",
     "read_ngsim",
     "read_commonroad",
     "write_ngsim_raw",

@@ -57,6 +57,8 @@ __all__ = [
     "LANE_WIDTH",
     "SchemaError",
     "ScenarioSet",
+    "ScenarioFolder",
+    "ScenarioWriter",
     "validate_tracks",
     "validate_scenarios",
     "atomic_write_bytes",
@@ -341,6 +343,34 @@ class atomic_dir:
         return False
 
 
+def _checked_folder(path: Path) -> dict:
+    """The meta of a scenario-set folder of this schema version; a :class:`SchemaError` naming
+    the file where it is not one."""
+    if not path.is_dir():
+        raise SchemaError(f"{path}: not a scenario-set folder (tracks.parquet, scenarios.parquet)")
+    if (path / "frames.parquet").exists() and not (path / "tracks.parquet").exists():
+        raise SchemaError(
+            f"{path}: a scenario set of schema version 1 (frames.parquet with roles stored "
+            "per frame); version 2 stores agent tracks and computes roles at t0, so " + _REGENERATE
+        )
+    for name in ("tracks.parquet", "scenarios.parquet"):
+        if not (path / name).exists():
+            raise SchemaError(f"{path / name}: missing")
+    meta = {}
+    if (path / "meta.json").exists():
+        try:
+            meta = json.loads((path / "meta.json").read_text())
+        except json.JSONDecodeError as e:
+            raise SchemaError(f"{path / 'meta.json'}: not valid JSON ({e})") from e
+    version = meta.get("schema_version", 1)
+    if version != SCHEMA_VERSION:
+        raise SchemaError(
+            f"{path / 'meta.json'}: schema_version {version}, this version reads "
+            f"{SCHEMA_VERSION}; " + _REGENERATE
+        )
+    return meta
+
+
 @dataclass
 class ScenarioSet:
     """Tracks and scenario tables of a data set, validated on construction."""
@@ -500,31 +530,7 @@ class ScenarioSet:
     @classmethod
     def load(cls, path: str | os.PathLike) -> ScenarioSet:
         path = Path(path)
-        if not path.is_dir():
-            raise SchemaError(
-                f"{path}: not a scenario-set folder (tracks.parquet, scenarios.parquet)"
-            )
-        if (path / "frames.parquet").exists() and not (path / "tracks.parquet").exists():
-            raise SchemaError(
-                f"{path}: a scenario set of schema version 1 (frames.parquet with roles stored "
-                "per frame); version 2 stores agent tracks and computes roles at t0, so "
-                + _REGENERATE
-            )
-        for name in ("tracks.parquet", "scenarios.parquet"):
-            if not (path / name).exists():
-                raise SchemaError(f"{path / name}: missing")
-        meta = {}
-        if (path / "meta.json").exists():
-            try:
-                meta = json.loads((path / "meta.json").read_text())
-            except json.JSONDecodeError as e:
-                raise SchemaError(f"{path / 'meta.json'}: not valid JSON ({e})") from e
-        version = meta.get("schema_version", 1)
-        if version != SCHEMA_VERSION:
-            raise SchemaError(
-                f"{path / 'meta.json'}: schema_version {version}, this version reads "
-                f"{SCHEMA_VERSION}; " + _REGENERATE
-            )
+        meta = _checked_folder(path)
         try:
             tracks = pd.read_parquet(path / "tracks.parquet")
             scen = pd.read_parquet(path / "scenarios.parquet")
@@ -544,6 +550,138 @@ class ScenarioSet:
             pd.concat([s.scenarios for s in sets], ignore_index=True),
             {"parts": [s.meta for s in sets]},
         )
+
+
+class ScenarioFolder:
+    """A saved scenario set read a part at a time, for sets larger than memory: its scenarios
+    table and meta at once, its tracks ``size`` scenarios at a time (:meth:`parts`), each part a
+    validated :class:`ScenarioSet`. A part's tracks are read with a filter on ``scenario_id``, so
+    a file in key order (every saved or written set) is read once over all parts."""
+
+    def __init__(self, path: str | os.PathLike):
+        import pyarrow.parquet as pq
+
+        self.path = Path(path)
+        self.meta = _checked_folder(self.path)
+        self.source = str(self.path)
+        try:
+            self.scenarios = pd.read_parquet(self.path / "scenarios.parquet")
+            self._tracks = pq.ParquetFile(self.path / "tracks.parquet")
+        except Exception as e:  # pyarrow raises many types for a truncated file
+            raise SchemaError(f"{self.path}: cannot read Parquet ({e})") from e
+        self.scenarios = validate_scenarios(self.scenarios, self.path / "scenarios.parquet")
+        names = set(self._tracks.schema_arrow.names)
+        missing = [c for c in TRACK_COLUMNS if c not in names]
+        if missing:
+            raise SchemaError(f"{self.path / 'tracks.parquet'}: missing column(s) {missing}; "
+                              f"expected {list(TRACK_COLUMNS)}")  # fmt: skip
+        self._has_fixed = "fixed_role" in names
+
+    def __len__(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def n_rows(self) -> int:
+        """Rows of the tracks table."""
+        return self._tracks.metadata.num_rows
+
+    def _any(self, column: str, test) -> bool:
+        for b in self._tracks.iter_batches(columns=[column], batch_size=1 << 20):
+            if test(b.column(0)):
+                return True
+        return False
+
+    @property
+    def has_neighbours(self) -> bool:
+        import pyarrow.compute as pc
+
+        return self._any("is_ego", lambda c: pc.any(pc.invert(c)).as_py() or False)
+
+    @property
+    def fixed_roles(self) -> bool:
+        import pyarrow.compute as pc
+
+        return self._has_fixed and self._any(
+            "fixed_role", lambda c: pc.any(pc.not_equal(c, "")).as_py() or False
+        )
+
+    def parts(self, size: int = 512, ids=None):
+        """The scenarios ``ids`` (default: all, in the scenarios table's order), ``size`` at a
+        time, each part a :class:`ScenarioSet` with its tracks."""
+        import pyarrow.parquet as pq
+
+        if size < 1:
+            raise ValueError(f"size must be >= 1, got {size}")
+        sc = self.scenarios
+        if ids is not None:
+            sc = sc.set_index("scenario_id").loc[[str(s) for s in ids]].reset_index()
+        where = self.path / "tracks.parquet"
+        for lo in range(0, len(sc), size):
+            part = sc.iloc[lo : lo + size].reset_index(drop=True)
+            try:
+                ids_in = [("scenario_id", "in", list(part["scenario_id"]))]
+                tr = pq.read_table(where, filters=ids_in)
+            except Exception as e:
+                raise SchemaError(f"{where}: cannot read Parquet ({e})") from e
+            yield ScenarioSet(tr.to_pandas(), part, dict(self.meta), self.source)
+
+    def load(self) -> ScenarioSet:
+        """The whole set in memory (:meth:`ScenarioSet.load`)."""
+        return ScenarioSet.load(self.path)
+
+
+class ScenarioWriter:
+    """Writes a scenario set part by part, in bounded memory: ``with ScenarioWriter(path, meta)
+    as w: w.write(part)`` for each :class:`ScenarioSet` part, the tracks appended to one Parquet
+    file, the scenarios table and meta written at the end. Built under a temporary name and
+    renamed into place on success (:class:`atomic_dir`): an interrupted write leaves nothing."""
+
+    def __init__(self, path: str | os.PathLike, meta: dict | None = None):
+        self.path = Path(path)
+        self.meta = dict(meta or {})
+        self._dir = atomic_dir(self.path)
+        self._writer = None
+        self._scenarios: list[pd.DataFrame] = []
+        self._ids: set = set()
+
+    def __enter__(self) -> ScenarioWriter:
+        self._tmp = self._dir.__enter__()
+        return self
+
+    def write(self, part: ScenarioSet) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        ids = set(part.scenarios["scenario_id"])
+        again = sorted(ids & self._ids)
+        if again:
+            raise SchemaError(f"{self.path}: scenario {again[0]!r} written twice")
+        self._ids |= ids
+        table = pa.Table.from_pandas(part.tracks, preserve_index=False)
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self._tmp / "tracks.parquet", table.schema)
+        elif table.schema != self._writer.schema:
+            raise SchemaError(f"{self.path}: a part's tracks columns differ from the first "
+                              f"part's ({table.schema.names} against "
+                              f"{self._writer.schema.names})")  # fmt: skip
+        self._writer.write_table(table)
+        self._scenarios.append(part.scenarios)
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if self._writer is not None:
+                self._writer.close()
+            if exc_type is None:
+                if not self._scenarios:
+                    raise SchemaError(f"{self.path}: no part was written")
+                sc = pd.concat(self._scenarios, ignore_index=True)
+                sc.to_parquet(self._tmp / "scenarios.parquet", index=False)
+                meta = {**self.meta, "schema_version": SCHEMA_VERSION}
+                (self._tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
+        except BaseException as e:
+            self._dir.__exit__(type(e), e, e.__traceback__)
+            raise
+        return self._dir.__exit__(exc_type, exc, tb)
 
 
 def scenario_row(scenario_id: str, kind: str, source: str, site: str, **extra) -> dict:

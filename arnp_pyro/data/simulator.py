@@ -60,13 +60,22 @@ import numpy as np
 import pandas as pd
 from scipy.signal import lfilter
 
-from .schema import DT, LANE_WIDTH, ScenarioSet, causal_diff, scenario_row
+from .schema import (
+    DT,
+    LANE_WIDTH,
+    ScenarioFolder,
+    ScenarioSet,
+    ScenarioWriter,
+    causal_diff,
+    scenario_row,
+)
 
 __all__ = [
     "SimConfig",
     "REGIMES",
     "LANE_WIDTH",
     "simulate",
+    "simulate_to",
     "simulate_world",
     "simulate_worlds",
     "World",
@@ -1224,6 +1233,11 @@ def simulate(
         parts = [_simulate_part(cfg, range(n), progress)]
     else:
         parts = _simulate_parallel(cfg, workers, progress)
+    return _as_set(parts, cfg)
+
+
+def _as_set(parts: list, cfg: SimConfig, split: str = "") -> ScenarioSet:
+    """The scenario set of :func:`_simulate_part`'s results (in scenario order)."""
     meta = {
         "generator": "arnp_pyro.data.simulator",
         "config": asdict(cfg),
@@ -1231,8 +1245,63 @@ def simulate(
     }
     tracks = pd.DataFrame({c: _joined([a for p in parts for a in p[0].pop(c)])
                            for c in list(parts[0][0])})  # fmt: skip
-    rows = [r for p in parts for r in p[1]]
-    return ScenarioSet(tracks, pd.DataFrame(rows), meta)  # the table built once for all worlds
+    rows = pd.DataFrame([r for p in parts for r in p[1]])
+    if split:
+        rows["split"] = split
+    return ScenarioSet(tracks, rows, meta)  # the table built once for all worlds
+
+
+def simulate_to(
+    path,
+    cfg: SimConfig | None = None,
+    progress: bool = False,
+    workers: int = 1,
+    part: int = 512,
+    split: str = "",
+    **kwargs,
+) -> ScenarioFolder:
+    """Simulate into the scenario-set folder ``path``, ``part`` scenarios at a time, each part's
+    tracks appended to the file as they are made: about one part's memory per process, whatever
+    ``n_scenarios``. The same set as ``simulate(...)`` saved (every scenario named ``split``
+    where given); written under a temporary name and renamed into place when whole."""
+    cfg = SimConfig(**{**(asdict(cfg) if cfg else {}), **kwargs})
+    if workers < 1 or part < 1:
+        raise ValueError(f"workers and part must be >= 1, got {workers}, {part}")
+    from tqdm.auto import tqdm
+
+    n = cfg.n_scenarios
+    shares = [range(lo, min(lo + part, n)) for lo in range(0, n, part)]
+    rejected = 0
+    bar = tqdm(total=n, disable=not progress, desc="simulating", unit="scen")
+    with ScenarioWriter(path) as w:
+        for r, res in zip(shares, _parts_in_order(cfg, shares, workers), strict=True):
+            rejected += res[2]
+            one = _as_set([res], cfg, split)
+            w.write(one)
+            bar.update(len(r))
+        w.meta = {**one.meta, "rejected_attempts": rejected}
+    bar.close()
+    return ScenarioFolder(path)
+
+
+def _parts_in_order(cfg: SimConfig, shares: list, workers: int):
+    """:func:`_simulate_part` of each share, in order: here, or in ``workers`` spawned
+    processes (at most two shares a worker waiting to be written)."""
+    if workers == 1:
+        for r in shares:
+            yield _simulate_part(cfg, r)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
+        futs = deque()
+        for r in shares:
+            futs.append(ex.submit(_simulate_part, cfg, r))
+            if len(futs) >= 2 * workers:
+                yield futs.popleft().result()
+        while futs:
+            yield futs.popleft().result()
 
 
 def _joined(arrays: list) -> np.ndarray:

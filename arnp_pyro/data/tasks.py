@@ -33,13 +33,14 @@ the paper.
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
 
 from .neighbours import SLOTS, fixed_role_slots, lane_change_roles, lane_of, side_grid
-from .schema import DT, ScenarioSet, SchemaError
+from .schema import DT, ScenarioFolder, ScenarioSet, SchemaError
 
 __all__ = [
     "TaskConfig",
@@ -245,25 +246,44 @@ class ScenarioTensors:
     "nobody", never present); ``causal_slots [M, T, 8]`` the side grid of each frame and
     ``paper_slots [M, T, 8]`` the lane-change roles as chosen at each frame (row ``k0`` is what
     a forecast at frame ``k0`` follows).
+
+    Built ``part`` scenarios at a time: the tracks' columns are copied for one part only, and
+    :meth:`from_parts` takes the parts of a set that is never whole in memory
+    (:class:`~arnp_pyro.data.schema.ScenarioFolder`); either way the same tensors.
     """
 
-    def __init__(self, sset: ScenarioSet, stride: int = 1, max_range: float = 150.0):
-        sc = sset.scenarios
-        self.ids = list(sc["scenario_id"])
-        self.kind = list(sc["kind"])
-        self.has_neighbours = sset.has_neighbours
-        self.fixed_roles = sset.fixed_roles
+    def __init__(self, sset: ScenarioSet, stride: int = 1, max_range: float = 150.0,
+                 part: int = 512):  # fmt: skip
+        self._build([sset], stride, max_range, part)
+
+    @classmethod
+    def from_parts(cls, parts, stride: int = 1, max_range: float = 150.0) -> ScenarioTensors:
+        """The tensors of the scenario sets ``parts`` (an iterable, read one at a time) end to
+        end, as if they were one set."""
+        self = cls.__new__(cls)
+        self._build(parts, stride, max_range, None)
+        return self
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the tensors (what a task set holds of its data)."""
+        return sum(v.numel() * v.element_size() for v in (
+            self.ego_t, self.valid_t, self.t_t, self.agents_t, self.present_t, self.causal_t,
+            self.paper_t))  # fmt: skip
+
+    def _build(self, parts, stride: int, max_range: float, part: int | None) -> None:
+        self.ids, self.kind, per = [], [], []
+        self.has_neighbours = self.fixed_roles = False
         self.stride = stride
-        tr = sset.tracks
-        rows = tr.groupby("scenario_id", sort=False).indices
-        cols = {c: tr[c].to_numpy() for c in ("agent_id", "is_ego", "frame", "t", "length")}
-        cols.update({c: tr[c].to_numpy(np.float64) for c in _STATE})
-        cols["lane_id"] = tr["lane_id"].to_numpy()
-        fixed = tr["fixed_role"].to_numpy() if self.fixed_roles else None
-        per = [
-            self._scenario(rows[s], cols, fixed, sc.iloc[i], stride, max_range)
-            for i, s in enumerate(self.ids)
-        ]
+        for sset in parts:
+            self.ids += list(sset.scenarios["scenario_id"])
+            self.kind += list(sset.scenarios["kind"])
+            self.has_neighbours |= sset.has_neighbours
+            self.fixed_roles |= sset.fixed_roles
+            per += _per_scenario(sset, stride, max_range, part)
+        self._assemble(per)
+
+    def _assemble(self, per: list[dict]) -> None:
         M = len(per)
         T = max(p["T"] for p in per)
         self.length = np.array([p["T"] for p in per], np.int64)
@@ -359,24 +379,54 @@ class ScenarioTensors:
         used = used[used >= 0]
         remap = np.full(A + 1, -1, np.int64)
         remap[used] = np.arange(len(used))
-        ego = np.stack([cols[c][ego_rows] for c in _STATE], -1)
+        ego = np.stack([cols[c][ego_rows] for c in _STATE], -1).astype(np.float32)
         return {
             "T": T,
             "t": t_ego[on_grid],
             "frame": grid,
             "ego": ego,
-            "agents": state[:, used],
+            "agents": state[:, used].astype(np.float32),
             "present": pres[:, used],
             "causal": remap[causal],
             "paper": remap[np.asarray(paper)],
         }
 
 
+def _per_scenario(sset: ScenarioSet, stride: int, max_range: float, part: int | None) -> list:
+    """:meth:`ScenarioTensors._scenario` of each scenario of ``sset``, in its scenarios table's
+    order; the tracks' columns copied ``part`` scenarios at a time (all at once for None)."""
+    sc, tr = sset.scenarios, sset.tracks
+    rows = tr.groupby("scenario_id", sort=False).indices
+    fixed_roles = sset.fixed_roles
+    part = part or max(len(sc), 1)
+    out = []
+    for lo in range(0, len(sc), part):
+        ids = sc["scenario_id"].iloc[lo : lo + part]
+        idx = [rows[s] for s in ids]
+        r = np.concatenate(idx)
+        cols = {c: tr[c].to_numpy()[r] for c in ("agent_id", "is_ego", "frame", "t", "length")}
+        cols.update({c: tr[c].to_numpy(np.float64)[r] for c in _STATE})
+        cols["lane_id"] = tr["lane_id"].to_numpy()[r]
+        fixed = tr["fixed_role"].to_numpy()[r] if fixed_roles else None
+        ends = np.cumsum([0] + [len(i) for i in idx])
+        for j in range(len(idx)):
+            out.append(ScenarioTensors._scenario(np.arange(ends[j], ends[j + 1]), cols, fixed,
+                                                 sc.iloc[lo + j], stride, max_range))  # fmt: skip
+    return out
+
+
 class TaskSet:
     """Tasks (scenario, t0) of a scenario set, and the batches they make."""
 
-    def __init__(self, sset: ScenarioSet, config: TaskConfig | None = None):
+    def __init__(self, sset: ScenarioSet | ScenarioFolder | str | os.PathLike,
+                 config: TaskConfig | None = None, part: int = 512):  # fmt: skip
+        """``sset``: a scenario set in memory, or a saved one (a folder, or a
+        :class:`~arnp_pyro.data.schema.ScenarioFolder`) read ``part`` scenarios at a time, so
+        that the tracks table of a large set is never whole in memory. The task set keeps the
+        tensors and the scenarios table (``scenarios``), not the tracks."""
         self.config = c = config or TaskConfig()
+        if isinstance(sset, (str, os.PathLike)):
+            sset = ScenarioFolder(sset)
         where = sset.source or "data"
         if c.protocol == "paper":
             if not sset.has_neighbours:
@@ -389,17 +439,29 @@ class TaskSet:
                     f"{where}: the 'paper' protocol conditions on the target lane of a lane "
                     "change, and this data set holds lane keeping only; use protocol='causal'"
                 )
-            sset = sset.where(kind=("left", "right"))
-        elif c.protocol == "causal-ego":
-            sset = sset.ego_only()
-        elif sset.fixed_roles:
+        elif c.protocol != "causal-ego" and sset.fixed_roles:
             raise SchemaError(
                 f"{where}: the neighbours of this data set were chosen by the data set from the "
                 "lane the ego will enter (LC_NGSIM roles), so a causal side grid cannot be built "
                 "from it; use protocol='paper'"
             )
-        self.sset = sset
-        self.tensors = ScenarioTensors(sset, c.stride, c.max_range)
+        sc = sset.scenarios
+        if c.protocol == "paper":  # the lane changes alone
+            sc = sc[sc["kind"] != "keep"].reset_index(drop=True)
+        ids = sc["scenario_id"] if c.protocol == "paper" else None
+        if isinstance(sset, ScenarioFolder):
+            parts = sset.parts(part, ids)
+            if c.protocol == "causal-ego":
+                parts = (p.ego_only() for p in parts)
+            self.tensors = ScenarioTensors.from_parts(parts, c.stride, c.max_range)
+        else:
+            if ids is not None:
+                sset = sset.subset(ids)
+            elif c.protocol == "causal-ego":
+                sset = sset.ego_only()
+            self.tensors = ScenarioTensors(sset, c.stride, c.max_range, part)
+        self.scenarios = sc
+        self.source = sset.source
         if c.ego_features == "auto":
             self.use_ego = c.protocol != "paper" or not self.tensors.has_neighbours
         else:

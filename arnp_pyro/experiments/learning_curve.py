@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arnp_pyro.data import ScenarioSet, TaskSet, simulate
+from arnp_pyro.data import TaskSet, simulate_to
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, scores
@@ -132,17 +132,13 @@ def curve_jobs(cfg: LearningCurveConfig) -> list[dict]:
     return out
 
 
-def _sim(out: Path, name: str, n: int, seed: int, split: str, progress: bool) -> ScenarioSet:
-    """``n`` simulated scenarios of ``seed``, all in ``split``, cached under ``out/data``."""
+def _sim(out: Path, name: str, n: int, seed: int, split: str, progress: bool) -> Path:
+    """The folder of ``n`` simulated scenarios of ``seed``, all in ``split``, under
+    ``out/data``: simulated there part by part (bounded memory) where it is not yet."""
     path = out / "data" / f"{name}-n{n}-s{seed}"
-    if path.exists():
-        return ScenarioSet.load(path)
-    sset = simulate(n_scenarios=n, seed=seed, progress=progress)
-    sc = sset.scenarios.copy()
-    sc["split"] = split
-    sset = ScenarioSet(sset.tracks, sc, sset.meta, sset.source)
-    sset.save(path)
-    return sset
+    if not path.exists():
+        simulate_to(path, n_scenarios=n, seed=seed, split=split, progress=progress)
+    return path
 
 
 def _task_config(cfg: LearningCurveConfig) -> TaskConfig:
@@ -156,7 +152,7 @@ def _task_config(cfg: LearningCurveConfig) -> TaskConfig:
 
 def _eval_sets(cfg: LearningCurveConfig, out: Path, progress: bool):
     """The validation and test task sets, the same for every size (seeds apart from the
-    training pool's)."""
+    training pool's), read from their folders part by part."""
     tc = _task_config(cfg)
     val = _sim(out, "val", cfg.n_val, cfg.seed + 1000, "val", progress)
     test = _sim(out, "test", cfg.n_test, cfg.seed + 2000, "test", progress)
