@@ -152,6 +152,7 @@ def plot_curves_panel(panels: dict, path, xlabel: str, refs: dict | None = None)
     cols = min(n, 2)
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False)
+    ticks = sorted({x for curves in panels.values() for xs, _, _ in curves.values() for x in xs})
     for ax, (title, curves) in zip(axes.flat, panels.items(), strict=False):
         for label, (xs, ys, sds) in curves.items():
             ok = [i for i, y in enumerate(ys) if y is not None and np.isfinite(y)]
@@ -163,6 +164,8 @@ def plot_curves_panel(panels: dict, path, xlabel: str, refs: dict | None = None)
         if refs and title in refs:
             ax.axhline(refs[title], color="grey", ls="--", lw=1, label="nominal")
         ax.set_xscale("log")
+        ax.set_xticks(ticks, [f"{x:g}" for x in ticks])  # every size named, not only 10^k
+        ax.minorticks_off()
         ax.set_xlabel(xlabel)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)

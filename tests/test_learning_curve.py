@@ -1,6 +1,6 @@
 """The learning-curve job on a toy budget: nested training sets, one seed above the threshold,
 every result saved as made and read back on a rerun (which trains only what is new), the
-table, the paired comparison at the largest size, the report and its figure."""
+table, the paired comparisons per seed, the report and its figure."""
 
 from __future__ import annotations
 
@@ -44,17 +44,20 @@ def test_the_curve_grows_over_sittings(tmp_path):
     again = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "results").iterdir()}
     assert all(again[k] == v for k, v in saved.items())  # nothing trained twice
     assert len(again) == 9
-    assert doc["table"]["arnp"]["16"]["rmse3_all"]["n"] == 1 and doc["paired_size"] == 16
+    assert doc["table"]["arnp"]["16"]["rmse3_all"]["n"] == 1
     r = json.loads((tmp_path / "results" / "arnp-n16-s0.json").read_text())
     assert r["steps_budget"] == 8 and r["predict_seconds"] >= 0
     assert r["scores"]["all"]["lateral_rmse"]["3"] > 0
     small = ScenarioSet.load(tmp_path / "data" / "train-n8-s0").scenarios["scenario_id"]
     big = ScenarioSet.load(tmp_path / "data" / "train-n16-s0").scenarios["scenario_id"]
     assert list(big[:8]) == list(small)  # nested training sets
-    p = doc["paired"]["blr"]
+    # paired per seed: at the largest size, and at every size from one_seed_above (8) on
+    got = {(r["size"], r["against"], r["seed"]) for r in doc["paired"]}
+    assert got == {(8, "blr", 0), (8, "blr", 1), (16, "blr", 0)}
+    p = doc["paired"][-1]
     assert "all_3" in p and p["all_3"]["ci95"][0] <= p["all_3"]["ci95"][1]
     text = (tmp_path / "learning_curve.md").read_text()
-    assert "| arnp | 16 | 1 |" in text and "ARNP minus each floor at 16" in text
+    assert "| arnp | 16 | 1 |" in text and "| 8 | blr | 1 |" in text and "| 16 | blr | 0 |" in text
     assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
 
 

@@ -259,17 +259,16 @@ def curve_table(results: list[dict]) -> dict:
     return out
 
 
-def _paired_at(cfg, out: Path, sets, size: int, against: str) -> dict:
-    """ARNP minus ``against`` at ``size`` (first seed), lateral RMSE paired over the test
-    scenarios, on the crossing forecasts and on all, at 3 s and 4 s."""
+def _paired_at(cfg, out: Path, sets, size: int, against: str, seed: int) -> dict:
+    """ARNP minus ``against`` at ``size`` and model seed ``seed``, lateral RMSE paired over the
+    test scenarios, on the crossing forecasts and on all, at 3 s and 4 s."""
     from arnp_pyro.inference.checkpoint import load_run
 
-    s0 = cfg.seeds[0]
-    runs = {m: out / "runs" / f"{m}-n{size}-s{s0}" for m in ("arnp", against)}
+    runs = {m: out / "runs" / f"{m}-n{size}-s{seed}" for m in ("arnp", against)}
     if not all((p / "config.json").exists() for p in runs.values()):
         return {}
     test = sets[1]
-    fc = {m: collect(load_run(p, device=cfg.device)[0], test, cfg.num_samples, s0)
+    fc = {m: collect(load_run(p, device=cfg.device)[0], test, cfg.num_samples, seed)
           for m, p in runs.items()}  # fmt: skip
     res = {}
     for group in ("crossing", "all"):
@@ -279,15 +278,34 @@ def _paired_at(cfg, out: Path, sets, size: int, against: str) -> dict:
         else:
             a, b = fc["arnp"], fc[against]
         for h in ("3", "4"):
-            r = paired_bootstrap(a, b, float(h), seed=s0)
+            r = paired_bootstrap(a, b, float(h), seed=seed)
             if r is not None:
                 res[f"{group}_{h}"] = r
     return res
 
 
+def _paired(cfg, out: Path, sets, results: list[dict]) -> list[dict]:
+    """:func:`_paired_at` against BLR and RKHS for every seed, at the largest size and at every
+    size above ``one_seed_above`` (the largest with several seeds first)."""
+    done = {(d["job"]["model"], d["job"]["size"], d["job"]["seed"]) for d in results}
+    sizes = sorted({n for m, n, _ in done if m == "arnp"})
+    if not sizes:
+        return []
+    keep = sorted({sizes[-1], *[n for n in sizes if n >= cfg.one_seed_above]})
+    rows = []
+    for n in keep:
+        for against in ("blr", "rkhs"):
+            for s in cfg.seeds:
+                if ("arnp", n, s) in done and (against, n, s) in done:
+                    r = _paired_at(cfg, out, sets, n, against, s)
+                    if r:
+                        rows.append({"size": n, "against": against, "seed": s, **r})
+    return rows
+
+
 def learning_curve(cfg: LearningCurveConfig, out_dir, progress: bool = True) -> dict:
     """Every job of :func:`curve_jobs` (finished ones read back), then the table, the paired
-    comparison at the largest finished size, the report and the figure."""
+    comparison (:func:`_paired`), the report and the figure."""
     threads = cfg.threads or worker_threads(cfg.workers)
     torch.set_num_threads(threads)
     out = Path(out_dir)
@@ -305,15 +323,9 @@ def learning_curve(cfg: LearningCurveConfig, out_dir, progress: bool = True) -> 
         run_parallel(curve_job, [(j, cfg, out, threads) for j in jobs], cfg.workers,
                      "learning curve", progress)  # fmt: skip
     results = _results(out)
-    table = curve_table(results)
-    sizes = sorted({d["job"]["size"] for d in results if d["job"]["model"] == "arnp"})
-    paired = {}
-    if sizes:
-        for against in ("blr", "rkhs"):
-            if against in table and str(sizes[-1]) in table[against]:
-                paired[against] = _paired_at(cfg, out, sets, sizes[-1], against)
-    doc = {"config": asdict(cfg), "table": table, "paired_size": sizes[-1] if sizes else None,
-           "paired": paired, "seconds": round(time.time() - t, 1)}  # fmt: skip
+    doc = {"config": asdict(cfg), "table": curve_table(results),
+           "paired": _paired(cfg, out, sets, results),
+           "seconds": round(time.time() - t, 1)}  # fmt: skip
     write_json(out / "learning_curve.json", doc)
     write_curve_report(doc, out)
     return doc
@@ -347,13 +359,13 @@ def write_curve_report(doc: dict, out: Path) -> None:
                          _cell(r["predict_s"], 1)])  # fmt: skip
     lines += markdown_table(header, rows)
     if doc.get("paired"):
-        lines += ["", f"ARNP minus each floor at {doc['paired_size']} training scenarios "
-                  "(first seed), lateral RMSE paired over the test scenarios, 95 % interval:",
-                  ""]  # fmt: skip
-        prow = [[k] + [diff_ci(v.get(g)) for g in ("crossing_3", "crossing_4", "all_3", "all_4")]
-                for k, v in doc["paired"].items()]  # fmt: skip
-        lines += markdown_table(("against", "crossing 3 s", "crossing 4 s", "all 3 s",
-                                 "all 4 s"), prow)  # fmt: skip
+        lines += ["", "ARNP minus each floor, lateral RMSE paired over the test scenarios "
+                  "(the same model seed for both), 95 % interval:", ""]  # fmt: skip
+        prow = [[r["size"], r["against"], r["seed"]]
+                + [diff_ci(r.get(g)) for g in ("crossing_3", "crossing_4", "all_3", "all_4")]
+                for r in doc["paired"]]  # fmt: skip
+        lines += markdown_table(("train scenarios", "against", "seed", "crossing 3 s",
+                                 "crossing 4 s", "all 3 s", "all 4 s"), prow)  # fmt: skip
     (out / "learning_curve.md").write_text("\n".join(lines) + "\n")
     panels = {}
     for key, label in (("rmse3_crossing", "lateral RMSE 3 s, crossing (m)"),
