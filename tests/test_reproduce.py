@@ -120,3 +120,20 @@ def test_two_workers_give_the_numbers_of_one(tmp_path):
     a["config"].pop("workers"), b["config"].pop("workers")
     assert a["data_efficiency"]["models"]["arnp"].keys() == {"6", "10"}
     assert a == b
+
+
+def test_the_task_sets_are_built_once_per_protocol(tmp_path, monkeypatch):
+    """In one process the normaliser, the trainings, the data-efficiency curve and the few-shot
+    evaluation share one build of each protocol's task sets."""
+    import arnp_pyro.experiments.reproduce as rep
+
+    calls = []
+    real = rep.task_sets
+    monkeypatch.setattr(rep, "task_sets", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    kw = dict(quick=True, n_scenarios=16, steps=4, models=("arnp", "cv"),
+              protocols=("causal", "causal-ego"), data_efficiency=(6,),
+              data_efficiency_models=("cv",), data_efficiency_steps=4, few_shot_points=(0,),
+              few_shot_models=("arnp",), num_samples=4, eval_t0_step_s=2.0, threads=1)  # fmt: skip
+    m = reproduce(ReproduceConfig(**kw), tmp_path, progress=False)
+    assert sorted(calls) == ["causal", "causal-ego"]
+    assert m["few_shot"]["models"]["arnp"]["0"]["ade"] > 0

@@ -338,14 +338,14 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
 def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> dict:
     """Per protocol, the normaliser that ``fit`` computes from its training split (the same
     for every model of the protocol, so computed once)."""
-    out = {}
+    norms = {}
     for p in cfg.protocols:
         try:
             tr = _job_tasks(cfg, out, p, sset)[0]
         except SchemaError:
             continue  # the protocol does not apply: its jobs say so
-        out[p] = Normalizer.fit(tr, seed=cfg.seed)
-    return out
+        norms[p] = Normalizer.fit(tr, seed=cfg.seed)
+    return norms
 
 
 def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
@@ -458,7 +458,7 @@ def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bo
 
 def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
     """The main models of ``protocol`` given only the last k context points."""
-    (te,) = task_sets(sset, cfg, protocol, ("test",))
+    te = next(iter(trained[(protocol, n)][2] for n in cfg.models if (protocol, n) in trained))
     fs = {"protocol": protocol, "models": {}}
     for name in [m for m in cfg.few_shot_models if (protocol, m) in trained]:
         model = trained[(protocol, name)][0]
