@@ -58,6 +58,9 @@ def test_reproduce_tiny(tmp_path):
     report = (tmp_path / "out" / "report.md").read_text()
     assert "Table I layout" in report and "| arnp | mu |" in report
     assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
+    stages = m["stage_seconds"]  # where the wall time went, each step named
+    assert set(stages) >= {"data", "train_and_evaluate", "figures_and_paired", "few_shot"}
+    assert sum(stages.values()) <= m["seconds"] + 0.5 and "train and evaluate" in report
     assert report.index("**Protocol `causal`**") < report.index("**Protocol `paper`**")
     pb = on_disk["protocols"]["causal"]["paired_bootstrap"]
     for v in pb.values():  # ARNP against the only other model, cv

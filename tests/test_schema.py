@@ -49,6 +49,21 @@ def test_written_part_by_part_and_read_part_by_part(small_sim, tmp_path):
     pd.testing.assert_frame_equal(f.load().tracks, small_sim.tracks)
 
 
+def test_a_part_reads_only_the_row_groups_that_hold_its_scenarios(small_sim, tmp_path):
+    """Read part by part, a file in key order is read about once (time linear in the size)."""
+    ids = list(small_sim.scenarios["scenario_id"])
+    with ScenarioWriter(tmp_path / "w") as w:
+        for lo in range(0, len(ids), 3):  # one row group per part written
+            w.write(small_sim.subset(ids[lo : lo + 3]))
+    f = ScenarioFolder(tmp_path / "w")
+    read, real = [], f._tracks.read_row_groups
+    f._tracks.read_row_groups = lambda groups: read.append(list(groups)) or real(groups)
+    parts = list(f.parts(3))
+    assert read == [[0], [1], [2], [3]] and sum(len(p) for p in parts) == len(ids)
+    read.clear()
+    assert [len(p) for p in f.parts(2, [ids[0], ids[11]])] == [2] and read == [[0, 3]]
+
+
 def test_writer_refuses_a_scenario_twice_and_leaves_nothing_when_interrupted(small_sim, tmp_path):
     one = small_sim.subset(list(small_sim.scenarios["scenario_id"])[:2])
     with pytest.raises(SchemaError, match="written twice"):

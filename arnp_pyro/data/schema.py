@@ -605,10 +605,31 @@ class ScenarioFolder:
             "fixed_role", lambda c: pc.any(pc.not_equal(c, "")).as_py() or False
         )
 
+    def _id_ranges(self) -> list:
+        """Per row group of the tracks file, its (lowest, highest) ``scenario_id`` from the
+        file's statistics; None where the file gives none (that group is read for every
+        part)."""
+        import pyarrow as pa
+
+        md = self._tracks.metadata
+        j = self._tracks.schema_arrow.names.index("scenario_id")
+        kind = self._tracks.schema_arrow.field(j).type
+        if not (pa.types.is_string(kind) or pa.types.is_large_string(kind)):
+            return [None] * md.num_row_groups  # ids that are not strings do not sort as text
+        out = []
+        for i in range(md.num_row_groups):
+            st = md.row_group(i).column(j).statistics
+            ok = st is not None and st.has_min_max
+            out.append((str(st.min), str(st.max)) if ok else None)
+        return out
+
     def parts(self, size: int = 512, ids=None):
         """The scenarios ``ids`` (default: all, in the scenarios table's order), ``size`` at a
-        time, each part a :class:`ScenarioSet` with its tracks."""
-        import pyarrow.parquet as pq
+        time, each part a :class:`ScenarioSet` with its tracks. A part reads only the row groups
+        whose ``scenario_id`` range holds one of its ids, so a file in key order is read about
+        once over all parts."""
+        import pyarrow as pa
+        import pyarrow.compute as pc
 
         if size < 1:
             raise ValueError(f"size must be >= 1, got {size}")
@@ -616,18 +637,32 @@ class ScenarioFolder:
         if ids is not None:
             sc = sc.set_index("scenario_id").loc[[str(s) for s in ids]].reset_index()
         where = self.path / "tracks.parquet"
+        ranges = self._id_ranges()
         for lo in range(0, len(sc), size):
             part = sc.iloc[lo : lo + size].reset_index(drop=True)
+            want = sorted(part["scenario_id"])
+
+            groups = [i for i, r in enumerate(ranges) if _holds(want, r)]
             try:
-                ids_in = [("scenario_id", "in", list(part["scenario_id"]))]
-                tr = pq.read_table(where, filters=ids_in)
-            except Exception as e:
+                tr = self._tracks.read_row_groups(groups)
+            except Exception as e:  # pyarrow raises many types for a truncated file
                 raise SchemaError(f"{where}: cannot read Parquet ({e})") from e
+            sid = pc.cast(tr["scenario_id"], pa.string())
+            tr = tr.filter(pc.is_in(sid, value_set=pa.array(want, pa.string())))
             yield ScenarioSet(tr.to_pandas(), part, dict(self.meta), self.source)
 
     def load(self) -> ScenarioSet:
         """The whole set in memory (:meth:`ScenarioSet.load`)."""
         return ScenarioSet.load(self.path)
+
+
+def _holds(ids: list, bounds: tuple | None) -> bool:
+    """Whether one of the sorted ``ids`` lies in ``bounds`` (lowest, highest); True for None."""
+    import bisect
+
+    if bounds is None:
+        return True
+    return bisect.bisect_left(ids, bounds[0]) < bisect.bisect_right(ids, bounds[1])
 
 
 class ScenarioWriter:

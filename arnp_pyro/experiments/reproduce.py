@@ -534,30 +534,53 @@ def reproduce(
         return _reproduce(cfg, Path(out_dir), progress)
 
 
+class _Stages:
+    """Wall seconds of each named step of a job (``metrics["stage_seconds"]``)."""
+
+    def __init__(self):
+        self.seconds: dict = {}
+        self._t = time.time()
+
+    def done(self, name: str) -> None:
+        now = time.time()
+        self.seconds[name] = round(self.seconds.get(name, 0.0) + now - self._t, 1)
+        self._t = now
+
+
 def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     figdir = out / "figures"
     t_all = time.time()
+    st = _Stages()
     sset = load_data(cfg.data, cfg.n_scenarios, cfg.seed, out / "data")
     cfg = with_task_seconds(cfg, sset)
     metrics = _header(cfg, sset)
+    st.done("data")
     metrics["protocols"], trained = main_experiment(cfg, sset, out, progress)
+    st.done("train_and_evaluate")
     figs = comparison_figures(cfg, metrics["protocols"], trained, figdir)
+    st.done("figures_and_paired")
     nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
     if nb:
         metrics["neighbours_paired"] = nb
+    st.done("figures_and_paired")
     # the paper's other claims, measured on the first protocol that ran
     main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
     if main_p is not None:
         metrics["data_efficiency"] = data_efficiency_experiment(cfg, sset, main_p, out, progress)
+        st.done("data_efficiency")
         metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
+        st.done("few_shot")
         figs.setdefault("curves", []).extend(
             curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
         )
+        st.done("figures_and_paired")
     if cfg.sim2real:
         metrics["sim_to_real"], names = sim2real_experiment(cfg, sset, out, figdir, progress)
         figs.setdefault("curves", []).extend(names)
+        st.done("sim_to_real")
     metrics["seconds"] = round(time.time() - t_all, 1)
+    metrics["stage_seconds"] = st.seconds
     metrics["figures"] = figs
     write_json(out / "metrics.json", metrics)
     write_report(metrics, out / "report.md")

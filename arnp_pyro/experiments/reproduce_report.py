@@ -43,13 +43,22 @@ def _paired_lines(pb: dict, intro: str) -> list[str]:
     return [intro, "", *paired_table(pb), ""]
 
 
+def _stages(stages: dict | None) -> str:
+    """`` (data 2.1 s, train_and_evaluate 130.0 s, ...)`` or nothing."""
+    if not stages:
+        return ""
+    return " (" + ", ".join(f"{k.replace('_', ' ')} {v} s" for k, v in stages.items()) + ")"
+
+
 def _preamble(metrics: dict, title: str) -> list[str]:
     d, task = metrics["data"], metrics["config"]
     return [
         f"# arnp-pyro: {title}",
         "",
         f"Data: {d['source']}; scenarios per split {d['scenarios']}; split seed "
-        f"{d['split_seed']}. Created {metrics['created']}, {metrics['seconds']} s.",
+        f"{d['split_seed']}. Created {metrics['created']}, {metrics['seconds']} s"
+        + _stages(metrics.get("stage_seconds"))
+        + ".",
         "",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in metrics["versions"].items()),
         "",
