@@ -44,6 +44,7 @@ __all__ = [
     "write_json",
     "public",
     "worker_threads",
+    "call",
     "run_parallel",
     "per_process",
 ]
@@ -317,6 +318,12 @@ def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
+
+
+def call(fn, *args):
+    """``fn(*args)``: with :func:`run_parallel`, jobs of several kinds in one pool (each job
+    ``(fn, *args)``, ``fn`` a module-level function)."""
+    return fn(*args)
 
 
 def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool) -> list:

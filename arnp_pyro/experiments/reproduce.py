@@ -43,6 +43,7 @@ from .common import (
     PROTOCOLS,
     JobSettings,
     all_models,
+    call,
     fit_fields,
     job_fit_config,
     jsonable,
@@ -71,8 +72,12 @@ __all__ = [
     "ReproduceConfig",
     "reproduce",
     "main_experiment",
+    "main_jobs",
+    "main_results",
     "comparison_figures",
     "data_efficiency_experiment",
+    "efficiency_jobs",
+    "efficiency_results",
     "few_shot_experiment",
     "sim2real_experiment",
     "write_report",
@@ -348,24 +353,22 @@ def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> dict:
     return norms
 
 
-def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
-    """Every model under every protocol, trained (or reused) and evaluated on the test split,
-    in ``cfg.workers`` processes (each job seeds itself: the same numbers for any count).
-
-    Returns the ``protocols`` section and ``trained``: ``(protocol, model) -> (model,
-    forecasts, test tasks)`` for the experiments that build on it.
-    """
-    jobs = [(p, m) for p in cfg.protocols for m in cfg.models]
+def main_jobs(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> list[tuple]:
+    """The arguments of :func:`main_job` for every model under every protocol (the data left
+    for a worker to read from the job's cache)."""
     threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
     norms = _normalizers(cfg, sset, out)  # one per protocol, shared by its models
-    if cfg.workers > 1:  # the workers read the data from the job's cache (or cfg.data)
-        args = [(p, m, cfg, out, threads, norms.get(p)) for p, m in jobs]
-    else:
-        args = [(p, m, cfg, out, threads, norms.get(p), sset) for p, m in jobs]
-    done = run_parallel(main_job, args, cfg.workers, "reproduce", progress)
+    extra = () if cfg.workers > 1 else (sset,)
+    return [(p, m, cfg, out, threads, norms.get(p), *extra)
+            for p in cfg.protocols for m in cfg.models]  # fmt: skip
+
+
+def main_results(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, jobs: list, done: list):
+    """The ``protocols`` section and ``trained``: ``(protocol, model) -> (model, forecasts,
+    test tasks)`` for the experiments that build on it, from :func:`main_job`'s results."""
     section = {p: {"models": {}} for p in cfg.protocols}
     trained, tests = {}, {}
-    for (protocol, name), r in zip(jobs, done, strict=True):
+    for (protocol, name, *_), r in zip(jobs, done, strict=True):
         pm = section[protocol]
         if "skipped" in r:
             pm["skipped"] = r["skipped"]
@@ -377,6 +380,15 @@ def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress
         trained[(protocol, name)] = (model, res.pop("_forecasts"), tests[protocol])
         pm["models"][name] = {**jsonable(public(res)), "training": r["training"]}
     return section, trained
+
+
+def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
+    """Every model under every protocol, trained (or reused) and evaluated on the test split,
+    in ``cfg.workers`` processes (each job seeds itself: the same numbers for any count):
+    :func:`main_results` of :func:`main_jobs`."""
+    jobs = main_jobs(cfg, sset, out)
+    done = run_parallel(main_job, jobs, cfg.workers, "reproduce", progress)
+    return main_results(cfg, sset, out, jobs, done)
 
 
 def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
@@ -439,21 +451,31 @@ def efficiency_job(protocol: str, name: str, n: int, cfg: ReproduceConfig, out: 
     return _curve_metrics(model, te, cfg)
 
 
-def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
-    """Lateral RMSE at 3 s and NLL against the number of training scenarios (in
-    ``cfg.workers`` processes)."""
+def efficiency_jobs(cfg, sset, protocol: str, out: Path) -> list[tuple]:
+    """The arguments of :func:`efficiency_job` for every point of the data-efficiency curve."""
     n_train = int((sset.scenarios["split"] == "train").sum())
     sizes = [n for n in cfg.data_efficiency if n <= n_train]
     names = [m for m in cfg.data_efficiency_models if m in cfg.models]
-    jobs = [(name, n) for name in names for n in sizes]
     threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
     extra = () if cfg.workers > 1 else (sset,)
-    args = [(protocol, name, n, cfg, out, threads, *extra) for name, n in jobs]
-    done = run_parallel(efficiency_job, args, cfg.workers, "data efficiency", progress)
+    return [(protocol, name, n, cfg, out, threads, *extra) for name in names for n in sizes]
+
+
+def efficiency_results(cfg, protocol: str, jobs: list, done: list) -> dict:
+    """The ``data_efficiency`` section from :func:`efficiency_job`'s results."""
+    names = [m for m in cfg.data_efficiency_models if m in cfg.models]
     de = {"protocol": protocol, "models": {name: {} for name in names}}
-    for (name, n), r in zip(jobs, done, strict=True):
+    for (_, name, n, *_), r in zip(jobs, done, strict=True):
         de["models"][name][str(n)] = r
     return de
+
+
+def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bool) -> dict:
+    """Lateral RMSE at 3 s and NLL against the number of training scenarios (in
+    ``cfg.workers`` processes)."""
+    jobs = efficiency_jobs(cfg, sset, protocol, out)
+    done = run_parallel(efficiency_job, jobs, cfg.workers, "data efficiency", progress)
+    return efficiency_results(cfg, protocol, jobs, done)
 
 
 def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
@@ -556,19 +578,23 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     cfg = with_task_seconds(cfg, sset)
     metrics = _header(cfg, sset)
     st.done("data")
-    metrics["protocols"], trained = main_experiment(cfg, sset, out, progress)
+    # one pool for the trainings of the main table and of the data-efficiency curve (on the
+    # first protocol that applies), so that no worker waits for another at a barrier
+    mjobs = main_jobs(cfg, sset, out)
+    applies = {j[0] for j in mjobs if j[5] is not None}  # a normaliser: the protocol applies
+    main_p = next((p for p in cfg.protocols if p in applies), None)
+    djobs = efficiency_jobs(cfg, sset, main_p, out) if main_p is not None else []
+    done = run_parallel(call, [(main_job, *j) for j in mjobs] + [(efficiency_job, *j)
+                        for j in djobs], cfg.workers, "reproduce", progress)  # fmt: skip
+    metrics["protocols"], trained = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
     st.done("train_and_evaluate")
     figs = comparison_figures(cfg, metrics["protocols"], trained, figdir)
-    st.done("figures_and_paired")
     nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
     if nb:
         metrics["neighbours_paired"] = nb
     st.done("figures_and_paired")
-    # the paper's other claims, measured on the first protocol that ran
-    main_p = next((p for p in cfg.protocols if metrics["protocols"][p]["models"]), None)
-    if main_p is not None:
-        metrics["data_efficiency"] = data_efficiency_experiment(cfg, sset, main_p, out, progress)
-        st.done("data_efficiency")
+    if main_p is not None:  # the paper's other claims, measured on the first protocol that ran
+        metrics["data_efficiency"] = efficiency_results(cfg, main_p, djobs, done[len(mjobs) :])
         metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
         st.done("few_shot")
         figs.setdefault("curves", []).extend(
