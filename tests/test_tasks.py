@@ -289,3 +289,54 @@ def test_task_set_from_a_folder_refuses_like_one_in_memory(tmp_path, small_sim):
         TaskSet(tmp_path / "keeps", TaskConfig(protocol="paper"))
     with pytest.raises(SchemaError, match="not a scenario-set folder"):
         TaskSet(tmp_path / "nothing", TaskConfig())
+
+
+def _reference_inputs(ts, pairs) -> torch.Tensor:
+    """The batch inputs x [B, N, L, F] built the plain way (gather, concatenate, mask), as the
+    task builder did before it wrote them in place: the reference of the test below."""
+    c, st = ts.config, ts.tensors
+    m = torch.tensor([p[0] for p in pairs])
+    k0 = torch.tensor([p[1] for p in pairs])
+    T = st.ego_t.shape[1]
+    pts = torch.cat([k0[:, None] - c.n_context + 1 + torch.arange(c.n_context),
+                     k0[:, None] + 1 + torch.arange(c.n_target)], dim=1)  # fmt: skip
+    win = pts[:, :, None] - (c.window - 1) + torch.arange(c.window)
+    winc = win.clamp(0, T - 1)
+    valid = (win >= 0) & (win < T) & st.valid_t[m[:, None, None], winc]
+    after = win > k0[:, None, None]
+    ag = ts.slot_agents(m, k0, winc)
+    S = st.agents_t[ag, winc[..., None]]
+    P = st.present_t[ag, winc[..., None]] & valid[..., None]
+    if c.protocol != "paper":
+        P = P & ~after[..., None]
+    Pe = valid & ~after if ts.use_ego else torch.zeros_like(valid)
+    S = torch.cat([S, st.ego_t[m[:, None, None], winc][..., None, :]], dim=-2)
+    P = torch.cat([P, Pe[..., None]], dim=-1)
+    ego0 = st.ego_t[m, k0]
+    rel = S.clone()
+    rel[..., 0] = S[..., 0] - ego0[:, None, None, None, 0]
+    rel[..., 1] = S[..., 1] - ego0[:, None, None, None, 1]
+    tau = (win - k0[:, None, None]).float() * c.dt
+    if c.moving_frame:
+        v0 = ego0[:, None, None, None, 3]
+        rel[..., 1] = rel[..., 1] - v0 * tau[..., None]
+        rel[..., 3] = rel[..., 3] - v0
+    feats = torch.cat([rel, P[..., None].float()], dim=-1) * P[..., None].float()
+    return torch.cat([feats.flatten(-2), (tau / c.horizon_s)[..., None]], dim=-1)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"protocol": "paper"}, {"protocol": "causal-ego"}, {"moving_frame": True},
+     {"stride": 2, "window": 5, "ego_features": "no"}],
+)  # fmt: skip
+def test_inputs_written_in_place_are_the_plain_ones(small_sim, kw):
+    """The batch's inputs, written into one tensor in place, equal bit for bit those built by
+    gathering and concatenating (the reference above), at every protocol and option, the
+    earliest and the latest t0 included."""
+    ts = TaskSet(small_sim, TaskConfig(**kw))
+    pairs = ts.train_pairs[::5] + ts.eval_pairs[:3] + ts.eval_pairs[-3:]
+    b, ref = ts.batch(pairs), _reference_inputs(ts, pairs)
+    x = torch.cat([b.xc, b.xt], dim=1)
+    assert x.shape == ref.shape and torch.equal(x, ref)
+    assert torch.equal(x.view(-1, N_FEATURES).isnan().any(0), torch.zeros(N_FEATURES, dtype=bool))

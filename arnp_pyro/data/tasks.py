@@ -553,28 +553,30 @@ class TaskSet:
         valid = inside & st.valid_t[m[:, None, None], winc]  # [B, N, L]
         after = win > k0[:, None, None]  # [B, N, L] frames after t0
         ag = self.slot_agents(m, k0, winc)  # [B, N, L, 8]
-        S = st.agents_t[ag, winc[..., None]]  # [B, N, L, 8, 4]
         P = st.present_t[ag, winc[..., None]] & valid[..., None]  # [B, N, L, 8]
         if c.protocol != "paper":
             P = P & ~after[..., None]
-        E = st.ego_t[m[:, None, None], winc]  # [B, N, L, 4]
         Pe = valid & ~after  # the ego is never seen after t0
         if not self.use_ego:
             Pe = torch.zeros_like(Pe)
-        S = torch.cat([S, E[..., None, :]], dim=-2)  # [B, N, L, 9, 4]
-        P = torch.cat([P, Pe[..., None]], dim=-1)  # [B, N, L, 9]
         ego0 = st.ego_t[m, k0]  # [B, 4]
-        rel = S.clone()
-        rel[..., 0] = S[..., 0] - ego0[:, None, None, None, 0]
-        rel[..., 1] = S[..., 1] - ego0[:, None, None, None, 1]
         tau = (win - k0[:, None, None]).float() * c.dt  # [B, N, L] s from t0
+        # the inputs written in place: x [B, N, L, F] = (9 groups of dx, dy, vx, vy, present:
+        # the eight slots and the ego) and the time; no intermediate copies of the whole batch
+        x = torch.empty(*win.shape, N_FEATURES)  # [B, N, L, F]
+        grp = x[..., : N_GROUPS * 5].unflatten(-1, (N_GROUPS, 5))  # [B, N, L, 9, 5], a view
+        grp[..., :-1, :4] = st.agents_t[ag, winc[..., None]]  # the slots' states
+        grp[..., -1, :4] = st.ego_t[m[:, None, None], winc]  # the ego's
+        grp[..., :-1, 4] = P
+        grp[..., -1, 4] = Pe
+        grp[..., 0] -= ego0[:, None, None, None, 0]  # positions relative to the ego at t0
+        grp[..., 1] -= ego0[:, None, None, None, 1]
         if c.moving_frame:  # the frame moving at the ego's longitudinal speed at t0
             v0 = ego0[:, None, None, None, 3]  # [B, 1, 1, 1]
-            rel[..., 1] = rel[..., 1] - v0 * tau[..., None]
-            rel[..., 3] = rel[..., 3] - v0
-        feats = torch.cat([rel, P[..., None].float()], dim=-1) * P[..., None].float()  # [B,N,L,9,5]
-        tw = tau / c.horizon_s  # [B, N, L]
-        x = torch.cat([feats.flatten(-2), tw[..., None]], dim=-1)  # [B, N, L, F]
+            grp[..., 1] -= v0 * tau[..., None]
+            grp[..., 3] -= v0
+        grp[..., :4] *= grp[..., 4:]  # an absent vehicle's states are zeros
+        x[..., -1] = tau / c.horizon_s
         pc = pts.clamp(0, T - 1)
         ego_pts = st.ego_t[m[:, None].expand_as(pc), pc]  # [B, N, 4]
         y = ego_pts[..., :2] - ego0[:, None, :2]  # [B, N, 2]
