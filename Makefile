@@ -33,7 +33,8 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check arnp_pyro models inference tests bench
 
-# the performance targets (bench/run.py) and the GP-task step times, under 15 minutes
+# the performance targets (bench/run.py) and the GP-task step times; the data path up to 10 000
+# scenarios is its longest section (648 s with two trainings beside it, docs/performance.md)
 bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
 	$(BIN)/python bench/gp_step_time.py --out bench/results

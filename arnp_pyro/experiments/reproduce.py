@@ -63,6 +63,8 @@ from .reproduce_figures import (
     PIT_SETTING,
     by_horizon,
     curve_figures,
+    draw_pit_figure,
+    pit_figure_jobs,
     protocol_figures,
     sim_to_real_figures,
 )
@@ -395,8 +397,14 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
     """Per protocol: the figures, and ARNP against the best other model (paired bootstrap on
     the crossing forecasts and on all), added to ``section``. Returns the figure names."""
     figs = {}
+    pit = PIT_SETTING["quick" if cfg.quick else "full"]
+    fcs = {p: {n: trained[(p, n)][1] for n in cfg.models if (p, n) in trained}
+           for p in cfg.protocols}  # fmt: skip
+    jobs = [(p, j) for p in cfg.protocols for j in pit_figure_jobs(p, fcs[p], figdir, pit)]
+    drawn = run_parallel(draw_pit_figure, [j for _, j in jobs], cfg.workers, "PIT figures",
+                         progress=False)  # fmt: skip
     for protocol in cfg.protocols:
-        fc = {n: trained[(protocol, n)][1] for n in cfg.models if (protocol, n) in trained}
+        fc = fcs[protocol]
         if not fc:
             continue
         res = {}
@@ -412,8 +420,8 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
                 },
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
-        pit = PIT_SETTING["quick" if cfg.quick else "full"]
-        figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit)
+        names = [d for (p, _), d in zip(jobs, drawn, strict=True) if p == protocol]
+        figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit, pit_names=names)
         if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
             name = f"{protocol}_intent.png"
             title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"

@@ -11,7 +11,15 @@ from arnp_pyro.inference.diagnostics import plot_pit_ecdf, to_datatree
 from arnp_pyro.inference.evaluate import RELIABILITY_LEVELS
 from arnp_pyro.inference.predict import mixture_draws
 
-__all__ = ["PIT_SETTING", "by_horizon", "protocol_figures", "curve_figures", "sim_to_real_figures"]
+__all__ = [
+    "PIT_SETTING",
+    "by_horizon",
+    "pit_figure_jobs",
+    "draw_pit_figure",
+    "protocol_figures",
+    "curve_figures",
+    "sim_to_real_figures",
+]
 
 #: (draws from each forecast's predictive mixture, forecasts per panel, ArviZ envelope
 #: simulations) of the PIT Δ-ECDF figures; the quick run's smaller setting draws each figure
@@ -30,9 +38,49 @@ def _reliability(block: dict) -> dict:
     return {h: v["reliability_lateral"] for h, v in block.items() if "reliability_lateral" in v}
 
 
+def pit_figure_jobs(protocol: str, forecasts: dict, figdir: Path, pit=PIT_SETTING["full"]):
+    """The arguments of :func:`draw_pit_figure` for each model's PIT Δ-ECDF figure (drawn in
+    worker processes by ``reproduce``: ArviZ's envelope and matplotlib's layout are most of
+    the figures' time)."""
+    n_draws, n_forecasts, n_simulations = pit
+    jobs = []
+    for m, f in forecasts.items():
+        # at most n_forecasts per panel: the envelope's simulation grows with their number
+        g = torch.Generator().manual_seed(0)
+        keep = torch.randperm(f.y.shape[0], generator=g)[:n_forecasts]
+        # draws from the stored mixture components, not the S samples: with S draws the PIT
+        # takes S + 1 values and a calibrated model's Δ-ECDF is a sawtooth out of the envelope
+        draws = mixture_draws(f.loc[:, keep], f.scale[:, keep], n_draws, seed=0)
+        dt = to_datatree(
+            draws, f.y[keep], f.mask[keep], f.lead[keep], horizons=(1.0, 2.0, 3.0, 4.0)
+        )
+        title = f"{m} ({protocol}): PIT Δ-ECDF with 99% envelope"
+        jobs.append((dt, figdir / f"{protocol}_pit_ecdf_{m}.png", title, n_simulations))
+    return jobs
+
+
+def draw_pit_figure(dt, path: Path, title: str, n_simulations: int) -> str | None:
+    """One PIT Δ-ECDF figure; its file name, or None (with a warning) where it failed."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        plot_pit_ecdf(dt, path, title=title, n_simulations=n_simulations)
+        return Path(path).name
+    except Exception as e:  # a plot must not lose the numbers
+        print(f"warning: PIT plot {Path(path).name} failed: {e}")
+        return None
+
+
 def protocol_figures(
-    protocol: str, results: dict, forecasts: dict, figdir: Path, tasks, pit=PIT_SETTING["full"]
+    protocol: str,
+    results: dict,
+    forecasts: dict,
+    figdir: Path,
+    tasks,
+    pit=PIT_SETTING["full"],
+    pit_names: list | None = None,
 ) -> list[str]:
+    """The figures of one protocol; ``pit_names``: its PIT figures already drawn
+    (:func:`pit_figure_jobs`), or None to draw them here."""
     from arnp_pyro.inference.figures import plot_error_by_phase_of, plot_fan_charts_of
     from arnp_pyro.plotting import (
         plot_error_vs_horizon,
@@ -83,28 +131,9 @@ def protocol_figures(
         p = figdir / f"{protocol}_sharpness_vs_calibration.png"
         plot_sharpness_calibration(pts, p)
         made.append(p.name)
-    n_draws, n_forecasts, n_simulations = pit
-    for m, f in forecasts.items():
-        # at most n_forecasts per panel: the envelope's simulation grows with their number
-        g = torch.Generator().manual_seed(0)
-        keep = torch.randperm(f.y.shape[0], generator=g)[:n_forecasts]
-        # draws from the stored mixture components, not the S samples: with S draws the PIT
-        # takes S + 1 values and a calibrated model's Δ-ECDF is a sawtooth out of the envelope
-        draws = mixture_draws(f.loc[:, keep], f.scale[:, keep], n_draws, seed=0)
-        dt = to_datatree(
-            draws, f.y[keep], f.mask[keep], f.lead[keep], horizons=(1.0, 2.0, 3.0, 4.0)
-        )
-        p = figdir / f"{protocol}_pit_ecdf_{m}.png"
-        try:
-            plot_pit_ecdf(
-                dt,
-                p,
-                title=f"{m} ({protocol}): PIT Δ-ECDF with 99% envelope",
-                n_simulations=n_simulations,
-            )
-            made.append(p.name)
-        except Exception as e:  # a plot must not lose the numbers
-            print(f"warning: PIT plot for {m} failed: {e}")
+    if pit_names is None:  # drawn here, one after the other
+        pit_names = [draw_pit_figure(*j) for j in pit_figure_jobs(protocol, forecasts, figdir, pit)]
+    made += [n for n in pit_names if n]
     p = figdir / f"{protocol}_error_by_phase.png"
     if plot_error_by_phase_of(
         results, p, title=f"error against horizon by manoeuvre phase, protocol {protocol}"
