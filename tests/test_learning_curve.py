@@ -76,3 +76,16 @@ def test_the_worker_count_does_not_change_the_results(tmp_path):
         assert a["scores"] == b["scores"], name
     assert one["table"]["arnp"]["8"]["nll_all"] == two["table"]["arnp"]["8"]["nll_all"]
     assert two["config"]["workers"] == 2
+
+
+def test_each_task_set_is_built_once_per_process(tmp_path, monkeypatch):
+    """The validation, test and each size's training task set are built once in a process,
+    whatever the number of models and seeds that train on them."""
+    import arnp_pyro.experiments.learning_curve as lc
+
+    built = []
+    real = lc.TaskSet
+    monkeypatch.setattr(lc, "TaskSet", lambda path, *a: built.append(path.name) or real(path, *a))
+    kw = {**KW, "models": ("blr", "cv")}
+    lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
+    assert sorted(built) == ["test-n8-s2000", "train-n8-s0", "val-n6-s1000"]

@@ -185,14 +185,22 @@ def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> d
     return run_job(job, cfg, out, sets, progress=False)
 
 
+def _train_set(cfg: LearningCurveConfig, out: Path, n: int, progress: bool) -> TaskSet:
+    """The training task set of ``n`` scenarios, built once per process from its folder (a
+    task set holds its tensors alone: 56 KB a scenario, docs/performance.md)."""
+    key = ("learning-curve-train", str(Path(out).resolve()), cfg.seed, n, cfg.protocol,
+           cfg.history_s, cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
+    return per_process(key, lambda: TaskSet(_sim(out, "train", n, cfg.seed, "train", progress),
+                                            _task_config(cfg)))  # fmt: skip
+
+
 def run_job(job: dict, cfg: LearningCurveConfig, out: Path, sets, progress: bool) -> dict:
     """One training (resumable) and its test scores, saved; a saved result is read back."""
     res_file = _result_file(out, job)
     if res_file.exists():
         return json.loads(res_file.read_text())
     val, test = sets
-    train = TaskSet(_sim(out, "train", job["size"], cfg.seed, "train", progress),
-                    _task_config(cfg))  # fmt: skip
+    train = _train_set(cfg, out, job["size"], progress)
     tuned = read_tuned(cfg.tuned).get(job["model"], {})
     fcfg = _fit_config(cfg, job["size"], job["seed"], tuned.get("fit", {}))
     model, info = train_or_reuse(
