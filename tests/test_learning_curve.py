@@ -28,8 +28,6 @@ def test_jobs_and_budgets():
     assert "arnp-n8-s1" in keys and "arnp-n16-s0" in keys and "arnp-n16-s1" not in keys
     assert len(keys) == 3 * 2 + 3 * 1
     assert steps_for(cfg, 8) == 4 and steps_for(cfg, 16) == 8 and steps_for(cfg, 1000) == 8
-    with pytest.raises(ValueError, match="data"):
-        LearningCurveConfig(data="x", **KW)
     with pytest.raises(ValueError, match="sizes"):
         LearningCurveConfig(sizes=(0,), **KW)
 
@@ -89,3 +87,33 @@ def test_each_task_set_is_built_once_per_process(tmp_path, monkeypatch):
     kw = {**KW, "models": ("blr", "cv")}
     lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
     assert sorted(built) == ["test-n8-s2000", "train-n8-s0", "val-n6-s1000"]
+
+
+def test_a_curve_on_a_data_set_of_its_own(tmp_path, monkeypatch):
+    """Data mode (``--data``): the set's own validation and test splits, nested training sets
+    drawn from its training split, a rerun with a new size cut from the saved pool without
+    reading the data again; a size above the training split, or another data set in the same
+    folder, refused."""
+    import arnp_pyro.experiments.learning_curve as lc
+    from arnp_pyro.data import simulate
+
+    simulate(n_scenarios=20, seed=3).with_split(seed=0).save(tmp_path / "set")
+    kw = {**KW, "models": ("blr", "cv"), "seeds": (0,), "data": str(tmp_path / "set")}
+    out = tmp_path / "curve"
+    doc = lc.learning_curve(LearningCurveConfig(sizes=(4, 8), **kw), out, progress=False)
+    assert doc["table"]["blr"]["8"]["rmse3_all"]["n"] == 1
+    d = out / "data"
+    train = set(ScenarioSet.load(d / "train-real").scenarios["scenario_id"])
+    small = list(ScenarioSet.load(d / "train-n4-real").scenarios["scenario_id"])
+    big = list(ScenarioSet.load(d / "train-n8-real").scenarios["scenario_id"])
+    assert big[:4] == small and set(big) <= train and len(train) == 14
+    test = set(ScenarioSet.load(d / "test-real").scenarios["scenario_id"])
+    assert not test & train and (ScenarioSet.load(d / "val-real").scenarios["split"] == "val").all()
+    monkeypatch.setattr(lc, "load_data", lambda *a: pytest.fail("the data was read again"))
+    lc.learning_curve(LearningCurveConfig(sizes=(4, 8, 12), **kw), out, progress=False)
+    assert list(ScenarioSet.load(d / "train-n12-real").scenarios["scenario_id"])[:8] == big
+    with pytest.raises(ValueError, match="--sizes: 15 is more than the 14 training"):
+        lc.learning_curve(LearningCurveConfig(sizes=(15,), **kw), out, progress=False)
+    with pytest.raises(ValueError, match="holds the curve of"):
+        lc.learning_curve(LearningCurveConfig(sizes=(4,), **{**kw, "data": "other"}), out,
+                          progress=False)  # fmt: skip

@@ -21,19 +21,25 @@ itself, so its result does not depend on the worker count. The jobs go seed by s
 seed's whole curve first), so a sitting cut short still leaves a complete curve of one seed.
 
     arnp learning-curve --out lc --sizes 300,1000,3000 --seeds 0,1,2 --workers 2
+
+On a data set of its own (``--data``, e.g. MONA): its validation and test splits, and training
+sets of ``sizes`` scenarios drawn nested from its training split in an order of ``seed``
+(:func:`prepare_real_data`); the data is read once and its splits saved under ``OUT/data``.
+
+    arnp learning-curve --data ../shared/data/mona_commonroad --sizes 100,300,600 --out lc_mona
 """
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from arnp_pyro.data import TaskSet, simulate_to
+from arnp_pyro.data import ScenarioSet, TaskSet, simulate_to
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, scores
@@ -44,11 +50,13 @@ from .common import (
     JobSettings,
     fit_fields,
     jsonable,
+    load_data,
     per_process,
     read_tuned,
     run_parallel,
     score_summary,
     train_or_reuse,
+    with_task_seconds,
     worker_threads,
     write_json,
 )
@@ -89,8 +97,10 @@ class LearningCurveConfig(JobSettings):
         default=12, metadata={"help": "validations without improvement before a run stops"}
     )
     lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
-    n_val: int = field(default=300, metadata={"help": "simulated validation scenarios"})
-    n_test: int = field(default=600, metadata={"help": "simulated test scenarios"})
+    n_val: int = field(
+        default=300, metadata={"help": "simulated validation scenarios (without --data)"}
+    )
+    n_test: int = field(default=600, metadata={"help": "simulated test scenarios (without --data)"})
     protocol: str = field(default="causal", metadata={"help": "causal or causal-ego"})
     workers: int = field(default=1, metadata={"help": "processes training side by side"})
 
@@ -108,8 +118,6 @@ class LearningCurveConfig(JobSettings):
             raise ValueError("n_val and n_test must be >= 1")
         if self.protocol not in ("causal", "causal-ego"):
             raise ValueError(f"protocol: causal or causal-ego, got {self.protocol!r}")
-        if self.data:
-            raise ValueError("learning-curve simulates its data; --data is not taken")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
 
@@ -141,6 +149,56 @@ def _sim(out: Path, name: str, n: int, seed: int, split: str, progress: bool) ->
     return path
 
 
+def _real_folders(cfg: LearningCurveConfig, out: Path) -> dict:
+    """Data mode (``cfg.data``): the folders under ``out/data`` of the set's validation and test
+    splits, of its whole training split (``pool``) and of each size's training set: the first
+    ``n`` scenarios of the pool in an order drawn with ``cfg.seed`` (so the sets are nested)."""
+    d = out / "data"
+    return {"val": d / "val-real", "test": d / "test-real", "pool": d / "train-real",
+            **{n: d / f"train-n{n}-real" for n in sorted(set(cfg.sizes))}}  # fmt: skip
+
+
+def prepare_real_data(cfg: LearningCurveConfig, out: Path) -> LearningCurveConfig:
+    """Data mode: read ``cfg.data`` once (split by scenario where it has no split), save the
+    folders of :func:`_real_folders` (a rerun with new sizes cuts them from the saved pool),
+    refuse a size above the training split's, and return ``cfg`` with the history chosen for
+    the data where it was left open."""
+    folders = _real_folders(cfg, out)
+    note = out / "data" / "real.json"
+    if note.exists():
+        seen = json.loads(note.read_text())
+        if seen["data"] != str(cfg.data):
+            raise ValueError(f"--out: {out} holds the curve of {seen['data']}, not {cfg.data}")
+        cfg = replace(cfg, history_s=seen["history_s"])
+        order = seen["train_order"]
+    else:
+        sset = load_data(cfg.data, 0, cfg.seed)
+        cfg = with_task_seconds(cfg, sset)
+        order = list(np.random.default_rng(cfg.seed).permutation(
+            np.array(sset.split("train").scenarios["scenario_id"])))  # fmt: skip
+        sset.split("val").save(folders["val"])
+        sset.split("test").save(folders["test"])
+        sset.split("train").save(folders["pool"])
+        write_json(note, {"data": str(cfg.data), "history_s": cfg.history_s,
+                          "train_order": order})  # fmt: skip
+    big = [n for n in sorted(set(cfg.sizes)) if n > len(order)]
+    if big:
+        raise ValueError(f"--sizes: {big[0]} is more than the {len(order)} training scenarios "
+                         f"of {cfg.data}")  # fmt: skip
+    missing = [n for n in sorted(set(cfg.sizes)) if not folders[n].exists()]
+    if missing:
+        pool = ScenarioSet.load(folders["pool"])
+        for n in missing:
+            pool.subset(order[:n]).save(folders[n])
+    return cfg
+
+
+def _train_folder(cfg: LearningCurveConfig, out: Path, n: int, progress: bool) -> Path:
+    if cfg.data:
+        return _real_folders(cfg, out)[n]
+    return _sim(out, "train", n, cfg.seed, "train", progress)
+
+
 def _task_config(cfg: LearningCurveConfig) -> TaskConfig:
     return TaskConfig(
         protocol=cfg.protocol,
@@ -151,9 +209,13 @@ def _task_config(cfg: LearningCurveConfig) -> TaskConfig:
 
 
 def _eval_sets(cfg: LearningCurveConfig, out: Path, progress: bool):
-    """The validation and test task sets, the same for every size (seeds apart from the
-    training pool's), read from their folders part by part."""
+    """The validation and test task sets, the same for every size, read from their folders
+    part by part: simulated with seeds apart from the training pool's, or the data's own
+    validation and test splits."""
     tc = _task_config(cfg)
+    if cfg.data:
+        f = _real_folders(cfg, out)
+        return TaskSet(f["val"], tc), TaskSet(f["test"], tc)
     val = _sim(out, "val", cfg.n_val, cfg.seed + 1000, "val", progress)
     test = _sim(out, "test", cfg.n_test, cfg.seed + 2000, "test", progress)
     return TaskSet(val, tc), TaskSet(test, tc)
@@ -179,7 +241,7 @@ def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> d
     torch.set_num_threads(threads)
     if _result_file(out, job).exists():
         return json.loads(_result_file(out, job).read_text())
-    key = ("learning-curve", str(Path(out).resolve()), cfg.seed, cfg.n_val, cfg.n_test,
+    key = ("learning-curve", str(Path(out).resolve()), cfg.data, cfg.seed, cfg.n_val, cfg.n_test,
            cfg.protocol, cfg.history_s, cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
     sets = per_process(key, lambda: _eval_sets(cfg, out, progress=False))
     return run_job(job, cfg, out, sets, progress=False)
@@ -188,9 +250,9 @@ def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> d
 def _train_set(cfg: LearningCurveConfig, out: Path, n: int, progress: bool) -> TaskSet:
     """The training task set of ``n`` scenarios, built once per process from its folder (a
     task set holds its tensors alone: 56 KB a scenario, docs/performance.md)."""
-    key = ("learning-curve-train", str(Path(out).resolve()), cfg.seed, n, cfg.protocol,
+    key = ("learning-curve-train", str(Path(out).resolve()), cfg.data, cfg.seed, n, cfg.protocol,
            cfg.history_s, cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
-    return per_process(key, lambda: TaskSet(_sim(out, "train", n, cfg.seed, "train", progress),
+    return per_process(key, lambda: TaskSet(_train_folder(cfg, out, n, progress),
                                             _task_config(cfg)))  # fmt: skip
 
 
@@ -318,12 +380,14 @@ def learning_curve(cfg: LearningCurveConfig, out_dir, progress: bool = True) -> 
     torch.set_num_threads(threads)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.data:  # the real set's splits and nested training sets, saved once
+        cfg = prepare_real_data(cfg, out)
     write_json(out / "config.json", asdict(cfg))
     sets = _eval_sets(cfg, out, progress)
     t = time.time()
     jobs = [j for j in curve_jobs(cfg) if not _result_file(out, j).exists()]
     for n in sorted({j["size"] for j in jobs}):  # every training set simulated before the workers
-        _sim(out, "train", n, cfg.seed, "train", progress)
+        _train_folder(cfg, out, n, progress)
     if cfg.workers == 1:
         for job in jobs:
             run_job(job, cfg, out, sets, progress)
