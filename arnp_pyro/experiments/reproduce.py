@@ -681,7 +681,7 @@ def evaluate_runs(
         metrics["config"][k] = next(iter(v)) if len(v) == 1 else sorted(v)
     if figures and trained:
         jobs = SimpleNamespace(protocols=list(metrics["protocols"]), models=labels, quick=False,
-                               seed=seed)  # fmt: skip
+                               seed=seed, workers=1)  # fmt: skip
         figdir = out / "figures"
         metrics["figures"] = comparison_figures(jobs, metrics["protocols"], trained, figdir)
     metrics["seconds"] = round(time.time() - t, 1)
