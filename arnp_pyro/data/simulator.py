@@ -1311,22 +1311,16 @@ def _joined(arrays: list) -> np.ndarray:
 
 def _simulate_parallel(cfg: SimConfig, workers: int, progress: bool) -> list:
     """:func:`_simulate_part` of about four contiguous shares a worker, in ``workers`` spawned
-    processes, in scenario order."""
-    from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
-
+    processes (:func:`_parts_in_order`), in scenario order."""
     from tqdm.auto import tqdm
 
     n = cfg.n_scenarios
     edges = np.linspace(0, n, min(n, 4 * workers) + 1).round().astype(int)
     shares = [range(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as ex:
-        futs = [ex.submit(_simulate_part, cfg, r) for r in shares]
-        bar = tqdm(total=n, disable=not progress, desc=f"simulating ({workers} workers)",
-                   unit="scen")  # fmt: skip
-        parts = []
-        for f, r in zip(futs, shares, strict=True):
-            parts.append(f.result())
+    parts = []
+    with tqdm(total=n, disable=not progress, desc=f"simulating ({workers} workers)",
+              unit="scen") as bar:  # fmt: skip
+        for r, part in zip(shares, _parts_in_order(cfg, shares, workers), strict=True):
+            parts.append(part)
             bar.update(len(r))
-        bar.close()
     return parts
