@@ -5,6 +5,7 @@ table, the paired comparisons per seed, the report and its figure."""
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 import torch
@@ -110,7 +111,9 @@ def test_a_curve_on_a_data_set_of_its_own(tmp_path, monkeypatch):
     test = set(ScenarioSet.load(d / "test-real").scenarios["scenario_id"])
     assert not test & train and (ScenarioSet.load(d / "val-real").scenarios["split"] == "val").all()
     monkeypatch.setattr(lc, "load_data", lambda *a: pytest.fail("the data was read again"))
-    lc.learning_curve(LearningCurveConfig(sizes=(4, 8, 12), **kw), out, progress=False)
+    monkeypatch.chdir(tmp_path)  # the same set named by a relative path is the same set
+    again = {**kw, "data": os.path.relpath(tmp_path / "set")}
+    lc.learning_curve(LearningCurveConfig(sizes=(4, 8, 12), **again), out, progress=False)
     assert list(ScenarioSet.load(d / "train-n12-real").scenarios["scenario_id"])[:8] == big
     with pytest.raises(ValueError, match="--sizes: 15 is more than the 14 training"):
         lc.learning_curve(LearningCurveConfig(sizes=(15,), **kw), out, progress=False)

@@ -167,7 +167,7 @@ def prepare_real_data(cfg: LearningCurveConfig, out: Path) -> LearningCurveConfi
     note = out / "data" / "real.json"
     if note.exists():
         seen = json.loads(note.read_text())
-        if seen["data"] != str(cfg.data):
+        if Path(seen["data"]).resolve() != Path(cfg.data).resolve():  # one set, any spelling
             raise ValueError(f"--out: {out} holds the curve of {seen['data']}, not {cfg.data}")
         cfg = replace(cfg, history_s=seen["history_s"])
         order = seen["train_order"]
@@ -179,7 +179,7 @@ def prepare_real_data(cfg: LearningCurveConfig, out: Path) -> LearningCurveConfi
         sset.split("val").save(folders["val"])
         sset.split("test").save(folders["test"])
         sset.split("train").save(folders["pool"])
-        write_json(note, {"data": str(cfg.data), "history_s": cfg.history_s,
+        write_json(note, {"data": str(Path(cfg.data).resolve()), "history_s": cfg.history_s,
                           "train_order": order})  # fmt: skip
     big = [n for n in sorted(set(cfg.sizes)) if n > len(order)]
     if big:
