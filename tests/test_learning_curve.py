@@ -90,6 +90,21 @@ def test_each_task_set_is_built_once_per_process(tmp_path, monkeypatch):
     assert sorted(built) == ["test-n8-s2000", "train-n8-s0", "val-n6-s1000"]
 
 
+def test_the_report_collects_each_runs_forecasts_once(tmp_path, monkeypatch):
+    """The paired comparisons against BLR and RKHS share ARNP's test forecasts: a report over
+    saved results collects each run's forecasts once."""
+    import arnp_pyro.experiments.learning_curve as lc
+
+    kw = {**KW, "models": ("arnp", "blr", "rkhs"), "seeds": (0,)}
+    lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
+    seen = []
+    real = lc.collect
+    monkeypatch.setattr(lc, "collect", lambda model, *a: seen.append(model.name) or real(model, *a))
+    doc = lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
+    assert {r["against"] for r in doc["paired"]} == {"blr", "rkhs"}
+    assert sorted(seen) == ["arnp", "blr", "rkhs"]
+
+
 def test_a_curve_on_a_data_set_of_its_own(tmp_path, monkeypatch):
     """Data mode (``--data``): the set's own validation and test splits, nested training sets
     drawn from its training split, a rerun with a new size cut from the saved pool without

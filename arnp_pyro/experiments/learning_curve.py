@@ -329,17 +329,25 @@ def curve_table(results: list[dict]) -> dict:
     return out
 
 
-def _paired_at(cfg, out: Path, sets, size: int, against: str, seed: int) -> dict:
-    """ARNP minus ``against`` at ``size`` and model seed ``seed``, lateral RMSE paired over the
-    test scenarios, on the crossing forecasts and on all, at 3 s and 4 s."""
+def _forecasts(cfg, out: Path, test: TaskSet, model: str, size: int, seed: int, cache: dict):
+    """The test forecasts of the run ``model-n{size}-s{seed}`` (None where it has no run),
+    collected once per report however many comparisons use them."""
     from arnp_pyro.inference.checkpoint import load_run
 
-    runs = {m: out / "runs" / f"{m}-n{size}-s{seed}" for m in ("arnp", against)}
-    if not all((p / "config.json").exists() for p in runs.values()):
+    key = (model, size, seed)
+    if key not in cache:
+        run = out / "runs" / f"{model}-n{size}-s{seed}"
+        cache[key] = (collect(load_run(run, device=cfg.device)[0], test, cfg.num_samples, seed)
+                      if (run / "config.json").exists() else None)  # fmt: skip
+    return cache[key]
+
+
+def _paired_at(cfg, out: Path, sets, size: int, against: str, seed: int, cache: dict) -> dict:
+    """ARNP minus ``against`` at ``size`` and model seed ``seed``, lateral RMSE paired over the
+    test scenarios, on the crossing forecasts and on all, at 3 s and 4 s."""
+    fc = {m: _forecasts(cfg, out, sets[1], m, size, seed, cache) for m in ("arnp", against)}
+    if any(f is None for f in fc.values()):
         return {}
-    test = sets[1]
-    fc = {m: collect(load_run(p, device=cfg.device)[0], test, cfg.num_samples, seed)
-          for m, p in runs.items()}  # fmt: skip
     res = {}
     for group in ("crossing", "all"):
         if group == "crossing":
@@ -356,18 +364,19 @@ def _paired_at(cfg, out: Path, sets, size: int, against: str, seed: int) -> dict
 
 def _paired(cfg, out: Path, sets, results: list[dict]) -> list[dict]:
     """:func:`_paired_at` against BLR and RKHS for every seed, at the largest size and at every
-    size above ``one_seed_above`` (the largest with several seeds first)."""
+    size above ``one_seed_above`` (the largest with several seeds first); each run's forecasts
+    collected once."""
     done = {(d["job"]["model"], d["job"]["size"], d["job"]["seed"]) for d in results}
     sizes = sorted({n for m, n, _ in done if m == "arnp"})
     if not sizes:
         return []
     keep = sorted({sizes[-1], *[n for n in sizes if n >= cfg.one_seed_above]})
-    rows = []
+    rows, cache = [], {}
     for n in keep:
         for against in ("blr", "rkhs"):
             for s in cfg.seeds:
                 if ("arnp", n, s) in done and (against, n, s) in done:
-                    r = _paired_at(cfg, out, sets, n, against, s)
+                    r = _paired_at(cfg, out, sets, n, against, s, cache)
                     if r:
                         rows.append({"size": n, "against": against, "seed": s, **r})
     return rows
