@@ -279,6 +279,24 @@ def test_sim_to_real_settings_reach_the_reproduce_config(monkeypatch, tmp_path):
     assert c.sim2real_fit_config == {"lr_decay": 0.999}
 
 
+def test_learning_curve_takes_a_data_set(monkeypatch, tmp_path):
+    """``learning-curve --data PATH`` (the real-data curve of docs/cli.md) reaches the job."""
+    import arnp_pyro.experiments.learning_curve as lc
+
+    seen = {}
+
+    def fake(cfg, out_dir, progress=True):
+        seen["cfg"] = cfg
+        (tmp_path / "learning_curve.md").write_text("# curve")
+        return {"seconds": 0}
+
+    monkeypatch.setattr(lc, "learning_curve", fake)
+    argv = ["learning-curve", "--out", str(tmp_path), "--data", "sets/mona", "--sizes", "100,300",
+            "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    assert seen["cfg"].data == "sets/mona" and seen["cfg"].sizes == (100, 300)
+
+
 def test_simulate_takes_further_settings_as_json(tmp_path, capsys):
     out = tmp_path / "keeps"
     argv = ["simulate", "--n-scenarios", "3", "--out", str(out), "--quiet"]

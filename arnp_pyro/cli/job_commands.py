@@ -353,7 +353,7 @@ def _add_jobs(sub) -> None:
         (
             "learning-curve",
             LearningCurveConfig,
-            "each model against the size of its simulated training set (resumable)",
+            "each model against the size of its training set, simulated or from --data (resumable)",
             cmd_learning_curve,
             "output folder (resumes what is there)",
             {"protocol": ("causal", "causal-ego")},
@@ -363,8 +363,8 @@ def _add_jobs(sub) -> None:
         p.add_argument("--out", required=True, help=out)
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         skip = ("ablations",) if cls is StudyConfig else ()
-        if cls in (CrossSiteConfig, LearningCurveConfig):
-            skip = ("data",)  # its data are the sites, or simulated
+        if cls is CrossSiteConfig:
+            skip = ("data",)  # its data are the sites
         fields = add_settings(p, cls, skip=skip, choices=over)
         p.set_defaults(func=func, fields=fields)
 
