@@ -77,7 +77,8 @@ class LearningCurveConfig(JobSettings):
     """Settings of ``arnp learning-curve``: the shared ones (:class:`JobSettings`) and its own."""
 
     sizes: tuple = field(
-        default=(300, 1000, 3000, 10000), metadata={"help": "simulated training scenarios"}
+        default=(300, 1000, 3000, 10000),
+        metadata={"help": "training scenarios (simulated, or drawn from --data)"},
     )
     seeds: tuple = field(default=(0, 1, 2), metadata={"help": "model seeds (init, batches)"})
     one_seed_above: int = field(
