@@ -77,24 +77,40 @@ class RKHSRegressor(FeatureRegressor):
         return torch.cat(parts, -1).double()
 
     # -- closed-form fit --------------------------------------------------------------------
-    def _solve(self, X, Y, ls, lam, Z=None):
-        if Z is None:  # exact
-            K = _rbf(X, X, ls)
-            L = torch.linalg.cholesky(K + lam * torch.eye(len(X), dtype=X.dtype))
+    @staticmethod
+    def _grams(X, Y, ls, Z=None) -> dict:
+        """The kernel products that do not depend on lambda: K [n, n] (exact), or Kzn [m, n],
+        Kzz [m, m], Kzn Kzn^T and Kzn Y (subset of regressors with inducing points Z)."""
+        if Z is None:
+            return {"X": X, "Y": Y, "K": _rbf(X, X, ls)}
+        Kzn = _rbf(Z, X, ls)  # [m, n]
+        return {"X": X, "Y": Y, "Z": Z, "Kzn": Kzn, "Kzz": _rbf(Z, Z, ls),
+                "KK": Kzn @ Kzn.T, "KY": Kzn @ Y}  # fmt: skip
+
+    @staticmethod
+    def _solve_grams(gr: dict, lam) -> dict:
+        X, Y = gr["X"], gr["Y"]
+        if "K" in gr:  # exact
+            L = torch.linalg.cholesky(gr["K"] + lam * torch.eye(len(X), dtype=X.dtype))
             alpha = torch.cholesky_solve(Y, L)  # [n, o]
             amp2 = (Y * alpha).sum(0) / len(X)  # [o] ML amplitude
             return {"Z": X, "L": L, "alpha": alpha, "amp2": amp2, "exact": torch.tensor(1)}
-        Kzn = _rbf(Z, X, ls)  # [m, n]
-        Kzz = _rbf(Z, Z, ls)
-        A = Kzn @ Kzn.T + lam * Kzz + 1e-8 * torch.eye(len(Z), dtype=X.dtype)
+        Z = gr["Z"]
+        A = gr["KK"] + lam * gr["Kzz"] + 1e-8 * torch.eye(len(Z), dtype=X.dtype)
         L = torch.linalg.cholesky(A)
-        alpha = torch.cholesky_solve(Kzn @ Y, L)  # [m, o]
-        resid = Y - Kzn.T @ alpha
+        alpha = torch.cholesky_solve(gr["KY"], L)  # [m, o]
+        resid = Y - gr["Kzn"].T @ alpha
         amp2 = (resid.pow(2).mean(0) / lam).clamp_min(1e-8)  # noise = amp2 * lam
         return {"Z": Z, "L": L, "alpha": alpha, "amp2": amp2, "exact": torch.tensor(0)}
 
-    def _predict(self, Xs, st, ls, lam):
-        Ks = _rbf(Xs, st["Z"], ls)  # [b, m]
+    def _solve(self, X, Y, ls, lam, Z=None):
+        return self._solve_grams(self._grams(X, Y, ls, Z), lam)
+
+    @staticmethod
+    def _predict(Xs, st, ls, lam, Ks=None):
+        """Mean and variance at Xs [b, p]; ``Ks`` [b, m], the kernel against the state's
+        points, when already computed."""
+        Ks = _rbf(Xs, st["Z"], ls) if Ks is None else Ks  # [b, m]
         mean = Ks @ st["alpha"]  # [b, o]
         v = torch.cholesky_solve(Ks.T, st["L"])  # [m, b]
         q = (Ks * v.T).sum(-1)  # [b]
@@ -105,32 +121,42 @@ class RKHSRegressor(FeatureRegressor):
         return mean, var.clamp_min(1e-10)
 
     def _fit(self, X, Y, ho, g) -> dict:
-        c = self.config
+        """The lengthscale and lambda with the best held-out likelihood, then the posterior on
+        every training task."""
         sub = torch.randperm(len(X), generator=g)[: min(len(X), 2000)]
         med = torch.cdist(X[sub[:500]], X[sub[:500]]).median().clamp_min(1e-6)
         train, check = (~ho, ho) if ho.any() else (ho | True, ho | True)
-        best = None
-        for f in c.lengthscale_factors:
-            for lam in c.lambdas:
-                st = self._fit_with(X[train], Y[train], med * f, lam, g)
-                mean, var = self._predict(X[check], st, med * f, lam)
-                # per-output variance factor at its held-out maximum-likelihood value
-                cj = ((Y[check] - mean) ** 2 / var).mean(0).clamp_min(1e-6)  # [o]
-                v = var * cj
-                nll = float((0.5 * ((Y[check] - mean) ** 2 / v + v.log())).mean())
-                if best is None or nll < best[0]:
-                    best = (nll, float(med * f), lam, cj)
-        _, ls, lam, cj = best
-        state = self._fit_with(X, Y, torch.tensor(ls, dtype=X.dtype), lam, g)
+        Z = self._inducing(X[train], g)
+        scores = self._candidate_scores(X[train], Y[train], X[check], Y[check], med, Z)
+        _, ls, lam, cj = min(scores, key=lambda r: r[0])  # the first of equal ones
+        state = self._solve(X, Y, torch.tensor(ls, dtype=X.dtype), lam, self._inducing(X, g))
         state["amp2"] = state["amp2"] * cj
         state["ls"] = torch.tensor(ls, dtype=X.dtype)
         state["lam"] = torch.tensor(lam, dtype=X.dtype)
         return state
 
+    def _candidate_scores(self, Xtr, Ytr, Xck, Yck, med, Z) -> list[tuple]:
+        """(held-out NLL, lengthscale, lambda, per-output variance factor) of every candidate,
+        each fitted on the same training tasks with the same inducing points Z; the kernel
+        products are computed once per lengthscale."""
+        out = []
+        for f in self.config.lengthscale_factors:
+            ls = med * f
+            gr = self._grams(Xtr, Ytr, ls, Z)
+            Ks = _rbf(Xck, Xtr if Z is None else Z, ls)  # [b, m]
+            for lam in self.config.lambdas:
+                mean, var = self._predict(Xck, self._solve_grams(gr, lam), ls, lam, Ks)
+                # per-output variance factor at its held-out maximum-likelihood value
+                cj = ((Yck - mean) ** 2 / var).mean(0).clamp_min(1e-6)  # [o]
+                v = var * cj
+                nll = float((0.5 * ((Yck - mean) ** 2 / v + v.log())).mean())
+                out.append((nll, float(ls), lam, cj))
+        return out
+
     def _predict_state(self, Xs, st):
         return self._predict(Xs, st, st["ls"], float(st["lam"]))
 
-    def _fit_with(self, X, Y, ls, lam, g):
+    def _inducing(self, X, g):
+        """None (the exact solution) up to ``max_exact`` tasks, else that many of them drawn."""
         m = self.config.max_exact
-        Z = None if len(X) <= m else X[torch.randperm(len(X), generator=g)[:m]]
-        return self._solve(X, Y, ls, lam, Z)
+        return None if len(X) <= m else X[torch.randperm(len(X), generator=g)[:m]]

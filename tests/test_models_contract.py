@@ -276,6 +276,81 @@ def test_rkhs_interpolates_training_points_at_small_regularisation(split):
     assert p.std.max() < 0.05
 
 
+def _rkhs_reference_scores(Xtr, Ytr, Xck, Yck, med, Z, factors, lambdas):
+    """Each (lengthscale, lambda) fitted from scratch, by the textbook formulas: the exact GP
+    posterior, or the subset of regressors with inducing points Z."""
+
+    def k(a, b, ls):
+        return torch.exp(-0.5 * ((a[:, None, :] - b[None, :, :]) / ls).pow(2).sum(-1))
+
+    out = []
+    for f in factors:
+        ls = med * f
+        for lam in lambdas:
+            if Z is None:
+                Kinv = torch.linalg.inv(
+                    k(Xtr, Xtr, ls) + lam * torch.eye(len(Xtr), dtype=Xtr.dtype)
+                )
+                Ks = k(Xck, Xtr, ls)
+                amp2 = (Ytr * (Kinv @ Ytr)).sum(0) / len(Xtr)
+                mean = Ks @ Kinv @ Ytr
+                var = amp2 * (1 + lam - (Ks @ Kinv * Ks).sum(-1))[:, None]
+            else:
+                Kzn, Ks = k(Z, Xtr, ls), k(Xck, Z, ls)
+                Ainv = torch.linalg.inv(
+                    Kzn @ Kzn.T + lam * k(Z, Z, ls) + 1e-8 * torch.eye(len(Z), dtype=Z.dtype)
+                )
+                alpha = Ainv @ Kzn @ Ytr
+                amp2 = (Ytr - Kzn.T @ alpha).pow(2).mean(0) / lam
+                mean = Ks @ alpha
+                var = amp2 * lam * (1 + (Ks @ Ainv * Ks).sum(-1))[:, None]
+            cj = ((Yck - mean) ** 2 / var).mean(0)
+            v = var * cj
+            out.append((float((0.5 * ((Yck - mean) ** 2 / v + v.log())).mean()), float(ls), lam))
+    return out
+
+
+@pytest.mark.parametrize("exact", [True, False])
+def test_rkhs_candidates_share_kernel_products_and_equal_their_own_solves(exact):
+    """The hyper-parameter search computes the kernel products once per lengthscale and reuses
+    them for every lambda: each candidate's held-out NLL equals that of its own fit from
+    scratch (a search that kept the first lengthscale's products would not)."""
+    from models.rkhs import RKHSRegressor
+
+    g = torch.Generator().manual_seed(3)
+    Xtr, Xck = torch.randn(120, 3, generator=g).double(), torch.randn(40, 3, generator=g).double()
+    w = torch.randn(3, 2, generator=g).double()
+    Ytr = torch.sin(Xtr @ w) + 0.1 * torch.randn(120, 2, generator=g).double()
+    Yck = torch.sin(Xck @ w) + 0.1 * torch.randn(40, 2, generator=g).double()
+    factors, lambdas = (0.5, 1.0, 2.0), (1e-3, 1e-1, 1.0)
+    m = RKHSRegressor(lengthscale_factors=factors, lambdas=lambdas)
+    Z = None if exact else Xtr[:50]
+    med = torch.tensor(1.7, dtype=torch.float64)
+    got = m._candidate_scores(Xtr, Ytr, Xck, Yck, med, Z)
+    ref = _rkhs_reference_scores(Xtr, Ytr, Xck, Yck, med, Z, factors, lambdas)
+    assert len(got) == len(ref) == 9
+    for (nll, ls, lam, _), (nll_r, ls_r, lam_r) in zip(got, ref, strict=True):
+        assert (ls, lam) == pytest.approx((ls_r, lam_r))
+        assert nll == pytest.approx(nll_r, rel=1e-6, abs=1e-8), (ls, lam)
+    assert len({round(r[0], 6) for r in got}) == 9  # the candidates do differ
+
+
+def test_rkhs_subset_of_regressors_with_every_point_inducing_is_the_exact_mean():
+    """Closed form: with Z = X the subset of regressors' mean K (K K + lambda K)^-1 K Y is the
+    exact posterior mean K (K + lambda I)^-1 Y."""
+    from models.rkhs import RKHSRegressor
+
+    g = torch.Generator().manual_seed(1)
+    X, Xs = torch.randn(60, 2, generator=g).double(), torch.randn(15, 2, generator=g).double()
+    Y = torch.randn(60, 2, generator=g).double()
+    ls, lam = torch.tensor(1.3, dtype=torch.float64), 0.1
+    exact = RKHSRegressor._solve_grams(RKHSRegressor._grams(X, Y, ls), lam)
+    sor = RKHSRegressor._solve_grams(RKHSRegressor._grams(X, Y, ls, X), lam)
+    m_exact, _ = RKHSRegressor._predict(Xs, exact, ls, lam)
+    m_sor, _ = RKHSRegressor._predict(Xs, sor, ls, lam)
+    assert torch.allclose(m_exact, m_sor, atol=1e-5)
+
+
 def test_constant_velocity_is_exact_on_a_straight_constant_speed_track():
     import numpy as np
     import pandas as pd
