@@ -103,16 +103,13 @@ def forecast_datatree(f, attrs: dict | None = None):
     return dt
 
 
-def plot_pit_ecdf(
-    dt, path, title: str | None = None, ci_prob: float = 0.99, n_simulations: int = 1000
-) -> None:
+def pit_ecdf_plot(dt, title: str | None = None, ci_prob: float = 0.99, n_simulations: int = 1000):
     """ArviZ's PIT Δ-ECDF plot with its simultaneous envelope (simulated ``n_simulations``
-    times), one panel per variable."""
+    times), one panel per variable, laid out; its ``PlotCollection``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import arviz_plots as azp
-    import matplotlib.pyplot as plt
 
     pc = azp.plot_ppc_pit(
         dt,
@@ -121,18 +118,41 @@ def plot_pit_ecdf(
         stats={"ecdf_pit": {"n_simulations": n_simulations}},
     )
     fig = pc.viz["figure"].item() if hasattr(pc.viz, "__getitem__") else None
-    if fig is not None:  # room for every panel's title and labels: none overlaps another
-        n = len(dt.posterior_predictive.data_vars)
-        cols = min(n, 4)
-        rows = -(-n // cols)
-        fig.set_size_inches(4.2 * cols, 3.2 * rows + 0.6)
-        for ax in fig.axes[: n - cols]:  # the bottom row alone keeps the "PIT" label
-            ax.set_xlabel("")
-        if title:
-            fig.suptitle(title)
-        fig.tight_layout(rect=(0, 0, 1, 0.96 if title else 1))
-    pc.savefig(path)
+    if fig is not None:
+        _layout_panel_grid(fig, len(dt.posterior_predictive.data_vars), title)
+    return pc
+
+
+def plot_pit_ecdf(
+    dt, path, title: str | None = None, ci_prob: float = 0.99, n_simulations: int = 1000
+) -> None:
+    """:func:`pit_ecdf_plot` saved to ``path``."""
+    import matplotlib.pyplot as plt
+
+    pit_ecdf_plot(dt, title, ci_prob, n_simulations).savefig(path)
     plt.close("all")
+
+
+def _layout_panel_grid(fig, n: int, title: str | None) -> None:
+    """Room for every panel's title and labels, none overlapping another, on a grid of ``n``
+    panels (up to 4 a row): margins and gaps fixed in inches, without ``tight_layout``'s
+    measuring of every text (a third of a PIT figure's time)."""
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    W, H = 4.2 * cols, 3.2 * rows + 0.6
+    fig.set_size_inches(W, H)
+    for ax in fig.axes[: n - cols]:  # the bottom row alone keeps the "PIT" label
+        ax.set_xlabel("")
+    if title:
+        fig.suptitle(title)
+    left, right, bottom, top = 1.0, 0.15, 0.6, 0.75 if title else 0.4
+    gap_w, gap_h = 1.05, 0.55
+    aw = (W - left - right - (cols - 1) * gap_w) / cols
+    ah = (H - bottom - top - (rows - 1) * gap_h) / rows
+    fig.subplots_adjust(
+        left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
+        wspace=gap_w / aw, hspace=gap_h / ah,
+    )  # fmt: skip
 
 
 def pit_envelope_exceedance(dt, ci_prob: float = 0.99, n_simulations: int = 1000) -> dict:

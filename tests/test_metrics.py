@@ -140,6 +140,39 @@ def test_arviz_datatree_and_pit_plot(tmp_path):
     assert widths["lateral_1s"]["eti_width"] == pytest.approx(2 * 1.6449, rel=0.1)
 
 
+@pytest.mark.parametrize("horizons", [(1.0, 4.0), (1.0, 2.0, 3.0, 4.0)])
+def test_pit_figure_panels_and_labels_do_not_overlap(horizons):
+    """The PIT figure's fixed margins leave room for every panel's title, tick labels and axis
+    labels (wide tick labels such as -0.100 included): no panel's drawn extent meets another's
+    or the title, and all lie inside the figure."""
+    import matplotlib.pyplot as plt
+
+    from arnp_pyro.inference.diagnostics import pit_ecdf_plot
+
+    loc, scale, samples, y, mask, lead = _gaussian_case()
+    dt = to_datatree(samples[:, :200], y[:200] * 1.3, mask[:200], lead[:200], horizons)
+    pc = pit_ecdf_plot(dt, "arnp (causal): PIT Δ-ECDF with 99% envelope", n_simulations=50)
+    fig = pc.viz["figure"].item()
+    for ax in fig.axes:  # the widest labels the data can give
+        ax.set_ylim(-0.4, 0.1)
+        ax.set_yticks(
+            [-0.4, -0.3, -0.2, -0.1, 0.0, 0.1],
+            ["-0.400", "-0.300", "-0.200", "-0.100", "0.000", "0.100"],
+        )
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    boxes = [ax.get_tightbbox(r) for ax in fig.axes]
+    title = fig._suptitle.get_window_extent(r)
+    page = fig.bbox
+    assert len(boxes) == 2 * len(horizons)
+    for i, a in enumerate(boxes):
+        assert a.x0 >= page.x0 and a.x1 <= page.x1 and a.y0 >= page.y0 and a.y1 <= page.y1
+        assert not a.overlaps(title)
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
+    plt.close("all")
+
+
 def _mixture_case(n_tasks=400, S=16, narrow=1.0, seed=0):
     """S Gaussian components per point; the truth drawn from that same mixture; the model's
     components ``narrow`` times as wide (1.0: calibrated by construction)."""
