@@ -5,7 +5,7 @@ import torch
 
 from arnp_pyro.data import Normalizer, SchemaError, TaskConfig, TaskSet, read_kinematics_csv
 from arnp_pyro.data.neighbours import SLOTS, side_grid
-from arnp_pyro.data.tasks import FEATURE_NAMES, N_FEATURES, phase_of
+from arnp_pyro.data.tasks import FEATURE_NAMES, N_FEATURES, Batch, phase_of
 
 
 def _at(ts, t0):
@@ -340,3 +340,34 @@ def test_inputs_written_in_place_are_the_plain_ones(small_sim, kw):
     x = torch.cat([b.xc, b.xt], dim=1)
     assert x.shape == ref.shape and torch.equal(x, ref)
     assert torch.equal(x.view(-1, N_FEATURES).isnan().any(0), torch.zeros(N_FEATURES, dtype=bool))
+
+
+@pytest.mark.parametrize(
+    "bad, where",
+    [
+        ({(0, 3, 2, 1): float("nan")}, [0, 3, 2, 1]),
+        ({(1, 0, 0, 0): float("inf")}, [1, 0, 0, 0]),
+        ({(0, 1, 0, 0): float("inf"), (0, 2, 0, 0): -float("inf")}, [0, 1, 0, 0]),  # sum NaN
+    ],
+)
+def test_check_finite_names_the_first_non_finite_entry(small_sim, bad, where):
+    ts = TaskSet(small_sim, TaskConfig())
+    b = ts.batch(ts.eval_pairs[:4])
+    xt = b.xt.clone()
+    for idx, v in bad.items():
+        xt[idx] = v
+    with pytest.raises(
+        ValueError,
+        match=rf"batch.xt holds a non-finite value at index \[{', '.join(map(str, where))}\]",
+    ):
+        Batch(**{**b.__dict__, "xt": xt}).check_finite()
+
+
+def test_check_finite_passes_finite_values_whose_sum_overflows(small_sim):
+    """Finite entries so large that their float32 sum is infinite are finite: no error."""
+    ts = TaskSet(small_sim, TaskConfig())
+    b = ts.batch(ts.eval_pairs[:4])
+    xt = torch.full_like(b.xt, 3e38)
+    assert not torch.isfinite(xt.sum())
+    Batch(**{**b.__dict__, "xt": xt}).check_finite()
+    b.check_finite()

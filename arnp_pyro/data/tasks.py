@@ -233,7 +233,11 @@ class Batch:
     def check_finite(self) -> None:
         for name in ("xc", "yc", "xt", "yt", "t0", "lead"):
             v = getattr(self, name)
-            if v is not None and not torch.isfinite(v).all():
+            # a finite sum has no NaN or infinity in it (one pass, no mask): the entries are
+            # looked at one by one only where the sum is not (a NaN, an infinity, an overflow)
+            if v is None or torch.isfinite(v.sum()):
+                continue
+            if not torch.isfinite(v).all():
                 bad = (~torch.isfinite(v)).nonzero()[0].tolist()
                 raise ValueError(f"batch.{name} holds a non-finite value at index {bad}")
 
