@@ -28,6 +28,8 @@ class FeatureRegressor(ForecastModel):
 
     # -- to be given by a subclass ------------------------------------------------------------
     def features(self, batch) -> torch.Tensor:  # pragma: no cover - abstract
+        """[B, p] from each point's own frame alone (``x[:, :, -1]``): the fit builds its
+        batches with windows of that one frame."""
         raise NotImplementedError
 
     def _fit(self, X, Y, held_out, generator) -> dict:  # pragma: no cover - abstract
@@ -52,7 +54,8 @@ class FeatureRegressor(ForecastModel):
             pairs = [pairs[i] for i in torch.randperm(len(pairs), generator=g)[: c.max_train_tasks]]
         feats, ys, scen = [], [], []
         for i in range(0, len(pairs), 512):
-            b = normalizer.transform(tasks.batch(pairs[i : i + 512]))
+            # the features read each point's own frame alone: windows of one frame suffice
+            b = normalizer.transform(tasks.batch(pairs[i : i + 512], last_frame_only=True))
             feats.append(self.features(b))
             ys.append((b.yt - self._mean(b)).flatten(1).double())
             scen += [p[0] for p in pairs[i : i + 512]]

@@ -276,6 +276,20 @@ def test_rkhs_interpolates_training_points_at_small_regularisation(split):
     assert p.std.max() < 0.05
 
 
+@pytest.mark.parametrize("name", ["blr", "rkhs"])
+@pytest.mark.parametrize("kw", [{}, {"protocol": "paper"}, {"moving_frame": True}])
+def test_closed_form_features_read_only_each_point_own_frame(small_sim, name, kw):
+    """The closed forms are fitted on batches whose windows hold only each point's own frame
+    (``last_frame_only``) and predict on full ones: their features must be the same on both."""
+    ts = TaskSet(small_sim, TaskConfig(**kw))
+    m = build(name, SMALL[name])
+    norm = Normalizer.fit(ts)
+    pairs = ts.train_pairs[::7]
+    full = m.features(norm.transform(ts.batch(pairs)))
+    light = m.features(norm.transform(ts.batch(pairs, last_frame_only=True)))
+    assert full.shape == light.shape and torch.equal(full, light)
+
+
 def _rkhs_reference_scores(Xtr, Ytr, Xck, Yck, med, Z, factors, lambdas):
     """Each (lengthscale, lambda) fitted from scratch, by the textbook formulas: the exact GP
     posterior, or the subset of regressors with inducing points Z."""

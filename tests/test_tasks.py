@@ -343,6 +343,25 @@ def test_inputs_written_in_place_are_the_plain_ones(small_sim, kw):
 
 
 @pytest.mark.parametrize(
+    "kw",
+    [{}, {"protocol": "paper"}, {"protocol": "causal-ego"}, {"moving_frame": True},
+     {"stride": 2, "window": 5, "ego_features": "no"}],
+)  # fmt: skip
+def test_last_frame_only_batch_is_the_full_batch_last_window_frame(small_sim, kw):
+    """The closed forms' light batch: each window cut to its point's own frame, bit for bit the
+    full batch's last window frame, and every other field the same."""
+    ts = TaskSet(small_sim, TaskConfig(**kw))
+    pairs = ts.train_pairs[::5] + ts.eval_pairs[:3] + ts.eval_pairs[-3:]
+    full, light = ts.batch(pairs), ts.batch(pairs, last_frame_only=True)
+    assert light.xc.shape[2] == light.xt.shape[2] == 1
+    assert torch.equal(light.xc, full.xc[:, :, -1:]) and torch.equal(light.xt, full.xt[:, :, -1:])
+    for name, v in full.__dict__.items():
+        if name not in ("xc", "xt"):
+            w = getattr(light, name)
+            assert torch.equal(v, w) if isinstance(v, torch.Tensor) else v == w, name
+
+
+@pytest.mark.parametrize(
     "bad, where",
     [
         ({(0, 3, 2, 1): float("nan")}, [0, 3, 2, 1]),

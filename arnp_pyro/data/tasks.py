@@ -540,13 +540,17 @@ class TaskSet:
         chosen = st.paper_t[m, k0]  # [B, 8]
         return chosen[:, None, None, :].expand(*win.shape, chosen.shape[-1])
 
-    def batch(self, pairs, with_targets: bool = True) -> Batch:
-        """Build the batch of the given (scenario index, t0 frame index) pairs."""
+    def batch(self, pairs, with_targets: bool = True, last_frame_only: bool = False) -> Batch:
+        """Build the batch of the given (scenario index, t0 frame index) pairs.
+
+        ``last_frame_only``: windows of one frame, each point's own (``xc[:, :, -1]`` and
+        ``xt[:, :, -1]`` of the full batch, the rest the same), for models that read nothing
+        else of the windows (the closed-form regressors)."""
         c = self.config
         st = self.tensors
         m = torch.tensor([p[0] for p in pairs], dtype=torch.long)  # [B]
         k0 = torch.tensor([p[1] for p in pairs], dtype=torch.long)  # [B]
-        Nc, Nt, L = c.n_context, c.n_target, c.window
+        Nc, Nt, L = c.n_context, c.n_target, 1 if last_frame_only else c.window
         T = st.ego_t.shape[1]
         pts = torch.cat(
             [k0[:, None] - Nc + 1 + torch.arange(Nc), k0[:, None] + 1 + torch.arange(Nt)], dim=1
