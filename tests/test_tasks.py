@@ -325,11 +325,12 @@ def _reference_inputs(ts, pairs) -> torch.Tensor:
     return torch.cat([feats.flatten(-2), (tau / c.horizon_s)[..., None]], dim=-1)
 
 
-@pytest.mark.parametrize(
-    "kw",
-    [{}, {"protocol": "paper"}, {"protocol": "causal-ego"}, {"moving_frame": True},
-     {"stride": 2, "window": 5, "ego_features": "no"}],
-)  # fmt: skip
+#: every protocol and the options that change how inputs are built
+TASK_OPTIONS = [{}, {"protocol": "paper"}, {"protocol": "causal-ego"}, {"moving_frame": True},
+                {"stride": 2, "window": 5, "ego_features": "no"}]  # fmt: skip
+
+
+@pytest.mark.parametrize("kw", TASK_OPTIONS)
 def test_inputs_written_in_place_are_the_plain_ones(small_sim, kw):
     """The batch's inputs, written into one tensor in place, equal bit for bit those built by
     gathering and concatenating (the reference above), at every protocol and option, the
@@ -342,11 +343,7 @@ def test_inputs_written_in_place_are_the_plain_ones(small_sim, kw):
     assert torch.equal(x.view(-1, N_FEATURES).isnan().any(0), torch.zeros(N_FEATURES, dtype=bool))
 
 
-@pytest.mark.parametrize(
-    "kw",
-    [{}, {"protocol": "paper"}, {"protocol": "causal-ego"}, {"moving_frame": True},
-     {"stride": 2, "window": 5, "ego_features": "no"}],
-)  # fmt: skip
+@pytest.mark.parametrize("kw", TASK_OPTIONS)
 def test_last_frame_only_batch_is_the_full_batch_last_window_frame(small_sim, kw):
     """The closed forms' light batch: each window cut to its point's own frame, bit for bit the
     full batch's last window frame, and every other field the same."""
