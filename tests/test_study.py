@@ -143,7 +143,9 @@ def test_workers_end_when_the_study_is_killed():
         assert len(workers) == 2, "the workers did not start"
         os.kill(main.pid, signal.SIGKILL)
         main.wait()
-        deadline = time.time() + 20
+        # a worker still importing when its parent dies starts its watch after the imports:
+        # on a loaded machine that took over 20 s; without the watch it would sleep 120 s
+        deadline = time.time() + 60
         while time.time() < deadline and any(os.path.exists(f"/proc/{p}") for p in workers):
             time.sleep(0.5)
 
