@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
 
 from arnp_pyro.nn import Attention, GaussianDecoder
 
@@ -59,3 +60,49 @@ def test_decoder_by_blocks_is_the_mlp_on_the_concatenation():
     )
     with pytest.raises(ValueError, match="decoder inputs have 8 features"):
         dec(ht, r)
+
+
+def _textbook_read(q, k, v, mask):
+    """softmax over the valid keys of q k^T / sqrt(d), times v; zeros where no key is valid."""
+    logits = q @ k.transpose(-1, -2) / q.shape[-1] ** 0.5  # [..., Nq, Nk]
+    w = torch.softmax(logits.masked_fill(~mask[..., None, :], float("-inf")), -1)
+    return torch.nan_to_num(w, nan=0.0) @ v
+
+
+@pytest.mark.parametrize("backend", [SDPBackend.MATH, SDPBackend.FLASH_ATTENTION])
+@pytest.mark.parametrize("kind", ["dot", "multihead"])
+def test_fused_attention_is_the_textbook_softmax_read(kind, backend):
+    """Torch's reference kernel and its fused CPU kernel (4-D inputs: [B, heads, N, d]) alike."""
+    torch.manual_seed(2)
+    att = Attention(kind, 8, 8, n_heads=2, residual=False)
+    lead = (1, 3) if kind == "dot" else (3,)  # multihead adds the heads' dim itself
+    q, k, v = torch.randn(*lead, 5, 8), torch.randn(*lead, 6, 8), torch.randn(*lead, 6, 8)
+    k.requires_grad_(True)
+    mask = torch.tensor([[True] * 6, [True, False] * 3, [False] * 6])  # full, half, empty
+    with sdpa_kernel([backend]):
+        out = att(q, k, v, mask)  # [*lead, 5, 8]
+    if kind == "dot":
+        ref = _textbook_read(q, k, v, mask)
+    else:  # two heads of 4, each read by the textbook, then the output projection
+        qp, kp, vp = att.wq(q), att.wk(k), att.wv(v)
+        heads = [
+            _textbook_read(qp[..., h], kp[..., h], vp[..., h], mask)
+            for h in (slice(0, 4), slice(4, 8))
+        ]
+        ref = att.wo(torch.cat(heads, -1))
+    assert torch.allclose(out, ref, atol=1e-5)
+    (grad,) = torch.autograd.grad(out.sum(), k)
+    grad = grad.reshape(3, 6, 8)
+    assert torch.isfinite(grad).all()  # the empty task's softmax is never 0/0, even backward
+    assert torch.equal(grad[2], torch.zeros_like(grad[2]))  # and its keys get no gradient
+    assert torch.equal(grad[1, 1::2], torch.zeros_like(grad[1, 1::2]))  # nor the masked ones
+
+
+def test_fused_attention_broadcasts_a_mask_over_sample_dims():
+    torch.manual_seed(3)
+    att = Attention("multihead", 8, 16, n_heads=4)
+    q, k, v = torch.randn(4, 2, 5, 8), torch.randn(2, 7, 8), torch.randn(2, 7, 16)  # S = 4
+    mask = torch.tensor([[True] * 3 + [False] * 4, [False] * 7])  # [B, Nk]
+    out = att(q, k.expand(4, 2, 7, 8), v.expand(4, 2, 7, 16), mask)  # [S, B, Nq, dv]
+    for s in range(4):
+        assert torch.allclose(out[s], att(q[s], k, v, mask), atol=1e-6)

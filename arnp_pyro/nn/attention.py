@@ -18,9 +18,8 @@ zeros and a residual block returns its (normalised) query alone.
 
 from __future__ import annotations
 
-import math
-
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 __all__ = ["Attention", "ATTENTION_KINDS"]
@@ -33,6 +32,21 @@ def _masked_softmax(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     logits = logits.masked_fill(~mask, float("-inf"))
     w = torch.softmax(logits, dim=-1)
     return torch.nan_to_num(w, nan=0.0)  # rows with no valid key -> all zeros
+
+
+def _dot_product_read(q, k, v, mask: torch.Tensor | None) -> torch.Tensor:
+    """``softmax(q k^T / sqrt(d)) v`` over the valid keys, by torch's fused
+    ``scaled_dot_product_attention``.
+
+    q [..., Nq, d], k [..., Nk, d], v [..., Nk, dv], mask [..., Nk] bool (broadcasting over the
+    leading dims) -> [..., Nq, dv]. A row with no valid key reads zeros and passes no gradient:
+    torch (from 2.5) gives a fully masked row a zero softmax on every backend, which
+    ``tests/test_nn.py`` checks on each one.
+    """
+    if mask is not None:  # [..., 1, Nk], given q's number of dims (the fused kernel needs them)
+        mask = mask[..., None, :]
+        mask = mask.view((1,) * (q.dim() - mask.dim()) + mask.shape)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
 
 
 class Attention(nn.Module):
@@ -65,6 +79,8 @@ class Attention(nn.Module):
 
     def forward(self, q, k, v, mask=None):
         """q [..., Nq, dk], k [..., Nk, dk], v [..., Nk, dv], mask [..., Nk] -> [..., Nq, dv]."""
+        if self.kind in ("dot", "multihead"):
+            return self._dot_forward(q, k, v, mask)
         if mask is None:
             mask = torch.ones(k.shape[:-1], dtype=torch.bool, device=k.device)
         m = mask[..., None, :]  # [..., 1, Nk]
@@ -72,21 +88,21 @@ class Attention(nn.Module):
             w = m.to(v.dtype) / m.sum(-1, keepdim=True).clamp_min(1).to(v.dtype)  # [..., 1, Nk]
             out = w @ v  # [..., 1, dv]
             return out.expand(*out.shape[:-2], q.shape[-2], v.shape[-1])
-        if self.kind == "laplace":
-            logits = -torch.cdist(q, k, p=1) / self.scale  # [..., Nq, Nk]
-            return _masked_softmax(logits, m) @ v
+        # laplace
+        logits = -torch.cdist(q, k, p=1) / self.scale  # [..., Nq, Nk]
+        return _masked_softmax(logits, m) @ v
+
+    def _dot_forward(self, q, k, v, mask):
         if self.kind == "dot":
-            logits = q @ k.transpose(-1, -2) / math.sqrt(q.shape[-1])
-            return _masked_softmax(logits, m) @ v
-        # multihead
+            return _dot_product_read(q, k, v, mask)  # scaled by 1/sqrt(dk)
         h = self.n_heads
         qp = self.wq(q)  # [..., Nq, dv]
         qh = qp.unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nq, dv/h]
         kh = self.wk(k).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nk, dv/h]
         vh = self.wv(v).unflatten(-1, (h, -1)).transpose(-2, -3)  # [..., h, Nk, dv/h]
-        logits = qh @ kh.transpose(-1, -2) / math.sqrt(qh.shape[-1])  # [..., h, Nq, Nk]
-        w = _masked_softmax(logits, m[..., None, :, :])
-        out = (w @ vh).transpose(-2, -3).flatten(-2)  # [..., Nq, dv]
+        mh = None if mask is None else mask[..., None, :]  # [..., 1, Nk]: every head alike
+        out = _dot_product_read(qh, kh, vh, mh)  # [..., h, Nq, dv/h], scaled by 1/sqrt(dv/h)
+        out = out.transpose(-2, -3).flatten(-2)  # [..., Nq, dv]
         if not self.residual:
             return self.wo(out)
         u = self.ln1(qp + out)  # [..., Nq, dv]
