@@ -557,14 +557,11 @@ def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info)
     bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, disable=not progress,
                desc=f"fit {model.name}", unit="step")  # fmt: skip
     t_loop = time.time()
-    model.registers = False  # the optimiser holds the module's parameters: no param store
-    try:
-        with _signals_stop_training(run_dir is not None) as interrupt:
-            stopped, step = _loop_steps(
-                loop, bar, loss_fn, train, val, device, log_f, t_start, interrupt
-            )
-    finally:
-        model.registers = True
+    # the optimiser holds the module's parameters: no param store
+    with model.unregistered(), _signals_stop_training(run_dir is not None) as interrupt:
+        stopped, step = _loop_steps(
+            loop, bar, loss_fn, train, val, device, log_f, t_start, interrupt
+        )
     end = step + 1 if cfg.steps > start else start
     elapsed = time.time() - t_loop  # the steps alone (not the residual rule of _finish)
     _finish(loop, train, val, end)

@@ -18,6 +18,7 @@ deviation equal to the RMS of their residuals on validation tasks (``residual_sc
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import asdict, fields
 
 import pyro
@@ -78,6 +79,16 @@ class ForecastModel(nn.Module):
         """``pyro.module`` of this model, unless :attr:`registers` is off."""
         if self.registers:
             pyro.module(self.name, self)
+
+    @contextmanager
+    def unregistered(self):
+        """Model and guide register nothing inside (a loop whose optimiser holds the module's
+        parameters, such as ``fit``'s, needs no param store); restored on leaving."""
+        before, self.registers = self.registers, False
+        try:
+            yield self
+        finally:
+            self.registers = before
 
     # -- interface -------------------------------------------------------------------------
     def encode(self, batch):

@@ -72,3 +72,24 @@ def test_small_anp_beats_the_gp_prior_and_stays_below_the_exact_gp():
     assert k["model"]["context_ll"] > k["gp_prior"]["context_ll"] + 0.5, k
     assert k["exact_gp"]["target_ll"] > k["model"]["target_ll"]
     assert r["training"]["ms_per_step"] > 0
+
+
+def test_the_gp_training_loop_registers_nothing(monkeypatch):
+    """Its optimiser holds the module's parameters, as in fit's loop: no pyro.module per step
+    (a share of Pyro's overhead in the step time), and the model registers again afterwards."""
+    import pyro
+
+    from arnp_pyro.experiments.gp_bench import GP_MODEL_DEFAULTS, train_on_gp
+    from arnp_pyro.models import build
+
+    calls = []
+    monkeypatch.setattr(pyro, "module", lambda *a, **k: calls.append(a[0]))
+    cfg = GPBenchConfig(steps=3, model_config={"hidden": [16], "decoder_hidden": [16]})
+    model = build("anp", {**GP_MODEL_DEFAULTS, **cfg.model_config}, seed=0)
+    train_on_gp(model, cfg)
+    assert calls == [] and model.registers
+    with pytest.raises(RuntimeError), model.unregistered():
+        raise RuntimeError("a failed step")
+    assert model.registers  # restored on the way out of a failure too
+    model.register()
+    assert calls == ["anp"]

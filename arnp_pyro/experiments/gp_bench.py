@@ -73,7 +73,8 @@ def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
     loss_fn = PerPointELBO(make_elbo(fit_cfg, model.has_latent))
     guide = guide_for(model, fit_cfg)
     losses = []
-    with pyro.get_param_store().scope():
+    # the optimiser holds the module's parameters: nothing to register, as in fit's loop
+    with pyro.get_param_store().scope(), model.unregistered():
         t = time.perf_counter()
         for _ in tqdm(range(cfg.steps), disable=not progress, desc=f"{cfg.model} on GP"):
             batch, _ = sample_gp_batch(task, cfg.batch_size, gen)
