@@ -7,8 +7,15 @@ so the machine's drift hits every variant alike; the median over blocks is repor
   with ``pyro.infer.SVI`` and one Pyro ``Adam`` per parameter;
 * ``residual+svi``: the fixed core (residual + layer-norm attention blocks), the same loop;
 * ``residual+torch``: the fixed core, the benchmark's loop (``Trace_ELBO().differentiable_loss``
-  and one ``torch.optim.Adam``);
+  and one ``torch.optim.Adam``, nothing registered with Pyro's param store, as in ``fit``);
 * ``residual+iwae4+torch``: the same with the importance-weighted bound over 4 samples.
+
+With ``--reference DIR`` (the ``regression/`` folder of a checkout of the bnp code base of Lee et
+al., which this repository does not ship and never downloads), its ``ANP`` at its default
+settings is timed in the same blocks on the same batches with its own loop (``torch.optim.Adam``,
+the loss of its ``forward``): ``reference+trace`` (one sample: reconstruction and KL, like
+``residual+torch``) and ``reference+iwae4`` (four samples, its GP training default, like
+``residual+iwae4+torch``).
 
 Writes ``OUT/gp_step_time.json`` and prints a markdown table.
 """
@@ -16,8 +23,10 @@ Writes ``OUT/gp_step_time.json`` and prints a markdown table.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -62,13 +71,60 @@ def _stepper(overrides, elbo, particles, loop, seed=0):
         return block
     optim = torch.optim.Adam(model.parameters(), lr=5e-4)
 
-    def block(n):
-        with pyro.get_param_store().scope():
+    def block(n):  # as the benchmark's training loop: nothing registered with the param store
+        with pyro.get_param_store().scope(), model.unregistered():
             for _ in range(n):
                 batch, _ = sample_gp_batch(task, 16, gen)
                 optim.zero_grad(set_to_none=True)
                 loss_fn(model.model, model.guide, batch, model.encode(batch)).backward()
                 optim.step()
+
+    return block
+
+
+def load_reference(folder: str | Path):
+    """The reference ``ANP`` class from the bnp code base's ``regression/`` folder, imported from
+    there (its modules are named ``models`` and ``utils``, so they are imported with the folder
+    first on the path and removed from ``sys.modules`` afterwards)."""
+    folder = Path(folder).resolve()
+    if not (folder / "models" / "anp.py").is_file():
+        raise SystemExit(f"--reference: {folder} has no models/anp.py (give bnp's regression/)")
+    saved = {
+        k: sys.modules.pop(k) for k in list(sys.modules) if k.split(".")[0] in ("models", "utils")
+    }
+    sys.path.insert(0, str(folder))
+    try:
+        module = importlib.import_module("models.anp")
+        if Path(module.__file__).resolve().parent != folder / "models":
+            raise SystemExit(f"--reference: models.anp was imported from {module.__file__}")
+        return module.ANP
+    finally:
+        sys.path.remove(str(folder))
+        for k in [k for k in sys.modules if k.split(".")[0] in ("models", "utils")]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+
+
+def reference_stepper(anp_cls, num_samples: int, seed=0):
+    """A block of the reference's own training steps on the benchmark's batches (its batch
+    fields: ``xc``, ``yc`` the context, ``x``, ``y`` every point, context first)."""
+    torch.manual_seed(seed)
+    model = anp_cls()
+    model.train()
+    optim = torch.optim.Adam(model.parameters(), lr=5e-4)
+    gen = torch.Generator().manual_seed(seed)
+    task = GPTaskConfig()
+
+    class _Fields(dict):
+        __getattr__ = dict.__getitem__
+
+    def block(n):
+        for _ in range(n):
+            b, _ = sample_gp_batch(task, 16, gen)
+            fields = _Fields(xc=b.xc[:, :, 0], yc=b.yc, x=b.xt[:, :, 0], y=b.yt)  # [B, N, 1]
+            optim.zero_grad(set_to_none=True)
+            model(fields, num_samples=num_samples).loss.backward()
+            optim.step()
 
     return block
 
@@ -79,9 +135,14 @@ def main(argv=None) -> int:
     ap.add_argument("--block", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=6)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--reference", help="bnp's regression/ folder: time its ANP beside ours")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     blocks = {name: _stepper(*spec) for name, spec in VARIANTS.items()}
+    if a.reference:
+        anp_cls = load_reference(a.reference)
+        blocks["reference+trace"] = reference_stepper(anp_cls, 1)
+        blocks["reference+iwae4"] = reference_stepper(anp_cls, 4)
     for block in blocks.values():  # warm-up
         block(5)
     ms = {name: [] for name in blocks}
@@ -98,7 +159,15 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(
         out / "gp_step_time.json",
-        json.dumps({"threads": a.threads, "block": a.block, "ms": ms, "median": med}).encode(),
+        json.dumps(
+            {
+                "threads": a.threads,
+                "block": a.block,
+                "reference": a.reference,
+                "ms": ms,
+                "median": med,
+            }
+        ).encode(),
     )
     print("\n".join(lines))
     return 0
