@@ -29,8 +29,10 @@ AXES = ("lateral", "longitudinal")
 
 
 def mixture_cdf(loc, scale, y):
-    """CDF of the equal-weight mixture at y, per axis: loc/scale [S, ...], y [...] -> [...]."""
-    return torch.distributions.Normal(loc, scale, validate_args=False).cdf(y).mean(0)
+    """CDF of the equal-weight mixture at y, per axis: loc/scale [S, ...], y [...] -> [...]
+    (the standard normal CDF, ``ndtr``, of each component's z-score, without building a
+    distribution object: the bisection of :func:`mixture_quantile` calls it 30 times)."""
+    return torch.special.ndtr((y - loc) / scale).mean(0)
 
 
 def mixture_quantile(loc, scale, q: float, iters: int = 30):
