@@ -214,8 +214,19 @@ def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = Non
     plt = _plt()
     rows = list(grid)
     models = list(dict.fromkeys(m for r in grid.values() for m in r))
-    fig, axes = plt.subplots(len(rows), len(models), figsize=(2.6 * len(models), 2.5 * len(rows)),
-                             sharex=True, sharey="row", squeeze=False)  # fmt: skip
+    # margins in inches: the row labels and y ticks, the column titles (and the title), the x
+    # ticks and label, and below them the legend, in as many columns as the width holds (about
+    # 1.3 in an entry at this size); panels 2.3 x 2.0 in with 0.2 in between
+    pw, ph, gap, left, right = 2.3, 2.0, 0.2, 0.85, 0.15
+    W = left + right + len(models) * pw + (len(models) - 1) * gap
+    entries = len(levels) + 3  # the bands, observed, ground truth, predictive median
+    ncol = max(1, min(entries, int(W / 1.3)))
+    top, bottom = (0.8 if title else 0.35), 0.65 + 0.2 * -(-entries // ncol)
+    H = top + bottom + len(rows) * ph + (len(rows) - 1) * gap
+    fig, axes = plt.subplots(len(rows), len(models), figsize=(W, H), sharex=True, sharey="row",
+                             squeeze=False)  # fmt: skip
+    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
+                        wspace=gap / pw, hspace=gap / ph)  # fmt: skip
     for r, label in enumerate(rows):
         for c, m in enumerate(models):
             ax = axes[r][c]
@@ -240,15 +251,10 @@ def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = Non
                 ax.set_xlabel("time from t0 (s)", fontsize=8)
             ax.tick_params(labelsize=7)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    # as many legend columns as the figure's width holds (about 1.3 in an entry at this size)
-    ncol = max(1, min(len(labels), int(fig.get_figwidth() / 1.3)))
-    lines = -(-len(labels) // ncol)
     fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    bottom = (0.2 * lines + 0.15) / fig.get_figheight()  # inches of legend, as a share
-    fig.tight_layout(rect=(0, bottom, 1, 0.95 if title else 1))
-    fig.savefig(path, dpi=120, bbox_inches="tight")  # nothing cut at the edges
+    fig.savefig(path, dpi=120)  # fixed margins: no tight_layout measuring 45 panels' texts
     plt.close(fig)
 
 

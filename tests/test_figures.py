@@ -92,6 +92,48 @@ def test_phase_curves_keep_phases_and_drop_missing_values():
     assert c == {"all": {"m": {1.0: 0.1}}, "crossing": {"m": {1.0: 0.3}}}
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (5, 9)])
+def test_fan_chart_panels_labels_title_and_legend_do_not_overlap(tmp_path, monkeypatch, shape):
+    """The fan charts' fixed margins leave room for the row labels (two lines), the widest
+    tick labels the data give (-40), the column titles, the title and the legend: no panel's
+    drawn extent meets another's, the title's or the legend's, and all lie inside the figure."""
+    import matplotlib.figure
+    import numpy as np
+
+    from arnp_pyro.plotting import plot_fan_charts
+
+    seen = {}
+    save = matplotlib.figure.Figure.savefig
+
+    def spy(fig, *a, **k):
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        seen["panels"] = [ax.get_tightbbox(r) for ax in fig.axes if ax.axison]
+        seen["others"] = [fig._suptitle.get_window_extent(r), fig.legends[0].get_window_extent(r)]
+        seen["figure"] = fig.bbox
+        return save(fig, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    t, th = np.linspace(0.1, 4, 40), np.linspace(-3, 0, 30)
+    rows, cols = shape
+
+    def series(k):
+        bands = {0.9: (-t / 2 - 10 * k, t / 2), 0.5: (-t / 4, t / 4)}
+        return {"t_hist": th, "hist": 0 * th - k, "t": t, "truth": t / 10 - 3.5 * k,
+                "median": t / 20, "bands": bands}  # fmt: skip
+
+    grid = {f"t0 = -{r} s\n(crossing)": {f"model{c}": series(r * 4) for c in range(cols)}
+            for r in range(rows)}  # fmt: skip
+    plot_fan_charts(grid, tmp_path / "f.png", title="causal: lateral forecasts, 90 % and 50 %")
+    fg, panels = seen["figure"], seen["panels"]
+    assert len(panels) == rows * cols
+    for i, a in enumerate(panels):
+        assert fg.x0 <= a.x0 and a.x1 <= fg.x1 and fg.y0 <= a.y0 and a.y1 <= fg.y1, (a, fg)
+        assert not any(a.overlaps(o) for o in seen["others"]), a
+        for b in panels[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
+
+
 @pytest.mark.parametrize("n_models", [1, 3])
 def test_fan_chart_legend_fits_inside_the_figure(tmp_path, monkeypatch, n_models):
     """The legend's entries, in as many columns as the width holds, lie inside the figure
