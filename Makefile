@@ -34,10 +34,11 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check arnp_pyro models inference tests bench
 
 # the performance targets (bench/run.py) and the GP-task step times; the data path up to 10 000
-# scenarios is its longest section (648 s with two trainings beside it, docs/performance.md)
+# scenarios is its longest section (648 s with two trainings beside it, docs/performance.md);
+# BNP=DIR (the regression/ folder of a checkout of the bnp code base) times its ANP beside ours
 bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
-	$(BIN)/python bench/gp_step_time.py --out bench/results
+	$(BIN)/python bench/gp_step_time.py --out bench/results $(if $(BNP),--reference $(BNP))
 
 # the NP family's 1-D GP regression benchmark (5000 steps per model: about 10 minutes)
 bench-np: $(STAMP)

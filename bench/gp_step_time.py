@@ -10,12 +10,12 @@ so the machine's drift hits every variant alike; the median over blocks is repor
   and one ``torch.optim.Adam``, nothing registered with Pyro's param store, as in ``fit``);
 * ``residual+iwae4+torch``: the same with the importance-weighted bound over 4 samples.
 
-With ``--reference DIR`` (the ``regression/`` folder of a checkout of the bnp code base of Lee et
-al., which this repository does not ship and never downloads), its ``ANP`` at its default
-settings is timed in the same blocks on the same batches with its own loop (``torch.optim.Adam``,
-the loss of its ``forward``): ``reference+trace`` (one sample: reconstruction and KL, like
-``residual+torch``) and ``reference+iwae4`` (four samples, its GP training default, like
-``residual+iwae4+torch``).
+With ``--reference DIR`` (``make bench BNP=DIR``: the ``regression/`` folder of a checkout of the
+bnp code base of Lee et al., which this repository does not ship and never downloads), its
+``ANP`` at its default settings is timed in the same blocks on the same batches with its own
+loop (``torch.optim.Adam``, the loss of its ``forward``): ``reference+trace`` (one sample:
+reconstruction and KL, like ``residual+torch``) and ``reference+iwae4`` (four samples, its GP
+training default, like ``residual+iwae4+torch``).
 
 Writes ``OUT/gp_step_time.json`` and prints a markdown table.
 """
@@ -28,6 +28,7 @@ import json
 import statistics
 import sys
 import time
+import types
 from pathlib import Path
 
 import pyro
@@ -83,24 +84,27 @@ def _stepper(overrides, elbo, particles, loop, seed=0):
 
 
 def load_reference(folder: str | Path):
-    """The reference ``ANP`` class from the bnp code base's ``regression/`` folder, imported from
-    there (its modules are named ``models`` and ``utils``, so they are imported with the folder
-    first on the path and removed from ``sys.modules`` afterwards)."""
+    """The reference ``ANP`` class from the bnp code base's ``regression/`` folder. Its modules
+    import each other as ``models.*`` and ``utils.*``; those two packages are set up to read
+    from the folder alone (a ``models`` package elsewhere on the path, such as this
+    repository's, cannot stand in) and removed from ``sys.modules`` afterwards. The folder is
+    first on the path while it imports: bnp also imports ``attrdict``, whose PyPI release does
+    not import on Python 3.10 and later, so a one-class ``attrdict.py`` there serves."""
     folder = Path(folder).resolve()
     if not (folder / "models" / "anp.py").is_file():
         raise SystemExit(f"--reference: {folder} has no models/anp.py (give bnp's regression/)")
-    saved = {
-        k: sys.modules.pop(k) for k in list(sys.modules) if k.split(".")[0] in ("models", "utils")
-    }
-    sys.path.insert(0, str(folder))
+    ours = ("models", "utils")
+    saved = {k: sys.modules.pop(k) for k in list(sys.modules) if k.split(".")[0] in ours}
+    sys.path.insert(0, str(folder))  # its other top-level imports (such as attrdict) too
     try:
-        module = importlib.import_module("models.anp")
-        if Path(module.__file__).resolve().parent != folder / "models":
-            raise SystemExit(f"--reference: models.anp was imported from {module.__file__}")
-        return module.ANP
+        for name in ours:
+            package = types.ModuleType(name)
+            package.__path__ = [str(folder / name)]
+            sys.modules[name] = package
+        return importlib.import_module("models.anp").ANP
     finally:
         sys.path.remove(str(folder))
-        for k in [k for k in sys.modules if k.split(".")[0] in ("models", "utils")]:
+        for k in [k for k in sys.modules if k.split(".")[0] in ours]:
             del sys.modules[k]
         sys.modules.update(saved)
 
