@@ -93,3 +93,36 @@ def test_the_gp_training_loop_registers_nothing(monkeypatch):
     assert model.registers  # restored on the way out of a failure too
     model.register()
     assert calls == ["anp"]
+
+
+def test_the_posterior_reads_every_gp_point_once():
+    """GP targets begin with the context points themselves: q(z | s_T) is the latent encoder on
+    the targets alone (the reference ANP's posterior over all points), not on the context
+    twice; trajectory batches (targets apart from the context) still join the two sets."""
+    from dataclasses import replace
+
+    import pyro.poutine as poutine
+
+    from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
+    from arnp_pyro.experiments.gp_bench import GP_MODEL_DEFAULTS, identity_normalizer
+    from arnp_pyro.models import build
+
+    model = build("anp", {**GP_MODEL_DEFAULTS, "hidden": [16], "latent_dim": 4}, seed=0)
+    model.normalizer = identity_normalizer()
+    batch, hyp = sample_gp_batch(GPTaskConfig(), 3, torch.Generator().manual_seed(0))
+    assert batch.targets_hold_context and hyp["n_context"] < batch.xt.shape[1]
+
+    def posterior(b):
+        site = poutine.trace(model.guide).get_trace(b, model.encode(b)).nodes["z"]["fn"]
+        return site.base_dist.loc, site.base_dist.scale  # [B, 1, dz]
+
+    hc, ht = model.encode(batch)
+    every_point_once = model.latent_encoder(ht, batch.yt, batch.mask_t)
+    for got, want in zip(posterior(batch), every_point_once, strict=True):
+        assert torch.allclose(got, want)
+    apart = replace(batch, targets_hold_context=False)  # a trajectory-like batch
+    joined = model.latent_encoder(torch.cat([hc, ht], 1), torch.cat([apart.yc, apart.yt], 1),
+                                  torch.cat([apart.mask_c, apart.mask_t], 1))  # fmt: skip
+    for got, want in zip(posterior(apart), joined, strict=True):
+        assert torch.allclose(got, want)
+    assert not torch.allclose(posterior(apart)[0], every_point_once[0])

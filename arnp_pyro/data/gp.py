@@ -70,7 +70,8 @@ def _uniform(lo_hi, n, gen, dtype):
 def sample_gp_batch(cfg: GPTaskConfig, batch_size: int, generator: torch.Generator):
     """One batch of GP tasks: (Batch, hyperparameters dict of [B] tensors).
 
-    ``batch.xt`` / ``batch.yt`` hold the context points first (``Nc`` of them), then the others.
+    ``batch.xt`` / ``batch.yt`` hold the context points first (``Nc`` of them), then the others
+    (``batch.targets_hold_context``: the posterior q(z | s_T) reads every point once).
     """
     g = generator
     nc = int(torch.randint(cfg.min_context, cfg.max_points - cfg.min_target + 1, (1,), generator=g))
@@ -97,6 +98,7 @@ def sample_gp_batch(cfg: GPTaskConfig, batch_size: int, generator: torch.Generat
         mask_t=torch.ones(B, n, dtype=torch.bool),
         t0=torch.zeros(B),
         lead=torch.zeros(B, n),
+        targets_hold_context=True,
     )
     return batch, {**hyp, "n_context": nc}
 

@@ -148,6 +148,10 @@ class Batch:
     # yc / yt stay offsets in the road frame; the Normalizer subtracts the frame's motion and
     # predict() adds it back (Batch.frame_offsets)
     frame_v: torch.Tensor | None = None
+    # True where xt / yt begin with the context points themselves (the GP benchmark: every point
+    # is a target, context first); the posterior q(z | s_T) then reads the targets alone, not
+    # the context twice. Trajectory tasks' targets are the future, apart from the context.
+    targets_hold_context: bool = False
 
     def __post_init__(self):
         ranks = {"xc": 4, "yc": 3, "xt": 4, "yt": 3, "mask_c": 2, "mask_t": 2, "t0": 1, "lead": 2}
