@@ -174,6 +174,14 @@ def main(argv=None) -> int:
         ).encode(),
     )
     print("\n".join(lines))
+    for ours, ref in (
+        ("residual+torch", "reference+trace"),
+        ("residual+iwae4+torch", "reference+iwae4"),
+    ):
+        if ref in ms:  # each block of ours against the reference's block run just after it
+            r = [a / b for a, b in zip(ms[ours], ms[ref], strict=True)]
+            print(f"{ours} / {ref}, block by block: median {statistics.median(r):.2f} "
+                  f"({min(r):.2f}-{max(r):.2f})")  # fmt: skip
     return 0
 
 
