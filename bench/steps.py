@@ -50,10 +50,7 @@ def torch_eq5_loss(model, batch) -> torch.Tensor:
     """Eq. 5 per valid target point, by hand: -(log p(y_T | z, h_T, r*) - KL_MC) / n."""
     hc, ht = model.encode(batch)  # [B, Nc, H], [B, Nt, H]
     prior_loc, prior_scale = model.latent_encoder(hc, batch.yc, batch.mask_c)  # [B, 1, dz]
-    h_all = torch.cat([hc, ht], 1)  # [B, Nc+Nt, H]
-    y_all = torch.cat([batch.yc, batch.yt], 1)  # [B, Nc+Nt, d]
-    m_all = torch.cat([batch.mask_c, batch.mask_t], 1)  # [B, Nc+Nt]
-    post_loc, post_scale = model.latent_encoder(h_all, y_all, m_all)  # [B, 1, dz]
+    post_loc, post_scale = model.posterior(batch, hc, ht)  # [B, 1, dz] q(z | s_T)
     q, p = Normal(post_loc, post_scale), Normal(prior_loc, prior_scale)
     z = q.rsample()  # [B, 1, dz]
     loc, scale = model._decode(batch, hc, ht, z)  # [B, Nt, d]
@@ -87,10 +84,9 @@ def _stepper(variant: str, norm, batches, model_config: dict, seed: int):
         return block
     optim = TorchClippedAdam(model.parameters(), lr=LR)
     loss_fn = PerPointELBO(Trace_ELBO())
-    model.registers = False  # as in fit's loop: the optimiser holds the module's parameters
 
-    def block(n):
-        with store.scope():
+    def block(n):  # as in fit's loop: the optimiser holds the module's parameters
+        with store.scope(), model.unregistered():
             for _ in range(n):
                 b = next_batch()
                 optim.zero_grad(set_to_none=True)

@@ -247,6 +247,16 @@ class NeuralProcessFamily(ForecastModel):
             else:
                 self.emit(batch, *self._decode(batch, hc, ht, z, r))
 
+    def posterior(self, batch, hc, ht):
+        """loc, scale [B, 1, dz] of q(z | s_T), from context and targets together (eq. 3-5):
+        the targets alone where they already hold the context, so every point counts once."""
+        if batch.targets_hold_context:
+            return self.latent_encoder(ht, batch.yt, batch.mask_t)  # [B, Nt, ...]
+        h_all = torch.cat([hc, ht], 1)  # [B, Nc+Nt, H]
+        y_all = torch.cat([batch.yc, batch.yt], 1)  # [B, Nc+Nt, d]
+        m_all = torch.cat([batch.mask_c, batch.mask_t], 1)  # [B, Nc+Nt]
+        return self.latent_encoder(h_all, y_all, m_all)
+
     def guide(self, batch, enc=None):
         self.register()
         if self.latent_encoder is None:
@@ -256,15 +266,7 @@ class NeuralProcessFamily(ForecastModel):
         hc, ht = self._unpack(self.encode(batch) if enc is None else enc)[:2]
         B = hc.shape[0]
         with pyro.plate("tasks", B, dim=-2):
-            # eq. 3-5: q(z | s_T), from context and targets together (the targets alone where
-            # they already hold the context: every point once)
-            if batch.targets_hold_context:
-                h_all, y_all, m_all = ht, batch.yt, batch.mask_t  # [B, Nt, H], [B, Nt, d], [B, Nt]
-            else:
-                h_all = torch.cat([hc, ht], 1)  # [B, Nc+Nt, H]
-                y_all = torch.cat([batch.yc, batch.yt], 1)  # [B, Nc+Nt, d]
-                m_all = torch.cat([batch.mask_c, batch.mask_t], 1)  # [B, Nc+Nt]
-            loc, scale = self.latent_encoder(h_all, y_all, m_all)  # [B, 1, dz]
+            loc, scale = self.posterior(batch, hc, ht)  # eq. 3-5: q(z | s_T), [B, 1, dz]
             with poutine.scale(scale=self.kl_beta):
                 pyro.sample("z", dist.Normal(loc, scale).to_event(1))
 

@@ -53,8 +53,7 @@ def _kl(model, tasks, pairs) -> np.ndarray:
             b = model.normalizer.transform(tasks.batch(pairs[i : i + 256]))
             hc, ht = model.encode(b)[:2]
             lp, sp = enc(hc, b.yc, b.mask_c)  # [B, 1, dz] the conditional prior
-            h = torch.cat([hc, ht], 1)
-            lq, sq = enc(h, torch.cat([b.yc, b.yt], 1), torch.cat([b.mask_c, b.mask_t], 1))
+            lq, sq = model.posterior(b, hc, ht)  # [B, 1, dz] q(z | s_T)
             kl = torch.distributions.kl_divergence(
                 torch.distributions.Normal(lq, sq), torch.distributions.Normal(lp, sp)
             )
