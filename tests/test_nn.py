@@ -4,7 +4,8 @@ import pytest
 import torch
 from torch.nn.attention import SDPBackend, sdpa_kernel
 
-from arnp_pyro.nn import Attention, GaussianDecoder
+from arnp_pyro.nn import Attention, GaussianDecoder, WindowEncoder
+from arnp_pyro.nn.encoders import sliding_frames
 
 
 @pytest.mark.parametrize("residual", [True, False])
@@ -106,3 +107,73 @@ def test_fused_attention_broadcasts_a_mask_over_sample_dims():
     out = att(q, k.expand(4, 2, 7, 8), v.expand(4, 2, 7, 16), mask)  # [S, B, Nq, dv]
     for s in range(4):
         assert torch.allclose(out[s], att(q[s], k, v, mask), atol=1e-6)
+
+
+def _sliding(frames, L):
+    """The windows [B, N, L, F] of L frames sliding over frames [B, N+L-1, F]."""
+    return frames.unfold(1, L, 1).transpose(-1, -2).contiguous()
+
+
+def _rnn_last(enc, x):
+    """Φ by torch's own module: the last hidden state of each window, [B, N, H]."""
+    out, _ = enc.rnn(x.reshape(-1, *x.shape[-2:]))
+    return out[:, -1].reshape(*x.shape[:-2], -1)
+
+
+@pytest.mark.parametrize("cell", ["gru", "lstm"])
+def test_window_encoder_on_sliding_windows_is_torchs_rnn(cell, monkeypatch):
+    # one input projection per frame, shared by the windows that hold it, must give nn.GRU's /
+    # nn.LSTM's last state and parameter gradients; the module itself is not called
+    torch.manual_seed(0)
+    B, N, L, F = 3, 7, 5, 6
+    frames = torch.randn(B, N + L - 1, F)
+    frames[:, :3] = 0.0  # frames before the track begins: zeros, as the task builder pads
+    x = _sliding(frames, L)  # [B, N, L, F]
+    enc = WindowEncoder(F, 8, cell)
+    want = _rnn_last(enc, x)
+    want.pow(2).sum().backward()
+    want_grads = [p.grad.clone() for p in enc.parameters()]
+    enc.zero_grad()
+
+    def not_called(*a, **k):
+        raise AssertionError("the shared path fell back to the module")
+
+    monkeypatch.setattr(enc.rnn, "forward", not_called)
+    got = enc(x)
+    got.pow(2).sum().backward()
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+    for p, g in zip(enc.parameters(), want_grads):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("layers,slide", [(1, False), (2, True)])
+def test_window_encoder_falls_back_where_windows_do_not_slide(layers, slide):
+    torch.manual_seed(1)
+    B, N, L, F = 2, 6, 4, 5
+    x = _sliding(torch.randn(B, N + L - 1, F), L) if slide else torch.randn(B, N, L, F)
+    enc = WindowEncoder(F, 8, "gru", layers)
+    torch.testing.assert_close(enc(x), _rnn_last(enc, x), rtol=1e-5, atol=1e-6)
+
+
+def test_sliding_frames_reads_the_windows_back_and_refuses_others():
+    frames = torch.randn(2, 9, 3)
+    x = _sliding(frames, 4)  # [2, 6, 4, 3]
+    assert torch.equal(sliding_frames(x), frames)
+    y = x.clone()
+    y[1, 3, 0, 2] += 1.0  # one entry of one window differs from its neighbour's copy
+    assert sliding_frames(y) is None
+    assert sliding_frames(x[:, :, -1:]) is None  # one-frame windows: nothing to share
+
+
+@pytest.mark.parametrize("protocol", ["paper", "causal"])
+def test_task_windows_slide_so_the_encoder_shares_their_frames(small_sim, protocol):
+    # a task's points are consecutive frames and each frame's features do not depend on the
+    # window that holds it: the batches the models train on take the shared path
+    from arnp_pyro.data import TaskConfig, TaskSet
+
+    ts = TaskSet(small_sim, TaskConfig(protocol=protocol))
+    b = ts.batch(ts.sample_pairs(8, torch.Generator().manual_seed(0)))
+    x = torch.cat([b.xc, b.xt], dim=1)  # [B, Nc+Nt, L, F], as ARNP's encode
+    frames = sliding_frames(x)
+    assert frames is not None
+    assert torch.equal(_sliding(frames, x.shape[2]), x)

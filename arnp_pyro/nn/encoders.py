@@ -4,12 +4,19 @@ deterministic attentive path r*(H_C, Y_C, H_T) (eq. 2)."""
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from .attention import Attention
 from .mlp import MLP
 
-__all__ = ["WindowEncoder", "LatentEncoder", "DeterministicEncoder", "masked_mean"]
+__all__ = [
+    "WindowEncoder",
+    "sliding_frames",
+    "LatentEncoder",
+    "DeterministicEncoder",
+    "masked_mean",
+]
 
 
 def masked_mean(r: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -18,11 +25,27 @@ def masked_mean(r: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (r * w).sum(-2) / w.sum(-2).clamp_min(1.0)  # [..., D]
 
 
+def sliding_frames(x: torch.Tensor) -> torch.Tensor | None:
+    """The frames ``[B, N+L-1, F]`` of windows ``x [B, N, L, F]`` that slide on one frame a
+    point (window n+1 is window n moved on by one frame, as a task's consecutive points are),
+    else None. Exact: the windows are read back from the frames entry for entry."""
+    N, L = x.shape[-3], x.shape[-2]
+    if N < 2 or L < 2 or not torch.equal(x[:, 1:, :-1], x[:, :-1, 1:]):
+        return None
+    return torch.cat([x[:, 0], x[:, 1:, -1]], dim=1)  # [B, N+L-1, F]
+
+
 class WindowEncoder(nn.Module):
     """Φ of eq. 1: a GRU or LSTM over each L-frame window, all windows in one batched call.
 
     Input ``x [..., N, L, F]`` (absent entries are 0 with a 0 presence flag), output
     ``h [..., N, H]``: the last hidden state of each window.
+
+    A task's windows overlap: its consecutive points' windows share L-1 frames. With one layer
+    and windows that slide (:func:`sliding_frames`), the input projection ``W_ih x + b_ih`` is
+    computed once per frame, not once per window and frame (N+L-1 rows for N*L), and the
+    recurrence runs on those rows. It is torch's own CPU cell, operation for operation (the
+    same parameters, the same values); anything else goes through ``nn.GRU`` / ``nn.LSTM``.
     """
 
     def __init__(self, n_features: int, hidden: int = 64, cell: str = "gru", layers: int = 1):
@@ -31,13 +54,43 @@ class WindowEncoder(nn.Module):
             raise ValueError(f"cell must be 'gru' or 'lstm', got {cell!r}")
         rnn = nn.GRU if cell == "gru" else nn.LSTM
         self.rnn = rnn(n_features, hidden, num_layers=layers, batch_first=True)
+        self.cell = cell
         self.out_dim = hidden
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-2]  # [..., N]
+        x4 = x.reshape(-1, *x.shape[-3:])  # [B, N, L, F]
+        frames = None
+        if self.rnn.num_layers == 1 and not x.requires_grad:
+            frames = sliding_frames(x4)  # [B, N+L-1, F]
+        if frames is not None:
+            return self._shared(frames, x4.shape[1], x4.shape[2]).reshape(*lead, -1)
         flat = x.reshape(-1, x.shape[-2], x.shape[-1])  # [(...N), L, F]
         out, _ = self.rnn(flat)  # [(...N), L, H]
         return out[:, -1].reshape(*lead, -1)  # [..., N, H]
+
+    def _shared(self, frames: torch.Tensor, N: int, L: int) -> torch.Tensor:
+        """The last hidden state [B, N, H] of the N windows of L frames sliding over
+        ``frames [B, N+L-1, F]``; window n's step l reads frame n + l."""
+        r = self.rnn
+        g_in = F.linear(frames, r.weight_ih_l0, r.bias_ih_l0)  # [B, N+L-1, G*H]
+        h = c = None  # zeros, the initial state of every window
+        for step in range(L):
+            gi = g_in[:, step : step + N]  # [B, N, G*H]: frame n + step of window n
+            gh = r.bias_hh_l0 if h is None else F.linear(h, r.weight_hh_l0, r.bias_hh_l0)
+            if self.cell == "gru":  # gates r, z, n (torch's order)
+                i_r, i_z, i_n = gi.chunk(3, -1)
+                h_r, h_z, h_n = gh.chunk(3, -1)
+                reset = torch.sigmoid(h_r + i_r)
+                update = torch.sigmoid(h_z + i_z)
+                new = torch.tanh(i_n + h_n * reset)
+                h = new - new * update if h is None else (h - new) * update + new
+            else:  # gates i, f, g, o
+                i, f, g, o = (gh + gi).chunk(4, -1)
+                i, f, g, o = torch.sigmoid(i), torch.sigmoid(f), torch.tanh(g), torch.sigmoid(o)
+                c = i * g if c is None else f * c + i * g
+                h = o * torch.tanh(c)
+        return h  # [B, N, H]
 
 
 class LatentEncoder(nn.Module):
