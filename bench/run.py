@@ -3,7 +3,8 @@
 Sections (each a function returning its part of ``bench.json``; ``--only`` picks some):
 
 * ``overhead``: ms per ARNP training step, batch 16, one thread: the library's Pyro step against
-  a plain-PyTorch step of the same modules with eq. 5 by hand (``bench/steps.py``), interleaved;
+  a plain-PyTorch step of the same modules with eq. 5 by hand (``bench/steps.py``), interleaved,
+  and against itself with the window encoder through ``nn.GRU`` over every window;
 * ``throughput``: training tasks per second of every trainable model (``fit``, batch 16);
 * ``latency``: one scenario, 100 samples of a 4 s horizon at 10 Hz, one thread, p50 / p99 over
   repeated calls; batched forecasts per second on ``--threads`` threads;
@@ -92,6 +93,10 @@ def overhead(a, tasks) -> dict:
         "data_ms_per_batch": data_ms,
         "ratio_svi_to_torch": med["pyro_svi"] / med["torch"],
         "ratio_loss_to_torch": med["pyro_loss"] / med["torch"],
+        # the window encoder's frames shared against nn.GRU over every window, block by block
+        "ratio_shared_frames_blocks": [
+            a / b for a, b in zip(blocks["pyro_loss"], blocks["pyro_loss_module_rnn"], strict=True)
+        ],
     }
 
 
@@ -525,6 +530,11 @@ def report(res: dict) -> list[str]:
         blocks = {k: [round(x, 1) for x in v] for k, v in o["blocks_ms"].items()}
         lines += [f"Per-block step times (ms): {json.dumps(blocks)}; building one batch of 16 "
                   f"tasks: {o['data_ms_per_batch']:.1f} ms.", ""]  # fmt: skip
+        r = o.get("ratio_shared_frames_blocks")
+        if r:
+            lines += [f"fit's step with the window encoder's frames shared / through `nn.GRU` "
+                      f"over every window, block by block: median {statistics.median(r):.3f} "
+                      f"({min(r):.3f}-{max(r):.3f}).", ""]  # fmt: skip
     if res.get("throughput"):
         rows = [[n, v["parameters"], v["tasks_per_s"], v["ms_per_step"]]
                 for n, v in res["throughput"].items()]  # fmt: skip

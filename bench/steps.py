@@ -1,12 +1,14 @@
 """Training steps of one ARNP timed side by side: the library's Pyro step against plain PyTorch.
 
-Three ways to take the same step (the same modules, batch, optimiser and eq. 5):
+Four ways to take the same step (the same modules, batch, optimiser and eq. 5):
 
 * ``pyro_svi``: ``pyro.infer.SVI.step`` with :class:`PerPointELBO` (``Trace_ELBO``) and Pyro's
   ``ClippedAdam`` (one optimiser per parameter, every parameter registered each step);
 * ``pyro_loss``: ``Trace_ELBO().differentiable_loss`` inside a torch loop with the same
   ``ClippedAdam`` as a torch optimiser, no parameter registered with the param store: the step
   that :func:`arnp_pyro.inference.fit` takes;
+* ``pyro_loss_module_rnn``: ``pyro_loss`` with the window encoder Φ through ``nn.GRU`` over
+  every window (``share_frames = False``), not one input projection per frame;
 * ``torch``: eq. 5 written by hand with ``torch.distributions`` (``z ~ q(z | s_T)`` by
   reparameterisation, the Gaussian log-likelihood of the valid targets, the Monte-Carlo KL
   ``log q(z | s_T) - log q(z | s_C)`` at that z), the same optimiser.
@@ -33,7 +35,7 @@ from arnp_pyro.models import build
 
 __all__ = ["VARIANTS", "prepared_batches", "time_steps", "torch_eq5_loss"]
 
-VARIANTS = ("pyro_svi", "pyro_loss", "torch")
+VARIANTS = ("pyro_svi", "pyro_loss", "pyro_loss_module_rnn", "torch")
 LR = 1e-3
 
 
@@ -64,6 +66,7 @@ def _stepper(variant: str, norm, batches, model_config: dict, seed: int):
     model = build("arnp", model_config, seed=seed)
     model.normalizer = norm
     model.train()
+    model.phi.share_frames = variant != "pyro_loss_module_rnn"
     it = {"i": 0}
 
     def next_batch():

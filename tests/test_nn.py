@@ -177,3 +177,17 @@ def test_task_windows_slide_so_the_encoder_shares_their_frames(small_sim, protoc
     frames = sliding_frames(x)
     assert frames is not None
     assert torch.equal(_sliding(frames, x.shape[2]), x)
+
+
+def test_window_encoder_without_shared_frames_runs_the_module(monkeypatch):
+    # the benchmark's comparison (bench/steps.py, pyro_loss_module_rnn) switches the sharing off
+    x = _sliding(torch.randn(2, 8, 3), 4)
+    enc = WindowEncoder(3, 4, "gru")
+    calls = []
+    forward = enc.rnn.forward
+    monkeypatch.setattr(enc.rnn, "forward", lambda *a: calls.append(1) or forward(*a))
+    enc(x)
+    assert not calls
+    enc.share_frames = False
+    torch.testing.assert_close(enc(x), _rnn_last(enc, x), rtol=1e-5, atol=1e-6)
+    assert len(calls) == 2  # the encoder's call, then the reference's

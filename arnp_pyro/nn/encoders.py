@@ -45,7 +45,8 @@ class WindowEncoder(nn.Module):
     and windows that slide (:func:`sliding_frames`), the input projection ``W_ih x + b_ih`` is
     computed once per frame, not once per window and frame (N+L-1 rows for N*L), and the
     recurrence runs on those rows. It is torch's own CPU cell, operation for operation (the
-    same parameters, the same values); anything else goes through ``nn.GRU`` / ``nn.LSTM``.
+    same parameters, the same values); anything else goes through ``nn.GRU`` / ``nn.LSTM``, as
+    does everything when ``share_frames`` is set False (the benchmark's comparison).
     """
 
     def __init__(self, n_features: int, hidden: int = 64, cell: str = "gru", layers: int = 1):
@@ -56,12 +57,13 @@ class WindowEncoder(nn.Module):
         self.rnn = rnn(n_features, hidden, num_layers=layers, batch_first=True)
         self.cell = cell
         self.out_dim = hidden
+        self.share_frames = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-2]  # [..., N]
         x4 = x.reshape(-1, *x.shape[-3:])  # [B, N, L, F]
         frames = None
-        if self.rnn.num_layers == 1 and not x.requires_grad:
+        if self.share_frames and self.rnn.num_layers == 1 and not x.requires_grad:
             frames = sliding_frames(x4)  # [B, N+L-1, F]
         if frames is not None:
             return self._shared(frames, x4.shape[1], x4.shape[2]).reshape(*lead, -1)
