@@ -191,3 +191,15 @@ def test_window_encoder_without_shared_frames_runs_the_module(monkeypatch):
     enc.share_frames = False
     torch.testing.assert_close(enc(x), _rnn_last(enc, x), rtol=1e-5, atol=1e-6)
     assert len(calls) == 2  # the encoder's call, then the reference's
+
+
+def test_window_encoder_off_the_cpu_keeps_the_module(monkeypatch):
+    # the shared path was measured on the CPU only: elsewhere (cuDNN on CUDA; here `meta`
+    # tensors, which need no device) the module's own kernel runs
+    enc = WindowEncoder(3, 4, "gru").to("meta")
+    x = _sliding(torch.randn(2, 8, 3), 4).to("meta")
+    calls = []
+    forward = enc.rnn.forward
+    monkeypatch.setattr(enc.rnn, "forward", lambda *a: calls.append(1) or forward(*a))
+    assert enc(x).shape == (2, 5, 4) and enc(x).device.type == "meta"
+    assert len(calls) == 2

@@ -41,12 +41,13 @@ class WindowEncoder(nn.Module):
     Input ``x [..., N, L, F]`` (absent entries are 0 with a 0 presence flag), output
     ``h [..., N, H]``: the last hidden state of each window.
 
-    A task's windows overlap: its consecutive points' windows share L-1 frames. With one layer
-    and windows that slide (:func:`sliding_frames`), the input projection ``W_ih x + b_ih`` is
-    computed once per frame, not once per window and frame (N+L-1 rows for N*L), and the
-    recurrence runs on those rows. It is torch's own CPU cell, operation for operation (the
-    same parameters, the same values); anything else goes through ``nn.GRU`` / ``nn.LSTM``, as
-    does everything when ``share_frames`` is set False (the benchmark's comparison).
+    A task's windows overlap: its consecutive points' windows share L-1 frames. On the CPU,
+    with one layer and windows that slide (:func:`sliding_frames`), the input projection
+    ``W_ih x + b_ih`` is computed once per frame, not once per window and frame (N+L-1 rows for
+    N*L), and the recurrence runs on those rows. It is torch's own CPU cell, operation for
+    operation (the same parameters, the same values). Anything else goes through ``nn.GRU`` /
+    ``nn.LSTM``, as does everything when ``share_frames`` is set False (the benchmark's
+    comparison).
     """
 
     def __init__(self, n_features: int, hidden: int = 64, cell: str = "gru", layers: int = 1):
@@ -63,7 +64,10 @@ class WindowEncoder(nn.Module):
         lead = x.shape[:-2]  # [..., N]
         x4 = x.reshape(-1, *x.shape[-3:])  # [B, N, L, F]
         frames = None
-        if self.share_frames and self.rnn.num_layers == 1 and not x.requires_grad:
+        # on the CPU, where it was measured (docs/performance.md); elsewhere the module's own
+        # kernel (cuDNN's fused recurrence on CUDA) until the shared path is timed there
+        if (self.share_frames and x.device.type == "cpu" and self.rnn.num_layers == 1
+                and not x.requires_grad):  # fmt: skip
             frames = sliding_frames(x4)  # [B, N+L-1, F]
         if frames is not None:
             return self._shared(frames, x4.shape[1], x4.shape[2]).reshape(*lead, -1)
