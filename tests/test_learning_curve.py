@@ -52,7 +52,7 @@ def test_the_curve_grows_over_sittings(tmp_path):
     assert list(big[:8]) == list(small)  # nested training sets
     # paired per seed: at the largest size, and at every size from one_seed_above (8) on
     got = {(r["size"], r["against"], r["seed"]) for r in doc["paired"]}
-    assert got == {(8, "blr", 0), (8, "blr", 1), (16, "blr", 0)}
+    assert got == {(n, m, s) for m in ("blr", "cv") for n, s in ((8, 0), (8, 1), (16, 0))}
     p = doc["paired"][-1]
     assert "all_3" in p and p["all_3"]["ci95"][0] <= p["all_3"]["ci95"][1]
     text = (tmp_path / "learning_curve.md").read_text()
@@ -91,18 +91,18 @@ def test_each_task_set_is_built_once_per_process(tmp_path, monkeypatch):
 
 
 def test_the_report_collects_each_runs_forecasts_once(tmp_path, monkeypatch):
-    """The paired comparisons against BLR and RKHS share ARNP's test forecasts: a report over
-    saved results collects each run's forecasts once."""
+    """The paired comparisons against every other model (here the three floors) share ARNP's
+    test forecasts: a report over saved results collects each run's forecasts once."""
     import arnp_pyro.experiments.learning_curve as lc
 
-    kw = {**KW, "models": ("arnp", "blr", "rkhs"), "seeds": (0,)}
+    kw = {**KW, "models": ("arnp", "blr", "rkhs", "cv"), "seeds": (0,)}
     lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
     seen = []
     real = lc.collect
     monkeypatch.setattr(lc, "collect", lambda model, *a: seen.append(model.name) or real(model, *a))
     doc = lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
-    assert {r["against"] for r in doc["paired"]} == {"blr", "rkhs"}
-    assert sorted(seen) == ["arnp", "blr", "rkhs"]
+    assert [r["against"] for r in doc["paired"]] == ["blr", "rkhs", "cv"]
+    assert sorted(seen) == ["arnp", "blr", "cv", "rkhs"]
 
 
 def test_a_curve_on_a_data_set_of_its_own(tmp_path, monkeypatch):

@@ -364,7 +364,8 @@ def _paired_at(cfg, out: Path, sets, size: int, against: str, seed: int, cache: 
 
 
 def _paired(cfg, out: Path, sets, results: list[dict]) -> list[dict]:
-    """:func:`_paired_at` against BLR and RKHS for every seed, at the largest size and at every
+    """:func:`_paired_at` against every other model of the curve (the floors and the other
+    learned models, in ``cfg.models``' order) for every seed, at the largest size and at every
     size above ``one_seed_above`` (the largest with several seeds first); each run's forecasts
     collected once."""
     done = {(d["job"]["model"], d["job"]["size"], d["job"]["seed"]) for d in results}
@@ -374,7 +375,7 @@ def _paired(cfg, out: Path, sets, results: list[dict]) -> list[dict]:
     keep = sorted({sizes[-1], *[n for n in sizes if n >= cfg.one_seed_above]})
     rows, cache = [], {}
     for n in keep:
-        for against in ("blr", "rkhs"):
+        for against in [m for m in cfg.models if m != "arnp"]:
             for s in cfg.seeds:
                 if ("arnp", n, s) in done and (against, n, s) in done:
                     r = _paired_at(cfg, out, sets, n, against, s, cache)
@@ -441,7 +442,7 @@ def write_curve_report(doc: dict, out: Path) -> None:
                          _cell(r["predict_s"], 1)])  # fmt: skip
     lines += markdown_table(header, rows)
     if doc.get("paired"):
-        lines += ["", "ARNP minus each floor, lateral RMSE paired over the test scenarios "
+        lines += ["", "ARNP minus each other model, lateral RMSE paired over the test scenarios "
                   "(the same model seed for both), 95 % interval:", ""]  # fmt: skip
         prow = [[r["size"], r["against"], r["seed"]]
                 + [diff_ci(r.get(g)) for g in ("crossing_3", "crossing_4", "all_3", "all_4")]
