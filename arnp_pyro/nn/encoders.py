@@ -56,7 +56,6 @@ class WindowEncoder(nn.Module):
             raise ValueError(f"cell must be 'gru' or 'lstm', got {cell!r}")
         rnn = nn.GRU if cell == "gru" else nn.LSTM
         self.rnn = rnn(n_features, hidden, num_layers=layers, batch_first=True)
-        self.cell = cell
         self.out_dim = hidden
         self.share_frames = True
 
@@ -84,7 +83,7 @@ class WindowEncoder(nn.Module):
         for step in range(L):
             gi = g_in[:, step : step + N]  # [B, N, G*H]: frame n + step of window n
             gh = r.bias_hh_l0 if h is None else F.linear(h, r.weight_hh_l0, r.bias_hh_l0)
-            if self.cell == "gru":  # gates r, z, n (torch's order)
+            if isinstance(r, nn.GRU):  # gates r, z, n (torch's order)
                 i_r, i_z, i_n = gi.chunk(3, -1)
                 h_r, h_z, h_n = gh.chunk(3, -1)
                 reset = torch.sigmoid(h_r + i_r)
