@@ -251,7 +251,7 @@ class NeuralProcessFamily(ForecastModel):
         """loc, scale [B, 1, dz] of q(z | s_T), from context and targets together (eq. 3-5):
         the targets alone where they already hold the context, so every point counts once."""
         if batch.targets_hold_context:
-            return self.latent_encoder(ht, batch.yt, batch.mask_t)  # [B, Nt, ...]
+            return self.latent_encoder(ht, batch.yt, batch.mask_t)  # [B, 1, dz]
         h_all = torch.cat([hc, ht], 1)  # [B, Nc+Nt, H]
         y_all = torch.cat([batch.yc, batch.yt], 1)  # [B, Nc+Nt, d]
         m_all = torch.cat([batch.mask_c, batch.mask_t], 1)  # [B, Nc+Nt]
