@@ -34,7 +34,7 @@ from pyro import poutine
 
 from .checkpoint import load_run as _load_run_parts
 from .evaluate import Forecasts, collect, spread_scaled
-from .metrics import pit_values
+from .metrics import mixture_icdf, pit_values
 from .recalibration import IsotonicCalibrator, fit_coverage_scaling, fit_variance_scaling
 
 __all__ = ["Forecaster", "load_run", "CALIBRATIONS", "fit_isotonic", "isotonic_draws"]
@@ -48,12 +48,6 @@ def load_run(run_dir, which: str = "best", device=None) -> Forecaster:
     checkpoint)."""
     model, task_config, run_config = _load_run_parts(run_dir, which, device)
     return Forecaster(model, task_config, run_config, Path(run_dir))
-
-
-def _mixture_cdf(loc, scale, y):
-    """CDF of the equal-weight Gaussian mixture [S, ...] at y [..., K] -> [..., K]."""
-    z = (y[None] - loc[..., None]) / scale[..., None]  # [S, ..., K]
-    return torch.special.ndtr(z).mean(0)
 
 
 def fit_isotonic(v: Forecasts) -> IsotonicCalibrator:
@@ -70,22 +64,17 @@ def fit_isotonic(v: Forecasts) -> IsotonicCalibrator:
 def isotonic_draws(f: Forecasts, iso: IsotonicCalibrator, seed: int = 0) -> Forecasts:
     """``f`` with its draws replaced by draws of the isotonically recalibrated predictive:
     per point, u ~ U(0, 1) is mapped through the inverse of the fitted map (key ``(j, a)``:
-    target frame, axis) and then through the inverse CDF of the mixture (by bisection). The
-    components are kept as they are (the recalibrated predictive is no Gaussian mixture)."""
+    target frame, axis) and then through the inverse CDF of the mixture
+    (:func:`~.metrics.mixture_icdf`). The components are kept as they are (the recalibrated
+    predictive is no Gaussian mixture)."""
     S, B, Nt, d = f.samples.shape
     gen = torch.Generator().manual_seed(seed)
     u = torch.rand(B, Nt, d, S, generator=gen, dtype=torch.float64)  # [B, Nt, d, S]
     for (j, a), (x, yv) in iso.maps.items():
         # the inverse of a non-decreasing map: interpolate with the axes swapped
         u[:, j, a] = torch.as_tensor(np.interp(u[:, j, a].numpy(), yv, x))
-    loc, scale = f.loc.double(), f.scale.double()  # [S, B, Nt, d]
-    lo = (loc - 10 * scale).amin(0)[..., None].expand(B, Nt, d, S).clone()
-    hi = (loc + 10 * scale).amax(0)[..., None].expand(B, Nt, d, S).clone()
-    for _ in range(50):  # bisection to 2^-50 of the bracket
-        mid = (lo + hi) / 2
-        below = _mixture_cdf(loc, scale, mid) < u
-        lo, hi = torch.where(below, mid, lo), torch.where(below, hi, mid)
-    draws = ((lo + hi) / 2).permute(3, 0, 1, 2).to(f.samples.dtype)  # [S, B, Nt, d]
+    draws = mixture_icdf(f.loc.double(), f.scale.double(), u)  # [B, Nt, d, S]
+    draws = draws.permute(3, 0, 1, 2).to(f.samples.dtype)  # [S, B, Nt, d]
     return replace(f, samples=draws)
 
 

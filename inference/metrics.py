@@ -15,6 +15,7 @@ from pyro.ops.stats import crps_empirical, energy_score_empirical
 
 __all__ = [
     "mixture_cdf",
+    "mixture_icdf",
     "mixture_quantile",
     "pit_values",
     "horizon_index",
@@ -31,25 +32,61 @@ AXES = ("lateral", "longitudinal")
 def mixture_cdf(loc, scale, y):
     """CDF of the equal-weight mixture at y, per axis: loc/scale [S, ...], y [...] -> [...]
     (the standard normal CDF, ``ndtr``, of each component's z-score, without building a
-    distribution object: the bisection of :func:`mixture_quantile` calls it 30 times)."""
+    distribution object)."""
     return torch.special.ndtr((y - loc) / scale).mean(0)
 
 
-def mixture_quantile(loc, scale, q: float, iters: int = 30):
-    """The q-quantile of the mixture per element, by bisection: [S, ...] -> [...].
+def mixture_icdf(loc, scale, u, max_iter: int = 100, chunk: int = 1 << 22):
+    """The inverse CDF of the equal-weight mixture at the levels ``u`` per element:
+    loc/scale [S, ...], u [..., K] -> [..., K] (``u`` clamped to [eps, 1 - eps] of its dtype).
 
-    It lies between the least and the greatest of the components' own q-quantiles (there the
-    mixture's CDF is at most and at least q), so the bisection starts from them: after 30
-    halvings the bracket is under 1e-9 of its width, below float32's resolution."""
-    zq = float(torch.distributions.Normal(0.0, 1.0).icdf(torch.tensor(q)))
-    comp = loc + zq * scale  # [S, ...] each component's q-quantile
-    lo, hi = comp.min(0).values, comp.max(0).values
-    for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        below = mixture_cdf(loc, scale, mid) < q
-        lo = torch.where(below, mid, lo)
-        hi = torch.where(below, hi, mid)
-    return 0.5 * (lo + hi)
+    The u-quantile lies between the least and the greatest of the components' own u-quantiles
+    (there the mixture's CDF is at most and at least u). From that bracket, safeguarded Newton
+    steps on F(x) - u with the mixture's density (Numerical Recipes' ``rtsafe``): a step that
+    leaves the bracket, or that does not at least halve the one before, is a bisection instead,
+    so it converges at least as fast as bisection and quadratically near the root. An element
+    stops where F(x) = u to rounding, or where its step or its bracket is below a few ulps of
+    ``x``. The elements are independent: they are solved in slices of the first batch axis of
+    about ``chunk`` [S, ..., K] values each, which stay in cache."""
+    if loc.dim() < 2:
+        return _icdf(loc, scale, u, max_iter)
+    rows = max(1, chunk // (loc[:, :1].numel() * u.shape[-1]))  # rows of the first batch axis
+    return torch.cat([_icdf(loc[:, i : i + rows], scale[:, i : i + rows], u[i : i + rows],
+                            max_iter) for i in range(0, loc.shape[1], rows)])  # fmt: skip
+
+
+def _icdf(loc, scale, u, max_iter: int):
+    """:func:`mixture_icdf` of one slice."""
+    eps = torch.finfo(u.dtype).eps
+    u = u.clamp(eps, 1 - eps)
+    loc, scale = loc[..., None], scale[..., None]  # [S, ..., 1]
+    comp = loc + torch.special.ndtri(u)[None] * scale  # [S, ..., K] each component's quantile
+    lo, hi = comp.amin(0), comp.amax(0)  # [..., K]
+    x = 0.5 * (lo + hi)
+    dx_old = hi - lo
+    tol = 4 * eps * (x.abs() + scale.amin(0))
+    done = torch.zeros_like(x, dtype=torch.bool)  # converged elements stay where they are
+    for _ in range(max_iter):
+        z = (x[None] - loc) / scale  # [S, ..., K]
+        g = torch.special.ndtr(z).mean(0) - u  # F(x) - u
+        dens = (torch.exp(-0.5 * z * z) / scale).mean(0) / math.sqrt(2 * math.pi)
+        done = done | (g.abs() <= 2 * eps)  # F(x) = u to its rounding
+        below = g < 0
+        lo, hi = torch.where(below, x, lo), torch.where(below, hi, x)
+        newton = x - g / dens
+        ok = (newton >= lo) & (newton <= hi) & (2 * g.abs() <= dx_old * dens)
+        x_new = torch.where(done, x, torch.where(ok, newton, 0.5 * (lo + hi)))
+        dx_old, x = (x_new - x).abs(), x_new
+        done = done | (dx_old <= tol) | (hi - lo <= tol)
+        if bool(done.all()):
+            break
+    return x
+
+
+def mixture_quantile(loc, scale, q: float):
+    """The q-quantile of the mixture per element (:func:`mixture_icdf`): [S, ...] -> [...]."""
+    u = torch.full((*loc.shape[1:], 1), q, dtype=loc.dtype, device=loc.device)
+    return mixture_icdf(loc, scale, u)[..., 0]
 
 
 def pit_values(loc, scale, y):

@@ -10,6 +10,7 @@ from scipy import stats
 from arnp_pyro.inference.diagnostics import interval_summary, plot_pit_ecdf, to_datatree
 from arnp_pyro.inference.metrics import (
     horizon_metrics,
+    mixture_icdf,
     mixture_quantile,
     pit_values,
     quantile_calibration_error,
@@ -116,6 +117,48 @@ def test_mixture_quantile_and_trajectory_metrics():
     t = trajectory_metrics(loc, scale, loc + 0.0, y, mask)
     assert t["ade"] == pytest.approx(0.0, abs=1e-6) and t["fde"] == pytest.approx(0.0, abs=1e-6)
     assert t["n_points"] == 13
+
+
+def _mixtures(spread, seed=0, shape=(6, 5, 2), S=16, K=8):
+    """loc/scale [S, *shape] of equal-weight mixtures and levels u [*shape, K] (float64)."""
+    g = torch.Generator().manual_seed(seed)
+    loc = torch.randn(S, *shape, generator=g, dtype=torch.float64) * spread
+    scale = torch.rand(S, *shape, generator=g, dtype=torch.float64) * 0.9 + 0.1
+    return loc, scale, torch.rand(*shape, K, generator=g, dtype=torch.float64)
+
+
+def _scipy_cdf(loc, scale, x):
+    """The mixture's CDF at x [..., K] by scipy: loc/scale [S, ...]."""
+    return stats.norm.cdf(x.numpy()[None], loc.numpy()[..., None], scale.numpy()[..., None]).mean(0)
+
+
+def test_mixture_icdf_inverts_the_cdf_against_scipy():
+    # one component: its own quantile
+    loc, scale, u = _mixtures(3.0, S=1)
+    x = mixture_icdf(loc, scale, u)
+    exact = stats.norm.ppf(u.numpy(), loc[0].numpy()[..., None], scale[0].numpy()[..., None])
+    assert np.allclose(x.numpy(), exact, atol=1e-10, rtol=0)
+    # separated components (flat stretches between modes, where unguarded Newton steps cycle:
+    # 5e-2 off after 30), with levels at 0 and 1 (clamped to eps: finite); within 30 steps,
+    # where halving the bracket alone would need about 50
+    loc, scale, u = _mixtures(6.0, seed=1, shape=(60, 5, 2))
+    u[0, 0, 0, :2] = torch.tensor([0.0, 1.0], dtype=u.dtype)
+    x = mixture_icdf(loc, scale, u, max_iter=30)
+    assert torch.isfinite(x).all()
+    eps = torch.finfo(u.dtype).eps
+    assert np.allclose(_scipy_cdf(loc, scale, x), u.clamp(eps, 1 - eps).numpy(), atol=1e-12)
+
+
+def test_mixture_icdf_converges_in_newton_steps_and_per_slice():
+    # near-Gaussian mixtures (as trained models give): a few Newton steps reach rounding,
+    # where 8 halvings of the bracket (or elements wandering off once converged) would not
+    loc, scale, u = _mixtures(0.3, seed=2, shape=(40, 10, 2), S=32, K=16)
+    x = mixture_icdf(loc, scale, u, max_iter=8)
+    assert np.abs(_scipy_cdf(loc, scale, x) - u.numpy()).max() < 1e-12
+    # slices of the first batch axis give the same numbers as one piece
+    whole = mixture_icdf(loc, scale, u, chunk=1 << 30)
+    sliced = mixture_icdf(loc, scale, u, chunk=3 * 32 * 10 * 2 * 16)  # 3 rows a slice: 14
+    assert torch.equal(whole, sliced)
 
 
 def test_pav_is_the_isotonic_least_squares_fit():
