@@ -42,6 +42,9 @@ from arnp_pyro.plotting import plot_curve
 torch.set_num_threads(int(os.environ.get("ARNP_THREADS", "2")))  # tests: one per worker
 SMALL = os.environ.get("ARNP_NOTEBOOK_SMALL") == "1"
 N_SCENARIOS, STEPS, N_NEW, FT_STEPS = (40, 150, 5, 60) if SMALL else (300, 2000, 10, 300)
+# the small setting also narrows ARNP's networks (the paper's sizes otherwise)
+NET = {"rnn_hidden": 16, "hidden": [32, 32], "decoder_hidden": [32], "latent_dim": 8,
+       "n_heads": 2} if SMALL else None  # fmt: skip
 root = os.environ.get("ARNP_DATA")
 REAL = Path(root) / "ngsim_i80_lane_change_kinematics" if root else None
 REAL = REAL if REAL is not None and (REAL / "leftlc_i80.csv").exists() else None
@@ -50,7 +53,7 @@ tc = TaskConfig(protocol="causal", eval_t0_step_s=1.0)
 # %%
 data = simulate(n_scenarios=N_SCENARIOS, seed=0).with_split(seed=0)
 tasks = {s: TaskSet(data.split(s), tc) for s in ("train", "val", "test")}
-models = {name: build(name, seed=0) for name in ("arnp", "cv")}
+models = {"arnp": build("arnp", NET, seed=0), "cv": build("cv", seed=0)}
 for m in models.values():
     fit(m, tasks["train"], tasks["val"], FitConfig(steps=STEPS, val_every=50, seed=0),
         progress=False)
@@ -91,7 +94,7 @@ def score(m):
 finetuned = copy.deepcopy(models["arnp"])  # keeps the I-80 normaliser and weights
 fit(finetuned, new_train, new_val, FitConfig(steps=FT_STEPS, lr=3e-4, val_every=20, seed=0),
     progress=False)
-scratch = build("arnp", seed=0)
+scratch = build("arnp", NET, seed=0)
 fit(scratch, new_train, new_val, FitConfig(steps=FT_STEPS, val_every=20, seed=0), progress=False)
 site = {"zero-shot (I-80 only)": score(models["arnp"]), "fine-tuned": score(finetuned),
         "US-101 scenarios alone": score(scratch), "cv": score(models["cv"])}
@@ -114,7 +117,7 @@ else:
     real = read_kinematics_folder(REAL).with_split(seed=0)
     s2r = sim_to_real(real, "sim2real_out", "arnp", n_sim=N_SCENARIOS, steps=STEPS,
                       finetune_steps=FT_STEPS, sizes=(0, 5, 20) if SMALL else (0, 5, 10, 25, 50),
-                      num_samples=16, eval_t0_step_s=1.0)  # fmt: skip
+                      num_samples=16, eval_t0_step_s=1.0, model_config=NET)  # fmt: skip
     real_curves = {
         v: ([max(int(n), 1) for n, row in s2r["curves"].items() if v in row],
             [row[v]["lateral_rmse"]["3"] for row in s2r["curves"].values() if v in row])
@@ -138,8 +141,9 @@ if real_curves is not None:
     assert all(torch.isfinite(torch.tensor(ys)).all() for _, ys in real_curves.values())
     rows = s2r["curves"]
     # the simulator's model on real context beats a model learned from 5 real scenarios alone
-    # (small setting: 0.87 against 1.31 m), and fine-tuning on 20 lowers its real NLL (2.28 to
-    # 1.79); measured, not assumed: the zero-shot NLL is still worse than constant velocity's
+    # (small setting, 41a17e9: 0.945 against 1.043 m), and fine-tuning on 20 lowers its real NLL
+    # (3.01 to 2.34); measured, not assumed: the zero-shot NLL is still worse than constant
+    # velocity's
     assert rows["5"]["sim"]["lateral_rmse"]["3"] < rows["5"]["real-only"]["lateral_rmse"]["3"]
     last = rows[str(max(int(n) for n in rows))]
     assert last["sim+finetune"]["nll_per_point"] < last["sim"]["nll_per_point"]

@@ -75,12 +75,19 @@ def _log(run: Path) -> list[dict]:
     return [{k: v for k, v in json.loads(x).items() if k != "seconds"} for x in lines]
 
 
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The run that no signal cuts (the same for either signal)."""
+    full = tmp_path_factory.mktemp("uninterrupted") / "full"
+    assert _run(_train_args(full)).returncode == 0
+    return full
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_saves_and_resume_gives_the_uninterrupted_run(tmp_path, sig):
+def test_a_signal_saves_and_resume_gives_the_uninterrupted_run(tmp_path, sig, uninterrupted):
     from arnp_pyro.inference.checkpoint import load_checkpoint
 
-    full = tmp_path / "full"
-    assert _run(_train_args(full)).returncode == 0
+    full = uninterrupted
     cut = tmp_path / "cut"
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     p = subprocess.Popen(_train_args(cut), stderr=subprocess.PIPE, text=True, env=env)
