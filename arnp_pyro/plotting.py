@@ -268,8 +268,18 @@ def plot_error_by_phase(rows: dict, path, title: str | None = None):
     models = list(dict.fromkeys(m for v in rows.values() for d in v.values() for m in d))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     colour = {m: colours[i % len(colours)] for i, m in enumerate(models)}
-    fig, axes = plt.subplots(len(rows), len(groups), figsize=(3.0 * len(groups), 2.8 * len(rows)),
-                             sharex=True, sharey="row", squeeze=False)  # fmt: skip
+    # margins in inches, as the fan charts': the y label and ticks, the column titles (and the
+    # title), the x ticks and label, and below them the legend in as many columns as the width
+    # holds (about 1.1 in an entry); panels 2.6 x 2.2 in with 0.25 in between
+    pw, ph, gap, left, right = 2.6, 2.2, 0.25, 0.8, 0.15
+    W = left + right + len(groups) * pw + (len(groups) - 1) * gap
+    ncol = max(1, min(len(models), int(W / 1.1)))
+    top, bottom = (0.8 if title else 0.35), 0.65 + 0.2 * -(-len(models) // ncol)
+    H = top + bottom + len(rows) * ph + (len(rows) - 1) * gap
+    fig, axes = plt.subplots(len(rows), len(groups), figsize=(W, H), sharex=True, sharey="row",
+                             squeeze=False)  # fmt: skip
+    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
+                        wspace=gap / pw, hspace=gap / ph)  # fmt: skip
     for r, (ylabel, by_group) in enumerate(rows.items()):
         for c, g in enumerate(groups):
             ax = axes[r][c]
@@ -285,11 +295,10 @@ def plot_error_by_phase(rows: dict, path, title: str | None = None):
                 ax.set_xlabel("horizon (s)", fontsize=8)
             ax.tick_params(labelsize=7)
     handles = [plt.Line2D([], [], color=colour[m], marker="o", ms=3) for m in models]
-    fig.legend(handles, models, loc="lower center", ncol=min(len(models), 8), fontsize=7)
+    fig.legend(handles, models, loc="lower center", ncol=ncol, fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.94 if title else 1))
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120)  # fixed margins: no tight_layout measuring every panel's texts
     plt.close(fig)
 
 

@@ -13,6 +13,8 @@ from arnp_pyro.data.tasks import Batch
 from arnp_pyro.inference.evaluate import Forecasts
 from arnp_pyro.inference.figures import fan_indices, fan_series, phase_curves
 
+GROUP_ORDER = ("all", "crossing", "before", "after", "keep")  # plot_error_by_phase columns
+
 
 def _forecasts(loc, scale, kinds, t0s, scenarios, mask=None):
     S, B, Nt, _ = loc.shape
@@ -97,10 +99,29 @@ def test_fan_chart_panels_labels_title_and_legend_do_not_overlap(tmp_path, monke
     """The fan charts' fixed margins leave room for the row labels (two lines), the widest
     tick labels the data give (-40), the column titles, the title and the legend: no panel's
     drawn extent meets another's, the title's or the legend's, and all lie inside the figure."""
-    import matplotlib.figure
     import numpy as np
 
     from arnp_pyro.plotting import plot_fan_charts
+
+    seen = _layout_spy(monkeypatch)
+    t, th = np.linspace(0.1, 4, 40), np.linspace(-3, 0, 30)
+    rows, cols = shape
+
+    def series(k):
+        bands = {0.9: (-t / 2 - 10 * k, t / 2), 0.5: (-t / 4, t / 4)}
+        return {"t_hist": th, "hist": 0 * th - k, "t": t, "truth": t / 10 - 3.5 * k,
+                "median": t / 20, "bands": bands}  # fmt: skip
+
+    grid = {f"t0 = -{r} s\n(crossing)": {f"model{c}": series(r * 4) for c in range(cols)}
+            for r in range(rows)}  # fmt: skip
+    plot_fan_charts(grid, tmp_path / "f.png", title="causal: lateral forecasts, 90 % and 50 %")
+    _assert_apart(seen, rows * cols)
+
+
+def _layout_spy(monkeypatch) -> dict:
+    """What the next savefig draws: each panel's drawn extent, the title's and the legend's,
+    and the figure's box."""
+    import matplotlib.figure
 
     seen = {}
     save = matplotlib.figure.Figure.savefig
@@ -114,24 +135,41 @@ def test_fan_chart_panels_labels_title_and_legend_do_not_overlap(tmp_path, monke
         return save(fig, *a, **k)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
-    t, th = np.linspace(0.1, 4, 40), np.linspace(-3, 0, 30)
-    rows, cols = shape
+    return seen
 
-    def series(k):
-        bands = {0.9: (-t / 2 - 10 * k, t / 2), 0.5: (-t / 4, t / 4)}
-        return {"t_hist": th, "hist": 0 * th - k, "t": t, "truth": t / 10 - 3.5 * k,
-                "median": t / 20, "bands": bands}  # fmt: skip
 
-    grid = {f"t0 = -{r} s\n(crossing)": {f"model{c}": series(r * 4) for c in range(cols)}
-            for r in range(rows)}  # fmt: skip
-    plot_fan_charts(grid, tmp_path / "f.png", title="causal: lateral forecasts, 90 % and 50 %")
+def _assert_apart(seen: dict, n_panels: int) -> None:
+    """Every panel, the title and the legend inside the figure; no two of them meet."""
     fg, panels = seen["figure"], seen["panels"]
-    assert len(panels) == rows * cols
-    for i, a in enumerate(panels):
+    assert len(panels) == n_panels
+    for a in panels + seen["others"]:
         assert fg.x0 <= a.x0 and a.x1 <= fg.x1 and fg.y0 <= a.y0 and a.y1 <= fg.y1, (a, fg)
+    for i, a in enumerate(panels):
         assert not any(a.overlaps(o) for o in seen["others"]), a
         for b in panels[i + 1 :]:
             assert not a.overlaps(b), (a, b)
+    assert not seen["others"][0].overlaps(seen["others"][1])
+
+
+@pytest.mark.parametrize(
+    ("groups", "n_models"), [(("all",), 9), (GROUP_ORDER, 9), (GROUP_ORDER, 1)]
+)
+def test_error_by_phase_panels_labels_title_and_legend_do_not_overlap(
+    tmp_path, monkeypatch, groups, n_models
+):
+    """plot_error_by_phase's fixed margins (no tight_layout) leave room for the y labels, the
+    widest tick labels (-12.5), the column titles, the title and a legend of up to nine models
+    in as many rows as it needs."""
+    from arnp_pyro.plotting import plot_error_by_phase
+
+    seen = _layout_spy(monkeypatch)
+    hs = [0.5 * i for i in range(1, 9)]
+    models = [f"model{i}" for i in range(n_models)]
+    metrics = (("lateral RMSE (m)", 0.0), ("lateral NLL (nats)", -12.5))
+    rows = {label: {g: {m: {h: lo + (i + 1) * h for h in hs} for i, m in enumerate(models)}
+                    for g in groups} for label, lo in metrics}  # fmt: skip
+    plot_error_by_phase(rows, tmp_path / "e.png", title="lateral error by phase (causal)")
+    _assert_apart(seen, 2 * len(groups))
 
 
 @pytest.mark.parametrize("n_models", [1, 3])
