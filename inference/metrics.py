@@ -50,7 +50,10 @@ def mixture_icdf(loc, scale, u, max_iter: int = 100, chunk: int = 1 << 22):
     about ``chunk`` [S, ..., K] values each, which stay in cache."""
     if loc.dim() < 2:
         return _icdf(loc, scale, u, max_iter)
-    rows = max(1, chunk // (loc[:, :1].numel() * u.shape[-1]))  # rows of the first batch axis
+    per_row = loc.shape[0] * math.prod(loc.shape[2:]) * u.shape[-1]  # [S, 1, ..., K] values
+    rows = max(1, chunk // max(1, per_row))  # rows of the first batch axis in a slice
+    if loc.shape[1] <= rows:
+        return _icdf(loc, scale, u, max_iter)
     return torch.cat([_icdf(loc[:, i : i + rows], scale[:, i : i + rows], u[i : i + rows],
                             max_iter) for i in range(0, loc.shape[1], rows)])  # fmt: skip
 

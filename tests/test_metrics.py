@@ -159,6 +159,12 @@ def test_mixture_icdf_converges_in_newton_steps_and_per_slice():
     whole = mixture_icdf(loc, scale, u, chunk=1 << 30)
     sliced = mixture_icdf(loc, scale, u, chunk=3 * 32 * 10 * 2 * 16)  # 3 rows a slice: 14
     assert torch.equal(whole, sliced)
+    empty = torch.zeros(4, 0, 3, dtype=torch.float64)  # no forecasts: nothing to solve
+    assert mixture_icdf(empty, empty + 1, torch.rand(0, 3, 5, dtype=torch.float64)).shape == (
+        0,
+        3,
+        5,
+    )
 
 
 def test_pav_is_the_isotonic_least_squares_fit():
