@@ -207,6 +207,27 @@ def plot_fan_chart(history, truth, mean, std, path, title=""):
     plt.close(fig)
 
 
+def _fixed_grid(
+    plt, nrows: int, ncols: int, panel: tuple, sides: tuple, entries: int, entry_in: float, title
+):
+    """A figure of ``nrows`` x ``ncols`` panels sharing x and each row's y, laid out in inches
+    up front (no tight_layout measuring every panel's texts): ``panel`` (width, height, gap),
+    ``sides`` (left for the y labels and ticks, right); on top the column titles (and the
+    title), below the x ticks and label and then a legend of ``entries`` in as many columns as
+    the width holds at ``entry_in`` inches an entry. Returns the figure, the axes and the
+    legend's columns."""
+    (pw, ph, gap), (left, right) = panel, sides
+    W = left + right + ncols * pw + (ncols - 1) * gap
+    ncol = max(1, min(entries, int(W / entry_in)))
+    top, bottom = (0.8 if title else 0.35), 0.65 + 0.2 * -(-entries // ncol)
+    H = top + bottom + nrows * ph + (nrows - 1) * gap
+    fig, axes = plt.subplots(nrows, ncols, figsize=(W, H), sharex=True, sharey="row",
+                             squeeze=False)  # fmt: skip
+    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
+                        wspace=gap / pw, hspace=gap / ph)  # fmt: skip
+    return fig, axes, ncol
+
+
 def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = None):
     """Lateral offset against time, ``grid``: row label -> model -> series (``t_hist``, ``hist``,
     ``t``, ``truth``, ``median``, ``bands``: level -> (lo, hi)); one row per forecast, one column
@@ -214,19 +235,10 @@ def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = Non
     plt = _plt()
     rows = list(grid)
     models = list(dict.fromkeys(m for r in grid.values() for m in r))
-    # margins in inches: the row labels and y ticks, the column titles (and the title), the x
-    # ticks and label, and below them the legend, in as many columns as the width holds (about
-    # 1.3 in an entry at this size); panels 2.3 x 2.0 in with 0.2 in between
-    pw, ph, gap, left, right = 2.3, 2.0, 0.2, 0.85, 0.15
-    W = left + right + len(models) * pw + (len(models) - 1) * gap
-    entries = len(levels) + 3  # the bands, observed, ground truth, predictive median
-    ncol = max(1, min(entries, int(W / 1.3)))
-    top, bottom = (0.8 if title else 0.35), 0.65 + 0.2 * -(-entries // ncol)
-    H = top + bottom + len(rows) * ph + (len(rows) - 1) * gap
-    fig, axes = plt.subplots(len(rows), len(models), figsize=(W, H), sharex=True, sharey="row",
-                             squeeze=False)  # fmt: skip
-    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
-                        wspace=gap / pw, hspace=gap / ph)  # fmt: skip
+    # panels 2.3 x 2.0 in with 0.2 in between, the row labels (two lines) left of them; legend
+    # entries of about 1.3 in: the bands, observed, ground truth, predictive median
+    fig, axes, ncol = _fixed_grid(plt, len(rows), len(models), (2.3, 2.0, 0.2), (0.85, 0.15),
+                                  len(levels) + 3, 1.3, title)  # fmt: skip
     for r, label in enumerate(rows):
         for c, m in enumerate(models):
             ax = axes[r][c]
@@ -268,18 +280,9 @@ def plot_error_by_phase(rows: dict, path, title: str | None = None):
     models = list(dict.fromkeys(m for v in rows.values() for d in v.values() for m in d))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     colour = {m: colours[i % len(colours)] for i, m in enumerate(models)}
-    # margins in inches, as the fan charts': the y label and ticks, the column titles (and the
-    # title), the x ticks and label, and below them the legend in as many columns as the width
-    # holds (about 1.1 in an entry); panels 2.6 x 2.2 in with 0.25 in between
-    pw, ph, gap, left, right = 2.6, 2.2, 0.25, 0.8, 0.15
-    W = left + right + len(groups) * pw + (len(groups) - 1) * gap
-    ncol = max(1, min(len(models), int(W / 1.1)))
-    top, bottom = (0.8 if title else 0.35), 0.65 + 0.2 * -(-len(models) // ncol)
-    H = top + bottom + len(rows) * ph + (len(rows) - 1) * gap
-    fig, axes = plt.subplots(len(rows), len(groups), figsize=(W, H), sharex=True, sharey="row",
-                             squeeze=False)  # fmt: skip
-    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
-                        wspace=gap / pw, hspace=gap / ph)  # fmt: skip
+    # panels 2.6 x 2.2 in with 0.25 in between; legend entries (model names) of about 1.1 in
+    fig, axes, ncol = _fixed_grid(plt, len(rows), len(groups), (2.6, 2.2, 0.25), (0.8, 0.15),
+                                  len(models), 1.1, title)  # fmt: skip
     for r, (ylabel, by_group) in enumerate(rows.items()):
         for c, g in enumerate(groups):
             ax = axes[r][c]
