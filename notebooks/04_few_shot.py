@@ -141,7 +141,7 @@ if real_curves is not None:
     assert all(torch.isfinite(torch.tensor(ys)).all() for _, ys in real_curves.values())
     rows = s2r["curves"]
     # the simulator's model on real context beats a model learned from 5 real scenarios alone
-    # (small setting, 41a17e9: 0.945 against 1.043 m), and fine-tuning on 20 lowers its real NLL
+    # (small setting, 60c8beb: 0.945 against 1.043 m), and fine-tuning on 20 lowers its real NLL
     # (3.01 to 2.34); measured, not assumed: the zero-shot NLL is still worse than constant
     # velocity's
     assert rows["5"]["sim"]["lateral_rmse"]["3"] < rows["5"]["real-only"]["lateral_rmse"]["3"]
