@@ -431,17 +431,27 @@ def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title
     models = list(dict.fromkeys(m for d in samples_by_outcome.values() for m in d))
     ncols = max(1, min(ncols, len(models)))
     nrows = -(-len(models) // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.4 * ncols, 2.9 * nrows), sharex=True,
-                             sharey=True, squeeze=False)  # fmt: skip
+    # laid out in inches up front (no tight_layout measuring every panel's texts): panels
+    # 3.0 x 2.2 in with a title above each, the y label and ticks left of them, each column's
+    # x ticks and label under its lowest panel (where the last row is short, above the empty
+    # places of that row) and the legend of the outcomes at the bottom
+    pw, ph, gap_w, gap_h = 3.0, 2.2, 0.2, 0.35
+    left, right, top, bottom = 0.75, 0.15, 0.8 if title else 0.35, 1.05
+    W = left + right + ncols * pw + (ncols - 1) * gap_w
+    H = top + bottom + nrows * ph + (nrows - 1) * gap_h
+    fig, axes = plt.subplots(nrows, ncols, figsize=(W, H), sharex=True, sharey=True, squeeze=False)
+    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
+                        wspace=gap_w / pw, hspace=gap_h / ph)  # fmt: skip
     colour = {"left": "tab:red", "right": "tab:green", "keep": "tab:grey"}
     for ax, m in zip(axes.flat, models, strict=False):
         for outcome in ("left", "keep", "right"):
             d = samples_by_outcome.get(outcome, {})
             if m in d and len(d[m]):
                 ax.hist(np.asarray(d[m]), bins=40, range=(-5, 5), density=True, alpha=0.45,
-                        color=colour[outcome], label=outcome)  # fmt: skip
+                        color=colour[outcome], label=outcome, histtype="stepfilled")  # fmt: skip
         ax.set_title(m, fontsize=9)
         ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
     for ax in axes.flat[len(models) :]:
         ax.axis("off")
     for c in range(ncols):  # the x axis under the lowest panel of each column
@@ -450,9 +460,14 @@ def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title
         axes[r][c].set_xlabel(f"lateral offset {horizon_label} (m)", fontsize=8)
     for ax in axes[:, 0]:
         ax.set_ylabel("predictive density", fontsize=8)
-    axes[0][0].legend(fontsize=7, title="true outcome", title_fontsize=7)
+    handles = {}  # every outcome drawn in some panel, once
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    order = [o for o in ("left", "keep", "right") if o in handles]
+    fig.legend([handles[o] for o in order], order, loc="lower center", ncol=3, fontsize=7,
+               title="true outcome", title_fontsize=7)  # fmt: skip
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120)  # fixed margins: no tight_layout
     plt.close(fig)

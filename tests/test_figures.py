@@ -198,3 +198,23 @@ def test_fan_chart_legend_fits_inside_the_figure(tmp_path, monkeypatch, n_models
     plot_fan_charts({"t0 = -1 s": {f"m{i}": s for i in range(n_models)}}, tmp_path / "f.png")
     lg, fg = seen["legend"], seen["figure"]
     assert fg.x0 <= lg.x0 and lg.x1 <= fg.x1 and fg.y0 <= lg.y0, (lg, fg)
+
+
+@pytest.mark.parametrize(("n_models", "ncols"), [(1, 4), (4, 4), (9, 4), (9, 3)])
+def test_intent_panels_labels_title_and_legend_do_not_overlap(
+    tmp_path, monkeypatch, n_models, ncols
+):
+    """plot_intent's fixed margins (no tight_layout) leave room for the y labels, each column's
+    x ticks and label under its lowest panel (also where the last row is short), the panel
+    titles, the title and the legend of the outcomes."""
+    import numpy as np
+
+    from arnp_pyro.plotting import plot_intent
+
+    seen = _layout_spy(monkeypatch)
+    rng = np.random.default_rng(0)
+    d = {o: {f"model{i}": rng.normal(size=200) for i in range(n_models)}
+         for o in ("left", "keep", "right")}  # fmt: skip
+    title = "predictive samples 3 s ahead from t0 = -2 s (causal)"
+    plot_intent(d, tmp_path / "i.png", title=title, ncols=ncols)
+    _assert_apart(seen, n_models)
