@@ -59,7 +59,7 @@ def test_reproduce_tiny(tmp_path):
     assert "Table I layout" in report and "| arnp | mu |" in report
     assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
     stages = m["stage_seconds"]  # where the wall time went, each step named
-    assert set(stages) >= {"data", "train_and_evaluate", "figures_and_paired"}
+    assert set(stages) >= {"data", "train_and_evaluate", "figures_and_paired", "few_shot"}
     assert sum(stages.values()) <= m["seconds"] + 0.5 and "train and evaluate" in report
     assert report.index("**Protocol `causal`**") < report.index("**Protocol `paper`**")
     pb = on_disk["protocols"]["causal"]["paired_bootstrap"]
@@ -74,8 +74,6 @@ def test_reproduce_tiny(tmp_path):
     figs = list((tmp_path / "out" / "figures").glob("*.png"))
     assert any("pit_ecdf_arnp" in f.name for f in figs) and len(figs) >= 8
     for protocol in ("causal", "paper"):
-        for model in ("arnp", "cv"):  # drawn in each model's job, listed by the main process
-            assert f"{protocol}_pit_ecdf_{model}.png" in m["figures"][protocol]
         for name in ("error_by_phase", "fan_charts_time"):
             assert f"{protocol}_{name}.png" in m["figures"][protocol]
             assert (tmp_path / "out" / "figures" / f"{protocol}_{name}.png").stat().st_size > 5_000

@@ -80,9 +80,7 @@ __all__ = [
     "data_efficiency_experiment",
     "efficiency_jobs",
     "efficiency_results",
-    "few_shot_curve",
-    "few_shot_results",
-    "pit_figure_names",
+    "few_shot_experiment",
     "sim2real_experiment",
     "write_report",
     "evaluate_runs",
@@ -317,15 +315,11 @@ def _data_key(cfg: ReproduceConfig, out: Path) -> tuple:
 
 
 def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads: int,
-             normalizer=None, few_shot: bool = False,
-             sset: ScenarioSet | None = None) -> dict:  # fmt: skip
-    """One model under one protocol, in this process or a worker (``sset`` read again from
-    ``cfg.data`` or the job's cache when not given), with everything that needs this model
-    alone: trained (or reused), evaluated on the test split, its PIT figure drawn and, with
-    ``few_shot``, its few-shot curve (:func:`few_shot_curve`). ``{"training", "result",
-    "pit_figure", "few_shot"}`` (the result with its forecasts; the figure's file name or
-    None; the curve or None), or ``{"skipped"}`` where the protocol does not apply to the
-    data."""
+             normalizer=None, sset: ScenarioSet | None = None) -> dict:  # fmt: skip
+    """One model under one protocol, trained (or reused) and evaluated on the test split, in
+    this process or a worker (``sset`` read again from ``cfg.data`` or the job's cache when not
+    given): ``{"training", "result"}`` (the result with its forecasts), or ``{"skipped"}``
+    where the protocol does not apply to the data."""
     torch.set_num_threads(threads)
     try:
         tr, va, te = _job_tasks(cfg, out, protocol, sset)
@@ -345,15 +339,7 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
         model_overrides=t.get("model"),
         normalizer=normalizer,
     )
-    result = evaluate(model, te, va, cfg.num_samples, cfg.seed)
-    pit = PIT_SETTING["quick" if cfg.quick else "full"]
-    (fig,) = pit_figure_jobs(protocol, {name: result["_forecasts"]}, out / "figures", pit)
-    return {
-        "training": info,
-        "result": result,
-        "pit_figure": draw_pit_figure(*fig),
-        "few_shot": few_shot_curve(model, te, cfg) if few_shot else None,
-    }
+    return {"training": info, "result": evaluate(model, te, va, cfg.num_samples, cfg.seed)}
 
 
 def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> dict:
@@ -371,14 +357,12 @@ def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> dict:
 
 def main_jobs(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> list[tuple]:
     """The arguments of :func:`main_job` for every model under every protocol (the data left
-    for a worker to read from the job's cache); the few-shot curves on the first protocol that
-    applies to the data, for the models of ``cfg.few_shot_models``."""
+    for a worker to read from the job's cache)."""
     threads = cfg.threads or worker_threads(cfg.workers)  # the same for any worker count
     norms = _normalizers(cfg, sset, out)  # one per protocol, shared by its models
-    main_p = next((p for p in cfg.protocols if p in norms), None)
     extra = () if cfg.workers > 1 else (sset,)
-    return [(p, m, cfg, out, threads, norms.get(p), p == main_p and m in cfg.few_shot_models,
-             *extra) for p in cfg.protocols for m in cfg.models]  # fmt: skip
+    return [(p, m, cfg, out, threads, norms.get(p), *extra)
+            for p in cfg.protocols for m in cfg.models]  # fmt: skip
 
 
 def main_results(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, jobs: list, done: list):
@@ -409,24 +393,16 @@ def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress
     return main_results(cfg, sset, out, jobs, done)
 
 
-def comparison_figures(cfg, section: dict, trained: dict, figdir: Path,
-                       pit_names: dict | None = None) -> dict:  # fmt: skip
+def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
     """Per protocol: the figures, and ARNP against the best other model (paired bootstrap on
-    the crossing forecasts and on all), added to ``section``. ``pit_names``: protocol -> model
-    -> the PIT figure already drawn (by :func:`main_job`; None where it failed), or None to
-    draw them here (in ``cfg.workers`` processes). Returns the figure names."""
+    the crossing forecasts and on all), added to ``section``. Returns the figure names."""
     figs = {}
     pit = PIT_SETTING["quick" if cfg.quick else "full"]
     fcs = {p: {n: trained[(p, n)][1] for n in cfg.models if (p, n) in trained}
            for p in cfg.protocols}  # fmt: skip
-    if pit_names is None:
-        jobs = [(p, n, j) for p in cfg.protocols  # one figure per model, in the models' order
-                for n, j in zip(fcs[p], pit_figure_jobs(p, fcs[p], figdir, pit))]  # fmt: skip
-        drawn = run_parallel(draw_pit_figure, [j for *_, j in jobs], cfg.workers, "PIT figures",
-                             progress=False)  # fmt: skip
-        pit_names = {}
-        for (p, n, _), d in zip(jobs, drawn, strict=True):
-            pit_names.setdefault(p, {})[n] = d
+    jobs = [(p, j) for p in cfg.protocols for j in pit_figure_jobs(p, fcs[p], figdir, pit)]
+    drawn = run_parallel(draw_pit_figure, [j for _, j in jobs], cfg.workers, "PIT figures",
+                         progress=False)  # fmt: skip
     for protocol in cfg.protocols:
         fc = fcs[protocol]
         if not fc:
@@ -444,7 +420,7 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path,
                 },
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
-        names = [pit_names.get(protocol, {}).get(n) for n in fc]
+        names = [d for (p, _), d in zip(jobs, drawn, strict=True) if p == protocol]
         figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit, pit_names=names)
         if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
             name = f"{protocol}_intent.png"
@@ -510,29 +486,16 @@ def data_efficiency_experiment(cfg, sset, protocol: str, out: Path, progress: bo
     return efficiency_results(cfg, protocol, jobs, done)
 
 
-def few_shot_curve(model, tasks, cfg) -> dict:
-    """A model given only the last k context points, for each k of ``cfg.few_shot_points``:
-    its lateral RMSE at 3 s and NLL on ``tasks``."""
-    return {str(k): _curve_metrics(model, tasks, cfg, context_points=k)
-            for k in cfg.few_shot_points}  # fmt: skip
-
-
-def few_shot_results(cfg, protocol: str, jobs: list, done: list) -> dict:
-    """The ``few_shot`` section from the curves of :func:`main_job`'s results (the models in
-    the order of ``cfg.few_shot_models``)."""
-    curves = {j[1]: r["few_shot"] for j, r in zip(jobs, done, strict=True)
-              if j[0] == protocol and r.get("few_shot") is not None}  # fmt: skip
-    return {"protocol": protocol,
-            "models": {m: curves[m] for m in cfg.few_shot_models if m in curves}}  # fmt: skip
-
-
-def pit_figure_names(jobs: list, done: list) -> dict:
-    """protocol -> model -> the PIT figure that :func:`main_job` drew (None where it failed)."""
-    names = {}
-    for (protocol, name, *_), r in zip(jobs, done, strict=True):
-        if "skipped" not in r:
-            names.setdefault(protocol, {})[name] = r["pit_figure"]
-    return names
+def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
+    """The main models of ``protocol`` given only the last k context points."""
+    te = next(iter(trained[(protocol, n)][2] for n in cfg.models if (protocol, n) in trained))
+    fs = {"protocol": protocol, "models": {}}
+    for name in [m for m in cfg.few_shot_models if (protocol, m) in trained]:
+        model = trained[(protocol, name)][0]
+        fs["models"][name] = {
+            str(k): _curve_metrics(model, te, cfg, context_points=k) for k in cfg.few_shot_points
+        }
+    return fs
 
 
 def check_sim2real_settings(cfg) -> None:
@@ -624,27 +587,24 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     metrics = _header(cfg, sset)
     st.done("data")
     # one pool for the trainings of the main table and of the data-efficiency curve (on the
-    # first protocol that applies), so that no worker waits for another at a barrier; each
-    # main job also does what needs its model alone (PIT figure, few-shot curve), so that the
-    # main process keeps only what compares models
+    # first protocol that applies), so that no worker waits for another at a barrier
     mjobs = main_jobs(cfg, sset, out)
     applies = {j[0] for j in mjobs if j[5] is not None}  # a normaliser: the protocol applies
     main_p = next((p for p in cfg.protocols if p in applies), None)
     djobs = efficiency_jobs(cfg, sset, main_p, out) if main_p is not None else []
     done = run_parallel(call, [(main_job, *j) for j in mjobs] + [(efficiency_job, *j)
                         for j in djobs], cfg.workers, "reproduce", progress)  # fmt: skip
-    mdone = done[: len(mjobs)]
-    metrics["protocols"], trained = main_results(cfg, sset, out, mjobs, mdone)
+    metrics["protocols"], trained = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
     st.done("train_and_evaluate")
-    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir,
-                              pit_figure_names(mjobs, mdone))  # fmt: skip
+    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir)
     nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
     if nb:
         metrics["neighbours_paired"] = nb
     st.done("figures_and_paired")
     if main_p is not None:  # the paper's other claims, measured on the first protocol that ran
         metrics["data_efficiency"] = efficiency_results(cfg, main_p, djobs, done[len(mjobs) :])
-        metrics["few_shot"] = few_shot_results(cfg, main_p, mjobs, mdone)
+        metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
+        st.done("few_shot")
         figs.setdefault("curves", []).extend(
             curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
         )
