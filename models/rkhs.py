@@ -112,8 +112,9 @@ class RKHSRegressor(FeatureRegressor):
         points, when already computed."""
         Ks = _rbf(Xs, st["Z"], ls) if Ks is None else Ks  # [b, m]
         mean = Ks @ st["alpha"]  # [b, o]
-        v = torch.cholesky_solve(Ks.T, st["L"])  # [m, b]
-        q = (Ks * v.T).sum(-1)  # [b]
+        # k^T A^-1 k = |L^-1 k|^2 with A = L L^T: one triangular solve, not two
+        w = torch.linalg.solve_triangular(st["L"], Ks.T, upper=False)  # [m, b]
+        q = w.pow(2).sum(0)  # [b]
         if int(st["exact"]):
             var = st["amp2"] * (1 + lam - q)[:, None]
         else:  # subset of regressors: var = noise * (1 + k^T A^-1 k)
