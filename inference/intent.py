@@ -117,8 +117,10 @@ def intent_samples(
     return {k: np.concatenate(v) for k, v in res.items()}
 
 
-def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", level="##") -> list:
-    """A report section: one row per model of :func:`intent_summary` results."""
+def intent_lines(summaries: dict, where: str = "", figure: str | None = "intent.png",
+                 level="##") -> list:  # fmt: skip
+    """A report section: one row per model of :func:`intent_summary` results (naming the
+    ``figure`` that shows them, where one was drawn)."""
     if not summaries:
         return []
     first = next(iter(summaries.values()))
@@ -134,8 +136,8 @@ def intent_lines(summaries: dict, where: str = "", figure: str = "intent.png", l
         f"keep within ±{first['threshold_m']:g} m, right above; forecasts {first['n']}. "
         "'balanced' is the mean over the outcomes (one third for a model predicting no lateral "
         "motion; constant velocity, which extrapolates the motion begun by t0, is the floor); "
-        "'top = truth' how often the outcome with the most mass is the true one. Figure: "
-        f"`{figure}`.",
+        "'top = truth' how often the outcome with the most mass is the true one."
+        + (f" Figure: `{figure}`." if figure else ""),
         "",
     ]
     rows = [

@@ -51,3 +51,7 @@ def test_reproduce_on_real_kinematics_with_sim_to_real(real_folder, tmp_path):
     assert {"sim+finetune", "real-only", "cv"} <= set(s2r["curves"]["5"])
     report = (tmp_path / "out" / "report.md").read_text()
     assert "Skipped:" in report and "Sim-to-real" in report
+    for metric in ("rmse3", "nll"):  # its curves drawn and named in the report
+        name = f"sim_to_real_{metric}.png"
+        assert name in m["figures"]["curves"] and f"figures/{name}" in report
+        assert (tmp_path / "out" / "figures" / name).stat().st_size > 5_000

@@ -191,7 +191,7 @@ torch.set_num_threads(1)
 from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 cfg = ReproduceConfig(quick=True, n_scenarios=16, steps=40, models=("arnp", "cv"),
                       protocols=("causal",), data_efficiency=(), few_shot_points=(),
-                      num_samples=4, eval_t0_step_s=2.0, threads=1)
+                      num_samples=4, eval_t0_step_s=2.0, threads=1, figures=False)
 reproduce(cfg, sys.argv[1], progress=False)
 """
 

@@ -1,6 +1,7 @@
 """The main job end to end on a tiny setting: report, metrics.json schema, figures, reuse."""
 
 import json
+from dataclasses import replace
 
 from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 
@@ -77,12 +78,26 @@ def test_reproduce_tiny(tmp_path):
         for name in ("error_by_phase", "fan_charts_time"):
             assert f"{protocol}_{name}.png" in m["figures"][protocol]
             assert (tmp_path / "out" / "figures" / f"{protocol}_{name}.png").stat().st_size > 5_000
-    # a second call reuses the trained runs and gives the same numbers
-    m2 = reproduce(cfg, tmp_path / "out", progress=False)
+    assert "Figure: `causal_intent.png`" in report and "## Figures" in report
+    # a second call reuses the trained runs and gives the same numbers; without figures it
+    # gives the same paired comparisons and intent summaries, draws no figure and names none
+    figdir = tmp_path / "out" / "figures"
+    drawn = {f.name: f.stat().st_mtime_ns for f in figdir.iterdir()}
+    m2 = reproduce(replace(cfg, figures=False), tmp_path / "out", progress=False)
     a = m["protocols"]["paper"]["models"]["arnp"]
     b = m2["protocols"]["paper"]["models"]["arnp"]
     assert b["training"]["reused"] is True
     assert a["per_horizon"] == b["per_horizon"]
+    again = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert again["figures"] == {}
+    for protocol in ("causal", "paper"):
+        for key in ("paired_bootstrap", "paired_bootstrap_all", "intent"):
+            assert again["protocols"][protocol].get(key) == on_disk["protocols"][protocol].get(key)
+    assert again["protocols"]["causal"]["intent"]
+    assert {f.name: f.stat().st_mtime_ns for f in figdir.iterdir()} == drawn
+    report2 = (tmp_path / "out" / "report.md").read_text()
+    assert "### Intent: forecasts at t0 = -2 s" in report2 and "intent.png" not in report2
+    assert "## Figures" not in report2 and ".png" not in report2
     # a run cut off before fit returned (no "completed" in its config) is resumed, not reused
     run = tmp_path / "out" / "runs" / "paper" / "arnp"
     saved = json.loads((run / "config.json").read_text())
@@ -115,7 +130,7 @@ def test_two_workers_give_the_numbers_of_one(tmp_path):
     kw = dict(quick=True, n_scenarios=16, steps=6, models=("arnp", "cv"), protocols=("causal",),
               data_efficiency=(6, 10), data_efficiency_models=("arnp",),
               data_efficiency_steps=4, few_shot_points=(0,), few_shot_models=("arnp",),
-              num_samples=4, eval_t0_step_s=2.0, threads=1)  # fmt: skip
+              num_samples=4, eval_t0_step_s=2.0, threads=1, figures=False)  # fmt: skip
     one = reproduce(ReproduceConfig(**kw), tmp_path / "one", progress=False)
     two = reproduce(ReproduceConfig(workers=2, **kw), tmp_path / "two", progress=False)
     assert two["config"]["workers"] == 2
@@ -136,7 +151,8 @@ def test_the_task_sets_are_built_once_per_protocol(tmp_path, monkeypatch):
     kw = dict(quick=True, n_scenarios=16, steps=4, models=("arnp", "cv"),
               protocols=("causal", "causal-ego"), data_efficiency=(6,),
               data_efficiency_models=("cv",), data_efficiency_steps=4, few_shot_points=(0,),
-              few_shot_models=("arnp",), num_samples=4, eval_t0_step_s=2.0, threads=1)  # fmt: skip
+              few_shot_models=("arnp",), num_samples=4, eval_t0_step_s=2.0, threads=1,
+              figures=False)  # fmt: skip
     m = reproduce(ReproduceConfig(**kw), tmp_path, progress=False)
     assert sorted(calls) == ["causal", "causal-ego"]
     assert m["few_shot"]["models"]["arnp"]["0"]["ade"] > 0

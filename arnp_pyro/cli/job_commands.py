@@ -140,13 +140,19 @@ def cmd_train(a) -> int:
     return 0
 
 
+def _say_written(out, m: dict) -> None:
+    """The closing line of ``reproduce`` and ``evaluate``: what was written, in how long."""
+    n = sum(len(v) for v in m.get("figures", {}).values())
+    print(f"wrote {out}/report.md, metrics.json and {n} figures in figures/ in {m['seconds']} s")
+
+
 def cmd_reproduce(a) -> int:
     from arnp_pyro.experiments import reproduce as job
 
     cfg = settings_from(a, job.ReproduceConfig, a.fields)
     m = job.reproduce(cfg, a.out, progress=not a.quiet)
     print(Path(a.out, "report.md").read_text())
-    print(f"wrote {a.out}/report.md, {a.out}/metrics.json and {a.out}/figures/ in {m['seconds']} s")
+    _say_written(a.out, m)
     return 0
 
 
@@ -187,8 +193,7 @@ def cmd_evaluate(a) -> int:
     m = evaluate_runs(a.runs, a.data, a.out, a.num_samples, a.seed, a.split, device=a.device)
     if a.print:
         print(Path(a.out, "report.md").read_text())
-    n = sum(len(v) for v in m.get("figures", {}).values())
-    print(f"wrote {a.out}/report.md, metrics.json and {n} figures in figures/ in {m['seconds']} s")
+    _say_written(a.out, m)
     return 0
 
 

@@ -76,6 +76,7 @@ __all__ = [
     "main_experiment",
     "main_jobs",
     "main_results",
+    "comparison_numbers",
     "comparison_figures",
     "data_efficiency_experiment",
     "efficiency_jobs",
@@ -153,6 +154,9 @@ class ReproduceConfig(JobSettings):
     few_shot_points: tuple = (0, 1, 2, 5, 10, 20, 31)
     few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
     reuse: bool = field(default=True, metadata={"help": "reuse finished runs of the same settings"})
+    figures: bool = field(
+        default=True, metadata={"help": "draw the figures (without: the numbers and report alone)"}
+    )
     workers: int = field(
         default=1, metadata={"help": "processes training and evaluating the models side by side"}
     )
@@ -393,13 +397,35 @@ def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress
     return main_results(cfg, sset, out, jobs, done)
 
 
+def _forecasts_of(cfg, trained: dict, protocol: str) -> dict:
+    """model -> test forecasts of ``protocol``, in the order of ``cfg.models``."""
+    return {n: trained[(protocol, n)][1] for n in cfg.models if (protocol, n) in trained}
+
+
+def comparison_numbers(cfg, section: dict, trained: dict) -> None:
+    """Per protocol, added to ``section``: ARNP against the best other model (paired bootstrap
+    on the crossing forecasts and on all) and, where all three outcomes are open at t0 (every
+    protocol but ``paper``, which presupposes a target lane), each model's intent summary."""
+    for protocol in cfg.protocols:
+        fc = _forecasts_of(cfg, trained, protocol)
+        if not fc:
+            continue
+        if protocol != "paper":
+            intent = {n: intent_summary(f) for n, f in fc.items()}
+            if any(v["mass_correct"] is not None for v in intent.values()):  # forecasts at t0
+                section[protocol]["intent"] = intent
+        for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
+            paired = _paired_against_best(section[protocol]["models"], fc, cfg.seed, group=group)
+            if paired:
+                section[protocol][key] = paired
+
+
 def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
-    """Per protocol: the figures, and ARNP against the best other model (paired bootstrap on
-    the crossing forecasts and on all), added to ``section``. Returns the figure names."""
+    """Per protocol, the figures of its models' results (``section``) and forecasts; the PIT
+    figures in ``cfg.workers`` processes. Returns the figure names per protocol."""
     figs = {}
     pit = PIT_SETTING["quick" if cfg.quick else "full"]
-    fcs = {p: {n: trained[(p, n)][1] for n in cfg.models if (p, n) in trained}
-           for p in cfg.protocols}  # fmt: skip
+    fcs = {p: _forecasts_of(cfg, trained, p) for p in cfg.protocols}
     jobs = [(p, j) for p in cfg.protocols for j in pit_figure_jobs(p, fcs[p], figdir, pit)]
     drawn = run_parallel(draw_pit_figure, [j for _, j in jobs], cfg.workers, "PIT figures",
                          progress=False)  # fmt: skip
@@ -426,12 +452,7 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
             name = f"{protocol}_intent.png"
             title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"
             if plot_intent_of(fc, figdir / name, title, seed=cfg.seed):
-                section[protocol]["intent"] = {n: intent_summary(f) for n, f in fc.items()}
                 figs[protocol].append(name)
-        for key, group in (("paired_bootstrap", "crossing"), ("paired_bootstrap_all", "all")):
-            paired = _paired_against_best(section[protocol]["models"], fc, cfg.seed, group=group)
-            if paired:
-                section[protocol][key] = paired
     return figs
 
 
@@ -548,8 +569,7 @@ def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
         sim_config=cfg.sim2real_sim_config,
         fit_config=cfg.sim2real_fit_config,
     )
-    names = sim_to_real_figures(s2r, figdir)
-    return s2r, names
+    return s2r, sim_to_real_figures(s2r, figdir) if cfg.figures else []
 
 
 def reproduce(
@@ -596,7 +616,8 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
                         for j in djobs], cfg.workers, "reproduce", progress)  # fmt: skip
     metrics["protocols"], trained = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
     st.done("train_and_evaluate")
-    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir)
+    comparison_numbers(cfg, metrics["protocols"], trained)
+    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir) if cfg.figures else {}
     nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
     if nb:
         metrics["neighbours_paired"] = nb
@@ -605,13 +626,15 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
         metrics["data_efficiency"] = efficiency_results(cfg, main_p, djobs, done[len(mjobs) :])
         metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
         st.done("few_shot")
-        figs.setdefault("curves", []).extend(
-            curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
-        )
-        st.done("figures_and_paired")
+        if cfg.figures:
+            figs.setdefault("curves", []).extend(
+                curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
+            )
+            st.done("figures_and_paired")
     if cfg.sim2real:
         metrics["sim_to_real"], names = sim2real_experiment(cfg, sset, out, figdir, progress)
-        figs.setdefault("curves", []).extend(names)
+        if names:
+            figs.setdefault("curves", []).extend(names)
         st.done("sim_to_real")
     metrics["seconds"] = round(time.time() - t_all, 1)
     metrics["stage_seconds"] = st.seconds
@@ -679,11 +702,14 @@ def evaluate_runs(
         pm["models"][name] = {**jsonable(res), "training": {"run": str(run)}}
     for k, v in task_settings.items():  # one value, or each run's
         metrics["config"][k] = next(iter(v)) if len(v) == 1 else sorted(v)
-    if figures and trained:
+    if trained:
         jobs = SimpleNamespace(protocols=list(metrics["protocols"]), models=labels, quick=False,
                                seed=seed, workers=1)  # fmt: skip
-        figdir = out / "figures"
-        metrics["figures"] = comparison_figures(jobs, metrics["protocols"], trained, figdir)
+        comparison_numbers(jobs, metrics["protocols"], trained)
+        if figures:
+            metrics["figures"] = comparison_figures(
+                jobs, metrics["protocols"], trained, out / "figures"
+            )
     metrics["seconds"] = round(time.time() - t, 1)
     write_json(out / "metrics.json", metrics)
     write_report(metrics, out / "report.md", title="evaluation report")

@@ -341,12 +341,14 @@ def _training_table(pm: dict) -> list[str]:
     ]
 
 
-def _protocol_section(protocol: str, pm: dict) -> list[str]:
+def _protocol_section(protocol: str, pm: dict, figures: list) -> list[str]:
     lines = [f"## Protocol `{protocol}`", ""]
     if "skipped" in pm:
         return lines + [f"Skipped: {pm['skipped']}", ""]
     lines += _phase_table(pm)
-    lines += intent_lines(pm.get("intent") or {}, figure=f"{protocol}_intent.png", level="###")
+    fig = f"{protocol}_intent.png"
+    lines += intent_lines(pm.get("intent") or {}, figure=fig if fig in figures else None,
+                          level="###")  # fmt: skip
     lines += _table_one(pm)
     lines += _accuracy_table(pm)
     lines += _recalibration_table(pm)
@@ -444,7 +446,7 @@ def write_report(metrics: dict, path, title: str = "reproduction report") -> Non
     lines += _main_tables(metrics)
     lines += _neighbour_table(metrics)
     for protocol, pm in metrics["protocols"].items():
-        lines += _protocol_section(protocol, pm)
+        lines += _protocol_section(protocol, pm, metrics.get("figures", {}).get(protocol, []))
     lines += _curve_sections(metrics)
     lines += _sim2real_section(metrics.get("sim_to_real"))
     lines += _figure_section(metrics)
