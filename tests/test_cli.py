@@ -141,6 +141,18 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "# arnp-pyro" not in out and "figures in figures/" in out
     assert "variance_scaled" in m["protocols"]["causal"]["models"]["arnp"]["calibration"]
+    # without figures: the same paired comparison and intent summaries, no figure
+    from arnp_pyro.experiments.reproduce import evaluate_runs
+
+    runs = [tmp_path / "arnp", tmp_path / "cv"]
+    bare = evaluate_runs(runs, tmp_path / "data", tmp_path / "ev2", 4, figures=False)
+    assert "figures" not in bare and not (tmp_path / "ev2" / "figures").exists()
+    for key in ("paired_bootstrap", "paired_bootstrap_all", "intent"):
+        assert key in m["protocols"]["causal"]
+        assert (
+            json.loads(json.dumps(bare["protocols"]["causal"][key]))
+            == m["protocols"]["causal"][key]
+        )
 
 
 def test_outputs_have_ordinary_modes(tmp_path):
