@@ -88,16 +88,18 @@ class Forecaster:
     run_dir: Path
 
     # -- data ------------------------------------------------------------------------------
-    def data(self, data=None):
-        """``data`` (a path or a ScenarioSet), or the set the run was trained on, with the
-        run's own train/val/test split where the set has none (by scenario, the run's seed)."""
+    def data(self, data=None, progress: bool = False):
+        """``data`` (a path or a ScenarioSet), or the set the run was trained on (simulated
+        again from its seed, with a progress bar if ``progress``), with the run's own
+        train/val/test split where the set has none (by scenario, the run's seed)."""
         from arnp_pyro.data import ScenarioSet, load_any, simulate
 
         seed = int(self.run_config.get("seed", 0))
         if data is None:
             data = self.run_config.get("data")
             if data is None and self.run_config.get("sim_scenarios"):
-                data = simulate(n_scenarios=int(self.run_config["sim_scenarios"]), seed=seed)
+                n = int(self.run_config["sim_scenarios"])
+                data = simulate(n_scenarios=n, seed=seed, progress=progress)
             elif data is None:
                 raise ValueError(f"{self.run_dir}: config.json records no data; pass data=")
         sset = data if isinstance(data, ScenarioSet) else load_any(data, split_seed=None)
@@ -105,11 +107,11 @@ class Forecaster:
             sset = sset.with_split(seed=seed)
         return sset
 
-    def tasks(self, data=None, split: str = "test"):
+    def tasks(self, data=None, split: str = "test", progress: bool = False):
         """The forecast tasks of one split (``"all"``: every scenario) of :meth:`data`."""
         from arnp_pyro.data import TaskSet
 
-        sset = self.data(data)
+        sset = self.data(data, progress)
         return TaskSet(sset if split == "all" else sset.split(split), self.task_config)
 
     # -- forecasts ---------------------------------------------------------------------------

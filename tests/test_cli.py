@@ -111,6 +111,19 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     )
     df = pd.read_parquet(tmp_path / "pred.parquet")
     assert {"lat_mean", "lat_std", "lat_true", "loglik"} <= set(df.columns) and len(df) > 100
+    # a run whose config.json records no data set: refused, naming --data, before any work
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(tmp_path / "arnp", bare)
+    c = json.loads((bare / "config.json").read_text())
+    c.pop("data", None), c.pop("sim_scenarios", None)
+    (bare / "config.json").write_text(json.dumps(c))
+    capsys.readouterr()
+    assert main(["predict", "--run", str(bare), "--out", str(tmp_path / "p2.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "--data:" in err and "records no data set" in err
+    assert not (tmp_path / "p2.parquet").exists()
     assert (
         main(
             [

@@ -202,21 +202,15 @@ def cmd_predict(a) -> int:
 
     import pandas as pd
 
-    from arnp_pyro.data import TaskSet
     from arnp_pyro.data.schema import atomic_write_bytes
-    from arnp_pyro.inference import Prediction, load_run, log_likelihood, predict
+    from arnp_pyro.inference import Prediction, log_likelihood, predict
+    from arnp_pyro.inference.forecast import load_run
 
-    model, tc, cfg = load_run(a.run, device=a.device)
-    data = a.data or cfg.get("data")  # the run's own data when --data is left out
-    if data:
-        sset = _load_data(data, cfg.get("seed", 0), 0)
-    elif cfg.get("sim_scenarios"):
-        sset = _load_data(None, cfg.get("seed", 0), cfg["sim_scenarios"])  # same seed, same data
-    else:
+    run = load_run(a.run, device=a.device)
+    cfg = run.run_config  # without --data: the run's own data (simulated again from its seed)
+    if not (a.data or cfg.get("data") or cfg.get("sim_scenarios")):
         raise ValueError(f"--data: {a.run}/config.json records no data set; name one")
-    if a.split != "all":
-        sset = sset.split(a.split)
-    tasks = TaskSet(sset, tc)
+    model, tasks = run.model, run.tasks(a.data, a.split, progress=True)
     rows = []
     for i in range(0, len(tasks.eval_pairs), 256):
         b = tasks.batch(tasks.eval_pairs[i : i + 256])
