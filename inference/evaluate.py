@@ -29,6 +29,7 @@ from .recalibration import (
 __all__ = [
     "Forecasts",
     "collect",
+    "point_forecasts",
     "mixture",
     "spread_scaled",
     "manoeuvre_scaling",
@@ -107,41 +108,47 @@ def collect(
     pairs = tasks.eval_pairs if pairs is None else pairs
     parts = []
     for i in range(0, len(pairs), batch_size):
-        b = tasks.batch(pairs[i : i + batch_size])
+        chunk = pairs[i : i + batch_size]
+        b = tasks.batch(chunk)
         if context_points is not None:
             keep = torch.zeros_like(b.mask_c)
             if context_points > 0:
                 keep[:, -context_points:] = True
             b.mask_c = b.mask_c & keep
         p = predict(model, b, num_samples, seed=seed + i, latent_at_mean=latent_at_mean)
+        parts.append(((p.loc.cpu(), p.scale.cpu(), p.samples.cpu()), _targets(tasks, chunk, b)))
+    return _forecasts_of_parts(parts)
+
+
+def point_forecasts(tasks, mean: torch.Tensor, batch_size: int = 256, pairs=None) -> Forecasts:
+    """The forecasts of the evaluation tasks of ``tasks`` whose predictive is the point
+    ``mean`` [B, Nt, d] (metres; a saved forecast's predictive mean, in the order of
+    :func:`collect`): what a comparison of predictive means (:func:`~.compare.paired_bootstrap`)
+    needs, without predicting again. Its components are ``mean`` with scale 0, so only
+    mean-based scores of it are meaningful."""
+    pairs = tasks.eval_pairs if pairs is None else pairs
+    if mean.shape[0] != len(pairs):
+        raise ValueError(f"point_forecasts: {mean.shape[0]} means for {len(pairs)} tasks")
+    parts = []
+    for i in range(0, len(pairs), batch_size):
         chunk = pairs[i : i + batch_size]
-        parts.append(
-            (
-                p.loc.cpu(),
-                p.scale.cpu(),
-                p.samples.cpu(),
-                b.yt,
-                b.mask_t,
-                b.lead,
-                b.scenario,
-                b.t0,
-                tasks.phases(chunk),
-                tasks.kinds(chunk),
-            )
-        )
-    cat = lambda k, dim: torch.cat([p[k] for p in parts], dim)  # noqa: E731
-    return Forecasts(
-        cat(0, 1),
-        cat(1, 1),
-        cat(2, 1),
-        cat(3, 0),
-        cat(4, 0),
-        cat(5, 0),
-        [s for p in parts for s in p[6]],
-        cat(7, 0),
-        [s for p in parts for s in p[8]],
-        [s for p in parts for s in p[9]],
-    )
+        m = mean[None, i : i + len(chunk)]  # [1, b, Nt, d]
+        parts.append(((m, torch.zeros_like(m), m), _targets(tasks, chunk, tasks.batch(chunk))))
+    return _forecasts_of_parts(parts)
+
+
+def _targets(tasks, chunk, b) -> tuple:
+    """What a Forecasts holds of the tasks ``chunk`` (batch ``b``) besides the predictive."""
+    return (b.yt, b.mask_t, b.lead, b.scenario, b.t0, tasks.phases(chunk), tasks.kinds(chunk))
+
+
+def _forecasts_of_parts(parts: list) -> Forecasts:
+    """One Forecasts of batches' ``((loc, scale, samples), _targets(...))``."""
+    pred = lambda k: torch.cat([p[0][k] for p in parts], 1)  # noqa: E731  # [S, B, Nt, d]
+    cat = lambda k: torch.cat([p[1][k] for p in parts], 0)  # noqa: E731
+    flat = lambda k: [s for p in parts for s in p[1][k]]  # noqa: E731
+    return Forecasts(pred(0), pred(1), pred(2), cat(0), cat(1), cat(2), flat(3), cat(4),
+                     flat(5), flat(6))  # fmt: skip
 
 
 def spread_scaled(f: Forecasts, factors: torch.Tensor) -> Forecasts:

@@ -134,3 +134,27 @@ def test_predictive_conditions_on_the_context_only_and_matches_predict(run):
     nb = forecast.model.normalizer.transform(batch)
     out = naive(nb)["y"]
     assert torch.equal(out[0], nb.yt)  # it returns the targets it was given
+
+
+def test_point_forecasts_are_collects_tasks_with_its_means_in_its_order(run):
+    """point_forecasts (the saved means of a learning curve's run) gives the tasks of collect,
+    in collect's order, batch by batch, with the means as the only component; the paired
+    comparison of two such forecasts is that of the forecasts themselves."""
+    from arnp_pyro.inference.compare import paired_bootstrap
+    from arnp_pyro.inference.evaluate import point_forecasts
+
+    path, data = run
+    forecast = arnp_pyro.load_run(path)
+    tasks = TaskSet(load_any(data).split("test"), forecast.task_config)
+    f = collect(forecast.model, tasks, 8, 0, batch_size=5)
+    g = collect(forecast.model, tasks, 8, 1, batch_size=5)
+    assert len(tasks.eval_pairs) > 5  # several batches
+    p = point_forecasts(tasks, f.loc.mean(0), batch_size=3)
+    assert torch.equal(p.loc[0], f.loc.mean(0)) and torch.equal(p.samples[0], f.loc.mean(0))
+    assert torch.equal(p.y, f.y) and torch.equal(p.mask, f.mask) and torch.equal(p.lead, f.lead)
+    assert p.scenario == f.scenario and p.phase == f.phase and p.kind == f.kind
+    assert torch.equal(p.t0, f.t0)
+    q = point_forecasts(tasks, g.loc.mean(0))
+    assert paired_bootstrap(p, q, 3.0) == paired_bootstrap(f, g, 3.0)
+    with pytest.raises(ValueError, match="means for"):
+        point_forecasts(tasks, f.loc.mean(0)[:-1])

@@ -92,17 +92,28 @@ def test_each_task_set_is_built_once_per_process(tmp_path, monkeypatch):
 
 def test_the_report_collects_each_runs_forecasts_once(tmp_path, monkeypatch):
     """The paired comparisons against every other model (here the three floors) share ARNP's
-    test forecasts: a report over saved results collects each run's forecasts once."""
+    test forecasts: a report over saved results reads each run's saved predictive means and
+    predicts nothing again; without them (results saved before they were kept) it collects
+    each run's forecasts once, and both give the same comparisons."""
+    import shutil
+
     import arnp_pyro.experiments.learning_curve as lc
 
     kw = {**KW, "models": ("arnp", "blr", "rkhs", "cv"), "seeds": (0,)}
-    lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
+    first = lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
+    assert sorted(p.name for p in (tmp_path / "means").iterdir()) == [
+        f"{m}-n8-s0.pt" for m in ("arnp", "blr", "cv", "rkhs")
+    ]
     seen = []
     real = lc.collect
     monkeypatch.setattr(lc, "collect", lambda model, *a: seen.append(model.name) or real(model, *a))
     doc = lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
     assert [r["against"] for r in doc["paired"]] == ["blr", "rkhs", "cv"]
+    assert seen == [] and doc["paired"] == first["paired"]
+    shutil.rmtree(tmp_path / "means")
+    again = lc.learning_curve(LearningCurveConfig(sizes=(8,), **kw), tmp_path, progress=False)
     assert sorted(seen) == ["arnp", "blr", "cv", "rkhs"]
+    assert again["paired"] == first["paired"]
 
 
 def test_a_curve_on_a_data_set_of_its_own(tmp_path, monkeypatch):

@@ -31,6 +31,7 @@ sets of ``sizes`` scenarios drawn nested from its training split in an order of 
 
 from __future__ import annotations
 
+import io
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -40,9 +41,10 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import ScenarioSet, TaskSet, simulate_to
+from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.compare import paired_bootstrap
-from arnp_pyro.inference.evaluate import collect, scores
+from arnp_pyro.inference.evaluate import collect, point_forecasts, scores
 from arnp_pyro.inference.svi import FitConfig, fit_config_for
 from arnp_pyro.tables import diff_ci, markdown_table, mean_sd, num
 
@@ -236,6 +238,18 @@ def _result_file(out: Path, job: dict) -> Path:
     return out / "results" / f"{job['key']}.json"
 
 
+def _mean_file(out: Path, key: str) -> Path:
+    """The predictive means [B, Nt, d] of a job's test forecasts (metres), saved beside its
+    result so that the paired comparisons do not predict the test set again."""
+    return out / "means" / f"{key}.pt"
+
+
+def _save_means(path: Path, mean: torch.Tensor) -> None:
+    buf = io.BytesIO()
+    torch.save({"mean": mean.contiguous()}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> dict:
     """:func:`run_job` in a worker: ``threads`` torch threads, the evaluation sets read from
     ``out/data`` (simulated there before the workers start) once per process."""
@@ -273,6 +287,7 @@ def run_job(job: dict, cfg: LearningCurveConfig, out: Path, sets, progress: bool
     t = time.time()
     f = collect(model, test, cfg.num_samples, job["seed"])
     predict_s = time.time() - t
+    _save_means(_mean_file(out, job["key"]), f.loc.mean(0))  # before the result marks it done
     doc = {
         "job": job,
         "steps_budget": fcfg.steps,
@@ -331,15 +346,22 @@ def curve_table(results: list[dict]) -> dict:
 
 
 def _forecasts(cfg, out: Path, test: TaskSet, model: str, size: int, seed: int, cache: dict):
-    """The test forecasts of the run ``model-n{size}-s{seed}`` (None where it has no run),
-    collected once per report however many comparisons use them."""
+    """The test forecasts' predictive means of the run ``model-n{size}-s{seed}`` (None where it
+    has no run), read from its saved means, or collected again for a result saved without them
+    (before they were kept); once per report however many comparisons use them."""
     from arnp_pyro.inference.checkpoint import load_run
 
     key = (model, size, seed)
     if key not in cache:
-        run = out / "runs" / f"{model}-n{size}-s{seed}"
-        cache[key] = (collect(load_run(run, device=cfg.device)[0], test, cfg.num_samples, seed)
-                      if (run / "config.json").exists() else None)  # fmt: skip
+        name = f"{model}-n{size}-s{seed}"
+        run, means = out / "runs" / name, _mean_file(out, name)
+        if means.exists():
+            mean = torch.load(means, map_location="cpu", weights_only=True)["mean"]
+            cache[key] = point_forecasts(test, mean)
+        elif (run / "config.json").exists():
+            cache[key] = collect(load_run(run, device=cfg.device)[0], test, cfg.num_samples, seed)
+        else:
+            cache[key] = None
     return cache[key]
 
 
