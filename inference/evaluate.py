@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -120,12 +120,21 @@ def collect(
     return _forecasts_of_parts(parts)
 
 
-def point_forecasts(tasks, mean: torch.Tensor, batch_size: int = 256, pairs=None) -> Forecasts:
+def point_forecasts(
+    tasks, mean: torch.Tensor, batch_size: int = 256, pairs=None, like: Forecasts | None = None
+) -> Forecasts:
     """The forecasts of the evaluation tasks of ``tasks`` whose predictive is the point
     ``mean`` [B, Nt, d] (metres; a saved forecast's predictive mean, in the order of
     :func:`collect`): what a comparison of predictive means (:func:`~.compare.paired_bootstrap`)
     needs, without predicting again. Its components are ``mean`` with scale 0, so only
-    mean-based scores of it are meaningful."""
+    mean-based scores of it are meaningful. ``like``: forecasts of the same tasks, whose
+    targets, masks and labels are taken instead of batching the tasks again."""
+    if like is not None:
+        if mean.shape != like.y.shape:
+            raise ValueError(f"point_forecasts: means {tuple(mean.shape)} for targets "
+                             f"{tuple(like.y.shape)}")  # fmt: skip
+        m = mean[None]  # [1, B, Nt, d]
+        return replace(like, loc=m, scale=torch.zeros_like(m), samples=m)
     pairs = tasks.eval_pairs if pairs is None else pairs
     if mean.shape[0] != len(pairs):
         raise ValueError(f"point_forecasts: {mean.shape[0]} means for {len(pairs)} tasks")
@@ -155,8 +164,6 @@ def spread_scaled(f: Forecasts, factors: torch.Tensor) -> Forecasts:
     """``f`` with its mixture's spread around the mean scaled by ``factors`` [Nt, d]:
     components and samples alike (a sample of the scaled mixture is the mean plus the factor
     times a sample's distance from it)."""
-    from dataclasses import replace
-
     lo, sc = apply_variance_scaling(f.loc, f.scale, factors)
     mean = f.loc.mean(0, keepdim=True)  # [1, B, Nt, d]
     return replace(f, loc=lo, scale=sc, samples=mean + factors.to(mean) * (f.samples - mean))

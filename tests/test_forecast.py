@@ -158,3 +158,9 @@ def test_point_forecasts_are_collects_tasks_with_its_means_in_its_order(run):
     assert paired_bootstrap(p, q, 3.0) == paired_bootstrap(f, g, 3.0)
     with pytest.raises(ValueError, match="means for"):
         point_forecasts(tasks, f.loc.mean(0)[:-1])
+    # the tasks' side taken from forecasts of the same tasks, not batched again
+    r = point_forecasts(tasks, g.loc.mean(0), like=p)
+    assert torch.equal(r.loc, q.loc) and torch.equal(r.y, q.y) and r.scenario == q.scenario
+    assert paired_bootstrap(p, r, 3.0) == paired_bootstrap(f, g, 3.0)
+    with pytest.raises(ValueError, match="means .* for targets"):
+        point_forecasts(tasks, g.loc.mean(0)[:-1], like=p)

@@ -10,11 +10,12 @@ between ``min_steps`` and ``max_steps``), a validation every sixth of it (at mos
 steps), and a stop after ``patience`` validations without improvement (12: 3000 steps at the
 larger sizes); the best validation checkpoint is scored.
 
-Every training is resumable and every result is saved as it is made (``OUT/results/*.json``),
-so the curve grows over several sittings and an interrupted run costs at most the steps since
-its last checkpoint; a rerun with more sizes or seeds trains only what is new. The report
-(``OUT/learning_curve.md``) and its figure (``OUT/learning_curve.png``) are written from the
-results there, whatever has finished.
+Every training is resumable and every result is saved as it is made (``OUT/results/*.json``,
+and the predictive means of its test forecasts in ``OUT/means/*.pt`` for the paired
+comparisons), so the curve grows over several sittings and an interrupted run costs at most
+the steps since its last checkpoint; a rerun with more sizes or seeds trains only what is new.
+The report (``OUT/learning_curve.md``) and its figure (``OUT/learning_curve.png``) are written
+from the results there, whatever has finished.
 
 ``workers`` processes train the jobs side by side (one torch thread each); every job seeds
 itself, so its result does not depend on the worker count. The jobs go seed by seed (the first
@@ -357,7 +358,8 @@ def _forecasts(cfg, out: Path, test: TaskSet, model: str, size: int, seed: int, 
         run, means = out / "runs" / name, _mean_file(out, name)
         if means.exists():
             mean = torch.load(means, map_location="cpu", weights_only=True)["mean"]
-            cache[key] = point_forecasts(test, mean)
+            like = next((v for v in cache.values() if v is not None), None)  # the same tasks
+            cache[key] = point_forecasts(test, mean, like=like)
         elif (run / "config.json").exists():
             cache[key] = collect(load_run(run, device=cfg.device)[0], test, cfg.num_samples, seed)
         else:
