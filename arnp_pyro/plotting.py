@@ -208,23 +208,27 @@ def plot_fan_chart(history, truth, mean, std, path, title=""):
 
 
 def _fixed_grid(
-    plt, nrows: int, ncols: int, panel: tuple, sides: tuple, entries: int, entry_in: float, title
-):
-    """A figure of ``nrows`` x ``ncols`` panels sharing x and each row's y, laid out in inches
-    up front (no tight_layout measuring every panel's texts): ``panel`` (width, height, gap),
-    ``sides`` (left for the y labels and ticks, right); on top the column titles (and the
-    title), below the x ticks and label and then a legend of ``entries`` in as many columns as
-    the width holds at ``entry_in`` inches an entry. Returns the figure, the axes and the
-    legend's columns."""
+    plt, nrows: int, ncols: int, panel: tuple, sides: tuple, entries: int, entry_in: float, title,
+    sharey="row", gap_h: float | None = None, legend_title: bool = False,
+):  # fmt: skip
+    """A figure of ``nrows`` x ``ncols`` panels sharing x (and y by ``sharey``), laid out in
+    inches up front (no tight_layout measuring every panel's texts): ``panel`` (width, height,
+    gap; ``gap_h`` between rows where it differs), ``sides`` (left for the y labels and ticks,
+    right); on top the column titles (and the title), below the x ticks and label and then a
+    legend of ``entries`` (under a title with ``legend_title``) in as many columns as the width
+    holds at ``entry_in`` inches an entry. Returns the figure, the axes and the legend's
+    columns."""
     (pw, ph, gap), (left, right) = panel, sides
+    gap_h = gap if gap_h is None else gap_h
     W = left + right + ncols * pw + (ncols - 1) * gap
     ncol = max(1, min(entries, int(W / entry_in)))
-    top, bottom = (0.8 if title else 0.35), 0.65 + 0.2 * -(-entries // ncol)
-    H = top + bottom + nrows * ph + (nrows - 1) * gap
-    fig, axes = plt.subplots(nrows, ncols, figsize=(W, H), sharex=True, sharey="row",
+    top = 0.8 if title else 0.35
+    bottom = 0.65 + 0.2 * (-(-entries // ncol) + legend_title)
+    H = top + bottom + nrows * ph + (nrows - 1) * gap_h
+    fig, axes = plt.subplots(nrows, ncols, figsize=(W, H), sharex=True, sharey=sharey,
                              squeeze=False)  # fmt: skip
     fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
-                        wspace=gap / pw, hspace=gap / ph)  # fmt: skip
+                        wspace=gap / pw, hspace=gap_h / ph)  # fmt: skip
     return fig, axes, ncol
 
 
@@ -431,17 +435,11 @@ def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title
     models = list(dict.fromkeys(m for d in samples_by_outcome.values() for m in d))
     ncols = max(1, min(ncols, len(models)))
     nrows = -(-len(models) // ncols)
-    # laid out in inches up front (no tight_layout measuring every panel's texts): panels
-    # 3.0 x 2.2 in with a title above each, the y label and ticks left of them, each column's
-    # x ticks and label under its lowest panel (where the last row is short, above the empty
-    # places of that row) and the legend of the outcomes at the bottom
-    pw, ph, gap_w, gap_h = 3.0, 2.2, 0.2, 0.35
-    left, right, top, bottom = 0.75, 0.15, 0.8 if title else 0.35, 1.05
-    W = left + right + ncols * pw + (ncols - 1) * gap_w
-    H = top + bottom + nrows * ph + (nrows - 1) * gap_h
-    fig, axes = plt.subplots(nrows, ncols, figsize=(W, H), sharex=True, sharey=True, squeeze=False)
-    fig.subplots_adjust(left=left / W, right=1 - right / W, bottom=bottom / H, top=1 - top / H,
-                        wspace=gap_w / pw, hspace=gap_h / ph)  # fmt: skip
+    # panels 3.0 x 2.2 in, 0.2 in apart and 0.35 in between rows for each panel's title; each
+    # column's x ticks and label under its lowest panel (where the last row is short, above
+    # its empty places); the three outcomes' legend, with its title, at the bottom
+    fig, axes, _ = _fixed_grid(plt, nrows, ncols, (3.0, 2.2, 0.2), (0.75, 0.15), 3, 1.0, title,
+                               sharey=True, gap_h=0.35, legend_title=True)  # fmt: skip
     colour = {"left": "tab:red", "right": "tab:green", "keep": "tab:grey"}
     for ax, m in zip(axes.flat, models, strict=False):
         for outcome in ("left", "keep", "right"):
