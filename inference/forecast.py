@@ -92,20 +92,16 @@ class Forecaster:
         """``data`` (a path or a ScenarioSet), or the set the run was trained on (simulated
         again from its seed, with a progress bar if ``progress``), with the run's own
         train/val/test split where the set has none (by scenario, the run's seed)."""
-        from arnp_pyro.data import ScenarioSet, load_any, simulate
+        from arnp_pyro.data import load_or_simulate, split_where_missing
 
         seed = int(self.run_config.get("seed", 0))
+        n_sim = int(self.run_config.get("sim_scenarios") or 0)
         if data is None:
             data = self.run_config.get("data")
-            if data is None and self.run_config.get("sim_scenarios"):
-                n = int(self.run_config["sim_scenarios"])
-                data = simulate(n_scenarios=n, seed=seed, progress=progress)
-            elif data is None:
+            if data is None and not n_sim:
                 raise ValueError(f"{self.run_dir}: config.json records no data; pass data=")
-        sset = data if isinstance(data, ScenarioSet) else load_any(data, split_seed=None)
-        if not set(sset.scenarios["split"]) >= {"train", "val"}:
-            sset = sset.with_split(seed=seed)
-        return sset
+        sset = load_or_simulate(data, n_sim, seed, progress=progress)
+        return split_where_missing(sset, seed, needs=("train", "val"))
 
     def tasks(self, data=None, split: str = "test", progress: bool = False):
         """The forecast tasks of one split (``"all"``: every scenario) of :meth:`data`."""

@@ -38,13 +38,13 @@ def test_a_set_without_split_gets_one_on_load_and_says_so(run):
     _, data = run
     s = load_any(data)
     assert set(s.scenarios["split"]) == {"train", "val", "test"}
-    assert "assigned on load: by scenario, seed 0" in repr(s)
+    assert "assigned: by scenario, seed 0" in repr(s)
     n = s.scenarios["split"].value_counts()
     assert f"splits train {n['train']} / val {n['val']} / test {n['test']} (" in repr(s)
     assert len(s.split("train")) > 0
     bare = load_any(data, split_seed=None)
     assert set(bare.scenarios["split"]) == {""} and "no split" in repr(bare)
-    assert "assigned on load" not in repr(s.with_split(seed=1))
+    assert "assigned:" not in repr(s.with_split(seed=1))
 
 
 def test_predict_is_a_datatree_of_every_forecast_with_scenario_t0_and_lead(run):

@@ -217,6 +217,35 @@ def test_split_by_scenario_is_deterministic(small_sim):
     assert not set(tr.tracks["scenario_id"]) & set(te.tracks["scenario_id"])
 
 
+def test_a_split_is_kept_where_it_has_what_is_needed_and_assigned_where_not(small_sim):
+    from arnp_pyro.data import split_where_missing
+
+    split = small_sim.with_split(seed=3)
+    assert split_where_missing(split, seed=5) is split  # train, val and test: kept
+    sc = split.scenarios.copy()
+    sc["split"] = sc["split"].replace({"test": "val"})  # train and val only
+    two = ScenarioSet(split.tracks, sc, dict(split.meta), split.source)
+    assert split_where_missing(two, seed=5, needs=("train", "val")) is two
+    again = split_where_missing(two, seed=5)  # a test split is needed: split by scenario again
+    want = small_sim.with_split(seed=5).scenarios["split"]
+    assert (again.scenarios["split"] == want).all() and "assigned: by scenario, seed 5" in repr(again)
+    bare = split_where_missing(small_sim, seed=5, needs=("train", "val"))
+    assert (bare.scenarios["split"] == want).all()
+
+
+def test_a_simulated_set_is_kept_in_its_cache_and_read_back(tmp_path, monkeypatch):
+    import arnp_pyro.data as data
+
+    first = data.load_or_simulate(None, 3, seed=2, cache_dir=tmp_path)
+    assert (tmp_path / "sim-i80-v2-n3-s2" / "tracks.parquet").exists()
+    monkeypatch.setattr(data, "simulate", lambda **kw: pytest.fail("simulated again"))
+    back = data.load_or_simulate(None, 3, seed=2, cache_dir=tmp_path)
+    pd.testing.assert_frame_equal(back.tracks, first.tracks)
+    assert data.load_or_simulate(back, 3, seed=2) is back  # a set is taken as it is
+    other = data.load_or_simulate(str(tmp_path / "sim-i80-v2-n3-s2"), 0, seed=9)
+    assert set(other.scenarios["split"]) == {""}  # a path is read with no split added
+
+
 def test_split_by_group_keeps_a_recording_together(small_sim):
     sc = small_sim.scenarios.copy()
     sc["recording"] = [f"file{i // 3}" for i in range(len(sc))]

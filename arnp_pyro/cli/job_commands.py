@@ -34,17 +34,12 @@ TASK_HELP = {
 }
 
 
-def _load_data(path, seed: int, n_sim: int, split_seed: int | None = None):
-    """A data set with a train/val/test split (assigned by scenario if it has none)."""
-    from arnp_pyro.data import load_any, simulate
+def _load_data(path, seed: int, n_sim: int):
+    """A data set with a train/val split (assigned by scenario if it has none)."""
+    from arnp_pyro.data import load_or_simulate, split_where_missing
 
-    if path:
-        sset = load_any(path, split_seed=None)
-    else:
-        sset = simulate(n_scenarios=n_sim, seed=seed, progress=True)
-    if not set(sset.scenarios["split"]) >= {"train", "val"}:
-        sset = sset.with_split(seed=seed if split_seed is None else split_seed)
-    return sset
+    sset = load_or_simulate(path, n_sim, seed, progress=True)
+    return split_where_missing(sset, seed, needs=("train", "val"))
 
 
 def check_run_out(out, resume: bool, force: bool) -> None:

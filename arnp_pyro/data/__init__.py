@@ -34,9 +34,15 @@ __all__ = [
     "TaskSet",
     "Batch",
     "Normalizer",
+    "SPLITS",
     "load_any",
+    "load_or_simulate",
+    "split_where_missing",
     "detect_format",
 ]
+
+#: the splits of a data set, by scenario
+SPLITS = ("train", "val", "test")
 
 
 def detect_format(path) -> str:
@@ -92,7 +98,36 @@ def load_any(path, split_seed: int | None = 0, **kwargs) -> ScenarioSet:
     else:
         p = Path(path)
         sset = read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)
-    if split_seed is not None and not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
-        sset = sset.with_split(seed=split_seed)
-        sset.meta["split"] = f"assigned on load: by scenario, seed {split_seed}"
+    return sset if split_seed is None else split_where_missing(sset, split_seed)
+
+
+def split_where_missing(sset: ScenarioSet, seed: int, needs=SPLITS) -> ScenarioSet:
+    """``sset`` as it is where its split has each of ``needs``; otherwise split again by
+    scenario (:meth:`ScenarioSet.with_split` with ``seed``), its ``meta["split"]`` (and so its
+    printed form) saying so."""
+    if set(sset.scenarios["split"]) >= set(needs):
+        return sset
+    out = sset.with_split(seed=seed)
+    out.meta["split"] = f"assigned: by scenario, seed {seed}"
+    return out
+
+
+def load_or_simulate(
+    data, n_scenarios: int, seed: int, regime: str = "i80", cache_dir=None, progress: bool = False
+) -> ScenarioSet:
+    """``data`` as a :class:`ScenarioSet`: one given, or a path read by :func:`load_any` (with
+    no split added). Where ``data`` is None, ``n_scenarios`` simulated with ``seed`` in the
+    simulator's ``regime`` (with a progress bar if ``progress``), kept in ``cache_dir`` when it
+    is given so that a set is simulated once."""
+    if isinstance(data, ScenarioSet):
+        return data
+    if data:
+        return load_any(data, split_seed=None)
+    name = f"sim-{regime}-v2-n{n_scenarios}-s{seed}"
+    cache = None if cache_dir is None else Path(cache_dir) / name
+    if cache is not None and cache.exists():
+        return ScenarioSet.load(cache)
+    sset = simulate(n_scenarios=n_scenarios, seed=seed, regime=regime, progress=progress)
+    if cache is not None:
+        sset.save(cache)
     return sset

@@ -20,7 +20,14 @@ from pathlib import Path
 
 import torch
 
-from arnp_pyro.data import ScenarioSet, SchemaError, TaskConfig, TaskSet, load_any, simulate
+from arnp_pyro.data import (
+    ScenarioSet,
+    SchemaError,
+    TaskConfig,
+    TaskSet,
+    load_or_simulate,
+    split_where_missing,
+)
 from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.data.tasks import PROTOCOLS
 from arnp_pyro.inference.checkpoint import completed_run, load_run, matches_run
@@ -107,23 +114,8 @@ def load_data(
     """``data`` read from disk, or ``n_scenarios`` simulated with ``seed`` in the simulator's
     ``regime`` (cached in ``cache_dir`` when given: evaluation sets are generated once); with a
     train/val/test split by scenario when the set has none."""
-    if data:
-        sset = load_any(data, split_seed=None)
-    else:
-        cache = (
-            Path(cache_dir) / f"sim-{regime}-v2-n{n_scenarios}-s{seed}"
-            if cache_dir is not None
-            else None
-        )
-        if cache is not None and cache.exists():
-            sset = ScenarioSet.load(cache)
-        else:
-            sset = simulate(n_scenarios=n_scenarios, seed=seed, regime=regime, progress=True)
-            if cache is not None:
-                sset.save(cache)
-    if not set(sset.scenarios["split"]) >= {"train", "val", "test"}:
-        sset = sset.with_split(seed=seed)
-    return sset
+    sset = load_or_simulate(data, n_scenarios, seed, regime, cache_dir, progress=True)
+    return split_where_missing(sset, seed)
 
 
 def with_task_seconds(settings, sset: ScenarioSet):
