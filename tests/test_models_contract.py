@@ -277,6 +277,23 @@ def test_rkhs_interpolates_training_points_at_small_regularisation(split):
 
 
 @pytest.mark.parametrize("name", ["blr", "rkhs"])
+def test_a_closed_form_takes_the_run_seed_for_its_subsample(split, name):
+    """The run's one seed reaches what a closed form draws (its subsample of the training tasks,
+    its held-out scenarios), unless its config names a seed of its own."""
+    tr, _, _ = split
+    assert build(name, {}, seed=3).config.seed == 3
+    assert build(name, {"seed": 1}, seed=3).config.seed == 1
+    states = []
+    for seed in (0, 1, 0):
+        m = build(name, {**SMALL[name], "max_train_tasks": 60}, seed=seed)
+        m.fit_closed_form(tr, Normalizer.fit(tr))
+        states.append(m.closed_form_state())
+    assert len(tr.train_pairs) > 60
+    same = [all(torch.equal(a[k], b[k]) for k in a) for a, b in (states[:2], states[::2])]
+    assert same == [False, True]  # another seed, another subsample; the same seed, the same
+
+
+@pytest.mark.parametrize("name", ["blr", "rkhs"])
 @pytest.mark.parametrize("kw", [{}, {"protocol": "paper"}, {"moving_frame": True}])
 def test_closed_form_features_read_only_each_point_own_frame(small_sim, name, kw):
     """The closed forms are fitted on batches whose windows hold only each point's own frame
