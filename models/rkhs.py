@@ -78,29 +78,37 @@ class RKHSRegressor(FeatureRegressor):
 
     # -- closed-form fit --------------------------------------------------------------------
     @staticmethod
-    def _grams(X, Y, ls, Z=None) -> dict:
-        """The kernel products that do not depend on lambda: K [n, n] (exact), or Kzn [m, n],
-        Kzz [m, m], Kzn Kzn^T and Kzn Y (subset of regressors with inducing points Z)."""
+    def _grams(X, Y, ls, Z=None, chunk: int = 4096) -> dict:
+        """The kernel products that do not depend on lambda: K [n, n] (exact), or with inducing
+        points Z [m, p] (subset of regressors) Kzz [m, m], Kzn Kzn^T [m, m], Kzn Y [m, o] and
+        the outputs' sums of squares [o], summed over ``chunk`` tasks at a time so that no
+        [m, n] matrix is held."""
         if Z is None:
             return {"X": X, "Y": Y, "K": _rbf(X, X, ls)}
-        Kzn = _rbf(Z, X, ls)  # [m, n]
-        return {"X": X, "Y": Y, "Z": Z, "Kzn": Kzn, "Kzz": _rbf(Z, Z, ls),
-                "KK": Kzn @ Kzn.T, "KY": Kzn @ Y}  # fmt: skip
+        m, o = len(Z), Y.shape[1]
+        KK, KY = X.new_zeros(m, m), X.new_zeros(m, o)
+        for i in range(0, len(X), chunk):
+            Kc = _rbf(Z, X[i : i + chunk], ls)  # [m, c]
+            KK += Kc @ Kc.T
+            KY += Kc @ Y[i : i + chunk]
+        return {"Z": Z, "Kzz": _rbf(Z, Z, ls), "KK": KK, "KY": KY, "YY": Y.pow(2).sum(0),
+                "n": len(X)}  # fmt: skip
 
     @staticmethod
     def _solve_grams(gr: dict, lam) -> dict:
-        X, Y = gr["X"], gr["Y"]
         if "K" in gr:  # exact
+            X, Y = gr["X"], gr["Y"]
             L = torch.linalg.cholesky(gr["K"] + lam * torch.eye(len(X), dtype=X.dtype))
             alpha = torch.cholesky_solve(Y, L)  # [n, o]
             amp2 = (Y * alpha).sum(0) / len(X)  # [o] ML amplitude
             return {"Z": X, "L": L, "alpha": alpha, "amp2": amp2, "exact": torch.tensor(1)}
-        Z = gr["Z"]
-        A = gr["KK"] + lam * gr["Kzz"] + 1e-8 * torch.eye(len(Z), dtype=X.dtype)
+        Z, KK, KY = gr["Z"], gr["KK"], gr["KY"]
+        A = KK + lam * gr["Kzz"] + 1e-8 * torch.eye(len(Z), dtype=Z.dtype)
         L = torch.linalg.cholesky(A)
-        alpha = torch.cholesky_solve(gr["KY"], L)  # [m, o]
-        resid = Y - gr["Kzn"].T @ alpha
-        amp2 = (resid.pow(2).mean(0) / lam).clamp_min(1e-8)  # noise = amp2 * lam
+        alpha = torch.cholesky_solve(KY, L)  # [m, o]
+        # |Y - Kzn^T alpha|^2 per output, from the sums alone
+        sq = gr["YY"] - 2 * (alpha * KY).sum(0) + (alpha * (KK @ alpha)).sum(0)  # [o]
+        amp2 = (sq.clamp_min(0) / gr["n"] / lam).clamp_min(1e-8)  # noise = amp2 * lam
         return {"Z": Z, "L": L, "alpha": alpha, "amp2": amp2, "exact": torch.tensor(0)}
 
     def _solve(self, X, Y, ls, lam, Z=None):
