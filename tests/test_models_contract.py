@@ -366,6 +366,32 @@ def test_rkhs_candidates_share_kernel_products_and_equal_their_own_solves(exact)
     assert len({round(r[0], 6) for r in got}) == 9  # the candidates do differ
 
 
+@pytest.mark.parametrize("chunk", [7, 50, 4096])
+def test_rkhs_sums_over_chunks_give_the_textbook_subset_of_regressors(chunk):
+    """The subset of regressors' kernel products, summed over chunks of tasks, and its
+    amplitudes from those sums alone equal the products and the residuals of the whole
+    [m, n] matrix."""
+    from models.rkhs import RKHSRegressor, _rbf
+
+    g = torch.Generator().manual_seed(5)
+    X = torch.randn(120, 3, generator=g).double()
+    Y = (
+        torch.sin(X @ torch.randn(3, 2, generator=g).double())
+        + 0.1 * torch.randn(120, 2, generator=g).double()
+    )
+    Z, ls, lam = X[:30], torch.tensor(1.5, dtype=torch.float64), 0.1
+    gr = RKHSRegressor._grams(X, Y, ls, Z, chunk=chunk)
+    Kzn = _rbf(Z, X, ls)  # [m, n]
+    assert torch.allclose(gr["KK"], Kzn @ Kzn.T, rtol=1e-12, atol=1e-12)
+    assert torch.allclose(gr["KY"], Kzn @ Y, rtol=1e-12, atol=1e-12)
+    st = RKHSRegressor._solve_grams(gr, lam)
+    A = Kzn @ Kzn.T + lam * _rbf(Z, Z, ls) + 1e-8 * torch.eye(30, dtype=Z.dtype)
+    alpha = torch.linalg.solve(A, Kzn @ Y)
+    assert torch.allclose(st["alpha"], alpha, rtol=1e-8, atol=1e-10)
+    amp2 = (Y - Kzn.T @ alpha).pow(2).mean(0) / lam
+    assert torch.allclose(st["amp2"], amp2, rtol=1e-8)
+
+
 def test_rkhs_subset_of_regressors_with_every_point_inducing_is_the_exact_mean():
     """Closed form: with Z = X the subset of regressors' mean K (K K + lambda K)^-1 K Y is the
     exact posterior mean K (K + lambda I)^-1 Y."""

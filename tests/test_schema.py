@@ -228,7 +228,8 @@ def test_a_split_is_kept_where_it_has_what_is_needed_and_assigned_where_not(smal
     assert split_where_missing(two, seed=5, needs=("train", "val")) is two
     again = split_where_missing(two, seed=5)  # a test split is needed: split by scenario again
     want = small_sim.with_split(seed=5).scenarios["split"]
-    assert (again.scenarios["split"] == want).all() and "assigned: by scenario, seed 5" in repr(again)
+    assert (again.scenarios["split"] == want).all()
+    assert "assigned: by scenario, seed 5" in repr(again)
     bare = split_where_missing(small_sim, seed=5, needs=("train", "val"))
     assert (bare.scenarios["split"] == want).all()
 
