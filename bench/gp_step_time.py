@@ -25,9 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import statistics
 import sys
-import time
 import types
 from pathlib import Path
 
@@ -35,6 +33,10 @@ import pyro
 import torch
 from pyro.infer import SVI
 from pyro.optim import Adam
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from steps import block_ratios, interleaved_ms  # noqa: E402
 
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
 from arnp_pyro.data.schema import atomic_write_bytes
@@ -147,15 +149,7 @@ def main(argv=None) -> int:
         anp_cls = load_reference(a.reference)
         blocks["reference+trace"] = reference_stepper(anp_cls, 1)
         blocks["reference+iwae4"] = reference_stepper(anp_cls, 4)
-    for block in blocks.values():  # warm-up
-        block(5)
-    ms = {name: [] for name in blocks}
-    for _ in range(a.repeats):
-        for name, block in blocks.items():
-            t = time.perf_counter()
-            block(a.block)
-            ms[name].append(1000 * (time.perf_counter() - t) / a.block)
-    med = {name: statistics.median(v) for name, v in ms.items()}
+    med, ms = interleaved_ms(blocks, a.block, a.repeats, warmup=5)
     base = med["plain+svi"]
     rows = [[n, num(m, 1), num(m / base, 2)] for n, m in med.items()]
     lines = markdown_table(("variant", "ms per step (median)", "vs plain+svi"), rows)
@@ -179,9 +173,9 @@ def main(argv=None) -> int:
         ("residual+iwae4+torch", "reference+iwae4"),
     ):
         if ref in ms:  # each block of ours against the reference's block run just after it
-            r = [a / b for a, b in zip(ms[ours], ms[ref], strict=True)]
-            print(f"{ours} / {ref}, block by block: median {statistics.median(r):.2f} "
-                  f"({min(r):.2f}-{max(r):.2f})")  # fmt: skip
+            r = block_ratios(ms[ours], ms[ref])
+            print(f"{ours} / {ref}, block by block: median {r['median']:.2f} "
+                  f"({r['min']:.2f}-{r['max']:.2f})")  # fmt: skip
     return 0
 
 

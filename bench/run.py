@@ -42,7 +42,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from steps import prepared_batches, time_steps  # noqa: E402
+from steps import block_ratios, prepared_batches, time_steps  # noqa: E402
 
 from arnp_pyro.data import SimConfig, TaskConfig, TaskSet, simulate  # noqa: E402
 from arnp_pyro.data.schema import atomic_write_bytes  # noqa: E402
@@ -94,9 +94,9 @@ def overhead(a, tasks) -> dict:
         "ratio_svi_to_torch": med["pyro_svi"] / med["torch"],
         "ratio_loss_to_torch": med["pyro_loss"] / med["torch"],
         # the window encoder's frames shared against nn.GRU over every window, block by block
-        "ratio_shared_frames_blocks": [
-            a / b for a, b in zip(blocks["pyro_loss"], blocks["pyro_loss_module_rnn"], strict=True)
-        ],
+        "ratio_shared_frames_blocks": block_ratios(
+            blocks["pyro_loss"], blocks["pyro_loss_module_rnn"]
+        )["ratios"],
     }
 
 
@@ -530,11 +530,12 @@ def report(res: dict) -> list[str]:
         blocks = {k: [round(x, 1) for x in v] for k, v in o["blocks_ms"].items()}
         lines += [f"Per-block step times (ms): {json.dumps(blocks)}; building one batch of 16 "
                   f"tasks: {o['data_ms_per_batch']:.1f} ms.", ""]  # fmt: skip
-        r = o.get("ratio_shared_frames_blocks")
-        if r:
+        if o.get("ratio_shared_frames_blocks"):
+            b = o["blocks_ms"]
+            r = block_ratios(b["pyro_loss"], b["pyro_loss_module_rnn"])
             lines += [f"fit's step with the window encoder's frames shared / through `nn.GRU` "
-                      f"over every window, block by block: median {statistics.median(r):.3f} "
-                      f"({min(r):.3f}-{max(r):.3f}).", ""]  # fmt: skip
+                      f"over every window, block by block: median {r['median']:.3f} "
+                      f"({r['min']:.3f}-{r['max']:.3f}).", ""]  # fmt: skip
     if res.get("throughput"):
         rows = [[n, v["parameters"], v["tasks_per_s"], v["ms_per_step"]]
                 for n, v in res["throughput"].items()]  # fmt: skip

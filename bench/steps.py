@@ -33,7 +33,8 @@ from arnp_pyro.data import Normalizer
 from arnp_pyro.inference.svi import PerPointELBO
 from arnp_pyro.models import build
 
-__all__ = ["VARIANTS", "prepared_batches", "time_steps", "torch_eq5_loss"]
+__all__ = ["VARIANTS", "block_ratios", "interleaved_ms", "prepared_batches", "time_steps",
+           "torch_eq5_loss"]  # fmt: skip
 
 VARIANTS = ("pyro_svi", "pyro_loss", "pyro_loss_module_rnn", "torch")
 LR = 1e-3
@@ -103,11 +104,12 @@ def _stepper(variant: str, norm, batches, model_config: dict, seed: int):
     return block
 
 
-def time_steps(norm, batches, model_config=None, block=10, repeats=5, seed=0, variants=VARIANTS):
-    """Median ms per step of each variant over interleaved blocks, and every block's figure."""
-    blocks = {v: _stepper(v, norm, batches, model_config or {}, seed) for v in variants}
-    for b in blocks.values():  # warm-up
-        b(3)
+def interleaved_ms(blocks: dict, block: int, repeats: int, warmup: int = 3) -> tuple[dict, dict]:
+    """Each of ``blocks`` (name: a function taking a number of steps) run ``block`` steps in
+    turn, ``repeats`` times, after ``warmup`` steps each, so that the machine's drift hits every
+    variant alike: (median ms per step, every block's ms per step) by name."""
+    for b in blocks.values():
+        b(warmup)
     ms = {v: [] for v in blocks}
     for _ in range(repeats):
         for v, b in blocks.items():
@@ -115,3 +117,16 @@ def time_steps(norm, batches, model_config=None, block=10, repeats=5, seed=0, va
             b(block)
             ms[v].append(1000 * (time.perf_counter() - t) / block)
     return {v: statistics.median(x) for v, x in ms.items()}, ms
+
+
+def block_ratios(ours: list, theirs: list) -> dict:
+    """Each block of ``ours`` over the block of ``theirs`` run just after it: the ratios, their
+    median and range."""
+    r = [a / b for a, b in zip(ours, theirs, strict=True)]
+    return {"ratios": r, "median": statistics.median(r), "min": min(r), "max": max(r)}
+
+
+def time_steps(norm, batches, model_config=None, block=10, repeats=5, seed=0, variants=VARIANTS):
+    """Median ms per step of each variant over interleaved blocks, and every block's figure."""
+    blocks = {v: _stepper(v, norm, batches, model_config or {}, seed) for v in variants}
+    return interleaved_ms(blocks, block, repeats)

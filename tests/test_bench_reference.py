@@ -3,6 +3,7 @@
 loop on the benchmark's batches; a folder without ``models/anp.py`` is refused in one line."""
 
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -64,3 +65,30 @@ def test_the_reference_is_imported_from_its_folder_and_trained(tmp_path, gp_step
 def test_a_folder_without_the_reference_is_refused(tmp_path, gp_step_time):
     with pytest.raises(SystemExit, match="no models/anp.py"):
         gp_step_time.load_reference(tmp_path)
+
+
+def test_blocks_are_timed_in_turn_and_each_ratio_is_against_the_next_block(monkeypatch):
+    """The variants run their blocks interleaved (a, b, a, b, ...) after a warm-up each, each
+    block's ms is per step, and a ratio divides each of ours by the block of theirs run just
+    after it."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    import steps
+
+    calls = []
+
+    def stepper(name, seconds):
+        def block(n):
+            calls.append((name, n))
+            time.sleep(seconds * n)
+
+        return block
+
+    blocks = {"a": stepper("a", 0.001), "b": stepper("b", 0.01)}
+    med, ms = steps.interleaved_ms(blocks, block=4, repeats=3, warmup=2)
+    assert calls == [("a", 2), ("b", 2)] + [("a", 4), ("b", 4)] * 3
+    assert all(len(v) == 3 for v in ms.values()) and med == {v: sorted(ms[v])[1] for v in ms}
+    assert 1.0 <= ms["a"][0] < 9.0 and ms["b"][0] >= 10.0  # ms per step, not per block
+    r = steps.block_ratios([2.0, 6.0, 3.0], [1.0, 2.0, 3.0])
+    assert r == {"ratios": [2.0, 3.0, 1.0], "median": 2.0, "min": 1.0, "max": 3.0}
+    with pytest.raises(ValueError):  # blocks that do not pair up
+        steps.block_ratios([1.0, 2.0], [1.0])
