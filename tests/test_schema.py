@@ -26,6 +26,36 @@ def test_save_load_roundtrip(small_sim, tmp_path):
     assert not list(tmp_path.glob(".set*")), "temporary folder left behind"
 
 
+def test_tracks_are_validated_once_and_not_again_for_what_is_made_of_whole_scenarios(
+    small_sim, tmp_path, monkeypatch
+):
+    """Reading a saved set validates its tracks once (naming the file); a new split, a split's
+    subset and the ego alone take whole scenarios or agents of validated tracks and do not
+    validate them again, and they are the tables a full validation gives."""
+    from arnp_pyro.data import schema
+
+    small_sim.save(tmp_path / "s")
+    shuffled = small_sim.tracks.sample(frac=1.0, random_state=1)  # a file out of key order
+    shuffled.to_parquet(tmp_path / "s" / "tracks.parquet", index=False)
+    calls = []
+    real = schema.validate_tracks
+    monkeypatch.setattr(
+        schema, "validate_tracks", lambda t, src=None: calls.append(src) or real(t, src)
+    )
+    loaded = ScenarioSet.load(tmp_path / "s")
+    assert calls == [tmp_path / "s" / "tracks.parquet"]
+    pd.testing.assert_frame_equal(loaded.tracks, small_sim.tracks)  # the validated table
+    made = [loaded.with_split(seed=3), loaded.with_split(seed=3).split("train"), loaded.ego_only()]
+    made.append(made[1].where(kind=("left", "right")))
+    assert len(calls) == 1
+    monkeypatch.setattr(schema, "validate_tracks", real)
+    for s in made:
+        full = ScenarioSet(s.tracks.sample(frac=1.0, random_state=0), s.scenarios, s.meta)
+        pd.testing.assert_frame_equal(s.tracks, full.tracks)
+        pd.testing.assert_frame_equal(s.scenarios, full.scenarios)
+    assert made[2].tracks["is_ego"].all() and len(made[1]) < len(loaded)
+
+
 def test_written_part_by_part_and_read_part_by_part(small_sim, tmp_path):
     """A set written in parts (ScenarioWriter) is the set saved whole; read in parts
     (ScenarioFolder) each part is the subset of its scenarios, in the order asked."""

@@ -233,6 +233,11 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
     return df
 
 
+def _from_zero(index) -> bool:
+    """Whether ``index`` is the RangeIndex 0, 1, ... that a validated table has."""
+    return isinstance(index, pd.RangeIndex) and index.start == 0 and index.step == 1
+
+
 def validate_scenarios(scen: pd.DataFrame, source=None) -> pd.DataFrame:
     where = _where(source)
     if "direction" in scen.columns and "kind" not in scen.columns:
@@ -382,6 +387,20 @@ class ScenarioSet:
 
     def __post_init__(self):
         self.tracks = validate_tracks(self.tracks, self.source)
+        self._check_scenarios()
+
+    @classmethod
+    def _of_valid_tracks(cls, tracks, scenarios, meta, source) -> ScenarioSet:
+        """A set whose tracks are a validated tracks table, or whole scenarios or agents of one
+        in its order (a subset, a new split, the ego alone, a file validated as it was read):
+        the tracks are not validated again, the scenarios table is."""
+        out = cls.__new__(cls)
+        out.tracks = tracks if _from_zero(tracks.index) else tracks.reset_index(drop=True)
+        out.scenarios, out.meta, out.source = scenarios, dict(meta), source
+        out._check_scenarios()
+        return out
+
+    def _check_scenarios(self) -> None:
         self.scenarios = validate_scenarios(self.scenarios, self.source)
         fs = set(self.tracks["scenario_id"].unique())
         ss = set(self.scenarios["scenario_id"])
@@ -431,7 +450,7 @@ class ScenarioSet:
         ids = [str(s) for s in scenario_ids]
         tr = self.tracks[self.tracks["scenario_id"].isin(set(ids))]
         sc = self.scenarios.set_index("scenario_id").loc[ids].reset_index()
-        return ScenarioSet(tr, sc, dict(self.meta), self.source)
+        return ScenarioSet._of_valid_tracks(tr, sc, self.meta, self.source)
 
     def where(self, **columns) -> ScenarioSet:
         """The scenarios whose columns equal the given values (a value may be a tuple of them)."""
@@ -488,7 +507,7 @@ class ScenarioSet:
         sc["split"] = key.astype(str).map(lab)
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
         meta.pop("split", None)  # a note of how an earlier split was made
-        out = ScenarioSet(self.tracks, sc, meta, self.source)
+        out = ScenarioSet._of_valid_tracks(self.tracks, sc, meta, self.source)
         if group == "block" and "recording" in sc.columns:
             out, counts = keep_vehicles_apart(out)
             out.meta["vehicles_apart"] = counts
@@ -516,7 +535,8 @@ class ScenarioSet:
     def ego_only(self) -> ScenarioSet:
         """The same scenarios with every other vehicle removed (an ego-only data set)."""
         tr = self.tracks[self.tracks["is_ego"]]
-        return ScenarioSet(tr, self.scenarios, dict(self.meta, ego_only=True), self.source)
+        meta = dict(self.meta, ego_only=True)
+        return ScenarioSet._of_valid_tracks(tr, self.scenarios, meta, self.source)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the set as a folder, atomically (built under a temporary name, then renamed)."""
@@ -536,9 +556,9 @@ class ScenarioSet:
             scen = pd.read_parquet(path / "scenarios.parquet")
         except Exception as e:  # pyarrow raises many types for a truncated file
             raise SchemaError(f"{path}: cannot read Parquet ({e})") from e
-        validate_scenarios(scen, path / "scenarios.parquet")
-        validate_tracks(tracks, path / "tracks.parquet")
-        return cls(tracks, scen, meta, str(path))
+        scen = validate_scenarios(scen, path / "scenarios.parquet")
+        tracks = validate_tracks(tracks, path / "tracks.parquet")  # once, naming the file
+        return cls._of_valid_tracks(tracks, scen, meta, str(path))
 
     @classmethod
     def concat(cls, sets: list[ScenarioSet]) -> ScenarioSet:
@@ -783,7 +803,7 @@ def keep_vehicles_apart(sset: ScenarioSet) -> tuple[ScenarioSet, dict]:
     }
     keep_sc = sc[~sc["scenario_id"].isin(gone)].reset_index(drop=True)
     keep_tr = tr[~tr["scenario_id"].isin(gone)].reset_index(drop=True)
-    return ScenarioSet(keep_tr, keep_sc, sset.meta, sset.source), counts
+    return ScenarioSet._of_valid_tracks(keep_tr, keep_sc, sset.meta, sset.source), counts
 
 
 def block_bounds(frame: int, size: int, gap: int, first: int, last: int) -> tuple[int, int, int]:
