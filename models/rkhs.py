@@ -35,7 +35,9 @@ class RKHSConfig:
     lengthscale_factors: tuple = (0.5, 1.0, 2.0)
     lambdas: tuple = (1e-3, 1e-2, 1e-1, 1.0)
     max_exact: int = 1500
-    max_train_tasks: int = 6000
+    # a bound on the fit's time, not a choice of model: at 1500 inducing points the held-out
+    # numbers stop moving by 60 000 tasks (docs/results.md, "RKHS given the data")
+    max_train_tasks: int = 60000
     future_leads_s: tuple = (1.0, 2.0, 3.0, 4.0)
     history_s: float = 1.0
     seed: int = 0

@@ -110,11 +110,9 @@ def _lstm(trial, steps: int) -> tuple[dict, dict]:
 
 
 def _rkhs(trial, steps: int) -> tuple[dict, dict]:
-    # lengthscale and ridge are chosen inside the fit on validation, over their grids
-    return {
-        "history_s": trial.suggest_categorical("history_s", [0.5, 1.0, 2.0]),
-        "max_train_tasks": trial.suggest_categorical("max_train_tasks", [3000, 6000]),
-    }, {}
+    # lengthscale and ridge are chosen inside the fit on validation, over their grids; the cap on
+    # its training tasks bounds time and is not tuned (a smaller one only handicaps it)
+    return {"history_s": trial.suggest_categorical("history_s", [0.5, 1.0, 2.0])}, {}
 
 
 def _blr(trial, steps: int) -> tuple[dict, dict]:
