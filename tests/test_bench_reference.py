@@ -3,7 +3,7 @@
 loop on the benchmark's batches; a folder without ``models/anp.py`` is refused in one line."""
 
 import sys
-import time
+import types
 from pathlib import Path
 
 import pytest
@@ -74,20 +74,21 @@ def test_blocks_are_timed_in_turn_and_each_ratio_is_against_the_next_block(monke
     monkeypatch.syspath_prepend(str(BENCH))
     import steps
 
-    calls = []
+    calls, clock = [], [0.0]  # a clock that the blocks move: 1 s a step for a, 3 s for b
+    monkeypatch.setattr(steps, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
 
     def stepper(name, seconds):
         def block(n):
             calls.append((name, n))
-            time.sleep(seconds * n)
+            clock[0] += seconds * n
 
         return block
 
-    blocks = {"a": stepper("a", 0.001), "b": stepper("b", 0.01)}
+    blocks = {"a": stepper("a", 1.0), "b": stepper("b", 3.0)}
     med, ms = steps.interleaved_ms(blocks, block=4, repeats=3, warmup=2)
     assert calls == [("a", 2), ("b", 2)] + [("a", 4), ("b", 4)] * 3
-    assert all(len(v) == 3 for v in ms.values()) and med == {v: sorted(ms[v])[1] for v in ms}
-    assert 1.0 <= ms["a"][0] < 9.0 and ms["b"][0] >= 10.0  # ms per step, not per block
+    assert ms == {"a": [1000.0] * 3, "b": [3000.0] * 3}  # ms per step, not per block
+    assert med == {"a": 1000.0, "b": 3000.0}
     r = steps.block_ratios([2.0, 6.0, 3.0], [1.0, 2.0, 3.0])
     assert r == {"ratios": [2.0, 3.0, 1.0], "median": 2.0, "min": 1.0, "max": 3.0}
     with pytest.raises(ValueError):  # blocks that do not pair up
