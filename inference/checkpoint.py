@@ -8,7 +8,6 @@ a rename) and read with ``torch.load(..., weights_only=True)``: loading never ru
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from contextlib import contextmanager
@@ -18,7 +17,7 @@ from pathlib import Path
 import torch
 
 from arnp_pyro import __version__
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.schema import atomic_torch_save, atomic_write_bytes
 from arnp_pyro.data.tasks import Normalizer, TaskConfig
 
 __all__ = [
@@ -82,9 +81,7 @@ def save_checkpoint(path: str | os.PathLike, model, extra: dict) -> None:
         "closed_form": getattr(model, "closed_form_state", lambda: None)(),
         **extra,
     }
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_torch_save(path, state)
 
 
 def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) -> dict:

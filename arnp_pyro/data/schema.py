@@ -62,6 +62,7 @@ __all__ = [
     "validate_tracks",
     "validate_scenarios",
     "atomic_write_bytes",
+    "atomic_torch_save",
     "atomic_dir",
     "scenario_row",
     "keep_vehicles_apart",
@@ -346,6 +347,18 @@ class atomic_dir:
         else:
             os.replace(self.tmp, self.path)
         return False
+
+
+def atomic_torch_save(path: str | os.PathLike, obj) -> None:
+    """``torch.save(obj)`` to ``path`` through :func:`atomic_write_bytes` (never half-written);
+    read it back with ``torch.load(..., weights_only=True)``."""
+    import io
+
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _checked_folder(path: Path) -> dict:

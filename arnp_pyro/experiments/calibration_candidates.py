@@ -34,7 +34,6 @@ two processes with other ``--seeds`` or ``--candidates`` can share one ``OUT``; 
 from __future__ import annotations
 
 import argparse
-import io
 import json
 from pathlib import Path
 
@@ -42,7 +41,7 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import TaskSet
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.schema import atomic_torch_save, atomic_write_bytes
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.evaluate import Forecasts, collect, mixture, scores
 from arnp_pyro.inference.svi import fit_config_for
@@ -95,9 +94,7 @@ FIELDS = ("loc", "scale", "samples", "y", "mask", "lead", "scenario", "t0", "pha
 
 
 def _save_forecasts(f: Forecasts, path: Path) -> None:
-    buf = io.BytesIO()
-    torch.save({k: getattr(f, k) for k in FIELDS}, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_torch_save(path, {k: getattr(f, k) for k in FIELDS})
 
 
 def _load_forecasts(path: Path) -> Forecasts:

@@ -32,7 +32,6 @@ sets of ``sizes`` scenarios drawn nested from its training split in an order of 
 
 from __future__ import annotations
 
-import io
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -42,7 +41,7 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import ScenarioSet, TaskSet, simulate_to
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.schema import atomic_torch_save
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, point_forecasts, scores
@@ -246,9 +245,7 @@ def _mean_file(out: Path, key: str) -> Path:
 
 
 def _save_means(path: Path, mean: torch.Tensor) -> None:
-    buf = io.BytesIO()
-    torch.save({"mean": mean.contiguous()}, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_torch_save(path, {"mean": mean.contiguous()})
 
 
 def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> dict:
