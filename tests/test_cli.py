@@ -270,15 +270,15 @@ def test_errors_are_one_line_with_exit_status_2(tmp_path, capsys):
 
 
 def test_real_data_location_from_argument_or_environment(tmp_path, monkeypatch):
-    from arnp_pyro.cli import _real_folder
+    from arnp_pyro.cli.options import real_folder
 
     monkeypatch.delenv("ARNP_DATA", raising=False)
-    assert _real_folder(None) is None  # no checkout-relative default
+    assert real_folder(None) is None  # no checkout-relative default
     (tmp_path / "ngsim_i80_lane_change_kinematics").mkdir()
     monkeypatch.setenv("ARNP_DATA", str(tmp_path))
-    assert _real_folder(None) == tmp_path / "ngsim_i80_lane_change_kinematics"
+    assert real_folder(None) == tmp_path / "ngsim_i80_lane_change_kinematics"
     with pytest.raises(FileNotFoundError, match="--real"):
-        _real_folder(str(tmp_path / "missing"))
+        real_folder(str(tmp_path / "missing"))
 
 
 def test_sim_to_real_settings_reach_the_reproduce_config(monkeypatch, tmp_path):

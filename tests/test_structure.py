@@ -1,5 +1,5 @@
 """The house rules, checked on the source: layers that import only downwards, no import circle,
-no job that takes another job's private names, no function over 150 lines, argparse only in the
+no module that takes another's private names, no function over 150 lines, argparse only in the
 CLI. Each checker is also run on a small tree with the fault it looks for, so that it can fail."""
 
 from __future__ import annotations
@@ -102,15 +102,15 @@ def layer_violations(mods: dict[str, Path]) -> list[str]:
     return bad
 
 
-def private_job_imports(mods: dict[str, Path]) -> list[str]:
-    """Names starting with ``_`` that one job takes from another job."""
+def private_imports(mods: dict[str, Path]) -> list[str]:
+    """Private names (``_x``, not ``__x__``) that one of the project's modules takes from
+    another: a job from a job, a command from the options' module, a reader from a reader."""
     bad = []
     for name, path in mods.items():
-        if not name.startswith("arnp_pyro.experiments."):
-            continue
         for mod, names in imports(name, path):
-            if mod.startswith("arnp_pyro.experiments.") and mod != name:
-                bad += [f"{name} takes {mod}.{n}" for n in names if n.startswith("_")]
+            if mod.split(".")[0] == "arnp_pyro" and mod != name:
+                bad += [f"{name} takes {mod}.{n}" for n in names
+                        if n.startswith("_") and not n.endswith("__")]  # fmt: skip
     return bad
 
 
@@ -179,8 +179,8 @@ def test_no_import_circle():
     assert import_cycles(modules(FOLDERS)) == []
 
 
-def test_jobs_share_public_helpers_only():
-    assert private_job_imports(modules(FOLDERS)) == []
+def test_modules_share_public_helpers_only():
+    assert private_imports(modules(FOLDERS)) == []
 
 
 def test_inference_holds_no_job_driver():
@@ -219,7 +219,8 @@ def test_checkers_find_what_they_look_for(tmp_path):
         {
             "__init__.py": "",
             "data/__init__.py": "",
-            "data/tasks.py": "def f():\n    from arnp_pyro.nn.svi import g\n",
+            "data/tasks.py": "def f():\n    from arnp_pyro.nn.svi import g, _hidden\n"
+            "from arnp_pyro import __version__\n",
             "nn/__init__.py": "",
             "nn/svi.py": "from arnp_pyro.data.tasks import f\nimport pyro\n",
             "experiments/__init__.py": "",
@@ -235,8 +236,9 @@ def test_checkers_find_what_they_look_for(tmp_path):
     assert "arnp_pyro.nn.svi imports pyro (nn is plain torch)" in bad
     assert ["arnp_pyro.experiments.a", "arnp_pyro.experiments.b"] in import_cycles(mods)
     assert ["arnp_pyro.data.tasks", "arnp_pyro.nn.svi"] in import_cycles(mods)
-    assert private_job_imports(mods) == [
-        "arnp_pyro.experiments.a takes arnp_pyro.experiments.b._secret"
+    assert private_imports(mods) == [
+        "arnp_pyro.data.tasks takes arnp_pyro.nn.svi._hidden",
+        "arnp_pyro.experiments.a takes arnp_pyro.experiments.b._secret",
     ]
     (long,) = long_functions(mods.values())
     assert long.startswith("b.py:2 g (152 lines)")

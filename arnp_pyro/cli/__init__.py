@@ -14,9 +14,9 @@ from arnp_pyro import __version__
 
 from .data_commands import add_data_parsers
 from .job_commands import add_job_parsers
-from .options import HelpFormatter, _real_folder, check_out
+from .options import HelpFormatter, check_out
 
-__all__ = ["main", "build_parser", "_real_folder"]
+__all__ = ["main", "build_parser"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .options import POS_FLOAT, _json_object, _range, _real_folder
+from .options import POS_FLOAT, in_range, json_object, real_folder
 
 
 def cmd_simulate(a) -> int:
@@ -45,7 +45,7 @@ def _print_stats(sset, real_arg=None) -> None:
     )
 
     sim_seqs, sim_speeds = lane_change_samples(sset)
-    folder = _real_folder(real_arg)
+    folder = real_folder(real_arg)
     real = real_i80_samples(folder) if folder else None
     if sim_seqs:
         print(compare_table(summarise(sim_seqs, sim_speeds), summarise(*real) if real else None))
@@ -205,7 +205,7 @@ def _add_blocks(p, block_s: float, gap_s: float) -> None:
     )
     p.add_argument(
         "--gap-s",
-        type=_range(float, 0.0),
+        type=in_range(float, 0.0),
         default=gap_s,
         help="seconds between scenarios of two blocks (under half of --block-s)",
     )
@@ -222,7 +222,10 @@ def add_data_parsers(sub) -> None:
         "simulate", help="simulate lane-change scenarios (the built-in data)", formatter_class=H
     )
     s.add_argument(
-        "--n-scenarios", type=_range(int, 1, 10_000_000), default=200, help="scenarios to simulate"
+        "--n-scenarios",
+        type=in_range(int, 1, 10_000_000),
+        default=200,
+        help="scenarios to simulate",
     )
     s.add_argument("--seed", type=int, default=0, help="the simulator's seed")
     s.add_argument("--regime", choices=["i80", "us101"], default="i80", help="traffic regime")
@@ -234,12 +237,12 @@ def add_data_parsers(sub) -> None:
     s.add_argument("--real", help="folder of the real I-80 kinematics CSVs")
     s.add_argument(
         "--config",
-        type=_json_object,
+        type=json_object,
         default=None,
         help="JSON object of further SimConfig settings, e.g. '{\"p_abort\": 0.0}'",
     )
     s.add_argument(
-        "--workers", type=_range(int, 1, 1024), default=1,
+        "--workers", type=in_range(int, 1, 1024), default=1,
         help="processes simulating shares of the scenarios (the same set for any count)",
     )  # fmt: skip
     s.add_argument("--quiet", action="store_true", help="no progress bar")

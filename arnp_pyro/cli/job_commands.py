@@ -14,12 +14,12 @@ from .options import (
     POS_FLOAT,
     POS_INT,
     HelpFormatter,
-    _device,
-    _json_object,
-    _model_names,
-    _range,
     add_settings,
     check_out,
+    device_name,
+    in_range,
+    json_object,
+    model_names,
     settings_from,
 )
 
@@ -252,11 +252,13 @@ def _add_train(sub) -> None:
     t = sub.add_parser(
         "train", help="train a registered model into a run directory", formatter_class=HelpFormatter
     )
-    t.add_argument("--model", required=True, choices=_model_names(), help="registry name")
+    t.add_argument("--model", required=True, choices=model_names(), help="registry name")
     t.add_argument("--data", help="any readable data set; default: simulate --sim-scenarios")
     t.add_argument("--out", required=True, help="run directory")
     t.add_argument("--seed", type=int, default=0, help="data, split and training seed")
-    t.add_argument("--steps", type=_range(int, 1, 10_000_000), default=fit.steps, help="SVI steps")
+    t.add_argument(
+        "--steps", type=in_range(int, 1, 10_000_000), default=fit.steps, help="SVI steps"
+    )
     t.add_argument("--batch-size", type=POS_INT, default=fit.batch_size, help="tasks per step")
     t.add_argument("--lr", type=POS_FLOAT, default=fit.lr, help="learning rate")
     t.add_argument(
@@ -283,13 +285,13 @@ def _add_train(sub) -> None:
     )
     t.add_argument(
         "--model-config",
-        type=_json_object,
+        type=json_object,
         default=None,
         help="JSON object of model config overrides",
     )
     t.add_argument(
         "--sim-scenarios",
-        type=_range(int, 3, 10_000_000),
+        type=in_range(int, 3, 10_000_000),
         default=300,
         help="simulated scenarios when --data is not given",
     )
@@ -298,7 +300,7 @@ def _add_train(sub) -> None:
     t.add_argument(
         "--force", action="store_true", help="train again into OUT where a completed run is"
     )
-    t.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    t.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N or mps")
     t.add_argument(
         "--distributed",
         action="store_true",
@@ -365,10 +367,10 @@ def _add_jobs(sub) -> None:
 
 def _add_sampling(p, samples: int) -> None:
     """The options of prediction: samples, seed and device."""
-    p.add_argument("--num-samples", "--samples", type=_range(int, 1, 100_000), default=samples,
+    p.add_argument("--num-samples", "--samples", type=in_range(int, 1, 100_000), default=samples,
                    help="predictive samples per forecast")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
-    p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N or mps")
 
 
 def _add_evaluate_predict(sub) -> None:

@@ -26,6 +26,11 @@ __all__ = [
     "MAX_SAMPLES",
     "MAX_SCENARIOS",
     "check_out",
+    "device_name",
+    "in_range",
+    "json_object",
+    "model_names",
+    "real_folder",
 ]
 
 REAL_I80 = "ngsim_i80_lane_change_kinematics"
@@ -52,7 +57,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return f"{text} (default: {str(d).replace('%', '%%')})"
 
 
-def _real_folder(arg: str | None) -> Path | None:
+def real_folder(arg: str | None) -> Path | None:
     """The real I-80 kinematics folder: ``--real``, else ``$ARNP_DATA/ngsim_i80_...``."""
     if arg:
         p = Path(arg)
@@ -81,7 +86,7 @@ def check_out(path, flag: str = "--out", want: str = "folder") -> None:
         raise ValueError(f"{flag} {p}: {parent} cannot be written")
 
 
-def _device(text: str) -> str:
+def device_name(text: str) -> str:
     """An argparse type: a torch device this machine has (``cpu``, ``cuda``, ``cuda:N``,
     ``mps``), refused up front otherwise."""
     import argparse
@@ -109,7 +114,7 @@ def _device(text: str) -> str:
     return str(d)
 
 
-def _range(kind, lo=None, hi=None, what=""):
+def in_range(kind, lo=None, hi=None, what=""):
     """An argparse type: ``kind`` within [lo, hi], refused up front with the range named."""
 
     def parse(text: str):
@@ -125,7 +130,7 @@ def _range(kind, lo=None, hi=None, what=""):
     return parse
 
 
-def _json_object(text: str) -> dict:
+def json_object(text: str) -> dict:
     """An argparse type: a JSON object (parsed as data), refused up front otherwise."""
     try:
         v = json.loads(text)
@@ -136,12 +141,12 @@ def _json_object(text: str) -> dict:
     return v
 
 
-POS_INT = _range(int, 1)
-NONNEG_INT = _range(int, 0)
-POS_FLOAT = _range(float, 1e-12)
+POS_INT = in_range(int, 1)
+NONNEG_INT = in_range(int, 0)
+POS_FLOAT = in_range(float, 1e-12)
 
 
-def _model_names() -> list[str]:
+def model_names() -> list[str]:
     from arnp_pyro.models import REGISTRY
 
     return sorted(REGISTRY)
@@ -150,10 +155,10 @@ def _model_names() -> list[str]:
 def _model_list(text: str) -> tuple:
     """An argparse type: comma-separated registry names, refused up front when one is unknown."""
     names = tuple(n.strip() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in _model_names()]
+    unknown = [n for n in names if n not in model_names()]
     if not names or unknown:
         raise argparse.ArgumentTypeError(
-            f"unknown model(s) {unknown or [text]}; known: {', '.join(_model_names())}"
+            f"unknown model(s) {unknown or [text]}; known: {', '.join(model_names())}"
         )
     return names
 
@@ -186,38 +191,38 @@ def _protocol_list(text: str) -> tuple:
 #: the type of a settings field, by name (wherever it appears), before its annotation's
 FIELD_TYPES = {
     "seed": int,
-    "steps": _range(int, 1, MAX_STEPS),
-    "trial_steps": _range(int, 1, MAX_STEPS),
-    "final_steps": _range(int, 1, MAX_STEPS),
-    "data_efficiency_steps": _range(int, 1, MAX_STEPS),
-    "sim2real_steps": _range(int, 1, MAX_STEPS),
-    "sim2real_finetune_steps": _range(int, 1, MAX_STEPS),
-    "n_scenarios": _range(int, 3, MAX_SCENARIOS),
-    "n_sim": _range(int, 10, MAX_SCENARIOS),
-    "sim2real_n_sim": _range(int, 3, MAX_SCENARIOS),
-    "num_samples": _range(int, 1, MAX_SAMPLES),
-    "batch_size": _range(int, 1, 100_000),
-    "trials": _range(int, 1, 100_000),
-    "workers": _range(int, 1, 1024),
-    "threads": _range(int, 1, 1024),
-    "heartbeat_s": _range(int, 1, 86_400),
+    "steps": in_range(int, 1, MAX_STEPS),
+    "trial_steps": in_range(int, 1, MAX_STEPS),
+    "final_steps": in_range(int, 1, MAX_STEPS),
+    "data_efficiency_steps": in_range(int, 1, MAX_STEPS),
+    "sim2real_steps": in_range(int, 1, MAX_STEPS),
+    "sim2real_finetune_steps": in_range(int, 1, MAX_STEPS),
+    "n_scenarios": in_range(int, 3, MAX_SCENARIOS),
+    "n_sim": in_range(int, 10, MAX_SCENARIOS),
+    "sim2real_n_sim": in_range(int, 3, MAX_SCENARIOS),
+    "num_samples": in_range(int, 1, MAX_SAMPLES),
+    "batch_size": in_range(int, 1, 100_000),
+    "trials": in_range(int, 1, 100_000),
+    "workers": in_range(int, 1, 1024),
+    "threads": in_range(int, 1, 1024),
+    "heartbeat_s": in_range(int, 1, 86_400),
     "history_s": POS_FLOAT,
     "horizon_s": POS_FLOAT,
     "eval_t0_step_s": POS_FLOAT,
     "lr": POS_FLOAT,
     "budget": POS_FLOAT,
-    "device": _device,
+    "device": device_name,
     "models": _model_list,
     "data_efficiency_models": _model_list,
     "few_shot_models": _model_list,
     "seeds": _comma(int),
-    "sizes": _comma(_range(int, 1, MAX_SCENARIOS)),
-    "min_steps": _range(int, 1, MAX_STEPS),
-    "max_steps": _range(int, 1, MAX_STEPS),
-    "one_seed_above": _range(int, 0, MAX_SCENARIOS),
-    "n_val": _range(int, 1, MAX_SCENARIOS),
-    "n_test": _range(int, 1, MAX_SCENARIOS),
-    "patience": _range(int, 1, 100_000),
+    "sizes": _comma(in_range(int, 1, MAX_SCENARIOS)),
+    "min_steps": in_range(int, 1, MAX_STEPS),
+    "max_steps": in_range(int, 1, MAX_STEPS),
+    "one_seed_above": in_range(int, 0, MAX_SCENARIOS),
+    "n_val": in_range(int, 1, MAX_SCENARIOS),
+    "n_test": in_range(int, 1, MAX_SCENARIOS),
+    "patience": in_range(int, 1, 100_000),
     "steps_per_scenario": POS_FLOAT,
     "data_efficiency": _comma(int),
     "few_shot_points": _comma(int),
@@ -235,7 +240,7 @@ def _type_of(f: dataclasses.Field):
         return FIELD_TYPES[f.name]
     t = str(f.type)
     if t.startswith("dict"):
-        return _json_object
+        return json_object
     if t.startswith("tuple"):
         return _comma(str)
     if t.startswith("int"):

@@ -59,7 +59,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import gaussian_filter1d
 
-from .ngsim import MAIN_LANES, _event_tracks, rows_by_frame
+from .ngsim import MAIN_LANES, event_tracks, rows_by_frame
 from .schema import (
     DT,
     LANE_WIDTH,
@@ -829,7 +829,7 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
             near = np.arange(min(la, lb) - 1, max(la, lb) + 2)
             ego_rows = np.arange(a + lo, a + hi)
             tracks.append(
-                _event_tracks(rec, vals, ok, by_frame, ego_rows, near, name, ref, max_range)
+                event_tracks(rec, vals, ok, by_frame, ego_rows, near, name, ref, max_range)
             )
             if kind == "keep":
                 report.keeps += 1

@@ -68,6 +68,7 @@ __all__ = [
     "extract_ngsim",
     "write_ngsim_raw",
     "render_worlds_ngsim",
+    "event_tracks",
 ]
 
 FT = 0.3048
@@ -466,7 +467,7 @@ def rows_by_frame(frames: np.ndarray) -> dict[int, np.ndarray]:
     return {int(fs[cut[i]]): order[cut[i] : cut[i + 1]] for i in range(len(cut) - 1)}
 
 
-def _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, frame0, max_range):
+def event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, frame0, max_range):
     """Tracks of the ego rows and of every vehicle on ``lanes`` within ``max_range``."""
     frames = rec["frame"][ego_rows]
     parts = [ego_rows]
@@ -785,7 +786,7 @@ class _Read:
                 ego_rows = np.arange(k - plan.before, k + plan.after + 1)
                 sid = _scenario_id(self.site, tag, v, f, kind)
                 parts.append(
-                    _event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, f, opts.max_range)
+                    event_tracks(rec, vals, ok, by_frame, ego_rows, lanes, sid, f, opts.max_range)
                 )
             yield pd.concat(parts, ignore_index=True)
 
