@@ -16,6 +16,10 @@ training tasks the subset-of-regressors (Nystrom) approximation with ``max_exact
 points is used. As for every learned model, the regression target is the deviation from the
 constant-velocity extrapolation of the context (``mean_function='cv'``). The lengthscale (a
 multiple of the median pairwise distance) and lambda are chosen on held-out training scenarios.
+Given ``lengthscale_bounds`` and ``lambda_bounds`` wider than the grid, the grid widens while its
+best candidate lies on an edge (:meth:`RKHSRegressor._search`); by default it does not, because
+on a few held-out scenarios the wider search chose worse (docs/results.md, "The floors at every
+size").
 """
 
 from __future__ import annotations
@@ -32,8 +36,13 @@ __all__ = ["RKHSConfig", "RKHSRegressor"]
 @dataclass
 class RKHSConfig:
     y_dim: int = 2
+    # the grid of the held-out search; it widens (lengthscale x2 or /2, lambda x10 or /10)
+    # while the best candidate lies on its edge, within the bounds (None: the grid's own range,
+    # so no widening; e.g. (1/16, 16) and (1e-6, 1e3) for a wide search)
     lengthscale_factors: tuple = (0.5, 1.0, 2.0)
     lambdas: tuple = (1e-3, 1e-2, 1e-1, 1.0)
+    lengthscale_bounds: tuple | None = None
+    lambda_bounds: tuple | None = None
     max_exact: int = 1500
     # a bound on the fit's time, not a choice of model: at 1500 inducing points the held-out
     # numbers stop moving by 60 000 tasks (docs/results.md, "RKHS given the data")
@@ -46,6 +55,17 @@ class RKHSConfig:
     def __post_init__(self):
         self.lengthscale_factors = tuple(self.lengthscale_factors)
         self.lambdas = tuple(self.lambdas)
+        for name in ("lengthscale_factors", "lambdas"):
+            if not getattr(self, name) or min(getattr(self, name)) <= 0:
+                raise ValueError(f"RKHSConfig.{name} must be positive, got {getattr(self, name)}")
+        for name, grid in (("lengthscale_bounds", self.lengthscale_factors),
+                           ("lambda_bounds", self.lambdas)):  # fmt: skip
+            b = getattr(self, name)
+            b = (min(grid), max(grid)) if b is None else tuple(float(v) for v in b)
+            if len(b) != 2 or not 0 < b[0] <= min(grid) or b[1] < max(grid):
+                raise ValueError(f"RKHSConfig.{name} must be (lo, hi) around the grid {grid}, "
+                                 f"got {getattr(self, name)}")  # fmt: skip
+            setattr(self, name, b)
         self.future_leads_s = tuple(self.future_leads_s)
 
 
@@ -138,7 +158,7 @@ class RKHSRegressor(FeatureRegressor):
         med = torch.cdist(X[sub[:500]], X[sub[:500]]).median().clamp_min(1e-6)
         train, check = (~ho, ho) if ho.any() else (ho | True, ho | True)
         Z = self._inducing(X[train], g)
-        scores = self._candidate_scores(X[train], Y[train], X[check], Y[check], med, Z)
+        scores = self._search(X[train], Y[train], X[check], Y[check], med, Z)
         _, ls, lam, cj = min(scores, key=lambda r: r[0])  # the first of equal ones
         state = self._solve(X, Y, torch.tensor(ls, dtype=X.dtype), lam, self._inducing(X, g))
         state["amp2"] = state["amp2"] * cj
@@ -146,17 +166,57 @@ class RKHSRegressor(FeatureRegressor):
         state["lam"] = torch.tensor(lam, dtype=X.dtype)
         return state
 
-    def _candidate_scores(self, Xtr, Ytr, Xck, Yck, med, Z) -> list[tuple]:
-        """(held-out NLL, lengthscale, lambda, per-output variance factor) of every candidate,
-        each fitted on the same training tasks with the same inducing points Z; the kernel
-        products are computed once per lengthscale."""
+    def _search(self, Xtr, Ytr, Xck, Yck, med, Z) -> list[tuple]:
+        """:meth:`_candidate_scores` over the config's grid, widened while the best candidate
+        lies on its edge: a lengthscale factor x2 past the largest (/2 past the smallest), a
+        lambda /10 past the smallest (x10 past the largest), within the config's bounds (a grid
+        of one value is not widened). Every candidate is scored once, each lengthscale's kernel
+        products computed once."""
+        c = self.config
+        factors, lams = sorted(c.lengthscale_factors), sorted(c.lambdas)
+        (f_lo, f_hi), (l_lo, l_hi) = c.lengthscale_bounds, c.lambda_bounds
+        scored, grams = {}, {}
+        while True:
+            for f in factors:
+                todo = [lam for lam in lams if (f, lam) not in scored]
+                if todo:
+                    got = self._candidate_scores(Xtr, Ytr, Xck, Yck, med, Z, (f,), todo, grams)
+                    scored.update({(f, lam): r for lam, r in zip(todo, got, strict=True)})
+            (fb, lb), _ = min(scored.items(), key=lambda kv: kv[1][0])
+            wider = False  # a grid of one value is a choice, not a range: it stays
+            if len(factors) > 1 and fb == factors[-1] and fb * 2 <= f_hi:
+                factors, wider = [*factors, fb * 2], True
+            elif len(factors) > 1 and fb == factors[0] and fb / 2 >= f_lo:
+                factors, wider = [fb / 2, *factors], True
+            if len(lams) > 1 and lb == lams[0] and lb / 10 >= l_lo:
+                lams, wider = [lb / 10, *lams], True
+            elif len(lams) > 1 and lb == lams[-1] and lb * 10 <= l_hi:
+                lams, wider = [*lams, lb * 10], True
+            if not wider:
+                return list(scored.values())
+
+    def _candidate_scores(self, Xtr, Ytr, Xck, Yck, med, Z, factors=None, lambdas=None,
+                          grams: dict | None = None) -> list[tuple]:  # fmt: skip
+        """(held-out NLL, lengthscale, lambda, per-output variance factor) of every candidate
+        (by default the config's grid), each fitted on the same training tasks with the same
+        inducing points Z; the kernel products are computed once per lengthscale (kept in
+        ``grams``, by factor, where given). A candidate whose system is not positive definite
+        scores an infinite NLL."""
         out = []
-        for f in self.config.lengthscale_factors:
+        grams = {} if grams is None else grams
+        for f in self.config.lengthscale_factors if factors is None else factors:
             ls = med * f
-            gr = self._grams(Xtr, Ytr, ls, Z)
+            if f not in grams:
+                grams[f] = self._grams(Xtr, Ytr, ls, Z)
+            gr = grams[f]
             Ks = _rbf(Xck, Xtr if Z is None else Z, ls)  # [b, m]
-            for lam in self.config.lambdas:
-                mean, var = self._predict(Xck, self._solve_grams(gr, lam), ls, lam, Ks)
+            for lam in self.config.lambdas if lambdas is None else lambdas:
+                try:
+                    st = self._solve_grams(gr, lam)
+                except torch.linalg.LinAlgError:
+                    out.append((float("inf"), float(ls), lam, torch.ones(Ytr.shape[1])))
+                    continue
+                mean, var = self._predict(Xck, st, ls, lam, Ks)
                 # per-output variance factor at its held-out maximum-likelihood value
                 cj = ((Yck - mean) ** 2 / var).mean(0).clamp_min(1e-6)  # [o]
                 v = var * cj

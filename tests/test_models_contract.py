@@ -366,6 +366,71 @@ def test_rkhs_candidates_share_kernel_products_and_equal_their_own_solves(exact)
     assert len({round(r[0], 6) for r in got}) == 9  # the candidates do differ
 
 
+def _smooth_problem(n=300, nck=100, seed=7):
+    """Held-out data of a function smooth on the features' scale, observed with little noise:
+    its best lengthscale is long and its best lambda small, outside a narrow starting grid."""
+    g = torch.Generator().manual_seed(seed)
+    X, Xck = torch.randn(n, 3, generator=g).double(), torch.randn(nck, 3, generator=g).double()
+    w = 0.4 * torch.randn(3, 2, generator=g).double()
+    f = lambda x: torch.sin(x @ w)  # noqa: E731
+    Y = f(X) + 0.01 * torch.randn(n, 2, generator=g).double()
+    Yck = f(Xck) + 0.01 * torch.randn(nck, 2, generator=g).double()
+    return X, Y, Xck, Yck, torch.tensor(1.0, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("exact", [True, False])
+def test_rkhs_search_widens_its_grid_until_the_best_is_inside(exact):
+    """Where the held-out best lies on the starting grid's edge, the search goes on past it
+    (lengthscale x2, lambda /10) until the best has a scored neighbour on every side or meets
+    a bound; its choice is the best of the widened grid scored whole, from scratch."""
+    from models.rkhs import RKHSRegressor
+
+    X, Y, Xck, Yck, med = _smooth_problem()
+    m = RKHSRegressor(lengthscale_factors=(0.5, 1.0), lambdas=(1e-1, 1.0),
+                      lengthscale_bounds=(1 / 16, 16), lambda_bounds=(1e-6, 1e3))  # fmt: skip
+    Z = None if exact else X[:80]
+    got = m._search(X, Y, Xck, Yck, med, Z)
+    factors = sorted({round(ls / float(med), 12) for _, ls, _, _ in got})
+    lams = sorted({lam for _, _, lam, _ in got})
+    nll, ls, lam, _ = min(got, key=lambda r: r[0])
+    f = ls / float(med)
+    assert f > 1.0 and lam < 1e-1  # it left the starting grid in both directions
+    lo_f, hi_f = m.config.lengthscale_bounds
+    assert f < factors[-1] or f * 2 > hi_f  # a longer lengthscale was scored, or none may be
+    assert f > factors[0]
+    assert lam > lams[0] or lam / 10 < m.config.lambda_bounds[0]
+    assert lam < lams[-1]
+    whole = m._candidate_scores(X, Y, Xck, Yck, med, Z, factors, lams)
+    assert len(whole) == len(got) == len(factors) * len(lams)  # each candidate scored once
+    best = min(whole, key=lambda r: r[0])
+    assert (best[1], best[2]) == pytest.approx((ls, lam))
+    assert best[0] == pytest.approx(nll, rel=1e-9)
+
+
+def test_rkhs_search_keeps_a_grid_of_one_value_and_its_bounds():
+    """A grid of one value is the user's choice and is not widened; nor is a grid past its
+    bounds, which by default are the grid's own range (the default search is the grid)."""
+    from models.rkhs import RKHSConfig, RKHSRegressor
+
+    X, Y, Xck, Yck, med = _smooth_problem()
+    wide = {"lengthscale_bounds": (1 / 16, 16), "lambda_bounds": (1e-6, 1e3)}
+    one = RKHSRegressor(lengthscale_factors=(1.0,), lambdas=(1e-1,), **wide)._search(
+        X, Y, Xck, Yck, med, None
+    )
+    assert [(ls, lam) for _, ls, lam, _ in one] == [(1.0, 1e-1)]
+    default = RKHSRegressor()._search(X, Y, Xck, Yck, med, None)
+    c = RKHSConfig()
+    assert len(default) == len(c.lengthscale_factors) * len(c.lambdas)
+    assert c.lengthscale_bounds == (0.5, 2.0) and c.lambda_bounds == (1e-3, 1.0)
+    with pytest.raises(ValueError, match="lambda_bounds"):
+        RKHSConfig(lambda_bounds=(1e-2, 1.0))  # inside the grid
+    m = RKHSRegressor(lengthscale_factors=(0.5, 1.0), lambdas=(1e-1, 1.0),
+                      lengthscale_bounds=(0.5, 2.0), lambda_bounds=(1e-2, 1.0))  # fmt: skip
+    got = m._search(X, Y, Xck, Yck, med, None)
+    assert max(ls for _, ls, _, _ in got) == pytest.approx(2.0)
+    assert min(lam for _, _, lam, _ in got) == pytest.approx(1e-2)
+
+
 @pytest.mark.parametrize("chunk", [7, 50, 4096])
 def test_rkhs_sums_over_chunks_give_the_textbook_subset_of_regressors(chunk):
     """The subset of regressors' kernel products, summed over chunks of tasks, and its
