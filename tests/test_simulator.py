@@ -1,3 +1,5 @@
+import hashlib
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -452,7 +454,9 @@ def test_batched_worlds_are_the_reference_worlds(kw, window_only):
     cfg = SimConfig(n_scenarios=10, seed=3, **kw)
     ref, rej = _reference_worlds(cfg, window_only)
     assert rej > 0  # the retry path is exercised
-    for batch in (1, 4, 64):
+    # 1: one world at a time; 4: never an attempt ahead of need; 64: ahead of need once fewer
+    # than 8 run; 256: ahead of need from the start (worlds join at every step)
+    for batch in (1, 4, 64, 256):
         got, r = simulate_worlds(cfg, window_only=window_only, batch=batch)
         assert r == rej
         for (sid, g), w in zip(got, ref, strict=True):
@@ -460,6 +464,70 @@ def test_batched_worlds_are_the_reference_worlds(kw, window_only):
                 assert np.array_equal(getattr(g, name), getattr(w, name)), (batch, sid, name)
             assert (g.kind, g.crossing_step, g.start_step, g.duration, g.info) == (
                 w.kind, w.crossing_step, w.start_step, w.duration, w.info)  # fmt: skip
+
+
+def test_the_egos_target_gaps_of_worlds_together_are_each_worlds_own():
+    """The batch's gaps to the ego in its target lane (leader, follower, the follower's leader),
+    of every deciding world at once, are those of each world alone, ties included: a vehicle
+    level with the ego (the follower's leader then), two level with each other."""
+    from arnp_pyro.data import SimConfig
+    from arnp_pyro.data.simulator import _Batch, _draw_attempt, _gaps_to_ego
+
+    cfg = SimConfig(n_scenarios=6, seed=2, keep_fraction=0.0)
+    ats = [_draw_attempt(cfg, i, 0) for i in range(6)]
+    batch = _Batch(ats)
+    y, v = batch.y.copy(), batch.v.copy()
+    for w in (1, 4):  # a target-lane vehicle level with the ego, in two worlds
+        tgt = batch.off[w] + np.flatnonzero(ats[w].in_target)
+        y[tgt[3]] = y[batch.ego[w]]
+    # two level with each other as the nearest (the follower's in world 2, the leader's in
+    # world 0): the first of them is the one (a platoon's indices run front to back)
+    for w, which in ((2, 3), (0, 0)):
+        sl = slice(batch.off[w], batch.off[w + 1])
+        near = _gaps_to_ego(ats[w].fl, y[sl], v[sl], np.flatnonzero(ats[w].in_target))[which][0]
+        assert near > 0
+        y[batch.off[w] + near + (1 if which == 3 else -1)] = y[batch.off[w] + near]
+    dec = np.array([0, 1, 2, 4, 5])
+    got = batch._target_gaps(dec, y, v)
+    for d, w in enumerate(dec):
+        sl = slice(batch.off[w], batch.off[w + 1])
+        want = _gaps_to_ego(ats[w].fl, y[sl], v[sl], np.flatnonzero(ats[w].in_target))
+        for name, g, x in zip(("lead", "gap", "dv", "foll", "gap", "foll's lead"), got, want,
+                              strict=True):  # fmt: skip
+            local = g[d] - batch.off[w] if name in ("lead", "foll", "foll's lead") else g[d]
+            assert local == x[0] or (g[d] == -1 == x[0]), (w, name, local, x[0])
+    lead, foll, jf = got[0], got[3], got[5]
+    assert jf[1] != lead[1] and jf[3] != lead[3]  # the level vehicle, not the ego's leader
+    assert (jf[[0, 2, 4]] == lead[[0, 2, 4]]).all() and (foll >= 0).all()
+    assert y[foll[2]] == y[foll[2] + 1] and y[lead[0]] == y[lead[0] + 1]  # the ties, first
+
+
+def test_the_stream_of_seed_0_stays_what_it_was():
+    """Seed 0's first scenarios are what the simulator gave before its decisions were batched
+    (2026-12-24, at da2fcd2): the egos at their crossings, the other vehicles' sums, the kinds
+    and the rejected attempts (a change of the draws' order or of the model fails this), and a
+    hash of 40 scenarios' tracks rounded to 1e-6 m (a platform whose libm differs in the last
+    bit can only fail it where that flips a decision)."""
+    s = simulate(n_scenarios=4, seed=0)
+    t = s.tracks
+    ego = t[t.is_ego & (t.t == 0.0)][["x", "y", "vy"]].to_numpy()
+    want_ego = [[7.285815819, 260.137556693, 5.173658754],
+                [7.243441465, 342.035247273, 5.959626728],
+                [5.513896273, 274.766497718, 7.452595738],
+                [14.69081447, 265.900071412, 3.575042843]]  # fmt: skip
+    np.testing.assert_allclose(ego, want_ego, rtol=1e-9)
+    others = t[~t.is_ego].groupby("scenario_id")[["x", "y"]].sum().to_numpy()
+    want_others = [[51482.692401, 1219229.05537], [51530.640175, 1722921.093984],
+                   [30916.496567, 1407808.812659], [72107.352715, 1547058.161153]]  # fmt: skip
+    np.testing.assert_allclose(others, want_others, rtol=1e-9)
+    assert s.scenarios["kind"].tolist() == ["left", "left", "keep", "right"]
+    assert s.meta["rejected_attempts"] == 3
+    # every position and lateral speed of 40 scenarios (aborted attempts, 4 assertive
+    # followers among them), to a micrometre: what the decisions did, whatever the last bit
+    s = simulate(n_scenarios=40, seed=1, p_abort=0.4)
+    values = np.round(s.tracks[["x", "y", "vy"]].to_numpy(), 6) + 0.0  # (+ 0.0: no -0.0)
+    assert hashlib.sha256(values.tobytes()).hexdigest()[:20] == "971e5b7d4b34b56161cd"
+    assert s.meta["rejected_attempts"] == 39 and s.scenarios["aborted_attempt"].sum() == 15
 
 
 def test_workers_simulate_the_same_set():

@@ -51,7 +51,6 @@ only on ``(seed, i)``.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
@@ -252,17 +251,16 @@ class World:
         return (np.floor(self.x / LANE_WIDTH) + 1).astype(np.int64)
 
 
-def _idm(v, v0, T, s0, amax, b, gap, dv):
+def _idm(v, v0, T, s0, amax, b, gap, dv, pow_square: bool = False):
+    """The IDM acceleration. ``pow_square``: the gap term squared by libm's ``pow``, as the gap
+    acceptance has always squared it (in Python floats, where ``x ** 2`` is ``pow(x, 2.0)``;
+    it differs from ``x * x`` in the last bit of about one value in 1200), so that the simulated
+    worlds stay what they were; an exponent of the gaps' shape (arrays of one dimension or
+    more: numpy squares 0-d ones as ``x * x`` too) keeps numpy from its ``x * x`` shortcut."""
     s_star = s0 + np.maximum(0.0, v * T + v * dv / (2.0 * np.sqrt(amax * b)))
-    return amax * (1.0 - (v / np.maximum(v0, 0.1)) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
-
-
-def _idm1(v, v0, T, s0, amax, b, gap, dv) -> float:
-    """:func:`_idm` of one vehicle in Python floats (the same IEEE operations, without numpy's
-    per-call cost on scalars)."""
-    v, v0, T, s0, amax, b, gap, dv = map(float, (v, v0, T, s0, amax, b, gap, dv))
-    s_star = s0 + max(0.0, v * T + v * dv / (2.0 * math.sqrt(amax * b)))
-    return amax * (1.0 - (v / max(v0, 0.1)) ** 4 - (s_star / max(gap, 0.1)) ** 2)
+    r = s_star / np.maximum(gap, 0.1)
+    square = np.power(r, np.full(np.shape(r), 2.0)) if pow_square else r**2
+    return amax * (1.0 - (v / np.maximum(v0, 0.1)) ** 4 - square)
 
 
 def _quintic(tau):
@@ -456,13 +454,6 @@ class _Fleet:
     v0: np.ndarray  # desired speed
     weave: np.ndarray  # in-lane weaving amplitude
 
-    def idm(self, i, v, gap, dv, T=None, s0=None) -> float:
-        """The IDM acceleration of vehicle ``i`` at speeds ``v`` (its own headway and gap unless
-        given)."""
-        T = self.T[i] if T is None else T
-        s0 = self.s0[i] if s0 is None else s0
-        return _idm1(v[i], self.v0[i], T, s0, self.amax[i], self.bcomf[i], gap, dv)
-
 
 @dataclass
 class _Driver:
@@ -597,12 +588,13 @@ def _ego_lateral(cfg, lat: _Lateral, d: _Driver, kind: str, k: int, x, wander, t
     return x
 
 
-def _lane_accelerations(key, fl, y, v, prof, k: int, order=None) -> np.ndarray:
+def _lane_accelerations(key, fl, y, v, prof, k, order=None) -> np.ndarray:
     """IDM for every vehicle behind its lane's leader; a lane's head tracks the lane's speed.
 
     ``key`` [n] is each vehicle's lane (in a batch of worlds one integer of world and lane),
-    ``prof`` [keys, steps] the head speed of each; ``fl`` holds the IDM parameters [n];
-    ``order`` is ``np.lexsort((-y, key))`` where known."""
+    ``prof`` [keys, steps] the head speed of each at step ``k`` (an int, or [n]: each vehicle's
+    world's step); ``fl`` holds the IDM parameters [n]; ``order`` is
+    ``np.lexsort((-y, key))`` where known."""
     order = np.lexsort((-y, key)) if order is None else order
     lo = key[order]
     has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
@@ -615,12 +607,15 @@ def _lane_accelerations(key, fl, y, v, prof, k: int, order=None) -> np.ndarray:
     )  # fmt: skip
     heads = order[~has_leader]
     # np.minimum(np.maximum(.)) is np.clip without its per-call overhead (same values)
-    a[heads] = np.minimum(np.maximum((prof[key[heads], k] - v[heads]) / 1.5, -3.0), fl.amax[heads])
+    kh = k if np.ndim(k) == 0 else k[heads]
+    a[heads] = np.minimum(np.maximum((prof[key[heads], kh] - v[heads]) / 1.5, -3.0), fl.amax[heads])
     return a
 
 
-def _gaps_to_ego(fl: _Fleet, y, v, members):
-    """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``."""
+def _gaps_to_ego(fl: _Fleet, y, v, members) -> tuple:
+    """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``, and the
+    follower's own leader there, each an array of one (:meth:`_Drivers.decide`'s ``gaps`` for
+    one world alone)."""
     ego = fl.ego
     yy = y[members]
     ahead, behind = members[yy > y[ego]], members[yy < y[ego]]
@@ -631,61 +626,114 @@ def _gaps_to_ego(fl: _Fleet, y, v, members):
         lead = (-1, np.inf, 0.0)
     if len(behind):
         f = behind[np.argmax(y[behind])]
-        foll = (f, y[ego] - fl.length[ego] - y[f])
+        above = members[yy > y[f]]
+        foll = (f, y[ego] - fl.length[ego] - y[f], above[np.argmin(y[above])] if len(above) else -1)
     else:
-        foll = (-1, np.inf)
-    return lead, foll
+        foll = (-1, np.inf, -1)
+    return tuple(np.array([x]) for x in (*lead, *foll))
 
 
-def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, in_target, f, gap_f, tk) -> None:
-    """How the target lane's follower reacts to the ego: it brakes for a started move, a
-    courteous one opens a gap, an assertive one closes it for a while."""
-    dv = v[f] - v[fl.ego]
-    if d.started is not None:
-        a[f] = min(a[f], fl.idm(f, v, gap_f, dv))
-    elif d.style == "courteous":
-        a[f] = min(a[f], fl.idm(f, v, gap_f, dv, T=0.5 * fl.T[f], s0=0.5 * fl.s0[f]))
-    elif d.style == "assertive" and tk < d.t_int + 5.0:
-        members = np.flatnonzero(in_target)
-        ahead = members[y[members] > y[f]]
-        if len(ahead):
-            j = ahead[np.argmin(y[ahead])]
-            a[f] = fl.idm(f, v, y[j] - fl.length[j] - y[f], v[f] - v[j], T=0.6 * fl.T[f])
+_STYLES = ("neutral", "courteous", "assertive")
 
 
-def _gap_acceptance(
-    cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_ego, wander_ego, gaps=None
-):
-    """MOBIL-style: the ego starts its move when the target gap is safe and the incentive beats
-    a threshold that falls with the time since its intention; a first attempt may be given up.
-    ``gaps``: :func:`_gaps_to_ego` of the target lane where it is known already."""
-    tk, ego = k * DT, fl.ego
-    (lj, lgap, ldv), (f, gap_f) = gaps or _gaps_to_ego(fl, y, v, np.flatnonzero(in_target))
-    if f >= 0:
-        _target_lane_follower(fl, d, a, y, v, in_target, f, gap_f, tk)
-    a_new = fl.idm(ego, v, lgap, ldv) if lj >= 0 else fl.amax[ego]
-    if d.started is not None:
-        a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
-        return
-    if f >= 0:
-        a_f_new, a_f_old = fl.idm(f, v, gap_f, v[f] - v[ego]), a[f]
-    else:
-        a_f_new = a_f_old = 0.0
-    b_eff = d.b_safe + 0.1 * (tk - d.t_int)
-    safe = lgap > d.s_min and gap_f > d.s_min and a_f_new > -b_eff and a_new > -b_eff
-    incentive = a_new - a[ego] + d.politeness * (a_f_new - a_f_old)
-    wants = safe and incentive > d.a_th - d.urgency_rate * (tk - d.t_int)
-    if wants and not d.abort_done and d.abort_start is None:
-        d.abort_start = tk  # a first attempt that the driver gives up
-    elif d.abort_start is not None and not d.abort_done:
-        d.abort_done = tk > d.abort_start + lat.abort_len + 1.0
-    elif wants:
-        d.started = k
-        d.x_start = x_ego
-        if cfg.smooth_start:  # the move's own part starts without the weaving
-            d.x_start -= wander_ego
-            d.drift_start = lat.drift_at(tk - d.t_int)
-        d.duration = lat.duration(cfg, v[ego])
+class _Drivers:
+    """The egos of several worlds deciding at once (MOBIL-style gap acceptance, and the target
+    lane's follower reacting): their :class:`_Driver` s' parameters and state in arrays over
+    worlds [W], every change of state written back to the driver as it happens.
+
+    ``ats`` are the worlds' attempts, ``off`` [W + 1] where each world's vehicles start in the
+    arrays of vehicles that :meth:`decide` is given (``[0, n]`` for one world alone)."""
+
+    def __init__(self, ats: list, off: np.ndarray):
+        self.ats = ats
+        ds = [at.d for at in ats]
+
+        def col(f, dtype=float):
+            return np.array([f(d) for d in ds], dtype=dtype)
+
+        self.ego = np.asarray(off[:-1]) + np.array([at.fl.ego for at in ats])  # [W] global
+        self.change = np.array([at.kind != "keep" for at in ats])
+        self.t_int, self.politeness = col(lambda d: d.t_int), col(lambda d: d.politeness)
+        self.b_safe, self.a_th = col(lambda d: d.b_safe), col(lambda d: d.a_th)
+        self.urgency, self.s_min = col(lambda d: d.urgency_rate), col(lambda d: d.s_min)
+        self.style = col(lambda d: _STYLES.index(d.style), int)
+        self.abort_len = np.array([at.lat.abort_len for at in ats])
+        # the state: -1 / nan for None
+        self.started = col(lambda d: -1 if d.started is None else d.started, int)
+        self.crossed = col(lambda d: -1 if d.crossed is None else d.crossed, int)
+        self.abort_start = col(lambda d: np.nan if d.abort_start is None else d.abort_start)
+        self.abort_done = col(lambda d: d.abort_done, bool)
+
+    def deciding(self, k) -> np.ndarray:
+        """[W] whether each ego weighs the target lane's gap at its step ``k`` [W] (from its
+        intention on, until it crosses)."""
+        return self.change & (self.crossed < 0) & (k * DT >= self.t_int)
+
+    def decide(self, ws, k, a, y, v, xk, wander, gaps, fl) -> None:
+        """The gap acceptance of the worlds ``ws`` [D] at their steps ``k`` [D], into the
+        accelerations ``a`` [N] (the follower's reaction, the ego's braking for its new leader)
+        and into the drivers' state. ``gaps``: (leader, gap, dv, follower, gap) [D] each, the
+        ego's in its target lane (-1 where there is none), and the follower's leader there;
+        ``fl`` the IDM parameters [N]."""
+        lj, lgap, ldv, f, gap_f, jf = gaps
+        e, tk, t_int = self.ego[ws], k * DT, self.t_int[ws]
+        started, has_f = self.started[ws] >= 0, f >= 0
+        fs = np.where(has_f, f, e)  # [D] a real index where there is no follower (masked)
+        dvf = v[fs] - v[e]
+        style = self.style[ws]
+
+        def idm(i, gap, dv, T, s0):
+            return _idm(v[i], fl.v0[i], T, s0, fl.amax[i], fl.bcomf[i], gap, dv, pow_square=True)
+
+        # --- the target lane's follower: it brakes for a started move, a courteous one opens
+        # a gap, an assertive one closes it for 5 s
+        a_f = idm(fs, gap_f, dvf, fl.T[fs], fl.s0[fs])  # [D] its IDM behind the ego
+        brake = has_f & started
+        yields = has_f & ~started & (style == 1)
+        if yields.any():
+            i = fs[yields]
+            a[i] = np.minimum(a[i], idm(i, gap_f[yields], dvf[yields], 0.5 * fl.T[i],
+                                        0.5 * fl.s0[i]))  # fmt: skip
+        a[fs[brake]] = np.minimum(a[fs[brake]], a_f[brake])
+        closes = has_f & ~started & (style == 2) & (tk < t_int + 5.0) & (jf >= 0)
+        if closes.any():
+            i, j = fs[closes], jf[closes]
+            a[i] = idm(i, y[j] - fl.length[j] - y[i], v[i] - v[j], 0.6 * fl.T[i], fl.s0[i])
+        # --- the ego: it brakes for the tighter of its old and new leaders once it moves
+        a_new = np.where(lj >= 0, idm(e, lgap, ldv, fl.T[e], fl.s0[e]), fl.amax[e])
+        a[e[started]] = np.minimum(a[e[started]], a_new[started])
+        # --- safety and incentive (the threshold falls with the time since the intention)
+        a_f_new, a_f_old = np.where(has_f, a_f, 0.0), np.where(has_f, a[fs], 0.0)
+        b_eff = self.b_safe[ws] + 0.1 * (tk - t_int)
+        safe = (lgap > self.s_min[ws]) & (gap_f > self.s_min[ws]) & (a_f_new > -b_eff)
+        safe &= a_new > -b_eff
+        incentive = a_new - a[e] + self.politeness[ws] * (a_f_new - a_f_old)
+        wants = ~started & safe & (incentive > self.a_th[ws] - self.urgency[ws] * (tk - t_int))
+        # --- a first attempt given up, its end, or the move's start
+        pending = ~np.isnan(self.abort_start[ws]) & ~self.abort_done[ws]
+        gives_up = wants & ~self.abort_done[ws] & np.isnan(self.abort_start[ws])
+        ends = ~started & ~gives_up & pending
+        ends &= tk > self.abort_start[ws] + self.abort_len[ws] + 1.0
+        starts = wants & ~gives_up & ~pending
+        for d in np.flatnonzero(gives_up | ends | starts).tolist():
+            self._event(int(ws[d]), int(k[d]), bool(starts[d]), bool(ends[d]), xk, wander, v)
+
+    def _event(self, w: int, k: int, starts: bool, ends: bool, xk, wander, v) -> None:
+        """A change of world ``w``'s driver at step ``k``: its given-up attempt starts or ends,
+        or its move starts."""
+        at, tk = self.ats[w], k * DT
+        d, ego = at.d, self.ego[w]
+        if ends:
+            d.abort_done = self.abort_done[w] = True
+        elif not starts:
+            d.abort_start = self.abort_start[w] = tk  # a first attempt that is given up
+        else:
+            d.started = self.started[w] = k
+            d.x_start = xk[ego]
+            if at.cfg.smooth_start:  # the move's own part starts without the weaving
+                d.x_start -= wander[ego]
+                d.drift_start = at.lat.drift_at(tk - d.t_int)
+            d.duration = at.lat.duration(at.cfg, v[ego])
 
 
 def _crossed_now(lat, d: _Driver, x_ego: float, lane_a: int, lane_b: int, marking: float) -> bool:
@@ -697,7 +745,7 @@ def _crossed_now(lat, d: _Driver, x_ego: float, lane_a: int, lane_b: int, markin
 @dataclass
 class _Attempt:
     """One attempt at a scenario, every draw made up front, and its state while it runs
-    (mutated step by step: by :func:`simulate_world`, or by :func:`_run_batch` beside others)."""
+    (mutated step by step: by :func:`simulate_world`, or by a :class:`_Batch` beside others)."""
 
     cfg: SimConfig
     index: int
@@ -729,6 +777,7 @@ class _Attempt:
     lane_now: np.ndarray = None  # [n] each vehicle's lane now
     rejected: bool = False
     done: bool = False  # stopped: its window complete, or rejected
+    k: int = 0  # the next step to simulate
 
     def __post_init__(self):
         n = len(self.fl.lane0)
@@ -786,19 +835,6 @@ class _Attempt:
                     lane_now[ego] = self.lane_b
                 return True
         return False
-
-    def deciding(self, k: int) -> bool:
-        """Whether the ego weighs the target lane's gap at step ``k`` (from its intention on,
-        until it crosses)."""
-        return self.kind != "keep" and self.d.crossed is None and k * DT >= self.d.t_int
-
-    def decide(self, k: int, a, y, v, xk, wander, gaps=None) -> None:
-        """The ego's gap acceptance and the target lane's reaction at step ``k`` (into ``a``);
-        ``gaps`` as :func:`_gaps_to_ego` gives them, where known."""
-        if self.deciding(k):
-            ego = self.fl.ego
-            _gap_acceptance(self.cfg, self.lat, self.fl, self.d, a, y, v, self.in_target, k,
-                            xk[ego], wander[ego], gaps)  # fmt: skip
 
 
 def _draw_attempt(cfg: SimConfig, index: int, attempt: int) -> _Attempt:
@@ -900,6 +936,8 @@ def simulate_world(
     at = _draw_attempt(cfg, index, attempt)
     fl, y, v = at.fl, at.y, at.v
     xi, wander, wander_v, lane_now = at.xi, at.wander, at.wander_v, at.lane_now
+    drivers = _Drivers([at], np.array([0, len(y)]))
+    members, one = np.flatnonzero(at.in_target), np.zeros(1, int)
     after = int(round(cfg.after_s / DT))
     for k in range(at.steps):
         if at.stops_before(k, window_only, after):
@@ -908,39 +946,52 @@ def simulate_world(
         wander_v += -wander_v * DT / 1.5 + fl.weave * at.w_e[k]
         wander += wander_v * DT - wander * DT / 4.0
         xk = at.centre + wander
-        at.ego_step(k, xk, wander, lane_now)
+        if at.ego_step(k, xk, wander, lane_now):
+            drivers.crossed[0] = k
         at.xs[k] = xk
-        # --- longitudinal accelerations
+        # --- longitudinal accelerations, the ego's gap acceptance
         a = _lane_accelerations(lane_now, fl, y, v, at.prof_arr, k)
-        at.decide(k, a, y, v, xk, wander)
+        if drivers.deciding(k)[0]:
+            gaps = _gaps_to_ego(fl, y, v, members)
+            drivers.decide(one, one + k, a, y, v, xk, wander, gaps, fl)
         at.ys[k], at.vs[k] = y, v
         at.acc[k], y, v = _accelerate(a, y, v, xi, at.xi_e[k])
     return _world_of(at)
 
 
-class _Batch:
-    """Attempts advanced together: their vehicles' arrays concatenated world after world, the
-    per-world logic (the ego's move, its gap acceptance) on each world's slice of them. Built
-    at step ``k0`` from the attempts' states; :meth:`run` writes the states and the records
-    back."""
+def _padded(rows: np.ndarray, length: int) -> np.ndarray:
+    """``rows`` [r, n] with zero rows after them to ``length``."""
+    return np.concatenate([rows, np.zeros((length - len(rows), rows.shape[1]))])
 
-    def __init__(self, ats: list[_Attempt], k0: int):
-        self.ats, self.k0 = ats, k0
+
+class _Batch:
+    """Attempts advanced together, each world at its own step (it joined at the step its
+    attempt had reached): their vehicles' arrays concatenated world after world, each world's
+    gap acceptance decided with the others' (:class:`_Drivers`), the ego's lateral move on each
+    world's slice. Built from the attempts' states; :meth:`run` writes the states and the
+    records back."""
+
+    def __init__(self, ats: list[_Attempt]):
+        self.ats = ats
         sizes = [len(at.fl.lane0) for at in ats]
         self.off = np.concatenate([[0], np.cumsum(sizes)])  # world w: off[w]:off[w + 1]
         cat = np.concatenate
         self.fl = _IdmParams(*(cat([getattr(at.fl, f) for at in ats]) for f in _IdmParams._fields))
         for f in ("y", "v", "xi", "wander", "wander_v", "lane_now", "centre"):
             setattr(self, f, cat([getattr(at, f) for at in ats]))
+        self.k0 = np.array([at.k for at in ats])  # [W] each world's step at batch step 0
+        self.kv0 = np.repeat(self.k0, sizes)  # [N] its vehicles'
+        self.length = ats[0].steps - int(self.k0.min())  # batch steps to the last world's end
         rows = ats[0].prof_arr.shape[0]  # lanes + 2, one regime per batch
         self.base = np.repeat(np.arange(len(ats)) * rows, sizes)  # [N] world's first key
         self.prof = cat([at.prof_arr for at in ats])  # [worlds * rows, steps]
-        self.w_e = cat([at.w_e[k0:] for at in ats], axis=1)  # [steps - k0, N]
-        self.xi_e = cat([at.xi_e[k0:] for at in ats], axis=1)
-        shape = self.w_e.shape
-        self.rec = {f: np.empty(shape) for f in ("xs", "ys", "vs", "acc")}
+        # [batch steps, N]: world w's step k0[w] + i at row i
+        self.w_e = cat([_padded(at.w_e[at.k :], self.length) for at in ats], axis=1)
+        self.xi_e = cat([_padded(at.xi_e[at.k :], self.length) for at in ats], axis=1)
+        self.rec = {f: np.empty(self.w_e.shape) for f in ("xs", "ys", "vs", "acc")}
         self.wid = np.repeat(np.arange(len(ats)), sizes)  # [N] each vehicle's world
-        self.ego = self.off[:-1] + np.array([at.fl.ego for at in ats])  # [W]
+        self.drivers = _Drivers(ats, self.off)
+        self.ego = self.drivers.ego  # [W]
         self.in_target = cat([at.in_target for at in ats])  # [N]
         self._sorted = self._sorted_key = None  # the lanes' order of the last step
 
@@ -955,12 +1006,12 @@ class _Batch:
         self._sorted, self._sorted_key = np.lexsort((-y, key)), key
         return self._sorted
 
-    def _target_gaps(self, dec: list[int], y, v) -> list[tuple]:
-        """:func:`_gaps_to_ego` of the worlds ``dec``, all at once: the ego's nearest leader
-        (the least y above its own, the first vehicle of a tie) and follower (the greatest y
-        below) in its target lane, with local indices, as Python numbers."""
-        if not dec:
-            return []
+    def _target_gaps(self, dec, y, v) -> tuple:
+        """:func:`_gaps_to_ego` of the worlds ``dec`` [D], all at once: the ego's nearest
+        leader (the least y above its own, the first vehicle of a tie) and follower (the
+        greatest y below) in its target lane, and the follower's leader there (the ego's
+        leader: no vehicle of that lane lies between the two, unless one is level with the
+        ego), as (leader, gap, dv, follower, gap, follower's leader) [D] each."""
         W = len(self.ats)
         on = np.zeros(W, bool)
         on[dec] = True
@@ -976,66 +1027,78 @@ class _Batch:
             j = np.full(W, -1)
             j[w[first]] = pos[first]
             out[name] = j
-        length, o = self.fl.length, self.off[dec]
+        length = self.fl.length
         e, j, f = ego[dec], out["lead"][dec], out["foll"][dec]
         has_j, has_f = j >= 0, f >= 0  # (index -1 below reads a vehicle that is masked out)
-        lead = zip(np.where(has_j, j - o, -1).tolist(),
-                   np.where(has_j, y[j] - length[j] - y[e], np.inf).tolist(),
-                   np.where(has_j, v[e] - v[j], 0.0).tolist())  # fmt: skip
-        foll = zip(np.where(has_f, f - o, -1).tolist(),
-                   np.where(has_f, y[e] - length[e] - y[f], np.inf).tolist())  # fmt: skip
-        return list(zip(lead, foll))
+        jf = np.where(has_f, j, -1)
+        for d in np.flatnonzero(has_f & np.isin(dec, wid[tgt & (y == ye)])).tolist():
+            m = np.flatnonzero(tgt & (wid == dec[d]) & (y > y[f[d]]))  # one level with the ego
+            jf[d] = m[np.argmin(y[m])]
+        return (j, np.where(has_j, y[j] - length[j] - y[e], np.inf),
+                np.where(has_j, v[e] - v[j], 0.0),
+                f, np.where(has_f, y[e] - length[e] - y[f], np.inf), jf)  # fmt: skip
 
-    def run(self, window_only: bool, after: int, stop_after: int) -> int:
-        """Steps from ``k0`` until ``stop_after`` of the attempts have stopped (or the last
-        step); returns the next step to simulate."""
-        ats, off, fl = self.ats, self.off, self.fl
+    def run(self, window_only: bool, after: int, stop_after: int) -> None:
+        """Steps every world from its own until ``stop_after`` of the attempts have stopped
+        (or every one)."""
+        ats, off, fl, drivers = self.ats, self.off, self.fl, self.drivers
         sl = [slice(off[w], off[w + 1]) for w in range(len(ats))]
         y, v, xi, wander, wander_v = self.y, self.v, self.xi, self.wander, self.wander_v
-        lane_now, rec, k0 = self.lane_now, self.rec, self.k0
-        stopped = sum(at.done for at in ats)
-        live = [w for w, at in enumerate(ats) if not at.done]
-        # each world's stop is checked from the step it can come (moved by a crossing), and
-        # its ego moved from the step its motion can differ from its weaving
-        check = {w: ats[w].stops_from(window_only, after) for w in live}
-        k = k0
-        for k in range(k0, ats[0].steps + 1):
-            due = [w for w in live if check[w] <= k]
-            if due:
-                stopped += sum(ats[w].stops_before(k, window_only, after) for w in due)
-                live = [w for w in live if not ats[w].done]
-            if k == ats[0].steps or stopped >= stop_after:
+        lane_now, rec, k0, steps = self.lane_now, self.rec, self.k0, ats[0].steps
+        done = np.array([at.done for at in ats])
+        stopped = int(done.sum())
+        # each world's stop is checked from the step it can come (moved by a crossing, at the
+        # last step at the latest), and its ego moved from the step its motion can differ from
+        # its weaving
+        check = np.array([min(at.stops_from(window_only, after), steps) for at in ats])
+        acts = np.array([at.acts_from for at in ats])
+        i = 0
+        for i in range(self.length + 1):
+            k = k0 + i  # [W] each world's step
+            for w in np.flatnonzero(~done & (check <= k)).tolist():
+                at = ats[w]
+                if k[w] == steps:  # ran to the last step
+                    at.done = True
+                else:
+                    at.stops_before(int(k[w]), window_only, after)
+                done[w] = at.done
+                stopped += at.done
+            if stopped >= stop_after or done.all():
                 break
-            i = k - k0
             # --- lateral positions: every driver weaves in its lane, the egos move
             wander_v += -wander_v * DT / 1.5 + fl.weave * self.w_e[i]
             wander += wander_v * DT - wander * DT / 4.0
             xk = self.centre + wander
-            for w in live:
+            for w in np.flatnonzero(~done & (k >= acts)).tolist():
                 at = ats[w]
-                if k >= at.acts_from and at.ego_step(k, xk[sl[w]], wander[sl[w]], lane_now[sl[w]]):
-                    check[w] = at.stops_from(window_only, after)
+                if at.ego_step(int(k[w]), xk[sl[w]], wander[sl[w]], lane_now[sl[w]]):
+                    check[w] = min(at.stops_from(window_only, after), steps)
+                    drivers.crossed[w] = k[w]
             rec["xs"][i] = xk
-            # --- longitudinal accelerations
+            # --- longitudinal accelerations, the egos' gap acceptance (the steps of worlds
+            # that are done held at the last: their vehicles are not read)
             key = self.base + lane_now
-            a = _lane_accelerations(key, fl, y, v, self.prof, k, self._order(key, y))
-            dec = [w for w in live if ats[w].deciding(k)]
-            for w, gaps in zip(dec, self._target_gaps(dec, y, v), strict=True):
-                ats[w].decide(k, a[sl[w]], y[sl[w]], v[sl[w]], xk[sl[w]], wander[sl[w]], gaps)
+            kv = np.minimum(self.kv0 + i, steps - 1)
+            a = _lane_accelerations(key, fl, y, v, self.prof, kv, self._order(key, y))
+            dec = np.flatnonzero(~done & drivers.deciding(k))
+            if len(dec):
+                gaps = self._target_gaps(dec, y, v)
+                drivers.decide(dec, k[dec], a, y, v, xk, wander, gaps, fl)
             rec["ys"][i], rec["vs"][i] = y, v
             rec["acc"][i], y, v = _accelerate(a, y, v, xi, self.xi_e[i])
         self.y, self.v = y, v
-        self._write_back(k, sl)
-        return k
+        self._write_back(i, sl)
 
-    def _write_back(self, k: int, sl: list) -> None:
-        """The records of steps ``k0``..``k`` into each attempt, and the state of those still
+    def _write_back(self, i: int, sl: list) -> None:
+        """The records of batch steps 0..``i`` into each attempt, and the state of those still
         running."""
         for w, at in enumerate(self.ats):
-            upto = min(k, at.end)
+            k0 = int(self.k0[w])
+            upto = min(k0 + i, at.end)
             for f, r in self.rec.items():
-                getattr(at, f)[self.k0 : upto] = r[: upto - self.k0, sl[w]]
+                getattr(at, f)[k0:upto] = r[: upto - k0, sl[w]]
             if not at.done:
+                at.k = k0 + i
                 for f in ("y", "v", "xi", "wander", "wander_v", "lane_now"):
                     setattr(at, f, getattr(self, f)[sl[w]].copy())
 
@@ -1050,22 +1113,6 @@ class _IdmParams(NamedTuple):
     bcomf: np.ndarray
     length: np.ndarray
     weave: np.ndarray
-
-
-def _run_batch(ats: list[_Attempt], window_only: bool) -> None:
-    """Run the attempts (of one config) to their ends side by side, step by step exactly as
-    :func:`simulate_world` runs one: the same draws, the same operations per vehicle, so the
-    same worlds. Whenever a quarter of the attempts still in the arrays have stopped (their
-    window complete, or rejected), the arrays are rebuilt without them."""
-    cfg = ats[0].cfg
-    after = int(round(cfg.after_s / DT))
-    k, running = 0, list(ats)
-    while running and k < running[0].steps:
-        batch = _Batch(running, k)
-        k = batch.run(window_only, after, stop_after=max(1, len(running) // 4))
-        running = [at for at in running if not at.done]
-    for at in running:  # ran to the last step
-        at.done = True
 
 
 def _add_noise(x, rng, sd):
@@ -1131,41 +1178,107 @@ def simulate_worlds(
     cfg: SimConfig,
     progress: bool = False,
     window_only: bool = False,
-    batch: int = 64,
+    batch: int = 256,
     indices: range | None = None,
 ) -> tuple[list[tuple[str, World]], int]:
     """Simulated worlds (every vehicle; the whole simulation, or up to the end of the scenario's
     window with ``window_only``) with their scenario ids, and the count of rejected attempts;
     of the scenarios ``indices`` (default: all ``cfg.n_scenarios``).
 
-    ``batch`` attempts run side by side (:func:`_run_batch`); a rejected attempt's next one
-    joins a later batch. Scenario ``i`` is what :func:`simulate_world` gives for ``(cfg, i)``
-    at its first accepted attempt, whatever the batch size."""
+    ``batch`` attempts run side by side (:class:`_Batch`), each world at its own step: whenever
+    a quarter of them have stopped (their window complete, or rejected), the arrays are built
+    anew with other attempts in their places: a rejected attempt's next one, queued after the
+    scenarios not yet begun; once none is waiting, the next attempts of scenarios still
+    running, ahead of need (:class:`_Attempts`), so that the last rejections do not run
+    alone. Scenario ``i`` is what :func:`simulate_world` gives for ``(cfg, i)`` at its first
+    accepted attempt, whatever the batch size; the rejected attempts counted are those before
+    it."""
     from tqdm.auto import tqdm
 
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
     indices = range(cfg.n_scenarios) if indices is None else indices
-    worlds: dict[int, World] = {}
-    rejected = 0
-    queue = deque((i, 0) for i in indices)
+    after = int(round(cfg.after_s / DT))
+    book = _Attempts(cfg, indices)
+    running: list[_Attempt] = []
     with tqdm(total=len(indices), disable=not progress, desc="simulating", unit="scen") as bar:
-        while queue:
-            ats = [_draw_attempt(cfg, *queue.popleft()) for _ in range(min(batch, len(queue)))]
-            _run_batch(ats, window_only)
-            for at in ats:
-                w = _world_of(at)
-                if w is not None:
-                    worlds[at.index] = w
-                    bar.update()
-                    continue
-                rejected += 1
-                if at.attempt + 1 >= 50:
-                    raise RuntimeError(
-                        f"scenario {at.index}: no manoeuvre in 50 attempts (regime {cfg.regime})"
-                    )
-                queue.append((at.index, at.attempt + 1))
-    return [(f"sim-{cfg.regime}-s{cfg.seed}-{i:05d}", worlds[i]) for i in indices], rejected
+        while True:
+            running += book.draw(batch, running)
+            if not running:
+                break
+            _Batch(running).run(window_only, after, stop_after=max(1, len(running) // 4))
+            for at in running:
+                if at.done:
+                    bar.update(book.ended(at, _world_of(at)))
+            running = [at for at in running if not at.done and at.index not in book.worlds]
+    worlds = book.worlds
+    return [(f"sim-{cfg.regime}-s{cfg.seed}-{i:05d}", worlds[i]) for i in indices], book.rejected
+
+
+class _Attempts:
+    """Which attempts of which scenarios to simulate, and their outcomes: a scenario's world is
+    its first accepted attempt's, once every attempt before it is known rejected."""
+
+    MAX = 50  # attempts a scenario may take
+    # attempts ahead of need fill the arrays only where fewer than an eighth of them are
+    # running (the last scenarios; earlier, they would crowd out the attempts that are
+    # needed), two of a scenario at most: measured best of 1-4 and of 1/8-all on 200
+    # scenarios (docs/performance.md)
+    AHEAD = 2
+    FILL_BELOW = 1 / 8
+
+    def __init__(self, cfg: SimConfig, indices):
+        self.cfg = cfg
+        self.next = {i: 0 for i in indices}  # the next attempt of each scenario to draw
+        self.due = deque(indices)  # scenarios whose next attempt is needed
+        self.outcomes: dict[int, dict] = {i: {} for i in indices}  # attempt: world or None
+        self.worlds: dict[int, World] = {}
+        self.rejected = 0
+
+    def draw(self, batch: int, running: list) -> list[_Attempt]:
+        """Attempts to join the ``running`` ones, up to ``batch`` in all: those needed first,
+        then, where few are running, the next ones of those scenarios (the fewest in the
+        arrays first)."""
+        out, room = [], batch - len(running)
+        while room > len(out) and self.due:
+            out.append(self._draw(self.due.popleft()))
+        if room > len(out) and len(running) + len(out) < self.FILL_BELOW * batch:
+            ahead = {}
+            for at in running + out:
+                ahead[at.index] = ahead.get(at.index, 0) + 1
+            for i in sorted(ahead, key=lambda i: (ahead[i], i)):
+                while (room > len(out) and ahead[i] < self.AHEAD and i not in self.worlds
+                       and self.next[i] < self.MAX):  # fmt: skip
+                    out.append(self._draw(i))
+                    ahead[i] += 1
+        return out
+
+    def _draw(self, i: int) -> _Attempt:
+        self.next[i] += 1
+        return _draw_attempt(self.cfg, i, self.next[i] - 1)
+
+    def ended(self, at: _Attempt, world: World | None) -> int:
+        """Record a stopped attempt (``world``: ``None`` where it was rejected); 1 where its
+        scenario is decided now, else 0."""
+        i = at.index
+        if i in self.worlds:
+            return 0  # an attempt ahead of need, after the accepted one
+        outcome = self.outcomes[i]
+        outcome[at.attempt] = world
+        first = 0
+        while first in outcome and outcome[first] is None:
+            first += 1
+        if first in outcome:  # accepted, and every attempt before it rejected
+            self.worlds[i], self.rejected = outcome[first], self.rejected + first
+            del self.outcomes[i]
+            return 1
+        if first >= self.MAX:
+            raise RuntimeError(
+                f"scenario {i}: no manoeuvre in {self.MAX} attempts (regime {self.cfg.regime})"
+            )
+        if first == self.next[i]:  # every attempt drawn was rejected: the next is needed
+            self.due.append(i)
+        return 0
 
 
 def _scenario_row(sid: str, w: World, cfg: SimConfig) -> dict:
