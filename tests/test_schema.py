@@ -184,6 +184,29 @@ def test_bad_tracks_are_refused_with_file_and_column(mutate, match):
     assert "bad.parquet" in str(ei.value)
 
 
+_EGO_AND_FRAME_FAULTS = [
+    (lambda f: f.assign(is_ego=False), "scenario .* has no ego"),
+    (lambda f: f.assign(is_ego=True), "scenario .* has more than one ego agent"),
+    (lambda f: f.assign(is_ego=f["is_ego"] & (f.index != 3)), "agent 1 of scenario .* is the ego"),
+    (lambda f: f.drop(index=[7]), "the ego of scenario .* is missing at some frames"),
+    (lambda f: f.assign(t=f["t"] + 0.01 * (f.index == 30)), "frame 5 of scenario .* has several"),
+]
+
+
+@pytest.mark.parametrize("fault, match", _EGO_AND_FRAME_FAULTS)
+def test_the_first_scenario_with_an_ego_or_frame_fault_is_named(fault, match):
+    """Each fault of the egos or the frames, in scenarios 'b' and 'c' of 'a'..'d' (rows in
+    key order, and shuffled): the error names 'b', the first, and says what is wrong."""
+    f = _valid_tracks()
+    parts = {s: f.assign(scenario_id=s) for s in "abcd"}
+    parts["b"], parts["c"] = fault(parts["b"]), fault(parts["c"])
+    table = pd.concat(parts.values(), ignore_index=True)
+    for rows in (table, table.sample(frac=1.0, random_state=1)):
+        with pytest.raises(SchemaError, match=match.replace(".*", "'b'")):
+            validate_tracks(rows, source="t.parquet")
+    validate_tracks(pd.concat([f.assign(scenario_id=s) for s in "abcd"]))  # unbroken: valid
+
+
 def test_tracks_in_any_row_order_validate_to_the_same_table(small_sim):
     """Rows already in key order skip the sort; shuffled rows are sorted: the same table."""
     tr = small_sim.tracks

@@ -194,44 +194,64 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
             )
         df = df.sort_values(["scenario_id", "agent_id", "frame"], kind="stable")
         df = df.reset_index(drop=True)
-    sid = df["scenario_id"].to_numpy()
+    codes = pd.factorize(df["scenario_id"], sort=False)[0]  # [n] scenario, in key order
     aid = df["agent_id"].to_numpy()
-    same = (sid[1:] == sid[:-1]) & (aid[1:] == aid[:-1])
+    same = (codes[1:] == codes[:-1]) & (aid[1:] == aid[:-1])
     bad = same & (np.diff(df["t"].to_numpy()) <= 0)
     if bad.any():
         row = _first(bad) + 1
         raise SchemaError(f"{where}column 't' row {row}: frames out of order (t does not increase)")
-    # one ego per scenario, the same agent at every row, observed at consecutive frames
-    ego_agents = df[df["is_ego"]].groupby("scenario_id")["agent_id"].nunique()
-    all_ids = df["scenario_id"].unique()
-    no_ego = sorted(set(all_ids) - set(ego_agents.index))
-    if no_ego:
-        raise SchemaError(f"{where}column 'is_ego': scenario {no_ego[0]!r} has no ego")
-    if (ego_agents > 1).any():
-        s = ego_agents.index[(ego_agents > 1).to_numpy()][0]
+    _check_egos_and_frames(df, codes, where)
+    return df
+
+
+def _check_egos_and_frames(df: pd.DataFrame, codes: np.ndarray, where: str) -> None:
+    """One ego per scenario, the same agent at every row, observed at consecutive frames; a
+    frame one instant for every agent of its scenario. On rows in key order (so each
+    scenario's and each agent's rows are contiguous), ``codes`` [n] the rows' scenarios in
+    order of appearance (so in key order too): numpy over the rows' groups, the first bad one
+    named (its id read only then: an id column of strings is slow to convert whole)."""
+    sid = df["scenario_id"]
+    aid, frame, t = (df[c].to_numpy() for c in ("agent_id", "frame", "t"))
+    is_ego = df["is_ego"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, (codes[1:] != codes[:-1]) | (aid[1:] != aid[:-1])])
+    ends = np.r_[starts[1:], len(df)]  # [G] each (scenario, agent)'s rows: starts..ends
+    some = np.logical_or.reduceat(is_ego, starts)  # [G]
+    every = np.logical_and.reduceat(is_ego, starts)
+    egos = np.bincount(codes[starts], weights=some, minlength=codes[-1] + 1)  # [S]
+    first_row = np.flatnonzero(np.r_[True, codes[1:] != codes[:-1]])  # [S]
+    if (egos == 0).any():
+        s = sid.iloc[first_row[_first(egos == 0)]]
+        raise SchemaError(f"{where}column 'is_ego': scenario {s!r} has no ego")
+    if (egos > 1).any():
+        s = sid.iloc[first_row[_first(egos > 1)]]
         raise SchemaError(f"{where}column 'is_ego': scenario {s!r} has more than one ego agent")
-    mixed = df.groupby(["scenario_id", "agent_id"])["is_ego"].nunique()
-    if (mixed > 1).any():
-        s, a = mixed.index[(mixed > 1).to_numpy()][0]
+    if (some & ~every).any():
+        r = starts[_first(some & ~every)]
         raise SchemaError(
-            f"{where}column 'is_ego': agent {a} of scenario {s!r} is the ego on some rows only"
+            f"{where}column 'is_ego': agent {aid[r]} of scenario {sid.iloc[r]!r} is the ego on "
+            "some rows only"
         )
-    ego = df[df["is_ego"]]
-    frames = ego.groupby("scenario_id")["frame"]
-    gaps = frames.max() - frames.min() + 1 - frames.size()
+    e0, e1 = starts[every], ends[every]  # [S] the ego's rows, its frames increasing
+    gaps = frame[e1 - 1] - frame[e0] + 1 - (e1 - e0)
     if (gaps != 0).any():
-        s = gaps.index[(gaps != 0).to_numpy()][0]
+        s = sid.iloc[e0[_first(gaps != 0)]]
         raise SchemaError(
             f"{where}column 'frame': the ego of scenario {s!r} is missing at some frames "
             "(the ego must be observed at every frame of its scenario)"
         )
-    # a frame is one instant for every agent of a scenario
-    times = df.groupby(["scenario_id", "frame"])["t"]
-    tk = times.max() - times.min()
-    if (tk > 1e-6).any():
-        s, f = tk.index[(tk > 1e-6).to_numpy()][0]
-        raise SchemaError(f"{where}column 't': frame {f} of scenario {s!r} has several times")
-    return df
+    # a frame is one instant for every agent of a scenario: rows of one (scenario, frame)
+    # together, in key order, then each one's spread of t
+    key = codes.astype(np.int64) * int(frame.max() - frame.min() + 1) + (frame - frame.min())
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    at = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    spread = np.maximum.reduceat(t[order], at) - np.minimum.reduceat(t[order], at)
+    if (spread > 1e-6).any():
+        r = order[at[_first(spread > 1e-6)]]
+        raise SchemaError(
+            f"{where}column 't': frame {frame[r]} of scenario {sid.iloc[r]!r} has several times"
+        )
 
 
 def _from_zero(index) -> bool:
