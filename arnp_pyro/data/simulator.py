@@ -588,27 +588,47 @@ def _ego_lateral(cfg, lat: _Lateral, d: _Driver, kind: str, k: int, x, wander, t
     return x
 
 
-def _lane_accelerations(key, fl, y, v, prof, k, order=None) -> np.ndarray:
+class _Lanes(NamedTuple):
+    """Who follows whom in the lanes (one ``np.lexsort((-y, key))`` order), with the IDM
+    parameters gathered for it: what a step of :func:`_lane_accelerations` needs besides the
+    positions and speeds (the same while no vehicle overtakes or changes lane)."""
+
+    fo: np.ndarray  # [F] the vehicles behind a leader
+    ld: np.ndarray  # [F] their leaders
+    idm: tuple  # v0, T, s0, amax, bcomf of fo
+    lead_length: np.ndarray  # [F]
+    heads: np.ndarray  # [H] each lane's first vehicle
+    head_key: np.ndarray  # [H] its lane
+    head_amax: np.ndarray  # [H]
+
+
+def _lanes(key, fl, order) -> _Lanes:
+    """The :class:`_Lanes` of ``order`` (``key`` [n] each vehicle's lane, ``fl`` the IDM
+    parameters [n])."""
+    lo = key[order]
+    has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
+    lead_of = np.concatenate((order[:1], order[:-1]))
+    fo, ld, heads = order[has_leader], lead_of[has_leader], order[~has_leader]
+    idm = (fl.v0[fo], fl.T[fo], fl.s0[fo], fl.amax[fo], fl.bcomf[fo])
+    return _Lanes(fo, ld, idm, fl.length[ld], heads, key[heads], fl.amax[heads])
+
+
+def _lane_accelerations(key, fl, y, v, prof, k, order=None, lanes=None) -> np.ndarray:
     """IDM for every vehicle behind its lane's leader; a lane's head tracks the lane's speed.
 
     ``key`` [n] is each vehicle's lane (in a batch of worlds one integer of world and lane),
     ``prof`` [keys, steps] the head speed of each at step ``k`` (an int, or [n]: each vehicle's
     world's step); ``fl`` holds the IDM parameters [n]; ``order`` is
-    ``np.lexsort((-y, key))`` where known."""
-    order = np.lexsort((-y, key)) if order is None else order
-    lo = key[order]
-    has_leader = np.concatenate(([False], lo[1:] == lo[:-1]))
-    lead_of = np.concatenate((order[:1], order[:-1]))
+    ``np.lexsort((-y, key))`` and ``lanes`` its :class:`_Lanes`, where known."""
+    if lanes is None:
+        lanes = _lanes(key, fl, np.lexsort((-y, key)) if order is None else order)
+    fo, ld, heads = lanes.fo, lanes.ld, lanes.heads
     a = np.empty(len(y))
-    fo, ld = order[has_leader], lead_of[has_leader]
-    a[fo] = _idm(
-        v[fo], fl.v0[fo], fl.T[fo], fl.s0[fo], fl.amax[fo], fl.bcomf[fo],
-        y[ld] - fl.length[ld] - y[fo], v[fo] - v[ld],
-    )  # fmt: skip
-    heads = order[~has_leader]
+    a[fo] = _idm(v[fo], *lanes.idm, y[ld] - lanes.lead_length - y[fo], v[fo] - v[ld])
     # np.minimum(np.maximum(.)) is np.clip without its per-call overhead (same values)
     kh = k if np.ndim(k) == 0 else k[heads]
-    a[heads] = np.minimum(np.maximum((prof[key[heads], kh] - v[heads]) / 1.5, -3.0), fl.amax[heads])
+    a[heads] = np.minimum(np.maximum((prof[lanes.head_key, kh] - v[heads]) / 1.5, -3.0),
+                          lanes.head_amax)  # fmt: skip
     return a
 
 
@@ -993,18 +1013,20 @@ class _Batch:
         self.drivers = _Drivers(ats, self.off)
         self.ego = self.drivers.ego  # [W]
         self.in_target = cat([at.in_target for at in ats])  # [N]
-        self._sorted = self._sorted_key = None  # the lanes' order of the last step
+        self._sorted = self._sorted_key = self._sorted_lanes = None  # the last step's lanes
 
-    def _order(self, key, y) -> np.ndarray:
-        """``np.lexsort((-y, key))``: last step's order where it still holds (no lane change,
-        each lane's y strictly decreasing along it, so the sort is unique), else sorted anew."""
+    def _lanes(self, key, y) -> _Lanes:
+        """The :class:`_Lanes` of ``np.lexsort((-y, key))``: last step's where its order still
+        holds (no lane change, each lane's y strictly decreasing along it, so the sort is
+        unique), else sorted anew."""
         o = self._sorted
         if o is not None and np.array_equal(key, self._sorted_key):
             ko, yo = key[o], y[o]
             if not np.any((ko[1:] == ko[:-1]) & (yo[1:] >= yo[:-1])):
-                return o
+                return self._sorted_lanes
         self._sorted, self._sorted_key = np.lexsort((-y, key)), key
-        return self._sorted
+        self._sorted_lanes = _lanes(key, self.fl, self._sorted)
+        return self._sorted_lanes
 
     def _target_gaps(self, dec, y, v) -> tuple:
         """:func:`_gaps_to_ego` of the worlds ``dec`` [D], all at once: the ego's nearest
@@ -1079,7 +1101,7 @@ class _Batch:
             # that are done held at the last: their vehicles are not read)
             key = self.base + lane_now
             kv = np.minimum(self.kv0 + i, steps - 1)
-            a = _lane_accelerations(key, fl, y, v, self.prof, kv, self._order(key, y))
+            a = _lane_accelerations(key, fl, y, v, self.prof, kv, lanes=self._lanes(key, y))
             dec = np.flatnonzero(~done & drivers.deciding(k))
             if len(dec):
                 gaps = self._target_gaps(dec, y, v)
