@@ -482,20 +482,24 @@ def test_the_egos_target_gaps_of_worlds_together_are_each_worlds_own():
         y[tgt[3]] = y[batch.ego[w]]
     # two level with each other as the nearest (the follower's in world 2, the leader's in
     # world 0): the first of them is the one (a platoon's indices run front to back)
-    for w, which in ((2, 3), (0, 0)):
+    for w, which in ((2, 1), (0, 0)):  # (leader, follower)
         sl = slice(batch.off[w], batch.off[w + 1])
-        near = _gaps_to_ego(ats[w].fl, y[sl], v[sl], np.flatnonzero(ats[w].in_target))[which][0]
+        near = _gaps_to_ego(ats[w].fl, y[sl], v[sl], np.flatnonzero(ats[w].in_target))
+        near = near[which][0]
         assert near > 0
-        y[batch.off[w] + near + (1 if which == 3 else -1)] = y[batch.off[w] + near]
+        y[batch.off[w] + near + (1 if which == 1 else -1)] = y[batch.off[w] + near]
     dec = np.array([0, 1, 2, 4, 5])
     got = batch._target_gaps(dec, y, v)
     for d, w in enumerate(dec):
         sl = slice(batch.off[w], batch.off[w + 1])
-        want = _gaps_to_ego(ats[w].fl, y[sl], v[sl], np.flatnonzero(ats[w].in_target))
+        members = np.flatnonzero(ats[w].in_target)
+        lead, foll = _gaps_to_ego(ats[w].fl, y[sl], v[sl], members)
+        above = members[y[sl][members] > y[sl][foll[0]]]  # the follower's leader, by its rule
+        want = (*lead, *foll, above[np.argmin(y[sl][above])] if len(above) else -1)
         for name, g, x in zip(("lead", "gap", "dv", "foll", "gap", "foll's lead"), got, want,
                               strict=True):  # fmt: skip
             local = g[d] - batch.off[w] if name in ("lead", "foll", "foll's lead") else g[d]
-            assert local == x[0] or (g[d] == -1 == x[0]), (w, name, local, x[0])
+            assert local == x or (g[d] == -1 == x), (w, name, local, x)
     lead, foll, jf = got[0], got[3], got[5]
     assert jf[1] != lead[1] and jf[3] != lead[3]  # the level vehicle, not the ego's leader
     assert (jf[[0, 2, 4]] == lead[[0, 2, 4]]).all() and (foll >= 0).all()

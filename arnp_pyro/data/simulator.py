@@ -51,6 +51,7 @@ only on ``(seed, i)``.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
@@ -263,6 +264,19 @@ def _idm(v, v0, T, s0, amax, b, gap, dv, pow_square: bool = False):
     return amax * (1.0 - (v / np.maximum(v0, 0.1)) ** 4 - square)
 
 
+_POWERS = np.array([4.0, 2.0])
+
+
+def _idm1(v, v0, T, s0, amax, b, gap, dv) -> float:
+    """:func:`_idm` of one vehicle in Python floats, without numpy's per-call cost on scalars
+    (the reference's rule, :func:`_gap_acceptance`), the same IEEE operations as
+    ``_idm(..., pow_square=True)``: both powers by numpy's ``pow``, as the batch takes them."""
+    v, v0, T, s0, amax, b, gap, dv = map(float, (v, v0, T, s0, amax, b, gap, dv))
+    s_star = s0 + max(0.0, v * T + v * dv / (2.0 * math.sqrt(amax * b)))
+    p4, p2 = np.power((v / max(v0, 0.1), s_star / max(gap, 0.1)), _POWERS).tolist()
+    return amax * (1.0 - p4 - p2)
+
+
 def _quintic(tau):
     tau = min(max(float(tau), 0.0), 1.0)
     return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
@@ -454,6 +468,13 @@ class _Fleet:
     v0: np.ndarray  # desired speed
     weave: np.ndarray  # in-lane weaving amplitude
 
+    def idm(self, i, v, gap, dv, T=None, s0=None) -> float:
+        """The IDM acceleration of vehicle ``i`` at speeds ``v`` (its own headway and gap unless
+        given)."""
+        T = self.T[i] if T is None else T
+        s0 = self.s0[i] if s0 is None else s0
+        return _idm1(v[i], self.v0[i], T, s0, self.amax[i], self.bcomf[i], gap, dv)
+
 
 @dataclass
 class _Driver:
@@ -632,10 +653,8 @@ def _lane_accelerations(key, fl, y, v, prof, k, order=None, lanes=None) -> np.nd
     return a
 
 
-def _gaps_to_ego(fl: _Fleet, y, v, members) -> tuple:
-    """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``, and the
-    follower's own leader there, each an array of one (:meth:`_Drivers.decide`'s ``gaps`` for
-    one world alone)."""
+def _gaps_to_ego(fl: _Fleet, y, v, members):
+    """(leader, gap, dv) ahead of and (follower, gap) behind the ego among ``members``."""
     ego = fl.ego
     yy = y[members]
     ahead, behind = members[yy > y[ego]], members[yy < y[ego]]
@@ -646,11 +665,64 @@ def _gaps_to_ego(fl: _Fleet, y, v, members) -> tuple:
         lead = (-1, np.inf, 0.0)
     if len(behind):
         f = behind[np.argmax(y[behind])]
-        above = members[yy > y[f]]
-        foll = (f, y[ego] - fl.length[ego] - y[f], above[np.argmin(y[above])] if len(above) else -1)
+        foll = (f, y[ego] - fl.length[ego] - y[f])
     else:
-        foll = (-1, np.inf, -1)
-    return tuple(np.array([x]) for x in (*lead, *foll))
+        foll = (-1, np.inf)
+    return lead, foll
+
+
+def _target_lane_follower(fl: _Fleet, d: _Driver, a, y, v, in_target, f, gap_f, tk) -> None:
+    """How the target lane's follower reacts to the ego: it brakes for a started move, a
+    courteous one opens a gap, an assertive one closes it for a while."""
+    dv = v[f] - v[fl.ego]
+    if d.started is not None:
+        a[f] = min(a[f], fl.idm(f, v, gap_f, dv))
+    elif d.style == "courteous":
+        a[f] = min(a[f], fl.idm(f, v, gap_f, dv, T=0.5 * fl.T[f], s0=0.5 * fl.s0[f]))
+    elif d.style == "assertive" and tk < d.t_int + 5.0:
+        members = np.flatnonzero(in_target)
+        ahead = members[y[members] > y[f]]
+        if len(ahead):
+            j = ahead[np.argmin(y[ahead])]
+            a[f] = fl.idm(f, v, y[j] - fl.length[j] - y[f], v[f] - v[j], T=0.6 * fl.T[f])
+
+
+def _gap_acceptance(
+    cfg, lat, fl: _Fleet, d: _Driver, a, y, v, in_target, k, x_ego, wander_ego, gaps=None
+):
+    """MOBIL-style: the ego starts its move when the target gap is safe and the incentive beats
+    a threshold that falls with the time since its intention; a first attempt may be given up.
+    ``gaps``: :func:`_gaps_to_ego` of the target lane where it is known already.
+
+    One world in Python scalars: the reference's rule (:func:`simulate_world`), written apart
+    from the batch's :class:`_Drivers` so that each checks the other."""
+    tk, ego = k * DT, fl.ego
+    (lj, lgap, ldv), (f, gap_f) = gaps or _gaps_to_ego(fl, y, v, np.flatnonzero(in_target))
+    if f >= 0:
+        _target_lane_follower(fl, d, a, y, v, in_target, f, gap_f, tk)
+    a_new = fl.idm(ego, v, lgap, ldv) if lj >= 0 else fl.amax[ego]
+    if d.started is not None:
+        a[ego] = min(a[ego], a_new)  # brakes for the tighter of old and new leader
+        return
+    if f >= 0:
+        a_f_new, a_f_old = fl.idm(f, v, gap_f, v[f] - v[ego]), a[f]
+    else:
+        a_f_new = a_f_old = 0.0
+    b_eff = d.b_safe + 0.1 * (tk - d.t_int)
+    safe = lgap > d.s_min and gap_f > d.s_min and a_f_new > -b_eff and a_new > -b_eff
+    incentive = a_new - a[ego] + d.politeness * (a_f_new - a_f_old)
+    wants = safe and incentive > d.a_th - d.urgency_rate * (tk - d.t_int)
+    if wants and not d.abort_done and d.abort_start is None:
+        d.abort_start = tk  # a first attempt that the driver gives up
+    elif d.abort_start is not None and not d.abort_done:
+        d.abort_done = tk > d.abort_start + lat.abort_len + 1.0
+    elif wants:
+        d.started = k
+        d.x_start = x_ego
+        if cfg.smooth_start:  # the move's own part starts without the weaving
+            d.x_start -= wander_ego
+            d.drift_start = lat.drift_at(tk - d.t_int)
+        d.duration = lat.duration(cfg, v[ego])
 
 
 _STYLES = ("neutral", "courteous", "assertive")
@@ -659,10 +731,12 @@ _STYLES = ("neutral", "courteous", "assertive")
 class _Drivers:
     """The egos of several worlds deciding at once (MOBIL-style gap acceptance, and the target
     lane's follower reacting): their :class:`_Driver` s' parameters and state in arrays over
-    worlds [W], every change of state written back to the driver as it happens.
+    worlds [W], every change of state written back to the driver as it happens. The rule of
+    :func:`_gap_acceptance`, which the one-world reference keeps, so that a test of the
+    batched worlds against the reference checks the one against the other.
 
     ``ats`` are the worlds' attempts, ``off`` [W + 1] where each world's vehicles start in the
-    arrays of vehicles that :meth:`decide` is given (``[0, n]`` for one world alone)."""
+    arrays of vehicles that :meth:`decide` is given."""
 
     def __init__(self, ats: list, off: np.ndarray):
         self.ats = ats
@@ -856,6 +930,19 @@ class _Attempt:
                 return True
         return False
 
+    def deciding(self, k: int) -> bool:
+        """Whether the ego weighs the target lane's gap at step ``k`` (from its intention on,
+        until it crosses)."""
+        return self.kind != "keep" and self.d.crossed is None and k * DT >= self.d.t_int
+
+    def decide(self, k: int, a, y, v, xk, wander) -> None:
+        """The ego's gap acceptance and the target lane's reaction at step ``k`` (into ``a``),
+        by the reference's rule (:func:`_gap_acceptance`)."""
+        if self.deciding(k):
+            ego = self.fl.ego
+            _gap_acceptance(self.cfg, self.lat, self.fl, self.d, a, y, v, self.in_target, k,
+                            xk[ego], wander[ego])  # fmt: skip
+
 
 def _draw_attempt(cfg: SimConfig, index: int, attempt: int) -> _Attempt:
     """Every draw of one attempt: the manoeuvre, the fleet, the lanes' speeds, the start, the
@@ -956,8 +1043,6 @@ def simulate_world(
     at = _draw_attempt(cfg, index, attempt)
     fl, y, v = at.fl, at.y, at.v
     xi, wander, wander_v, lane_now = at.xi, at.wander, at.wander_v, at.lane_now
-    drivers = _Drivers([at], np.array([0, len(y)]))
-    members, one = np.flatnonzero(at.in_target), np.zeros(1, int)
     after = int(round(cfg.after_s / DT))
     for k in range(at.steps):
         if at.stops_before(k, window_only, after):
@@ -966,14 +1051,11 @@ def simulate_world(
         wander_v += -wander_v * DT / 1.5 + fl.weave * at.w_e[k]
         wander += wander_v * DT - wander * DT / 4.0
         xk = at.centre + wander
-        if at.ego_step(k, xk, wander, lane_now):
-            drivers.crossed[0] = k
+        at.ego_step(k, xk, wander, lane_now)
         at.xs[k] = xk
         # --- longitudinal accelerations, the ego's gap acceptance
         a = _lane_accelerations(lane_now, fl, y, v, at.prof_arr, k)
-        if drivers.deciding(k)[0]:
-            gaps = _gaps_to_ego(fl, y, v, members)
-            drivers.decide(one, one + k, a, y, v, xk, wander, gaps, fl)
+        at.decide(k, a, y, v, xk, wander)
         at.ys[k], at.vs[k] = y, v
         at.acc[k], y, v = _accelerate(a, y, v, xi, at.xi_e[k])
     return _world_of(at)
