@@ -1326,8 +1326,9 @@ class _Attempts:
     MAX = 50  # attempts a scenario may take
     # attempts ahead of need fill the arrays only where fewer than an eighth of them are
     # running (the last scenarios; earlier, they would crowd out the attempts that are
-    # needed), two of a scenario at most: measured best of 1-4 and of 1/8-all on 200
-    # scenarios (docs/performance.md)
+    # needed), two of a scenario at most. Measured on 200 scenarios: 1-3 ahead below 1/8-1/4
+    # within this machine's noise of each other, ahead from the start slower, four ahead
+    # from the start much slower (docs/performance.md)
     AHEAD = 2
     FILL_BELOW = 1 / 8
 
