@@ -70,8 +70,34 @@ def machine(threads: int) -> dict:
         "numpy": np.__version__,
         "threads": threads,
         "cpus": len(__import__("os").sched_getaffinity(0)),
-        "processor": platform.processor() or platform.machine(),
+        "processor": _cpu_model() or platform.processor() or platform.machine(),
+        "simd": _simd(),
     }
+
+
+def _cpu_model() -> str:
+    """The first processor's model name, family and model (Linux's ``/proc/cpuinfo``; empty
+    elsewhere): a virtual machine may name only the vendor's line, and the same code measured
+    almost three times as fast on one 2-core "AMD EPYC" as on another (docs/performance.md)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+    first = {}
+    for ln in text.splitlines():
+        key, _, value = ln.partition(":")
+        first.setdefault(key.strip(), value.strip())
+    if "model name" not in first:
+        return ""
+    family, model = first.get("cpu family", "?"), first.get("model", "?")
+    return f"{first['model name']} (family {family}, model {model})"
+
+
+def _simd() -> str:
+    """The widest of numpy's SIMD targets found on this processor (AVX512F or AVX2, say)."""
+    from numpy._core._multiarray_umath import __cpu_features__ as found
+
+    return next((f for f in ("AVX512F", "AVX2", "SSE42") if found.get(f)), "baseline")
 
 
 def _tasks(n: int, seed: int, protocol: str = "paper"):
