@@ -56,7 +56,7 @@ def torch_eq5_loss(model, batch) -> torch.Tensor:
     post_loc, post_scale = model.posterior(batch, hc, ht)  # [B, 1, dz] q(z | s_T)
     q, p = Normal(post_loc, post_scale), Normal(prior_loc, prior_scale)
     z = q.rsample()  # [B, 1, dz]
-    loc, scale = model._decode(batch, hc, ht, z)  # [B, Nt, d]
+    loc, scale = model.decode(batch, hc, ht, z)  # [B, Nt, d]
     ll = (Normal(loc, scale).log_prob(batch.yt).sum(-1) * batch.mask_t).sum()
     kl = (q.log_prob(z) - p.log_prob(z)).sum()
     n = batch.mask_t.sum().clamp_min(1)

@@ -18,7 +18,7 @@ import pyro
 import torch
 from pyro.infer import Predictive
 from pyro.poutine.messenger import Messenger
-from pyro.poutine.subsample_messenger import _Subsample
+from pyro.poutine.util import site_is_subsample
 
 __all__ = ["Prediction", "predict", "log_likelihood", "mixture_log_prob", "mixture_draws"]
 
@@ -54,7 +54,7 @@ class _LatentAtMean(Messenger):
     ablation and stays drawn."""
 
     def _pyro_sample(self, msg):
-        if isinstance(msg["fn"], _Subsample):  # a plate's index site, not a random variable
+        if site_is_subsample(msg):  # a plate's index site, not a random variable
             return
         if msg["fn"].support.is_discrete or msg["infer"].get("mode_draw"):
             return

@@ -216,7 +216,10 @@ class NeuralProcessFamily(ForecastModel):
             loc = loc + self.context_velocity_extrapolation(batch)[..., None, :]  # [B, Nt, 1, d]
         return logits, loc, scale
 
-    def _decode(self, batch, hc, ht, z, r=None):
+    def decode(self, batch, hc, ht, z, r=None):
+        """The decoder's p(y_T | h_T, r*_C, z) of a one-mode model: loc and scale [..., B, Nt,
+        d] (the mean function added; the fixed scale of an ``mse`` likelihood). ``r`` is the
+        deterministic path's r*_C where it is known already (computed from ``hc`` if not)."""
         if self.config.n_modes > 1:
             raise ValueError(f"{self.name}: n_modes > 1 decodes with _decode_modes")
         loc, scale = self.decoder(*self._decoder_inputs(batch, hc, ht, z, r))  # [..., B, Nt, d]
@@ -245,7 +248,7 @@ class NeuralProcessFamily(ForecastModel):
             if self.config.n_modes > 1:  # a mixture of K modes
                 self.emit_modes(batch, *self._decode_modes(batch, hc, ht, z, r))
             else:
-                self.emit(batch, *self._decode(batch, hc, ht, z, r))
+                self.emit(batch, *self.decode(batch, hc, ht, z, r))
 
     def posterior(self, batch, hc, ht):
         """loc, scale [B, 1, dz] of q(z | s_T), from context and targets together (eq. 3-5):

@@ -104,11 +104,13 @@ def layer_violations(mods: dict[str, Path]) -> list[str]:
 
 def private_imports(mods: dict[str, Path]) -> list[str]:
     """Private names (``_x``, not ``__x__``) that one of the project's modules takes from
-    another: a job from a job, a command from the options' module, a reader from a reader."""
+    another: a job from a job, a command from the options' module, a reader from a reader; or
+    from a library (its private names are not its API: Pyro's ``_Subsample`` has the public
+    ``pyro.poutine.util.site_is_subsample``)."""
     bad = []
     for name, path in mods.items():
         for mod, names in imports(name, path):
-            if mod.split(".")[0] == "arnp_pyro" and mod != name:
+            if mod != name:
                 bad += [f"{name} takes {mod}.{n}" for n in names
                         if n.startswith("_") and not n.endswith("__")]  # fmt: skip
     return bad
@@ -223,6 +225,7 @@ def test_checkers_find_what_they_look_for(tmp_path):
             "from arnp_pyro import __version__\n",
             "nn/__init__.py": "",
             "nn/svi.py": "from arnp_pyro.data.tasks import f\nimport pyro\n",
+            "data/predict.py": "from pyro.poutine.subsample_messenger import _Subsample\n",
             "experiments/__init__.py": "",
             "experiments/a.py": "from .b import _secret\n",
             "experiments/b.py": "from .a import x\n" + "def g():\n" + "    pass\n" * 151,
@@ -237,6 +240,7 @@ def test_checkers_find_what_they_look_for(tmp_path):
     assert ["arnp_pyro.experiments.a", "arnp_pyro.experiments.b"] in import_cycles(mods)
     assert ["arnp_pyro.data.tasks", "arnp_pyro.nn.svi"] in import_cycles(mods)
     assert private_imports(mods) == [
+        "arnp_pyro.data.predict takes pyro.poutine.subsample_messenger._Subsample",
         "arnp_pyro.data.tasks takes arnp_pyro.nn.svi._hidden",
         "arnp_pyro.experiments.a takes arnp_pyro.experiments.b._secret",
     ]
