@@ -8,7 +8,10 @@ so the machine's drift hits every variant alike; the median over blocks is repor
 * ``residual+svi``: the fixed core (residual + layer-norm attention blocks), the same loop;
 * ``residual+torch``: the fixed core, the benchmark's loop (``Trace_ELBO().differentiable_loss``
   and one ``torch.optim.Adam``, nothing registered with Pyro's param store, as in ``fit``);
-* ``residual+iwae4+torch``: the same with the importance-weighted bound over 4 samples.
+* ``residual+iwae4+torch``: the same with the importance-weighted bound over 4 samples;
+* ``residual+eq5``: the fixed core's modules with eq. 5 written by hand in plain torch
+  (``steps.torch_eq5_loss``, one sample), no Pyro at all: ``residual+torch`` against it is
+  Pyro's share of the step, and it against ``reference+trace`` the modules' own cost.
 
 With ``--reference DIR`` (``make bench BNP=DIR``: the ``regression/`` folder of a checkout of the
 bnp code base of Lee et al., which this repository does not ship and never downloads), its
@@ -36,7 +39,7 @@ from pyro.optim import Adam
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from steps import block_ratios, interleaved_ms  # noqa: E402
+from steps import block_ratios, interleaved_ms, torch_eq5_loss  # noqa: E402
 
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
 from arnp_pyro.data.schema import atomic_write_bytes
@@ -50,6 +53,7 @@ VARIANTS = {
     "residual+svi": ({}, "trace", 1, "svi"),
     "residual+torch": ({}, "trace", 1, "torch"),
     "residual+iwae4+torch": ({}, "iwae", 4, "torch"),
+    "residual+eq5": ({}, "trace", 1, "eq5"),
 }
 
 
@@ -73,6 +77,16 @@ def _stepper(overrides, elbo, particles, loop, seed=0):
 
         return block
     optim = torch.optim.Adam(model.parameters(), lr=5e-4)
+    if loop == "eq5":
+
+        def block(n):  # the same steps without Pyro: eq. 5 by hand
+            for _ in range(n):
+                batch, _ = sample_gp_batch(task, 16, gen)
+                optim.zero_grad(set_to_none=True)
+                torch_eq5_loss(model, batch).backward()
+                optim.step()
+
+        return block
 
     def block(n):  # as the benchmark's training loop: nothing registered with the param store
         with pyro.get_param_store().scope(), model.unregistered():
@@ -171,8 +185,10 @@ def main(argv=None) -> int:
     for ours, ref in (
         ("residual+torch", "reference+trace"),
         ("residual+iwae4+torch", "reference+iwae4"),
+        ("residual+eq5", "reference+trace"),
+        ("residual+torch", "residual+eq5"),
     ):
-        if ref in ms:  # each block of ours against the reference's block run just after it
+        if ref in ms:  # each block of ours against the other's block of the same round
             r = block_ratios(ms[ours], ms[ref])
             print(f"{ours} / {ref}, block by block: median {r['median']:.2f} "
                   f"({r['min']:.2f}-{r['max']:.2f})")  # fmt: skip
