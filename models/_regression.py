@@ -1,11 +1,11 @@
 """Shared part of the closed-form regressors (RKHS, BLR): from features of a task at t0 to the
 ego offsets at every target frame, a Gaussian per frame and axis.
 
-A subclass gives ``features(batch) -> [B, p]`` (float64), ``_fit(X, Y, held_out, generator)``
-returning its state (a dict of tensors) and ``_predict_state(Xs, state) -> (mean, var)``
-``[b, o]`` with ``o = Nt * d``. The regression target is the deviation from the
-constant-velocity extrapolation of the context (``mean_function='cv'``) or the offsets
-themselves (``'zero'``).
+A subclass gives ``features(batch) -> [B, p]`` (float64), ``_fit(X, Y, held_out, generator,
+n_held)`` (``n_held``: the held-out scenarios' count) returning its state (a dict of tensors)
+and ``_predict_state(Xs, state) -> (mean, var)`` ``[b, o]`` with ``o = Nt * d``. The
+regression target is the deviation from the constant-velocity extrapolation of the context
+(``mean_function='cv'``) or the offsets themselves (``'zero'``).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ class FeatureRegressor(ForecastModel):
         batches with windows of that one frame."""
         raise NotImplementedError
 
-    def _fit(self, X, Y, held_out, generator) -> dict:  # pragma: no cover - abstract
+    def _fit(self, X, Y, held_out, generator, n_held: int = 0) -> dict:  # pragma: no cover
         raise NotImplementedError
 
     def _predict_state(self, Xs, state) -> tuple:  # pragma: no cover - abstract
@@ -64,9 +64,10 @@ class FeatureRegressor(ForecastModel):
         ids = scen.unique()
         held = ids[torch.randperm(len(ids), generator=g)[: max(1, len(ids) // 5)]]
         ho = torch.isin(scen, held)
+        n_held = len(held)
         if ho.all():  # a single training scenario: choose on the training tasks themselves
-            ho = torch.zeros_like(ho)
-        self.state = self._fit(X, Y, ho, g)
+            ho, n_held = torch.zeros_like(ho), 0
+        self.state = self._fit(X, Y, ho, g, n_held)
         self.state["n_out"] = torch.tensor(Y.shape[1])
 
     def closed_form_state(self):

@@ -85,7 +85,7 @@ class BayesianLinearRegression(FeatureRegressor):
         q = (Xs * torch.cholesky_solve(Xs.T, st["L"]).T).sum(-1)  # [b] x^T A^-1 x
         return mean, st["sigma2"] * (1 + q)[:, None]
 
-    def _fit(self, X, Y, ho, g) -> dict:
+    def _fit(self, X, Y, ho, g, n_held: int = 0) -> dict:
         """lambda by the held-out likelihood, then the posterior on every training task."""
         train, check = (~ho, ho) if ho.any() else (ho | True, ho | True)
         best = None

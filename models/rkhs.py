@@ -16,10 +16,13 @@ training tasks the subset-of-regressors (Nystrom) approximation with ``max_exact
 points is used. As for every learned model, the regression target is the deviation from the
 constant-velocity extrapolation of the context (``mean_function='cv'``). The lengthscale (a
 multiple of the median pairwise distance) and lambda are chosen on held-out training scenarios.
-Given ``lengthscale_bounds`` and ``lambda_bounds`` wider than the grid, the grid widens while its
-best candidate lies on an edge (:meth:`RKHSRegressor._search`); by default it does not, because
-on a few held-out scenarios the wider search chose worse (docs/results.md, "The floors at every
-size").
+The grid widens while its best candidate lies on an edge (:meth:`RKHSRegressor._search`), within
+``lengthscale_bounds`` and ``lambda_bounds``; where those are not given, within
+:data:`WIDE_BOUNDS` once at least ``wide_from_held_out`` training scenarios are held out (e.g.
+10). By default it does not widen: on the learning curve's causal tasks a widened search was
+worse in three of four runs on one to five held-out scenarios and better in all five on ten to
+sixty, but on the quick run's paper protocol (22 held out) it was worse on the test scenarios
+(docs/results.md, "The wide search's threshold").
 """
 
 from __future__ import annotations
@@ -30,19 +33,24 @@ import torch
 
 from ._regression import FeatureRegressor
 
-__all__ = ["RKHSConfig", "RKHSRegressor"]
+__all__ = ["WIDE_BOUNDS", "RKHSConfig", "RKHSRegressor"]
+
+#: the search's bounds (lengthscale factors, lambdas) where it widens by default
+WIDE_BOUNDS = ((1 / 16, 16.0), (1e-6, 1e3))
 
 
 @dataclass
 class RKHSConfig:
     y_dim: int = 2
     # the grid of the held-out search; it widens (lengthscale x2 or /2, lambda x10 or /10)
-    # while the best candidate lies on its edge, within the bounds (None: the grid's own range,
-    # so no widening; e.g. (1/16, 16) and (1e-6, 1e3) for a wide search)
+    # while the best candidate lies on its edge, within the bounds. None: WIDE_BOUNDS from
+    # wide_from_held_out held-out training scenarios on (e.g. 10), the grid's own range (no
+    # widening) below it, or always where wide_from_held_out is None (search_bounds)
     lengthscale_factors: tuple = (0.5, 1.0, 2.0)
     lambdas: tuple = (1e-3, 1e-2, 1e-1, 1.0)
     lengthscale_bounds: tuple | None = None
     lambda_bounds: tuple | None = None
+    wide_from_held_out: int | None = None
     max_exact: int = 1500
     # a bound on the fit's time, not a choice of model: at 1500 inducing points the held-out
     # numbers stop moving by 60 000 tasks (docs/results.md, "RKHS given the data")
@@ -61,12 +69,31 @@ class RKHSConfig:
         for name, grid in (("lengthscale_bounds", self.lengthscale_factors),
                            ("lambda_bounds", self.lambdas)):  # fmt: skip
             b = getattr(self, name)
-            b = (min(grid), max(grid)) if b is None else tuple(float(v) for v in b)
+            if b is None:
+                continue
+            b = tuple(float(v) for v in b)
             if len(b) != 2 or not 0 < b[0] <= min(grid) or b[1] < max(grid):
                 raise ValueError(f"RKHSConfig.{name} must be (lo, hi) around the grid {grid}, "
                                  f"got {getattr(self, name)}")  # fmt: skip
             setattr(self, name, b)
+        w = self.wide_from_held_out
+        if w is not None and (isinstance(w, bool) or not isinstance(w, int) or w < 1):
+            raise ValueError(f"RKHSConfig.wide_from_held_out must be an integer >= 1 or None, "
+                             f"got {w!r}")  # fmt: skip
         self.future_leads_s = tuple(self.future_leads_s)
+
+    def search_bounds(self, n_held: int) -> tuple:
+        """(lengthscale bounds, lambda bounds) of the search on ``n_held`` held-out training
+        scenarios: those given, else :data:`WIDE_BOUNDS` from ``wide_from_held_out`` on (each
+        at least as wide as the grid), else the grid's own range."""
+        wide = self.wide_from_held_out is not None and n_held >= self.wide_from_held_out
+        given = (self.lengthscale_bounds, self.lambda_bounds)
+        grids = (self.lengthscale_factors, self.lambdas)
+        out = []
+        for b, grid, w in zip(given, grids, WIDE_BOUNDS, strict=True):
+            lo, hi = min(grid), max(grid)
+            out.append(b if b is not None else (min(w[0], lo), max(w[1], hi)) if wide else (lo, hi))
+        return tuple(out)
 
 
 def _rbf(a, b, ls):
@@ -151,30 +178,33 @@ class RKHSRegressor(FeatureRegressor):
             var = st["amp2"] * lam * (1 + q)[:, None]
         return mean, var.clamp_min(1e-10)
 
-    def _fit(self, X, Y, ho, g) -> dict:
-        """The lengthscale and lambda with the best held-out likelihood, then the posterior on
-        every training task."""
+    def _fit(self, X, Y, ho, g, n_held: int = 0) -> dict:
+        """The lengthscale and lambda with the best held-out likelihood (``n_held`` held-out
+        scenarios, whose count sets the search's bounds), then the posterior on every training
+        task."""
         sub = torch.randperm(len(X), generator=g)[: min(len(X), 2000)]
         med = torch.cdist(X[sub[:500]], X[sub[:500]]).median().clamp_min(1e-6)
         train, check = (~ho, ho) if ho.any() else (ho | True, ho | True)
         Z = self._inducing(X[train], g)
-        scores = self._search(X[train], Y[train], X[check], Y[check], med, Z)
+        scores = self._search(X[train], Y[train], X[check], Y[check], med, Z, n_held)
         _, ls, lam, cj = min(scores, key=lambda r: r[0])  # the first of equal ones
         state = self._solve(X, Y, torch.tensor(ls, dtype=X.dtype), lam, self._inducing(X, g))
         state["amp2"] = state["amp2"] * cj
         state["ls"] = torch.tensor(ls, dtype=X.dtype)
         state["lam"] = torch.tensor(lam, dtype=X.dtype)
+        state["candidates"] = torch.tensor(len(scores))  # how far the search went
         return state
 
-    def _search(self, Xtr, Ytr, Xck, Yck, med, Z) -> list[tuple]:
+    def _search(self, Xtr, Ytr, Xck, Yck, med, Z, n_held: int = 0) -> list[tuple]:
         """:meth:`_candidate_scores` over the config's grid, widened while the best candidate
         lies on its edge: a lengthscale factor x2 past the largest (/2 past the smallest), a
-        lambda /10 past the smallest (x10 past the largest), within the config's bounds (a grid
-        of one value is not widened). Every candidate is scored once, each lengthscale's kernel
-        products computed once."""
+        lambda /10 past the smallest (x10 past the largest), within the config's bounds for
+        ``n_held`` held-out scenarios (:meth:`RKHSConfig.search_bounds`; a grid of one value is
+        not widened). Every candidate is scored once, each lengthscale's kernel products
+        computed once."""
         c = self.config
         factors, lams = sorted(c.lengthscale_factors), sorted(c.lambdas)
-        (f_lo, f_hi), (l_lo, l_hi) = c.lengthscale_bounds, c.lambda_bounds
+        (f_lo, f_hi), (l_lo, l_hi) = c.search_bounds(n_held)
         scored, grams = {}, {}
         while True:
             for f in factors:

@@ -409,8 +409,9 @@ def test_rkhs_search_widens_its_grid_until_the_best_is_inside(exact):
 
 def test_rkhs_search_keeps_a_grid_of_one_value_and_its_bounds():
     """A grid of one value is the user's choice and is not widened; nor is a grid past its
-    bounds, which by default are the grid's own range (the default search is the grid)."""
-    from models.rkhs import RKHSConfig, RKHSRegressor
+    bounds, which by default are the grid's own range (the default search is the grid), and
+    with ``wide_from_held_out`` are so below that many held-out scenarios."""
+    from models.rkhs import WIDE_BOUNDS, RKHSConfig, RKHSRegressor
 
     X, Y, Xck, Yck, med = _smooth_problem()
     wide = {"lengthscale_bounds": (1 / 16, 16), "lambda_bounds": (1e-6, 1e3)}
@@ -421,7 +422,15 @@ def test_rkhs_search_keeps_a_grid_of_one_value_and_its_bounds():
     default = RKHSRegressor()._search(X, Y, Xck, Yck, med, None)
     c = RKHSConfig()
     assert len(default) == len(c.lengthscale_factors) * len(c.lambdas)
-    assert c.lengthscale_bounds == (0.5, 2.0) and c.lambda_bounds == (1e-3, 1.0)
+    assert c.search_bounds(0) == c.search_bounds(60) == ((0.5, 2.0), (1e-3, 1.0))
+    c = RKHSConfig(wide_from_held_out=10)
+    assert c.search_bounds(0) == c.search_bounds(9) == ((0.5, 2.0), (1e-3, 1.0))
+    assert c.search_bounds(10) == c.search_bounds(60) == WIDE_BOUNDS
+    given = RKHSConfig(lambda_bounds=(1e-4, 1.0), wide_from_held_out=3)
+    assert given.search_bounds(2) == ((0.5, 2.0), (1e-4, 1.0))
+    assert given.search_bounds(3) == (WIDE_BOUNDS[0], (1e-4, 1.0))  # given bounds are kept
+    with pytest.raises(ValueError, match="wide_from_held_out"):
+        RKHSConfig(wide_from_held_out=0)
     with pytest.raises(ValueError, match="lambda_bounds"):
         RKHSConfig(lambda_bounds=(1e-2, 1.0))  # inside the grid
     m = RKHSRegressor(lengthscale_factors=(0.5, 1.0), lambdas=(1e-1, 1.0),
@@ -429,6 +438,34 @@ def test_rkhs_search_keeps_a_grid_of_one_value_and_its_bounds():
     got = m._search(X, Y, Xck, Yck, med, None)
     assert max(ls for _, ls, _, _ in got) == pytest.approx(2.0)
     assert min(lam for _, _, lam, _ in got) == pytest.approx(1e-2)
+
+
+def test_rkhs_fit_widens_its_search_from_ten_held_out_scenarios(split, monkeypatch):
+    """The fit hands the held-out scenarios' count (a fifth of the training scenarios) to the
+    search, which with ``wide_from_held_out=10`` widens past the default grid from ten of
+    them on, not at nine (and by default not at all)."""
+    from models.rkhs import RKHSRegressor
+
+    X, Y, Xck, Yck, _ = _smooth_problem()
+    X, Y = torch.cat([X, Xck]), torch.cat([Y, Yck])
+    ho = torch.arange(len(X)) >= 300
+    grid = len(RKHSRegressor().config.lengthscale_factors) * len(RKHSRegressor().config.lambdas)
+    for n_held, wider in ((9, False), (10, True)):
+        m = RKHSRegressor(wide_from_held_out=10)
+        st = m._fit(X, Y, ho, torch.Generator().manual_seed(0), n_held)
+        assert (int(st["candidates"]) > grid) == wider
+    st = RKHSRegressor()._fit(X, Y, ho, torch.Generator().manual_seed(0), 60)
+    assert int(st["candidates"]) == grid
+    # the count comes from the training scenarios of the task set
+    tr, _, _ = split
+    seen = []
+    m = build("rkhs", {**SMALL["rkhs"], "max_train_tasks": 10**6})
+    real_fit = type(m)._fit  # the registry's class (``models.rkhs`` is another module object)
+    monkeypatch.setattr(type(m), "_fit",
+                        lambda self, *a: seen.append(a[-1]) or real_fit(self, *a))  # fmt: skip
+    m.fit_closed_form(tr, Normalizer.fit(tr))
+    n_scen = len({p[0] for p in tr.train_pairs})
+    assert seen == [max(1, n_scen // 5)]
 
 
 @pytest.mark.parametrize("chunk", [7, 50, 4096])
