@@ -35,7 +35,8 @@ from ._regression import FeatureRegressor
 
 __all__ = ["WIDE_BOUNDS", "RKHSConfig", "RKHSRegressor"]
 
-#: the search's bounds (lengthscale factors, lambdas) where it widens by default
+#: the search's bounds (lengthscale factors, lambdas) from ``wide_from_held_out`` held-out
+#: scenarios on, where none are given
 WIDE_BOUNDS = ((1 / 16, 16.0), (1e-6, 1e3))
 
 
