@@ -226,22 +226,22 @@ class RKHSRegressor(FeatureRegressor):
             if not wider:
                 return list(scored.values())
 
-    def _candidate_scores(self, Xtr, Ytr, Xck, Yck, med, Z, factors=None, lambdas=None,
+    def _candidate_scores(self, Xtr, Ytr, Xck, Yck, med, Z, factors, lambdas,
                           grams: dict | None = None) -> list[tuple]:  # fmt: skip
         """(held-out NLL, lengthscale, lambda, per-output variance factor) of every candidate
-        (by default the config's grid), each fitted on the same training tasks with the same
-        inducing points Z; the kernel products are computed once per lengthscale (kept in
-        ``grams``, by factor, where given). A candidate whose system is not positive definite
-        scores an infinite NLL."""
+        (each lengthscale factor of ``factors`` with each of ``lambdas``), each fitted on the
+        same training tasks with the same inducing points Z; the kernel products are computed
+        once per lengthscale (kept in ``grams``, by factor, where given). A candidate whose
+        system is not positive definite scores an infinite NLL."""
         out = []
         grams = {} if grams is None else grams
-        for f in self.config.lengthscale_factors if factors is None else factors:
+        for f in factors:
             ls = med * f
             if f not in grams:
                 grams[f] = self._grams(Xtr, Ytr, ls, Z)
             gr = grams[f]
             Ks = _rbf(Xck, Xtr if Z is None else Z, ls)  # [b, m]
-            for lam in self.config.lambdas if lambdas is None else lambdas:
+            for lam in lambdas:
                 try:
                     st = self._solve_grams(gr, lam)
                 except torch.linalg.LinAlgError:

@@ -357,7 +357,7 @@ def test_rkhs_candidates_share_kernel_products_and_equal_their_own_solves(exact)
     m = RKHSRegressor(lengthscale_factors=factors, lambdas=lambdas)
     Z = None if exact else Xtr[:50]
     med = torch.tensor(1.7, dtype=torch.float64)
-    got = m._candidate_scores(Xtr, Ytr, Xck, Yck, med, Z)
+    got = m._candidate_scores(Xtr, Ytr, Xck, Yck, med, Z, factors, lambdas)
     ref = _rkhs_reference_scores(Xtr, Ytr, Xck, Yck, med, Z, factors, lambdas)
     assert len(got) == len(ref) == 9
     for (nll, ls, lam, _), (nll_r, ls_r, lam_r) in zip(got, ref, strict=True):
