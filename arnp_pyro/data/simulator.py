@@ -1312,7 +1312,7 @@ def simulate_worlds(
                 break
             _Batch(running).run(window_only, after, stop_after=max(1, len(running) // 4))
             for at in running:
-                if at.done:
+                if at.done and at.index not in book.worlds:  # (not one ahead of need, after it)
                     bar.update(book.ended(at, _world_of(at)))
             running = [at for at in running if not at.done and at.index not in book.worlds]
     worlds = book.worlds
