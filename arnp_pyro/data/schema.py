@@ -144,15 +144,16 @@ def _finite(df: pd.DataFrame, col: str, where: str) -> None:
     df[col] = vals
 
 
-def _in_key_order(df: pd.DataFrame) -> bool:
-    """Whether the rows are in strictly increasing (scenario_id, agent_id, frame) order."""
+def _key_order_codes(df: pd.DataFrame) -> np.ndarray | None:
+    """Each row's scenario code [n] (0, 1, ... in order of appearance) where the rows are in
+    strictly increasing (scenario_id, agent_id, frame) order, else None."""
     codes, uniques = pd.factorize(df["scenario_id"], sort=False)
     if np.any(np.diff(codes) < 0) or not pd.Index(uniques).is_monotonic_increasing:
-        return False
+        return None
     aid, fr = df["agent_id"].to_numpy(), df["frame"].to_numpy()
     da = aid[1:] - aid[:-1]
     later = (codes[1:] != codes[:-1]) | (da > 0) | ((da == 0) & (fr[1:] > fr[:-1]))
-    return bool(later.all())
+    return codes if later.all() else None
 
 
 def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
@@ -181,7 +182,8 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
         _finite(df, col, where)
     if "fixed_role" in df.columns:
         df["fixed_role"] = df["fixed_role"].fillna("").astype(str)
-    if _in_key_order(df):  # then no duplicate, nothing to sort (a simulated set, a saved one)
+    codes = _key_order_codes(df)  # [n] scenario, in key order
+    if codes is not None:  # then no duplicate, nothing to sort (a simulated set, a saved one)
         df = df.reset_index(drop=True)
     else:
         dup = df.duplicated(["scenario_id", "agent_id", "frame"])
@@ -194,7 +196,7 @@ def validate_tracks(tracks: pd.DataFrame, source=None) -> pd.DataFrame:
             )
         df = df.sort_values(["scenario_id", "agent_id", "frame"], kind="stable")
         df = df.reset_index(drop=True)
-    codes = pd.factorize(df["scenario_id"], sort=False)[0]  # [n] scenario, in key order
+        codes = pd.factorize(df["scenario_id"], sort=False)[0]
     aid = df["agent_id"].to_numpy()
     same = (codes[1:] == codes[:-1]) & (aid[1:] == aid[:-1])
     bad = same & (np.diff(df["t"].to_numpy()) <= 0)
