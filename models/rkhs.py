@@ -21,8 +21,8 @@ The grid widens while its best candidate lies on an edge (:meth:`RKHSRegressor._
 :data:`WIDE_BOUNDS` once at least ``wide_from_held_out`` training scenarios are held out (e.g.
 10). By default it does not widen: on the learning curve's causal tasks a widened search was
 worse in three of four runs on one to five held-out scenarios and better in all five on ten to
-sixty, but on the quick run's paper protocol (22 held out) it was worse on the test scenarios
-(docs/results.md, "The wide search's threshold").
+sixty, but on the paper protocol it chose worse on 22 and on 66-68 held-out scenarios (test RMSE
+at 3 s higher in all four runs; docs/results.md, "The wide search's threshold").
 """
 
 from __future__ import annotations
