@@ -634,15 +634,15 @@ def _lanes(key, fl, order) -> _Lanes:
     return _Lanes(fo, ld, idm, fl.length[ld], heads, key[heads], fl.amax[heads])
 
 
-def _lane_accelerations(key, fl, y, v, prof, k, order=None, lanes=None) -> np.ndarray:
+def _lane_accelerations(key, fl, y, v, prof, k, lanes=None) -> np.ndarray:
     """IDM for every vehicle behind its lane's leader; a lane's head tracks the lane's speed.
 
     ``key`` [n] is each vehicle's lane (in a batch of worlds one integer of world and lane),
     ``prof`` [keys, steps] the head speed of each at step ``k`` (an int, or [n]: each vehicle's
-    world's step); ``fl`` holds the IDM parameters [n]; ``order`` is
-    ``np.lexsort((-y, key))`` and ``lanes`` its :class:`_Lanes`, where known."""
+    world's step); ``fl`` holds the IDM parameters [n]; ``lanes`` is the :class:`_Lanes` of
+    ``np.lexsort((-y, key))``, where known."""
     if lanes is None:
-        lanes = _lanes(key, fl, np.lexsort((-y, key)) if order is None else order)
+        lanes = _lanes(key, fl, np.lexsort((-y, key)))
     fo, ld, heads = lanes.fo, lanes.ld, lanes.heads
     a = np.empty(len(y))
     a[fo] = _idm(v[fo], *lanes.idm, y[ld] - lanes.lead_length - y[fo], v[fo] - v[ld])
@@ -1312,8 +1312,8 @@ def simulate_worlds(
                 break
             _Batch(running).run(window_only, after, stop_after=max(1, len(running) // 4))
             for at in running:
-                if at.done and at.index not in book.worlds:  # (not one ahead of need, after it)
-                    bar.update(book.ended(at, _world_of(at)))
+                if at.done:
+                    bar.update(book.ended(at))
             running = [at for at in running if not at.done and at.index not in book.worlds]
     worlds = book.worlds
     return [(f"sim-{cfg.regime}-s{cfg.seed}-{i:05d}", worlds[i]) for i in indices], book.rejected
@@ -1362,14 +1362,14 @@ class _Attempts:
         self.next[i] += 1
         return _draw_attempt(self.cfg, i, self.next[i] - 1)
 
-    def ended(self, at: _Attempt, world: World | None) -> int:
-        """Record a stopped attempt (``world``: ``None`` where it was rejected); 1 where its
-        scenario is decided now, else 0."""
+    def ended(self, at: _Attempt) -> int:
+        """Record a stopped attempt (its :class:`World`, or ``None`` where it was rejected); 1
+        where its scenario is decided now, else 0."""
         i = at.index
         if i in self.worlds:
-            return 0  # an attempt ahead of need, after the accepted one
+            return 0  # an attempt ahead of need, after the accepted one: no World is built
         outcome = self.outcomes[i]
-        outcome[at.attempt] = world
+        outcome[at.attempt] = _world_of(at)
         first = 0
         while first in outcome and outcome[first] is None:
             first += 1
