@@ -10,8 +10,11 @@ from pathlib import Path
 
 import pytest
 import torch
+import torch.distributed as dist
 
+from arnp_pyro.cli import main
 from arnp_pyro.inference import load_run
+from arnp_pyro.inference.distributed import process_group
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"rnn_hidden": 8, "hidden": [16, 16], "decoder_hidden": [16]}
@@ -21,13 +24,13 @@ import torch
 torch.set_num_threads(1)
 from arnp_pyro.data import TaskSet, simulate
 from arnp_pyro.inference import FitConfig
-from arnp_pyro.inference.distributed import fit_distributed, init_from_env
+from arnp_pyro.inference.distributed import fit_distributed, process_group
 from arnp_pyro.models import build
-rank, world = init_from_env("gloo")
 s = simulate(n_scenarios=8, seed=3).with_split(seed=0)
 m = build("rmin", SMALL, seed=0)
 cfg = FitConfig(steps=12, batch_size=8, lr=3e-3, seed=0)
-losses = fit_distributed(m, TaskSet(s.split("train")), cfg, run_dir=sys.argv[1])
+with process_group("gloo") as (rank, world):
+    losses = fit_distributed(m, TaskSet(s.split("train")), cfg, run_dir=sys.argv[1])
 if rank == 0:
     open(sys.argv[1] + "/losses.json", "w").write(json.dumps(losses))
 """
@@ -62,3 +65,43 @@ def test_two_processes_follow_the_single_process_loss_trajectory(tmp_path):
     a, b = (load_run(tmp_path / f"run{n}", which="last")[0] for n in (1, 2))
     for (k, v), w in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
         assert torch.allclose(v, w, atol=1e-5), k
+
+
+@pytest.fixture
+def one_rank(monkeypatch):
+    """The environment ``torchrun --nproc-per-node=1`` gives its one process."""
+    for k, v in {"RANK": "0", "LOCAL_RANK": "0", "WORLD_SIZE": "1", "MASTER_ADDR": "127.0.0.1",
+                 "MASTER_PORT": str(_free_port())}.items():  # fmt: skip
+        monkeypatch.setenv(k, v)
+    yield
+    if dist.is_initialized():  # what a failing test left, so that the next one starts clean
+        dist.destroy_process_group()
+
+
+def test_the_process_group_is_left_when_its_block_ends_or_fails(one_rank):
+    # a process that exits still in a gloo group can abort in gloo's teardown (SIGABRT,
+    # "terminate called without an active exception"): the block must leave the group
+    with process_group("gloo") as (rank, world):
+        assert (rank, world) == (0, 1) and dist.is_initialized()
+    assert not dist.is_initialized()
+    with pytest.raises(RuntimeError, match="in the block"), process_group("gloo"):
+        raise RuntimeError("in the block")
+    assert not dist.is_initialized()
+
+
+def test_a_group_joined_before_the_block_stays_the_callers(one_rank):
+    dist.init_process_group("gloo")
+    with process_group("gloo") as (rank, world):
+        assert (rank, world) == (0, 1)
+    assert dist.is_initialized()
+
+
+def test_train_distributed_leaves_the_group_and_writes_the_run(one_rank, tmp_path, capsys):
+    out = tmp_path / "run"
+    small = json.dumps(SMALL)
+    args = ["train", "--model", "rmin", "--distributed", "--sim-scenarios", "8", "--steps", "3",
+            "--batch-size", "4", "--out", str(out), "--quiet", "--model-config", small]  # fmt: skip
+    assert main(args) == 0
+    assert not dist.is_initialized()
+    assert json.loads(capsys.readouterr().out)["processes"] == 1
+    assert len(load_run(out, which="last")[0].state_dict()) > 0

@@ -100,10 +100,10 @@ def cmd_train(a) -> int:
         "n_val": len(val),
     }
     if a.distributed:
-        from arnp_pyro.inference.distributed import fit_distributed, init_from_env
+        from arnp_pyro.inference.distributed import fit_distributed, process_group
 
-        rank, world = init_from_env()
-        losses = fit_distributed(model, train, cfg, run_dir=a.out)
+        with process_group() as (rank, world):
+            losses = fit_distributed(model, train, cfg, run_dir=a.out)
         if rank == 0:
             print(json.dumps({"run": a.out, "processes": world, "final_loss": losses[-1]}))
         return 0
