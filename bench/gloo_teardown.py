@@ -53,7 +53,8 @@ def one_run(leave: bool) -> list[tuple[int, bool]]:
         subprocess.Popen(cmd, env={**env, "RANK": str(r)}, stderr=subprocess.PIPE, text=True)
         for r in range(2)
     ]
-    return [(p.returncode, "terminate called" in p.communicate(timeout=120)[1]) for p in ranks]
+    errs = [p.communicate(timeout=120)[1] for p in ranks]  # then each rank has its status
+    return [(p.returncode, "terminate called" in e) for p, e in zip(ranks, errs, strict=True)]
 
 
 def main(argv=None) -> int:
