@@ -10,6 +10,9 @@ process on the whole global batch: for a model without a latent variable the los
 equals the single-process one up to float rounding (tested with 2 CPU processes over gloo);
 with a latent variable each rank draws its own z, so it equals it in distribution.
 
+A script runs it inside ``with process_group() as (rank, world):``, which joins the group
+``torchrun`` describes and leaves it before the process exits.
+
 Several machines: ``torchrun --nnodes N --node-rank R --master-addr HOST --master-port PORT
 --nproc-per-node P -m arnp_pyro.cli train --distributed ...`` on each machine (gloo on CPUs,
 NCCL on GPUs); rank 0 writes the run folder, which a single process loads as any other run.
@@ -59,8 +62,9 @@ def process_group(backend: str | None = None) -> Iterator[tuple[int, int]]:
     (``RANK``, ``WORLD_SIZE``, ``MASTER_ADDR``, ``MASTER_PORT``; gloo on CPUs, NCCL where CUDA is
     present) for the block and leaves it at the end, also on an error. A process that exits still
     in a gloo group can abort in the teardown of gloo's threads ("terminate called without an
-    active exception", pytorch/pytorch#190489): 25 of 100 two-rank runs did here without the
-    leave, none of 100 with it. A group joined before the block is the caller's, and stays."""
+    active exception", pytorch/pytorch#190489): 30 of 200 processes did without the leave, none
+    of 200 with it (``bench/gloo_teardown.py``). A group joined before the block is the
+    caller's, and stays."""
     joined = not dist.is_initialized()
     if joined:
         dist.init_process_group(backend or ("nccl" if torch.cuda.is_available() else "gloo"))
