@@ -20,6 +20,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from tqdm.auto import tqdm
+
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = """
 import sys
@@ -64,8 +66,10 @@ def main(argv=None) -> int:
     mode.add_argument("--stay", action="store_true", help="exit still in the group")
     ap.add_argument("--runs", type=int, default=100)
     a = ap.parse_args(argv)
+    if a.runs < 1:
+        ap.error(f"--runs: {a.runs} is not a positive number of runs")
     exits = Counter()
-    for _ in range(a.runs):
+    for _ in tqdm(range(a.runs), desc="two-rank runs", unit="run"):
         exits.update(one_run(a.leave))
     failed = sum(n for (code, _), n in exits.items() if code)
     print(f"{'leave' if a.leave else 'stay'}: {a.runs} runs, {failed} of {2 * a.runs} processes "
