@@ -7,11 +7,15 @@ chunk, in the raw space-separated format that ``arnp ngsim extract`` reads.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from arnp_pyro.data import SimConfig
-from arnp_pyro.data.ngsim import RAW_COLUMNS, render_worlds_ngsim
+from arnp_pyro.data.readers.ngsim_rows import RAW_COLUMNS
 from arnp_pyro.data.simulator import simulate_worlds
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from ngsim_fixtures import render_worlds_ngsim  # noqa: E402  (test-only, outside the package)
 
 __all__ = ["write_large_ngsim"]
 

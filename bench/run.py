@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from steps import block_ratios, prepared_batches, time_steps  # noqa: E402
 
 from arnp_pyro.data import SimConfig, TaskConfig, TaskSet, simulate  # noqa: E402
-from arnp_pyro.data.schema import atomic_write_bytes  # noqa: E402
+from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.tables import markdown_table  # noqa: E402
 
 SECTIONS = ("overhead", "throughput", "latency", "simulator", "memory", "scaling", "extract",

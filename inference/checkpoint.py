@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from arnp_pyro import __version__
-from arnp_pyro.data.schema import atomic_torch_save, atomic_write_bytes
+from arnp_pyro.data.files import atomic_torch_save, atomic_write_bytes
 from arnp_pyro.data.tasks import Normalizer, TaskConfig
 
 __all__ = [

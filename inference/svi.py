@@ -29,7 +29,7 @@ import torch
 from pyro.infer import Trace_ELBO, TraceMeanField_ELBO
 from pyro.optim.clipped_adam import ClippedAdam
 
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.data.tasks import Normalizer, TaskSet
 
 from .checkpoint import (

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from arnp_pyro.data import load_any, simulate
-from arnp_pyro.data.kinematics import real_i80_samples
+from arnp_pyro.data.readers.kinematics import real_i80_samples
 from arnp_pyro.data.stats import (
     compare_table,
     ks_statistics,

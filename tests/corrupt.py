@@ -67,7 +67,7 @@ def _base_sim():
 
         cfg = SimConfig(n_scenarios=3, seed=21)
         worlds, _ = simulate_worlds(cfg)
-        from arnp_pyro.data import render_worlds_ngsim
+        from ngsim_fixtures import render_worlds_ngsim
 
         _BASE["raw"] = render_worlds_ngsim(worlds, cfg)
         _BASE["sim"] = simulate(n_scenarios=3, seed=21)
@@ -183,7 +183,7 @@ def _write_mat(tracks: pd.DataFrame, out: Path) -> Path:
     corrupted values carried into the arrays as they are."""
     from scipy.io import savemat
 
-    from arnp_pyro.data.lcmat import ABSENT, MAT_ROLE_FIELDS
+    from arnp_pyro.data.readers.lcmat import ABSENT, MAT_ROLE_FIELDS
 
     fields = list(MAT_ROLE_FIELDS.values())
     cells = []

@@ -25,7 +25,8 @@ from commonroad_fixtures import (
 )
 
 from arnp_pyro.data import SchemaError, TaskConfig, TaskSet, detect_format, load_any
-from arnp_pyro.data.commonroad import RoadFrame, read_commonroad
+from arnp_pyro.data.readers.commonroad import read_commonroad
+from arnp_pyro.data.readers.commonroad_roads import RoadFrame
 from arnp_pyro.data.tasks import FEATURE_NAMES
 
 W = 3.5

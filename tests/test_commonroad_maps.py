@@ -12,7 +12,8 @@ pytest.importorskip("commonroad")
 
 from commonroad_fixtures import Road, change_x, const, line, write_scenario  # noqa: E402
 
-from arnp_pyro.data.commonroad import read_commonroad, resample_causal  # noqa: E402
+from arnp_pyro.data.readers.commonroad import read_commonroad  # noqa: E402
+from arnp_pyro.data.readers.commonroad_tracks import resample_causal  # noqa: E402
 
 W = 3.5
 

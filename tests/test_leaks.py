@@ -19,9 +19,10 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from ngsim_fixtures import render_worlds_ngsim, write_ngsim_raw
 
 from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, read_ngsim, simulate
-from arnp_pyro.data.ngsim import FT, render_worlds_ngsim, write_ngsim_raw
+from arnp_pyro.data.readers.ngsim_rows import FT
 from arnp_pyro.data.schema import causal_diff
 from arnp_pyro.data.simulator import LANE_WIDTH, SimConfig, simulate_worlds
 from arnp_pyro.data.tasks import FEATURE_NAMES

@@ -2,6 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from ngsim_fixtures import render_worlds_ngsim, write_ngsim_raw
 from scipy.io import savemat
 
 from arnp_pyro.data import (
@@ -13,10 +14,8 @@ from arnp_pyro.data import (
     read_kinematics_csv,
     read_lc_mat,
     read_ngsim,
-    render_worlds_ngsim,
     simulate,
     write_lc_mat,
-    write_ngsim_raw,
 )
 from arnp_pyro.data.simulator import SimConfig, simulate_worlds
 from arnp_pyro.data.tasks import FEATURE_NAMES
@@ -274,7 +273,7 @@ def test_through_kinematics_reader_reads_a_simulated_set_like_the_real_files(tmp
     from them, and t = 0 moved from the simulator's marking crossing to the first frame with
     half of the lateral shift covered (the middle, for a keep)."""
     from arnp_pyro.data import read_kinematics_folder
-    from arnp_pyro.data.kinematics import through_kinematics_reader
+    from arnp_pyro.data.readers.kinematics import through_kinematics_reader
 
     def write(name, lengths):
         parts = []
@@ -362,20 +361,20 @@ def messy_ngsim(ngsim_truth):
 def test_ngsim_buckets_give_the_whole_file_answer(messy_ngsim, tmp_path, monkeypatch, header):
     """Read in buckets of 20 s (each with its margin), the file gives the same tracks,
     scenarios and report as in one piece, while no window holds more than a fraction of it."""
-    from arnp_pyro.data import ngsim
+    from arnp_pyro.data.readers import ngsim_rows as ngsim
 
     path = tmp_path / ("NGSIM.csv" if header else "t.txt")
     write_ngsim_raw(messy_ngsim if header else messy_ngsim.drop(columns="Location"), path,
                     header=header)  # fmt: skip
     held = []
-    window = ngsim._Location.window
+    window = ngsim.Location.window
 
     def spy(self, b, bucket_frames, margin):
         rec = window(self, b, bucket_frames, margin)
         held.append(len(rec["vid"]))
         return rec
 
-    monkeypatch.setattr(ngsim._Location, "window", spy)
+    monkeypatch.setattr(ngsim.Location, "window", spy)
     whole, rep_w = read_ngsim(path, site="i80", bucket_s=1e9, chunksize=20_000)
     assert max(held) > 0.4 * len(messy_ngsim)  # one location holds half the rows
     held.clear()
@@ -390,7 +389,7 @@ def test_ngsim_buckets_give_the_whole_file_answer(messy_ngsim, tmp_path, monkeyp
 
 def test_extract_ngsim_streams_the_same_set(ngsim_truth, tmp_path):
     from arnp_pyro.data import ScenarioSet
-    from arnp_pyro.data.ngsim import extract_ngsim
+    from arnp_pyro.data.readers.ngsim import extract_ngsim
 
     _, _, path = ngsim_truth
     mem, rep = read_ngsim(path, site="i80", keeps_per_change=None)

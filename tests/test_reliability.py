@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from arnp_pyro.data import TaskSet, schema, simulate
+from arnp_pyro.data import TaskSet, files, simulate
 from arnp_pyro.inference import CheckpointError, FitConfig, fit, load_run
 from arnp_pyro.inference.checkpoint import FORMAT, load_checkpoint
 from arnp_pyro.models import build
@@ -127,7 +127,7 @@ def test_full_disk_keeps_the_last_good_checkpoint(tasks, tmp_path, monkeypatch):
         def __exit__(self, *exc):
             self.fh.close()
 
-    real_mkstemp, names = schema.tempfile.mkstemp, {}
+    real_mkstemp, names = files.tempfile.mkstemp, {}
 
     def mkstemp(**kw):
         fd, name = real_mkstemp(**kw)
@@ -138,8 +138,8 @@ def test_full_disk_keeps_the_last_good_checkpoint(tasks, tmp_path, monkeypatch):
         fh = real_fdopen(fd, mode)
         return FullDisk(fh) if ".pt." in Path(names.get(fd, "")).name else fh
 
-    monkeypatch.setattr(schema.tempfile, "mkstemp", mkstemp)
-    monkeypatch.setattr(schema.os, "fdopen", fdopen)
+    monkeypatch.setattr(files.tempfile, "mkstemp", mkstemp)
+    monkeypatch.setattr(files.os, "fdopen", fdopen)
     with pytest.raises(OSError, match=r"could not write .*(checkpoint|best)\.pt .*No space left"):
         fit(build("arnp", SMALL, seed=0), *tasks, _cfg(12), run, resume=True, progress=False)
     monkeypatch.undo()

@@ -5,11 +5,10 @@ import pandas as pd
 import pytest
 
 from arnp_pyro.data import ScenarioSet, SchemaError
+from arnp_pyro.data.scenario_set import ScenarioFolder, ScenarioWriter
 from arnp_pyro.data.schema import (
     SCHEMA_VERSION,
     TRACK_COLUMNS,
-    ScenarioFolder,
-    ScenarioWriter,
     causal_diff,
     scenario_row,
     validate_scenarios,
@@ -32,7 +31,7 @@ def test_tracks_are_validated_once_and_not_again_for_what_is_made_of_whole_scena
     """Reading a saved set validates its tracks once (naming the file); a new split, a split's
     subset and the ego alone take whole scenarios or agents of validated tracks and do not
     validate them again, and they are the tables a full validation gives."""
-    from arnp_pyro.data import schema
+    from arnp_pyro.data import scenario_set as schema  # where the set validates its tracks
 
     small_sim.save(tmp_path / "s")
     shuffled = small_sim.tracks.sample(frac=1.0, random_state=1)  # a file out of key order

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from arnp_pyro.data import simulate
-from arnp_pyro.data.kinematics import real_i80_samples
+from arnp_pyro.data.readers.kinematics import real_i80_samples
 from arnp_pyro.data.simulator import LANE_WIDTH
 from arnp_pyro.data.stats import (
     MARGINALS,
@@ -471,7 +471,9 @@ def test_the_egos_target_gaps_of_worlds_together_are_each_worlds_own():
     of every deciding world at once, are those of each world alone, ties included: a vehicle
     level with the ego (the follower's leader then), two level with each other."""
     from arnp_pyro.data import SimConfig
-    from arnp_pyro.data.simulator import _Batch, _draw_attempt, _gaps_to_ego
+    from arnp_pyro.data.simulator.batch import _Batch
+    from arnp_pyro.data.simulator.decisions import _gaps_to_ego
+    from arnp_pyro.data.simulator.world import draw_attempt as _draw_attempt
 
     cfg = SimConfig(n_scenarios=6, seed=2, keep_fraction=0.0)
     ats = [_draw_attempt(cfg, i, 0) for i in range(6)]
@@ -543,7 +545,8 @@ def test_workers_simulate_the_same_set():
     pd.testing.assert_frame_equal(one.scenarios, two.scenarios, check_exact=True)
     assert one.meta == two.meta
     # simulated a few scenarios at a time (the worlds of each chunk dropped): the same rows
-    from arnp_pyro.data.simulator import SimConfig, _simulate_part
+    from arnp_pyro.data.simulator import SimConfig
+    from arnp_pyro.data.simulator.run import _simulate_part
 
     cfg = SimConfig(n_scenarios=9, seed=4)
     whole, small = _simulate_part(cfg, range(9)), _simulate_part(cfg, range(9), chunk=4)

@@ -4,7 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from arnp_pyro.data.schema import DT, ScenarioSet, scenario_row
+from arnp_pyro.data.scenario_set import ScenarioSet
+from arnp_pyro.data.schema import DT, scenario_row
 from arnp_pyro.data.stats import (
     after_crossing_motion,
     cv_deviation_predictability,

@@ -33,7 +33,7 @@ def cmd_simulate(a) -> int:
 
 
 def _print_stats(sset, real_arg=None) -> None:
-    from arnp_pyro.data.kinematics import real_i80_samples
+    from arnp_pyro.data.readers.kinematics import real_i80_samples
     from arnp_pyro.data.stats import (
         compare_table,
         ks_statistics,
@@ -82,7 +82,7 @@ def _print_cv_deviation(sset, folder) -> None:
     same stretch of forecast times). A set not read from kinematics files is also shown as
     their reader sees it (real extents, t = 0 at the half-shift instant), the like-for-like
     comparison of the by-phase figures."""
-    from arnp_pyro.data.kinematics import read_kinematics_folder, through_kinematics_reader
+    from arnp_pyro.data.readers.kinematics import read_kinematics_folder, through_kinematics_reader
     from arnp_pyro.data.stats import (
         after_crossing_motion,
         cv_deviation_predictability,
@@ -121,7 +121,7 @@ def _print_cv_deviation(sset, folder) -> None:
 
 
 def cmd_ngsim_extract(a) -> int:
-    from arnp_pyro.data.ngsim import extract_ngsim
+    from arnp_pyro.data.readers.ngsim import extract_ngsim
 
     lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
     counts, rep = extract_ngsim(
@@ -141,7 +141,7 @@ def cmd_ngsim_extract(a) -> int:
 
 
 def cmd_import_mat(a) -> int:
-    from arnp_pyro.data.lcmat import read_lc_mat
+    from arnp_pyro.data.readers.lcmat import read_lc_mat
 
     sset = read_lc_mat(a.input, crossing_index=a.crossing_index, lateral_sign=a.lateral_sign)
     sset.save(a.out)
@@ -160,13 +160,13 @@ def cmd_import_kinematics(a) -> int:
 
 
 def cmd_commonroad_import(a) -> int:
-    from arnp_pyro.data.commonroad import check_blocks, read_commonroad
+    from arnp_pyro.data.readers.commonroad import check_blocks, read_commonroad
 
     check_blocks(a.block_s, a.gap_s)
     lanes = tuple(int(x) for x in a.main_lanes.split(",")) if a.main_lanes else None
     noise = None
     if a.smooth == "fit":
-        from arnp_pyro.data.commonroad import estimate_kalman_noise
+        from arnp_pyro.data.readers.commonroad import estimate_kalman_noise
 
         noise = estimate_kalman_noise(a.input, seed=a.seed)
         print("kalman noise (lateral, longitudinal):", [n.as_dict() for n in noise])
@@ -213,8 +213,8 @@ def _add_blocks(p, block_s: float, gap_s: float) -> None:
 
 def add_data_parsers(sub) -> None:
     """``simulate``, ``ngsim``, ``commonroad`` and ``stats``."""
-    from arnp_pyro.data.commonroad import BLOCK_S, GAP_S
-    from arnp_pyro.data.ngsim import NgsimOptions
+    from arnp_pyro.data.readers.commonroad import BLOCK_S, GAP_S
+    from arnp_pyro.data.readers.ngsim import NgsimOptions
 
     from .options import HelpFormatter as H
 

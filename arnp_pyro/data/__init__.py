@@ -2,12 +2,14 @@
 
 from pathlib import Path
 
-from .commonroad import is_commonroad_file, read_commonroad
-from .kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_stats
-from .lcmat import read_lc_mat, write_lc_mat
+from arnp_pyro.data.scenario_set import ScenarioFolder, ScenarioSet
+from arnp_pyro.data.schema import KINDS, SchemaError
+
 from .neighbours import PAPER_ROLES, SLOTS
-from .ngsim import read_ngsim, render_worlds_ngsim, write_ngsim_raw
-from .schema import KINDS, ScenarioFolder, ScenarioSet, SchemaError
+from .readers.commonroad import is_commonroad_file, read_commonroad
+from .readers.kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_stats
+from .readers.lcmat import read_lc_mat, write_lc_mat
+from .readers.ngsim import read_ngsim
 from .simulator import SimConfig, simulate, simulate_to
 from .tasks import Batch, Normalizer, TaskConfig, TaskSet
 
@@ -23,8 +25,6 @@ __all__ = [
     "simulate_to",
     "read_ngsim",
     "read_commonroad",
-    "write_ngsim_raw",
-    "render_worlds_ngsim",
     "read_lc_mat",
     "write_lc_mat",
     "read_kinematics_csv",

@@ -39,8 +39,10 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 import torch
 
+from arnp_pyro.data.scenario_set import ScenarioFolder, ScenarioSet
+from arnp_pyro.data.schema import DT, SchemaError
+
 from .neighbours import SLOTS, fixed_role_slots, lane_change_roles, lane_of, side_grid
-from .schema import DT, ScenarioFolder, ScenarioSet, SchemaError
 
 __all__ = [
     "TaskConfig",
@@ -257,7 +259,7 @@ class ScenarioTensors:
 
     Built ``part`` scenarios at a time: the tracks' columns are copied for one part only, and
     :meth:`from_parts` takes the parts of a set that is never whole in memory
-    (:class:`~arnp_pyro.data.schema.ScenarioFolder`); either way the same tensors.
+    (:class:`~arnp_pyro.data.scenario_set.ScenarioFolder`); either way the same tensors.
     """
 
     def __init__(self, sset: ScenarioSet, stride: int = 1, max_range: float = 150.0,
@@ -429,7 +431,7 @@ class TaskSet:
     def __init__(self, sset: ScenarioSet | ScenarioFolder | str | os.PathLike,
                  config: TaskConfig | None = None, part: int = 512):  # fmt: skip
         """``sset``: a scenario set in memory, or a saved one (a folder, or a
-        :class:`~arnp_pyro.data.schema.ScenarioFolder`) read ``part`` scenarios at a time, so
+        :class:`~arnp_pyro.data.scenario_set.ScenarioFolder`) read ``part`` scenarios at a time, so
         that the tracks table of a large set is never whole in memory. The task set keeps the
         tensors and the scenarios table (``scenarios``), not the tracks."""
         self.config = c = config or TaskConfig()

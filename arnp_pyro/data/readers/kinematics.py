@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .schema import DT, ScenarioSet, SchemaError, scenario_row
+from arnp_pyro.data.scenario_set import ScenarioSet
+from arnp_pyro.data.schema import DT, SchemaError, scenario_row
 
 __all__ = [
     "KINEMATICS_COLUMNS",
@@ -180,7 +181,7 @@ def real_i80_samples(folder: str | os.PathLike) -> tuple[list[np.ndarray], np.nd
 
 def real_i80_stats(folder: str | os.PathLike) -> dict:
     """Statistics of :mod:`arnp_pyro.data.stats` on the real lane-change CSVs of ``folder``."""
-    from .stats import summarise
+    from ..stats import summarise
 
     return summarise(*real_i80_samples(folder))
 

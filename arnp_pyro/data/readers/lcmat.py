@@ -27,8 +27,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .neighbours import PAPER_ROLES, SLOTS, lane_change_roles
-from .schema import DT, ScenarioSet, SchemaError, causal_diff, scenario_row
+from arnp_pyro.data.scenario_set import ScenarioSet
+from arnp_pyro.data.schema import DT, SchemaError, causal_diff, scenario_row
+
+from ..neighbours import PAPER_ROLES, SLOTS, lane_change_roles
 
 __all__ = ["MAT_ROLE_FIELDS", "read_lc_mat", "write_lc_mat"]
 

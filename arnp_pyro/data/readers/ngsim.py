@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -45,84 +44,29 @@ import numpy as np
 import pandas as pd
 from scipy.signal import savgol_coeffs
 
-from .schema import (
+from arnp_pyro.data.files import atomic_dir
+from arnp_pyro.data.scenario_set import ScenarioSet
+from arnp_pyro.data.schema import (
     DT,
     LANE_WIDTH,
     SCHEMA_VERSION,
-    ScenarioSet,
     SchemaError,
-    atomic_dir,
     block_bounds,
     scenario_row,
     validate_scenarios,
     validate_tracks,
 )
 
+from .ngsim_rows import Location, check_units, spill
+
 __all__ = [
-    "RAW_COLUMNS",
-    "EXTRA_CSV_COLUMNS",
     "MAIN_LANES",
     "NgsimReport",
     "NgsimOptions",
     "read_ngsim",
     "extract_ngsim",
-    "write_ngsim_raw",
-    "render_worlds_ngsim",
     "event_tracks",
 ]
-
-FT = 0.3048
-RAW_COLUMNS = (
-    "Vehicle_ID",
-    "Frame_ID",
-    "Total_Frames",
-    "Global_Time",
-    "Local_X",
-    "Local_Y",
-    "Global_X",
-    "Global_Y",
-    "v_Length",
-    "v_Width",
-    "v_Class",
-    "v_Vel",
-    "v_Acc",
-    "Lane_ID",
-    "Preceding",
-    "Following",
-    "Space_Headway",
-    "Time_Headway",
-)
-EXTRA_CSV_COLUMNS = (
-    "Location",
-    "O_Zone",
-    "D_Zone",
-    "Int_ID",
-    "Section_ID",
-    "Direction",
-    "Movement",
-)
-_USED = (
-    "Vehicle_ID",
-    "Frame_ID",
-    "Local_X",
-    "Local_Y",
-    "v_Length",
-    "v_Width",
-    "v_Class",
-    "Lane_ID",
-)
-# what each used column may hold (feet, ids, frames): anything else is refused with its row
-_INTEGER_COLUMNS = ("Vehicle_ID", "Frame_ID", "v_Class", "Lane_ID")
-_RANGES = {
-    "Vehicle_ID": (0, 2**31 - 1),
-    "Frame_ID": (0, 2**31 - 1),
-    "v_Class": (0, 100),
-    "Lane_ID": (0, 1000),
-    "Local_X": (-1e5, 1e5),
-    "Local_Y": (-1e6, 1e6),
-    "v_Length": (0, 1000),
-    "v_Width": (0, 100),
-}
 
 # main lanes per site (lane 1 is the leftmost); ramps / auxiliary lanes have higher numbers
 MAIN_LANES = {"i80": (1, 2, 3, 4, 5, 6), "us101": (1, 2, 3, 4, 5), "default": (1, 2, 3, 4, 5, 6)}
@@ -151,233 +95,6 @@ class NgsimReport:
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
-
-
-def _detect_header(path: Path) -> bool:
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        first = fh.readline()
-    if not first.strip():
-        raise SchemaError(f"{path}: empty file")
-    return "Vehicle_ID" in first
-
-
-def _chunks(path: Path, has_header: bool, chunksize: int):
-    if has_header:
-        try:
-            head = pd.read_csv(path, nrows=0)
-        except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
-            raise SchemaError(f"{path}: cannot parse the header ({type(e).__name__}: {e})") from e
-        missing = [c for c in _USED if c not in head.columns]
-        if missing:
-            raise SchemaError(f"{path}: missing column(s) {missing} in the header")
-        cols = list(_USED) + (["Location"] if "Location" in head.columns else [])
-        reader = pd.read_csv(
-            path, usecols=cols, chunksize=chunksize, dtype={"Location": str}, low_memory=False
-        )
-        offset = 2  # header line + 1-based
-    else:
-        reader = pd.read_csv(
-            path,
-            sep=r"\s+",
-            header=None,
-            chunksize=chunksize,
-            engine="c",
-            names=list(RAW_COLUMNS),
-            usecols=list(_USED),
-            on_bad_lines="error",
-        )
-        offset = 1
-    start = 0
-    try:
-        for chunk in reader:
-            yield start + offset, chunk
-            start += len(chunk)
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
-        if isinstance(e, SchemaError):
-            raise
-        raise SchemaError(
-            f"{path}: cannot parse near row {start + offset} ({type(e).__name__}: {e})"
-        ) from e
-
-
-#: one row of the spill files: the eight used columns in compact dtypes, and the file row
-_SPILL = np.dtype(
-    [
-        ("row", "<i8"),
-        ("vid", "<i4"),
-        ("frame", "<i4"),
-        ("x", "<f4"),
-        ("y", "<f4"),
-        ("length", "<f4"),
-        ("width", "<f4"),
-        ("cls", "i1"),
-        ("lane", "<i2"),
-    ]
-)
-
-
-def _checked(path: Path, line0: int, chunk: pd.DataFrame) -> pd.DataFrame:
-    """The used columns of a parsed chunk as numbers, refusing the first bad cell by row."""
-    for c in _USED:
-        vals = pd.to_numeric(chunk[c], errors="coerce")
-        a = vals.to_numpy(dtype=float, copy=True)
-        bad = ~np.isfinite(a)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise SchemaError(
-                f"{path}: row {line0 + i}, column '{c}': missing, infinite or not a number "
-                f"({chunk[c].iloc[i]!r}); truncated file?"
-            )
-        lo, hi = _RANGES.get(c, (-1e7, 1e7))
-        bad = (a < lo) | (a > hi)
-        if c in _INTEGER_COLUMNS:
-            bad |= a != np.round(a)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            kind = "an integer" if c in _INTEGER_COLUMNS else "a number"
-            raise SchemaError(
-                f"{path}: row {line0 + i}, column '{c}': {chunk[c].iloc[i]!r} is not "
-                f"{kind} in [{lo:g}, {hi:g}]"
-            )
-        chunk[c] = vals
-    return chunk
-
-
-def _records(line0: int, sub: pd.DataFrame, where: np.ndarray) -> np.ndarray:
-    """Rows of one location of a chunk as :data:`_SPILL` records (feet to metres)."""
-    out = np.empty(len(sub), _SPILL)
-    out["row"] = where + line0
-    out["vid"] = sub["Vehicle_ID"].to_numpy(np.int32)
-    out["frame"] = sub["Frame_ID"].to_numpy(np.int32)
-    for name, col in (("x", "Local_X"), ("y", "Local_Y"), ("length", "v_Length")):
-        out[name] = (sub[col].to_numpy(np.float64) * FT).astype(np.float32)
-    out["width"] = (sub["v_Width"].to_numpy(np.float64) * FT).astype(np.float32)
-    out["cls"] = sub["v_Class"].to_numpy(np.int8)
-    out["lane"] = sub["Lane_ID"].to_numpy(np.int16)
-    return out
-
-
-def _located_chunks(path: Path, chunksize: int):
-    """(location, records) of every chunk of the file, checked; one location per recording."""
-    has_header = _detect_header(path)
-    for line0, chunk in _chunks(path, has_header, chunksize):
-        chunk = _checked(path, line0, chunk)
-        if "Location" not in chunk.columns:
-            yield "recording", _records(line0, chunk, np.arange(len(chunk)))
-            continue
-        locs = chunk["Location"].astype(str).to_numpy()
-        for key in sorted(set(locs)):
-            m = locs == key
-            yield key, _records(line0, chunk[m], np.flatnonzero(m))
-
-
-def _add_counts(counter: Counter, values_m: np.ndarray) -> None:
-    """Count values quantised to the millimetre (for exact medians of millimetre values)."""
-    u, c = np.unique(
-        np.round(values_m.astype(np.float64) * 1000).astype(np.int64), return_counts=True
-    )
-    counter.update(dict(zip(u.tolist(), c.tolist(), strict=True)))
-
-
-def _counter_median(counter: Counter) -> float:
-    """The median (the mean of the two middle values for an even count) of counted mm values, m."""
-    keys = np.array(sorted(counter), dtype=np.int64)
-    cum = np.cumsum([counter[k] for k in keys.tolist()])
-    n = int(cum[-1])
-    lo = keys[np.searchsorted(cum, (n - 1) // 2, side="right")]
-    hi = keys[np.searchsorted(cum, n // 2, side="right")]
-    return float(lo + hi) / 2000.0
-
-
-@dataclass
-class _Location:
-    """What the first pass keeps of one location: its spill folder and its statistics."""
-
-    name: str
-    folder: Path
-    rows: int = 0
-    buckets: set = field(default_factory=set)
-    span: dict = field(default_factory=dict)  # vehicle id -> [first frame, last frame]
-    width_mm: Counter = field(default_factory=Counter)
-    lane_x_mm: dict = field(default_factory=dict)  # lane id -> Counter of x in mm
-
-    def add(self, rec: np.ndarray, bucket_frames: int) -> None:
-        if len(rec) == 0:
-            return
-        self.rows += len(rec)
-        _add_counts(self.width_mm, rec["width"])
-        for ln in np.unique(rec["lane"]).tolist():
-            _add_counts(self.lane_x_mm.setdefault(ln, Counter()), rec["x"][rec["lane"] == ln])
-        order = np.argsort(rec["vid"], kind="stable")
-        vid, fr = rec["vid"][order], rec["frame"][order]
-        cut = np.flatnonzero(np.r_[True, vid[1:] != vid[:-1]])
-        for v, lo, hi in zip(
-            vid[cut].tolist(),
-            np.minimum.reduceat(fr, cut).tolist(),
-            np.maximum.reduceat(fr, cut).tolist(),
-            strict=True,
-        ):
-            s = self.span.setdefault(v, [lo, hi])
-            s[0], s[1] = min(s[0], lo), max(s[1], hi)
-        bucket = rec["frame"] // bucket_frames
-        order = np.argsort(bucket, kind="stable")  # file order kept within a bucket
-        rec, bucket = rec[order], bucket[order]
-        cut = np.flatnonzero(np.r_[True, bucket[1:] != bucket[:-1], True])
-        for i in range(len(cut) - 1):
-            b = int(bucket[cut[i]])
-            with open(self.folder / f"{b}.bin", "ab") as fh:
-                rec[cut[i] : cut[i + 1]].tofile(fh)
-            self.buckets.add(b)
-
-    def lane_centre(self, lane: int) -> float:
-        return _counter_median(self.lane_x_mm[lane])
-
-    def window(self, b: int, bucket_frames: int, margin: int) -> dict[str, np.ndarray]:
-        """The rows of frames [b B - margin, (b + 1) B + margin), sorted by vehicle and frame."""
-        parts = [
-            np.fromfile(self.folder / f"{k}.bin", dtype=_SPILL)
-            for k in (b - 1, b, b + 1)
-            if k in self.buckets
-        ]
-        rec = np.concatenate(parts)
-        lo, hi = b * bucket_frames - margin, (b + 1) * bucket_frames + margin
-        rec = rec[(rec["frame"] >= lo) & (rec["frame"] < hi)]
-        rec = rec[np.lexsort((rec["frame"], rec["vid"]))]
-        return {name: rec[name] for name in _SPILL.names}
-
-
-def _spill(path: Path, chunksize: int, folder: Path, bucket_frames: int) -> dict[str, _Location]:
-    """First pass: every row to the spill file of its location and frame bucket."""
-    locs: dict[str, _Location] = {}
-    for key, rec in _located_chunks(path, chunksize):
-        if key not in locs:
-            sub = folder / f"loc{len(locs)}"
-            sub.mkdir()
-            locs[key] = _Location(key, sub)
-        locs[key].add(rec, bucket_frames)
-    if not locs or not any(loc.rows for loc in locs.values()):
-        raise SchemaError(f"{path}: no rows")
-    return locs
-
-
-def _check_units(path: Path, loc: _Location) -> None:
-    w = _counter_median(loc.width_mm)
-    if w < 1.2:
-        raise SchemaError(
-            f"{path}: column 'v_Width': median vehicle width {w:.2f} m after the feet-to-metres "
-            "conversion; the file looks like metres, but NGSIM raw files are in feet"
-        )
-    if w > 4.0:
-        raise SchemaError(f"{path}: column 'v_Width': median width {w:.1f} m is implausible")
-    lanes = np.array(sorted(loc.lane_x_mm))
-    if len(lanes) >= 2:
-        centres = np.array([loc.lane_centre(int(ln)) for ln in lanes[:3]])
-        spacing = np.median(np.abs(np.diff(centres)) / np.maximum(np.diff(lanes[:3]), 1))
-        if spacing < 2.0:
-            raise SchemaError(
-                f"{path}: column 'Local_X': lanes {spacing:.1f} m apart after conversion from "
-                "feet; the file looks like metres"
-            )
 
 
 def _dedupe(path: Path, rec: dict, core=None) -> tuple[dict, int]:
@@ -449,7 +166,7 @@ def _smooth(rec: dict, win: int, polyorder: int) -> np.ndarray:
     return vals
 
 
-def _lane_geometry(loc: _Location, lanes_ok: set) -> tuple[float, float, int]:
+def _lane_geometry(loc: Location, lanes_ok: set) -> tuple[float, float, int]:
     """(x of lane 1's left marking, lane width, number of main lanes) from lane medians."""
     ids = sorted(ln for ln in loc.lane_x_mm if ln in lanes_ok)
     if len(ids) < 2:
@@ -545,7 +262,7 @@ def _find(keys: np.ndarray, vid: int, frame: int) -> int | None:
     return i if i < len(keys) and keys[i] == want else None
 
 
-def _bucket_events(rec, ok, core, loc: _Location, lanes_ok, plan: _Plan, report, keeps: bool):
+def _bucket_events(rec, ok, core, loc: Location, lanes_ok, plan: _Plan, report, keeps: bool):
     """(vehicle, frame, kind, origin, target) of the events whose crossing (or reference
     frame) lies in the ``core`` frames, counting what was found and skipped."""
     vid, fr, lane = rec["vid"], rec["frame"], rec["lane"]
@@ -697,7 +414,7 @@ class _Read:
             },
         }
 
-    def events(self, loc: _Location) -> tuple[list, dict]:
+    def events(self, loc: Location) -> tuple[list, dict]:
         """Pass 2: the chosen events of a location and the bucket of each (no smoothing is
         needed to find them)."""
         plan, found = self.plan, []
@@ -718,7 +435,7 @@ class _Read:
         )
         return chosen, bucket_of
 
-    def in_blocks(self, loc: _Location, chosen: list) -> tuple[list, dict]:
+    def in_blocks(self, loc: Location, chosen: list) -> tuple[list, dict]:
         """The chosen events whose window lies in the block of their reference frame, less
         half the gap at each edge that borders another block, and the block of each."""
         size = int(round(self.opts.block_s / DT))
@@ -737,11 +454,11 @@ class _Read:
             block[(v, f)] = f"{self._recording(loc)}-b{b}"
         return kept, block
 
-    def _recording(self, loc: _Location) -> str:
+    def _recording(self, loc: Location) -> str:
         """The recording's name: the file, and the location where the file holds several."""
         return f"{self.path.name}{':' + loc.name if loc.name != 'recording' else ''}"
 
-    def rows(self, loc: _Location, chosen: list, block: dict) -> list[dict]:
+    def rows(self, loc: Location, chosen: list, block: dict) -> list[dict]:
         """The scenarios-table rows of a location's chosen events (``block``: of each)."""
         x0, width, n_lanes = _lane_geometry(loc, self.lanes_ok)
         tag = "" if loc.name == "recording" else f"{loc.name}-"
@@ -764,7 +481,7 @@ class _Read:
             for v, f, kind, la, lb in chosen
         ]
 
-    def tracks(self, loc: _Location, chosen: list, bucket_of: dict):
+    def tracks(self, loc: Location, chosen: list, bucket_of: dict):
         """Pass 3: the scenario tracks of the chosen events, one table per bucket."""
         from tqdm.auto import tqdm
 
@@ -795,12 +512,12 @@ class _Read:
         tracks. Returns the scenario rows."""
         rows = []
         with tempfile.TemporaryDirectory(prefix="arnp-ngsim-", dir=self.opts.spill_dir) as tmp:
-            locs = _spill(self.path, self.opts.chunksize, Path(tmp), self.plan.bucket)
+            locs = spill(self.path, self.opts.chunksize, Path(tmp), self.plan.bucket)
             for name, loc in locs.items():
                 self.report.locations.append(name)
                 self.report.rows += loc.rows
                 self.report.vehicles += len(loc.span)
-                _check_units(self.path, loc)
+                check_units(self.path, loc)
                 chosen, bucket_of = self.events(loc)
                 chosen, block = self.in_blocks(loc, chosen)
                 rows += self.rows(loc, chosen, block)
@@ -863,61 +580,3 @@ def extract_ngsim(
         meta = {**read.meta(), "schema_version": SCHEMA_VERSION}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
     return {k: int(v) for k, v in scen["kind"].value_counts().items()}, read.report
-
-
-def write_ngsim_raw(df: pd.DataFrame, path: str | os.PathLike, header: bool = False) -> None:
-    """Write a table with the 18 RAW_COLUMNS (SI units already converted to feet) as NGSIM."""
-    from .schema import atomic_write_bytes
-
-    missing = [c for c in RAW_COLUMNS if c not in df.columns]
-    if missing:
-        raise ValueError(f"missing NGSIM column(s) {missing}")
-    if header:
-        text = df.to_csv(index=False)
-    else:
-        text = df.loc[:, list(RAW_COLUMNS)].to_csv(
-            sep=" ", header=False, index=False, float_format="%.3f"
-        )
-    atomic_write_bytes(path, text.encode())
-
-
-def render_worlds_ngsim(worlds, cfg) -> pd.DataFrame:
-    """Simulated worlds as one NGSIM raw table (feet), each world on its own frame range."""
-    from .simulator import world_states
-
-    out = []
-    vid0 = 1
-    for i, (_, w) in enumerate(worlds):
-        st = world_states(w, cfg, i)
-        steps, n = w.x.shape
-        frame0 = 1 + i * (steps + 500)
-        lanes = (np.floor(st["x"] / LANE_WIDTH) + 1).astype(np.int64)
-        lanes[:, w.ego] = w.lane_ids()[:, w.ego]
-        for j in range(n):
-            fr = frame0 + np.arange(steps)
-            out.append(
-                pd.DataFrame(
-                    {
-                        "Vehicle_ID": vid0 + j,
-                        "Frame_ID": fr,
-                        "Total_Frames": steps,
-                        "Global_Time": fr * 100 + 1_113_433_000_000,
-                        "Local_X": st["x"][:, j] / FT,
-                        "Local_Y": st["y"][:, j] / FT,
-                        "Global_X": st["x"][:, j] / FT,
-                        "Global_Y": st["y"][:, j] / FT,
-                        "v_Length": w.length[j] / FT,
-                        "v_Width": w.width[j] / FT,
-                        "v_Class": np.where(w.length[j] > 9, 3, 2),
-                        "v_Vel": st["vy"][:, j] / FT,
-                        "v_Acc": st["ay"][:, j] / FT,
-                        "Lane_ID": lanes[:, j],
-                        "Preceding": 0,
-                        "Following": 0,
-                        "Space_Headway": 0.0,
-                        "Time_Headway": 0.0,
-                    }
-                )
-            )
-        vid0 += n
-    return pd.concat(out, ignore_index=True)

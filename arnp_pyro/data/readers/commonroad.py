@@ -57,24 +57,33 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.ndimage import gaussian_filter1d
 
-from .ngsim import MAIN_LANES, event_tracks, rows_by_frame
-from .schema import (
+from arnp_pyro.data.scenario_set import ScenarioSet
+from arnp_pyro.data.schema import (
     DT,
     LANE_WIDTH,
-    ScenarioSet,
     SchemaError,
     block_bounds,
-    causal_diff,
     scenario_row,
 )
-from .smoothing import KalmanNoise
+
+from ..smoothing import KalmanNoise
+from .commonroad_roads import RoadFrame, Subnetwork, carriageways, lane_numbers, reference_line
+from .commonroad_tracks import (
+    ORIENTATION_TOLERANCE_DEG,
+    check_velocities,
+    merge_samples,
+    obstacle_samples,
+    orientation_offset,
+    owners,
+    road_table,
+    road_velocities,
+    tracks_on_map,
+)
+from .ngsim import MAIN_LANES, event_tracks, rows_by_frame
 
 __all__ = [
     "CommonRoadReport",
-    "RoadFrame",
-    "lane_numbers",
     "read_commonroad",
     "read_commonroad_file",
     "is_commonroad_file",
@@ -91,21 +100,22 @@ _INSTALL = (
     "the CommonRoad reader needs commonroad-io: pip install 'arnp-pyro[commonroad]' "
     "(or pip install commonroad-io)"
 )
-#: a recording's orientation offset from its direction of motion above this is corrected (deg)
-ORIENTATION_TOLERANCE_DEG = 0.5
+
+
 #: the causal filter's noise (lateral, longitudinal) when a read smooths and is given none:
 #: fitted by maximum likelihood to 400 tracks of MONA's 46 files at 5 Hz (seed 0,
 #: :func:`estimate_kalman_noise`; docs/data.md). Lateral positions are near exact and lateral
 #: velocities noisy; longitudinal speeds exact (the fit's lower bound) and positions not.
 KALMAN_NOISE = (KalmanNoise(q=0.133, r_p=0.00401, r_v=0.125),
                 KalmanNoise(q=0.565, r_p=0.245, r_v=0.001))  # fmt: skip
+
+
 #: split blocks of a stitched recording and the gap between them, s (docs/data.md: chosen by
 #: measuring what each keeps on MONA)
 BLOCK_S = 96.0
+
+
 GAP_S = 8.0
-#: resampling step and smoothing scale of the reference line, m
-_REF_STEP = 0.5
-_REF_SMOOTH = 2.0
 
 
 def _reader():
@@ -170,500 +180,6 @@ class CommonRoadReport:
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
-
-
-# --------------------------------------------------------------------------- lanes
-
-
-def lane_numbers(network, main_lanes=None) -> tuple[dict[int, int], dict[str, list[int]]]:
-    """Lane number of every lanelet (1 = leftmost) and the lanes by kind.
-
-    Returns ``(number_of, kinds)`` with ``kinds = {"main": [...], "auxiliary": [...],
-    "ramp": [...]}``.
-    """
-    lanelets = {ll.lanelet_id: ll for ll in network.lanelets}
-    if not lanelets:
-        raise SchemaError("the lanelet network is empty (no <lanelet> element)")
-
-    def same(ll, side):
-        adj = getattr(ll, f"adj_{side}")
-        return (
-            adj is not None and bool(getattr(ll, f"adj_{side}_same_direction")) and adj in lanelets
-        )
-
-    number = {}
-    for lid, ll in lanelets.items():
-        n, cur, seen = 1, ll, {lid}
-        while same(cur, "left"):
-            cur = lanelets[cur.adj_left]
-            if cur.lanelet_id in seen:
-                raise SchemaError(f"lanelet id={lid}: its adjacentLeft links form a cycle")
-            seen.add(cur.lanelet_id)
-            n += 1
-        number[lid] = n
-    parallel = any(same(ll, "right") for ll in lanelets.values())
-    isolated = [
-        lid for lid, ll in lanelets.items() if not same(ll, "left") and not same(ll, "right")
-    ]
-    # a lanelet without neighbours between two pieces of one lane (MONA's maps have such
-    # segments where the lane count changes) is a piece of that lane, not a ramp
-    alone = set(isolated)
-
-    def reach(lid, attr):
-        cur, seen = lid, {lid}
-        while True:
-            nxt = [n for n in getattr(lanelets[cur], attr) if n in lanelets and n not in seen]
-            if len(nxt) != 1:
-                return None
-            cur = nxt[0]
-            if cur not in alone:
-                return cur
-            seen.add(cur)
-
-    within = {}
-    for lid in isolated:
-        a, b = reach(lid, "predecessor"), reach(lid, "successor")
-        if a is not None and b is not None and number[a] == number[b]:
-            within[lid] = number[a]
-    number.update(within)
-    isolated = [lid for lid in isolated if lid not in within]
-    n_lanes = max(number.values())
-    ramp = n_lanes + 1
-    if parallel:
-        for lid in isolated:
-            number[lid] = ramp
-    lanes = sorted(set(v for k, v in number.items() if not (parallel and k in isolated)))
-    main = [ln for ln in lanes if main_lanes is None or ln in main_lanes]
-    kinds = {
-        "main": main,
-        "auxiliary": [ln for ln in lanes if ln not in main],
-        "ramp": [ramp] if parallel and isolated else [],
-    }
-    return number, kinds
-
-
-# --------------------------------------------------------------------------- road frame
-
-
-class RoadFrame:
-    """A curvilinear frame along a polyline: ``(x lateral, right-positive; y arc length)``."""
-
-    def __init__(self, polyline: np.ndarray, step: float = _REF_STEP, smooth: float = _REF_SMOOTH):
-        p = np.asarray(polyline, np.float64)
-        keep = np.r_[True, np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-6]
-        p = p[keep]
-        if len(p) < 2:
-            raise SchemaError("the reference line (lane 1's left bound) has fewer than 2 points")
-        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        s = np.r_[0.0, np.cumsum(seg)]
-        n = max(2, int(np.ceil(s[-1] / step)) + 1)
-        si = np.linspace(0.0, s[-1], n)
-        q = np.stack([np.interp(si, s, p[:, 0]), np.interp(si, s, p[:, 1])], -1)
-        if smooth > 0 and n > 4:
-            q = gaussian_filter1d(q, smooth / (si[1] - si[0]), axis=0, mode="nearest")
-            q[0], q[-1] = p[0], p[-1]
-        d = np.diff(q, axis=0)
-        ln = np.linalg.norm(d, axis=1)
-        self.points = q[:-1]  # [K, 2] segment starts
-        self.tangent = d / ln[:, None]  # [K, 2]
-        self.length = ln  # [K]
-        self.s0 = np.r_[0.0, np.cumsum(ln)[:-1]]  # [K]
-        heading = np.unwrap(np.arctan2(self.tangent[:, 1], self.tangent[:, 0]))
-        self.heading = heading  # [K]
-        mid = self.s0 + ln / 2
-        self.mid = mid  # [K] arc length of each segment's middle
-        kappa = np.gradient(heading, mid) if len(mid) > 1 else np.zeros(1)
-        self.kappa = gaussian_filter1d(kappa, smooth / step) if len(kappa) > 4 else kappa
-
-    def heading_at(self, y: np.ndarray) -> np.ndarray:
-        """Heading of the line (rad, map frame) at arc lengths ``y``, linear between segments."""
-        return np.interp(y, self.mid, self.heading)
-
-    def curvature_at(self, y: np.ndarray) -> np.ndarray:
-        """Signed curvature (1/m, > 0 bending left) at arc lengths ``y``."""
-        return np.interp(y, self.mid, self.kappa)
-
-    def project(self, xy: np.ndarray, chunk: int = 4096):
-        """Road coordinates of map points ``xy [N, 2]``: ``(x [N], y [N], segment [N])``."""
-        xy = np.asarray(xy, np.float64)
-        K = len(self.length)
-        xs, ys, ks = [], [], []
-        for a in range(0, len(xy), chunk):
-            pt = xy[a : a + chunk]
-            rel = pt[:, None, :] - self.points[None]  # [n, K, 2]
-            u = np.einsum("nkc,kc->nk", rel, self.tangent)  # along each segment
-            lo = np.where(np.arange(K) == 0, -np.inf, 0.0)  # ends extended straight
-            hi = np.where(np.arange(K) == K - 1, np.inf, self.length)
-            uc = np.clip(u, lo, hi)
-            foot = self.points[None] + uc[..., None] * self.tangent[None]
-            dist = np.linalg.norm(pt[:, None, :] - foot, axis=-1)  # [n, K]
-            k = np.argmin(dist, axis=1)
-            r = np.arange(len(pt))
-            t = self.tangent[k]
-            rk = rel[r, k]
-            cross = t[:, 0] * rk[:, 1] - t[:, 1] * rk[:, 0]  # > 0: left of the line
-            xs.append(-cross)
-            ys.append(self.s0[k] + uc[r, k])
-            ks.append(k)
-        if not xs:
-            return np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
-        return np.concatenate(xs), np.concatenate(ys), np.concatenate(ks)
-
-
-def _reference_line(network, number: dict[int, int]) -> np.ndarray:
-    """Lane 1's left bound along its longest successor chain, [K, 2]."""
-    lanelets = {ll.lanelet_id: ll for ll in network.lanelets}
-    lane1 = {lid for lid, n in number.items() if n == 1}
-    starts = [lid for lid in lane1 if not (set(lanelets[lid].predecessor) & lane1)] or sorted(lane1)
-    best, best_len = None, -1.0
-    for st in sorted(starts):
-        chain, cur = [st], st
-        while True:
-            nxt = [s for s in lanelets[cur].successor if s in lane1 and s not in chain]
-            if not nxt:
-                break
-            cur = nxt[0]
-            chain.append(cur)
-        pts = np.concatenate([lanelets[c].left_vertices for c in chain])
-        length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-        if length > best_len:
-            best, best_len = pts, length
-    return best
-
-
-# --------------------------------------------------------------------------- frame rate
-
-
-def resample_causal(t: np.ndarray, rec: dict, dt_out: float = DT) -> tuple[np.ndarray, dict]:
-    """States recorded at times ``t`` [n] (s, increasing, one contiguous track) at every
-    multiple of ``dt_out`` from the first to the last, **causally**: each output frame takes
-    the latest recorded state at or before it and moves its position on along the recorded
-    heading at the recorded speed for the time since (orientation, speed and acceleration
-    held). No frame depends on a state recorded after it, so the task builder's cut between
-    history and future stays honest at any recording rate; a frame on a recorded instant is
-    that state exactly. Returns ``(frame index [m], states [m] of px, py, theta, v, acc)``.
-    """
-    t = np.asarray(t, np.float64)
-    first, last = int(np.ceil(t[0] / dt_out - 1e-6)), int(np.floor(t[-1] / dt_out + 1e-6))
-    frames = np.arange(first, last + 1)
-    tf = frames * dt_out
-    i = np.searchsorted(t, tf + 1e-6, side="right") - 1  # the latest recorded state <= tf
-    tau = np.clip(tf - t[i], 0.0, None)
-    out = {k: np.asarray(rec[k])[i] for k in ("px", "py", "theta", "v", "acc")}
-    out["px"] = out["px"] + out["v"] * np.cos(out["theta"]) * tau
-    out["py"] = out["py"] + out["v"] * np.sin(out["theta"]) * tau
-    return frames, out
-
-
-# --------------------------------------------------------------------------- carriageways
-
-
-class _Subnetwork:
-    """The lanelets of one carriageway, read like a lanelet network (``.lanelets``)."""
-
-    def __init__(self, network, ids):
-        self.lanelets = [ll for ll in network.lanelets if ll.lanelet_id in ids]
-
-
-def _directions(ll) -> tuple[np.ndarray, np.ndarray]:
-    """Centre points [K, 2] and unit driving directions [K, 2] of a lanelet's segments."""
-    c = np.asarray(ll.center_vertices, np.float64)
-    d = np.diff(c, axis=0)
-    n = np.linalg.norm(d, axis=1, keepdims=True)
-    ok = n[:, 0] > 1e-9
-    return c[:-1][ok], d[ok] / n[ok]
-
-
-def carriageways(network) -> list[set[int]]:
-    """The lanelet ids of each driving direction, the main one first.
-
-    Lanelets joined by a same-direction ``adjacentLeft``/``adjacentRight`` or by a
-    ``predecessor``/``successor`` link drive one way together; each such group goes with the
-    group of the longest road when it drives the same way there (its segments' directions agree
-    with the nearest segments of that road: mean cosine > 0), else with the other carriageway.
-    The other carriageway is never a neighbour lane of the first.
-    """
-    lanelets = {ll.lanelet_id: ll for ll in network.lanelets}
-    parent = {k: k for k in lanelets}
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for lid, ll in lanelets.items():
-        links = [s for s in (*ll.successor, *ll.predecessor) if s in lanelets]
-        for side in ("left", "right"):
-            adj = getattr(ll, f"adj_{side}")
-            if adj in lanelets and getattr(ll, f"adj_{side}_same_direction"):
-                links.append(adj)
-        for other in links:
-            parent[find(lid)] = find(other)
-    groups: dict[int, set[int]] = {}
-    for lid in lanelets:
-        groups.setdefault(find(lid), set()).add(lid)
-
-    def length(ids):
-        return sum(
-            float(np.linalg.norm(np.diff(lanelets[i].center_vertices, axis=0), axis=1).sum())
-            for i in ids
-        )
-
-    ordered = sorted(groups.values(), key=lambda g: (-length(g), min(g)))
-    main = ordered[0]
-    pts, dirs = map(np.concatenate, zip(*(_directions(lanelets[i]) for i in sorted(main))))
-    same, other = set(main), set()
-    for g in ordered[1:]:
-        p, d = map(np.concatenate, zip(*(_directions(lanelets[i]) for i in sorted(g))))
-        near = np.argmin(np.linalg.norm(p[:, None] - pts[None], axis=-1), axis=1)
-        (same if float(np.mean(np.sum(d * dirs[near], axis=1))) > 0 else other).update(g)
-    return [same, other] if other else [same]
-
-
-# --------------------------------------------------------------------------- vehicles
-
-
-def _states(obstacle, where: str) -> dict[str, np.ndarray]:
-    """Time steps and recorded states of one obstacle, checked."""
-    el = f"{where}: dynamicObstacle id={obstacle.obstacle_id}"
-    pred = getattr(obstacle, "prediction", None)
-    traj = getattr(pred, "trajectory", None)
-    states = [obstacle.initial_state] + (list(traj.state_list) if traj is not None else [])
-    out = {k: [] for k in ("step", "px", "py", "theta", "v", "acc")}
-    for st in states:
-        ts = getattr(st, "time_step", None)
-        pos = getattr(st, "position", None)
-        theta = getattr(st, "orientation", None)
-        v = getattr(st, "velocity", None)
-        vy_map = getattr(st, "velocity_y", None)
-        if theta is None and v is not None and vy_map is not None:  # point-mass states
-            theta, v = float(np.arctan2(vy_map, v)), float(np.hypot(v, vy_map))
-        if ts is None or pos is None or theta is None or v is None:
-            missing = [
-                n
-                for n, val in (
-                    ("time", ts),
-                    ("position", pos),
-                    ("orientation", theta),
-                    ("velocity", v),
-                )
-                if val is None
-            ]
-            raise SchemaError(f"{el}: a state at time step {ts} has no {', '.join(missing)}")
-        pos = np.asarray(pos, np.float64).reshape(-1)
-        if pos.shape != (2,):
-            raise SchemaError(f"{el} time step {ts}: position is not a point (a shape?)")
-        acc = getattr(st, "acceleration", None)
-        vals = (float(pos[0]), float(pos[1]), float(theta), float(v), float(acc or 0.0))
-        if not np.isfinite(vals).all():
-            raise SchemaError(
-                f"{el} time step {ts}: a non-finite position, orientation or velocity"
-            )
-        out["step"].append(int(ts))
-        for k, val in zip(("px", "py", "theta", "v", "acc"), vals, strict=True):
-            out[k].append(val)
-    rec = {k: np.asarray(v) for k, v in out.items()}
-    if (np.diff(rec["step"]) != 1).any():
-        bad = int(np.flatnonzero(np.diff(rec["step"]) != 1)[0])
-        raise SchemaError(
-            f"{el}: time steps are not consecutive ({rec['step'][bad]} then {rec['step'][bad + 1]})"
-        )
-    shape = obstacle.obstacle_shape
-    length, width = getattr(shape, "length", None), getattr(shape, "width", None)
-    if length is None or width is None or not (0 < length < 100 and 0 < width < 20):
-        raise SchemaError(f"{el}: shape needs a rectangle with length and width (got {shape})")
-    rec["shift"] = float(getattr(shape, "origin_x_shift", 0.0) or 0.0)
-    rec["length"] = np.full(len(rec["step"]), float(length))
-    rec["width"] = np.full(len(rec["step"]), float(width))
-    return rec
-
-
-def _samples(scenario, where: str, offset: int = 0) -> dict[int, dict]:
-    """Every vehicle's recorded states (:func:`_states`), with ``t`` the recording's time (s)
-    of each: ``(offset + time step) * timeStepSize``."""
-    out = {}
-    for ob in sorted(scenario.dynamic_obstacles, key=lambda o: o.obstacle_id):
-        r = _states(ob, where)
-        r["t"] = (r["step"] + offset) * float(scenario.dt)
-        out[ob.obstacle_id] = r
-    return out
-
-
-def _merge_samples(parts: list[dict]) -> dict[int, dict]:
-    """One vehicle's states from several windows of a recording, in time order, each instant
-    once (vehicle ids persist across the windows of a recording)."""
-    out: dict[int, dict] = {}
-    for part in parts:
-        for vid, r in part.items():
-            if vid not in out:
-                out[vid] = dict(r)
-                continue
-            o = out[vid]
-            keep = ~np.isin(np.round(r["t"], 6), np.round(o["t"], 6))
-            for k, v in r.items():
-                if isinstance(v, np.ndarray) and len(v) == len(r["t"]):
-                    o[k] = np.concatenate([o[k], v[keep]])
-            order = np.argsort(o["t"], kind="stable")
-            for k, v in list(o.items()):
-                if isinstance(v, np.ndarray) and len(v) == len(order):
-                    o[k] = v[order]
-    return out
-
-
-def orientation_offset(samples: dict, min_speed: float = 2.0) -> float:
-    """The recording's constant offset (rad) of the direction of motion from the recorded
-    orientation: the median over every pair of consecutive states of a vehicle moving faster
-    than ``min_speed``. A file whose orientations were measured in another map projection than
-    its positions (MONA: about -1.9 deg, the meridian convergence between UTM zone 32 and the
-    site's own transverse Mercator) shows it as a steady sideways drift of 0.5 m/s at 16 m/s."""
-    out = []
-    for r in samples.values():
-        if len(r["t"]) < 2:
-            continue
-        d = np.diff(np.stack([r["px"], r["py"]], -1), axis=0)
-        dt = np.diff(r["t"])
-        fast = (np.linalg.norm(d, axis=1) / dt > min_speed) & (np.diff(r["t"]) > 0)
-        heading = np.arctan2(d[:, 1], d[:, 0])
-        out.append(np.angle(np.exp(1j * (heading - r["theta"][:-1])))[fast])
-    diffs = np.concatenate(out) if out else np.zeros(0)
-    return float(np.median(diffs)) if len(diffs) else 0.0
-
-
-def _tracks_on_map(samples: dict, network, dt: float) -> list[dict]:
-    """Each vehicle's contiguous runs resampled to the project's frames
-    (:func:`resample_causal`), with their front centres and the lanelets under them, and the
-    recorded instants they came from (``rec``: times, front centres, orientations, speeds)."""
-    out = []
-    for vid in sorted(samples):
-        r = samples[vid]
-        t = r["t"]
-        cut = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1  # a vehicle missing from a window
-        for a, b in zip(np.r_[0, cut], np.r_[cut, len(t)], strict=True):
-            frames, st = resample_causal(
-                t[a:b], {k: r[k][a:b] for k in ("px", "py", "theta", "v", "acc")}
-            )
-            length, width = float(r["length"][a]), float(r["width"][a])
-            ahead = length / 2 - r["shift"]  # from the state's position to the front centre
-            front = _front(st["px"], st["py"], st["theta"], ahead)
-            hits = network.find_lanelet_by_position(list(front))
-            rec = {"t": t[a:b], "theta": r["theta"][a:b], "v": r["v"][a:b],
-                   "front": _front(r["px"][a:b], r["py"][a:b], r["theta"][a:b], ahead)}  # fmt: skip
-            out.append(dict(vid=vid, frame=frames, front=front, hits=hits, length=length,
-                            width=width, rec=rec, **st))  # fmt: skip
-    return out
-
-
-def _front(px, py, theta, ahead: float) -> np.ndarray:
-    """Front centres [n, 2] of states at ``(px, py)`` heading ``theta``."""
-    return np.stack([px + ahead * np.cos(theta), py + ahead * np.sin(theta)], -1)
-
-
-def _lanes_on(track: dict, road) -> np.ndarray:
-    """The lane number of each frame of a track on ``road`` (-1: not on its lanelets)."""
-    return np.array(
-        [min((road.number[h] for h in hs if h in road.number), default=-1) for hs in track["hits"]]
-    )
-
-
-_TABLE = ("vid", "frame", "x", "y", "vx", "vy", "ax", "ay", "length", "width", "lane")
-
-
-def _road_velocities(road, xy, theta, v):
-    """Road-frame front centres ``x``, ``y`` and velocities ``vx``, ``vy`` of states at map
-    points ``xy`` [n, 2] heading ``theta`` at speed ``v``."""
-    x, y, _ = road.frame.project(xy)
-    psi, kappa = road.frame.heading_at(y), road.frame.curvature_at(y)
-    dpsi = np.angle(np.exp(1j * (theta - psi)))
-    vx = v * np.sin(-dpsi)
-    vy = v * np.cos(dpsi) / np.clip(1.0 + kappa * x, 0.5, 2.0)
-    return x, y, vx, vy, dpsi
-
-
-def _filtered(tracks: list[dict], road, smooth: tuple, dt: float) -> list[tuple]:
-    """Each track's ``x, y, vx, vy, ax, ay`` at its frames from the causal Kalman filter of
-    its recorded instants (:mod:`arnp_pyro.data.smoothing`; ``smooth``: the lateral and the
-    longitudinal :class:`KalmanNoise`): at a frame between two instants, the filter's state
-    at the earlier one, moved on at constant acceleration."""
-    from .smoothing import filter_tracks
-
-    meas = [_road_velocities(road, tr["rec"]["front"], tr["rec"]["theta"], tr["rec"]["v"])
-            for tr in tracks]  # fmt: skip
-    lat, _ = filter_tracks([np.stack([m[0], m[2]], -1) for m in meas], dt, smooth[0])
-    lon, _ = filter_tracks([np.stack([m[1], m[3]], -1) for m in meas], dt, smooth[1])
-    out = []
-    for tr, s_x, s_y in zip(tracks, lat, lon, strict=True):
-        tf = tr["frame"] * DT
-        j = np.searchsorted(tr["rec"]["t"], tf + 1e-6, side="right") - 1  # latest instant <= tf
-        tau = np.clip(tf - tr["rec"]["t"][j], 0.0, None)  # [m] s since it
-        (x, vx, ax), (y, vy, ay) = _moved_on(s_x[j], tau), _moved_on(s_y[j], tau)
-        out.append((x, y, vx, vy, ax, ay))
-    return out
-
-
-def _moved_on(state: np.ndarray, tau: np.ndarray):
-    """Position, velocity and acceleration of filtered states ``[m, 3]`` moved on ``tau`` [m]
-    seconds at constant acceleration."""
-    p, v, a = state[:, 0], state[:, 1], state[:, 2]
-    return p + v * tau + a * tau**2 / 2, v + a * tau, a
-
-
-def _road_table(tracks: list[dict], road, owner: list[int], lanes: list, index: int,
-                smooth: tuple | None = None, dt: float = DT):  # fmt: skip
-    """One row per (vehicle, frame) of the tracks that ``owner`` gives to road ``index``:
-    road-frame front-centre states and lane (``lanes``: each track's lanes on each road);
-    with ``smooth``, positions, velocities and accelerations from the causal Kalman filter
-    of the recorded instants (``dt`` apart) instead (:func:`_filtered`)."""
-    mine = [(tr, ln[index]) for tr, own, ln in zip(tracks, owner, lanes, strict=True)
-            if own == index]  # fmt: skip
-    if not mine:
-        return pd.DataFrame({c: [] for c in _TABLE})
-    if smooth is not None:
-        states = _filtered([tr for tr, _ in mine], road, smooth, dt)
-    else:
-        states = []
-        for tr, _ in mine:
-            x, y, vx, vy, dpsi = _road_velocities(road, tr["front"], tr["theta"], tr["v"])
-            states.append((x, y, vx, vy, causal_diff(vx), tr["acc"] * np.cos(dpsi)))
-    parts = []
-    for (tr, lane), (x, y, vx, vy, ax, ay) in zip(mine, states, strict=True):
-        n = len(x)
-        cols = (tr["vid"], tr["frame"], x, y, vx, vy, ax, ay, np.full(n, tr["length"]),
-                np.full(n, tr["width"]), lane)  # fmt: skip
-        parts.append(pd.DataFrame(dict(zip(_TABLE, cols, strict=True))))
-    return pd.concat(parts, ignore_index=True)
-
-
-def _owners(tracks: list[dict], roads: list) -> tuple[list[int], list[list[np.ndarray]]]:
-    """The road (carriageway) of each track, the one whose lanelets hold most of its frames (a
-    track on no lanelet goes with the main road, and is reported off the lanes there), and each
-    track's lane numbers on every road."""
-    owner, lanes = [], []
-    for tr in tracks:
-        ln = [_lanes_on(tr, r) for r in roads]
-        on = [int((x >= 0).sum()) for x in ln]
-        owner.append(int(np.argmax(on)) if max(on) > 0 else 0)
-        lanes.append(ln)
-    return owner, lanes
-
-
-def _velocity_check(tab: pd.DataFrame) -> dict:
-    """RMS of recorded minus backward-difference velocities (m/s), lateral and longitudinal."""
-    same = (tab["vid"].to_numpy()[1:] == tab["vid"].to_numpy()[:-1]) & (
-        np.diff(tab["frame"].to_numpy()) == 1
-    )
-    out = {}
-    for c, v in (("x", "vx"), ("y", "vy")):
-        fd = np.diff(tab[c].to_numpy()) / DT
-        avg = (tab[v].to_numpy()[1:] + tab[v].to_numpy()[:-1]) / 2
-        err = (avg - fd)[same]
-        out[f"rms_{v}"] = float(np.sqrt(np.mean(err**2))) if len(err) else float("nan")
-        out[f"mean_{v}"] = float(np.mean(err)) if len(err) else float("nan")
-    out["pairs"] = int(same.sum())
-    return out
-
-
-# --------------------------------------------------------------------------- scenarios
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -786,7 +302,7 @@ def _road(scenario, main_lanes, where: str) -> list[_Road]:
         raise SchemaError(f"{where}: the lanelet network is empty (no <lanelet> element)")
     roads = []
     for i, ids in enumerate(carriageways(net)):
-        sub = _Subnetwork(net, ids)
+        sub = Subnetwork(net, ids)
         try:
             number, kinds = lane_numbers(sub, lanes_main)
         except SchemaError as e:
@@ -797,7 +313,7 @@ def _road(scenario, main_lanes, where: str) -> list[_Road]:
             if number[ll.lanelet_id] in kinds["main"]
         ]
         width = float(np.median(widths)) if widths else LANE_WIDTH
-        frame = RoadFrame(_reference_line(sub, number))
+        frame = RoadFrame(reference_line(sub, number))
         roads.append(_Road(number, kinds, frame, site, width, "" if i == 0 else "-opposite"))
     return roads
 
@@ -904,11 +420,11 @@ def _map_id(scenario) -> str:
 def _recording_on_map(items, main_lanes, report: CommonRoadReport | None = None):
     """A recording's roads (:func:`_road`), its vehicles' states (orientations turned to the
     motion where they are off it, :func:`orientation_offset`), their tracks on the map
-    (:func:`_tracks_on_map`), and each track's road and lanes (:func:`_owners`)."""
+    (:func:`tracks_on_map`), and each track's road and lanes (:func:`owners`)."""
     path0, sc0, _ = items[0]
     where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
     roads = _road(sc0, main_lanes, where)
-    samples = _merge_samples([_samples(sc, str(p), off) for p, sc, off in items])
+    samples = merge_samples([obstacle_samples(sc, str(p), off) for p, sc, off in items])
     offset = orientation_offset(samples)
     if abs(offset) > np.radians(ORIENTATION_TOLERANCE_DEG):  # orientations turned to the motion
         for r in samples.values():
@@ -916,8 +432,8 @@ def _recording_on_map(items, main_lanes, report: CommonRoadReport | None = None)
         if report is not None:
             deg = round(float(np.degrees(offset)), 3)
             report.orientation_offsets_deg[str(sc0.scenario_id)] = deg
-    tracks = _tracks_on_map(samples, sc0.lanelet_network, float(sc0.dt))
-    owner, lanes = _owners(tracks, roads)
+    tracks = tracks_on_map(samples, sc0.lanelet_network, float(sc0.dt))
+    owner, lanes = owners(tracks, roads)
     return roads, samples, tracks, owner, lanes
 
 
@@ -940,7 +456,7 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
     min_len = int(round(min_track_s / DT)) + 1
     tracks, rows, checks = [], [], []
     for i, road in enumerate(roads):
-        tab = _road_table(tracks_map, road, owner, lanes, i, smooth, dt)
+        tab = road_table(tracks_map, road, owner, lanes, i, smooth, dt)
         if not len(tab):
             continue
         meta = {
@@ -956,7 +472,7 @@ def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, block
         tr, ro = _file_scenarios(tab, road, meta, stay, min_len, max_range, report)
         tracks += tr
         rows += ro
-        checks.append(_velocity_check(tab))
+        checks.append(check_velocities(tab))
     return tracks, rows, checks
 
 
@@ -1149,7 +665,7 @@ def recorded_motion(path: str | os.PathLike, main_lanes=None) -> tuple[list, lis
         for tr, own in zip(tracks, owner, strict=True):
             if len(tr["rec"]["t"]) < 10:
                 continue
-            x, y, vx, vy, _ = _road_velocities(
+            x, y, vx, vy, _ = road_velocities(
                 roads[own], tr["rec"]["front"], tr["rec"]["theta"], tr["rec"]["v"]
             )
             lat.append(np.stack([x, vx], -1))
@@ -1163,7 +679,7 @@ def estimate_kalman_noise(path: str | os.PathLike, max_tracks: int = 400, seed: 
     """The causal filter's noise (lateral, longitudinal :class:`KalmanNoise`) fitted by maximum
     likelihood (:func:`arnp_pyro.data.smoothing.fit_noise`) to up to ``max_tracks`` tracks of
     the CommonRoad files at ``path``, drawn with ``seed``."""
-    from .smoothing import fit_noise
+    from ..smoothing import fit_noise
 
     lat, lon, dt = recorded_motion(path)
     pick = np.random.default_rng(seed).permutation(len(lat))[:max_tracks]
