@@ -31,7 +31,7 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check arnp_pyro models inference tests bench
+	$(BIN)/ruff format --check arnp_pyro models inference tests bench studies
 
 # the performance targets (bench/run.py) and the GP-task step times; the data path up to 10 000
 # scenarios is its longest section (648 s with two trainings beside it, docs/performance.md);

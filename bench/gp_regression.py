@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_bench
 from arnp_pyro.tables import markdown_table, num
 

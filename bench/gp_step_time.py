@@ -41,8 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from steps import block_ratios, interleaved_ms, torch_eq5_loss  # noqa: E402
 
+from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
-from arnp_pyro.data.schema import atomic_write_bytes
 from arnp_pyro.experiments.gp_bench import GP_MODEL_DEFAULTS, GPBenchConfig, identity_normalizer
 from arnp_pyro.inference.svi import FitConfig, PerPointELBO, make_elbo
 from arnp_pyro.models import build

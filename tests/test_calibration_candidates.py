@@ -8,9 +8,11 @@ import json
 
 import pytest
 import torch
+from study_scripts import load
 
-from arnp_pyro.experiments import calibration_candidates as cc
 from arnp_pyro.inference.checkpoint import read_run_config
+
+cc = load("calibration_candidates")
 
 
 def test_candidates_end_to_end_and_resumable(tmp_path, monkeypatch, capsys):

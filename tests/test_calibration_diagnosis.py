@@ -7,9 +7,12 @@ import math
 
 import pytest
 import torch
+from study_scripts import load
 
-from arnp_pyro.experiments.calibration_diagnosis import _group, diagnose_split
 from arnp_pyro.inference.evaluate import Forecasts
+
+_group = load("calibration_diagnosis")._group
+diagnose_split = load("calibration_diagnosis").diagnose_split
 
 
 def _forecasts(a=0.6, s=0.8, sd_y=2.0, n=20000):

@@ -1,22 +1,17 @@
 """The sim-to-real diagnosis script runs end to end on a small setting and reports every
 phase it measures; "real" data here is a second simulated set saved to a folder."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from study_scripts import load
 
 from arnp_pyro.data import simulate
 
-SCRIPT = Path(__file__).resolve().parents[1] / "arnp_pyro" / "experiments" / "sim2real_zero_shot.py"
-
 
 def test_sim2real_zero_shot_script(tmp_path):
-    spec = importlib.util.spec_from_file_location("sim2real_zero_shot", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load("sim2real_zero_shot")
     real = simulate(n_scenarios=12, seed=5).ego_only()
     # one of the two changes of the test split is flattened to a tenth of a lane
     test_ids = list(real.with_split(seed=0).split("test").scenarios["scenario_id"])
@@ -105,10 +100,7 @@ def test_sim_calibration_script(tmp_path, real_folder):
     """The settings comparison runs on two small simulated sets and reads the real sequences:
     the end-offset spread that matches the real total shifts (``tests/test_simulator.py``)
     shows here as the smaller shift K-S, and nothing is unexplained beyond the whole spread."""
-    path = SCRIPT.parent / "sim_calibration.py"
-    spec = importlib.util.spec_from_file_location("sim_calibration", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load("sim_calibration")
     base = {"p_abort": 0.0, "vehicles_per_lane": 3}
     wide = {**base, "final_offset_sd": 0.8}
     args = ["--data", str(real_folder), "--out", str(tmp_path), "--n", "40"]
@@ -145,10 +137,7 @@ def test_phase_spread_reads_the_mixture_of_the_samples_at_3_s():
 
     from arnp_pyro.inference.evaluate import Forecasts
 
-    path = SCRIPT.parent / "phase_spread.py"
-    spec = importlib.util.spec_from_file_location("phase_spread", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load("phase_spread")
     B, Nt = 3, 40
     loc = torch.zeros(2, B, Nt, 2)
     loc[0, ..., 0], loc[1, ..., 0] = -1.0, 1.0

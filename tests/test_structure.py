@@ -1,6 +1,8 @@
 """The house rules, checked on the source: layers that import only downwards, no import circle,
-no module that takes another's private names, no function over 150 lines, argparse only in the
-CLI. Each checker is also run on a small tree with the fault it looks for, so that it can fail."""
+no module that takes another's private names, no function over 150 lines, no module over 800,
+argparse only in the CLI, and nothing in the package that imports the research scripts of
+``studies/`` (they import the package, not the other way). Each checker is also run on a small
+tree with the fault it looks for, so that it can fail."""
 
 from __future__ import annotations
 
@@ -42,6 +44,7 @@ LAYERS = {
     },
 }
 MAX_FUNCTION_LINES = 150
+MAX_MODULE_LINES = 800
 
 
 def modules(folders: dict) -> dict[str, Path]:
@@ -95,8 +98,9 @@ def layer_violations(mods: dict[str, Path]) -> list[str]:
             if target is not None and target not in LAYERS[own] | BASE and target != own:
                 bad.append(f"{name} imports {mod} ({target} is not below {own})")
             if own != "arnp_pyro.cli" and mod == "argparse" and not name.endswith("__main__"):
-                if not name.startswith("arnp_pyro.experiments."):  # scripts parse their own
-                    bad.append(f"{name} imports argparse (the CLI's)")
+                bad.append(f"{name} imports argparse (the CLI's)")
+            if mod == "studies" or mod.startswith("studies."):
+                bad.append(f"{name} imports {mod} (a research script, outside the package)")
             if own == "arnp_pyro.nn" and mod.split(".")[0] == "pyro":
                 bad.append(f"{name} imports pyro (nn is plain torch)")
     return bad
@@ -170,6 +174,16 @@ def long_functions(paths, limit=MAX_FUNCTION_LINES) -> list[str]:
     return bad
 
 
+def long_modules(paths, limit=MAX_MODULE_LINES) -> list[str]:
+    bad = []
+    for path in paths:
+        n = len(path.read_text().splitlines())
+        if n > limit:
+            where = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path.name
+            bad.append(f"{where} ({n} lines)")
+    return bad
+
+
 # --------------------------------------------------------------------------- the project
 
 
@@ -193,6 +207,17 @@ def test_inference_holds_no_job_driver():
 def test_no_function_is_over_150_lines():
     paths = [p for folder in (*FOLDERS, ROOT / "bench") for p in folder.rglob("*.py")]
     assert long_functions(paths) == []
+
+
+def test_no_module_is_over_800_lines():
+    assert long_modules([p for folder in FOLDERS for p in folder.rglob("*.py")]) == []
+
+
+def test_the_research_scripts_take_public_names_only():
+    """``studies/`` imports the package's public names, as a user's script would."""
+    mods = {f"studies.{p.stem}": p for p in sorted((ROOT / "studies").glob("*.py"))}
+    assert mods, "studies/ holds the research scripts"
+    assert private_imports(mods) == []
 
 
 def test_readme_is_a_readme():
@@ -229,6 +254,7 @@ def test_checkers_find_what_they_look_for(tmp_path):
             "experiments/__init__.py": "",
             "experiments/a.py": "from .b import _secret\n",
             "experiments/b.py": "from .a import x\n" + "def g():\n" + "    pass\n" * 151,
+            "experiments/c.py": "import argparse\nfrom studies.x import y\n" + "x = 1\n" * 799,
         },
     )
     bad = layer_violations(mods)
@@ -244,5 +270,10 @@ def test_checkers_find_what_they_look_for(tmp_path):
         "arnp_pyro.data.tasks takes arnp_pyro.nn.svi._hidden",
         "arnp_pyro.experiments.a takes arnp_pyro.experiments.b._secret",
     ]
+    assert "arnp_pyro.experiments.c imports argparse (the CLI's)" in bad
+    assert "arnp_pyro.experiments.c imports studies.x (a research script, outside the package)" in (
+        bad
+    )
     (long,) = long_functions(mods.values())
     assert long.startswith("b.py:2 g (152 lines)")
+    assert long_modules(mods.values()) == ["c.py (801 lines)"]

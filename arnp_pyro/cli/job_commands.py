@@ -197,7 +197,7 @@ def cmd_predict(a) -> int:
 
     import pandas as pd
 
-    from arnp_pyro.data.schema import atomic_write_bytes
+    from arnp_pyro.data.files import atomic_write_bytes
     from arnp_pyro.inference import Prediction, log_likelihood, predict
     from arnp_pyro.inference.forecast import load_run
 

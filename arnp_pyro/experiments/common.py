@@ -28,7 +28,7 @@ from arnp_pyro.data import (
     load_or_simulate,
     split_where_missing,
 )
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.data.tasks import PROTOCOLS
 from arnp_pyro.inference.checkpoint import completed_run, load_run, matches_run
 from arnp_pyro.inference.svi import FitConfig, fit

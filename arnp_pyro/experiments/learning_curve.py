@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import ScenarioSet, TaskSet, simulate_to
-from arnp_pyro.data.schema import atomic_torch_save
+from arnp_pyro.data.files import atomic_torch_save
 from arnp_pyro.data.tasks import TaskConfig
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.evaluate import collect, point_forecasts, scores

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from arnp_pyro.data.schema import atomic_write_bytes
+from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.inference.intent import intent_lines
 from arnp_pyro.tables import diff_ci, interval, markdown_table, num, paired_table
 

@@ -17,7 +17,7 @@ For one run and its data, on the training, validation and test splits, by manoeu
 If the training split is covered as badly as the test split, the model is overconfident on the
 data it fitted, not only out of distribution.
 
-    python -m arnp_pyro.experiments.calibration_diagnosis --run RUN --data DATA \\
+    python studies/calibration_diagnosis.py --run RUN --data DATA \\
         --out diag.json [--max-scenarios 200] [--samples 32]
 
 Writes ``--out`` (JSON) and prints a markdown table.
@@ -30,12 +30,11 @@ import argparse
 import numpy as np
 import torch
 
+from arnp_pyro.experiments.common import load_data, write_json
 from arnp_pyro.inference.checkpoint import load_run
 from arnp_pyro.inference.evaluate import collect
 from arnp_pyro.inference.metrics import horizon_index, pit_values
 from arnp_pyro.tables import markdown_table, num
-
-from .common import load_data, write_json
 
 __all__ = ["diagnose_split", "main"]
 

@@ -23,7 +23,7 @@ per point (nats, both axes), on the crossing forecasts and on all, and the later
 ahead, mean and sd over the seeds. The goal of the issue: crossing coverage in [0.85, 0.95]
 with an NLL at most BLR's, without post-hoc scaling.
 
-    python -m arnp_pyro.experiments.calibration_candidates --data SIM --out OUT \\
+    python studies/calibration_candidates.py --data SIM --out OUT \\
         --candidates eq5,ml,iwae --seeds 0,1,2 --steps 3000
 
 Each training is resumable and each result is saved as it is made (``OUT/results``), so that
@@ -41,13 +41,18 @@ import numpy as np
 import torch
 
 from arnp_pyro.data import TaskSet
-from arnp_pyro.data.schema import atomic_torch_save, atomic_write_bytes
+from arnp_pyro.data.files import atomic_torch_save, atomic_write_bytes
 from arnp_pyro.data.tasks import TaskConfig
+from arnp_pyro.experiments.common import (
+    jsonable,
+    load_data,
+    score_summary,
+    train_or_reuse,
+    write_json,
+)
 from arnp_pyro.inference.evaluate import Forecasts, collect, mixture, scores
 from arnp_pyro.inference.svi import fit_config_for
 from arnp_pyro.tables import markdown_table, mean_sd, num
-
-from .common import jsonable, load_data, score_summary, train_or_reuse, write_json
 
 __all__ = ["CANDIDATES", "candidate_result", "candidates_table", "main"]
 

@@ -12,7 +12,7 @@ Beside the 90 % coverage, "all" reports the central 50 % coverage, the quantile 
 error, the 90 % interval's width and the CRPS at 3 s, so a change of the predictive's shape
 shows.
 
-    python -m arnp_pyro.experiments.sim2real_zero_shot --out runs/s2r-3000 \
+    python studies/sim2real_zero_shot.py --out runs/s2r-3000 \
         --n-sim 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
         [--model arnp --config '{"latent": false}'] [--fit-config '{"elbo": "meanfield"}']

@@ -7,7 +7,7 @@ the median predictive s.d., the s.d. of the standardised errors (1 for a calibra
 the 90 % coverage, the model's lateral RMSE at 3 s and that of constant velocity on the same
 scenarios (:func:`arnp_pyro.data.stats.cv_deviation_samples`, the same forecast-time grid).
 
-    python -m arnp_pyro.experiments.phase_spread --run runs/s2r/run-arnp-... \
+    python studies/phase_spread.py --run runs/s2r/run-arnp-... \
         --sim runs/s2r/sim-... \
         --data ../shared/data/ngsim_i80_lane_change_kinematics
 
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
 
     from arnp_pyro.data import TaskConfig, TaskSet, load_any
-    from arnp_pyro.data.schema import ScenarioSet
+    from arnp_pyro.data.scenario_set import ScenarioSet
     from arnp_pyro.inference.checkpoint import load_run
     from arnp_pyro.inference.evaluate import collect
     from arnp_pyro.tables import markdown_table, num

@@ -20,12 +20,13 @@ compared with the real train and validation splits (the test split is left for t
   (:func:`arnp_pyro.data.stats.after_crossing_motion`: the shift's quantiles and the share whose
   lateral speed reverses).
 
-    python -m arnp_pyro.experiments.sim_calibration \
+    python studies/sim_calibration.py \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
         --out runs/simcal --n 300 '{"p_abort": 0.0, "drift_max": 0.3}' '{"p_abort": 0.0, ...}'
 
 With ``--reader`` the by-phase and after-crossing statistics are computed on the simulated set
-as the real files' reader sees it (:func:`arnp_pyro.data.kinematics.through_kinematics_reader`:
+as the real files' reader sees it
+(:func:`arnp_pyro.data.readers.kinematics.through_kinematics_reader`:
 cut to the real sequences' extents, t = 0 at the half-shift instant, as for the real files,
 where the simulator's own t = 0 is the marking crossing); the marginals stay those of
 ``arnp simulate --stats``.
@@ -48,7 +49,7 @@ def compare(sim, real_fit, real_changes, reader: bool = False) -> dict:
     """The statistics of one simulated set against the real ones (see the module docstring)."""
     from scipy.stats import ks_2samp
 
-    from arnp_pyro.data.kinematics import through_kinematics_reader
+    from arnp_pyro.data.readers.kinematics import through_kinematics_reader
     from arnp_pyro.data.stats import (
         after_crossing_motion,
         cv_deviation_predictability,
@@ -132,8 +133,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     from arnp_pyro.data import load_any
-    from arnp_pyro.data.kinematics import real_i80_samples
-    from arnp_pyro.data.schema import ScenarioSet
+    from arnp_pyro.data.readers.kinematics import real_i80_samples
+    from arnp_pyro.data.scenario_set import ScenarioSet
     from arnp_pyro.data.simulator import simulate
     from arnp_pyro.data.stats import after_crossing_motion, cv_deviation_predictability
     from arnp_pyro.experiments.sim2real import settings_digest
