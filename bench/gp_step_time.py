@@ -26,10 +26,8 @@ Writes ``OUT/gp_step_time.json`` and prints a markdown table.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
-import types
 from pathlib import Path
 
 import pyro
@@ -39,6 +37,7 @@ from pyro.optim import Adam
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from reference import load_reference, reference_fields  # noqa: E402
 from steps import block_ratios, interleaved_ms, torch_eq5_loss  # noqa: E402
 
 from arnp_pyro.data.files import atomic_write_bytes
@@ -57,12 +56,12 @@ VARIANTS = {
 }
 
 
-def _stepper(overrides, elbo, particles, loop, seed=0):
+def _stepper(overrides, objective, particles, loop, seed=0):
     cfg = GPBenchConfig()
     model = build("anp", {**GP_MODEL_DEFAULTS, **cfg.model_config, **overrides}, seed=seed)
     model.normalizer = identity_normalizer()
     model.train()
-    loss_fn = PerPointELBO(make_elbo(FitConfig(elbo=elbo, num_particles=particles)))
+    loss_fn = PerPointELBO(make_elbo(FitConfig(objective=objective, num_particles=particles)))
     gen = torch.Generator().manual_seed(seed)
     task = GPTaskConfig()
     if loop == "svi":
@@ -99,32 +98,6 @@ def _stepper(overrides, elbo, particles, loop, seed=0):
     return block
 
 
-def load_reference(folder: str | Path):
-    """The reference ``ANP`` class from the bnp code base's ``regression/`` folder. Its modules
-    import each other as ``models.*`` and ``utils.*``; those two packages are set up to read
-    from the folder alone (a ``models`` package elsewhere on the path, such as this
-    repository's, cannot stand in) and removed from ``sys.modules`` afterwards. The folder is
-    first on the path while it imports: bnp also imports ``attrdict``, whose PyPI release does
-    not import on Python 3.10 and later, so a one-class ``attrdict.py`` there serves."""
-    folder = Path(folder).resolve()
-    if not (folder / "models" / "anp.py").is_file():
-        raise SystemExit(f"--reference: {folder} has no models/anp.py (give bnp's regression/)")
-    ours = ("models", "utils")
-    saved = {k: sys.modules.pop(k) for k in list(sys.modules) if k.split(".")[0] in ours}
-    sys.path.insert(0, str(folder))  # its other top-level imports (such as attrdict) too
-    try:
-        for name in ours:
-            package = types.ModuleType(name)
-            package.__path__ = [str(folder / name)]
-            sys.modules[name] = package
-        return importlib.import_module("models.anp").ANP
-    finally:
-        sys.path.remove(str(folder))
-        for k in [k for k in sys.modules if k.split(".")[0] in ours]:
-            del sys.modules[k]
-        sys.modules.update(saved)
-
-
 def reference_stepper(anp_cls, num_samples: int, seed=0):
     """A block of the reference's own training steps on the benchmark's batches (its batch
     fields: ``xc``, ``yc`` the context, ``x``, ``y`` every point, context first)."""
@@ -135,15 +108,11 @@ def reference_stepper(anp_cls, num_samples: int, seed=0):
     gen = torch.Generator().manual_seed(seed)
     task = GPTaskConfig()
 
-    class _Fields(dict):
-        __getattr__ = dict.__getitem__
-
     def block(n):
         for _ in range(n):
             b, _ = sample_gp_batch(task, 16, gen)
-            fields = _Fields(xc=b.xc[:, :, 0], yc=b.yc, x=b.xt[:, :, 0], y=b.yt)  # [B, N, 1]
             optim.zero_grad(set_to_none=True)
-            model(fields, num_samples=num_samples).loss.backward()
+            model(reference_fields(b), num_samples=num_samples).loss.backward()
             optim.step()
 
     return block

@@ -29,6 +29,7 @@ __all__ = [
     "write_run_config",
     "read_run_config",
     "load_run",
+    "current_fit_fields",
     "FORMAT",
 ]
 
@@ -163,6 +164,18 @@ def _with_later_defaults(saved: dict | None, now: dict, defaults: dict) -> dict 
     return {**{k: v for k, v in defaults.items() if k in now and k not in saved}, **saved}
 
 
+#: fit settings saved under an earlier name -> their name now (a run folder keeps its name)
+RENAMED_FIT_FIELDS = {"elbo": "objective"}
+
+
+def current_fit_fields(saved: dict | None) -> dict | None:
+    """A saved ``fit_config`` with the fields renamed since it was written under their names
+    now, so that ``FitConfig(**current_fit_fields(saved))`` reads an old run."""
+    if saved is None:
+        return None
+    return {RENAMED_FIT_FIELDS.get(k, k): v for k, v in saved.items()}
+
+
 def matches_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> bool:
     """Whether ``run_dir`` was written with these settings (fit, task and model config, compared
     as saved: JSON, so tuples are lists; a field newer than the run counts as its default);
@@ -171,6 +184,7 @@ def matches_run(run_dir: str | os.PathLike, fit_config, task_config, model) -> b
     if not cfg_file.exists():
         return False
     saved = json.loads(cfg_file.read_text())
+    saved["fit_config"] = current_fit_fields(saved.get("fit_config"))
     cfgs = [fit_config, task_config, model.config]
     now = json.loads(json.dumps([asdict(fit_config), asdict(task_config), model.config_dict()]))
     defaults = json.loads(json.dumps([asdict(type(c)()) for c in cfgs]))

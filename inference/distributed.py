@@ -1,14 +1,15 @@
 """Data-parallel training with ``torch.distributed`` (DDP), launched by ``torchrun``.
 
 Each process draws the same global batch (one generator seeded alike on every rank) and keeps
-its share (every ``world_size``-th task from its rank on); the ELBO of its share, divided by the
-global number of valid target points, is the forward of a small module wrapped in
-``DistributedDataParallel`` (the Pyro model/guide pair inside a torch loop, through
-``Trace_ELBO().differentiable_loss``, as Pyro's own distributed examples do). DDP averages the
-gradients over the ranks, so with the loss scaled by ``world_size`` each step is the step of one
-process on the whole global batch: for a model without a latent variable the loss trajectory
-equals the single-process one up to float rounding (tested with 2 CPU processes over gloo);
-with a latent variable each rank draws its own z, so it equals it in distribution.
+its share (every ``world_size``-th task from its rank on); the objective of its share
+(``FitConfig.objective``: the predictive objective by default, eq. 5's ``Trace_ELBO`` with
+``"trace"``), divided by the global number of valid target points, is the forward of a small
+module wrapped in ``DistributedDataParallel`` (the Pyro model/guide pair inside a torch loop,
+through the objective's ``differentiable_loss``, as Pyro's own distributed examples do). DDP
+averages the gradients over the ranks, so with the loss scaled by ``world_size`` each step is the
+step of one process on the whole global batch: for a model without a latent variable the loss
+trajectory equals the single-process one up to float rounding (tested with 2 CPU processes over
+gloo); with a latent variable each rank draws its own z, so it equals it in distribution.
 
 A script runs it inside ``with process_group() as (rank, world):``, which joins the group
 ``torchrun`` describes and leaves it before the process exits.

@@ -1,8 +1,14 @@
-"""Training: stochastic variational inference with Trace_ELBO and ClippedAdam, checkpoints,
-resumption.
+"""Training: stochastic variational inference with ClippedAdam, checkpoints, resumption.
+
+The objective (``FitConfig.objective``) is a member of Pyro's ``Trace_ELBO`` family. The default,
+``"ml"``, is the predictive objective: :class:`TracePredictive`, a ``Trace_ELBO`` subclass paired
+with the conditional-prior guide q(z | s_C), which trains the decoder with z as a forecast draws
+it. ``"trace"`` is eq. 5, the paper's objective (``Trace_ELBO`` with the posterior guide
+q(z | s_T)), one flag away (``arnp train --objective trace``). docs/models.md gives the measured
+difference.
 
 A step is what ``pyro.infer.SVI.step`` does, written as the torch loop of Pyro's own distributed
-examples: the ELBO's ``differentiable_loss`` of the model/guide pair (eq. 5), ``backward``, and
+examples: the objective's ``differentiable_loss`` of the model/guide pair, ``backward``, and
 one step of Pyro's ``ClippedAdam`` over all of the module's parameters (``SVI`` with the
 ``pyro.optim.ClippedAdam`` wrapper keeps one optimiser per parameter and traces the parameters of
 every step). The numbers are the same (``tests/test_training.py`` checks the two trajectories
@@ -15,11 +21,13 @@ Loss scaling: the ELBO of a batch is divided by its number of valid target point
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import signal
 import threading
 import time
+import warnings
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -45,6 +53,7 @@ from .predict import log_likelihood
 
 __all__ = [
     "FitConfig",
+    "OBJECTIVES",
     "FitResult",
     "TrainingDiverged",
     "TrainingInterrupted",
@@ -60,6 +69,11 @@ __all__ = [
 ]
 
 
+#: the training objectives, each with the guide of the model it pairs with: q(z | s_T) for the
+#: ELBOs of eq. 5, the conditional prior q(z | s_C) for the predictive objective
+OBJECTIVES = {"ml": "prior_guide", "trace": "guide", "meanfield": "guide", "iwae": "guide"}
+
+
 @dataclass
 class FitConfig:
     steps: int = 3000
@@ -67,13 +81,13 @@ class FitConfig:
     lr: float = 1e-3
     lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
     clip_norm: float = 10.0
-    # the training objective: "ml" (the default: the predictive log-likelihood, z from the
-    # conditional prior, :class:`TracePredictive`), or an ELBO: "trace" (eq. 5, Trace_ELBO with
-    # a Monte Carlo KL), "meanfield" (analytic KL), "iwae" (importance-weighted bound over
-    # num_particles >= 2 samples of z, :class:`TraceIWAE`). "ml" is the default because it was
-    # measured to calibrate ARNP where eq. 5 does not (docs/results.md, "Calibration from
-    # training"); eq. 5 is the paper's, one particle.
-    elbo: str = "ml"
+    # the training objective, a member of Pyro's Trace_ELBO family: "ml" (the default: the
+    # predictive objective, TracePredictive, z from the conditional prior), "trace" (eq. 5, the
+    # paper's: Trace_ELBO with a Monte Carlo KL), "meanfield" (analytic KL), "iwae" (the
+    # importance-weighted bound over num_particles >= 2 samples of z, TraceIWAE). "ml" is the
+    # default because it was measured to calibrate ARNP where eq. 5 does not (docs/results.md,
+    # "The objective"). OBJECTIVES lists them.
+    objective: str = "ml"
     # samples of z per step (a model without a latent path always takes one)
     num_particles: int = 8
     kl_anneal_steps: int = 0  # KL weight rises linearly from 0 to 1 over these steps
@@ -87,6 +101,10 @@ class FitConfig:
     num_threads: int | None = None  # torch threads while fitting (None: the caller's)
 
     def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise ValueError(
+                f"FitConfig.objective must be one of {sorted(OBJECTIVES)}, got {self.objective!r}"
+            )
         positive = ("batch_size", "val_every", "val_tasks", "val_samples", "checkpoint_every",
                     "log_every", "num_particles")  # fmt: skip
         for name in positive:
@@ -105,6 +123,33 @@ class FitConfig:
             raise ValueError(f"FitConfig.patience must be None or >= 1, got {self.patience!r}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"FitConfig.num_threads must be None or >= 1, got {self.num_threads}")
+
+
+def _with_old_names(init):
+    """``FitConfig(elbo=...)``, the old name of ``objective``, still read, with a
+    DeprecationWarning (``dataclasses.replace`` and the saved config see ``objective`` alone)."""
+
+    @functools.wraps(init)
+    def __init__(self, *args, elbo: str | None = None, **kwargs):
+        if elbo is not None:
+            warnings.warn("FitConfig(elbo=...) is deprecated: use FitConfig(objective=...)",
+                          DeprecationWarning, stacklevel=2)  # fmt: skip
+            if kwargs.setdefault("objective", elbo) != elbo:
+                raise ValueError("FitConfig: give objective= alone (elbo= is its old name)")
+        init(self, *args, **kwargs)
+
+    return __init__
+
+
+def _deprecated_elbo(self) -> str:
+    """The old name of :attr:`FitConfig.objective` (deprecated)."""
+    warnings.warn("FitConfig.elbo is deprecated: read FitConfig.objective", DeprecationWarning,
+                  stacklevel=2)  # fmt: skip
+    return self.objective
+
+
+FitConfig.__init__ = _with_old_names(FitConfig.__init__)
+FitConfig.elbo = property(_deprecated_elbo)
 
 
 def fit_config_for(steps: int, seed: int, validations: int = 6, **kw) -> FitConfig:
@@ -231,31 +276,23 @@ class TracePredictive(TraceIWAE):
     min_particles = 1
 
 
-#: ``FitConfig.elbo`` -> the model's guide that the objective pairs with the model
-GUIDES = {"trace": "guide", "meanfield": "guide", "iwae": "guide", "ml": "prior_guide"}
-
-
 def guide_for(model, cfg: FitConfig):
-    """The guide the objective ``cfg.elbo`` pairs with ``model.model``: q(z | s_T) (eq. 3-5)
-    for the ELBOs, the conditional prior q(z | s_C) for ``"ml"``."""
-    if cfg.elbo not in GUIDES:
-        raise ValueError(f"elbo must be one of {sorted(GUIDES)}, got {cfg.elbo!r}")
-    return getattr(model, GUIDES[cfg.elbo])
+    """The guide the objective ``cfg.objective`` pairs with ``model.model``: q(z | s_T) (eq.
+    3-5) for the ELBOs, the conditional prior q(z | s_C) for ``"ml"``."""
+    return getattr(model, OBJECTIVES[cfg.objective])
 
 
 def make_elbo(cfg: FitConfig, latent: bool = True):
-    """The estimator of ``cfg.elbo`` (Trace_ELBO, TraceMeanField_ELBO, TraceIWAE or
+    """The estimator of ``cfg.objective`` (Trace_ELBO, TraceMeanField_ELBO, TraceIWAE or
     TracePredictive); pair it with :func:`guide_for`'s guide. ``latent=False`` (a model without
     a latent path, whose particles would all be the same): one particle."""
     k = cfg.num_particles if latent else 1
-    if cfg.elbo in ("iwae", "ml"):
-        if cfg.elbo == "iwae" and not latent:  # no z to weight: the bound is the likelihood
+    if cfg.objective in ("iwae", "ml"):
+        if cfg.objective == "iwae" and not latent:  # no z to weight: the bound is the likelihood
             return TracePredictive(num_particles=1, max_plate_nesting=2)
-        cls = TraceIWAE if cfg.elbo == "iwae" else TracePredictive
+        cls = TraceIWAE if cfg.objective == "iwae" else TracePredictive
         return cls(num_particles=k, vectorize_particles=k > 1, max_plate_nesting=2)
-    cls = {"trace": Trace_ELBO, "meanfield": TraceMeanField_ELBO}.get(cfg.elbo)
-    if cls is None:
-        raise ValueError(f"elbo must be one of {sorted(GUIDES)}, got {cfg.elbo!r}")
+    cls = {"trace": Trace_ELBO, "meanfield": TraceMeanField_ELBO}[cfg.objective]
     return cls(num_particles=k, vectorize_particles=k > 1, max_plate_nesting=2)
 
 
@@ -366,7 +403,7 @@ class _Loop:
 
     @property
     def guide(self):
-        """The guide that ``cfg.elbo`` pairs with the model (:func:`guide_for`)."""
+        """The guide that ``cfg.objective`` pairs with the model (:func:`guide_for`)."""
         return guide_for(self.model, self.cfg)
 
     def save(self, step: int, name: str = "checkpoint.pt") -> None:
@@ -459,8 +496,8 @@ def _fit_closed_form(model, train, val, cfg: FitConfig, run_dir, t_start: float)
 
 
 def _svi_step(loss_fn, loop: _Loop, train: TaskSet, device, step: int) -> float:
-    """One SVI step on a fresh batch (eq. 5 per target point), with KL annealing; a non-finite
-    loss stops training before the optimiser moves."""
+    """One SVI step on a fresh batch (the objective per target point), with KL annealing; a
+    non-finite loss stops training before the optimiser moves."""
     model, cfg = loop.model, loop.cfg
     pairs = train.sample_pairs(cfg.batch_size, loop.gen)
     batch = model.normalizer.transform(train.batch(pairs)).to(device)
@@ -515,7 +552,8 @@ def fit(
     progress: bool = True,
     run_info: dict | None = None,
 ) -> FitResult:
-    """Train ``model`` on ``train`` (SVI + Trace_ELBO), checkpointing into ``run_dir``.
+    """Train ``model`` on ``train`` by SVI on ``cfg.objective`` (a loss of the Trace_ELBO family;
+    the predictive objective by default), checkpointing into ``run_dir``.
 
     The Pyro param store is cleared first (module parameters are registered by ``pyro.module``).
     ``resume=True`` continues from ``run_dir/checkpoint.pt``: the interrupted and resumed run

@@ -19,7 +19,9 @@ likelihood and drawn by ``Predictive``.
 Generative model (eq. 2): ``z ~ q(z | s_C)``, ``y_T ~ N(mu, sigma)(h_T, r*(H_C, Y_C, H_T), z)``;
 guide (eq. 3-5): ``z ~ q(z | s_T)`` with ``s_T = s(H_C ∪ H_T, Y_C ∪ Y_T)``. ``Trace_ELBO`` on
 this pair is eq. 5: ``E_q(z|s_T)[log p(Y_T | z, H_T, r*)] - KL(q(z|s_T) || q(z|s_C))``, the KL
-estimated by Monte Carlo (``TraceMeanField_ELBO`` computes it in closed form).
+estimated by Monte Carlo (``TraceMeanField_ELBO`` computes it in closed form). ``fit`` trains
+by default on the predictive objective instead (``TracePredictive`` over ``prior_guide``, the
+conditional prior; ``inference/svi.py``); eq. 5 is ``FitConfig(objective="trace")``.
 
 Mean function: by default (``mean_function='cv'``) the decoder's mean is added to the
 constant-velocity extrapolation of the context points (the least-squares velocity of the last

@@ -15,8 +15,12 @@
 #
 # The ARNP is one Pyro model/guide pair (`arnp.model`, `arnp.guide`): eq. 2 is the model,
 # z ~ q(z | s_C), y_T ~ N(mu, sigma)(h_T, r*, z); eq. 3-5 the guide, z ~ q(z | s_T). Here the
-# loop that `arnp_pyro.inference.fit` runs is written out with `pyro.infer.SVI` and
-# `Trace_ELBO`, so that every piece can be seen; predictions come from `pyro.infer.Predictive`
+# paper's objective, eq. 5's `Trace_ELBO` on that pair, is trained with `pyro.infer.SVI`
+# written out, so that every piece can be seen. It is not `fit`'s default: `fit` trains on the
+# predictive objective (`FitConfig(objective="ml")`, `TracePredictive`, a `Trace_ELBO`
+# subclass with the conditional prior q(z | s_C) as the guide), which calibrates the
+# intervals where eq. 5 does not (docs/results.md, "The objective");
+# `FitConfig(objective="trace")` is this notebook's loop. Predictions come from `pyro.infer.Predictive`
 # (through `predict`, with the target `y=None`), and the paper's Fig. 5 is drawn for a left and
 # a right lane change. `ARNP_NOTEBOOK_SMALL=1` (set by the tests) runs a small setting.
 

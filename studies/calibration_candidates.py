@@ -5,7 +5,7 @@ same steps, batch and seeds, its best validation checkpoint scored on the same t
 (``causal``, with neighbours), beside BLR and constant velocity:
 
 * ``eq5``: the default, Trace_ELBO (eq. 5): the decoder is fitted with z from q(z | s_T);
-* ``ml``: the predictive log-likelihood, z from the conditional prior (``elbo="ml"``, K = 8):
+* ``ml``: the predictive log-likelihood, z from the conditional prior (``objective="ml"``, K = 8):
   the forecast is trained as it is made;
 * ``iwae``: the importance-weighted bound over q(z | s_T) (K = 8);
 * ``floor``: the reference's scale floor, ``min_scale`` 0.1 (normalised units);
@@ -57,16 +57,16 @@ from arnp_pyro.tables import markdown_table, mean_sd, num
 __all__ = ["CANDIDATES", "candidate_result", "candidates_table", "main"]
 
 #: eq. 5 as the paper trains it: Trace_ELBO, one particle (each candidate is one change from it)
-EQ5 = {"elbo": "trace", "num_particles": 1}
+EQ5 = {"objective": "trace", "num_particles": 1}
 #: candidate -> (ARNP config overrides, FitConfig overrides)
 CANDIDATES = {
     "eq5": ({}, EQ5),
-    "ml": ({}, {"elbo": "ml", "num_particles": 8}),
-    "iwae": ({}, {"elbo": "iwae", "num_particles": 8}),
+    "ml": ({}, {"objective": "ml", "num_particles": 8}),
+    "iwae": ({}, {"objective": "iwae", "num_particles": 8}),
     "floor": ({"min_scale": 0.1}, EQ5),
     "modes3": ({"n_modes": 3}, EQ5),
-    "ml_modes3": ({"n_modes": 3}, {"elbo": "ml", "num_particles": 8}),  # two changes
-    "ml_floor_low": ({"min_scale": 0.001}, {"elbo": "ml", "num_particles": 8}),
+    "ml_modes3": ({"n_modes": 3}, {"objective": "ml", "num_particles": 8}),  # two changes
+    "ml_floor_low": ({"min_scale": 0.001}, {"objective": "ml", "num_particles": 8}),
 }
 BASELINES = ("blr", "cv")
 #: ensemble -> the candidate whose seeds it mixes

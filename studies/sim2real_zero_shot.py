@@ -15,7 +15,7 @@ shows.
     python studies/sim2real_zero_shot.py --out runs/s2r-3000 \
         --n-sim 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
-        [--model arnp --config '{"latent": false}'] [--fit-config '{"elbo": "meanfield"}']
+        [--model arnp --config '{"latent": false}'] [--fit-config '{"objective": "meanfield"}']
         [--model-seed 1]  [--ensemble-seeds 0,1,2  (after the seeds' runs: their mixture)]
 
 Writes ``OUT/result.json``; a rerun reuses the simulated set and the trained run.
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="{}", help="model config as JSON")
     ap.add_argument("--sim-config", default="{}", help="SimConfig overrides as JSON")
     ap.add_argument(
-        "--fit-config", default="{}", help="FitConfig overrides as JSON (elbo, num_particles, ...)"
+        "--fit-config", default="{}", help="FitConfig overrides as JSON (objective, particles...)"
     )
     ap.add_argument(
         "--real-split",

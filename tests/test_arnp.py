@@ -323,8 +323,8 @@ def test_predictive_objective_is_the_marginal_likelihood_with_z_from_the_prior()
     m = _ConjugateWithPrior(sigma)
     with torch.no_grad():
         m.loc.fill_(3.0)  # a posterior guide far from the posterior: ml must not read it
-    guide = guide_for(m, FitConfig(elbo="ml"))
-    assert guide == m.prior_guide and guide_for(m, FitConfig(elbo="trace")) == m.guide
+    guide = guide_for(m, FitConfig(objective="ml"))
+    assert guide == m.prior_guide and guide_for(m, FitConfig(objective="trace")) == m.guide
     cov = sigma**2 * torch.eye(n) + torch.ones(n, n)
     exact = float(dist.MultivariateNormal(torch.zeros(n), cov).log_prob(y[0, :, 0]))
 
@@ -492,7 +492,7 @@ def test_the_default_objective_and_its_particles():
     from arnp_pyro.inference.svi import FitConfig, TracePredictive, make_elbo
 
     cfg = FitConfig()
-    assert (cfg.elbo, cfg.num_particles) == ("ml", 8)
+    assert (cfg.objective, cfg.num_particles) == ("ml", 8)
     assert make_elbo(cfg).num_particles == 8 and isinstance(make_elbo(cfg), TracePredictive)
     assert make_elbo(cfg, latent=False).num_particles == 1
     assert make_elbo(FitConfig(elbo="iwae"), latent=False).num_particles == 1

@@ -25,8 +25,8 @@ def test_candidates_end_to_end_and_resumable(tmp_path, monkeypatch, capsys):
     assert names == ["blr-s0", "cv-s0", "ensemble", "ensemble_ml", "eq5-s0", "eq5-s1", "ml-s0",
                      "ml-s1"]  # fmt: skip
     fit = read_run_config(tmp_path / "runs" / "ml-s1")["fit_config"]
-    assert fit["elbo"] == "ml" and fit["num_particles"] == 8
-    assert read_run_config(tmp_path / "runs" / "eq5-s0")["fit_config"]["elbo"] == "trace"
+    assert fit["objective"] == "ml" and fit["num_particles"] == 8
+    assert read_run_config(tmp_path / "runs" / "eq5-s0")["fit_config"]["objective"] == "trace"
     # the ensemble: both eq5 runs' draws side by side
     a = cc._load_forecasts(tmp_path / "runs" / "eq5-s0" / "test_forecasts.pt")
     b = cc._load_forecasts(tmp_path / "runs" / "eq5-s1" / "test_forecasts.pt")

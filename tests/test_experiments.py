@@ -50,9 +50,9 @@ def test_sim2real_zero_shot_script(tmp_path):
     assert mod.main(args) == 0  # a rerun reuses the simulated set and the run
     assert len(list((tmp_path / "out").glob("run-*"))) == 1
     # another fit setting trains its own run, with that setting
-    assert mod.main(args + ["--fit-config", '{"elbo": "meanfield"}']) == 0
+    assert mod.main(args + ["--fit-config", '{"objective": "meanfield"}']) == 0
     (mf,) = [p for p in (tmp_path / "out").glob("run-*") if "-fit" in p.name]
-    assert json.loads((mf / "config.json").read_text())["fit_config"]["elbo"] == "meanfield"
+    assert json.loads((mf / "config.json").read_text())["fit_config"]["objective"] == "meanfield"
     # another model seed: its own run, trained from that seed, on the same data and splits
     assert mod.main(args + ["--model-seed", "3"]) == 0
     (m3,) = (tmp_path / "out").glob("run-*-ms3")

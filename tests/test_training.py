@@ -125,6 +125,37 @@ def test_a_run_matches_its_settings_and_fields_added_later_at_their_default(spli
     (tmp_path / "run" / "config.json").write_text(json.dumps(cfg))
     assert matches_run(tmp_path / "run", fc, tc, m)
     assert not matches_run(tmp_path / "run", fc, replace(tc, moving_frame=True), m)
+    # a run written when ``objective`` was called ``elbo``: the same objective under its old name
+    cfg["fit_config"]["elbo"] = cfg["fit_config"].pop("objective")
+    (tmp_path / "run" / "config.json").write_text(json.dumps(cfg))
+    assert matches_run(tmp_path / "run", fc, tc, m)
+    other = "trace" if fc.objective != "trace" else "ml"
+    assert not matches_run(tmp_path / "run", replace(fc, objective=other), tc, m)
+
+
+def test_the_objective_keeps_its_old_name_with_a_deprecation():
+    """``FitConfig(elbo=...)`` and ``cfg.elbo`` still work, each with a DeprecationWarning; the
+    saved config holds ``objective`` alone; an unknown objective is refused by name."""
+    from dataclasses import asdict, replace
+
+    assert FitConfig().objective == "ml"  # the predictive objective is the default
+    with pytest.warns(DeprecationWarning, match="objective"):
+        old = FitConfig(elbo="trace")
+    assert old.objective == "trace" and "elbo" not in asdict(old)
+    with pytest.warns(DeprecationWarning, match="objective"):
+        assert old.elbo == "trace"
+    assert replace(old, steps=5).objective == "trace"  # replace keeps it, without a warning
+    with pytest.raises(ValueError, match="FitConfig.objective must be one of"):
+        FitConfig(objective="elbo5")
+
+
+def test_arnp_train_takes_objective_and_its_old_name():
+    from arnp_pyro.cli import build_parser
+
+    base = ["train", "--model", "arnp", "--out", "x"]
+    assert build_parser().parse_args(base).objective == "ml"
+    assert build_parser().parse_args([*base, "--objective", "trace"]).objective == "trace"
+    assert build_parser().parse_args([*base, "--elbo", "meanfield"]).objective == "meanfield"
 
 
 def test_checkpoint_from_another_model_refused(split_tasks, tmp_path):
@@ -239,7 +270,7 @@ def test_the_training_step_is_the_svi_step_of_pyro(split_tasks, objective):
     k = 1 if objective == "trace" else 8
     cfg = FitConfig(steps=8, batch_size=4, lr=3e-3, lr_decay=0.99, clip_norm=0.5, val_every=big,
                     log_every=1, checkpoint_every=big, seed=3, kl_anneal_steps=4,
-                    elbo=objective, num_particles=k)  # fmt: skip
+                    objective=objective, num_particles=k)  # fmt: skip
     ours = build("arnp", SMALL, seed=0)
     r = fit(ours, tr, None, cfg, progress=False)
     # fit's loop optimises the module's parameters and registers none (pyro.module per step was

@@ -87,7 +87,7 @@ def cmd_train(a) -> int:
         a.seed,
         batch_size=a.batch_size,
         lr=a.lr,
-        elbo=a.elbo,
+        objective=a.objective,
         num_particles=a.particles,
         kl_anneal_steps=a.kl_anneal_steps,
         patience=a.patience,
@@ -246,7 +246,7 @@ def _add_train(sub) -> None:
     from arnp_pyro.data import TaskConfig
     from arnp_pyro.data.tasks import PROTOCOLS
     from arnp_pyro.inference import FitConfig
-    from arnp_pyro.inference.svi import GUIDES
+    from arnp_pyro.inference.svi import OBJECTIVES
 
     fit = FitConfig()
     t = sub.add_parser(
@@ -262,11 +262,15 @@ def _add_train(sub) -> None:
     t.add_argument("--batch-size", type=POS_INT, default=fit.batch_size, help="tasks per step")
     t.add_argument("--lr", type=POS_FLOAT, default=fit.lr, help="learning rate")
     t.add_argument(
+        "--objective",
         "--elbo",
-        choices=sorted(GUIDES),
-        default=fit.elbo,
-        help="the training objective: an ELBO (trace, meanfield, iwae) or ml, the predictive "
-        "log-likelihood with z from the conditional prior",
+        dest="objective",
+        choices=sorted(OBJECTIVES),
+        default=fit.objective,
+        help="the training objective, of Pyro's Trace_ELBO family: ml (the default), the "
+        "predictive objective, a Trace_ELBO subclass with z from the conditional prior; trace, "
+        "eq. 5, the paper's ELBO; meanfield, eq. 5 with an analytic KL; iwae, the "
+        "importance-weighted bound (--elbo: the old name)",
     )
     t.add_argument(
         "--particles", type=POS_INT, default=fit.num_particles, help="samples of z per step"

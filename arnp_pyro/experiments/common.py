@@ -30,7 +30,12 @@ from arnp_pyro.data import (
 )
 from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.data.tasks import PROTOCOLS
-from arnp_pyro.inference.checkpoint import completed_run, load_run, matches_run
+from arnp_pyro.inference.checkpoint import (
+    completed_run,
+    current_fit_fields,
+    load_run,
+    matches_run,
+)
 from arnp_pyro.inference.svi import FitConfig, fit
 
 __all__ = [
@@ -184,6 +189,7 @@ def fit_fields(fit: dict, steps: int) -> dict:
     """FitConfig keywords of tuned fit settings (saved as data, independent of the steps):
     ``lr_schedule`` ``constant`` or ``decay`` (to 10 % over the run), ``kl_anneal`` the share of
     the steps over which the KL weight rises, and plain FitConfig fields."""
+    fit = current_fit_fields(fit)  # a tuned file written before a field was renamed
     out = {k: v for k, v in fit.items() if k not in ("lr_schedule", "kl_anneal")}
     if fit.get("lr_schedule") == "decay":
         out["lr_decay"] = 0.1 ** (1 / max(steps, 1))

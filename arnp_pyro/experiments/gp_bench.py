@@ -2,7 +2,8 @@
 
 Protocol (:mod:`arnp_pyro.data.gp`, after the "bootstrapping neural processes" code base):
 train on RBF tasks, batch 16, Adam with cosine learning-rate decay, the model's Pyro model/guide
-pair under the chosen ELBO (``Trace_ELBO`` by default). The step is the ELBO's
+pair under the chosen objective (the predictive objective ``"ml"`` by default, as ``fit``;
+``"trace"`` is eq. 5's ``Trace_ELBO``). The step is the objective's
 ``differentiable_loss`` inside a plain torch loop with one ``torch.optim.Adam`` over all
 parameters (as Pyro's own distributed examples do): the same objective and update as
 ``SVI.step``, without one optimizer object per parameter. Evaluate on ``eval_batches`` x 16
@@ -44,9 +45,10 @@ class GPBenchConfig:
     steps: int = 5000
     batch_size: int = 16
     lr: float = 5e-4
-    # the project's default objective (FitConfig.elbo), at the 4 particles measured on this
-    # benchmark (docs/models.md); "trace" with 1 is the reference ANP's ELBO
-    elbo: str = "ml"
+    # the project's default objective (FitConfig.objective: the predictive objective), at the
+    # 4 particles measured on this benchmark (docs/models.md); "trace" with 1 is eq. 5, the
+    # reference ANP's ELBO
+    objective: str = "ml"
     num_particles: int = 4
     eval_batches: int = 300
     eval_samples: int = 50
@@ -69,7 +71,7 @@ def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
     pyro.set_rng_seed(cfg.seed)
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(cfg.steps, 1))
-    fit_cfg = FitConfig(elbo=cfg.elbo, num_particles=cfg.num_particles)
+    fit_cfg = FitConfig(objective=cfg.objective, num_particles=cfg.num_particles)
     loss_fn = PerPointELBO(make_elbo(fit_cfg, model.has_latent))
     guide = guide_for(model, fit_cfg)
     losses = []

@@ -140,13 +140,13 @@ ABLATIONS = {
     "no recurrent encoder (ANP)": ({"recurrent": False}, {}, {}),
     "mean aggregation (no attention)": ({"deterministic": "uniform"}, {}, {}),
     "no latent path": ({"latent": False}, {}, {}),
-    "analytic KL (meanfield)": ({}, {"elbo": "meanfield", "num_particles": 1}, {}),
+    "analytic KL (meanfield)": ({}, {"objective": "meanfield", "num_particles": 1}, {}),
     "4 particles": ({}, {"num_particles": 4}, {}),
     "MSE loss (unit variance)": ({"likelihood": "mse"}, {}, {}),
     "window L = 5": ({}, {}, {"window": 5}),
     "window L = 20": ({}, {}, {"window": 20}),
     "beta-NLL loss (beta = 0.5)": ({"likelihood": "beta-nll"}, {}, {}),
-    "eq. 5 ELBO (Trace_ELBO, one particle)": ({}, {"elbo": "trace", "num_particles": 1}, {}),
+    "eq. 5 ELBO (Trace_ELBO, one particle)": ({}, {"objective": "trace", "num_particles": 1}, {}),
 }
 
 #: ablations of prediction alone, on the tuned ARNP of the first seed (nothing retrained):
