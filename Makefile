@@ -40,9 +40,10 @@ bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
 	$(BIN)/python bench/gp_step_time.py --out bench/results $(if $(BNP),--reference $(BNP))
 
-# the NP family's 1-D GP regression benchmark (5000 steps per model: about 10 minutes)
+# the NP family's 1-D GP regression benchmark (5000 steps per model: about 10 minutes); BNP=DIR
+# (bnp's regression/ folder) trains and scores its ANP in the same run, on the same tasks
 bench-np: $(STAMP)
-	$(BIN)/python bench/gp_regression.py --out bench/results
+	$(BIN)/python bench/gp_regression.py --out bench/results $(if $(BNP),--reference $(BNP))
 
 # the notebooks rendered with their outputs, for reading (build/ is not committed)
 notebooks: $(STAMP)

@@ -1,8 +1,11 @@
-"""The NP family on the standard 1-D GP regression benchmark (``make bench``; issue: NP core).
+"""The NP family on the standard 1-D GP regression benchmark (``make bench-np [BNP=DIR]``).
 
 Trains each model on RBF tasks and writes, per kernel (RBF, Matérn-5/2, periodic), the context
 and target log-likelihood per point beside the exact GP posterior (the ceiling) and the GP prior,
 and the milliseconds per SVI step, to ``OUT/gp_regression.json`` and ``OUT/gp_regression.md``.
+With ``--reference DIR`` (the ``regression/`` folder of a local checkout of the bnp code base)
+the reference ANP is trained and scored in the same run, on the same training seed and the same
+evaluation tasks (``bench/reference.py``), and its row joins the table.
 """
 
 from __future__ import annotations
@@ -13,9 +16,12 @@ import platform
 from pathlib import Path
 
 import torch
+from reference import evaluate_reference, load_reference, train_reference  # noqa: E402
 
 from arnp_pyro.data.files import atomic_write_bytes
+from arnp_pyro.data.gp import KERNELS
 from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_bench
+from arnp_pyro.inference.svi import OBJECTIVES
 from arnp_pyro.tables import markdown_table, num
 
 
@@ -38,15 +44,45 @@ def _table(results: dict) -> str:
     return "\n".join(markdown_table(header, rows))
 
 
+def reference_results(a, ours: dict) -> dict:
+    """The reference ANP trained by its own loop and scored on the evaluation tasks of ``ours``
+    (the same seeds: the exact GP and the GP prior are the same numbers)."""
+    anp_cls = load_reference(a.reference)
+    torch.set_num_threads(a.threads)
+    model, train = train_reference(anp_cls, a.steps, seed=a.seed, progress=True)
+    cfg = ours["config"]
+    kernels = {
+        k: {
+            "model": evaluate_reference(model, k, cfg["eval_batches"], cfg["eval_samples"], a.seed),
+            "exact_gp": v["exact_gp"],
+            "gp_prior": v["gp_prior"],
+        }
+        for k, v in ours["kernels"].items()
+    }
+    return {"config": {"reference": a.reference, "steps": a.steps, "seed": a.seed},
+            "training": train, "kernels": kernels}  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="bench/results")
     ap.add_argument("--models", default="anp", help="comma-separated NP-family registry names")
     ap.add_argument("--steps", type=int, default=5000)
-    ap.add_argument("--eval-batches", type=int, default=300)
+    ap.add_argument(
+        "--eval-batches",
+        type=int,
+        default=GPBenchConfig.eval_batches,
+        help="batches of 16 evaluation tasks a kernel (the reference's too)",
+    )
+    ap.add_argument("--kernels", default=",".join(KERNELS), help="comma-separated kernels")
     ap.add_argument("--samples", type=int, default=50)
     ap.add_argument(
-        "--elbo", default=GPBenchConfig.elbo, choices=["trace", "meanfield", "iwae", "ml"]
+        "--objective",
+        "--elbo",
+        dest="objective",
+        default=GPBenchConfig.objective,
+        choices=sorted(OBJECTIVES),
+        help="the training objective (--elbo: its old name); default: %(default)s",
     )
     ap.add_argument("--particles", type=int, default=GPBenchConfig.num_particles)
     ap.add_argument(
@@ -55,6 +91,7 @@ def main(argv=None) -> int:
         help="JSON object merged over the model settings, e.g. '{\"hidden\": [128, 128, 128]}'",
     )
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--reference", help="bnp's regression/ folder: train and score its ANP too")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     try:
@@ -63,14 +100,18 @@ def main(argv=None) -> int:
         ap.error(f"--model-config is not JSON: {e}")
     if not isinstance(overrides, dict):
         ap.error("--model-config must be a JSON object")
+    kernels = tuple(a.kernels.split(","))
+    if not set(kernels) <= set(KERNELS):
+        ap.error(f"--kernels: each of {', '.join(KERNELS)}, got {a.kernels!r}")
     results = {}
     for name in a.models.split(","):
         cfg = GPBenchConfig(
             model=name,
             steps=a.steps,
             eval_batches=a.eval_batches,
+            kernels=kernels,
             eval_samples=a.samples,
-            elbo=a.elbo,
+            objective=a.objective,
             num_particles=a.particles,
             threads=a.threads,
             seed=a.seed,
@@ -79,6 +120,8 @@ def main(argv=None) -> int:
             cfg.model_config = {}
         cfg.model_config = {**cfg.model_config, **overrides}
         results[name] = gp_bench(cfg, progress=True)
+    if a.reference:
+        results["reference anp (bnp)"] = reference_results(a, results[name])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"python": platform.python_version(), "torch": torch.__version__, "argv": argv}

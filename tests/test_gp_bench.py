@@ -12,6 +12,7 @@ from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_bench
 def test_sampler_follows_the_protocol():
     cfg = GPTaskConfig()
     g = torch.Generator().manual_seed(0)
+    periods = []
     for _ in range(20):
         b, hyp = sample_gp_batch(cfg, 16, g)
         nc, n = hyp["n_context"], b.xt.shape[1]
@@ -20,6 +21,11 @@ def test_sampler_follows_the_protocol():
         assert torch.equal(b.xt[:, :nc], b.xc) and torch.equal(b.yt[:, :nc], b.yc)
         assert (b.xt.abs() <= 2).all()
         assert ((hyp["lengthscale"] >= 0.1) & (hyp["lengthscale"] <= 0.6)).all()
+        periods.append(hyp["period"])
+    # the reference code base's periodic tasks: period ~ U(0.1, 0.5), over the whole range
+    periods = torch.cat(periods)
+    assert periods.min() >= 0.1 and periods.max() <= 0.5
+    assert periods.min() < 0.15 and periods.max() > 0.45
     # same seed, same tasks
     a, _ = sample_gp_batch(cfg, 4, torch.Generator().manual_seed(3))
     c, _ = sample_gp_batch(cfg, 4, torch.Generator().manual_seed(3))

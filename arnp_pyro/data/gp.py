@@ -6,8 +6,9 @@ length scale ~ U(0.1, 0.6) and output scale ~ U(0.1, 1.0) per task, observation 
 target points (3..50 - context). Targets are the context points followed by the others, as in
 that code base, so one prediction gives the context and the target log-likelihoods.
 
-Kernels: ``rbf``, ``matern52`` and ``periodic`` (period ~ U(0.5, 1.5)), in plain torch. The exact
-GP posterior with the true hyperparameters is the ceiling (:func:`gp_predictive_ll`).
+Kernels: ``rbf``, ``matern52`` and ``periodic`` (period ~ U(0.1, 0.5), as the reference code
+base draws it), in plain torch. The exact GP posterior with the true hyperparameters is the
+ceiling (:func:`gp_predictive_ll`).
 
 Tasks come as :class:`~arnp_pyro.data.tasks.Batch` with windows of one frame of one feature
 (``xc [B, Nc, 1, 1]``), so every model of the NP family takes them unchanged.
@@ -32,7 +33,7 @@ class GPTaskConfig:
     kernel: str = "rbf"
     lengthscale: tuple = (0.1, 0.6)
     outputscale: tuple = (0.1, 1.0)
-    period: tuple = (0.5, 1.5)
+    period: tuple = (0.1, 0.5)  # the reference code base's range
     noise_sd: float = 0.02
     x_range: tuple = (-2.0, 2.0)
     max_points: int = 50

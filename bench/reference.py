@@ -1,0 +1,116 @@
+"""The reference ANP of the bnp code base (Lee et al. 2020), run on this repository's GP tasks.
+
+This repository neither ships nor downloads that code base: ``--reference DIR`` names the
+``regression/`` folder of a local checkout. Its ``ANP`` is trained with its own loop (Adam, the
+loss of its ``forward``) and scored with its own ``forward`` in eval mode (``tar_ll`` and
+``ctx_ll``: the log-mean-exp over ``num_samples`` draws of z, averaged per point), on the same
+batches the project's models see, so both sides of ``bench/gp_regression.py`` rest on the same
+tasks. ``bench/gp_step_time.py`` times its step from here too.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import sys
+import time
+import types
+from pathlib import Path
+
+import torch
+
+from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
+
+__all__ = ["load_reference", "reference_fields", "train_reference", "evaluate_reference"]
+
+
+def load_reference(folder: str | Path):
+    """The reference ``ANP`` class from the bnp code base's ``regression/`` folder. Its modules
+    import each other as ``models.*`` and ``utils.*``; those two packages are set up to read
+    from the folder alone (a ``models`` package elsewhere on the path, such as this
+    repository's, cannot stand in) and removed from ``sys.modules`` afterwards. The folder is
+    first on the path while it imports: bnp also imports ``attrdict``, whose PyPI release does
+    not import on Python 3.10 and later, so a one-class ``attrdict.py`` there serves."""
+    folder = Path(folder).resolve()
+    if not (folder / "models" / "anp.py").is_file():
+        raise SystemExit(f"--reference: {folder} has no models/anp.py (give bnp's regression/)")
+    ours = ("models", "utils")
+    saved = {k: sys.modules.pop(k) for k in list(sys.modules) if k.split(".")[0] in ours}
+    sys.path.insert(0, str(folder))  # its other top-level imports (such as attrdict) too
+    try:
+        for name in ours:
+            package = types.ModuleType(name)
+            package.__path__ = [str(folder / name)]
+            sys.modules[name] = package
+        return importlib.import_module("models.anp").ANP
+    finally:
+        sys.path.remove(str(folder))
+        for k in [k for k in sys.modules if k.split(".")[0] in ours]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+
+
+class _Fields(dict):
+    __getattr__ = dict.__getitem__
+
+
+def reference_fields(batch) -> _Fields:
+    """A GP batch as the reference reads it: ``xc``, ``yc`` the context, ``x``, ``y`` every
+    point, context first (as :func:`~arnp_pyro.data.gp.sample_gp_batch` orders them)."""
+    return _Fields(xc=batch.xc[:, :, 0], yc=batch.yc, x=batch.xt[:, :, 0], y=batch.yt)
+
+
+def train_reference(anp_cls, steps: int, batch_size: int = 16, lr: float = 5e-4,
+                    seed: int = 0, kernel: str = "rbf", progress: bool = False):  # fmt: skip
+    """The reference's own training: Adam with cosine decay over ``steps``, its ``forward``'s
+    loss (one z sample, eq. 5), on the GP tasks of :func:`train_on_gp` at the same seed.
+    Returns (model, {"ms_per_step", "final_loss"})."""
+    from tqdm.auto import tqdm
+
+    torch.manual_seed(seed)
+    model = anp_cls()
+    model.train()
+    optim = torch.optim.Adam(model.parameters(), lr=lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(steps, 1))
+    gen = torch.Generator().manual_seed(seed)
+    task = GPTaskConfig(kernel=kernel)
+    losses = []
+    t = time.perf_counter()
+    for _ in tqdm(range(steps), disable=not progress, desc="reference anp on GP"):
+        batch, _ = sample_gp_batch(task, batch_size, gen)
+        optim.zero_grad(set_to_none=True)
+        loss = model(reference_fields(batch)).loss
+        loss.backward()
+        optim.step()
+        schedule.step()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise RuntimeError(f"GP benchmark: the reference ANP's loss became {value}")
+        losses.append(value)
+    secs = time.perf_counter() - t
+    tail = losses[-100:]
+    return model, {"ms_per_step": 1000 * secs / max(steps, 1),
+                   "final_loss": sum(tail) / max(len(tail), 1)}  # fmt: skip
+
+
+@torch.no_grad()
+def evaluate_reference(model, kernel: str, eval_batches: int, eval_samples: int, seed: int = 0,
+                       batch_size: int = 16) -> dict:  # fmt: skip
+    """Context / target log-likelihood per point of the reference on the evaluation tasks of
+    :func:`~arnp_pyro.experiments.gp_bench.evaluate_on_gp` (the same generator seed, so the
+    same tasks), from its own ``forward`` in eval mode."""
+    task = GPTaskConfig(kernel=kernel)
+    gen = torch.Generator().manual_seed(10_000 + seed)  # as evaluate_on_gp
+    torch.manual_seed(seed)
+    model.eval()
+    sums, counts = {"ctx": 0.0, "tar": 0.0}, {"ctx": 0, "tar": 0}
+    for _ in range(eval_batches):
+        batch, hyp = sample_gp_batch(task, batch_size, gen)
+        nc, n = hyp["n_context"], batch.yt.shape[1]
+        outs = model(reference_fields(batch), num_samples=eval_samples)
+        b = batch.yt.shape[0]
+        sums["ctx"] += float(outs.ctx_ll) * b * nc  # its means are per point
+        sums["tar"] += float(outs.tar_ll) * b * (n - nc)
+        counts["ctx"] += b * nc
+        counts["tar"] += b * (n - nc)
+    return {"context_ll": sums["ctx"] / counts["ctx"], "target_ll": sums["tar"] / counts["tar"]}
