@@ -66,7 +66,7 @@ def _stepper(overrides, objective, particles, loop, seed=0):
     task = GPTaskConfig()
     if loop == "svi":
         store = pyro.get_param_store()
-        svi = SVI(model.model, model.guide, Adam({"lr": 5e-4}), loss=loss_fn)
+        svi = SVI(model.model, model.guide, Adam({"lr": GPBenchConfig.lr}), loss=loss_fn)
 
         def block(n):
             with store.scope():  # every variant is named "anp": one store each, per block
@@ -75,7 +75,7 @@ def _stepper(overrides, objective, particles, loop, seed=0):
                     svi.step(batch, model.encode(batch))
 
         return block
-    optim = torch.optim.Adam(model.parameters(), lr=5e-4)
+    optim = torch.optim.Adam(model.parameters(), lr=GPBenchConfig.lr)
     if loop == "eq5":
 
         def block(n):  # the same steps without Pyro: eq. 5 by hand
@@ -104,7 +104,7 @@ def reference_stepper(anp_cls, num_samples: int, seed=0):
     torch.manual_seed(seed)
     model = anp_cls()
     model.train()
-    optim = torch.optim.Adam(model.parameters(), lr=5e-4)
+    optim = torch.optim.Adam(model.parameters(), lr=GPBenchConfig.lr)
     gen = torch.Generator().manual_seed(seed)
     task = GPTaskConfig()
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
+from arnp_pyro.experiments.gp_bench import GPBenchConfig
 
 __all__ = ["load_reference", "reference_fields", "train_reference", "evaluate_reference"]
 
@@ -60,7 +61,7 @@ def reference_fields(batch) -> _Fields:
     return _Fields(xc=batch.xc[:, :, 0], yc=batch.yc, x=batch.xt[:, :, 0], y=batch.yt)
 
 
-def train_reference(anp_cls, steps: int, batch_size: int = 16, lr: float = 5e-4,
+def train_reference(anp_cls, steps: int, batch_size: int = 16, lr: float = GPBenchConfig.lr,
                     seed: int = 0, kernel: str = "rbf", progress: bool = False):  # fmt: skip
     """The reference's own training: Adam with cosine decay over ``steps``, its ``forward``'s
     loss (one z sample, eq. 5), on the GP tasks of :func:`train_on_gp` at the same seed.

@@ -53,6 +53,7 @@ from .predict import log_likelihood
 
 __all__ = [
     "FitConfig",
+    "FINETUNE_LR",
     "OBJECTIVES",
     "FitResult",
     "TrainingDiverged",
@@ -74,11 +75,16 @@ __all__ = [
 OBJECTIVES = {"ml": "prior_guide", "trace": "guide", "meanfield": "guide", "iwae": "guide"}
 
 
+#: the learning rate of fine-tuning a trained model on new data (``sim2real``); a fresh training
+#: takes ``FitConfig.lr``, the GP benchmark ``GPBenchConfig.lr`` (the reference protocol's)
+FINETUNE_LR = 3e-4
+
+
 @dataclass
 class FitConfig:
     steps: int = 3000
     batch_size: int = 16
-    lr: float = 1e-3
+    lr: float = 1e-3  # the learning rate of a fresh training, everywhere
     lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
     clip_norm: float = 10.0
     # the training objective, a member of Pyro's Trace_ELBO family: "ml" (the default: the
@@ -152,14 +158,18 @@ FitConfig.__init__ = _with_old_names(FitConfig.__init__)
 FitConfig.elbo = property(_deprecated_elbo)
 
 
-def fit_config_for(steps: int, seed: int, validations: int = 6, **kw) -> FitConfig:
-    """A FitConfig validating (and checkpointing) about ``validations`` times over ``steps``
-    (every 10 to 250 steps), on 128 validation tasks with 8 samples each."""
+def fit_config_for(steps: int, seed: int, validations: int = 6, logs_per_validation: int = 1,
+                   **kw) -> FitConfig:  # fmt: skip
+    """The one factory of a run's FitConfig: validating (and checkpointing) about
+    ``validations`` times over ``steps`` (every 10 to 250 steps), on 128 validation tasks with 8
+    samples each, logging ``logs_per_validation`` times a validation where the interval divides
+    (the jobs log twice); ``kw``: any other FitConfig field."""
     every = max(10, min(250, steps // validations))
+    log_every = every // logs_per_validation if every % logs_per_validation == 0 else every
     return FitConfig(
         steps=steps,
         val_every=every,
-        log_every=every,
+        log_every=max(1, log_every),
         checkpoint_every=every,
         val_tasks=128,
         val_samples=8,

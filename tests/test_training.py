@@ -298,3 +298,17 @@ def test_the_training_step_is_the_svi_step_of_pyro(split_tasks, objective):
     assert [h["loss"] for h in r.history] == pytest.approx(losses, rel=1e-5, abs=1e-6)
     assert torch.allclose(_params(ours), _params(ref), atol=1e-6)
     assert not torch.allclose(_params(ours), _params(build("arnp", SMALL, seed=0)), atol=1e-3)
+
+
+def test_one_factory_builds_every_runs_fit_config():
+    """``fit_config_for`` is the factory; a job's run (``job_fit_config``) is it logging twice a
+    validation where the interval divides, as the jobs' saved runs were written."""
+    from arnp_pyro.experiments.common import job_fit_config
+    from arnp_pyro.inference.svi import fit_config_for
+
+    cfg = fit_config_for(1200, 3)
+    assert (cfg.val_every, cfg.log_every, cfg.checkpoint_every, cfg.seed) == (200, 200, 200, 3)
+    job = job_fit_config(1200, 32, 2e-3, 3)
+    assert (job.val_every, job.log_every, job.batch_size, job.lr) == (200, 100, 32, 2e-3)
+    assert job_fit_config(150, 16, 1e-3, 0).log_every == 25  # 25 does not halve: every 25
+    assert fit_config_for(30, 0).val_every == 10 and fit_config_for(10**6, 0).val_every == 250

@@ -71,12 +71,13 @@ def cmd_train(a) -> int:
     import torch
 
     from arnp_pyro.data import TaskConfig, TaskSet
+    from arnp_pyro.experiments.common import worker_threads
     from arnp_pyro.inference import fit
     from arnp_pyro.inference.svi import TrainingInterrupted, fit_config_for
     from arnp_pyro.models import build
 
     check_run_out(a.out, a.resume, a.force)
-    torch.set_num_threads(a.threads or torch.get_num_threads())
+    torch.set_num_threads(a.threads or worker_threads(1))  # as every job: 2, or the cores
     sset = _load_data(a.data, a.seed, a.sim_scenarios)
     tc = settings_from(a, TaskConfig, a.task_fields)
     train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
@@ -173,9 +174,10 @@ def cmd_learning_curve(a) -> int:
 def cmd_cross_site(a) -> int:
     import torch
 
+    from arnp_pyro.experiments.common import worker_threads
     from arnp_pyro.experiments.cross_site import CrossSiteConfig, cross_site
 
-    torch.set_num_threads(a.threads or max(1, min(torch.get_num_threads(), 2)))
+    torch.set_num_threads(a.threads or worker_threads(1))
     doc = cross_site(settings_from(a, CrossSiteConfig, a.fields), a.out, progress=not a.quiet)
     print(Path(a.out, "cross_site.md").read_text())
     print(f"wrote {a.out}/cross_site.md and cross_site.json in {doc['seconds']} s")
@@ -245,6 +247,7 @@ def cmd_predict(a) -> int:
 def _add_train(sub) -> None:
     from arnp_pyro.data import TaskConfig
     from arnp_pyro.data.tasks import PROTOCOLS
+    from arnp_pyro.experiments.common import THREADS_HELP
     from arnp_pyro.inference import FitConfig
     from arnp_pyro.inference.svi import OBJECTIVES
 
@@ -299,7 +302,7 @@ def _add_train(sub) -> None:
         default=300,
         help="simulated scenarios when --data is not given",
     )
-    t.add_argument("--threads", type=POS_INT, default=None, help="torch threads (default: cores)")
+    t.add_argument("--threads", type=POS_INT, default=None, help=THREADS_HELP)
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     t.add_argument(
         "--force", action="store_true", help="train again into OUT where a completed run is"

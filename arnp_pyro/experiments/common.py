@@ -36,9 +36,10 @@ from arnp_pyro.inference.checkpoint import (
     load_run,
     matches_run,
 )
-from arnp_pyro.inference.svi import FitConfig, fit
+from arnp_pyro.inference.svi import FitConfig, fit, fit_config_for
 
 __all__ = [
+    "THREADS_HELP",
     "JobSettings",
     "PROTOCOLS",
     "all_models",
@@ -73,6 +74,9 @@ def all_models() -> tuple:
 #: the learned models and the floors a study or a cross-site comparison trains by default
 LEARNED_AND_FLOORS = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
 
+#: the help of every ``--threads``: the rule of :func:`worker_threads` for one process
+THREADS_HELP = "torch threads (default: 2, or the cores where fewer; 1 a worker when --workers > 1)"
+
 _TASK = TaskConfig()
 
 
@@ -99,7 +103,7 @@ class JobSettings:
     batch_size: int = field(default=16, metadata={"help": "tasks per training step"})
     num_samples: int = field(default=16, metadata={"help": "predictive samples per forecast"})
     device: str = field(default="cpu", metadata={"help": "where models train and predict"})
-    threads: int | None = field(default=None, metadata={"help": "torch threads (default: 2)"})
+    threads: int | None = field(default=None, metadata={"help": THREADS_HELP})
     tuned: str | None = field(
         default=None, metadata={"help": "tuned.json of `arnp study`: each model's settings"}
     )
@@ -170,19 +174,8 @@ def read_tuned(path) -> dict:
 
 
 def job_fit_config(steps: int, batch_size: int, lr: float, seed: int) -> FitConfig:
-    """The training settings of a job's run: about six validations and checkpoints a run."""
-    every = max(10, min(250, steps // 6))
-    return FitConfig(
-        steps=steps,
-        batch_size=batch_size,
-        lr=lr,
-        val_every=every,
-        log_every=max(1, every // 2) if every % 2 == 0 else every,
-        checkpoint_every=every,
-        val_tasks=128,
-        val_samples=8,
-        seed=seed,
-    )
+    """A job's run: :func:`~arnp_pyro.inference.svi.fit_config_for`, logging twice a validation."""
+    return fit_config_for(steps, seed, logs_per_validation=2, batch_size=batch_size, lr=lr)
 
 
 def fit_fields(fit: dict, steps: int) -> dict:
@@ -299,7 +292,7 @@ def public(res: dict) -> dict:
     return {k: v for k, v in res.items() if not k.startswith("_")}
 
 
-def worker_threads(workers: int) -> int:
+def worker_threads(workers: int) -> int:  # THREADS_HELP says this rule
     """Torch threads of each job's process: one where ``workers`` processes share the cores,
     else this process's (at most 2)."""
     return 1 if workers > 1 else max(1, min(torch.get_num_threads(), 2))

@@ -37,7 +37,7 @@ from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.diagnostics import arviz_versions
 from arnp_pyro.inference.evaluate import collect, evaluate
 from arnp_pyro.inference.intent import intent_summary, plot_intent_of
-from arnp_pyro.inference.svi import torch_threads
+from arnp_pyro.inference.svi import FitConfig, torch_threads
 
 from .common import (
     PROTOCOLS,
@@ -135,7 +135,7 @@ class ReproduceConfig(JobSettings):
         default=("causal", "paper"), metadata={"help": f"of {', '.join(PROTOCOLS)}"}
     )
     steps: int | None = field(default=None, metadata=_sized("SVI steps of each model", "steps"))
-    lr: float = field(default=1e-3, metadata={"help": "learning rate"})
+    lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
     # a None here takes the profile's value (the shared defaults are the quick ones)
     num_samples: int | None = field(
         default=None, metadata=_sized("predictive samples", "num_samples")

@@ -32,7 +32,7 @@ from arnp_pyro.inference.checkpoint import completed_run, load_run
 from arnp_pyro.inference.compare import coverage_bootstrap
 from arnp_pyro.inference.evaluate import collect, manoeuvre_scaling, spread_scaled
 from arnp_pyro.inference.metrics import horizon_metrics, trajectory_metrics
-from arnp_pyro.inference.svi import FitConfig, fit, fit_config_for
+from arnp_pyro.inference.svi import FINETUNE_LR, FitConfig, fit, fit_config_for
 
 __all__ = ["sim_to_real", "sim_fit_config", "simulated_set", "settings_digest"]
 
@@ -203,7 +203,7 @@ def sim_to_real(
             real_val,
             FitConfig(
                 steps=finetune_steps,
-                lr=3e-4,
+                lr=FINETUNE_LR,
                 val_every=ft_every,
                 log_every=ft_every,
                 checkpoint_every=ft_every,
