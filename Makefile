@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo_out
 
-.PHONY: setup demo test lint bench bench-np notebooks clean
+.PHONY: setup demo test lint docs bench bench-np notebooks clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,10 +31,10 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check arnp_pyro models inference tests bench studies
+	$(BIN)/ruff format --check arnp_pyro models inference tests bench studies docs
 
 # the performance targets (bench/run.py) and the GP-task step times; the data path up to 10 000
-# scenarios is its longest section (648 s with two trainings beside it, docs/performance.md);
+# scenarios is its longest section (648 s with two trainings beside it, docs/log/performance.md);
 # BNP=DIR (the regression/ folder of a checkout of the bnp code base) times its ANP beside ours
 bench: $(STAMP)
 	$(BIN)/python bench/run.py --out bench/results
@@ -44,6 +44,10 @@ bench: $(STAMP)
 # (bnp's regression/ folder) trains and scores its ANP in the same run, on the same tasks
 bench-np: $(STAMP)
 	$(BIN)/python bench/gp_regression.py --out bench/results $(if $(BNP),--reference $(BNP))
+
+# docs/results.md from its template and the result files beside it (docs/results/)
+docs: $(STAMP)
+	$(BIN)/python docs/render_results.py
 
 # the notebooks rendered with their outputs, for reading (build/ is not committed)
 notebooks: $(STAMP)

@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import torch
 from reference import evaluate_reference, load_reference, train_reference  # noqa: E402
+from run import machine  # noqa: E402
 
 from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.data.gp import KERNELS
@@ -42,6 +45,27 @@ def _table(results: dict) -> str:
     header = ("model", "kernel", "context LL", "target LL", "exact GP ctx / tar", "GP prior tar",
               "ms/step")  # fmt: skip
     return "\n".join(markdown_table(header, rows))
+
+
+def run_meta(a, argv) -> dict:
+    """What docs/results names beside a table: the command, commit, machine and date."""
+    m = machine(a.threads)
+    try:
+        git = ["git", "describe", "--always", "--dirty"]
+        here = Path(__file__).parent
+        done = subprocess.run(git, capture_output=True, text=True, cwd=here, timeout=10)
+        commit = done.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    args = sys.argv[1:] if argv is None else argv
+    return {
+        "command": " ".join(["python bench/gp_regression.py", *args]),
+        "seed": a.seed,
+        "commit": commit or "unknown",
+        "machine": f"{m['processor']} ({m['simd']}), {m['cpus']} cores, {a.threads} thread(s)",
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        **m,
+    }
 
 
 def reference_results(a, ours: dict) -> dict:
@@ -124,9 +148,9 @@ def main(argv=None) -> int:
         results["reference anp (bnp)"] = reference_results(a, results[name])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"python": platform.python_version(), "torch": torch.__version__, "argv": argv}
     atomic_write_bytes(
-        out / "gp_regression.json", json.dumps({"machine": meta, "results": results}).encode()
+        out / "gp_regression.json",
+        json.dumps({"meta": run_meta(a, argv), "results": results}, indent=1).encode(),
     )
     atomic_write_bytes(out / "gp_regression.md", (_table(results) + "\n").encode())
     print(_table(results))

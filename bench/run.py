@@ -78,7 +78,7 @@ def machine(threads: int) -> dict:
 def _cpu_model() -> str:
     """The first processor's model name, family and model (Linux's ``/proc/cpuinfo``; empty
     elsewhere): a virtual machine may name only the vendor's line, and the same code measured
-    almost three times as fast on one 2-core "AMD EPYC" as on another (docs/performance.md)."""
+    almost three times as fast on one 2-core "AMD EPYC" as on another (docs/log/performance.md)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:

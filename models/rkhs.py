@@ -22,7 +22,7 @@ The grid widens while its best candidate lies on an edge (:meth:`RKHSRegressor._
 10). By default it does not widen: on the learning curve's causal tasks a widened search was
 worse in three of four runs on one to five held-out scenarios and better in all five on ten to
 sixty, but on the paper protocol it chose worse on 22 and on 66-68 held-out scenarios (test RMSE
-at 3 s higher in all four runs; docs/results.md, "The wide search's threshold").
+at 3 s higher in all four runs; docs/log/results-history.md, "The wide search's threshold").
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class RKHSConfig:
     wide_from_held_out: int | None = None
     max_exact: int = 1500
     # a bound on the fit's time, not a choice of model: at 1500 inducing points the held-out
-    # numbers stop moving by 60 000 tasks (docs/results.md, "RKHS given the data")
+    # numbers stop moving by 60 000 tasks (docs/log/results-history.md, "RKHS given the data")
     max_train_tasks: int = 60000
     future_leads_s: tuple = (1.0, 2.0, 3.0, 4.0)
     history_s: float = 1.0

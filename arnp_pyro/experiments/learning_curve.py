@@ -95,7 +95,8 @@ class LearningCurveConfig(JobSettings):
     min_steps: int = field(default=1500, metadata={"help": "smallest step budget"})
     max_steps: int = field(default=30000, metadata={"help": "largest step budget"})
     # 4 stopped ARNP at 3000 scenarios after 4250 of 15 000 steps, on a validation NLL that
-    # swings by 0.5 nats between validations; given 12, it went on to a better one (results.md)
+    # swings by 0.5 nats between validations; given 12, it went on to a better one
+    # (docs/log/results-history.md)
     patience: int = field(
         default=12, metadata={"help": "validations without improvement before a run stops"}
     )
@@ -262,7 +263,7 @@ def curve_job(job: dict, cfg: LearningCurveConfig, out: Path, threads: int) -> d
 
 def _train_set(cfg: LearningCurveConfig, out: Path, n: int, progress: bool) -> TaskSet:
     """The training task set of ``n`` scenarios, built once per process from its folder (a
-    task set holds its tensors alone: 56 KB a scenario, docs/performance.md)."""
+    task set holds its tensors alone: 56 KB a scenario, docs/log/performance.md)."""
     key = ("learning-curve-train", str(Path(out).resolve()), cfg.data, cfg.seed, n, cfg.protocol,
            cfg.history_s, cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
     return per_process(key, lambda: TaskSet(_train_folder(cfg, out, n, progress),

@@ -63,7 +63,7 @@ class WindowEncoder(nn.Module):
         lead = x.shape[:-2]  # [..., N]
         x4 = x.reshape(-1, *x.shape[-3:])  # [B, N, L, F]
         frames = None
-        # on the CPU, where it was measured (docs/performance.md); elsewhere the module's own
+        # on the CPU, where it was measured (docs/log/performance.md); elsewhere the module's own
         # kernel (cuDNN's fused recurrence on CUDA) until the shared path is timed there
         if (self.share_frames and x.device.type == "cpu" and self.rnn.num_layers == 1
                 and not x.requires_grad):  # fmt: skip

@@ -225,7 +225,7 @@ class _Attempts:
     # running (the last scenarios; earlier, they would crowd out the attempts that are
     # needed), two of a scenario at most. Measured on 200 scenarios: 1-3 ahead below 1/8-1/4
     # within this machine's noise of each other, ahead from the start slower, four ahead
-    # from the start much slower (docs/performance.md)
+    # from the start much slower (docs/log/performance.md)
     AHEAD = 2
     FILL_BELOW = 1 / 8
 

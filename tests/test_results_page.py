@@ -1,0 +1,83 @@
+"""docs/results.md is what its result files say: every table is rendered from a file under
+docs/results/ (``make docs``), and the page fails this test when a table and its file disagree."""
+
+import importlib.util
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results"
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    spec = importlib.util.spec_from_file_location(
+        "render_results", ROOT / "docs" / "render_results.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_page_is_what_its_files_render(renderer):
+    template = (RESULTS / "results.md.in").read_text()
+    assert (ROOT / "docs" / "results.md").read_text() == renderer.render(template), (
+        "docs/results.md differs from its result files: run make docs"
+    )
+
+
+def test_the_page_is_short_and_every_table_names_its_provenance(renderer):
+    page = (ROOT / "docs" / "results.md").read_text().splitlines()
+    assert len(page) <= 400
+    template = (RESULTS / "results.md.in").read_text()
+    assert "{{" in template and "{{" not in "\n".join(page)
+    # a table is followed, after one blank line, by its command, commit and machine
+    starts = [
+        i for i, ln in enumerate(page) if ln.startswith("|") and not page[i - 1].startswith("|")
+    ]
+    assert len(starts) >= 15
+    for i in starts:
+        end = i
+        while end < len(page) and page[end].startswith("|"):
+            end += 1
+        note = page[end + 1]
+        assert note.startswith("<sub>Command: `") and "commit" in note and "machine:" in note, i
+
+
+def test_a_changed_number_in_a_file_changes_the_page(renderer, tmp_path):
+    """The mutant: one cell of one file changed; the rendered page differs at that cell alone."""
+    copy = tmp_path / "results"
+    shutil.copytree(RESULTS, copy)
+    template = (copy / "results.md.in").read_text()
+    before = renderer.render(template, copy)
+    doc = json.loads((copy / "study.json").read_text())
+    row = doc["tables"]["main"]["rows"][0]
+    assert row[0] == "arnp"
+    row[2] = "9.99 ± 0.99"
+    (copy / "study.json").write_text(json.dumps(doc))
+    after = renderer.render(template, copy)
+    changed = [
+        (a, b) for a, b in zip(before.splitlines(), after.splitlines(), strict=True) if a != b
+    ]
+    assert len(changed) == 1 and "9.99 ± 0.99" in changed[0][1]
+
+
+def test_a_gp_bench_number_comes_from_the_bench_output(renderer, tmp_path):
+    copy = tmp_path / "results"
+    shutil.copytree(RESULTS, copy)
+    template = (copy / "results.md.in").read_text()
+    doc = json.loads((copy / "gp_regression_s0.json").read_text())
+    doc["results"]["anp"]["kernels"]["periodic"]["model"]["target_ll"] = -123.456
+    (copy / "gp_regression_s0.json").write_text(json.dumps(doc))
+    assert "-123.456" in renderer.render(template, copy)
+    assert "-123.456" not in (ROOT / "docs" / "results.md").read_text()
+
+
+def test_a_directive_naming_a_missing_table_is_refused(renderer, tmp_path):
+    with pytest.raises(SystemExit, match="no table 'nope'"):
+        renderer.render("{{table study nope}}\n", RESULTS)
+    with pytest.raises(SystemExit, match="no such result file"):
+        renderer.render("{{table missing main}}\n", tmp_path)
