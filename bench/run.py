@@ -204,19 +204,19 @@ def simulator(a) -> dict:
     torch.set_num_threads(1)
     rates = []
     for r in range(3):
-        cfg = SimConfig(n_scenarios=a.sim_scenarios, seed=100 + r)
+        cfg = SimConfig(n_scenarios=a.n_scenarios, seed=100 + r)
         t = time.perf_counter()
         simulate(cfg)
-        rates.append(a.sim_scenarios / (time.perf_counter() - t))
+        rates.append(a.n_scenarios / (time.perf_counter() - t))
     t = time.perf_counter()
-    _, rejected = simulate_worlds(SimConfig(n_scenarios=a.sim_scenarios, seed=100))
+    _, rejected = simulate_worlds(SimConfig(n_scenarios=a.n_scenarios, seed=100))
     worlds_s = time.perf_counter() - t
     torch.set_num_threads(a.threads)
     return {
-        "scenarios": a.sim_scenarios,
+        "scenarios": a.n_scenarios,
         "scenarios_per_s": statistics.median(rates),
         "repetitions": rates,
-        "worlds_only_per_s": a.sim_scenarios / worlds_s,
+        "worlds_only_per_s": a.n_scenarios / worlds_s,
         "rejected_attempts": rejected,
     }
 
@@ -614,7 +614,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fit-steps", type=int, default=40)
     ap.add_argument("--tasks-scenarios", type=int, default=40)
     ap.add_argument("--latency-calls", type=int, default=200)
-    ap.add_argument("--sim-scenarios", type=int, default=256)
+    ap.add_argument("--n-scenarios", "--sim-scenarios", dest="n_scenarios", type=int, default=256)
     ap.add_argument("--data-sizes", default="300,1000,10000")
     ap.add_argument("--scaling-reps", type=int, default=3)
     ap.add_argument("--extract-rows", type=int, default=10_000_000)

@@ -37,10 +37,23 @@ from .evaluate import Forecasts, collect, spread_scaled
 from .metrics import mixture_icdf, pit_values
 from .recalibration import IsotonicCalibrator, fit_coverage_scaling, fit_variance_scaling
 
-__all__ = ["Forecaster", "load_run", "CALIBRATIONS", "fit_isotonic", "isotonic_draws"]
+__all__ = [
+    "Forecaster",
+    "load_run",
+    "CALIBRATIONS",
+    "fit_isotonic",
+    "isotonic_draws",
+    "simulated_scenarios",
+]
 
 #: the ``calibration=`` choices of :meth:`Forecaster.predict` (None: the model as trained)
 CALIBRATIONS = (None, "scaled", "conformal", "isotonic")
+
+
+def simulated_scenarios(run_config: dict) -> int:
+    """How many scenarios a run trained on the built-in simulator simulated (0: it read data),
+    under its name now or the one ``arnp train`` wrote before 2026-12-25."""
+    return int(run_config.get("n_scenarios") or run_config.get("sim_scenarios") or 0)
 
 
 def load_run(run_dir, which: str = "best", device=None) -> Forecaster:
@@ -95,12 +108,12 @@ class Forecaster:
         from arnp_pyro.data import load_or_simulate, split_where_missing
 
         seed = int(self.run_config.get("seed", 0))
-        n_sim = int(self.run_config.get("sim_scenarios") or 0)
+        n_scenarios = simulated_scenarios(self.run_config)
         if data is None:
             data = self.run_config.get("data")
-            if data is None and not n_sim:
+            if data is None and not n_scenarios:
                 raise ValueError(f"{self.run_dir}: config.json records no data; pass data=")
-        sset = load_or_simulate(data, n_sim, seed, progress=progress)
+        sset = load_or_simulate(data, n_scenarios, seed, progress=progress)
         return split_where_missing(sset, seed, needs=("train", "val"))
 
     def tasks(self, data=None, split: str = "test", progress: bool = False):

@@ -29,7 +29,7 @@ import threading
 import time
 import warnings
 from contextlib import contextmanager, nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import pyro
@@ -73,6 +73,11 @@ __all__ = [
 #: the training objectives, each with the guide of the model it pairs with: q(z | s_T) for the
 #: ELBOs of eq. 5, the conditional prior q(z | s_C) for the predictive objective
 OBJECTIVES = {"ml": "prior_guide", "trace": "guide", "meanfield": "guide", "iwae": "guide"}
+OBJECTIVE_HELP = (
+    "the training objective, of Pyro's Trace_ELBO family: ml (the default), the predictive "
+    "objective, a Trace_ELBO subclass with z from the conditional prior; trace, eq. 5, the "
+    "paper's ELBO; meanfield, eq. 5 with an analytic KL; iwae, the importance-weighted bound"
+)
 
 
 #: the learning rate of fine-tuning a trained model on new data (``sim2real``); a fresh training
@@ -80,55 +85,60 @@ OBJECTIVES = {"ml": "prior_guide", "trace": "guide", "meanfield": "guide", "iwae
 FINETUNE_LR = 3e-4
 
 
+def _setting(default, help: str, lo=None, hi=None):
+    """A FitConfig field with its help and range in its metadata, declared once: the check
+    below and the command line's options (``arnp train``) both read them. Integers lie in
+    [lo, hi]; floats in (lo, hi]; ``None`` stays allowed where it is the default."""
+    return field(default=default, metadata={"help": help, "range": (lo, hi)})
+
+
 @dataclass
 class FitConfig:
-    steps: int = 3000
-    batch_size: int = 16
-    lr: float = 1e-3  # the learning rate of a fresh training, everywhere
-    lr_decay: float = 1.0  # ClippedAdam's per-step learning-rate decay (lrd)
-    clip_norm: float = 10.0
+    steps: int = _setting(3000, "SVI steps", 0)
+    batch_size: int = _setting(16, "tasks per step", 1)
+    lr: float = _setting(1e-3, "learning rate of a fresh training", 0.0, 10.0)
+    lr_decay: float = _setting(1.0, "ClippedAdam's per-step learning-rate decay (lrd)", 0.0, 1.0)
+    clip_norm: float = _setting(10.0, "gradient clipping norm", 0.0, 1e9)
     # the training objective, a member of Pyro's Trace_ELBO family: "ml" (the default: the
     # predictive objective, TracePredictive, z from the conditional prior), "trace" (eq. 5, the
     # paper's: Trace_ELBO with a Monte Carlo KL), "meanfield" (analytic KL), "iwae" (the
     # importance-weighted bound over num_particles >= 2 samples of z, TraceIWAE). "ml" is the
     # default because it was measured to calibrate ARNP where eq. 5 does not (docs/results.md,
     # "The objective"). OBJECTIVES lists them.
-    objective: str = "ml"
-    # samples of z per step (a model without a latent path always takes one)
-    num_particles: int = 8
-    kl_anneal_steps: int = 0  # KL weight rises linearly from 0 to 1 over these steps
-    val_every: int = 250
-    val_tasks: int = 256
-    val_samples: int = 16
-    patience: int | None = None  # validations without improvement before stopping
-    checkpoint_every: int = 250
-    log_every: int = 25
-    seed: int = 0
-    num_threads: int | None = None  # torch threads while fitting (None: the caller's)
+    objective: str = field(default="ml", metadata={"help": OBJECTIVE_HELP, "choices": OBJECTIVES})
+    num_particles: int = _setting(8, "samples of z per step (one without a latent path)", 1)
+    kl_anneal_steps: int = _setting(0, "steps over which the KL weight rises from 0 to 1", 0)
+    val_every: int = _setting(250, "steps between validations", 1)
+    val_tasks: int = _setting(256, "validation tasks", 1)
+    val_samples: int = _setting(16, "predictive samples of a validation task", 1)
+    patience: int | None = _setting(None, "validations without improvement before stopping", 1)
+    checkpoint_every: int = _setting(250, "steps between checkpoints", 1)
+    log_every: int = _setting(25, "steps between log records", 1)
+    seed: int = field(default=0, metadata={"help": "training seed"})
+    num_threads: int | None = _setting(None, "torch threads while fitting (None: the caller's)", 1)
 
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
             raise ValueError(
                 f"FitConfig.objective must be one of {sorted(OBJECTIVES)}, got {self.objective!r}"
             )
-        positive = ("batch_size", "val_every", "val_tasks", "val_samples", "checkpoint_every",
-                    "log_every", "num_particles")  # fmt: skip
-        for name in positive:
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"FitConfig.{name} must be an integer >= 1, got {v!r}")
-        for name in ("steps", "kl_anneal_steps"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ValueError(f"FitConfig.{name} must be an integer >= 0, got {v!r}")
-        for name, lo, hi in (("lr", 0.0, 10.0), ("lr_decay", 0.0, 1.0), ("clip_norm", 0.0, 1e9)):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not (lo < v <= hi):
-                raise ValueError(f"FitConfig.{name} must be in ({lo:g}, {hi:g}], got {v!r}")
-        if self.patience is not None and self.patience < 1:
-            raise ValueError(f"FitConfig.patience must be None or >= 1, got {self.patience!r}")
-        if self.num_threads is not None and self.num_threads < 1:
-            raise ValueError(f"FitConfig.num_threads must be None or >= 1, got {self.num_threads}")
+        for f in fields(self):
+            if "range" in f.metadata:
+                check_range(f"FitConfig.{f.name}", getattr(self, f.name), f.type, f.metadata)
+
+
+def check_range(name: str, v, annotation: str, metadata: dict) -> None:
+    """Refuse ``v`` outside ``metadata["range"]`` (integers [lo, hi], floats (lo, hi]), naming
+    the setting; ``None`` passes where the annotation allows it."""
+    lo, hi = metadata["range"]
+    if v is None and "None" in str(annotation):
+        return
+    if str(annotation).startswith("int"):
+        if not isinstance(v, int) or isinstance(v, bool) or v < lo or (hi is not None and v > hi):
+            rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+            raise ValueError(f"{name} must be an integer {rng}, got {v!r}")
+    elif not isinstance(v, (int, float)) or isinstance(v, bool) or not (lo < v <= hi):
+        raise ValueError(f"{name} must be in ({lo:g}, {hi:g}], got {v!r}")
 
 
 def _with_old_names(init):

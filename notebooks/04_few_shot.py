@@ -115,7 +115,7 @@ if REAL is None:
     print("(no real data: set ARNP_DATA to the folder holding ngsim_i80_lane_change_kinematics)")
 else:
     real = read_kinematics_folder(REAL).with_split(seed=0)
-    s2r = sim_to_real(real, "sim2real_out", "arnp", n_sim=N_SCENARIOS, steps=STEPS,
+    s2r = sim_to_real(real, "sim2real_out", "arnp", n_scenarios=N_SCENARIOS, steps=STEPS,
                       finetune_steps=FT_STEPS, sizes=(0, 5, 20) if SMALL else (0, 5, 10, 25, 50),
                       num_samples=16, eval_t0_step_s=1.0, model_config=NET)  # fmt: skip
     real_curves = {

@@ -13,7 +13,7 @@ error, the 90 % interval's width and the CRPS at 3 s, so a change of the predict
 shows.
 
     python studies/sim2real_zero_shot.py --out runs/s2r-3000 \
-        --n-sim 3000 --steps 3000 \
+        --n-scenarios 3000 --steps 3000 \
         --data ../shared/data/ngsim_i80_lane_change_kinematics \
         [--model arnp --config '{"latent": false}'] [--fit-config '{"objective": "meanfield"}']
         [--model-seed 1]  [--ensemble-seeds 0,1,2  (after the seeds' runs: their mixture)]
@@ -102,7 +102,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="the real I-80 kinematics folder")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--n-sim", type=int, default=600)
+    ap.add_argument("--n-scenarios", "--n-sim", dest="n_scenarios", type=int, default=600,
+                    help="simulated scenarios (--n-sim: the old name)")  # fmt: skip
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--model", default="arnp")
     ap.add_argument("--config", default="{}", help="model config as JSON")
@@ -150,8 +151,8 @@ def main(argv=None) -> int:
     real = load_any(a.data, split_seed=None).with_split(seed=a.seed)
     sim_config = json.loads(a.sim_config)
     sim_tag = "" if not sim_config else "-" + _digest(sim_config)
-    cache = out / f"sim-i80-egoonly-n{a.n_sim}-s{a.seed}{sim_tag}"
-    sim = simulated_set(cache, a.n_sim, a.seed, "i80", True, True, **sim_config)
+    cache = out / f"sim-i80-egoonly-n{a.n_scenarios}-s{a.seed}{sim_tag}"
+    sim = simulated_set(cache, a.n_scenarios, a.seed, "i80", True, True, **sim_config)
 
     def first_set(split):
         ids = list(sim.split(split).scenarios["scenario_id"])[: a.eval_scenarios]
@@ -205,7 +206,7 @@ def main(argv=None) -> int:
     j3 = horizon_index(fv.lead, 3.0)
     res = {"model": a.model, "config": config, "fit_config": fit_over,
            "model_seed": seeds if a.ensemble_seeds else ms,
-           "n_sim": a.n_sim, "steps": a.steps, "sim_config": sim_config,
+           "n_scenarios": a.n_scenarios, "steps": a.steps, "sim_config": sim_config,
            "real_split": a.real_split,
            "crossing_scaling_3s": [float(v) for v in cross_factors[j3]]}  # fmt: skip
     for key, sset in (

@@ -117,7 +117,7 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     bare = tmp_path / "bare"
     shutil.copytree(tmp_path / "arnp", bare)
     c = json.loads((bare / "config.json").read_text())
-    c.pop("data", None), c.pop("sim_scenarios", None)
+    c.pop("data", None), c.pop("n_scenarios", None)
     (bare / "config.json").write_text(json.dumps(c))
     capsys.readouterr()
     assert main(["predict", "--run", str(bare), "--out", str(tmp_path / "p2.parquet")]) == 2
@@ -352,3 +352,61 @@ def test_simulate_stats_prints_the_deviation_from_constant_velocity(real_folder,
     assert "(128 changes): lateral speed reverses 0.070" in line  # 9 of the real I-80 changes
     seen = [ln for ln in out.splitlines() if ln.startswith("this set as the real files' reader")]
     assert len(seen) == 2 and "the 3 s after the crossing" in seen[1]
+
+
+def test_one_name_for_the_simulated_scenario_count_and_the_old_spellings():
+    """``n_scenarios`` everywhere (``--n-scenarios``; reproduce's ``--sim2real-n-scenarios``),
+    the earlier spellings still parsed to it; a run folder written with ``sim_scenarios`` still
+    names its data."""
+    from arnp_pyro.cli import build_parser
+    from arnp_pyro.inference.forecast import simulated_scenarios
+
+    p = build_parser()
+    train = ["train", "--model", "cv", "--out", "x"]
+    assert p.parse_args([*train, "--n-scenarios", "12"]).n_scenarios == 12
+    assert p.parse_args([*train, "--sim-scenarios", "13"]).n_scenarios == 13
+    assert p.parse_args(train).n_scenarios == 300  # the hidden spelling leaves the default
+    assert "--sim-scenarios" not in p._subparsers._group_actions[0].choices["train"].format_help()
+    xs = ["cross-site", "--out", "x", "--sites", "sim:i80,sim:us101"]
+    assert p.parse_args([*xs, "--n-scenarios", "24"]).n_scenarios == 24
+    assert p.parse_args([*xs, "--n-sim", "25"]).n_scenarios == 25
+    rep = ["reproduce", "--out", "x"]
+    assert p.parse_args([*rep, "--sim2real-n-sim", "40"]).sim2real_n_scenarios == 40
+    assert p.parse_args([*rep, "--sim2real-n-scenarios", "41"]).sim2real_n_scenarios == 41
+    for name in ("study", "reproduce", "cross-site"):
+        text = p._subparsers._group_actions[0].choices[name].format_help()
+        assert "--n-scenarios" in text and "--n-sim" not in text  # the old name: read, not shown
+    assert simulated_scenarios({"n_scenarios": 30}) == 30
+    assert simulated_scenarios({"sim_scenarios": 31}) == 31  # written before the rename
+    assert simulated_scenarios({"data": "x"}) == 0
+
+
+def test_train_takes_its_options_and_ranges_from_the_settings(capsys):
+    """``arnp train``'s training options are TrainSettings' fields, whose default, help and
+    range are FitConfig's own (declared once); the command line refuses what FitConfig would."""
+    import dataclasses
+
+    from arnp_pyro.experiments.train import TrainSettings
+    from arnp_pyro.inference.svi import FitConfig
+
+    fit = {f.name: f for f in dataclasses.fields(FitConfig)}
+    train = {f.name: f for f in dataclasses.fields(TrainSettings)}
+    pairs = {"batch_size": "batch_size", "lr": "lr", "particles": "num_particles",
+             "kl_anneal_steps": "kl_anneal_steps", "objective": "objective"}  # fmt: skip
+    for ours, theirs in pairs.items():
+        assert train[ours].default == fit[theirs].default
+        assert train[ours].metadata["help"] == fit[theirs].metadata["help"]
+    a = build_parser().parse_args(["train", "--model", "cv", "--out", "x"])
+    s = TrainSettings(**{n: getattr(a, n) for n in a.fields})
+    cfg = s.fit_config()
+    assert (cfg.batch_size, cfg.lr, cfg.num_particles, cfg.objective) == (16, 1e-3, 8, "ml")
+    for flag, bad in (("--particles", "0"), ("--kl-anneal-steps", "-1"), ("--batch-size", "0")):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["train", "--model", "cv", "--out", "x", flag, bad])
+        assert "out of range" in capsys.readouterr().err
+        with pytest.raises(ValueError, match="must be an integer"):  # FitConfig's own check
+            FitConfig(**{fit_name(flag): int(bad)})
+
+
+def fit_name(flag: str) -> str:
+    return {"--particles": "num_particles"}.get(flag, flag[2:].replace("-", "_"))

@@ -20,7 +20,7 @@ SMALL = '{"rnn_hidden": 16, "hidden": [32], "decoder_hidden": [32]}'
 
 def _train_args(out, steps=300, *extra):
     return [sys.executable, "-m", "arnp_pyro", "train", "--model", "arnp", "--out", str(out),
-            "--steps", str(steps), "--sim-scenarios", "12", "--threads", "1", "--quiet",
+            "--steps", str(steps), "--n-scenarios", "12", "--threads", "1", "--quiet",
             "--model-config", SMALL, *extra]  # fmt: skip
 
 

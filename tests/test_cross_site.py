@@ -11,7 +11,7 @@ from arnp_pyro.cli import main
 from arnp_pyro.data import SchemaError, simulate
 from arnp_pyro.experiments.cross_site import CrossSiteConfig, cross_site, parse_site
 
-TINY = dict(models=("blr", "cv"), steps=4, n_sim=24, num_samples=4, eval_t0_step_s=2.0)
+TINY = dict(models=("blr", "cv"), steps=4, n_scenarios=24, num_samples=4, eval_t0_step_s=2.0)
 
 
 @pytest.fixture(scope="module")

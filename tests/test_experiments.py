@@ -19,7 +19,7 @@ def test_sim2real_zero_shot_script(tmp_path):
     tr, m = real.tracks, real.tracks["scenario_id"] == test_ids[0]
     tr.loc[m, "x"] = tr.loc[m, "x"].iloc[0] + 0.1 * (tr.loc[m, "x"] - tr.loc[m, "x"].iloc[0])
     real.save(tmp_path / "real")
-    args = ["--data", str(tmp_path / "real"), "--out", str(tmp_path / "out"), "--n-sim", "14",
+    args = ["--data", str(tmp_path / "real"), "--out", str(tmp_path / "out"), "--n-scenarios", "14",
             "--steps", "20", "--eval-scenarios", "3", "--threads", "1"]  # fmt: skip
     assert mod.main(args) == 0
     (res,) = [json.loads(p.read_text()) for p in (tmp_path / "out").glob("result-*.json")]

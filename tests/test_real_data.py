@@ -26,7 +26,7 @@ def test_reproduce_on_real_kinematics_with_sim_to_real(real_folder, tmp_path):
         few_shot_models=("cv",),
         num_samples=4,
         sim2real=True,
-        sim2real_n_sim=16,
+        sim2real_n_scenarios=16,
         sim2real_finetune_steps=5,
     )
     m = reproduce(cfg, tmp_path / "out", progress=False)

@@ -4,16 +4,16 @@ from arnp_pyro.data import simulate
 from arnp_pyro.experiments.sim2real import sim_to_real
 
 
-def test_another_n_sim_trains_its_own_model(tmp_path):
+def test_another_n_scenarios_trains_its_own_model(tmp_path):
     real = simulate(n_scenarios=12, seed=5).ego_only()
     kw = dict(steps=6, sizes=(0,), num_samples=4, eval_t0_step_s=0.5)
-    a = sim_to_real(real, tmp_path, n_sim=40, **kw)  # enough crossings for a conformal factor
-    b = sim_to_real(real, tmp_path, n_sim=14, **kw)
+    a = sim_to_real(real, tmp_path, n_scenarios=40, **kw)  # enough crossings for a conformal factor
+    b = sim_to_real(real, tmp_path, n_scenarios=14, **kw)
     runs = sorted(p.name for p in (tmp_path / "runs" / "sim2real").iterdir())
     assert runs == ["arnp-sim-i80-egoonly-n14-h3-H4", "arnp-sim-i80-egoonly-n40-h3-H4"]
     assert a["n_sim_scenarios"] == 40 and b["n_sim_scenarios"] == 14
     assert a["sim"]["nll_per_point"] != b["sim"]["nll_per_point"]
-    again = sim_to_real(real, tmp_path, n_sim=40, **kw)  # reused: the same numbers
+    again = sim_to_real(real, tmp_path, n_scenarios=40, **kw)  # reused: the same numbers
     assert again["sim"] == a["sim"]
     # the spread fitted on the simulated validation crossings moves the intervals, not the
     # means: the same errors, another likelihood, and a row of the zero-shot curve
@@ -30,7 +30,7 @@ def test_model_and_simulator_settings_name_their_runs(tmp_path):
     from arnp_pyro.inference.checkpoint import load_run
 
     real = simulate(n_scenarios=12, seed=5).ego_only()
-    kw = dict(n_sim=12, steps=6, sizes=(0,), num_samples=4, eval_t0_step_s=2.0)
+    kw = dict(n_scenarios=12, steps=6, sizes=(0,), num_samples=4, eval_t0_step_s=2.0)
     plain = sim_to_real(real, tmp_path, **kw)
     s = sim_to_real(
         real, tmp_path, model_config={"latent": False}, sim_config={"p_abort": 0.0}, **kw
@@ -72,7 +72,7 @@ def test_training_settings_name_their_runs_and_reach_the_fit(tmp_path):
     from arnp_pyro.inference.checkpoint import load_run
 
     real = simulate(n_scenarios=12, seed=5).ego_only()
-    kw = dict(n_sim=12, steps=6, sizes=(0, 4), num_samples=4, eval_t0_step_s=2.0)
+    kw = dict(n_scenarios=12, steps=6, sizes=(0, 4), num_samples=4, eval_t0_step_s=2.0)
     plain = sim_to_real(real, tmp_path, finetune_steps=4, **kw)
     dec = sim_to_real(real, tmp_path, finetune_steps=4, fit_config={"lr_decay": 0.5}, **kw)
     runs = sorted(p.name for p in (tmp_path / "runs" / "sim2real").iterdir())

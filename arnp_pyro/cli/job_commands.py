@@ -10,36 +10,12 @@ import sys
 from pathlib import Path
 
 from .options import (
-    NONNEG_INT,
-    POS_FLOAT,
-    POS_INT,
     HelpFormatter,
     add_settings,
     check_out,
-    device_name,
-    in_range,
-    json_object,
     model_names,
     settings_from,
 )
-
-#: the TaskConfig fields ``arnp train`` takes, with their help
-TASK_HELP = {
-    "protocol": "the task's protocol",
-    "history_s": "seconds of history (context)",
-    "horizon_s": "seconds of horizon (targets)",
-    "window": "frames in each input window (L)",
-    "stride": "downsampling: 1 = 10 Hz, 2 = 5 Hz",
-    "moving_frame": "inputs in a frame moving at the ego's speed at t0",
-}
-
-
-def _load_data(path, seed: int, n_sim: int):
-    """A data set with a train/val split (assigned by scenario if it has none)."""
-    from arnp_pyro.data import load_or_simulate, split_where_missing
-
-    sset = load_or_simulate(path, n_sim, seed, progress=True)
-    return split_where_missing(sset, seed, needs=("train", "val"))
 
 
 def check_run_out(out, resume: bool, force: bool) -> None:
@@ -68,52 +44,14 @@ def check_run_out(out, resume: bool, force: bool) -> None:
 
 
 def cmd_train(a) -> int:
-    import torch
-
-    from arnp_pyro.data import TaskConfig, TaskSet
-    from arnp_pyro.experiments.common import worker_threads
-    from arnp_pyro.inference import fit
-    from arnp_pyro.inference.svi import TrainingInterrupted, fit_config_for
-    from arnp_pyro.models import build
+    from arnp_pyro.data import TaskConfig
+    from arnp_pyro.experiments.train import TrainSettings, train_run
+    from arnp_pyro.inference.svi import TrainingInterrupted
 
     check_run_out(a.out, a.resume, a.force)
-    torch.set_num_threads(a.threads or worker_threads(1))  # as every job: 2, or the cores
-    sset = _load_data(a.data, a.seed, a.sim_scenarios)
-    tc = settings_from(a, TaskConfig, a.task_fields)
-    train, val = TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
-    overrides = a.model_config or {}
-    model = build(a.model, overrides, seed=a.seed).to(a.device)  # fit follows the model
-    cfg = fit_config_for(  # about six validations and checkpoints, whatever --steps
-        a.steps,
-        a.seed,
-        batch_size=a.batch_size,
-        lr=a.lr,
-        objective=a.objective,
-        num_particles=a.particles,
-        kl_anneal_steps=a.kl_anneal_steps,
-        patience=a.patience,
-    )
-    info = {
-        "data": a.data or f"simulate(n_scenarios={a.sim_scenarios}, seed={a.seed})",
-        "sim_scenarios": None if a.data else a.sim_scenarios,
-        "seed": a.seed,
-        "n_train": len(train),
-        "n_val": len(val),
-    }
-    if a.distributed:
-        from arnp_pyro.inference.distributed import fit_distributed, process_group
-
-        with process_group() as (rank, world):
-            losses = fit_distributed(model, train, cfg, run_dir=a.out)
-        if rank == 0:
-            print(json.dumps({"run": a.out, "processes": world, "final_loss": losses[-1]}))
-        return 0
-    if a.force:  # nothing of the run trained again may be mistaken for the new one's
-        for name in ("checkpoint.pt", "best.pt", "log.jsonl"):
-            Path(a.out, name).unlink(missing_ok=True)
+    s, tc = settings_from(a, TrainSettings, a.fields), settings_from(a, TaskConfig, a.task_fields)
     try:
-        r = fit(model, train, val, cfg, run_dir=a.out, resume=a.resume, progress=not a.quiet,
-                run_info=info)  # fmt: skip
+        res = train_run(s, tc, a.out, a.resume, a.force, a.distributed, progress=not a.quiet)
     except TrainingInterrupted as e:
         print(
             f"interrupted ({e}): saved {a.out}/checkpoint.pt and its log; continue with the "
@@ -121,18 +59,8 @@ def cmd_train(a) -> int:
             file=sys.stderr,
         )
         return 128 + e.signum
-    print(
-        json.dumps(
-            {
-                "run": a.out,
-                "step": r.step,
-                "best_val_nll": r.best_val_nll,
-                "steps_per_second": round(r.steps_per_second, 2),
-                "stopped_early": r.stopped_early,
-            },
-            indent=2,
-        )
-    )
+    if res.pop("rank", 0) == 0:
+        print(json.dumps(res, indent=None if a.distributed else 2))
     return 0
 
 
@@ -201,11 +129,11 @@ def cmd_predict(a) -> int:
 
     from arnp_pyro.data.files import atomic_write_bytes
     from arnp_pyro.inference import Prediction, log_likelihood, predict
-    from arnp_pyro.inference.forecast import load_run
+    from arnp_pyro.inference.forecast import load_run, simulated_scenarios
 
     run = load_run(a.run, device=a.device)
     cfg = run.run_config  # without --data: the run's own data (simulated again from its seed)
-    if not (a.data or cfg.get("data") or cfg.get("sim_scenarios")):
+    if not (a.data or cfg.get("data") or simulated_scenarios(cfg)):
         raise ValueError(f"--data: {a.run}/config.json records no data set; name one")
     model, tasks = run.model, run.tasks(a.data, a.split, progress=True)
     rows = []
@@ -247,67 +175,17 @@ def cmd_predict(a) -> int:
 def _add_train(sub) -> None:
     from arnp_pyro.data import TaskConfig
     from arnp_pyro.data.tasks import PROTOCOLS
-    from arnp_pyro.experiments.common import THREADS_HELP
-    from arnp_pyro.inference import FitConfig
-    from arnp_pyro.inference.svi import OBJECTIVES
+    from arnp_pyro.experiments.train import TRAIN_TASK_FIELDS, TrainSettings
 
-    fit = FitConfig()
     t = sub.add_parser(
         "train", help="train a registered model into a run directory", formatter_class=HelpFormatter
     )
-    t.add_argument("--model", required=True, choices=model_names(), help="registry name")
-    t.add_argument("--data", help="any readable data set; default: simulate --sim-scenarios")
     t.add_argument("--out", required=True, help="run directory")
-    t.add_argument("--seed", type=int, default=0, help="data, split and training seed")
-    t.add_argument(
-        "--steps", type=in_range(int, 1, 10_000_000), default=fit.steps, help="SVI steps"
-    )
-    t.add_argument("--batch-size", type=POS_INT, default=fit.batch_size, help="tasks per step")
-    t.add_argument("--lr", type=POS_FLOAT, default=fit.lr, help="learning rate")
-    t.add_argument(
-        "--objective",
-        "--elbo",
-        dest="objective",
-        choices=sorted(OBJECTIVES),
-        default=fit.objective,
-        help="the training objective, of Pyro's Trace_ELBO family: ml (the default), the "
-        "predictive objective, a Trace_ELBO subclass with z from the conditional prior; trace, "
-        "eq. 5, the paper's ELBO; meanfield, eq. 5 with an analytic KL; iwae, the "
-        "importance-weighted bound (--elbo: the old name)",
-    )
-    t.add_argument(
-        "--particles", type=POS_INT, default=fit.num_particles, help="samples of z per step"
-    )
-    t.add_argument(
-        "--kl-anneal-steps",
-        type=NONNEG_INT,
-        default=fit.kl_anneal_steps,
-        help="steps over which the KL weight rises to 1",
-    )
-    t.add_argument(
-        "--patience",
-        type=POS_INT,
-        default=None,
-        help="validations without improvement before stopping",
-    )
-    t.add_argument(
-        "--model-config",
-        type=json_object,
-        default=None,
-        help="JSON object of model config overrides",
-    )
-    t.add_argument(
-        "--sim-scenarios",
-        type=in_range(int, 3, 10_000_000),
-        default=300,
-        help="simulated scenarios when --data is not given",
-    )
-    t.add_argument("--threads", type=POS_INT, default=None, help=THREADS_HELP)
+    fields = add_settings(t, TrainSettings, choices={"model": model_names()})
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     t.add_argument(
         "--force", action="store_true", help="train again into OUT where a completed run is"
     )
-    t.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N or mps")
     t.add_argument(
         "--distributed",
         action="store_true",
@@ -315,10 +193,9 @@ def _add_train(sub) -> None:
         "rank 0 writes OUT; no validation or resumption)",
     )
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    task = add_settings(
-        t, TaskConfig, only=tuple(TASK_HELP), helps=TASK_HELP, choices={"protocol": PROTOCOLS}
-    )
-    t.set_defaults(func=cmd_train, task_fields=task)
+    task = add_settings(t, TaskConfig, only=tuple(TRAIN_TASK_FIELDS), helps=TRAIN_TASK_FIELDS,
+                        choices={"protocol": PROTOCOLS})  # fmt: skip
+    t.set_defaults(func=cmd_train, fields=fields, task_fields=task)
 
 
 def _add_jobs(sub) -> None:
@@ -372,36 +249,23 @@ def _add_jobs(sub) -> None:
         p.set_defaults(func=func, fields=fields)
 
 
-def _add_sampling(p, samples: int) -> None:
-    """The options of prediction: samples, seed and device."""
-    p.add_argument("--num-samples", "--samples", type=in_range(int, 1, 100_000), default=samples,
-                   help="predictive samples per forecast")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="sampling seed")
-    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N or mps")
-
-
 def _add_evaluate_predict(sub) -> None:
-    from arnp_pyro.experiments.common import JobSettings
+    from arnp_pyro.experiments.common import SamplingSettings
 
-    samples = JobSettings.num_samples
     ev = sub.add_parser(
         "evaluate", help="evaluate trained runs on any data set", formatter_class=HelpFormatter
     )
     ev.add_argument("--runs", nargs="+", required=True, help="run directories")
     ev.add_argument("--data", required=True, help="any readable data set")
     ev.add_argument("--out", required=True, help="output folder")
-    ev.add_argument("--split", default="test", help="split to evaluate ('all' for every one)")
     ev.add_argument("--print", action="store_true", help="print the report on stdout too")
-    _add_sampling(ev, samples)
-    ev.set_defaults(func=cmd_evaluate)
+    ev.set_defaults(func=cmd_evaluate, fields=add_settings(ev, SamplingSettings))
 
     pr = sub.add_parser("predict", help="predict with a trained run", formatter_class=HelpFormatter)
     pr.add_argument("--run", required=True, help="run directory")
     pr.add_argument("--data", help="data set (default: the run's own data, test split)")
-    pr.add_argument("--split", default="test", help="split to predict ('all' for every scenario)")
     pr.add_argument("--out", required=True, help="Parquet file of predictions")
-    _add_sampling(pr, samples)
-    pr.set_defaults(func=cmd_predict)
+    pr.set_defaults(func=cmd_predict, fields=add_settings(pr, SamplingSettings))
 
 
 def add_job_parsers(sub) -> None:

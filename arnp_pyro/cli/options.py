@@ -28,6 +28,7 @@ __all__ = [
     "check_out",
     "device_name",
     "in_range",
+    "ranged",
     "json_object",
     "model_names",
     "real_folder",
@@ -198,8 +199,7 @@ FIELD_TYPES = {
     "sim2real_steps": in_range(int, 1, MAX_STEPS),
     "sim2real_finetune_steps": in_range(int, 1, MAX_STEPS),
     "n_scenarios": in_range(int, 3, MAX_SCENARIOS),
-    "n_sim": in_range(int, 10, MAX_SCENARIOS),
-    "sim2real_n_sim": in_range(int, 3, MAX_SCENARIOS),
+    "sim2real_n_scenarios": in_range(int, 3, MAX_SCENARIOS),
     "num_samples": in_range(int, 1, MAX_SAMPLES),
     "batch_size": in_range(int, 1, 100_000),
     "trials": in_range(int, 1, 100_000),
@@ -231,11 +231,36 @@ FIELD_TYPES = {
     "protocols": _protocol_list,
 }
 
-#: further spellings of an option (kept from earlier releases)
-ALIASES = {"num_samples": ("--samples",)}
+#: earlier spellings of an option, still read and not shown in --help
+ALIASES = {
+    "num_samples": ("--samples",),
+    "objective": ("--elbo",),  # its name before 2026-12-25
+    "n_scenarios": ("--n-sim", "--sim-scenarios"),  # cross-site's and train's before 2026-12-25
+    "sim2real_n_scenarios": ("--sim2real-n-sim",),
+}
+
+
+def ranged(kind, lo, hi):
+    """An argparse type from a field's ``metadata["range"]``: integers in [lo, hi], floats in
+    (lo, hi] (the rule the settings' own checks apply)."""
+    if kind is int:
+        return in_range(int, lo, hi)
+
+    def parse(text: str):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a float") from None
+        if not (lo < v <= hi):
+            raise argparse.ArgumentTypeError(f"{v} is out of range: must be in ({lo:g}, {hi:g}]")
+        return v
+
+    return parse
 
 
 def _type_of(f: dataclasses.Field):
+    if "range" in f.metadata:  # declared with the field, as its own check reads it
+        return ranged(int if str(f.type).startswith("int") else float, *f.metadata["range"])
     if f.name in FIELD_TYPES:
         return FIELD_TYPES[f.name]
     t = str(f.type)
@@ -282,15 +307,19 @@ def add_settings(parser, cls, *, skip=(), only=None, helps=None, choices=None) -
         else:
             kind = _type_of(f)
             shown = ",".join(map(str, d)) if isinstance(d, tuple) else d
+            among = choices.get(f.name) or f.metadata.get("choices")
             parser.add_argument(
                 flag,
-                *ALIASES.get(f.name, ()),
                 dest=f.name,
                 type=kind,
-                default=shown,
-                choices=choices.get(f.name),
+                default=None if f.metadata.get("required") else shown,
+                required=bool(f.metadata.get("required")),
+                choices=list(among) if among is not None else None,
                 help=text,
             )
+            for old in ALIASES.get(f.name, ()):  # read, not shown: one name in --help
+                parser.add_argument(old, dest=f.name, type=kind, choices=among,
+                                    default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # fmt: skip
         names.append(f.name)
     return tuple(names)
 

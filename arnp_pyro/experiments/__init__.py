@@ -1,6 +1,7 @@
 """The jobs: compositions of named steps over the library (:mod:`arnp_pyro.inference`).
 
 =====================  ==================================================================
+``train``              one registered model trained into a run folder (``arnp train``)
 ``reproduce``          the main job: every model trained and compared (``arnp reproduce``)
 ``study``              equal Optuna tuning, seeds with intervals, ARNP ablations
 ``cross_site``         train on one site, test on another (``arnp cross-site``)

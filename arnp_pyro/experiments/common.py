@@ -39,6 +39,7 @@ from arnp_pyro.inference.checkpoint import (
 from arnp_pyro.inference.svi import FitConfig, fit, fit_config_for
 
 __all__ = [
+    "SamplingSettings",
     "THREADS_HELP",
     "JobSettings",
     "PROTOCOLS",
@@ -111,6 +112,19 @@ class JobSettings:
     @classmethod
     def shared_fields(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(JobSettings))
+
+
+@dataclass
+class SamplingSettings:
+    """The settings of ``arnp evaluate`` and ``arnp predict`` beside their paths: which split,
+    how many predictive samples, the sampling seed and the device."""
+
+    split: str = field(default="test", metadata={"help": "split to score ('all' for every one)"})
+    num_samples: int = field(
+        default=JobSettings.num_samples, metadata={"help": "predictive samples per forecast"}
+    )
+    seed: int = field(default=0, metadata={"help": "sampling seed"})
+    device: str = field(default="cpu", metadata={"help": "cpu, cuda, cuda:N or mps"})
 
 
 def load_data(

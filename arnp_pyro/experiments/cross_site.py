@@ -71,7 +71,7 @@ class CrossSiteConfig(JobSettings):
     models: tuple = field(default=LEARNED_AND_FLOORS, metadata={"help": "registry names"})
     steps: int = field(default=1200, metadata={"help": "SVI steps of each model"})
     lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
-    n_sim: int = field(default=300, metadata={"help": "scenarios of each simulated site"})
+    n_scenarios: int = field(default=300, metadata={"help": "scenarios of each simulated site"})
     protocol: str | None = field(
         default=None,
         metadata={
@@ -123,12 +123,12 @@ def check_site(spec: str) -> None:
         raise SchemaError(f"site {spec!r}: no such file or folder")
 
 
-def load_site(spec: str, cache: Path, n_sim: int, seed: int) -> ScenarioSet:
+def load_site(spec: str, cache: Path, n_scenarios: int, seed: int) -> ScenarioSet:
     """The scenarios of one site, split into train/val/test (simulated sets cached)."""
     check_site(spec)
     if spec.startswith("sim:"):
-        return load_data(None, n_sim, seed, cache, regime=spec[4:])
-    return load_data(spec, n_sim, seed)
+        return load_data(None, n_scenarios, seed, cache, regime=spec[4:])
+    return load_data(spec, n_scenarios, seed)
 
 
 def _speeds(sset: ScenarioSet) -> dict:
@@ -148,7 +148,8 @@ def _protocol(cfg: CrossSiteConfig, sets: dict) -> str:
 def _load_sites(cfg: CrossSiteConfig, out: Path) -> dict:
     """Each site's scenario set (simulated ones cached in ``out/data``)."""
     return {
-        n: load_site(s, out / "data", cfg.n_sim, cfg.seed) for n, s in map(parse_site, cfg.sites)
+        n: load_site(s, out / "data", cfg.n_scenarios, cfg.seed)
+        for n, s in map(parse_site, cfg.sites)
     }
 
 
@@ -164,7 +165,7 @@ def site_job(fr: str, a: str, m: str, cfg: CrossSiteConfig, out: Path, protocol:
         data = sets if sets is not None else _load_sites(cfg, out)
         return {n: task_sets(s, task, protocol, task_over=over) for n, s in data.items()}
 
-    key = ("cross-site", str(out), cfg.sites, cfg.n_sim, cfg.seed, protocol, history, fr,
+    key = ("cross-site", str(out), cfg.sites, cfg.n_scenarios, cfg.seed, protocol, history, fr,
            cfg.horizon_s, cfg.eval_t0_step_s)  # fmt: skip
     tasks = per_process(key, make)
     tr, va, _ = tasks[a]

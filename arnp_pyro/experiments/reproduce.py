@@ -98,7 +98,7 @@ PROFILES = {
         eval_t0_step_s=1.0,
         data_efficiency=(25, 100),
         data_efficiency_steps=150,
-        sim2real_n_sim=150,
+        sim2real_n_scenarios=150,
         sim2real_finetune_steps=100,
     ),
     "full": dict(
@@ -108,7 +108,7 @@ PROFILES = {
         eval_t0_step_s=0.5,
         data_efficiency=(25, 50, 100, 200, 400, 700),
         data_efficiency_steps=1500,
-        sim2real_n_sim=600,
+        sim2real_n_scenarios=600,
         sim2real_finetune_steps=500,
     ),
 }
@@ -165,8 +165,9 @@ class ReproduceConfig(JobSettings):
         metadata={"help": "with --data: also train on simulated data and adapt to the real set"},
     )
     sim2real_model: str = "arnp"
-    sim2real_n_sim: int | None = field(
-        default=None, metadata=_sized("simulated scenarios behind --sim2real", "sim2real_n_sim")
+    sim2real_n_scenarios: int | None = field(
+        default=None,
+        metadata=_sized("simulated scenarios behind --sim2real", "sim2real_n_scenarios"),
     )
     sim2real_finetune_steps: int | None = field(
         default=None, metadata=_sized("SVI steps of its fine-tuning", "sim2real_finetune_steps")
@@ -554,7 +555,7 @@ def sim2real_experiment(cfg, sset, out: Path, figdir: Path, progress: bool):
         sset,
         out,
         cfg.sim2real_model,
-        cfg.sim2real_n_sim,
+        cfg.sim2real_n_scenarios,
         cfg.sim2real_steps or cfg.steps,
         cfg.sim2real_finetune_steps,
         sizes,

@@ -38,14 +38,14 @@ __all__ = ["sim_to_real", "sim_fit_config", "simulated_set", "settings_digest"]
 
 
 def simulated_set(
-    cache: Path, n_sim: int, seed: int, regime: str, ego_only: bool, progress: bool = False,
+    cache: Path, n_scenarios: int, seed: int, regime: str, ego_only: bool, progress: bool = False,
     **sim_config,
 ) -> ScenarioSet:  # fmt: skip
     """The simulated training set of a sim-to-real run (scenarios drawn with ``seed + 1``,
     split with ``seed``; ``sim_config``: SimConfig overrides), made once and kept in ``cache``."""
     if cache.exists():
         return ScenarioSet.load(cache)
-    sim = simulate(n_scenarios=n_sim, seed=seed + 1, regime=regime, progress=progress,
+    sim = simulate(n_scenarios=n_scenarios, seed=seed + 1, regime=regime, progress=progress,
                    **sim_config)  # fmt: skip
     sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
     sim.save(cache)
@@ -103,7 +103,7 @@ def sim_to_real(
     real: ScenarioSet,
     out_dir,
     model_name: str = "arnp",
-    n_sim: int = 600,
+    n_scenarios: int = 600,
     steps: int = 3000,
     finetune_steps: int = 500,
     sizes=(0, 5, 10, 25, 50, None),
@@ -140,13 +140,13 @@ def sim_to_real(
     ego_only = not real.has_neighbours
     tag = "egoonly" if ego_only else "neighbours"
     sim_d = f"-{settings_digest(sim_config)}" if sim_config else ""
-    cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_sim}-s{seed}{sim_d}"
-    sim = simulated_set(cache, n_sim, seed, regime, ego_only, progress, **sim_config)
+    cache = out / "data" / f"sim-{regime}-{tag}-v2-n{n_scenarios}-s{seed}{sim_d}"
+    sim = simulated_set(cache, n_scenarios, seed, regime, ego_only, progress, **sim_config)
     s_tr, s_va = TaskSet(sim.split("train"), tc), TaskSet(sim.split("val"), tc)
     every = max(10, min(250, steps // 6))
-    # named by everything the simulated model depends on, so another n_sim, simulator setting,
+    # named by everything the simulated model depends on, so another n_scenarios, simulator setting,
     # model setting or training setting never reuses it
-    sim_tag = f"{regime}-{tag}-n{n_sim}{sim_d}-h{history_s:g}-H{horizon_s:g}"
+    sim_tag = f"{regime}-{tag}-n{n_scenarios}{sim_d}-h{history_s:g}-H{horizon_s:g}"
     fit_d = f"-fit{settings_digest(fit_config)}" if fit_config else ""
     sim_tag += fit_d
     name = model_name + (f"-{settings_digest(model_config)}" if model_config else "")
@@ -166,7 +166,7 @@ def sim_to_real(
         "model": model_name,
         "model_config": model_config,
         "protocol": "causal",
-        "n_sim_scenarios": n_sim,
+        "n_sim_scenarios": n_scenarios,
         "sim_config": sim_config,
         "fit_config": fit_config,
         "regime": regime,
