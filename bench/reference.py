@@ -11,16 +11,14 @@ tasks. ``bench/gp_step_time.py`` times its step from here too.
 from __future__ import annotations
 
 import importlib
-import math
 import sys
-import time
 import types
 from pathlib import Path
 
 import torch
 
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
-from arnp_pyro.experiments.gp_bench import GPBenchConfig
+from arnp_pyro.experiments.gp_bench import GPBenchConfig, gp_training_loop
 
 __all__ = ["load_reference", "reference_fields", "train_reference", "evaluate_reference"]
 
@@ -63,35 +61,16 @@ def reference_fields(batch) -> _Fields:
 
 def train_reference(anp_cls, steps: int, batch_size: int = 16, lr: float = GPBenchConfig.lr,
                     seed: int = 0, kernel: str = "rbf", progress: bool = False):  # fmt: skip
-    """The reference's own training: Adam with cosine decay over ``steps``, its ``forward``'s
-    loss (one z sample, eq. 5), on the GP tasks of :func:`train_on_gp` at the same seed.
-    Returns (model, {"ms_per_step", "final_loss"})."""
-    from tqdm.auto import tqdm
-
+    """The reference's own training: its ``forward``'s loss (one z sample, eq. 5) in the
+    benchmark's loop (:func:`~arnp_pyro.experiments.gp_bench.gp_training_loop`: Adam with cosine
+    decay, the same tasks at the same seed). Returns (model, {"ms_per_step", "final_loss"})."""
     torch.manual_seed(seed)
     model = anp_cls()
     model.train()
-    optim = torch.optim.Adam(model.parameters(), lr=lr)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(steps, 1))
-    gen = torch.Generator().manual_seed(seed)
-    task = GPTaskConfig(kernel=kernel)
-    losses = []
-    t = time.perf_counter()
-    for _ in tqdm(range(steps), disable=not progress, desc="reference anp on GP"):
-        batch, _ = sample_gp_batch(task, batch_size, gen)
-        optim.zero_grad(set_to_none=True)
-        loss = model(reference_fields(batch)).loss
-        loss.backward()
-        optim.step()
-        schedule.step()
-        value = float(loss.detach())
-        if not math.isfinite(value):
-            raise RuntimeError(f"GP benchmark: the reference ANP's loss became {value}")
-        losses.append(value)
-    secs = time.perf_counter() - t
-    tail = losses[-100:]
-    return model, {"ms_per_step": 1000 * secs / max(steps, 1),
-                   "final_loss": sum(tail) / max(len(tail), 1)}  # fmt: skip
+    loss_of = lambda batch: model(reference_fields(batch)).loss  # noqa: E731
+    out = gp_training_loop(loss_of, model.parameters(), steps, batch_size, lr, seed, kernel,
+                           progress, "reference anp")  # fmt: skip
+    return model, out
 
 
 @torch.no_grad()

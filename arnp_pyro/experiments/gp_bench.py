@@ -27,7 +27,14 @@ from arnp_pyro.data.tasks import Normalizer
 from arnp_pyro.inference.predict import log_likelihood
 from arnp_pyro.inference.svi import FitConfig, PerPointELBO, guide_for, make_elbo
 
-__all__ = ["GPBenchConfig", "GP_MODEL_DEFAULTS", "train_on_gp", "evaluate_on_gp", "gp_bench"]
+__all__ = [
+    "GPBenchConfig",
+    "GP_MODEL_DEFAULTS",
+    "gp_training_loop",
+    "train_on_gp",
+    "evaluate_on_gp",
+    "gp_bench",
+]
 
 #: the settings a trajectory model needs changed for 1-D regression: one input feature, one
 #: output, no constant-velocity mean function
@@ -60,40 +67,60 @@ def identity_normalizer() -> Normalizer:
     return Normalizer(x_mean=[0.0], x_std=[1.0], y_scale=[1.0])
 
 
-def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
-    """SVI on freshly sampled GP tasks; returns the final losses and the ms per step."""
+def gp_training_loop(
+    loss_of,
+    parameters,
+    steps: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    kernel: str = "rbf",
+    progress: bool = False,
+    desc: str = "",
+) -> dict:
+    """The benchmark's training loop, for any model: Adam with cosine decay over ``steps``, a
+    fresh batch of GP tasks a step (its generator seeded with ``seed``), ``loss_of(batch)`` the
+    step's loss. Returns ``{"ms_per_step", "final_loss"}`` (the mean of the last 100 steps);
+    a non-finite loss stops it with an error naming ``desc``."""
     from tqdm.auto import tqdm
 
+    task = GPTaskConfig(kernel=kernel)
+    gen = torch.Generator().manual_seed(seed)
+    optim = torch.optim.Adam(parameters, lr=lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(steps, 1))
+    losses = []
+    t = time.perf_counter()
+    for _ in tqdm(range(steps), disable=not progress, desc=desc):
+        batch, _ = sample_gp_batch(task, batch_size, gen)
+        optim.zero_grad(set_to_none=True)
+        loss = loss_of(batch)
+        loss.backward()
+        optim.step()
+        schedule.step()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise RuntimeError(f"GP benchmark: the loss of {desc} became {value}")
+        losses.append(value)
+    secs = time.perf_counter() - t
+    tail = losses[-100:]
+    return {"ms_per_step": 1000 * secs / max(steps, 1), "final_loss": sum(tail) / max(len(tail), 1)}
+
+
+def train_on_gp(model, cfg: GPBenchConfig, progress: bool = False) -> dict:
+    """SVI on freshly sampled GP tasks; returns the final losses and the ms per step."""
     model.normalizer = identity_normalizer()
     model.train()
-    task = GPTaskConfig(kernel=cfg.train_kernel)
-    gen = torch.Generator().manual_seed(cfg.seed)
     pyro.set_rng_seed(cfg.seed)
-    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optim, T_max=max(cfg.steps, 1))
     fit_cfg = FitConfig(objective=cfg.objective, num_particles=cfg.num_particles)
     loss_fn = PerPointELBO(make_elbo(fit_cfg, model.has_latent))
     guide = guide_for(model, fit_cfg)
-    losses = []
     # the optimiser holds the module's parameters: nothing to register, as in fit's loop
     with pyro.get_param_store().scope(), model.unregistered():
-        t = time.perf_counter()
-        for _ in tqdm(range(cfg.steps), disable=not progress, desc=f"{cfg.model} on GP"):
-            batch, _ = sample_gp_batch(task, cfg.batch_size, gen)
-            optim.zero_grad(set_to_none=True)
-            loss = loss_fn(model.model, guide, batch, model.encode(batch))
-            loss.backward()
-            optim.step()
-            schedule.step()
-            value = float(loss.detach())
-            if not math.isfinite(value):
-                raise RuntimeError(f"GP benchmark: the loss of {cfg.model} became {value}")
-            losses.append(value)
-        secs = time.perf_counter() - t
-    return {
-        "ms_per_step": 1000 * secs / max(cfg.steps, 1),
-        "final_loss": sum(losses[-100:]) / max(len(losses[-100:]), 1),
-    }
+        return gp_training_loop(
+            lambda batch: loss_fn(model.model, guide, batch, model.encode(batch)),
+            model.parameters(), cfg.steps, cfg.batch_size, cfg.lr, cfg.seed, cfg.train_kernel,
+            progress, f"{cfg.model} on GP",
+        )  # fmt: skip
 
 
 @torch.no_grad()
