@@ -3,8 +3,9 @@
 :func:`add_settings` makes one option per field of a settings dataclass (``--history-s`` of
 ``history_s``), with the field's default shown in ``--help`` and its ``metadata["help"]`` as the
 text; :func:`settings_from` builds the dataclass back from the parsed arguments. A field's type
-comes from :data:`FIELD_TYPES` by name (ranges, devices, registry names), else from its
-annotation. argparse lives in this package only.
+comes from its ``metadata["range"]`` (declared with the field), else from :data:`FIELD_TYPES`
+by name (devices, registry names, lists), else from its annotation. argparse lives in this
+package only.
 """
 
 from __future__ import annotations
@@ -22,8 +23,6 @@ __all__ = [
     "POS_INT",
     "NONNEG_INT",
     "POS_FLOAT",
-    "MAX_STEPS",
-    "MAX_SAMPLES",
     "MAX_SCENARIOS",
     "check_out",
     "device_name",
@@ -36,9 +35,7 @@ __all__ = [
 
 REAL_I80 = "ngsim_i80_lane_change_kinematics"
 
-#: upper bounds of values that cannot be meant (a typo's extra zeros), refused before any work
-MAX_STEPS = 10_000_000
-MAX_SAMPLES = 100_000
+#: upper bound of a list of sizes (a typo's extra zeros), refused before any work
 MAX_SCENARIOS = 10_000_000
 
 
@@ -189,41 +186,20 @@ def _protocol_list(text: str) -> tuple:
     return _comma(str, PROTOCOLS)(text)
 
 
-#: the type of a settings field, by name (wherever it appears), before its annotation's
+#: the parser of a settings field, by name, where the kind is more than its annotation (devices,
+#: registry names, lists). Ranges are not here: a field declares its own in its metadata
+#: (``"range": (lo, hi)``), which the settings' own checks read too. TaskConfig's two, from the
+#: data layer, keep theirs here: positive seconds.
 FIELD_TYPES = {
     "seed": int,
-    "steps": in_range(int, 1, MAX_STEPS),
-    "trial_steps": in_range(int, 1, MAX_STEPS),
-    "final_steps": in_range(int, 1, MAX_STEPS),
-    "data_efficiency_steps": in_range(int, 1, MAX_STEPS),
-    "sim2real_steps": in_range(int, 1, MAX_STEPS),
-    "sim2real_finetune_steps": in_range(int, 1, MAX_STEPS),
-    "n_scenarios": in_range(int, 3, MAX_SCENARIOS),
-    "sim2real_n_scenarios": in_range(int, 3, MAX_SCENARIOS),
-    "num_samples": in_range(int, 1, MAX_SAMPLES),
-    "batch_size": in_range(int, 1, 100_000),
-    "trials": in_range(int, 1, 100_000),
-    "workers": in_range(int, 1, 1024),
-    "threads": in_range(int, 1, 1024),
-    "heartbeat_s": in_range(int, 1, 86_400),
     "history_s": POS_FLOAT,
     "horizon_s": POS_FLOAT,
-    "eval_t0_step_s": POS_FLOAT,
-    "lr": POS_FLOAT,
-    "budget": POS_FLOAT,
     "device": device_name,
     "models": _model_list,
     "data_efficiency_models": _model_list,
     "few_shot_models": _model_list,
     "seeds": _comma(int),
     "sizes": _comma(in_range(int, 1, MAX_SCENARIOS)),
-    "min_steps": in_range(int, 1, MAX_STEPS),
-    "max_steps": in_range(int, 1, MAX_STEPS),
-    "one_seed_above": in_range(int, 0, MAX_SCENARIOS),
-    "n_val": in_range(int, 1, MAX_SCENARIOS),
-    "n_test": in_range(int, 1, MAX_SCENARIOS),
-    "patience": in_range(int, 1, 100_000),
-    "steps_per_scenario": POS_FLOAT,
     "data_efficiency": _comma(int),
     "few_shot_points": _comma(int),
     "frames": _comma(str, ("road", "moving")),

@@ -36,9 +36,13 @@ from arnp_pyro.inference.checkpoint import (
     load_run,
     matches_run,
 )
-from arnp_pyro.inference.svi import FitConfig, fit, fit_config_for
+from arnp_pyro.inference.svi import FitConfig, check_range, fit, fit_config_for
 
 __all__ = [
+    "MAX_STEPS",
+    "MAX_SAMPLES",
+    "MAX_SCENARIOS",
+    "check_ranges",
     "SamplingSettings",
     "THREADS_HELP",
     "JobSettings",
@@ -75,6 +79,11 @@ def all_models() -> tuple:
 #: the learned models and the floors a study or a cross-site comparison trains by default
 LEARNED_AND_FLOORS = ("arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv")
 
+#: upper bounds of values that cannot be meant (a typo's extra zeros), refused before any work
+MAX_STEPS = 10_000_000
+MAX_SAMPLES = 100_000
+MAX_SCENARIOS = 10_000_000
+
 #: the help of every ``--threads``: the rule of :func:`worker_threads` for one process
 THREADS_HELP = "torch threads (default: 2, or the cores where fewer; 1 a worker when --workers > 1)"
 
@@ -95,19 +104,32 @@ class JobSettings:
     seed: int = field(default=0, metadata={"help": "data, split, training and sampling seed"})
     history_s: float | None = field(
         default=None,
-        metadata={"help": "seconds of history; default 3 s, or 2 s on short scenarios"},
+        metadata={
+            "help": "seconds of history; default 3 s, or 2 s on short scenarios",
+            "range": (0.0, math.inf),
+        },
     )
-    horizon_s: float = field(default=_TASK.horizon_s, metadata={"help": "seconds of horizon"})
+    horizon_s: float = field(
+        default=_TASK.horizon_s, metadata={"help": "seconds of horizon", "range": (0.0, math.inf)}
+    )
     eval_t0_step_s: float = field(
-        default=1.0, metadata={"help": "seconds between evaluated forecast times t0"}
+        default=1.0,
+        metadata={"help": "seconds between evaluated forecast times t0", "range": (0.0, math.inf)},
     )
-    batch_size: int = field(default=16, metadata={"help": "tasks per training step"})
-    num_samples: int = field(default=16, metadata={"help": "predictive samples per forecast"})
+    batch_size: int = field(
+        default=16, metadata={"help": "tasks per training step", "range": (1, 100_000)}
+    )
+    num_samples: int = field(
+        default=16, metadata={"help": "predictive samples per forecast", "range": (1, MAX_SAMPLES)}
+    )
     device: str = field(default="cpu", metadata={"help": "where models train and predict"})
-    threads: int | None = field(default=None, metadata={"help": THREADS_HELP})
+    threads: int | None = field(default=None, metadata={"help": THREADS_HELP, "range": (1, 1024)})
     tuned: str | None = field(
         default=None, metadata={"help": "tuned.json of `arnp study`: each model's settings"}
     )
+
+    def __post_init__(self):
+        check_ranges(self)
 
     @classmethod
     def shared_fields(cls) -> tuple[str, ...]:
@@ -121,10 +143,23 @@ class SamplingSettings:
 
     split: str = field(default="test", metadata={"help": "split to score ('all' for every one)"})
     num_samples: int = field(
-        default=JobSettings.num_samples, metadata={"help": "predictive samples per forecast"}
+        default=JobSettings.num_samples,
+        metadata={"help": "predictive samples per forecast", "range": (1, MAX_SAMPLES)},
     )
     seed: int = field(default=0, metadata={"help": "sampling seed"})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda, cuda:N or mps"})
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+def check_ranges(settings) -> None:
+    """Refuse a settings field outside the range its metadata declares (the range the command
+    line's option takes too), naming the class and the field."""
+    for f in fields(settings):
+        if "range" in f.metadata:
+            where = f"{type(settings).__name__}.{f.name}"
+            check_range(where, getattr(settings, f.name), f.type, f.metadata)
 
 
 def load_data(

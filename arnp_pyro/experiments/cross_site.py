@@ -32,6 +32,8 @@ from arnp_pyro.tables import markdown_table, num
 
 from .common import (
     LEARNED_AND_FLOORS,
+    MAX_SCENARIOS,
+    MAX_STEPS,
     JobSettings,
     fit_fields,
     job_fit_config,
@@ -69,9 +71,16 @@ class CrossSiteConfig(JobSettings):
         metadata={"help": "sites: sim:i80, sim:us101 or a data path, each optionally NAME=SPEC"},
     )
     models: tuple = field(default=LEARNED_AND_FLOORS, metadata={"help": "registry names"})
-    steps: int = field(default=1200, metadata={"help": "SVI steps of each model"})
-    lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
-    n_scenarios: int = field(default=300, metadata={"help": "scenarios of each simulated site"})
+    steps: int = field(
+        default=1200, metadata={"help": "SVI steps of each model", "range": (1, MAX_STEPS)}
+    )
+    lr: float = field(
+        default=FitConfig.lr, metadata={"help": "learning rate", "range": (0.0, math.inf)}
+    )
+    n_scenarios: int = field(
+        default=300,
+        metadata={"help": "scenarios of each simulated site", "range": (3, MAX_SCENARIOS)},
+    )
     protocol: str | None = field(
         default=None,
         metadata={
@@ -85,11 +94,12 @@ class CrossSiteConfig(JobSettings):
         metadata={"help": "input frames to compare: road, moving (speed-invariant inputs)"},
     )
 
-    workers: int = field(default=1, metadata={"help": "processes training side by side"})
+    workers: int = field(
+        default=1, metadata={"help": "processes training side by side", "range": (1, 1024)}
+    )
 
     def __post_init__(self):
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        super().__post_init__()
         if len(self.sites) < 2:
             raise ValueError(f"sites: at least two are needed, got {list(self.sites)}")
         names = [parse_site(s)[0] for s in self.sites]
@@ -98,8 +108,6 @@ class CrossSiteConfig(JobSettings):
         bad = set(self.frames) - {"road", "moving"}
         if bad or not self.frames:
             raise ValueError(f"frames: expected 'road' and/or 'moving', got {list(self.frames)}")
-        if self.steps < 1:
-            raise ValueError(f"steps must be >= 1, got {self.steps}")
 
 
 def parse_site(spec: str) -> tuple[str, str]:

@@ -33,6 +33,7 @@ sets of ``sizes`` scenarios drawn nested from its training split in an order of 
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -49,6 +50,8 @@ from arnp_pyro.inference.svi import FitConfig, fit_config_for
 from arnp_pyro.tables import diff_ci, markdown_table, mean_sd, num
 
 from .common import (
+    MAX_SCENARIOS,
+    MAX_STEPS,
     JobSettings,
     fit_fields,
     jsonable,
@@ -84,46 +87,65 @@ class LearningCurveConfig(JobSettings):
     )
     seeds: tuple = field(default=(0, 1, 2), metadata={"help": "model seeds (init, batches)"})
     one_seed_above: int = field(
-        default=3000, metadata={"help": "sizes above this train the first seed only"}
+        default=3000,
+        metadata={
+            "help": "sizes above this train the first seed only",
+            "range": (0, MAX_SCENARIOS),
+        },
     )
     models: tuple = field(
         default=("arnp", "anp", "rmin", "blr", "rkhs", "cv"), metadata={"help": "registry names"}
     )
     steps_per_scenario: float = field(
-        default=5.0, metadata={"help": "step budget per training scenario"}
+        default=5.0,
+        metadata={"help": "step budget per training scenario", "range": (0.0, math.inf)},
     )
-    min_steps: int = field(default=1500, metadata={"help": "smallest step budget"})
-    max_steps: int = field(default=30000, metadata={"help": "largest step budget"})
+    min_steps: int = field(
+        default=1500, metadata={"help": "smallest step budget", "range": (1, MAX_STEPS)}
+    )
+    max_steps: int = field(
+        default=30000, metadata={"help": "largest step budget", "range": (1, MAX_STEPS)}
+    )
     # 4 stopped ARNP at 3000 scenarios after 4250 of 15 000 steps, on a validation NLL that
     # swings by 0.5 nats between validations; given 12, it went on to a better one
     # (docs/log/results-history.md)
     patience: int = field(
-        default=12, metadata={"help": "validations without improvement before a run stops"}
+        default=12,
+        metadata={
+            "help": "validations without improvement before a run stops",
+            "range": (1, 100_000),
+        },
     )
-    lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
+    lr: float = field(
+        default=FitConfig.lr, metadata={"help": "learning rate", "range": (0.0, math.inf)}
+    )
     n_val: int = field(
-        default=300, metadata={"help": "simulated validation scenarios (without --data)"}
+        default=300,
+        metadata={
+            "help": "simulated validation scenarios (without --data)",
+            "range": (1, MAX_SCENARIOS),
+        },
     )
-    n_test: int = field(default=600, metadata={"help": "simulated test scenarios (without --data)"})
+    n_test: int = field(
+        default=600,
+        metadata={"help": "simulated test scenarios (without --data)", "range": (1, MAX_SCENARIOS)},
+    )
     protocol: str = field(default="causal", metadata={"help": "causal or causal-ego"})
-    workers: int = field(default=1, metadata={"help": "processes training side by side"})
+    workers: int = field(
+        default=1, metadata={"help": "processes training side by side", "range": (1, 1024)}
+    )
 
     def __post_init__(self):
+        super().__post_init__()
         if not self.sizes or min(self.sizes) < 1:
             raise ValueError(f"sizes: positive scenario counts, got {list(self.sizes)}")
         if not self.seeds:
             raise ValueError("seeds: at least one")
-        if not 1 <= self.min_steps <= self.max_steps:
-            raise ValueError(f"steps: need 1 <= min_steps <= max_steps, got "
+        if self.min_steps > self.max_steps:  # each in its range: the shared check
+            raise ValueError(f"steps: need min_steps <= max_steps, got "
                              f"{self.min_steps}, {self.max_steps}")  # fmt: skip
-        if self.steps_per_scenario <= 0 or self.patience < 1:
-            raise ValueError("steps_per_scenario must be > 0 and patience >= 1")
-        if self.n_val < 1 or self.n_test < 1:
-            raise ValueError("n_val and n_test must be >= 1")
         if self.protocol not in ("causal", "causal-ego"):
             raise ValueError(f"protocol: causal or causal-ego, got {self.protocol!r}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
 
 def steps_for(cfg: LearningCurveConfig, n: int) -> int:

@@ -23,6 +23,7 @@ same held-out scenarios, and write ``report.md``, ``metrics.json`` and figures.
 
 from __future__ import annotations
 
+import math
 import platform
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -40,6 +41,9 @@ from arnp_pyro.inference.intent import intent_summary, plot_intent_of
 from arnp_pyro.inference.svi import FitConfig, torch_threads
 
 from .common import (
+    MAX_SAMPLES,
+    MAX_SCENARIOS,
+    MAX_STEPS,
     PROTOCOLS,
     JobSettings,
     all_models,
@@ -128,20 +132,31 @@ class ReproduceConfig(JobSettings):
 
     quick: bool = field(default=False, metadata={"help": "the small setting (< 5 min, 2 cores)"})
     n_scenarios: int | None = field(
-        default=None, metadata=_sized("simulated scenarios", "n_scenarios")
+        default=None,
+        metadata={**_sized("simulated scenarios", "n_scenarios"), "range": (3, MAX_SCENARIOS)},
     )
     models: tuple = field(default_factory=all_models, metadata={"help": "registry names"})
     protocols: tuple = field(
         default=("causal", "paper"), metadata={"help": f"of {', '.join(PROTOCOLS)}"}
     )
-    steps: int | None = field(default=None, metadata=_sized("SVI steps of each model", "steps"))
-    lr: float = field(default=FitConfig.lr, metadata={"help": "learning rate"})
+    steps: int | None = field(
+        default=None,
+        metadata={**_sized("SVI steps of each model", "steps"), "range": (1, MAX_STEPS)},
+    )
+    lr: float = field(
+        default=FitConfig.lr, metadata={"help": "learning rate", "range": (0.0, math.inf)}
+    )
     # a None here takes the profile's value (the shared defaults are the quick ones)
     num_samples: int | None = field(
-        default=None, metadata=_sized("predictive samples", "num_samples")
+        default=None,
+        metadata={**_sized("predictive samples", "num_samples"), "range": (1, MAX_SAMPLES)},
     )
     eval_t0_step_s: float | None = field(
-        default=None, metadata=_sized("seconds between evaluated forecast times", "eval_t0_step_s")
+        default=None,
+        metadata={
+            **_sized("seconds between evaluated forecast times", "eval_t0_step_s"),
+            "range": (0.0, math.inf),
+        },
     )
     data_efficiency: tuple | None = field(
         default=None,
@@ -149,7 +164,8 @@ class ReproduceConfig(JobSettings):
     )
     data_efficiency_models: tuple = ("arnp", "rmin", "cv")
     data_efficiency_steps: int | None = field(
-        default=None, metadata=_sized("their SVI steps", "data_efficiency_steps")
+        default=None,
+        metadata={**_sized("their SVI steps", "data_efficiency_steps"), "range": (1, MAX_STEPS)},
     )
     few_shot_points: tuple = (0, 1, 2, 5, 10, 20, 31)
     few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
@@ -158,7 +174,11 @@ class ReproduceConfig(JobSettings):
         default=True, metadata={"help": "draw the figures (without: the numbers and report alone)"}
     )
     workers: int = field(
-        default=1, metadata={"help": "processes training and evaluating the models side by side"}
+        default=1,
+        metadata={
+            "help": "processes training and evaluating the models side by side",
+            "range": (1, 1024),
+        },
     )
     sim2real: bool = field(
         default=False,
@@ -167,15 +187,25 @@ class ReproduceConfig(JobSettings):
     sim2real_model: str = "arnp"
     sim2real_n_scenarios: int | None = field(
         default=None,
-        metadata=_sized("simulated scenarios behind --sim2real", "sim2real_n_scenarios"),
+        metadata={
+            **_sized("simulated scenarios behind --sim2real", "sim2real_n_scenarios"),
+            "range": (3, MAX_SCENARIOS),
+        },
     )
     sim2real_finetune_steps: int | None = field(
-        default=None, metadata=_sized("SVI steps of its fine-tuning", "sim2real_finetune_steps")
+        default=None,
+        metadata={
+            **_sized("SVI steps of its fine-tuning", "sim2real_finetune_steps"),
+            "range": (1, MAX_STEPS),
+        },
     )
     sim2real_regime: str | None = None  # simulator regime; default: the data's site (us101/i80)
     sim2real_steps: int | None = field(
         default=None,
-        metadata={"help": "SVI steps of the simulator-trained and real-only models (--steps)"},
+        metadata={
+            "help": "SVI steps of the simulator-trained and real-only models (--steps)",
+            "range": (1, MAX_STEPS),
+        },
     )
     sim2real_model_config: dict | None = field(
         default=None, metadata={"help": "its model settings, e.g. '{\"latent\": false}'"}
@@ -186,10 +216,6 @@ class ReproduceConfig(JobSettings):
     sim2real_fit_config: dict | None = field(
         default=None, metadata={"help": "FitConfig overrides of its training from scratch"}
     )
-
-    def __post_init__(self):
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
     def resolved(self) -> ReproduceConfig:
         q = self.quick

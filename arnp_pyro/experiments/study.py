@@ -44,6 +44,8 @@ from arnp_pyro.tables import markdown_table, mean_sd, num, paired_table
 
 from .common import (
     LEARNED_AND_FLOORS,
+    MAX_SCENARIOS,
+    MAX_STEPS,
     PROTOCOLS,
     JobSettings,
     fit_fields,
@@ -161,29 +163,38 @@ class StudyConfig(JobSettings):
     """Settings of ``arnp study``: the shared ones (:class:`JobSettings`) and the study's own;
     ``budget`` scales the trials and the training steps."""
 
-    n_scenarios: int = field(default=300, metadata={"help": "simulated scenarios"})
+    n_scenarios: int = field(
+        default=300, metadata={"help": "simulated scenarios", "range": (3, MAX_SCENARIOS)}
+    )
     protocol: str = field(default="causal", metadata={"help": f"of {', '.join(PROTOCOLS)}"})
     models: tuple = field(default=LEARNED_AND_FLOORS, metadata={"help": "registry names"})
-    trials: int = field(default=6, metadata={"help": "completed trials per learned model"})
-    trial_steps: int = field(default=400, metadata={"help": "SVI steps of a tuning trial"})
-    final_steps: int = field(default=1200, metadata={"help": "SVI steps of a final training"})
+    trials: int = field(
+        default=6, metadata={"help": "completed trials per learned model", "range": (1, 100_000)}
+    )
+    trial_steps: int = field(
+        default=400, metadata={"help": "SVI steps of a tuning trial", "range": (1, MAX_STEPS)}
+    )
+    final_steps: int = field(
+        default=1200, metadata={"help": "SVI steps of a final training", "range": (1, MAX_STEPS)}
+    )
     seeds: tuple = field(default=(0, 1, 2), metadata={"help": "training seeds"})
     ablations: tuple = field(default_factory=lambda: tuple(ABLATIONS))
-    budget: float = field(default=1.0, metadata={"help": "scales trials and steps"})
-    workers: int = field(default=1, metadata={"help": "processes sharing the study"})
+    budget: float = field(
+        default=1.0, metadata={"help": "scales trials and steps", "range": (0.0, math.inf)}
+    )
+    workers: int = field(
+        default=1, metadata={"help": "processes sharing the study", "range": (1, 1024)}
+    )
     storage: str | None = field(
         default=None, metadata={"help": "Optuna storage URL (default sqlite:///OUT/study.db)"}
     )
     # Optuna heartbeat of running trials (s); a trial silent for 3 beats is failed (a dead worker)
-    heartbeat_s: int = 30
+    heartbeat_s: int = field(
+        default=30, metadata={"help": "seconds between heartbeats of a trial", "range": (1, 86_400)}
+    )
 
     def __post_init__(self):
-        if self.budget <= 0:
-            raise ValueError(f"budget must be > 0, got {self.budget}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
-        if self.heartbeat_s < 1:
-            raise ValueError(f"heartbeat_s must be >= 1, got {self.heartbeat_s}")
+        super().__post_init__()
         unknown = set(self.ablations) - set(ABLATIONS)
         if unknown:
             raise ValueError(f"unknown ablations {sorted(unknown)}; known: {list(ABLATIONS)}")

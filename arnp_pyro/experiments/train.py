@@ -12,7 +12,7 @@ from pathlib import Path
 from arnp_pyro.data import TaskConfig, TaskSet, load_or_simulate, split_where_missing
 from arnp_pyro.inference.svi import FitConfig, FitResult, fit, fit_config_for
 
-from .common import THREADS_HELP, worker_threads
+from .common import MAX_SCENARIOS, MAX_STEPS, THREADS_HELP, check_ranges, worker_threads
 
 __all__ = ["TrainSettings", "train_run", "TRAIN_TASK_FIELDS"]
 
@@ -40,10 +40,14 @@ class TrainSettings:
         default=None, metadata={"help": "any readable data set; default: simulate --n-scenarios"}
     )
     n_scenarios: int = field(
-        default=300, metadata={"help": "simulated scenarios when --data is not given"}
+        default=300,
+        metadata={
+            "help": "simulated scenarios when --data is not given",
+            "range": (3, MAX_SCENARIOS),
+        },
     )
     seed: int = field(default=0, metadata={"help": "data, split and training seed"})
-    steps: int = _of_fit("steps", range=(1, 10_000_000))  # a run trains at least one step
+    steps: int = _of_fit("steps", range=(1, MAX_STEPS))  # a run trains at least one step
     batch_size: int = _of_fit("batch_size")
     lr: float = _of_fit("lr")
     objective: str = _of_fit("objective")
@@ -53,8 +57,11 @@ class TrainSettings:
     model_config: dict | None = field(
         default=None, metadata={"help": "JSON object of model config overrides"}
     )
-    threads: int | None = field(default=None, metadata={"help": THREADS_HELP})
+    threads: int | None = field(default=None, metadata={"help": THREADS_HELP, "range": (1, 1024)})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda, cuda:N or mps"})
+
+    def __post_init__(self):
+        check_ranges(self)
 
     def fit_config(self) -> FitConfig:
         """The run's FitConfig: about six validations and checkpoints, whatever the steps."""
