@@ -35,6 +35,7 @@ import torch
 
 from arnp_pyro.data import TaskConfig, TaskSet, read_kinematics_folder, simulate
 from arnp_pyro.inference import FitConfig, fit, log_likelihood, predict
+from arnp_pyro.inference.svi import FINETUNE_LR
 from arnp_pyro.experiments.sim2real import sim_to_real
 from arnp_pyro.models import build
 from arnp_pyro.plotting import plot_curve
@@ -92,7 +93,7 @@ def score(m):
 
 
 finetuned = copy.deepcopy(models["arnp"])  # keeps the I-80 normaliser and weights
-fit(finetuned, new_train, new_val, FitConfig(steps=FT_STEPS, lr=3e-4, val_every=20, seed=0),
+fit(finetuned, new_train, new_val, FitConfig(steps=FT_STEPS, lr=FINETUNE_LR, val_every=20, seed=0),
     progress=False)
 scratch = build("arnp", NET, seed=0)
 fit(scratch, new_train, new_val, FitConfig(steps=FT_STEPS, val_every=20, seed=0), progress=False)

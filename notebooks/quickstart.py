@@ -13,8 +13,10 @@
 # %% [markdown]
 # # arnp-pyro quickstart
 #
-# Simulate lane changes, train the ARNP (a Pyro model/guide pair) with `Trace_ELBO`, predict
-# with `pyro.infer.Predictive`, and check the forecast against constant velocity.
+# Simulate lane changes, train the ARNP (a Pyro model/guide pair) with `fit`'s default
+# objective, the predictive objective (a `Trace_ELBO` subclass over the conditional-prior
+# guide; eq. 5's `Trace_ELBO` is `FitConfig(objective="trace")`), predict with
+# `pyro.infer.Predictive`, and check the forecast against constant velocity.
 # `ARNP_NOTEBOOK_SMALL=1` (set by the tests) runs a small setting.
 
 # %%
