@@ -46,7 +46,8 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         text = action.help or ""
         d = action.default
         flag_only = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
-        if "%(default)" in text or d is None or flag_only or not action.option_strings:
+        empty = isinstance(d, (tuple, list)) and not d
+        if "%(default)" in text or d is None or empty or flag_only or not action.option_strings:
             return text
         if d is argparse.SUPPRESS:
             return text
@@ -282,7 +283,9 @@ def add_settings(parser, cls, *, skip=(), only=None, helps=None, choices=None) -
                 parser.add_argument(flag, dest=f.name, action="store_true", help=text)
         else:
             kind = _type_of(f)
-            shown = ",".join(map(str, d)) if isinstance(d, tuple) else d
+            # a tuple default is shown as the comma list that parses back to it; an empty one
+            # stays () (argparse would parse "" as an option's value)
+            shown = ",".join(map(str, d)) if isinstance(d, tuple) and d else d
             among = choices.get(f.name) or f.metadata.get("choices")
             parser.add_argument(
                 flag,

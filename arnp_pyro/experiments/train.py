@@ -14,7 +14,7 @@ from arnp_pyro.inference.svi import FitConfig, FitResult, fit, fit_config_for
 
 from .common import MAX_SCENARIOS, MAX_STEPS, THREADS_HELP, check_ranges, worker_threads
 
-__all__ = ["TrainSettings", "train_run", "TRAIN_TASK_FIELDS"]
+__all__ = ["TrainSettings", "train_run", "starting_point", "build_model", "TRAIN_TASK_FIELDS"]
 
 #: the TaskConfig fields ``arnp train`` takes, with their help
 TRAIN_TASK_FIELDS = {
@@ -55,8 +55,20 @@ class TrainSettings:
     kl_anneal_steps: int = _of_fit("kl_anneal_steps")
     patience: int | None = _of_fit("patience")
     model_config: dict | None = field(
-        default=None, metadata={"help": "JSON object of model config overrides"}
+        default=None,
+        metadata={"help": "JSON object of model config overrides (with --init-from: its run's)"},
     )
+    init_from: str | None = field(
+        default=None,
+        metadata={"help": "a run folder to start from: its best checkpoint's weights and "
+                          "normaliser (the same model and model config)"},
+    )  # fmt: skip
+    train_only: tuple = field(
+        default=(),
+        metadata={"help": "train only these parts of the model (comma list, e.g. decoder); "
+                          "default: all"},
+    )  # fmt: skip
+    lr_decay: float = _of_fit("lr_decay")
     threads: int | None = field(default=None, metadata={"help": THREADS_HELP, "range": (1, 1024)})
     device: str = field(default="cpu", metadata={"help": "cpu, cuda, cuda:N or mps"})
 
@@ -70,6 +82,7 @@ class TrainSettings:
             self.seed,
             batch_size=self.batch_size,
             lr=self.lr,
+            lr_decay=self.lr_decay,
             objective=self.objective,
             num_particles=self.particles,
             kl_anneal_steps=self.kl_anneal_steps,
@@ -84,7 +97,47 @@ class TrainSettings:
             "seed": self.seed,
             "n_train": n_train,
             "n_val": n_val,
+            "init_from": self.init_from,
+            "train_only": list(self.train_only),
         }
+
+
+def starting_point(s: TrainSettings):
+    """The checkpoint state ``--init-from`` names (its best, else its last), checked before any
+    work: a run folder of the same model. None without ``init_from``."""
+    if s.init_from is None:
+        return None
+    from arnp_pyro.inference.checkpoint import load_checkpoint, read_run_config
+
+    run = Path(s.init_from)
+    cfg = read_run_config(run)  # a clear error where it is not a run folder
+    if cfg.get("model") != s.model:
+        raise ValueError(f"--init-from {run}: a run of {cfg.get('model')!r}, not {s.model!r}")
+    name = "best.pt" if (run / "best.pt").exists() else "checkpoint.pt"
+    return load_checkpoint(run / name, expect_model=s.model)
+
+
+def build_model(s: TrainSettings, start):
+    """The model to train: built from its settings, or from the starting run's config with its
+    weights and normaliser; only the parts in ``s.train_only`` left trainable."""
+    from arnp_pyro.inference.checkpoint import restore_model
+    from arnp_pyro.models import build
+
+    config = (
+        s.model_config if s.model_config is not None or start is None else start["model_config"]
+    )
+    model = build(s.model, config or {}, seed=s.seed)
+    if start is not None:
+        restore_model(model, start)  # a config that differs is refused, naming the fields
+    parts = dict(model.named_children())
+    unknown = [p for p in s.train_only if p not in parts]
+    if unknown:
+        raise ValueError(f"--train-only: {model.name} has no part {unknown}; its parts: "
+                         f"{', '.join(parts)}")  # fmt: skip
+    if s.train_only:
+        for name, part in parts.items():
+            part.requires_grad_(name in s.train_only)
+    return model
 
 
 def _task_sets(s: TrainSettings, tc: TaskConfig) -> tuple[TaskSet, TaskSet]:
@@ -100,11 +153,11 @@ def train_run(s: TrainSettings, tc: TaskConfig, out, resume: bool = False, force
     summary that ``arnp train`` prints; ``TrainingInterrupted`` passes through, the run saved."""
     import torch
 
-    from arnp_pyro.models import build
-
+    start = starting_point(s)  # before any work: the run it names is read and checked
     torch.set_num_threads(s.threads or worker_threads(1))  # as every job: 2, or the cores
+    model = build_model(s, start)
     train, val = _task_sets(s, tc)
-    model = build(s.model, s.model_config or {}, seed=s.seed).to(s.device)  # fit follows it
+    model = model.to(s.device)  # fit follows the model
     cfg = s.fit_config()
     if distributed:
         from arnp_pyro.inference.distributed import fit_distributed, process_group
