@@ -1,7 +1,9 @@
 """``arnp train --init-from RUN``: fine-tuning as a user path. The new run starts from the named
 run's best weights and normaliser (its model config unless one is given), ``--train-only``
 leaves every other part exactly as it was, the run folder records where it started, and a run
-of another model or a part the model lacks is refused in one line before any work."""
+of another model or a part the model lacks is refused in one line before any work. And the
+other way a run meets new data, ``arnp evaluate``: data that no run fits are refused in one
+line."""
 
 from __future__ import annotations
 
@@ -82,3 +84,29 @@ def test_a_run_of_another_model_is_refused(base, tmp_path, capsys):
             "--n-scenarios", "12", "--quiet"]  # fmt: skip
     assert main(argv) == 2
     assert "a run of 'arnp', not 'anp'" in capsys.readouterr().err
+
+
+def test_evaluate_says_when_no_run_fits_the_data_and_writes_nothing(base, tmp_path, capsys):
+    """Data whose scenarios are all shorter than a run's history and horizon (as MONA's Merge
+    windows are for 3 s + 4 s): one line naming the data and the reason, no traceback, and no
+    output folder; the same run on data it fits is evaluated (the control)."""
+    import shutil
+
+    from arnp_pyro.data import simulate
+
+    data = tmp_path / "sim"
+    simulate(n_scenarios=6, seed=1).save(data)
+    long = tmp_path / "long"
+    shutil.copytree(base, long)
+    cfg = json.loads((long / "config.json").read_text())
+    cfg["task_config"]["history_s"] = 60.0  # longer than any simulated scenario
+    (long / "config.json").write_text(json.dumps(cfg))
+    out = tmp_path / "ev"
+    argv = ["evaluate", "--runs", str(long), "--data", str(data), "--out", str(out), "--split",
+            "all", "--num-samples", "2"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no run given fits these data" in err and "no scenario is long enough" in err
+    assert len(err.splitlines()) == 1 and not out.exists()
+    argv[2] = str(base)
+    assert main(argv) == 0 and (out / "report.md").exists()

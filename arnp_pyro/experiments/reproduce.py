@@ -689,7 +689,6 @@ def evaluate_runs(
 
     out = Path(out_dir)
     names = [read_run_config(r)["model"] for r in runs]  # every run readable, before any work
-    out.mkdir(parents=True, exist_ok=True)
     full = load_any(data, split_seed=None)
     if split != "all" and not set(full.scenarios["split"]) >= {split}:
         full = full.with_split(seed=seed)
@@ -727,8 +726,13 @@ def evaluate_runs(
         res = evaluate(model, tasks, vt, num_samples, seed)
         trained[(tc.protocol, name)] = (model, res.pop("_forecasts"), tasks)
         pm["models"][name] = {**jsonable(res), "training": {"run": str(run)}}
+    if not trained:  # every run skipped: say why, and write nothing
+        why = "; ".join(f"{r}: {e}" for pm in metrics["protocols"].values()
+                        for r, e in pm.get("skipped_runs", {}).items())  # fmt: skip
+        raise SchemaError(f"{data}: no run given fits these data ({why})")
     for k, v in task_settings.items():  # one value, or each run's
         metrics["config"][k] = next(iter(v)) if len(v) == 1 else sorted(v)
+    out.mkdir(parents=True, exist_ok=True)
     if trained:
         jobs = SimpleNamespace(protocols=list(metrics["protocols"]), models=labels, quick=False,
                                seed=seed, workers=1)  # fmt: skip
