@@ -122,23 +122,41 @@ class FitConfig:
             raise ValueError(
                 f"FitConfig.objective must be one of {sorted(OBJECTIVES)}, got {self.objective!r}"
             )
-        for f in fields(self):
-            if "range" in f.metadata:
-                check_range(f"FitConfig.{f.name}", getattr(self, f.name), f.type, f.metadata)
+        check_ranges(self)
+
+
+def range_text(annotation: str, lo, hi) -> str:
+    """The range rule of a settings field, in words: integers [lo, hi], floats (lo, hi]."""
+    if str(annotation).startswith("int"):
+        return f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+    return f"in ({lo:g}, {hi:g}]"
+
+
+def in_declared_range(v, annotation: str, lo, hi) -> bool:
+    """Whether ``v`` lies in a field's declared range (the rule of :func:`range_text`)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    if str(annotation).startswith("int"):
+        return isinstance(v, int) and v >= lo and (hi is None or v <= hi)
+    return lo < v <= hi
 
 
 def check_range(name: str, v, annotation: str, metadata: dict) -> None:
-    """Refuse ``v`` outside ``metadata["range"]`` (integers [lo, hi], floats (lo, hi]), naming
-    the setting; ``None`` passes where the annotation allows it."""
-    lo, hi = metadata["range"]
+    """Refuse ``v`` outside ``metadata["range"]``, naming the setting; ``None`` passes where the
+    annotation allows it."""
     if v is None and "None" in str(annotation):
         return
-    if str(annotation).startswith("int"):
-        if not isinstance(v, int) or isinstance(v, bool) or v < lo or (hi is not None and v > hi):
-            rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-            raise ValueError(f"{name} must be an integer {rng}, got {v!r}")
-    elif not isinstance(v, (int, float)) or isinstance(v, bool) or not (lo < v <= hi):
-        raise ValueError(f"{name} must be in ({lo:g}, {hi:g}], got {v!r}")
+    if not in_declared_range(v, annotation, *metadata["range"]):
+        raise ValueError(f"{name} must be {range_text(annotation, *metadata['range'])}, got {v!r}")
+
+
+def check_ranges(settings) -> None:
+    """Refuse any field of a settings dataclass outside the range its metadata declares (the
+    range the command line's option takes too), naming the class and the field."""
+    for f in fields(settings):
+        if "range" in f.metadata:
+            where = f"{type(settings).__name__}.{f.name}"
+            check_range(where, getattr(settings, f.name), f.type, f.metadata)
 
 
 def _with_old_names(init):

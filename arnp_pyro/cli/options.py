@@ -218,18 +218,18 @@ ALIASES = {
 
 
 def ranged(kind, lo, hi):
-    """An argparse type from a field's ``metadata["range"]``: integers in [lo, hi], floats in
-    (lo, hi] (the rule the settings' own checks apply)."""
-    if kind is int:
-        return in_range(int, lo, hi)
+    """An argparse type from a field's ``metadata["range"]``, by the rule the settings' own
+    check applies (``inference.svi.in_declared_range``: integers [lo, hi], floats (lo, hi])."""
+    from arnp_pyro.inference.svi import in_declared_range, range_text
 
     def parse(text: str):
         try:
-            v = float(text)
+            v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a float") from None
-        if not (lo < v <= hi):
-            raise argparse.ArgumentTypeError(f"{v} is out of range: must be in ({lo:g}, {hi:g}]")
+            raise argparse.ArgumentTypeError(f"{text!r} is not a {kind.__name__}") from None
+        if not in_declared_range(v, kind.__name__, lo, hi):
+            rule = range_text(kind.__name__, lo, hi)
+            raise argparse.ArgumentTypeError(f"{v} is out of range: must be {rule}")
         return v
 
     return parse

@@ -36,13 +36,12 @@ from arnp_pyro.inference.checkpoint import (
     load_run,
     matches_run,
 )
-from arnp_pyro.inference.svi import FitConfig, check_range, fit, fit_config_for
+from arnp_pyro.inference.svi import FitConfig, check_ranges, fit, fit_config_for
 
 __all__ = [
     "MAX_STEPS",
     "MAX_SAMPLES",
     "MAX_SCENARIOS",
-    "check_ranges",
     "SamplingSettings",
     "THREADS_HELP",
     "JobSettings",
@@ -151,15 +150,6 @@ class SamplingSettings:
 
     def __post_init__(self):
         check_ranges(self)
-
-
-def check_ranges(settings) -> None:
-    """Refuse a settings field outside the range its metadata declares (the range the command
-    line's option takes too), naming the class and the field."""
-    for f in fields(settings):
-        if "range" in f.metadata:
-            where = f"{type(settings).__name__}.{f.name}"
-            check_range(where, getattr(settings, f.name), f.type, f.metadata)
 
 
 def load_data(

@@ -10,9 +10,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from arnp_pyro.data import TaskConfig, TaskSet, load_or_simulate, split_where_missing
-from arnp_pyro.inference.svi import FitConfig, FitResult, fit, fit_config_for
+from arnp_pyro.inference.svi import FitConfig, FitResult, check_ranges, fit, fit_config_for
 
-from .common import MAX_SCENARIOS, MAX_STEPS, THREADS_HELP, check_ranges, worker_threads
+from .common import MAX_SCENARIOS, MAX_STEPS, THREADS_HELP, worker_threads
 
 __all__ = ["TrainSettings", "train_run", "starting_point", "build_model", "TRAIN_TASK_FIELDS"]
 
