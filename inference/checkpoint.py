@@ -29,6 +29,7 @@ __all__ = [
     "write_run_config",
     "read_run_config",
     "load_run",
+    "load_run_state",
     "current_fit_fields",
     "FORMAT",
 ]
@@ -139,14 +140,20 @@ def read_run_config(run_dir: str | os.PathLike) -> dict:
     return json.loads(p.read_text())  # data only: never executed
 
 
+def load_run_state(run_dir: str | os.PathLike, which: str = "best") -> tuple[dict, dict]:
+    """(run config, checkpoint state) of a run directory: ``best.pt`` where ``which`` is
+    'best' and it exists, else ``checkpoint.pt``, of the model the run config names."""
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    name = "best.pt" if which == "best" and (run_dir / "best.pt").exists() else "checkpoint.pt"
+    return cfg, load_checkpoint(run_dir / name, expect_model=cfg["model"])
+
+
 def load_run(run_dir: str | os.PathLike, which: str = "best", device=None):
     """(model, TaskConfig, run config) of a run directory; ``which`` is 'best' or 'last'."""
     from arnp_pyro.models import build
 
-    run_dir = Path(run_dir)
-    cfg = read_run_config(run_dir)
-    name = "best.pt" if which == "best" and (run_dir / "best.pt").exists() else "checkpoint.pt"
-    state = load_checkpoint(run_dir / name, expect_model=cfg["model"])
+    cfg, state = load_run_state(run_dir, which)
     model = build(cfg["model"], state["model_config"])
     restore_model(model, state)
     if device is not None:

@@ -107,14 +107,12 @@ def starting_point(s: TrainSettings):
     work: a run folder of the same model. None without ``init_from``."""
     if s.init_from is None:
         return None
-    from arnp_pyro.inference.checkpoint import load_checkpoint, read_run_config
+    from arnp_pyro.inference.checkpoint import load_run_state
 
-    run = Path(s.init_from)
-    cfg = read_run_config(run)  # a clear error where it is not a run folder
-    if cfg.get("model") != s.model:
-        raise ValueError(f"--init-from {run}: a run of {cfg.get('model')!r}, not {s.model!r}")
-    name = "best.pt" if (run / "best.pt").exists() else "checkpoint.pt"
-    return load_checkpoint(run / name, expect_model=s.model)
+    cfg, state = load_run_state(s.init_from)  # a clear error where it is not a run folder
+    if cfg["model"] != s.model:
+        raise ValueError(f"--init-from {s.init_from}: a run of {cfg['model']!r}, not {s.model!r}")
+    return state
 
 
 def build_model(s: TrainSettings, start):
