@@ -5,31 +5,70 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .options import POS_FLOAT, in_range, json_object, real_folder
+from .options import POS_FLOAT, existing_path, in_range, json_object, real_folder
+
+
+def _fitted_config(a) -> dict:
+    """The settings of the simulator fitted to ``--like`` (its training split), its report
+    printed (and kept for ``--out``)."""
+    from dataclasses import asdict
+
+    from arnp_pyro.data import load_any
+    from arnp_pyro.data.simulator.fit import fit_simulator
+
+    if a.regime is not None:
+        raise ValueError("--regime: the fit to --like chooses the regime; leave --regime out")
+    real = load_any(a.like, split_seed=a.seed)
+    fit = fit_simulator(real, n_trials=a.like_trials, n_scenarios=a.like_scenarios,
+                        seed=a.seed, progress=not a.quiet)  # fmt: skip
+    print(f"simulator fitted to the training split of {a.like} ({fit.n_train_scenarios} "
+          f"scenarios, {fit.trials} trials a group of settings); K-S distances, simulated "
+          "against real, on scenarios apart from the search's:")  # fmt: skip
+    print(fit.table())
+    a.fit_report = fit.to_dict()
+    return {k: v for k, v in asdict(fit.config).items() if k not in ("n_scenarios", "seed")}
 
 
 def cmd_simulate(a) -> int:
     from arnp_pyro.data.simulator import SimConfig, simulate, simulate_to
 
-    base = dict(n_scenarios=a.n_scenarios, seed=a.seed, regime=a.regime, noise=a.noise)
-    clash = sorted(set(a.config or {}) & set(base))
+    base = dict(n_scenarios=a.n_scenarios, seed=a.seed, noise=a.noise)
+    clash = sorted(set(a.config or {}) & {*base, "regime"})
     if clash:
         raise ValueError(f"--config: set {clash} with their own options")
+    if a.like:
+        base.update({**_fitted_config(a), "noise": a.noise})
+    else:
+        base["regime"] = a.regime or "i80"
     try:
-        cfg = SimConfig(**base, **(a.config or {}))
+        cfg = SimConfig(**{**base, **(a.config or {})})
     except TypeError as e:
         raise ValueError(f"--config: {e}") from None
+    if a.like and not a.out:
+        print(json.dumps({k: v for k, v in vars(cfg).items() if k not in ("n_scenarios", "seed")}))
+        return 0
     if a.out and not a.stats:  # written part by part: the memory of a part, whatever the size
         f = simulate_to(a.out, cfg, progress=not a.quiet, workers=a.workers)
+        _write_fit_report(a)
         print(f"wrote {len(f)} scenarios to {a.out}")
         return 0
     sset = simulate(cfg, progress=not a.quiet, workers=a.workers)
     if a.out:
         sset.save(a.out)
+        _write_fit_report(a)
         print(f"wrote {len(sset)} scenarios to {a.out}")
     if a.stats or not a.out:
         _print_stats(sset, a.real)
     return 0
+
+
+def _write_fit_report(a) -> None:
+    """``--out``/sim_fit.json: the fit to ``--like`` (settings and distances), where fitted."""
+    from arnp_pyro.data.files import atomic_write_bytes
+
+    if getattr(a, "fit_report", None) is not None:
+        text = json.dumps({"like": str(a.like), **a.fit_report}, indent=1, default=float)
+        atomic_write_bytes(Path(a.out) / "sim_fit.json", text.encode())
 
 
 def _print_stats(sset, real_arg=None) -> None:
@@ -228,7 +267,24 @@ def add_data_parsers(sub) -> None:
         help="scenarios to simulate",
     )
     s.add_argument("--seed", type=int, default=0, help="the simulator's seed")
-    s.add_argument("--regime", choices=["i80", "us101"], default="i80", help="traffic regime")
+    s.add_argument(
+        "--regime", choices=["i80", "us101"], default=None, help="traffic regime (default: i80)"
+    )
+    s.add_argument(
+        "--like",
+        type=existing_path,
+        help="a real data set (any readable format): fit the simulator to its training split "
+        "and simulate with the fitted settings (the fit's report in --out/sim_fit.json; "
+        "without --out, the fitted settings printed as JSON for --config)",
+    )
+    s.add_argument(
+        "--like-trials", type=in_range(int, 1, 1000), default=30,
+        help="search trials for each group of settings fitted to --like",
+    )  # fmt: skip
+    s.add_argument(
+        "--like-scenarios", type=in_range(int, 10, 100_000), default=120,
+        help="scenarios simulated in each search trial of --like",
+    )  # fmt: skip
     s.add_argument("--noise", action="store_true", help="NGSIM-like measurement noise")
     s.add_argument("--out", help="scenario-set folder to write")
     s.add_argument(

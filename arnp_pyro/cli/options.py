@@ -69,6 +69,13 @@ def real_folder(arg: str | None) -> Path | None:
     return None
 
 
+def existing_path(text: str) -> str:
+    """An argparse type: a path that exists, refused up front otherwise."""
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(f"{text}: no such file or folder")
+    return text
+
+
 def check_out(path, flag: str = "--out", want: str = "folder") -> None:
     """Refuse, before any work, an output path that cannot take what a command writes there:
     a file where a folder is wanted (``want="folder"``), a folder where a file is

@@ -4,7 +4,7 @@ simulated world (:class:`World`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -39,6 +39,13 @@ class SimConfig:
     n_scenarios: int = 200
     seed: int = 0
     regime: str = "i80"
+    # settings that replace the regime's where given (``arnp simulate --like`` fits them to a
+    # real set): the lane width (m), the range of the origin lane's mean speed (m/s), the number
+    # of lanes (0: the regime's) and a factor on every driver's IDM time headway (the gaps)
+    lane_width: float = LANE_WIDTH
+    lane_speed: tuple[float, float] | None = None
+    n_lanes: int = 0
+    headway_scale: float = 1.0
     keep_fraction: float = 40 / 205  # the real I-80 set: 40 keeps beside 165 changes
     left_fraction: float = 0.75  # of the changes: 124 left, 41 right in the real I-80 set
     noise: bool = False  # NGSIM-like measurement noise
@@ -110,6 +117,18 @@ class SimConfig:
     sim_seconds: float = 70.0
 
     def __post_init__(self):
+        if self.lane_speed is not None:  # a saved config holds a list
+            self.lane_speed = tuple(float(v) for v in self.lane_speed)
+            if len(self.lane_speed) != 2 or not 0.5 <= self.lane_speed[0] <= self.lane_speed[1]:
+                raise ValueError(
+                    f"lane_speed must be (low, high) with 0.5 <= low <= high, got {self.lane_speed}"
+                )
+        if not 2.5 <= self.lane_width <= 5.0:
+            raise ValueError(f"lane_width must be in [2.5, 5] m, got {self.lane_width}")
+        if self.n_lanes != 0 and not 2 <= self.n_lanes <= 8:
+            raise ValueError(f"n_lanes must be 0 (the regime's) or in [2, 8], got {self.n_lanes}")
+        if not 0.3 <= self.headway_scale <= 3.0:
+            raise ValueError(f"headway_scale must be in [0.3, 3], got {self.headway_scale}")
         if self.regime not in REGIMES:
             raise ValueError(f"regime must be one of {sorted(REGIMES)}, got {self.regime!r}")
         if self.n_scenarios < 1:
@@ -156,6 +175,15 @@ class SimConfig:
         if self.vehicles_per_lane < 1:
             raise ValueError(f"vehicles_per_lane must be >= 1, got {self.vehicles_per_lane}")
 
+    def road(self) -> Regime:
+        """The regime with this config's replacements (lane speeds, number of lanes)."""
+        reg = REGIMES[self.regime]
+        return replace(
+            reg,
+            lane_speed=self.lane_speed or reg.lane_speed,
+            n_lanes=self.n_lanes or reg.n_lanes,
+        )
+
 
 @dataclass
 class World:
@@ -176,6 +204,7 @@ class World:
     start_step: int | None
     duration: float
     info: dict
+    lane_width: float = LANE_WIDTH
 
     def lane_ids(self) -> np.ndarray:
-        return (np.floor(self.x / LANE_WIDTH) + 1).astype(np.int64)
+        return (np.floor(self.x / self.lane_width) + 1).astype(np.int64)

@@ -80,7 +80,7 @@ def draw_fleet(cfg: SimConfig, rng, lane_a: int, lanes: list, lane_v: dict) -> F
         truck, rng.uniform(10.0, 18.0, n), np.clip(rng.normal(4.6, 0.45, n), 3.6, 6.0)
     )
     width = np.where(truck, rng.uniform(2.4, 2.6, n), np.clip(rng.normal(1.85, 0.12, n), 1.5, 2.2))
-    T = rng.uniform(1.0, 1.9, n) * np.where(truck, 1.3, 1.0)
+    T = rng.uniform(1.0, 1.9, n) * np.where(truck, 1.3, 1.0) * cfg.headway_scale
     s0 = rng.uniform(1.5, 3.0, n)
     amax = rng.uniform(0.8, 1.6, n) * np.where(truck, 0.6, 1.0)
     bcomf = rng.uniform(1.5, 2.5, n)

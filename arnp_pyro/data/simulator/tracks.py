@@ -9,7 +9,6 @@ import pandas as pd
 
 from ..schema import (
     DT,
-    LANE_WIDTH,
     causal_diff,
     scenario_row,
 )
@@ -52,7 +51,7 @@ def track_columns(world: World, cfg: SimConfig, index: int, sid: str) -> dict:
     before = int(round(cfg.before_s / DT))
     after = int(round(cfg.after_s / DT))
     k = np.arange(world.crossing_step - before, world.crossing_step + after + 1)
-    lanes = (np.floor(st["x"][k] / LANE_WIDTH) + 1).astype(np.int64)
+    lanes = (np.floor(st["x"][k] / world.lane_width) + 1).astype(np.int64)
     lanes[:, world.ego] = world.lane_ids()[k, world.ego]  # the crossing from the true position
     K = len(k)
     d = {
@@ -85,7 +84,7 @@ def world_scenario_row(sid: str, w: World, cfg: SimConfig) -> dict:
         origin_lane=w.lane_a,
         target_lane=w.lane_b,
         lane_x0=0.0,
-        lane_width=LANE_WIDTH,
+        lane_width=cfg.lane_width,
         n_lanes=w.n_lanes,
         lc_duration_s=w.duration if w.kind != "keep" else np.nan,
         reaction=w.info["style"],

@@ -10,9 +10,8 @@ import numpy as np
 
 from ..schema import (
     DT,
-    LANE_WIDTH,
 )
-from .config import REGIMES, SimConfig, World
+from .config import SimConfig, World
 from .decisions import crossed_now, gap_acceptance, lane_accelerations
 from .fleet import Driver, Fleet, draw_driver, draw_fleet, ego_lateral, initial_state, lane_profiles
 from .motion import Lateral, choose_kind
@@ -129,7 +128,8 @@ class Attempt:
 def draw_attempt(cfg: SimConfig, index: int, attempt: int) -> Attempt:
     """Every draw of one attempt: the manoeuvre, the fleet, the lanes' speeds, the start, the
     driver and the noise of every step."""
-    reg = REGIMES[cfg.regime]
+    reg = cfg.road()
+    w = cfg.lane_width
     # the manoeuvre depends on (seed, index) alone, so rejected attempts cannot skew the mix
     kind, lane_a, lane_b = choose_kind(cfg, np.random.default_rng([cfg.seed, index]), reg.n_lanes)
     rng = np.random.default_rng([cfg.seed, index, attempt, 1])
@@ -156,12 +156,10 @@ def draw_attempt(cfg: SimConfig, index: int, attempt: int) -> Attempt:
     d = draw_driver(cfg, rng, lat, v_a)
     xi_e = rng.normal(size=(steps, n)) * 0.15 * np.sqrt(2 * DT / 1.0)
     w_e = rng.normal(size=(steps, n)) * np.sqrt(2 * DT / 1.5)
-    target_centre = (
-        (lane_b - 0.5) * LANE_WIDTH + direction * cfg.final_offset_mean + lat.final_offset
-    )
+    target_centre = (lane_b - 0.5) * w + direction * cfg.final_offset_mean + lat.final_offset
     return Attempt(
         cfg, index, attempt, kind, lane_a, lane_b, reg.n_lanes, fl, prof_arr, lat, d, xi_e, w_e,
-        y, v, centre=(fl.lane0 - 0.5) * LANE_WIDTH, marking=min(lane_a, lane_b) * LANE_WIDTH,
+        y, v, centre=(fl.lane0 - 0.5) * w, marking=min(lane_a, lane_b) * w,
         target_centre=target_centre, in_target=fl.lane0 == lane_b,
         xs=np.zeros((steps, n)), ys=np.zeros((steps, n)), vs=np.zeros((steps, n)),
         acc=np.zeros((steps, n)), end=steps,
@@ -201,6 +199,7 @@ def world_of(at: Attempt) -> World | None:
             "abandoned": bool(lat.abandon),
             "settle_m": lat.settle if at.kind != "keep" else 0.0,  # the correction after crossing
         },
+        lane_width=cfg.lane_width,
     )
 
 
