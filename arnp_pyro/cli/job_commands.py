@@ -112,6 +112,19 @@ def cmd_cross_site(a) -> int:
     return 0
 
 
+def cmd_transfer(a) -> int:
+    import torch
+
+    from arnp_pyro.experiments.common import worker_threads
+    from arnp_pyro.experiments.transfer import TransferConfig, transfer
+
+    torch.set_num_threads(a.threads or worker_threads(1))
+    doc = transfer(settings_from(a, TransferConfig, a.fields), a.out, progress=not a.quiet)
+    print(Path(a.out, "transfer.md").read_text())
+    print(f"wrote {a.out}/transfer.md and transfer.json in {doc['seconds']} s")
+    return 0
+
+
 def cmd_evaluate(a) -> int:
     from arnp_pyro.experiments.reproduce import evaluate_runs
 
@@ -204,6 +217,7 @@ def _add_jobs(sub) -> None:
     from arnp_pyro.experiments.learning_curve import LearningCurveConfig
     from arnp_pyro.experiments.reproduce import ReproduceConfig
     from arnp_pyro.experiments.study import StudyConfig
+    from arnp_pyro.experiments.transfer import TransferConfig
 
     for name, cls, text, func, out, over in (
         (
@@ -238,6 +252,14 @@ def _add_jobs(sub) -> None:
             "output folder (resumes what is there)",
             {"protocol": ("causal", "causal-ego")},
         ),
+        (
+            "transfer",
+            TransferConfig,
+            "a real site (--data): trained on it, on the simulator fitted to it, and fine-tuned",
+            cmd_transfer,
+            "output folder (resumes what is there)",
+            {},
+        ),
     ):
         p = sub.add_parser(name, help=text, formatter_class=HelpFormatter)
         p.add_argument("--out", required=True, help=out)
@@ -245,6 +267,8 @@ def _add_jobs(sub) -> None:
         skip = ("ablations",) if cls is StudyConfig else ()
         if cls is CrossSiteConfig:
             skip = ("data",)  # its data are the sites
+        if cls is TransferConfig:
+            skip = ("tuned",)  # it trains every model with its defaults
         fields = add_settings(p, cls, skip=skip, choices=over)
         p.set_defaults(func=func, fields=fields)
 
@@ -269,7 +293,8 @@ def _add_evaluate_predict(sub) -> None:
 
 
 def add_job_parsers(sub) -> None:
-    """``train``, ``reproduce``, ``study``, ``cross-site``, ``evaluate`` and ``predict``."""
+    """``train``, ``reproduce``, ``study``, ``cross-site``, ``learning-curve``, ``transfer``,
+    ``evaluate`` and ``predict``."""
     _add_train(sub)
     _add_jobs(sub)
     _add_evaluate_predict(sub)

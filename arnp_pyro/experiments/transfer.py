@@ -1,0 +1,369 @@
+"""Transfer: does the simulator, fitted to a real site, feed a model of that site?
+
+For one real site (``data``: any set :func:`arnp_pyro.data.load_any` reads) the job
+
+1. fits the simulator to the site's training split (:func:`~arnp_pyro.data.simulator.fit.
+   fit_simulator`; kept in ``sim_fit.json``);
+2. simulates ``pretrain_sizes`` scenarios with the fitted settings (ego-only where the site has
+   no neighbours), each set once;
+3. trains, for each seed and learned model: ``real`` (the site's training split alone),
+   ``simN`` (the N simulated scenarios alone: zero-shot on the site) and ``simN+ft`` (``simN``
+   fine-tuned on the site's training split, early-stopped on its validation split: the best
+   validation checkpoint); each pretrained run is reused by every fine-tuning that starts
+   from it, and every run by a rerun (resumable);
+4. fits the floors (``floors``: BLR, RKHS, CV) on the site's training split with its validation
+   split, as the neural models are;
+5. scores every variant on the site's test split: lateral RMSE, NLL and 90 % / 50 % coverage at
+   3 s on all forecasts, on the crossings and on the keeps, the forecasts of all seeds pooled
+   (each scenario resampled with all its seeds' forecasts), with paired intervals over test
+   scenarios against BLR, CV and the model trained on the real split alone.
+
+Trainings run in ``workers`` processes (the pretrainings and real-only runs first, then the
+fine-tunings); the results do not depend on the worker count.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import torch
+
+from arnp_pyro.data import ScenarioSet, simulate
+from arnp_pyro.data.simulator import SimConfig
+from arnp_pyro.data.simulator.fit import fit_simulator
+from arnp_pyro.inference.checkpoint import completed_run, load_run
+from arnp_pyro.inference.compare import coverage_bootstrap, paired_bootstrap
+from arnp_pyro.inference.evaluate import Forecasts, collect
+from arnp_pyro.inference.metrics import horizon_metrics
+from arnp_pyro.inference.svi import FINETUNE_LR, FitConfig, fit, fit_config_for
+
+from .common import (
+    MAX_SCENARIOS,
+    MAX_STEPS,
+    JobSettings,
+    job_fit_config,
+    jsonable,
+    load_data,
+    per_process,
+    run_parallel,
+    task_sets,
+    train_or_reuse,
+    with_task_seconds,
+    worker_threads,
+    write_json,
+)
+
+__all__ = ["TransferConfig", "transfer", "concat_forecasts", "group_scores", "HORIZON"]
+
+HORIZON = 3.0  # s: the lead time of the tables
+GROUPS = ("all", "crossing", "keep")
+
+
+@dataclass
+class TransferConfig(JobSettings):
+    """Settings of ``arnp transfer``: the shared ones (:class:`JobSettings`) and its own."""
+
+    models: tuple = field(default=("arnp",), metadata={"help": "learned models (registry names)"})
+    floors: tuple = field(default=("blr", "rkhs", "cv"), metadata={"help": "floors, fitted on "
+                          "the real training split"})  # fmt: skip
+    seeds: tuple = field(default=(0,), metadata={"help": "training seeds (comma-separated)"})
+    pretrain_sizes: tuple = field(
+        default=(1000,), metadata={"help": "simulated scenarios of each pretraining"}
+    )
+    steps: int = field(
+        default=3000,
+        metadata={"help": "SVI steps of a training from scratch", "range": (1, MAX_STEPS)},
+    )
+    finetune_steps: int = field(
+        default=1500, metadata={"help": "SVI steps of a fine-tuning", "range": (1, MAX_STEPS)}
+    )
+    lr: float = field(
+        default=FitConfig.lr, metadata={"help": "learning rate from scratch", "range": (0.0, 10.0)}
+    )
+    finetune_lr: float = field(
+        default=FINETUNE_LR,
+        metadata={"help": "learning rate of a fine-tuning", "range": (0.0, 10.0)},
+    )
+    fit_trials: int = field(
+        default=30,
+        metadata={"help": "search trials a group of simulator settings", "range": (1, 1000)},
+    )
+    fit_scenarios: int = field(
+        default=120,
+        metadata={"help": "scenarios simulated a search trial", "range": (10, MAX_SCENARIOS)},
+    )
+    workers: int = field(
+        default=1, metadata={"help": "processes training side by side", "range": (1, 1024)}
+    )
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.data:
+            raise ValueError("data: the transfer job needs a real site (--data PATH)")
+        if self.tuned:
+            raise ValueError("tuned: the transfer job trains every model with its defaults")
+        if not self.seeds or not self.models:
+            raise ValueError("seeds and models: at least one each")
+        if any(n < 3 for n in self.pretrain_sizes):
+            raise ValueError(f"pretrain_sizes: at least 3 each, got {list(self.pretrain_sizes)}")
+
+
+def _real(cfg: TransferConfig, out: Path) -> ScenarioSet:
+    """The site with its split, read once and kept in ``out/data/real`` (so that workers and
+    reruns do not read the source files again)."""
+    cache = out / "data" / "real"
+    if cache.exists():
+        return ScenarioSet.load(cache)
+    sset = load_data(cfg.data, 0, cfg.seed)
+    sset.save(cache)
+    return sset
+
+
+def _sim_fit(cfg: TransferConfig, out: Path, real: ScenarioSet, progress: bool) -> dict:
+    """The simulator fitted to the site's training split (``out/sim_fit.json``, made once for
+    the same search settings)."""
+    path = out / "sim_fit.json"
+    want = {"trials": cfg.fit_trials, "scenarios": cfg.fit_scenarios, "seed": cfg.seed}
+    if path.exists():
+        doc = json.loads(path.read_text())
+        if doc.get("search") == want:
+            return doc
+    fit = fit_simulator(real, cfg.fit_trials, cfg.fit_scenarios, cfg.seed, progress)
+    doc = {"search": want, **jsonable(fit.to_dict()), "table": fit.table()}
+    write_json(path, doc)
+    return doc
+
+
+def _simulated(out: Path, config: dict, n: int, seed: int, ego_only: bool) -> ScenarioSet:
+    """``n`` scenarios of the fitted simulator (drawn with ``seed + 1``, split with ``seed``),
+    made once."""
+    cache = out / "data" / f"sim-like-n{n}-s{seed}"
+    if cache.exists():
+        return ScenarioSet.load(cache)
+    sim = simulate(SimConfig(**{**config, "n_scenarios": n, "seed": seed + 1}))
+    sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
+    sim.save(cache)
+    return sim
+
+
+def _tasks(cfg: TransferConfig, out: Path, which: str):
+    """(train, val, test) task sets of the site (``real``) or of a simulated set (``simN``),
+    made once per process."""
+
+    def make():
+        real = _real(cfg, out)
+        protocol = "causal" if real.has_neighbours else "causal-ego"
+        task = with_task_seconds(cfg, real)
+        if which == "real":
+            return task_sets(real, task, protocol)
+        config = json.loads((out / "sim_fit.json").read_text())["config"]
+        sim = _simulated(out, config, int(which[3:]), cfg.seed, not real.has_neighbours)
+        return task_sets(sim, task, protocol)
+
+    return per_process(("transfer", str(out), which, cfg.seed), make)
+
+
+def _run_dir(out: Path, seed: int, model: str, variant: str) -> Path:
+    return out / "runs" / f"s{seed}" / model / variant
+
+
+def train_job(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str,
+              threads: int) -> dict:  # fmt: skip
+    """One training of the job (in this process or a worker): ``real``, ``simN`` (from scratch)
+    or ``simN+ft`` (from the ``simN`` run's best checkpoint); reused where finished."""
+    torch.set_num_threads(threads)
+    run = _run_dir(out, seed, model, variant)
+    tr, va, _ = _tasks(cfg, out, "real")
+    if variant.endswith("+ft"):
+        base, _, _ = load_run(_run_dir(out, seed, model, variant[:-3]), device=cfg.device)
+        fcfg = fit_config_for(cfg.finetune_steps, seed, logs_per_validation=2,
+                              batch_size=cfg.batch_size, lr=cfg.finetune_lr)  # fmt: skip
+        if not completed_run(run, fcfg, tr.config, base):
+            ft = copy.deepcopy(base)  # the simulator's normaliser is kept
+            fit(
+                ft,
+                tr,
+                va,
+                fcfg,
+                run_dir=run,
+                run_info={"init_from": str(run.parent / variant[:-3])},
+            )
+        return {"variant": variant, "run": str(run)}
+    if variant != "real":
+        tr, va, _ = _tasks(cfg, out, variant)
+    fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, seed)
+    train_or_reuse(model, run, tr, va, fcfg, seed=seed, device=cfg.device)
+    return {"variant": variant, "run": str(run)}
+
+
+def concat_forecasts(parts: list[Forecasts]) -> Forecasts:
+    """Forecasts of several runs on the same tasks, one after the other (the seeds pooled:
+    a scenario keeps its id, so resampling it takes every seed's forecasts of it)."""
+    cat = lambda name, dim: torch.cat([getattr(p, name) for p in parts], dim)  # noqa: E731
+    join = lambda name: [v for p in parts for v in getattr(p, name)]  # noqa: E731
+    return Forecasts(
+        cat("loc", 1), cat("scale", 1), cat("samples", 1), cat("y", 0), cat("mask", 0),
+        cat("lead", 0), join("scenario"),
+        None if parts[0].t0 is None else cat("t0", 0), join("phase"), join("kind"),
+    )  # fmt: skip
+
+
+def _group(f: Forecasts, name: str) -> Forecasts | None:
+    if name == "all":
+        return f
+    idx = f.group(name)
+    return f.select(idx) if idx else None
+
+
+def group_scores(f: Forecasts, seed: int = 0) -> dict:
+    """{group: lateral RMSE, NLL (lateral), 90 % and 50 % coverage with intervals over
+    scenarios, mean 90 % interval width, forecasts, scenarios} at :data:`HORIZON`, for all
+    forecasts, the crossings and the keeps."""
+    out = {}
+    for g in GROUPS:
+        sub = _group(f, g)
+        if sub is None:
+            continue
+        h = horizon_metrics(sub.loc, sub.scale, sub.samples, sub.y, sub.mask, sub.lead,
+                            (HORIZON,)).get(HORIZON)  # fmt: skip
+        if h is None:
+            continue
+        c90 = coverage_bootstrap(sub, HORIZON, 0.9, seed=seed)
+        c50 = coverage_bootstrap(sub, HORIZON, 0.5, seed=seed)
+        out[g] = {
+            "lateral_rmse": h["lateral_rmse"],
+            "nll_lateral": h["nll_lateral"],
+            "coverage_90": h["coverage_90"],
+            "coverage_90_ci95": c90["ci95"],
+            "coverage_50": h["coverage_50"],
+            "coverage_50_ci95": c50["ci95"],
+            "width_90": h["sharpness_90_lateral"],
+            "n_forecasts": c90["n_forecasts"],
+            "n_scenarios": c90["n_scenarios"],
+        }
+    return out
+
+
+def _paired(fa: Forecasts, fb: Forecasts, seed: int) -> dict:
+    """{group: RMSE_a - RMSE_b at :data:`HORIZON` with its interval over scenarios}."""
+    out = {}
+    for g in GROUPS:
+        a, b = _group(fa, g), _group(fb, g)
+        if a is not None and b is not None:
+            out[g] = paired_bootstrap(a, b, HORIZON, seed=seed)
+    return out
+
+
+def _variants(cfg: TransferConfig) -> list[str]:
+    sims = [f"sim{n}" for n in cfg.pretrain_sizes]
+    return ["real", *sims, *(f"{s}+ft" for s in sims)]
+
+
+def _forecasts(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str):
+    _, _, te = _tasks(cfg, out, "real")
+    if variant == "floor":
+        tr, va, _ = _tasks(cfg, out, "real")
+        fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, seed)
+        m, _ = train_or_reuse(model, _run_dir(out, seed, model, "real"), tr, va, fcfg,
+                              seed=seed, device=cfg.device)  # fmt: skip
+    else:
+        m, _, _ = load_run(_run_dir(out, seed, model, variant), device=cfg.device)
+    return collect(m, te, cfg.num_samples, seed)
+
+
+def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True) -> dict:
+    """Run the job (see the module's docstring); returns the dict written to
+    ``transfer.json`` (and ``transfer.md``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.time()
+    real = _real(cfg, out)
+    sim_fit = _sim_fit(cfg, out, real, progress)
+    threads = cfg.threads or worker_threads(cfg.workers)
+    first = [v for v in _variants(cfg) if not v.endswith("+ft")]
+    stages = (first, [v for v in _variants(cfg) if v.endswith("+ft")])
+    for stage in stages:
+        jobs = [(cfg, out, s, m, v, threads) for s in cfg.seeds for m in cfg.models for v in stage]
+        run_parallel(train_job, jobs, cfg.workers, "transfer", progress)
+    pooled = {}
+    for m in cfg.models:
+        for v in _variants(cfg):
+            pooled[f"{m}:{v}"] = concat_forecasts([_forecasts(cfg, out, s, m, v)
+                                                   for s in cfg.seeds])  # fmt: skip
+    for fl in cfg.floors:
+        pooled[fl] = concat_forecasts([_forecasts(cfg, out, s, fl, "floor") for s in cfg.seeds])
+    results = {k: group_scores(f, cfg.seed) for k, f in pooled.items()}
+    refs = [r for r in ("blr", "cv") if r in pooled]
+    paired = {
+        k: {ref: _paired(f, pooled[ref], cfg.seed) for ref in [*refs, f"{k.split(':')[0]}:real"]
+            if ref in pooled and ref != k}
+        for k, f in pooled.items() if ":" in k
+    }  # fmt: skip
+    doc = {
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "config": jsonable(asdict(replace(cfg, history_s=with_task_seconds(cfg, real).history_s))),
+        "site": {
+            "data": cfg.data,
+            "scenarios": real.scenarios["split"].value_counts().to_dict(),
+            "test_kinds": real.split("test").kind_counts(),
+            "has_neighbours": bool(real.has_neighbours),
+        },
+        "sim_fit": {k: sim_fit[k] for k in ("read_off", "searched", "ks_before", "ks_after")},
+        "horizon_s": HORIZON,
+        "results": results,
+        "paired": paired,
+        "seconds": round(time.time() - t_all, 1),
+    }
+    write_json(out / "transfer.json", doc)
+    (out / "transfer.md").write_text(transfer_report(doc))
+    return doc
+
+
+def _cov(r: dict, level: int) -> str:
+    lo, hi = r[f"coverage_{level}_ci95"]
+    return f"{r[f'coverage_{level}']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _diff(p: dict | None) -> str:
+    if not p:
+        return ""
+    lo, hi = p["ci95"]
+    return f"{p['difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+
+
+def transfer_report(doc: dict) -> str:
+    """``transfer.md``: per group the scores of every variant, and the paired differences."""
+    from arnp_pyro.tables import markdown_table, num
+
+    c = doc["config"]
+    lines = [
+        f"# Transfer to `{doc['site']['data']}`",
+        "",
+        f"Seeds {c['seeds']} pooled; {c['steps']} steps from scratch, {c['finetune_steps']} "
+        f"fine-tuning at lr {c['finetune_lr']:g}; {c['history_s']:g} s history, "
+        f"{c['horizon_s']:g} s horizon; scores at {doc['horizon_s']:g} s on the test split "
+        f"({doc['site']['test_kinds']}); {doc['seconds']} s. Intervals: 95 % over test "
+        "scenarios (each with every seed's forecasts).",
+        "",
+    ]
+    for g in GROUPS:
+        rows = []
+        for k, res in doc["results"].items():
+            r = res.get(g)
+            if r is None:
+                continue
+            p = doc["paired"].get(k, {})
+            rows.append([k, num(r["lateral_rmse"], 2), num(r["nll_lateral"], 2), _cov(r, 90),
+                         _cov(r, 50), num(r["width_90"], 2), f"{r['n_forecasts']} / "
+                         f"{r['n_scenarios']}", _diff(p.get("blr", {}).get(g)),
+                         _diff(p.get("cv", {}).get(g)),
+                         _diff(p.get(f"{k.split(':')[0]}:real", {}).get(g))])  # fmt: skip
+        head = ("variant", "lateral RMSE (m)", "NLL", "90 % coverage", "50 % coverage",
+                "90 % width (m)", "forecasts / scenarios", "minus BLR", "minus CV",
+                "minus real-only")  # fmt: skip
+        lines += [f"## {g}", "", *markdown_table(head, rows), ""]
+    return "\n".join(lines)

@@ -1,0 +1,118 @@
+"""The transfer job (``arnp transfer``): every variant trained once, fine-tunings from their
+pretraining, the pooled scores and paired differences, and a rerun that trains nothing."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from arnp_pyro.cli import main
+from arnp_pyro.data import simulate
+from arnp_pyro.experiments import transfer as tj
+from arnp_pyro.experiments.transfer import TransferConfig, concat_forecasts, group_scores
+from arnp_pyro.inference.evaluate import Forecasts
+
+
+def _forecasts(n: int, sd_true: float, sd_pred: float, phase: str, seed: int) -> Forecasts:
+    """``n`` one-step forecasts at 3 s, each its own scenario: outcomes N(0, sd_true), the
+    predictive N(0, sd_pred) (one component)."""
+    g = torch.Generator().manual_seed(seed)
+    y = torch.randn(n, 1, 2, generator=g) * sd_true
+    loc = torch.zeros(1, n, 1, 2)
+    scale = torch.full((1, n, 1, 2), sd_pred)
+    return Forecasts(loc, scale, loc.clone(), y, torch.ones(n, 1, dtype=torch.bool),
+                     torch.full((n, 1), 3.0), [f"{phase}{i}" for i in range(n)], None,
+                     [phase] * n, ["keep" if phase == "keep" else "left"] * n)  # fmt: skip
+
+
+def test_group_scores_split_crossings_from_keeps_and_count_them():
+    keep = _forecasts(4000, 1.0, 1.0, "keep", 0)  # calibrated
+    cross = _forecasts(2000, 2.0, 1.0, "crossing", 1)  # too narrow by half
+    got = group_scores(concat_forecasts([keep, cross]))
+    assert got["keep"]["coverage_90"] == pytest.approx(0.90, abs=0.015)
+    # a central 90 % interval of N(0, 1) holds |y| <= 1.645: for y ~ N(0, 4), 0.59 of them
+    assert got["crossing"]["coverage_90"] == pytest.approx(0.59, abs=0.03)
+    assert got["all"]["n_forecasts"] == 6000
+    assert got["crossing"]["n_scenarios"] == 2000
+    lo, hi = got["crossing"]["coverage_90_ci95"]
+    assert lo < got["crossing"]["coverage_90"] < hi
+    assert got["crossing"]["lateral_rmse"] == pytest.approx(2.0, rel=0.05)
+
+
+def test_pooled_seeds_resample_a_scenario_with_every_seed():
+    a = _forecasts(50, 1.0, 1.0, "keep", 0)
+    both = concat_forecasts([a, a])
+    assert both.scenario == a.scenario * 2
+    one, two = group_scores(a)["keep"], group_scores(both)["keep"]
+    assert two["n_scenarios"] == one["n_scenarios"] == 50
+    assert two["n_forecasts"] == 100
+    assert two["coverage_90_ci95"] == pytest.approx(one["coverage_90_ci95"], abs=0.02)
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    p = tmp_path_factory.mktemp("site") / "real"
+    simulate(n_scenarios=30, seed=5, regime="us101", lane_width=3.4, keep_fraction=0.5).with_split(
+        seed=0
+    ).save(p)
+    return p
+
+
+def _cfg(site, **kw):
+    base = dict(data=str(site), models=("arnp",), floors=("cv", "blr"), seeds=(0,),
+                pretrain_sizes=(12,), steps=10, finetune_steps=10, fit_trials=1, fit_scenarios=10,
+                num_samples=4, batch_size=4)  # fmt: skip
+    return TransferConfig(**{**base, **kw})
+
+
+def test_transfer_trains_each_variant_once_and_reports_them(site, tmp_path, monkeypatch):
+    out = tmp_path / "t"
+    doc = tj.transfer(_cfg(site), out, progress=False)
+    assert set(doc["results"]) == {"arnp:real", "arnp:sim12", "arnp:sim12+ft", "cv", "blr"}
+    for k in ("arnp:real", "arnp:sim12+ft"):
+        assert {"all", "keep"} <= set(doc["results"][k])
+    assert set(doc["paired"]["arnp:sim12+ft"]) == {"blr", "cv", "arnp:real"}
+    assert "arnp:real" not in doc["paired"]["arnp:real"]
+    run = json.loads((out / "runs" / "s0" / "arnp" / "sim12+ft" / "config.json").read_text())
+    assert run["init_from"].endswith("sim12")
+    sim = json.loads((out / "sim_fit.json").read_text())
+    assert sim["config"]["lane_width"] == pytest.approx(3.4)  # the fitted simulator
+    md = (out / "transfer.md").read_text()
+    assert "## crossing" in md or "## keep" in md
+    # a rerun reuses every run and the fit: nothing is trained or searched again
+    calls = []
+    from arnp_pyro.experiments import common
+
+    monkeypatch.setattr(tj, "fit", lambda *a, **k: calls.append("fit"))
+    monkeypatch.setattr(common, "fit", lambda *a, **k: calls.append("fit"))
+    monkeypatch.setattr(tj, "fit_simulator", lambda *a, **k: calls.append("sim"))
+    again = tj.transfer(_cfg(site), out, progress=False)
+    assert calls == []
+    assert again["results"] == doc["results"]
+
+
+def test_transfer_refuses_bad_settings_before_work(site, tmp_path, capsys):
+    with pytest.raises(ValueError, match="data"):
+        TransferConfig()
+    with pytest.raises(ValueError, match="pretrain_sizes"):
+        _cfg(site, pretrain_sizes=(2,))
+    assert main(["transfer", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert "the transfer job needs a real site" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "transfer.json").exists()
+
+
+def test_the_fine_tuning_starts_from_the_pretrained_weights(site, tmp_path):
+    """With no step to take, a fine-tuned run is its pretrained run (the weights are loaded,
+    not drawn anew); a run trained from scratch is not."""
+    from arnp_pyro.inference.checkpoint import load_run
+
+    out = tmp_path / "t"
+    tj.transfer(_cfg(site, finetune_steps=1, finetune_lr=1e-12), out, progress=False)
+    runs = out / "runs" / "s0" / "arnp"
+    p0 = load_run(runs / "sim12")[0].state_dict()
+    p1 = load_run(runs / "sim12+ft")[0].state_dict()
+    pr = load_run(runs / "real")[0].state_dict()
+    keys = [k for k in p0 if p0[k].is_floating_point() and p0[k].numel() > 1]
+    assert all(np.allclose(p0[k], p1[k], atol=1e-6) for k in keys)
+    assert not all(np.allclose(p0[k], pr[k], atol=1e-6) for k in keys)
