@@ -272,6 +272,30 @@ def scores(f: Forecasts, horizons=HORIZONS) -> dict:
     }
 
 
+def conditional_coverage(f: Forecasts, fv: Forecasts, test_tasks, val_tasks, conformal,
+                         seed: int = 0, level: float = 0.9) -> dict:  # fmt: skip
+    """Coverage where it matters, at 3 s: on crossings and keeps apart
+    (:func:`~arnp_pyro.inference.conditional.manoeuvre_scores`) and in each group known at t0
+    (:class:`~arnp_pyro.inference.conditional.MondrianConformal`'s), for the forecasts as the
+    model gives them, under the marginal split-conformal factors ``conformal`` [Nt, d] and
+    under the Mondrian ones fitted on the validation forecasts ``fv``."""
+    from .conditional import MondrianConformal, group_coverage, manoeuvre_scores, t0_features
+
+    mc = MondrianConformal.fit(fv, t0_features(val_tasks, fv), level)
+    xt = t0_features(test_tasks, f)
+    groups = mc.groups(xt)
+    variants = {"none": f}
+    if torch.isfinite(conformal).all():
+        variants["conformal"] = spread_scaled(f, conformal)
+    if torch.isfinite(mc.factors_of(xt)).all():
+        variants["mondrian"] = mc.apply(f, xt)
+    return {
+        "fit": mc.describe(),
+        "manoeuvre": {k: manoeuvre_scores(v, 3.0, seed) for k, v in variants.items()},
+        "groups": {k: group_coverage(v, groups, 3.0, level, seed) for k, v in variants.items()},
+    }
+
+
 def evaluate(
     model, test_tasks, val_tasks=None, num_samples: int = 32, seed: int = 0, horizons=HORIZONS
 ) -> dict:
@@ -311,6 +335,9 @@ def evaluate(
             for h in horizons
             if horizon_index(f.lead, h) is not None
         }
+        res["calibration"]["conditional_3s"] = conditional_coverage(
+            f, fv, test_tasks, val_tasks, conf, seed
+        )
         res["calibration"]["variance_factors"] = {
             h: factors[horizon_index(f.lead, h)].tolist()
             for h in horizons

@@ -15,7 +15,11 @@ recalibration on the validation split's forecasts and applies it:
 * ``"conformal"``: the split-conformal factor for central ``level`` intervals
   (:func:`~arnp_pyro.inference.recalibration.fit_coverage_scaling`);
 * ``"isotonic"``: the isotonic map of the PIT values per target time and axis, its draws by the
-  inverse of the recalibrated CDF (:func:`isotonic_draws`).
+  inverse of the recalibrated CDF (:func:`isotonic_draws`);
+* ``"mondrian"``: a split-conformal factor per group of forecasts known at t0 (bins of the
+  ego's lateral speed and of the predicted probability of a change,
+  :class:`~arnp_pyro.inference.conditional.MondrianConformal`), so that each group's central
+  ``level`` intervals hold, not only all of them together.
 
 :meth:`Forecaster.predictive` is the same forecast as a plain ``pyro.infer.Predictive``: the
 model with the conditional prior q(z | s_C) as its guide, normalisation and the targets'
@@ -47,7 +51,7 @@ __all__ = [
 ]
 
 #: the ``calibration=`` choices of :meth:`Forecaster.predict` (None: the model as trained)
-CALIBRATIONS = (None, "scaled", "conformal", "isotonic")
+CALIBRATIONS = (None, "scaled", "conformal", "isotonic", "mondrian")
 
 
 def simulated_scenarios(run_config: dict) -> int:
@@ -129,14 +133,21 @@ class Forecaster:
         return collect(self.model, self.tasks(data, split), num_samples, seed)
 
     def calibrate(self, f: Forecasts, method, data=None, level: float = 0.9,
-                  num_samples: int = 64, seed: int = 0) -> Forecasts:  # fmt: skip
-        """``f`` recalibrated by ``method`` (:data:`CALIBRATIONS`), fitted on the validation
-        split's forecasts of ``data``."""
+                  num_samples: int = 64, seed: int = 0,
+                  split: str = "test") -> Forecasts:  # fmt: skip
+        """``f`` (the forecasts of ``split``) recalibrated by ``method`` (:data:`CALIBRATIONS`),
+        fitted on the validation split's forecasts of ``data``."""
         if method not in CALIBRATIONS:
             raise ValueError(f"calibration must be one of {CALIBRATIONS}, got {method!r}")
         if method is None:
             return f
         v = self.forecasts(data, "val", num_samples, seed)
+        if method == "mondrian":
+            from .conditional import MondrianConformal, t0_features
+
+            fv = t0_features(self.tasks(data, "val"), v)
+            cal = MondrianConformal.fit(v, fv, level)
+            return cal.apply(f, t0_features(self.tasks(data, split), f))
         if method == "scaled":
             return spread_scaled(f, fit_variance_scaling(v.loc, v.scale, v.y, v.mask))
         if method == "conformal":
@@ -158,7 +169,7 @@ class Forecaster:
             raise ValueError(f"calibration must be one of {CALIBRATIONS}, got {calibration!r}")
         data = self.data(data)  # read (or simulated) once, for the test and validation splits
         f = self.forecasts(data, split, num_samples, seed)
-        f = self.calibrate(f, calibration, data, level, num_samples, seed)
+        f = self.calibrate(f, calibration, data, level, num_samples, seed, split)
         attrs = {"model": self.model.name, "run": str(self.run_dir), "split": split,
                  "calibration": str(calibration), "level": level}  # fmt: skip
         return forecast_datatree(f, attrs)

@@ -10,7 +10,8 @@ import torch
 from arnp_pyro.cli import main
 from arnp_pyro.data import simulate
 from arnp_pyro.experiments import transfer as tj
-from arnp_pyro.experiments.transfer import TransferConfig, concat_forecasts, group_scores
+from arnp_pyro.experiments.transfer import TransferConfig, concat_forecasts
+from arnp_pyro.inference.conditional import manoeuvre_scores as group_scores
 from arnp_pyro.inference.evaluate import Forecasts
 
 

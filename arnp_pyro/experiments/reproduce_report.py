@@ -324,6 +324,56 @@ def _recalibration_table(pm: dict) -> list[str]:
     ]
 
 
+def _cov_cell(r: dict | None, level: int = 90) -> str:
+    if not r:
+        return ""
+    lo, hi = r[f"coverage_{level}_ci95"]
+    return f"{r[f'coverage_{level}']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _groups_cell(groups: dict, min_n: int = 100) -> str:
+    """The range of the groups' coverage over those with at least ``min_n`` forecasts."""
+    big = [g["coverage"] for g in groups.values() if g["n_forecasts"] >= min_n]
+    if not big:
+        return ""
+    inside = sum(0.85 <= c <= 0.95 for c in big)
+    return f"{min(big):.2f}-{max(big):.2f} ({inside} of {len(big)} in 0.85-0.95)"
+
+
+def _conditional_table(pm: dict) -> list[str]:
+    """90 % coverage at 3 s on the crossings and on the keeps apart, and in the groups known
+    at t0, as the model gives it and under the marginal and the Mondrian recalibrations."""
+    rows = []
+    for name, r in pm["models"].items():
+        c = r.get("calibration", {}).get("conditional_3s")
+        if not c:
+            continue
+        for how, man in c["manoeuvre"].items():
+            cr, kp = man.get("crossing"), man.get("keep")
+            rows.append([
+                name, how, _cov_cell(cr), _cov_cell(cr, 50), num((cr or {}).get("nll_lateral")),
+                f"{cr['n_forecasts']} / {cr['n_scenarios']}" if cr else "",
+                _cov_cell(kp), num((kp or {}).get("width_90"), 2),
+                f"{kp['n_forecasts']} / {kp['n_scenarios']}" if kp else "",
+                _groups_cell(c["groups"].get(how, {})),
+            ])  # fmt: skip
+    if not rows:
+        return []
+    header = ("model", "calibration", "crossing cov90", "crossing cov50", "crossing NLL lat",
+              "crossing forecasts / scenarios", "keep cov90", "keep 90 % width (m)",
+              "keep forecasts / scenarios", "groups known at t0 (>= 100 forecasts)")  # fmt: skip
+    return [
+        "",
+        "### Coverage on the manoeuvre, on lane keeping and in groups known at t0, lateral, 3 s",
+        "",
+        "Intervals: 95 % over test scenarios. `conformal`: one split-conformal factor per target "
+        "time; `mondrian`: one per group of the ego's lateral speed and the predicted "
+        "probability of a change at t0 (bins at validation quantiles), fitted on validation.",
+        "",
+        *markdown_table(header, rows),
+    ]
+
+
 def _training_table(pm: dict) -> list[str]:
     rows = [
         [name, t.get("seconds"), t.get("steps"), t.get("steps_per_second"), t.get("reused")]
@@ -352,6 +402,7 @@ def _protocol_section(protocol: str, pm: dict, figures: list) -> list[str]:
     lines += _table_one(pm)
     lines += _accuracy_table(pm)
     lines += _recalibration_table(pm)
+    lines += _conditional_table(pm)
     lines += _training_table(pm)
     return lines + [""]
 

@@ -36,9 +36,9 @@ from arnp_pyro.data import ScenarioSet, simulate
 from arnp_pyro.data.simulator import SimConfig
 from arnp_pyro.data.simulator.fit import fit_simulator
 from arnp_pyro.inference.checkpoint import completed_run, load_run
-from arnp_pyro.inference.compare import coverage_bootstrap, paired_bootstrap
+from arnp_pyro.inference.compare import paired_bootstrap
+from arnp_pyro.inference.conditional import GROUPS, forecast_group, manoeuvre_scores
 from arnp_pyro.inference.evaluate import Forecasts, collect
-from arnp_pyro.inference.metrics import horizon_metrics
 from arnp_pyro.inference.svi import FINETUNE_LR, FitConfig, fit, fit_config_for
 
 from .common import (
@@ -57,10 +57,9 @@ from .common import (
     write_json,
 )
 
-__all__ = ["TransferConfig", "transfer", "concat_forecasts", "group_scores", "HORIZON"]
+__all__ = ["TransferConfig", "transfer", "concat_forecasts", "transfer_report", "HORIZON"]
 
 HORIZON = 3.0  # s: the lead time of the tables
-GROUPS = ("all", "crossing", "keep")
 
 
 @dataclass
@@ -212,47 +211,11 @@ def concat_forecasts(parts: list[Forecasts]) -> Forecasts:
     )  # fmt: skip
 
 
-def _group(f: Forecasts, name: str) -> Forecasts | None:
-    if name == "all":
-        return f
-    idx = f.group(name)
-    return f.select(idx) if idx else None
-
-
-def group_scores(f: Forecasts, seed: int = 0) -> dict:
-    """{group: lateral RMSE, NLL (lateral), 90 % and 50 % coverage with intervals over
-    scenarios, mean 90 % interval width, forecasts, scenarios} at :data:`HORIZON`, for all
-    forecasts, the crossings and the keeps."""
-    out = {}
-    for g in GROUPS:
-        sub = _group(f, g)
-        if sub is None:
-            continue
-        h = horizon_metrics(sub.loc, sub.scale, sub.samples, sub.y, sub.mask, sub.lead,
-                            (HORIZON,)).get(HORIZON)  # fmt: skip
-        if h is None:
-            continue
-        c90 = coverage_bootstrap(sub, HORIZON, 0.9, seed=seed)
-        c50 = coverage_bootstrap(sub, HORIZON, 0.5, seed=seed)
-        out[g] = {
-            "lateral_rmse": h["lateral_rmse"],
-            "nll_lateral": h["nll_lateral"],
-            "coverage_90": h["coverage_90"],
-            "coverage_90_ci95": c90["ci95"],
-            "coverage_50": h["coverage_50"],
-            "coverage_50_ci95": c50["ci95"],
-            "width_90": h["sharpness_90_lateral"],
-            "n_forecasts": c90["n_forecasts"],
-            "n_scenarios": c90["n_scenarios"],
-        }
-    return out
-
-
 def _paired(fa: Forecasts, fb: Forecasts, seed: int) -> dict:
     """{group: RMSE_a - RMSE_b at :data:`HORIZON` with its interval over scenarios}."""
     out = {}
     for g in GROUPS:
-        a, b = _group(fa, g), _group(fb, g)
+        a, b = forecast_group(fa, g), forecast_group(fb, g)
         if a is not None and b is not None:
             out[g] = paired_bootstrap(a, b, HORIZON, seed=seed)
     return out
@@ -296,7 +259,7 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
                                                    for s in cfg.seeds])  # fmt: skip
     for fl in cfg.floors:
         pooled[fl] = concat_forecasts([_forecasts(cfg, out, s, fl, "floor") for s in cfg.seeds])
-    results = {k: group_scores(f, cfg.seed) for k, f in pooled.items()}
+    results = {k: manoeuvre_scores(f, HORIZON, cfg.seed) for k, f in pooled.items()}
     refs = [r for r in ("blr", "cv") if r in pooled]
     paired = {
         k: {ref: _paired(f, pooled[ref], cfg.seed) for ref in [*refs, f"{k.split(':')[0]}:real"]
