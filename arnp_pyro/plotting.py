@@ -107,6 +107,42 @@ def plot_reliability_diagram(curves: dict, levels, path, title: str | None = Non
     plt.close(fig)
 
 
+def plot_intent_reliability(tables: dict, path, title: str | None = None):
+    """Observed frequency against predicted probability of each manoeuvre (left, keep, right;
+    one panel each), every model on each panel, points sized by their forecasts; ``tables``:
+    model -> the ``reliability`` of :func:`arnp_pyro.inference.intent_calibration.
+    intent_calibration` (class -> rows of mean_probability, frequency, n), with its ``ece``."""
+    plt = _plt()
+    classes = ("left", "keep", "right")
+    fig, axes = plt.subplots(1, 3, figsize=(11, 4.2), sharey=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, c in zip(axes, classes, strict=True):
+        ax.plot([0, 1], [0, 1], "k:", lw=1)
+        for i, (name, t) in enumerate(tables.items()):
+            rows = t["reliability"].get(c, [])
+            if not rows:
+                continue
+            x = [r["mean_probability"] for r in rows]
+            y = [r["frequency"] for r in rows]
+            n = np.asarray([r["n"] for r in rows], float)
+            col = colours[i % len(colours)]
+            ax.plot(x, y, color=col, lw=1.2, label=f"{name} (ECE {t['ece'][c]:.3f})")
+            ax.scatter(x, y, s=8 + 60 * n / n.max(), color=col, alpha=0.7)
+        what = "no marking crossed" if c == "keep" else f"the {c} marking crossed"
+        ax.set_title(f"{c}: {what} within 3 s", fontsize=9)
+        ax.set_xlabel("predicted probability")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    axes[0].set_ylabel("observed frequency")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_sharpness_calibration(points: dict, path, horizon="3"):
     """points: model -> (quantile calibration error, 90 % interval width)."""
     plt = _plt()

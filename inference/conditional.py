@@ -46,6 +46,7 @@ __all__ = [
     "T0_FEATURES",
     "DEFAULT_BY",
     "t0_features",
+    "marking_gaps",
     "MondrianConformal",
     "group_coverage",
 ]
@@ -103,22 +104,45 @@ def _lane_geometry(tasks, ids: list) -> tuple[np.ndarray, np.ndarray]:
     return x0, np.where(w > 0, w, np.nan)
 
 
-def t0_features(tasks, forecasts: Forecasts | None = None, pairs=None,
-                batch_size: int = 1024) -> dict:  # fmt: skip
+def _ego_t0(tasks, pairs, batch_size: int = 1024):
+    """(ego [B, 4] x, y, vx, vy at t0, lane_x0 [B], lane_width [B]) of the tasks ``pairs``, from
+    batches built without targets."""
+    ego, x0, w = [], [], []
+    for i in range(0, len(pairs), batch_size):
+        b = tasks.batch(pairs[i : i + batch_size], with_targets=False)
+        ego.append(b.ego_state_t0.double().numpy())
+        g = _lane_geometry(tasks, b.scenario)
+        x0.append(g[0])
+        w.append(g[1])
+    return np.concatenate(ego), np.concatenate(x0), np.concatenate(w)
+
+
+def marking_gaps(tasks, pairs=None) -> np.ndarray:
+    """[B, 2] the distances (m) from the ego's front centre at t0 to the marking on its left and
+    on its right, from the scenario's lane geometry (half of
+    :data:`~arnp_pyro.data.schema.LANE_WIDTH` each where the source has none)."""
+    from arnp_pyro.data.schema import LANE_WIDTH
+
+    pairs = tasks.eval_pairs if pairs is None else pairs
+    ego, x0, w = _ego_t0(tasks, pairs)
+    rel = ego[:, 0] - x0
+    left = rel - np.floor(rel / w) * w
+    gaps = np.stack([left, w - left], -1)
+    return np.where(np.isnan(gaps), LANE_WIDTH / 2, gaps)
+
+
+def t0_features(tasks, forecasts: Forecasts | None = None, pairs=None) -> dict:
     """{feature of :data:`T0_FEATURES`: [B] array} of the evaluation tasks ``pairs`` (default:
     ``tasks.eval_pairs``, the order of :func:`~arnp_pyro.inference.evaluate.collect`), from the
     inputs alone (batches built without targets). ``p_change`` needs ``forecasts`` (of the same
     tasks) and is left out without them."""
     pairs = tasks.eval_pairs if pairs is None else pairs
-    speed, offset = [], []
-    for i in range(0, len(pairs), batch_size):
-        b = tasks.batch(pairs[i : i + batch_size], with_targets=False)
-        ego = b.ego_state_t0.double().numpy()  # [b, 4] x, y, vx, vy at t0 (road frame)
-        x0, w = _lane_geometry(tasks, b.scenario)
-        rel = ego[:, 0] - x0
-        offset.append(np.abs(rel - (np.floor(rel / w) + 0.5) * w))
-        speed.append(np.abs(ego[:, 2]))
-    out = {"lateral_speed": np.concatenate(speed), "lane_offset": np.concatenate(offset)}
+    ego, x0, w = _ego_t0(tasks, pairs)  # ego [B, 4] x, y, vx, vy at t0 (road frame)
+    rel = ego[:, 0] - x0
+    out = {
+        "lateral_speed": np.abs(ego[:, 2]),
+        "lane_offset": np.abs(rel - (np.floor(rel / w) + 0.5) * w),
+    }
     if forecasts is not None:
         if forecasts.y.shape[0] != len(pairs):
             raise ValueError(

@@ -272,6 +272,17 @@ def scores(f: Forecasts, horizons=HORIZONS) -> dict:
     }
 
 
+def _intent(f: Forecasts, tasks) -> dict | None:
+    """The calibration of the forecasts' lane-change probabilities 3 s ahead
+    (:func:`~arnp_pyro.inference.intent_calibration.intent_of_forecasts`), None where no
+    forecast reaches 3 s."""
+    from .intent_calibration import intent_of_forecasts
+
+    if horizon_index(f.lead, 3.0) is None or f.kind is None:
+        return None
+    return intent_of_forecasts(f, tasks, 3.0)
+
+
 def conditional_coverage(f: Forecasts, fv: Forecasts, test_tasks, val_tasks, conformal,
                          seed: int = 0, level: float = 0.9) -> dict:  # fmt: skip
     """Coverage where it matters, at 3 s: on crossings and keeps apart
@@ -302,6 +313,7 @@ def evaluate(
     """Metrics per horizon, trajectory metrics and calibration before/after recalibration."""
     f = collect(model, test_tasks, num_samples, seed)
     res = {**scores(f, horizons), "calibration": {"before": _calibration(f, horizons)}}
+    res["intent_3s"] = _intent(f, test_tasks)
     if val_tasks is not None and len(val_tasks.eval_pairs):
         fv = collect(model, val_tasks, num_samples, seed + 7919)
         factors = fit_variance_scaling(fv.loc, fv.scale, fv.y, fv.mask)

@@ -91,6 +91,12 @@ class NPFamilyConfig:
     # set (the likelihood of the joint trajectory, the points independent within a mode)
     n_modes: int = 1
     mode_weights: str = "point"
+    # True (with n_modes=3, mode_weights="trajectory"): the three modes are the manoeuvres over
+    # the horizon (left, keep, right: Batch.manoeuvre), trained with the labels of the training
+    # data: the likelihood is p(manoeuvre | C) p(y_T | manoeuvre, C), so the modes' weights
+    # are the predicted probabilities of each manoeuvre, known at t0. A forecast (no targets)
+    # draws the manoeuvre from them, as any trajectory mixture does
+    manoeuvre_modes: bool = False
 
     def __post_init__(self):
         self.hidden = tuple(self.hidden)
@@ -108,6 +114,12 @@ class NPFamilyConfig:
         if self.mode_weights not in ("point", "trajectory"):
             raise ValueError(
                 f"mode_weights must be 'point' or 'trajectory', got {self.mode_weights!r}"
+            )
+        if self.manoeuvre_modes and (self.n_modes != 3 or self.mode_weights != "trajectory"):
+            raise ValueError(
+                "manoeuvre_modes needs n_modes=3 and mode_weights='trajectory' (a mode for each "
+                f"of left, keep, right), got n_modes={self.n_modes}, "
+                f"mode_weights={self.mode_weights!r}"
             )
         if self.n_modes > 1 and self.likelihood != "gaussian":
             raise ValueError(
@@ -248,7 +260,11 @@ class NeuralProcessFamily(ForecastModel):
                     z = pyro.sample("z", dist.Normal(loc, scale).to_event(1))  # [..., B, 1, dz]
             # decoder p(y_T | h_T, r*_C, z)
             if self.config.n_modes > 1:  # a mixture of K modes
-                self.emit_modes(batch, *self._decode_modes(batch, hc, ht, z, r))
+                modes = self._decode_modes(batch, hc, ht, z, r)
+                if self.config.manoeuvre_modes and batch.manoeuvre is not None:
+                    self.emit_labelled_modes(batch, *modes)  # the manoeuvre observed
+                else:
+                    self.emit_modes(batch, *modes)
             else:
                 self.emit(batch, *self.decode(batch, hc, ht, z, r))
 

@@ -174,6 +174,20 @@ class ForecastModel(nn.Module):
             pyro.deterministic("y_scale", scale, event_dim=1)
             pyro.sample("y", self.obs_dist(loc, scale).to_event(1).mask(batch.mask_t), obs=batch.yt)
 
+    def emit_labelled_modes(self, batch, logits, loc, scale) -> None:
+        """The likelihood block of trajectory modes whose mode is observed (inside the ``tasks``
+        plate): ``p(k | C) p(y_T | mode k, C)``, ``k = batch.manoeuvre`` [B].
+
+        logits [..., B, K]; loc, scale [..., B, Nt, K, d]."""
+        if batch.yt is None:
+            raise ValueError(f"{self.name}: observed modes need the targets (batch.yt)")
+        k = batch.manoeuvre.to(logits.device)  # [B]
+        pyro.sample("manoeuvre", dist.Categorical(logits=logits[..., None, :]), obs=k[:, None])
+        Nt, K, d = loc.shape[-3:]
+        idx = k.view(-1, 1, 1, 1).expand(*loc.shape[:-2], 1, d)  # [..., B, Nt, 1, d]
+        pick = [t.gather(-2, idx).squeeze(-2) for t in (loc, scale)]  # [..., B, Nt, d]
+        self.emit(batch, *pick)
+
     def emit_modes(self, batch, logits, loc, scale) -> None:
         """The likelihood block of a mixture of K modes (inside the ``tasks`` plate, dim -2).
 

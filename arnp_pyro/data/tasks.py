@@ -54,6 +54,8 @@ __all__ = [
     "N_FEATURES",
     "PHASES",
     "phase_of",
+    "MANOEUVRES",
+    "manoeuvre_of",
 ]
 
 _STATE = ("x", "y", "vx", "vy")
@@ -64,6 +66,15 @@ FEATURE_NAMES = tuple(
 N_FEATURES = len(FEATURE_NAMES)
 N_GROUPS = len(SLOTS) + 1  # eight slots and the ego, five features each
 PHASES = ("before", "crossing", "after", "keep")
+#: the manoeuvres over a forecast's horizon, in the order of :attr:`Batch.manoeuvre` (and of the
+#: intent probabilities, :data:`arnp_pyro.inference.intent.OUTCOMES`)
+MANOEUVRES = ("left", "keep", "right")
+
+
+def manoeuvre_of(kind: str, t0: float, horizon_s: float) -> str:
+    """The manoeuvre over a forecast's horizon: the change's side where the horizon holds its
+    crossing (:func:`phase_of` ``crossing``), ``keep`` otherwise."""
+    return kind if phase_of(kind, t0, horizon_s) == "crossing" else "keep"
 
 
 def phase_of(kind: str, t0: float, horizon_s: float) -> str:
@@ -154,6 +165,10 @@ class Batch:
     # is a target, context first); the posterior q(z | s_T) then reads the targets alone, not
     # the context twice. Trajectory tasks' targets are the future, apart from the context.
     targets_hold_context: bool = False
+    # [B] long, a target like yt (None without targets): the manoeuvre over the horizon,
+    # index into MANOEUVRES (left, keep, right): the change's side where the horizon holds its
+    # crossing (the ``crossing`` phase), keep otherwise. Never an input
+    manoeuvre: torch.Tensor | None = None
 
     def __post_init__(self):
         ranks = {"xc": 4, "yc": 3, "xt": 4, "yt": 3, "mask_c": 2, "mask_t": 2, "t0": 1, "lead": 2}
@@ -210,7 +225,7 @@ class Batch:
         return Batch(**{k: mv(v) for k, v in self.__dict__.items()})
 
     def without_targets(self) -> Batch:
-        return replace(self, yt=None)
+        return replace(self, yt=None, manoeuvre=None)
 
     def select(self, idx) -> Batch:
         idx = torch.as_tensor(idx, dtype=torch.long)
@@ -608,12 +623,20 @@ class TaskSet:
             t0=t0,
             lead=lead,
             scenario=[st.ids[i] for i in m.tolist()],
+            manoeuvre=self._manoeuvres(m, t0) if with_targets else None,
             ego_state_t0=ego0,
             ego_hist=ego_pts[:, :Nc],
             frame_v=torch.stack([torch.zeros_like(ego0[:, 3]), ego0[:, 3]], -1)
             if c.moving_frame
             else None,
         )
+
+    def _manoeuvres(self, m: torch.Tensor, t0: torch.Tensor) -> torch.Tensor:
+        """[B] the index into :data:`MANOEUVRES` of each task's manoeuvre over its horizon."""
+        h = self.config.horizon_s
+        got = [manoeuvre_of(self.tensors.kind[i], float(t), h)
+               for i, t in zip(m.tolist(), t0.tolist(), strict=True)]  # fmt: skip
+        return torch.tensor([MANOEUVRES.index(k) for k in got], dtype=torch.long)
 
     def eval_batches(self, batch_size: int = 256):
         for i in range(0, len(self.eval_pairs), batch_size):

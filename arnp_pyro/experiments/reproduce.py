@@ -467,6 +467,7 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
             res[n] = {
                 "per_horizon": by_horizon(r["per_horizon"]),
                 "calibration": {k: by_horizon(cal[k]) for k in ("before", "isotonic") if k in cal},
+                "intent_3s": r.get("intent_3s"),
                 "per_phase": {
                     g: {"per_horizon": by_horizon(v["per_horizon"])}
                     for g, v in r.get("per_phase", {}).items()

@@ -85,6 +85,7 @@ def protocol_figures(
     from arnp_pyro.plotting import (
         plot_error_vs_horizon,
         plot_fan_chart,
+        plot_intent_reliability,
         plot_reliability,
         plot_reliability_diagram,
         plot_sharpness_calibration,
@@ -127,6 +128,12 @@ def protocol_figures(
         title=f"reliability, protocol {protocol} (all test forecasts)",
     )
     made.append(p.name)
+    intent = {m: r["intent_3s"] for m, r in results.items() if r.get("intent_3s")}
+    if intent:
+        p = figdir / f"{protocol}_intent_reliability.png"
+        plot_intent_reliability(intent, p, title=f"lane-change probabilities 3 s ahead, "
+                                f"protocol {protocol} (test forecasts)")  # fmt: skip
+        made.append(p.name)
     if pts:
         p = figdir / f"{protocol}_sharpness_vs_calibration.png"
         plot_sharpness_calibration(pts, p)

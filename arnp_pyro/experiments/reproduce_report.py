@@ -374,6 +374,32 @@ def _conditional_table(pm: dict) -> list[str]:
     ]
 
 
+def _intent_ece_table(pm: dict) -> list[str]:
+    """Each model's expected calibration error of its lane-change probabilities 3 s ahead."""
+    rows = []
+    for name, r in pm["models"].items():
+        it = r.get("intent_3s")
+        if not it:
+            continue
+        e, fr = it["ece"], it["frequency"]
+        rows.append([name, num(it["ece_mean"], 3), *(num(e[k], 3) for k in ("left", "keep",
+                     "right")), " / ".join(f"{fr[k]:.2f}" for k in ("left", "keep", "right")),
+                     it["n"]])  # fmt: skip
+    if not rows:
+        return []
+    header = ("model", "ECE mean", "ECE left", "ECE keep", "ECE right",
+              "frequency left / keep / right", "forecasts")  # fmt: skip
+    return [
+        "",
+        "### Lane-change probabilities 3 s ahead: expected calibration error",
+        "",
+        "The predictive mass past each marking 3 s after t0 (the markings' distances known at "
+        "t0) against the manoeuvre within those 3 s; 10 bins a class.",
+        "",
+        *markdown_table(header, rows),
+    ]
+
+
 def _training_table(pm: dict) -> list[str]:
     rows = [
         [name, t.get("seconds"), t.get("steps"), t.get("steps_per_second"), t.get("reused")]
@@ -403,6 +429,7 @@ def _protocol_section(protocol: str, pm: dict, figures: list) -> list[str]:
     lines += _accuracy_table(pm)
     lines += _recalibration_table(pm)
     lines += _conditional_table(pm)
+    lines += _intent_ece_table(pm)
     lines += _training_table(pm)
     return lines + [""]
 
