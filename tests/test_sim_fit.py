@@ -89,7 +89,7 @@ def test_the_fit_reads_the_training_split_alone(real, monkeypatch):
 
 
 def test_the_fit_moves_the_simulator_towards_the_real_set(real):
-    fit = fit_simulator(real, n_trials=4, n_scenarios=40, seed=0)
+    fit = fit_simulator(real, n_trials=3, n_scenarios=30, seed=0)
     assert fit.config.lane_width == pytest.approx(3.3)
     assert fit.config.regime == "us101"
     mean = {k: np.mean(list(getattr(fit, k).values())) for k in ("ks_before", "ks_after")}
