@@ -107,6 +107,7 @@ def test_evaluate_says_when_no_run_fits_the_data_and_writes_nothing(base, tmp_pa
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert "no run given fits these data" in err and "no scenario is long enough" in err
+    assert "60.0 s of history and 4.0 s of horizon (the longest ego track is 20.0 s)" in err
     assert len(err.splitlines()) == 1 and not out.exists()
     argv[2] = str(base)
     assert main(argv) == 0 and (out / "report.md").exists()

@@ -499,9 +499,11 @@ class TaskSet:
             (mi, k0) for mi, n in enumerate(lengths) for k0 in range(first, int(n) - Nt)
         ]
         if not self.train_pairs:
+            longest = (float(max(lengths)) - 1) * c.dt if len(lengths) else 0.0
             raise SchemaError(
                 f"{where}: no scenario is long enough for {c.history_s} s of "
-                f"history and {c.horizon_s} s of horizon"
+                f"history and {c.horizon_s} s of horizon (the longest ego track is "
+                f"{longest:.1f} s)"
             )
         # evaluation grid: t0 every eval_t0_step_s, as training's start, at least one target
         step = max(1, int(round(c.eval_t0_step_s / c.dt)))
