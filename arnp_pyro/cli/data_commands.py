@@ -198,6 +198,30 @@ def cmd_import_kinematics(a) -> int:
     return 0
 
 
+#: ``arnp import --format``: a name of the command line for each of ``detect_format``'s
+IMPORT_FORMATS = {"ngsim": "ngsim", "lc-mat": "mat", "kinematics": "kinematics",
+                  "commonroad": "commonroad", "highd": "highd"}  # fmt: skip
+
+
+def cmd_import(a) -> int:
+    """``arnp import``: any supported format (detected, or named) into a scenario-set folder,
+    with the reader's report; the folder written whole or not at all."""
+    from arnp_pyro.data import detect_format, load_any
+
+    found = detect_format(a.input)
+    fmt = found if a.format == "auto" else IMPORT_FORMATS[a.format]
+    if found == "scenarios":
+        raise ValueError(f"--input {a.input}: already a scenario-set folder")
+    if a.format != "auto" and found != fmt:
+        raise ValueError(f"--input {a.input}: --format {a.format}, but it reads as {found}")
+    sset = load_any(a.input, split_seed=a.seed)
+    if "report" in sset.meta:
+        print(json.dumps(sset.meta["report"], indent=2, default=str))
+    sset.save(a.out)
+    print(f"wrote {len(sset)} scenarios {sset.kind_counts()} ({fmt}) to {a.out}")
+    return 0
+
+
 def cmd_commonroad_import(a) -> int:
     from arnp_pyro.data.readers.commonroad import check_blocks, read_commonroad
 
@@ -365,6 +389,17 @@ def add_data_parsers(sub) -> None:
     )
     ci.add_argument("--quiet", action="store_true", help="no progress bar")
     ci.set_defaults(func=cmd_commonroad_import)
+
+    im = sub.add_parser(
+        "import", formatter_class=H,
+        help="any supported data set into a scenario-set folder (format detected)",
+    )  # fmt: skip
+    im.add_argument("--input", required=True, help="the data set's file or folder")
+    im.add_argument("--out", required=True, help="scenario-set folder to write")
+    im.add_argument("--format", choices=["auto", *IMPORT_FORMATS], default="auto",
+                    help="the input's format (auto: detected from its layout)")  # fmt: skip
+    im.add_argument("--seed", type=int, default=0, help="split seed where the set has none")
+    im.set_defaults(func=cmd_import)
 
     d = sub.add_parser("stats", help="lane-change statistics of any data set")
     d.add_argument("--data", required=True, help="any readable data set")

@@ -81,6 +81,7 @@ from .commonroad_tracks import (
     tracks_on_map,
 )
 from .ngsim import MAIN_LANES, event_tracks, rows_by_frame
+from .pieces import track_pieces
 
 __all__ = [
     "CommonRoadReport",
@@ -182,80 +183,6 @@ class CommonRoadReport:
         return dict(self.__dict__)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) of each run of True."""
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
-
-
-def _lane_runs(ln: np.ndarray) -> list[tuple[int, int, int]]:
-    """``(lane, start, stop)`` of each run of one lane number."""
-    edge = np.flatnonzero(np.r_[True, ln[1:] != ln[:-1], True])
-    return [(int(ln[edge[i]]), int(edge[i]), int(edge[i + 1])) for i in range(len(edge) - 1)]
-
-
-def _changes(ln: np.ndarray, stay: int, report: CommonRoadReport) -> list[tuple[int, int, int]]:
-    """``(k, la, lb)`` of each lane change held ``stay`` frames on both sides.
-
-    The lane sequence is read through its *stable* runs (at least ``stay`` frames): a front
-    centre that wavers on a marking (2, 3, 2, 3, 3, ...) makes one change, at the first frame
-    on the new lane after the last frame of the old lane's stable run. A change whose old or new
-    lane is held less than ``stay`` frames at the track's edge is counted as unstable.
-    """
-    runs = _lane_runs(ln)
-    stable = [r for r in runs if r[2] - r[1] >= stay]
-    out = []
-    for (la, _, stop_a), (lb, start_b, _) in zip(stable[:-1], stable[1:], strict=True):
-        if la == lb:
-            continue  # a wavering that returned to the same lane: no change
-        report.lane_changes_found += 1
-        if abs(la - lb) != 1:
-            report.skipped_not_adjacent += 1
-            continue
-        k = stop_a + int(np.flatnonzero(ln[stop_a : start_b + 1] == lb)[0])
-        out.append((k, la, lb))
-    # a change at the track's edge, its old or new lane held less than ``stay`` frames
-    edges = [runs[0], runs[-1]] if len(runs) > 1 else []
-    for r in edges:
-        if r[2] - r[1] < stay:
-            report.lane_changes_found += 1
-            report.skipped_unstable += 1
-    return out
-
-
-def _pieces(lane: np.ndarray, on: np.ndarray, stay: int, min_len: int, report: CommonRoadReport):
-    """``(start, stop, k, kind, la, lb)`` of each usable piece of one vehicle (row indices).
-
-    The vehicle's longest run on the driving lanes is cut at the midpoints between its changes;
-    a piece holds one change (``left`` / ``right``, ``k`` its crossing frame) or none (``keep``,
-    ``k`` its middle frame).
-    """
-    runs = _runs(on)
-    if not runs:
-        report.vehicles_off_lanes += 1
-        return []
-    a, b = max(runs, key=lambda r: r[1] - r[0])
-    ln = lane[a:b]
-    changes = _changes(ln, stay, report)
-    if not changes:
-        if len(_lane_runs(ln)) > 1:
-            return []  # a lane wavering without a held change is neither a change nor a keep
-        if b - a >= min_len:
-            return [(a, b, a + (b - a) // 2, "keep", int(ln[0]), int(ln[0]))]
-        report.pieces_too_short += 1
-        return []
-    ks = [k for k, _, _ in changes]
-    cuts = [0] + [(ks[i] + ks[i + 1]) // 2 for i in range(len(ks) - 1)] + [b - a]
-    out = []
-    for i, (k, la, lb) in enumerate(changes):
-        lo, hi = cuts[i], cuts[i + 1]
-        if hi - lo < min_len:
-            report.pieces_too_short += 1
-            continue
-        out.append((a + lo, a + hi, a + k, "left" if lb < la else "right", la, lb))
-    return out
-
-
 def _open(path: Path):
     """The ``Scenario`` of a CommonRoad file, its time step checked."""
     Reader = _reader()
@@ -335,7 +262,7 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
     tracks, rows = [], []
     for a, b in zip(starts, stops, strict=True):
         on = np.isin(rec["lane"][a:b], driving)
-        for piece in _pieces(rec["lane"][a:b], on, stay, min_len, report):
+        for piece in track_pieces(rec["lane"][a:b], on, stay, min_len, report):
             piece = _in_block(piece, int(rec["frame"][a]), meta, min_len, report)
             if piece is None:
                 continue
@@ -374,11 +301,12 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
 
 
 def _in_block(piece, frame0: int, meta: dict, min_len: int, report: CommonRoadReport):
-    """A piece of a track (:func:`_pieces`, rows from the run's first frame ``frame0``) with its
-    split block: its map, or in a stitched recording the block of ``block_frames`` frames
-    holding its reference frame, the piece cut to that block less half the gap at each edge
-    that borders another block (not at the recording's ends). None, counted, when what is left
-    is shorter than ``min_len`` frames or no longer holds its crossing."""
+    """A piece of a track (:func:`~.pieces.track_pieces`, rows from the run's first frame
+    ``frame0``) with its split block: its map, or in a stitched recording the block of
+    ``block_frames`` frames holding its reference frame, the piece cut to that block less half
+    the gap at each edge that borders another block (not at the recording's ends). None,
+    counted, when what is left is shorter than ``min_len`` frames or no longer holds its
+    crossing."""
     lo, hi, k, kind, la, lb = piece
     size = meta.get("block_frames")
     if not size:
