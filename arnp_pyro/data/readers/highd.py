@@ -156,8 +156,8 @@ def _check_order(tr: pd.DataFrame, path: Path) -> None:
     bad = same & (fr[1:] <= fr[:-1])
     if bad.any():
         row = int(np.flatnonzero(bad)[0]) + 1
-        raise SchemaError(f"{path}: column 'frame' row {row + 2}: frames of vehicle {int(vid[row])} "
-                          "out of order")  # fmt: skip
+        raise SchemaError(f"{path}: column 'frame' row {row + 2}: frames of vehicle "
+                          f"{int(vid[row])} out of order")  # fmt: skip
 
 
 def _resampled(t: np.ndarray, cols: dict) -> tuple[np.ndarray, dict]:
