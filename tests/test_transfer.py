@@ -117,3 +117,43 @@ def test_the_fine_tuning_starts_from_the_pretrained_weights(site, tmp_path):
     keys = [k for k in p0 if p0[k].is_floating_point() and p0[k].numel() > 1]
     assert all(np.allclose(p0[k], p1[k], atol=1e-6) for k in keys)
     assert not all(np.allclose(p0[k], pr[k], atol=1e-6) for k in keys)
+
+
+def test_unknown_neighbours_are_told_apart_from_an_empty_road():
+    """``unobserved_neighbours="unknown"``: the slots of a scenario whose source saw no
+    neighbours carry presence -1; a scenario with observed neighbours is as before."""
+    from arnp_pyro.data import TaskConfig, TaskSet
+
+    s = simulate(n_scenarios=4, seed=2)
+    seen = s.scenarios.assign(neighbours_observed=[True, True, False, False])
+    marked = type(s)(s.tracks, seen, {})
+    a = TaskSet(marked, TaskConfig())
+    b = TaskSet(marked, TaskConfig(unobserved_neighbours="unknown"))
+    pairs = a.eval_pairs
+    xa, xb = a.batch(pairs).xc, b.batch(pairs).xc
+    blind = torch.tensor([not seen["neighbours_observed"].iloc[m] for m, _ in pairs])
+    pres = [5 * k + 4 for k in range(8)]  # the eight slots' presence flags
+    assert torch.equal(xa[~blind], xb[~blind])
+    assert (xb[blind][..., pres] == -1).all()
+    assert (xa[blind][..., pres] >= 0).all()
+    with pytest.raises(ValueError, match="unobserved_neighbours"):
+        TaskConfig(unobserved_neighbours="maybe")
+
+
+def test_the_pooled_variant_trains_on_every_site_and_scores_this_one(site, tmp_path):
+    other = tmp_path / "other"
+    simulate(n_scenarios=20, seed=8).ego_only().with_split(seed=0).save(other)
+    out = tmp_path / "t"
+    doc = tj.transfer(_cfg(site, pool_with=(str(other),), pretrain_sizes=(12,)), out,
+                      progress=False)  # fmt: skip
+    assert "arnp:pooled" in doc["results"]
+    run = json.loads((out / "runs" / "s0" / "arnp" / "pooled" / "config.json").read_text())
+    assert run["task_config"]["unobserved_neighbours"] == "unknown"
+    assert run["n_train"] > json.loads((out / "runs" / "s0" / "arnp" / "real" /
+                                        "config.json").read_text())["n_train"]  # fmt: skip
+    assert (
+        doc["results"]["arnp:pooled"]["all"]["n_forecasts"]
+        == (doc["results"]["arnp:real"]["all"]["n_forecasts"])
+    )  # the same test tasks
+    with pytest.raises(ValueError, match="pool_with"):
+        _cfg(site, pool_with=(str(tmp_path / "nowhere"),))

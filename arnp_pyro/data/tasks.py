@@ -113,8 +113,19 @@ class TaskConfig:
     # yc / yt stay road-frame offsets: the Normalizer moves them into the frame (what the model
     # learns) and predict() moves the forecasts back (Batch.frame_v)
     moving_frame: bool = False
+    # "absent": a scenario whose source did not observe the vehicles around the ego (an
+    # ego-only set) has every slot empty, as a road with nobody on it; "unknown": its slots'
+    # presence flags are -1, so that "not observed" is told apart from "nobody there" (sets
+    # pooled across sources that do and do not observe neighbours). Where a scenario's
+    # neighbours were observed ("neighbours_observed" column, default True) nothing changes
+    unobserved_neighbours: str = "absent"
 
     def __post_init__(self):
+        if self.unobserved_neighbours not in ("absent", "unknown"):
+            raise ValueError(
+                "unobserved_neighbours must be 'absent' or 'unknown', got "
+                f"{self.unobserved_neighbours!r}"
+            )
         if self.protocol not in PROTOCOLS:
             raise ValueError(
                 f"protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}"
@@ -297,16 +308,20 @@ class ScenarioTensors:
             self.paper_t))  # fmt: skip
 
     def _build(self, parts, stride: int, max_range: float, part: int | None) -> None:
-        self.ids, self.kind, per = [], [], []
+        self.ids, self.kind, per, observed = [], [], [], []
         self.has_neighbours = self.fixed_roles = False
         self.stride = stride
         for sset in parts:
             self.ids += list(sset.scenarios["scenario_id"])
             self.kind += list(sset.scenarios["kind"])
+            sc = sset.scenarios
+            seen = sc["neighbours_observed"] if "neighbours_observed" in sc.columns else None
+            observed += [True] * len(sc) if seen is None else [bool(v) for v in seen]
             self.has_neighbours |= sset.has_neighbours
             self.fixed_roles |= sset.fixed_roles
             per += _per_scenario(sset, stride, max_range, part)
         self._assemble(per)
+        self.observed_t = torch.tensor(observed, dtype=torch.bool)  # [M] neighbours observed
 
     def _assemble(self, per: list[dict]) -> None:
         M = len(per)
@@ -607,6 +622,9 @@ class TaskSet:
             grp[..., 1] -= v0 * tau[..., None]
             grp[..., 3] -= v0
         grp[..., :4] *= grp[..., 4:]  # an absent vehicle's states are zeros
+        if c.unobserved_neighbours == "unknown":  # not observed, rather than nobody there
+            blind = ~st.observed_t[m]  # [B]
+            grp[blind, ..., :-1, 4] = -1.0
         x[..., -1] = tau / c.horizon_s
         pc = pts.clamp(0, T - 1)
         ego_pts = st.ego_t[m[:, None].expand_as(pc), pc]  # [B, N, 4]

@@ -95,12 +95,20 @@ class TransferConfig(JobSettings):
         default=120,
         metadata={"help": "scenarios simulated a search trial", "range": (10, MAX_SCENARIOS)},
     )
+    pool_with: tuple = field(
+        default=(),
+        metadata={"help": "other real sites (paths): a 'pooled' variant trains on the union of "
+                          "every site's training split, scored on this site's test split"},
+    )  # fmt: skip
     workers: int = field(
         default=1, metadata={"help": "processes training side by side", "range": (1, 1024)}
     )
 
     def __post_init__(self):
         super().__post_init__()
+        missing = [p for p in self.pool_with if not Path(p).exists()]
+        if missing:
+            raise ValueError(f"pool_with: no such file or folder {missing}")
         if not self.data:
             raise ValueError("data: the transfer job needs a real site (--data PATH)")
         if self.tuned:
@@ -149,9 +157,34 @@ def _simulated(out: Path, config: dict, n: int, seed: int, ego_only: bool) -> Sc
     return sim
 
 
+def _pooled(cfg: TransferConfig, out: Path, real: ScenarioSet) -> ScenarioSet:
+    """The site and every ``pool_with`` site in one set (each read once, kept in
+    ``out/data/pool-I``), each scenario marked with whether its source observed the vehicles
+    around the ego (``neighbours_observed``, read by ``unobserved_neighbours="unknown"``)."""
+    sets = [real]
+    for i, path in enumerate(cfg.pool_with):
+        cache = out / "data" / f"pool-{i}"
+        if not cache.exists():
+            load_data(path, 0, cfg.seed).save(cache)
+        sets.append(ScenarioSet.load(cache))
+    marked = []
+    for i, s in enumerate(sets):  # the other sites' ids prefixed, so that no two collide
+        name = (lambda v, i=i: v) if i == 0 else (lambda v, i=i: f"pool{i}-{v}")
+        sc = s.scenarios.assign(neighbours_observed=bool(s.has_neighbours),
+                                scenario_id=s.scenarios["scenario_id"].map(name))  # fmt: skip
+        tr = s.tracks.assign(scenario_id=s.tracks["scenario_id"].map(name))
+        marked.append(ScenarioSet(tr, sc, dict(s.meta), s.source))
+    return ScenarioSet.concat(marked)
+
+
+#: the pooled variant's task: slots of a source without neighbours "unknown", not empty
+POOLED_TASK = {"unobserved_neighbours": "unknown"}
+
+
 def _tasks(cfg: TransferConfig, out: Path, which: str):
-    """(train, val, test) task sets of the site (``real``) or of a simulated set (``simN``),
-    made once per process."""
+    """(train, val, test) task sets of the site (``real``), of a simulated set (``simN``) or
+    of the pooled sites (``pooled``: its test split this site's alone), made once per
+    process."""
 
     def make():
         real = _real(cfg, out)
@@ -159,6 +192,10 @@ def _tasks(cfg: TransferConfig, out: Path, which: str):
         task = with_task_seconds(cfg, real)
         if which == "real":
             return task_sets(real, task, protocol)
+        if which == "pooled":
+            pool = _pooled(cfg, out, real)
+            tr, va = task_sets(pool, task, protocol, ("train", "val"), POOLED_TASK)
+            return tr, va, task_sets(real, task, protocol, ("test",), POOLED_TASK)[0]
         config = json.loads((out / "sim_fit.json").read_text())["config"]
         sim = _simulated(out, config, int(which[3:]), cfg.seed, not real.has_neighbours)
         return task_sets(sim, task, protocol)
@@ -223,11 +260,11 @@ def _paired(fa: Forecasts, fb: Forecasts, seed: int) -> dict:
 
 def _variants(cfg: TransferConfig) -> list[str]:
     sims = [f"sim{n}" for n in cfg.pretrain_sizes]
-    return ["real", *sims, *(f"{s}+ft" for s in sims)]
+    return ["real", *(["pooled"] if cfg.pool_with else []), *sims, *(f"{s}+ft" for s in sims)]
 
 
 def _forecasts(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str):
-    _, _, te = _tasks(cfg, out, "real")
+    _, _, te = _tasks(cfg, out, "pooled" if variant == "pooled" else "real")
     if variant == "floor":
         tr, va, _ = _tasks(cfg, out, "real")
         fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, seed)
