@@ -28,7 +28,8 @@ KERNEL_NAMES = {"rbf": "RBF", "matern52": "Matérn-5/2", "periodic": "periodic"}
 
 
 def provenance(meta: dict) -> str:
-    return (f"<sub>Command: `{meta['command']}` · commit {meta['commit']} · "
+    note = f"{meta['note']} · " if meta.get("note") else ""
+    return (f"<sub>{note}Command: `{meta['command']}` · commit {meta['commit']} · "
             f"machine: {meta['machine']} · {meta['date']}</sub>")  # fmt: skip
 
 

@@ -54,87 +54,78 @@ def _f(x, digits: int = 2) -> str:
 
 
 def transfer_tables(doc: dict) -> dict:
-    """{group: table} of a transfer.json: each variant's scores at 3 s and its paired
-    differences; and the simulator fit's K-S distances."""
-    out = {}
-    for g in ("crossing", "keep", "all"):
-        rows = []
-        for k, res in doc["results"].items():
-            r = res.get(g)
-            if r is None:
-                continue
-            p = doc["paired"].get(k, {})
-            own = f"{k.split(':')[0]}:real"
-            rows.append([k, _f(r["lateral_rmse"]), _f(r["nll_lateral"]), _cov(r), _cov(r, 50),
-                         _f(r["width_90"]), _n(r), _diff(p.get("blr", {}).get(g)),
-                         _diff(p.get("cv", {}).get(g)), _diff(p.get(own, {}).get(g))])  # fmt: skip
-        out[g] = {
+    """The tables of a transfer.json: ``summary`` (each variant on the crossings, with its
+    paired differences, and its coverage of the keeps) and ``sim_fit`` (the simulator's fit)."""
+    rows = []
+    for k, res in doc["results"].items():
+        cr, kp = res.get("crossing"), res.get("keep")
+        p = doc["paired"].get(k, {})
+        own = f"{k.split(':')[0]}:real"
+        rows.append([k, _f((cr or {}).get("lateral_rmse")),
+                     _diff(p.get("blr", {}).get("crossing")),
+                     _diff(p.get("cv", {}).get("crossing")),
+                     _diff(p.get(own, {}).get("crossing")), _f((cr or {}).get("nll_lateral")),
+                     _cov(cr), _cov(kp), _f((kp or {}).get("width_90"))])  # fmt: skip
+    cr0 = next(iter(doc["results"].values())).get("crossing")
+    kp0 = next(iter(doc["results"].values())).get("keep")
+    fit = doc["sim_fit"]
+    return {
+        "summary": {
             "columns": [
                 "variant",
-                "lateral RMSE 3 s",
-                "NLL lat 3 s",
-                "cov90 [95 %]",
-                "cov50 [95 %]",
-                "90 % width",
-                "forecasts / scenarios",
+                "crossing lateral RMSE 3 s",
                 "minus BLR",
                 "minus CV",
                 "minus real-only",
+                "crossing NLL lat",
+                "crossing cov90",
+                "keep cov90",
+                "keep 90 % width",
             ],  # fmt: skip
             "rows": rows,
-        }
-    fit = doc["sim_fit"]
-    out["sim_fit"] = {
-        "columns": ["statistic", "K-S default simulator", "K-S fitted"],
-        "rows": [[k, _f(fit["ks_before"].get(k), 3), _f(v, 3)] for k, v in fit["ks_after"].items()],
+            "note": f"crossings: {_n(cr0)} forecasts / scenarios; keeps: {_n(kp0)}",
+        },
+        "sim_fit": {
+            "columns": ["statistic", "K-S default simulator", "K-S fitted"],
+            "rows": [
+                [k, _f(fit["ks_before"].get(k), 3), _f(v, 3)] for k, v in fit["ks_after"].items()
+            ],  # fmt: skip
+        },
     }
-    return out
 
 
 def modes_tables(doc: dict) -> dict:
-    """The tables of a manoeuvre_modes.json: coverage where it matters, groups, intent, paired."""
-    cov, groups, intent = [], [], []
+    """The tables of a manoeuvre_modes.json: ``coverage`` (each model and calibration on the
+    crossings, the keeps and the groups known at t0, with the intent ECE) and ``paired``."""
+    rows = []
     for name, m in doc["models"].items():
         for how, s in m["scores"].items():
             cr, kp = s.get("crossing"), s.get("keep")
-            cov.append([name, how, _cov(cr), _cov(cr, 50), _f((cr or {}).get("nll_lateral")),
-                        _n(cr), _cov(kp), _f((kp or {}).get("width_90")), _n(kp)])  # fmt: skip
             big = [g for g in m["groups"][how].values() if g["n_forecasts"] >= 100]
             inside = sum(0.85 <= g["coverage"] <= 0.95 for g in big)
             lo = min((g["coverage"] for g in big), default=None)
             hi = max((g["coverage"] for g in big), default=None)
-            groups.append([name, how, f"{_f(lo)} to {_f(hi)}", f"{inside} of {len(big)}"])
-        it = m["intent_3s"]
-        intent.append([name, _f(it["ece_mean"], 3), *(_f(it["ece"][k], 3)
-                       for k in ("left", "keep", "right")), str(it["n"])])  # fmt: skip
+            ece = _f(m["intent_3s"]["ece_mean"], 3) if how == "none" else ""
+            rows.append([name, how, _cov(cr), _f((cr or {}).get("nll_lateral")), _cov(kp),
+                         _f((kp or {}).get("width_90")),
+                         f"{_f(lo)}-{_f(hi)} ({inside} of {len(big)})", ece])  # fmt: skip
+    first = next(iter(doc["models"].values()))["scores"]["none"]
     paired = [[k, _diff(v)] for k, v in doc["paired_crossing_3s"].items()]
     return {
         "coverage": {
             "columns": [
                 "model",
                 "calibration",
-                "crossing cov90 [95 %]",
-                "crossing cov50",
+                "crossing cov90",
                 "crossing NLL lat",
-                "crossing forecasts / scenarios",
                 "keep cov90",
                 "keep 90 % width",
-                "keep forecasts / scenarios",
+                "groups at t0: cov90 range (in 0.85-0.95)",
+                "intent ECE 3 s",
             ],  # fmt: skip
-            "rows": cov,
-        },
-        "groups": {
-            "columns": [
-                "model",
-                "calibration",
-                "cov90 range over groups (>= 100 forecasts)",
-                "groups in 0.85-0.95",
-            ],  # fmt: skip
-            "rows": groups,
-        },
-        "intent": {
-            "columns": ["model", "ECE mean", "ECE left", "ECE keep", "ECE right", "forecasts"],
-            "rows": intent,
+            "rows": rows,
+            "note": f"crossings: {_n(first.get('crossing'))} forecasts / scenarios; keeps: "
+            f"{_n(first.get('keep'))}",
         },
         "paired": {"columns": ["crossing lateral RMSE 3 s", "difference [95 %]"], "rows": paired},
     }
