@@ -157,3 +157,11 @@ def test_the_pooled_variant_trains_on_every_site_and_scores_this_one(site, tmp_p
     )  # the same test tasks
     with pytest.raises(ValueError, match="pool_with"):
         _cfg(site, pool_with=(str(tmp_path / "nowhere"),))
+
+
+def test_an_output_folder_holds_one_site(site, tmp_path):
+    out = tmp_path / "t"
+    tj._claim(out, _cfg(site))
+    tj._claim(out, _cfg(site))  # the same site again: fine
+    with pytest.raises(ValueError, match="holds the transfer of"):
+        tj._claim(out, _cfg(site, seed=3))

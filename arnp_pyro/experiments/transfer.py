@@ -275,11 +275,26 @@ def _forecasts(cfg: TransferConfig, out: Path, seed: int, model: str, variant: s
     return collect(m, te, cfg.num_samples, seed)
 
 
+def _claim(out: Path, cfg: TransferConfig) -> None:
+    """``out`` holds the transfer of one site (its data and seed, in ``out/site.json``): another
+    site's run there is refused before any work, since the data, the fit and the runs it keeps
+    are that site's (a rerun may add variants: more seeds, sizes or pooled sites)."""
+    want = {"data": str(cfg.data), "seed": cfg.seed}
+    path = out / "site.json"
+    if path.exists():
+        have = json.loads(path.read_text())
+        if {k: have.get(k) for k in want} != want:
+            raise ValueError(f"{out}: holds the transfer of {have} (another --out for {want})")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(path, want)
+
+
 def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True) -> dict:
     """Run the job (see the module's docstring); returns the dict written to
     ``transfer.json`` (and ``transfer.md``)."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    _claim(out, cfg)
     t_all = time.time()
     real = _real(cfg, out)
     sim_fit = _sim_fit(cfg, out, real, progress)
