@@ -28,9 +28,9 @@ KERNEL_NAMES = {"rbf": "RBF", "matern52": "Matérn-5/2", "periodic": "periodic"}
 
 
 def provenance(meta: dict) -> str:
-    note = f"{meta['note']} · " if meta.get("note") else ""
-    return (f"<sub>{note}Command: `{meta['command']}` · commit {meta['commit']} · "
-            f"machine: {meta['machine']} · {meta['date']}</sub>")  # fmt: skip
+    note = f" · {meta['note']}" if meta.get("note") else ""
+    return (f"<sub>Command: `{meta['command']}` · commit {meta['commit']} · "
+            f"machine: {meta['machine']} · {meta['date']}{note}</sub>")  # fmt: skip
 
 
 def table_block(results: Path, file: str, key: str) -> list[str]:

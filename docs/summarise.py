@@ -66,6 +66,14 @@ def transfer_tables(doc: dict) -> dict:
                      _diff(p.get("cv", {}).get("crossing")),
                      _diff(p.get(own, {}).get("crossing")), _f((cr or {}).get("nll_lateral")),
                      _cov(cr), _cov(kp), _f((kp or {}).get("width_90"))])  # fmt: skip
+    every = []
+    for k, res in doc["results"].items():
+        al, kp = res.get("all"), res.get("keep")
+        p = doc["paired"].get(k, {})
+        own = f"{k.split(':')[0]}:real"
+        every.append([k, _f((al or {}).get("lateral_rmse")), _diff(p.get("blr", {}).get("all")),
+                      _diff(p.get("cv", {}).get("all")), _diff(p.get(own, {}).get("all")),
+                      _f((al or {}).get("nll_lateral")), _cov(al), _cov(kp)])  # fmt: skip
     cr0 = next(iter(doc["results"].values())).get("crossing")
     kp0 = next(iter(doc["results"].values())).get("keep")
     fit = doc["sim_fit"]
@@ -84,6 +92,21 @@ def transfer_tables(doc: dict) -> dict:
             ],  # fmt: skip
             "rows": rows,
             "note": f"crossings: {_n(cr0)} forecasts / scenarios; keeps: {_n(kp0)}",
+        },
+        "summary_all": {
+            "columns": [
+                "variant",
+                "all lateral RMSE 3 s",
+                "minus BLR",
+                "minus CV",
+                "minus real-only",
+                "all NLL lat",
+                "all cov90",
+                "keep cov90",
+            ],  # fmt: skip
+            "rows": every,
+            "note": f"all: {_n(next(iter(doc['results'].values())).get('all'))} forecasts / "
+            "scenarios",
         },
         "sim_fit": {
             "columns": ["statistic", "K-S default simulator", "K-S fitted"],
