@@ -15,7 +15,8 @@ target, so the groups cannot move when the future changes; ``tests/test_conditio
   the scenario's lane geometry (NaN where the source has none: a group of its own);
 * ``p_change``: the model's predicted probability that the ego's lateral offset 3 s ahead is
   more than half a metre from where it is at t0 (:func:`~arnp_pyro.inference.intent.
-  side_masses`), a function of the predictive, so known at t0 too.
+  side_masses`), a function of the predictive, so known at t0 too (left out where the
+  forecasts do not reach 3 s).
 
 A feature is cut into ``n_bins`` bins at the quantiles of its validation values; groups are the
 crossings of the features' bins. A group with fewer than ``min_group`` validation forecasts
@@ -36,7 +37,7 @@ import torch
 from .compare import coverage_bootstrap
 from .evaluate import Forecasts, spread_scaled
 from .intent import side_masses
-from .metrics import horizon_metrics
+from .metrics import horizon_index, horizon_metrics
 from .recalibration import fit_coverage_scaling
 
 __all__ = [
@@ -143,7 +144,7 @@ def t0_features(tasks, forecasts: Forecasts | None = None, pairs=None) -> dict:
         "lateral_speed": np.abs(ego[:, 2]),
         "lane_offset": np.abs(rel - (np.floor(rel / w) + 0.5) * w),
     }
-    if forecasts is not None:
+    if forecasts is not None and horizon_index(forecasts.lead, 3.0) is not None:
         if forecasts.y.shape[0] != len(pairs):
             raise ValueError(
                 f"t0_features: {forecasts.y.shape[0]} forecasts for {len(pairs)} tasks"
@@ -173,7 +174,10 @@ class MondrianConformal:
     @classmethod
     def fit(cls, f: Forecasts, features: dict, level: float = 0.9, by=DEFAULT_BY,
             n_bins: int = 3, min_group: int = MIN_GROUP) -> MondrianConformal:  # fmt: skip
-        """Fit on validation forecasts ``f`` and their :func:`t0_features`."""
+        """Fit on validation forecasts ``f`` and their :func:`t0_features` (the default
+        ``by`` without ``p_change`` where the forecasts do not reach 3 s)."""
+        if by is DEFAULT_BY:
+            by = tuple(k for k in by if k in features)
         missing = [k for k in by if k not in features]
         if missing or not by:
             raise ValueError(f"by: features {missing or list(by)} are not of {sorted(features)}")

@@ -136,3 +136,11 @@ def test_predict_takes_the_mondrian_calibration(tmp_path):
     lat = dt.posterior_predictive["lateral"].sel(lead=3.0)
     lat0 = raw.posterior_predictive["lateral"].sel(lead=3.0)
     assert not np.allclose(lat.std(("chain", "draw")), lat0.std(("chain", "draw")))
+
+
+def test_a_horizon_short_of_3_s_groups_by_the_lateral_speed_alone():
+    fv, xv = _synthetic(400, 0)
+    short = replace(fv, lead=torch.full_like(fv.lead, 2.0))
+    feats = {"lateral_speed": xv["lateral_speed"]}  # what t0_features gives without 3 s
+    cal = MondrianConformal.fit(short, feats, 0.9)
+    assert cal.by == ("lateral_speed",)
