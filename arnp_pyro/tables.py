@@ -9,7 +9,16 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["markdown_table", "paired_table", "num", "signed", "mean_sd", "interval", "diff_ci"]
+__all__ = [
+    "markdown_table",
+    "paired_table",
+    "num",
+    "signed",
+    "mean_sd",
+    "interval",
+    "diff_ci",
+    "coverage_ci",
+]
 
 MISSING = "—"
 
@@ -48,6 +57,14 @@ def diff_ci(r: dict | None, nd: int = 2) -> str:
     if not r:
         return MISSING
     return f"{signed(r['difference'], nd)} {interval(r['ci95'], nd, sign=True)}"
+
+
+def coverage_ci(r: dict | None, level: int = 90, nd: int = 2) -> str:
+    """``c [lo, hi]`` of a coverage ``{"coverage_90", "coverage_90_ci95"}`` (``level`` 90 or
+    50), or "—"."""
+    if not r:
+        return MISSING
+    return f"{num(r[f'coverage_{level}'], nd)} {interval(r[f'coverage_{level}_ci95'], nd)}"
 
 
 def markdown_table(header, rows) -> list[str]:

@@ -18,6 +18,8 @@ import platform
 import time
 from pathlib import Path
 
+from arnp_pyro.tables import coverage_ci, diff_ci
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -31,20 +33,6 @@ def _machine() -> str:
     return f"{os.cpu_count()} cores, {cpu}"
 
 
-def _cov(r: dict | None, level: int = 90) -> str:
-    if not r:
-        return ""
-    lo, hi = r[f"coverage_{level}_ci95"]
-    return f"{r[f'coverage_{level}']:.2f} [{lo:.2f}, {hi:.2f}]"
-
-
-def _diff(p: dict | None) -> str:
-    if not p:
-        return ""
-    lo, hi = p["ci95"]
-    return f"{p['difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
-
-
 def _n(r: dict | None) -> str:
     return f"{r['n_forecasts']} / {r['n_scenarios']}" if r else ""
 
@@ -56,24 +44,18 @@ def _f(x, digits: int = 2) -> str:
 def transfer_tables(doc: dict) -> dict:
     """The tables of a transfer.json: ``summary`` (each variant on the crossings, with its
     paired differences, and its coverage of the keeps) and ``sim_fit`` (the simulator's fit)."""
-    rows = []
+    rows, every = [], []
     for k, res in doc["results"].items():
-        cr, kp = res.get("crossing"), res.get("keep")
+        cr, kp, al = res.get("crossing"), res.get("keep"), res.get("all")
         p = doc["paired"].get(k, {})
-        own = f"{k.split(':')[0]}:real"
-        rows.append([k, _f((cr or {}).get("lateral_rmse")),
-                     _diff(p.get("blr", {}).get("crossing")),
-                     _diff(p.get("cv", {}).get("crossing")),
-                     _diff(p.get(own, {}).get("crossing")), _f((cr or {}).get("nll_lateral")),
-                     _cov(cr), _cov(kp), _f((kp or {}).get("width_90"))])  # fmt: skip
-    every = []
-    for k, res in doc["results"].items():
-        al, kp = res.get("all"), res.get("keep")
-        p = doc["paired"].get(k, {})
-        own = f"{k.split(':')[0]}:real"
-        every.append([k, _f((al or {}).get("lateral_rmse")), _diff(p.get("blr", {}).get("all")),
-                      _diff(p.get("cv", {}).get("all")), _diff(p.get(own, {}).get("all")),
-                      _f((al or {}).get("nll_lateral")), _cov(al), _cov(kp)])  # fmt: skip
+        refs = ("blr", "cv", f"{k.split(':')[0]}:real")
+        diffs = [[diff_ci(p.get(ref, {}).get(g)) for ref in refs] for g in ("crossing", "all")]
+        rows.append([k, _f((cr or {}).get("lateral_rmse")), *diffs[0],
+                     _f((cr or {}).get("nll_lateral")), coverage_ci(cr), coverage_ci(kp),
+                     _f((kp or {}).get("width_90"))])  # fmt: skip
+        every.append([k, _f((al or {}).get("lateral_rmse")), *diffs[1],
+                      _f((al or {}).get("nll_lateral")), coverage_ci(al),
+                      coverage_ci(kp)])  # fmt: skip
     cr0 = next(iter(doc["results"].values())).get("crossing")
     kp0 = next(iter(doc["results"].values())).get("keep")
     fit = doc["sim_fit"]
@@ -129,11 +111,11 @@ def modes_tables(doc: dict) -> dict:
             lo = min((g["coverage"] for g in big), default=None)
             hi = max((g["coverage"] for g in big), default=None)
             ece = _f(m["intent_3s"]["ece_mean"], 3) if how == "none" else ""
-            rows.append([name, how, _cov(cr), _f((cr or {}).get("nll_lateral")), _cov(kp),
-                         _f((kp or {}).get("width_90")),
-                         f"{_f(lo)}-{_f(hi)} ({inside} of {len(big)})", ece])  # fmt: skip
+            span = f"{_f(lo)}-{_f(hi)} ({inside} of {len(big)})"
+            rows.append([name, how, coverage_ci(cr), _f((cr or {}).get("nll_lateral")),
+                         coverage_ci(kp), _f((kp or {}).get("width_90")), span, ece])  # fmt: skip
     first = next(iter(doc["models"].values()))["scores"]["none"]
-    paired = [[k, _diff(v)] for k, v in doc["paired_crossing_3s"].items()]
+    paired = [[k, diff_ci(v)] for k, v in doc["paired_crossing_3s"].items()]
     return {
         "coverage": {
             "columns": [

@@ -7,7 +7,7 @@ import json
 
 from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.inference.intent import intent_lines
-from arnp_pyro.tables import diff_ci, interval, markdown_table, num, paired_table
+from arnp_pyro.tables import coverage_ci, diff_ci, interval, markdown_table, num, paired_table
 
 __all__ = ["write_report", "GROUP_TITLES"]
 
@@ -324,13 +324,6 @@ def _recalibration_table(pm: dict) -> list[str]:
     ]
 
 
-def _cov_cell(r: dict | None, level: int = 90) -> str:
-    if not r:
-        return ""
-    lo, hi = r[f"coverage_{level}_ci95"]
-    return f"{r[f'coverage_{level}']:.2f} [{lo:.2f}, {hi:.2f}]"
-
-
 def _groups_cell(groups: dict, min_n: int = 100) -> str:
     """The range of the groups' coverage over those with at least ``min_n`` forecasts."""
     big = [g["coverage"] for g in groups.values() if g["n_forecasts"] >= min_n]
@@ -351,9 +344,9 @@ def _conditional_table(pm: dict) -> list[str]:
         for how, man in c["manoeuvre"].items():
             cr, kp = man.get("crossing"), man.get("keep")
             rows.append([
-                name, how, _cov_cell(cr), _cov_cell(cr, 50), num((cr or {}).get("nll_lateral")),
+                name, how, coverage_ci(cr), coverage_ci(cr, 50), num((cr or {}).get("nll_lateral")),
                 f"{cr['n_forecasts']} / {cr['n_scenarios']}" if cr else "",
-                _cov_cell(kp), num((kp or {}).get("width_90"), 2),
+                coverage_ci(kp), num((kp or {}).get("width_90"), 2),
                 f"{kp['n_forecasts']} / {kp['n_scenarios']}" if kp else "",
                 _groups_cell(c["groups"].get(how, {})),
             ])  # fmt: skip

@@ -338,21 +338,9 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
     return doc
 
 
-def _cov(r: dict, level: int) -> str:
-    lo, hi = r[f"coverage_{level}_ci95"]
-    return f"{r[f'coverage_{level}']:.2f} [{lo:.2f}, {hi:.2f}]"
-
-
-def _diff(p: dict | None) -> str:
-    if not p:
-        return ""
-    lo, hi = p["ci95"]
-    return f"{p['difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
-
-
 def transfer_report(doc: dict) -> str:
     """``transfer.md``: per group the scores of every variant, and the paired differences."""
-    from arnp_pyro.tables import markdown_table, num
+    from arnp_pyro.tables import coverage_ci, diff_ci, markdown_table, num
 
     c = doc["config"]
     lines = [
@@ -372,11 +360,11 @@ def transfer_report(doc: dict) -> str:
             if r is None:
                 continue
             p = doc["paired"].get(k, {})
-            rows.append([k, num(r["lateral_rmse"], 2), num(r["nll_lateral"], 2), _cov(r, 90),
-                         _cov(r, 50), num(r["width_90"], 2), f"{r['n_forecasts']} / "
-                         f"{r['n_scenarios']}", _diff(p.get("blr", {}).get(g)),
-                         _diff(p.get("cv", {}).get(g)),
-                         _diff(p.get(f"{k.split(':')[0]}:real", {}).get(g))])  # fmt: skip
+            rows.append([k, num(r["lateral_rmse"], 2), num(r["nll_lateral"], 2), coverage_ci(r, 90),
+                         coverage_ci(r, 50), num(r["width_90"], 2), f"{r['n_forecasts']} / "
+                         f"{r['n_scenarios']}", diff_ci(p.get("blr", {}).get(g)),
+                         diff_ci(p.get("cv", {}).get(g)),
+                         diff_ci(p.get(f"{k.split(':')[0]}:real", {}).get(g))])  # fmt: skip
         head = ("variant", "lateral RMSE (m)", "NLL", "90 % coverage", "50 % coverage",
                 "90 % width (m)", "forecasts / scenarios", "minus BLR", "minus CV",
                 "minus real-only")  # fmt: skip
