@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from .compare import coverage_bootstrap
-from .evaluate import Forecasts, spread_scaled
+from .forecasts import Forecasts, spread_scaled
 from .intent import side_masses
 from .metrics import horizon_index, horizon_metrics
 from .recalibration import fit_coverage_scaling

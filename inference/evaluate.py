@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import torch
 
 from .diagnostics import interval_summary, to_datatree
+from .forecasts import Forecasts, spread_scaled
 from .metrics import (
     AXES,
     COVERAGE_LEVELS,
@@ -47,46 +48,6 @@ GROUPS = ("crossing", "before", "after", "keep", "crossing_left", "crossing_righ
 
 #: nominal central-interval levels of the reliability diagram (``reliability_lateral``)
 RELIABILITY_LEVELS = tuple(round(0.05 * k, 2) for k in range(1, 20))
-
-
-@dataclass
-class Forecasts:
-    loc: torch.Tensor  # [S, B, Nt, d] metres
-    scale: torch.Tensor  # [S, B, Nt, d]
-    samples: torch.Tensor  # [S, B, Nt, d]
-    y: torch.Tensor  # [B, Nt, d]
-    mask: torch.Tensor  # [B, Nt]
-    lead: torch.Tensor  # [B, Nt]
-    scenario: list
-    t0: torch.Tensor | None = None  # [B] s
-    phase: list | None = None  # [B] crossing / before / after / keep
-    kind: list | None = None  # [B] left / right / keep
-
-    def select(self, idx) -> Forecasts:
-        """The forecasts at positions ``idx`` (a list of ints)."""
-        i = torch.as_tensor(idx, dtype=torch.long)
-        pick = lambda v: None if v is None else [v[k] for k in idx]  # noqa: E731
-        return Forecasts(
-            self.loc[:, i],
-            self.scale[:, i],
-            self.samples[:, i],
-            self.y[i],
-            self.mask[i],
-            self.lead[i],
-            pick(self.scenario),
-            None if self.t0 is None else self.t0[i],
-            pick(self.phase),
-            pick(self.kind),
-        )
-
-    def group(self, name: str) -> list[int]:
-        """Positions of the forecasts of a group of :data:`GROUPS`."""
-        phase, _, side = name.partition("_")
-        return [
-            i
-            for i, (p, k) in enumerate(zip(self.phase, self.kind, strict=True))
-            if p == phase and (not side or k == side)
-        ]
 
 
 @torch.no_grad()
@@ -158,15 +119,6 @@ def _forecasts_of_parts(parts: list) -> Forecasts:
     flat = lambda k: [s for p in parts for s in p[1][k]]  # noqa: E731
     return Forecasts(pred(0), pred(1), pred(2), cat(0), cat(1), cat(2), flat(3), cat(4),
                      flat(5), flat(6))  # fmt: skip
-
-
-def spread_scaled(f: Forecasts, factors: torch.Tensor) -> Forecasts:
-    """``f`` with its mixture's spread around the mean scaled by ``factors`` [Nt, d]:
-    components and samples alike (a sample of the scaled mixture is the mean plus the factor
-    times a sample's distance from it)."""
-    lo, sc = apply_variance_scaling(f.loc, f.scale, factors)
-    mean = f.loc.mean(0, keepdim=True)  # [1, B, Nt, d]
-    return replace(f, loc=lo, scale=sc, samples=mean + factors.to(mean) * (f.samples - mean))
 
 
 def manoeuvre_scaling(f: Forecasts, level: float = 0.9) -> torch.Tensor:

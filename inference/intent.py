@@ -28,7 +28,7 @@ import torch
 
 from arnp_pyro.tables import markdown_table, num
 
-from .evaluate import Forecasts
+from .forecasts import Forecasts
 from .metrics import horizon_index
 from .predict import mixture_draws
 

@@ -23,7 +23,7 @@ import torch
 from arnp_pyro.data.tasks import MANOEUVRES, manoeuvre_of
 
 from .conditional import marking_gaps
-from .evaluate import Forecasts
+from .forecasts import Forecasts
 from .metrics import horizon_index
 
 __all__ = ["crossing_masses", "intent_outcomes", "intent_calibration", "intent_of_forecasts"]
