@@ -85,8 +85,7 @@ def test_transfer_trains_each_variant_once_and_reports_them(site, tmp_path, monk
     calls = []
     from arnp_pyro.experiments import common
 
-    monkeypatch.setattr(tj, "fit", lambda *a, **k: calls.append("fit"))
-    monkeypatch.setattr(common, "fit", lambda *a, **k: calls.append("fit"))
+    monkeypatch.setattr(common, "fit", lambda *a, **k: calls.append("fit"))  # every training
     monkeypatch.setattr(tj, "fit_simulator", lambda *a, **k: calls.append("sim"))
     again = tj.transfer(_cfg(site), out, progress=False)
     assert calls == []

@@ -99,30 +99,30 @@ def cmd_learning_curve(a) -> int:
     return 0
 
 
-def cmd_cross_site(a) -> int:
+def _site_job(a, cls, job, name: str) -> int:
+    """A job over sites (``cross-site``, ``transfer``): its settings from ``a``, its report
+    ``OUT/NAME.md`` printed."""
     import torch
 
     from arnp_pyro.experiments.common import worker_threads
-    from arnp_pyro.experiments.cross_site import CrossSiteConfig, cross_site
 
     torch.set_num_threads(a.threads or worker_threads(1))
-    doc = cross_site(settings_from(a, CrossSiteConfig, a.fields), a.out, progress=not a.quiet)
-    print(Path(a.out, "cross_site.md").read_text())
-    print(f"wrote {a.out}/cross_site.md and cross_site.json in {doc['seconds']} s")
+    doc = job(settings_from(a, cls, a.fields), a.out, progress=not a.quiet)
+    print(Path(a.out, f"{name}.md").read_text())
+    print(f"wrote {a.out}/{name}.md and {name}.json in {doc['seconds']} s")
     return 0
+
+
+def cmd_cross_site(a) -> int:
+    from arnp_pyro.experiments.cross_site import CrossSiteConfig, cross_site
+
+    return _site_job(a, CrossSiteConfig, cross_site, "cross_site")
 
 
 def cmd_transfer(a) -> int:
-    import torch
-
-    from arnp_pyro.experiments.common import worker_threads
     from arnp_pyro.experiments.transfer import TransferConfig, transfer
 
-    torch.set_num_threads(a.threads or worker_threads(1))
-    doc = transfer(settings_from(a, TransferConfig, a.fields), a.out, progress=not a.quiet)
-    print(Path(a.out, "transfer.md").read_text())
-    print(f"wrote {a.out}/transfer.md and transfer.json in {doc['seconds']} s")
-    return 0
+    return _site_job(a, TransferConfig, transfer, "transfer")
 
 
 def cmd_evaluate(a) -> int:

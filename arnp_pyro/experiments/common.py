@@ -55,6 +55,7 @@ __all__ = [
     "job_fit_config",
     "fit_fields",
     "train_or_reuse",
+    "fit_or_reuse",
     "score_summary",
     "site_regime",
     "jsonable",
@@ -283,6 +284,23 @@ def train_or_reuse(
         "steps_per_second": round(r.steps_per_second, 2) if model.trainable else None,
         "best_val_nll": r.best_val_nll,
     }
+
+
+def fit_or_reuse(
+    model,
+    train,
+    val,
+    fcfg: FitConfig,
+    run_dir: Path,
+    progress: bool = False,
+    run_info: dict | None = None,
+):
+    """``model`` trained into ``run_dir`` unless a completed run of the same settings is there
+    (a model built, or one to continue from, such as a pretrained run to fine-tune); the run's
+    best checkpoint either way, so that a rerun trains nothing."""
+    if not completed_run(run_dir, fcfg, train.config, model):
+        fit(model, train, val, fcfg, run_dir=run_dir, progress=progress, run_info=run_info)
+    return load_run(run_dir)[0]
 
 
 def score_summary(res: dict) -> dict:

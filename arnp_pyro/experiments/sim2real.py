@@ -28,11 +28,12 @@ import json
 from pathlib import Path
 
 from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate
-from arnp_pyro.inference.checkpoint import completed_run, load_run
 from arnp_pyro.inference.compare import coverage_bootstrap
 from arnp_pyro.inference.evaluate import collect, manoeuvre_scaling, spread_scaled
 from arnp_pyro.inference.metrics import horizon_metrics, trajectory_metrics
 from arnp_pyro.inference.svi import FINETUNE_LR, FitConfig, fit, fit_config_for
+
+from .common import fit_or_reuse
 
 __all__ = ["sim_to_real", "sim_fit_config", "simulated_set", "settings_digest"]
 
@@ -90,15 +91,6 @@ def _score_forecasts(f, seed) -> dict:
     }
 
 
-def _fit_or_reuse(model, train, val, fcfg: FitConfig, run_dir: Path, progress: bool):
-    """Train into ``run_dir`` unless a completed run of the same settings is there; the best
-    checkpoint either way (so a rerun of ``arnp reproduce --sim2real`` retrains nothing)."""
-    if completed_run(run_dir, fcfg, train.config, model):
-        return load_run(run_dir)[0]
-    fit(model, train, val, fcfg, run_dir=run_dir, progress=progress)
-    return load_run(run_dir)[0]
-
-
 def sim_to_real(
     real: ScenarioSet,
     out_dir,
@@ -150,7 +142,7 @@ def sim_to_real(
     fit_d = f"-fit{settings_digest(fit_config)}" if fit_config else ""
     sim_tag += fit_d
     name = model_name + (f"-{settings_digest(model_config)}" if model_config else "")
-    sim_model = _fit_or_reuse(
+    sim_model = fit_or_reuse(
         build(model_name, model_config, seed=seed),
         s_tr,
         s_va,
@@ -197,7 +189,7 @@ def sim_to_real(
             continue
         tr_n = TaskSet(real_train.subset(ids[:n_eff]), tc)
         ft = copy.deepcopy(sim_model)  # keeps the simulator's normaliser
-        ft = _fit_or_reuse(
+        ft = fit_or_reuse(
             ft,
             tr_n,
             real_val,
@@ -213,7 +205,7 @@ def sim_to_real(
             progress,
         )
         row["sim+finetune"] = _score(ft, real_test, num_samples, seed)
-        scratch = _fit_or_reuse(
+        scratch = fit_or_reuse(
             build(model_name, model_config, seed=seed),
             tr_n,
             real_val,

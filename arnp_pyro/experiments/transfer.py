@@ -32,19 +32,19 @@ from pathlib import Path
 
 import torch
 
-from arnp_pyro.data import ScenarioSet, simulate
-from arnp_pyro.data.simulator import SimConfig
+from arnp_pyro.data import ScenarioSet
 from arnp_pyro.data.simulator.fit import fit_simulator
-from arnp_pyro.inference.checkpoint import completed_run, load_run
+from arnp_pyro.inference.checkpoint import load_run
 from arnp_pyro.inference.compare import paired_bootstrap
 from arnp_pyro.inference.conditional import GROUPS, forecast_group, manoeuvre_scores
 from arnp_pyro.inference.evaluate import Forecasts, collect
-from arnp_pyro.inference.svi import FINETUNE_LR, FitConfig, fit, fit_config_for
+from arnp_pyro.inference.svi import FINETUNE_LR, FitConfig, fit_config_for
 
 from .common import (
     MAX_SCENARIOS,
     MAX_STEPS,
     JobSettings,
+    fit_or_reuse,
     job_fit_config,
     jsonable,
     load_data,
@@ -56,6 +56,7 @@ from .common import (
     worker_threads,
     write_json,
 )
+from .sim2real import simulated_set
 
 __all__ = ["TransferConfig", "transfer", "concat_forecasts", "transfer_report", "HORIZON"]
 
@@ -119,15 +120,17 @@ class TransferConfig(JobSettings):
             raise ValueError(f"pretrain_sizes: at least 3 each, got {list(self.pretrain_sizes)}")
 
 
+def _site(path, cache: Path, seed: int) -> ScenarioSet:
+    """A real site with its split, read from ``path`` once and kept in ``cache`` (so that
+    workers and reruns do not read the source files again)."""
+    if not cache.exists():
+        load_data(path, 0, seed).save(cache)
+    return ScenarioSet.load(cache)
+
+
 def _real(cfg: TransferConfig, out: Path) -> ScenarioSet:
-    """The site with its split, read once and kept in ``out/data/real`` (so that workers and
-    reruns do not read the source files again)."""
-    cache = out / "data" / "real"
-    if cache.exists():
-        return ScenarioSet.load(cache)
-    sset = load_data(cfg.data, 0, cfg.seed)
-    sset.save(cache)
-    return sset
+    """The site of the job (``out/data/real``)."""
+    return _site(cfg.data, out / "data" / "real", cfg.seed)
 
 
 def _sim_fit(cfg: TransferConfig, out: Path, real: ScenarioSet, progress: bool) -> dict:
@@ -146,27 +149,20 @@ def _sim_fit(cfg: TransferConfig, out: Path, real: ScenarioSet, progress: bool) 
 
 
 def _simulated(out: Path, config: dict, n: int, seed: int, ego_only: bool) -> ScenarioSet:
-    """``n`` scenarios of the fitted simulator (drawn with ``seed + 1``, split with ``seed``),
-    made once."""
+    """``n`` scenarios of the fitted simulator (``config``: its saved settings), made once
+    (:func:`~arnp_pyro.experiments.sim2real.simulated_set`: drawn with ``seed + 1``, split with
+    ``seed``)."""
+    rest = {k: v for k, v in config.items() if k not in ("n_scenarios", "seed", "regime")}
     cache = out / "data" / f"sim-like-n{n}-s{seed}"
-    if cache.exists():
-        return ScenarioSet.load(cache)
-    sim = simulate(SimConfig(**{**config, "n_scenarios": n, "seed": seed + 1}))
-    sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
-    sim.save(cache)
-    return sim
+    return simulated_set(cache, n, seed, config["regime"], ego_only, **rest)
 
 
 def _pooled(cfg: TransferConfig, out: Path, real: ScenarioSet) -> ScenarioSet:
     """The site and every ``pool_with`` site in one set (each read once, kept in
     ``out/data/pool-I``), each scenario marked with whether its source observed the vehicles
     around the ego (``neighbours_observed``, read by ``unobserved_neighbours="unknown"``)."""
-    sets = [real]
-    for i, path in enumerate(cfg.pool_with):
-        cache = out / "data" / f"pool-{i}"
-        if not cache.exists():
-            load_data(path, 0, cfg.seed).save(cache)
-        sets.append(ScenarioSet.load(cache))
+    sets = [real, *(_site(p, out / "data" / f"pool-{i}", cfg.seed)
+                    for i, p in enumerate(cfg.pool_with))]  # fmt: skip
     marked = []
     for i, s in enumerate(sets):  # the other sites' ids prefixed, so that no two collide
         name = (lambda v, i=i: v) if i == 0 else (lambda v, i=i: f"pool{i}-{v}")
@@ -218,16 +214,9 @@ def train_job(cfg: TransferConfig, out: Path, seed: int, model: str, variant: st
         base, _, _ = load_run(_run_dir(out, seed, model, variant[:-3]), device=cfg.device)
         fcfg = fit_config_for(cfg.finetune_steps, seed, logs_per_validation=2,
                               batch_size=cfg.batch_size, lr=cfg.finetune_lr)  # fmt: skip
-        if not completed_run(run, fcfg, tr.config, base):
-            ft = copy.deepcopy(base)  # the simulator's normaliser is kept
-            fit(
-                ft,
-                tr,
-                va,
-                fcfg,
-                run_dir=run,
-                run_info={"init_from": str(run.parent / variant[:-3])},
-            )
+        # a copy keeps the pretrained weights and the simulator's normaliser
+        fit_or_reuse(copy.deepcopy(base), tr, va, fcfg, run,
+                     run_info={"init_from": str(run.parent / variant[:-3])})  # fmt: skip
         return {"variant": variant, "run": str(run)}
     if variant != "real":
         tr, va, _ = _tasks(cfg, out, variant)
