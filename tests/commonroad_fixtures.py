@@ -142,13 +142,14 @@ def vehicle_states(road: Road, x_of_t, y_of_t, steps, length: float, dt: float =
 
 def write_scenario(
     path, road: Road, vehicles: list[dict], benchmark_id="DEU_Test-1_1_T-1", dt=DT, t0_step=0,
-    turn=0.0,
+    turn=0.0, declared_dt=None,
 ):  # fmt: skip
     """Write a CommonRoad XML file. Each vehicle: ``id``, ``steps`` (time steps of the file),
     ``x``, ``y`` (functions of t, front centre in road coordinates), optional ``length`` /
     ``width``. The file's step k is at time ``(t0_step + k) * dt`` of the functions (a window of
     a longer recording); ``turn`` (rad) is added to every recorded orientation (a file whose
-    orientations are measured in another projection than its positions)."""
+    orientations are measured in another projection than its positions); ``declared_dt``: the
+    ``timeStepSize`` written, when it is not the motion's ``dt`` (a converter's mistake)."""
     from commonroad.common.common_scenario import ScenarioID
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import FileFormat
@@ -160,7 +161,7 @@ def write_scenario(
     from commonroad.scenario.state import ExtendedPMState, InitialState
     from commonroad.scenario.trajectory import Trajectory
 
-    sc = Scenario(dt, ScenarioID.from_benchmark_id(benchmark_id, "2020a"))
+    sc = Scenario(declared_dt or dt, ScenarioID.from_benchmark_id(benchmark_id, "2020a"))
     sc.add_objects(_lanelets(road))
     for v in vehicles:
         length, width = v.get("length", 4.5), v.get("width", 1.9)

@@ -93,6 +93,7 @@ def test_a_lane_that_ends_and_a_segment_without_links(tmp_path):
     merge, keep = _scenario(sset, 1), _scenario(sset, 2)
     assert (merge["kind"], merge["origin_lane"], merge["target_lane"]) == ("left", 3, 2)
     assert (keep["kind"], keep["origin_lane"]) == ("keep", 2)
+    assert merge["merge"] and not keep["merge"] and rep.merges == 1  # out of a lane that ends
     assert rep.lanes["DEU_Test-1_1_T-1"]["ramp"] == []
 
 
@@ -246,3 +247,62 @@ def test_smoothing_is_causal_on_read(tmp_path, monkeypatch, mutant):
     assert not np.allclose(a.loc[~before, "y"], b.loc[~before, "y"])
     raw = raw.sort_values(["scenario_id", "agent_id", "frame"]).reset_index(drop=True)
     assert not np.allclose(a[cols], raw[cols])
+
+
+def _converter_windows(tmp_path, name_rule="converter"):
+    """Windows as ``commonroad-dataset-converter`` 2025.1 writes INTERACTION: a benchmark id
+    ``_<recording><first frame>_T-<last frame>``, the recording's own frame numbers as time
+    steps, and ``timeStepSize="0.04"`` for 10 Hz frames. Recording 3 has two consecutive
+    windows (frames 1..80 and 81..160) in which vehicle 1 changes 2 -> 1 at 8 s, across their
+    boundary; recording 4's window of the same frames holds another vehicle with id 1."""
+    road = Road(n_lanes=3, length=600.0)
+    ego = {"id": 1, "x": change_x(1.5 * W, 0.5 * W, 8.0, duration=3.0), "y": line(20.0, 20.0)}
+    keep = {"id": 2, "x": const(2.5 * W), "y": line(40.0, 19.0)}
+    other = {"id": 1, "x": const(0.5 * W), "y": line(10.0, 25.0)}
+    folder = tmp_path / "conv"
+    folder.mkdir()
+    for rec, first, cars in ((3, 1, [ego, keep]), (3, 81, [ego, keep]), (4, 1, [other])):
+        last = first + 79
+        name = f"DEU_Test-1_{rec}{first}_T-{last}" if name_rule == "converter" else (
+            f"DEU_Test-1_{first}_T-{last}")  # fmt: skip
+        vs = [dict(c, steps=np.arange(first, last + 1)) for c in cars]
+        write_scenario(folder / f"{name}.xml", road, vs, name, dt=0.1, declared_dt=0.04)
+    return folder
+
+
+def test_converter_windows_are_stitched_and_read_at_their_true_step(tmp_path):
+    """The converter's windows of one recording are joined (the change across their boundary
+    is kept), another recording's are not, and the declared 0.04 s step, which the motion
+    contradicts, is replaced by 0.1 s: the velocity check then agrees with the positions."""
+    sset, rep = read_commonroad(_converter_windows(tmp_path), split_seed=None)
+    assert rep.files == 3 and rep.stitched_windows == 2 and rep.vehicles == 2 + 1
+    assert set(map(tuple, rep.time_steps_corrected.values())) == {(0.04, 0.1)}
+    assert rep.velocity_check["rms_vx"] < 0.1 and rep.velocity_check["rms_vy"] < 0.1
+    ego = sset.scenarios[(sset.scenarios["kind"] == "left")]
+    assert len(ego) == 1 and ego["ego_vehicle_id"].iloc[0] == 1
+    tr = sset.tracks[(sset.tracks["scenario_id"] == ego["scenario_id"].iloc[0])
+                     & sset.tracks["is_ego"]]  # fmt: skip
+    assert np.allclose(tr["vy"], 20.0, atol=0.05)  # 20 m/s, not the 50 m/s the 0.04 s says
+
+
+def test_the_step_correction_is_needed(tmp_path, monkeypatch):
+    """Mutant: the declared step kept. The tracks then move 2.5 times their recorded speeds
+    and the check says so."""
+    import arnp_pyro.data.readers.commonroad as cr
+
+    monkeypatch.setattr(cr, "time_step_from_motion", lambda samples, dt: None)
+    _, rep = read_commonroad(_converter_windows(tmp_path), split_seed=None)
+    assert rep.velocity_check["rms_vy"] > 10.0
+
+
+def test_a_vehicle_recorded_between_two_frames_only_is_skipped(tmp_path):
+    """A 25 Hz file whose vehicle is seen only at 0.04 s and 0.08 s, between two of the 0.1 s
+    frames (a converter's window edge), reads without error; the others are read as before."""
+    road = Road(n_lanes=2, length=400.0)
+    cars = [
+        {"id": 1, "steps": np.arange(0, 251), "x": const(0.5 * W), "y": line(20.0, 20.0)},
+        {"id": 2, "steps": np.arange(1, 3), "x": const(1.5 * W), "y": line(60.0, 20.0)},
+    ]
+    path = write_scenario(tmp_path / "edge.xml", road, cars, dt=0.04)
+    sset, rep = read_commonroad(path, split_seed=None)
+    assert rep.vehicles == 2 and set(sset.scenarios["ego_vehicle_id"]) == {1}

@@ -68,7 +68,14 @@ from arnp_pyro.data.schema import (
 )
 
 from ..smoothing import KalmanNoise
-from .commonroad_roads import RoadFrame, Subnetwork, carriageways, lane_numbers, reference_line
+from .commonroad_roads import (
+    RoadFrame,
+    Subnetwork,
+    carriageways,
+    ending_lanelets,
+    lane_numbers,
+    reference_line,
+)
 from .commonroad_tracks import (
     ORIENTATION_TOLERANCE_DEG,
     check_velocities,
@@ -78,6 +85,7 @@ from .commonroad_tracks import (
     owners,
     road_table,
     road_velocities,
+    time_step_from_motion,
     tracks_on_map,
 )
 from .ngsim import MAIN_LANES, event_tracks, rows_by_frame
@@ -85,7 +93,10 @@ from .pieces import track_pieces
 
 __all__ = [
     "CommonRoadReport",
+    "Recording",
     "read_commonroad",
+    "read_recording",
+    "scenario_set_of",
     "read_commonroad_file",
     "is_commonroad_file",
     "commonroad_files",
@@ -163,6 +174,7 @@ class CommonRoadReport:
     lane_changes_found: int = 0
     lane_changes_kept: int = 0
     lane_changes_auxiliary: int = 0
+    merges: int = 0  # changes out of a lane that ends (an acceleration lane, a dropped lane)
     skipped_unstable: int = 0
     skipped_not_adjacent: int = 0
     keeps: int = 0
@@ -178,6 +190,8 @@ class CommonRoadReport:
     lane_changes_dropped_shared_vehicle: int = 0
     velocity_check: dict = field(default_factory=dict)
     lanes: dict = field(default_factory=dict)
+    # recordings whose declared time step the motion contradicts: [declared, used] (s)
+    time_steps_corrected: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -217,14 +231,37 @@ class _Road:
     site: str
     width: float  # median width of the main lanes, m
     name: str = ""  # "" for the main carriageway, "-opposite" for the other
+    ending: frozenset = frozenset()  # lanelets of lanes that end beside a lane going on
 
 
-def _road(scenario, main_lanes, where: str) -> list[_Road]:
-    """The carriageways of a file's map (:func:`carriageways`), the main one first."""
-    bench = str(scenario.scenario_id).upper()
-    site = "us101" if "US101" in bench else "i80" if "I80" in bench else "default"
-    lanes_main = main_lanes or (MAIN_LANES[site] if site != "default" else None)
-    net = scenario.lanelet_network
+@dataclass
+class Recording:
+    """What a reader hands the track pipeline: a lanelet network (``commonroad-io``'s, or one
+    built from another map format), every vehicle's recorded states (``samples``, as
+    :func:`obstacle_samples` gives them: ``t`` s, ``px, py`` centres, ``theta``, ``v``, ``acc``,
+    ``length``, ``width``, ``shift``), the recording period ``dt`` and its names."""
+
+    network: object
+    samples: dict
+    dt: float
+    bench: str  # scenario names' stem
+    map_id: str  # the split's group for files read alone
+    file: str  # the file (or files) it came from, for the scenario rows
+    where: str  # how errors name it
+    site: str = "default"
+    stitched: bool = False  # windows of one recording joined: split into time blocks
+    n_files: int = 1
+
+
+def _site(bench: str) -> str:
+    bench = bench.upper()
+    return "us101" if "US101" in bench else "i80" if "I80" in bench else "default"
+
+
+def _road(network, site: str, main_lanes, where: str) -> list[_Road]:
+    """The carriageways of a map (:func:`carriageways`), the main one first."""
+    lanes_main = main_lanes or MAIN_LANES.get(site)
+    net = network
     if not net.lanelets:
         raise SchemaError(f"{where}: the lanelet network is empty (no <lanelet> element)")
     roads = []
@@ -241,7 +278,8 @@ def _road(scenario, main_lanes, where: str) -> list[_Road]:
         ]
         width = float(np.median(widths)) if widths else LANE_WIDTH
         frame = RoadFrame(reference_line(sub, number))
-        roads.append(_Road(number, kinds, frame, site, width, "" if i == 0 else "-opposite"))
+        roads.append(_Road(number, kinds, frame, site, width, "" if i == 0 else "-opposite",
+                           ending_lanelets(sub)))  # fmt: skip
     return roads
 
 
@@ -252,6 +290,7 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
         for c, k in (("vid", "vid"), ("frame", "frame"), ("lane", "lane"))
     }
     vals = tab[["x", "y", "vx", "vy", "ax", "ay", "length", "width"]].to_numpy(np.float64)
+    ending = tab["ending"].to_numpy(bool)
     ok = np.ones(len(tab), bool)
     by_frame = rows_by_frame(rec["frame"])
     aux = set(road.kinds["auxiliary"])
@@ -274,11 +313,13 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
             tracks.append(
                 event_tracks(rec, vals, ok, by_frame, ego_rows, near, name, ref, max_range)
             )
+            merge = kind != "keep" and bool(ending[a + k - 1])  # out of a lane that ends
             if kind == "keep":
                 report.keeps += 1
             else:
                 report.lane_changes_kept += 1
                 report.lane_changes_auxiliary += int(la in aux or lb in aux)
+                report.merges += int(merge)
             rows.append(
                 scenario_row(
                     name,
@@ -295,6 +336,7 @@ def _file_scenarios(tab, road: _Road, meta: dict, stay, min_len, max_range, repo
                     block=block,
                     ego_vehicle_id=v,
                     reference_frame_id=ref,
+                    merge=merge,
                 )
             )
     return tracks, rows
@@ -325,19 +367,27 @@ def _in_block(piece, frame0: int, meta: dict, min_len: int, report: CommonRoadRe
     return lo2, hi2, k, kind, la, lb, f"{meta['map']}-b{b}"
 
 
-def _window(scenario, n_steps: int) -> int | None:
-    """The first time step, on the recording's clock, of a file that is one window of a
-    longer recording (a benchmark id ending ``_<first>_T-<last>`` whose own steps 0..n end at
-    ``last``, as MONA's: ``C-DEU_MONAWest-2_80_T-159``); None for any other file. ``n_steps``:
-    the file's time steps (:func:`_n_steps`)."""
+def _window(scenario, steps: tuple[int, int]) -> tuple[int, int, str] | None:
+    """Where a file that is one window of a longer recording sits on the recording's clock:
+    ``(first step, offset to add to its own steps, recording key)``, or None for any other file.
+    ``steps``: its first and last time steps (:func:`_steps`). Two namings are read:
+
+    * MONA's: a benchmark id ending ``_<first>_T-<last>`` whose own steps ``0..n-1`` end at
+      ``last`` (``C-DEU_MONAWest-2_80_T-159``): offset ``first``;
+    * ``commonroad-dataset-converter``'s: ``_<recording><first>_T-<last>`` (the recording's id
+      and the window's first frame written as one number, ``DEU_Merging-1_3201_T-400``) whose
+      steps are the recording's frames ``first..last``: offset 0, the recording ``3``.
+    """
     m = re.search(r"_(\d+)_T-(\d+)$", str(scenario.scenario_id))
     if not m or not scenario.dynamic_obstacles:
         return None
-    first, last = int(m.group(1)), int(m.group(2))
-    if last <= first:
-        return None
-    start = last - (n_steps - 1)
-    return start if abs(start - first) <= 1 else None
+    head, last = m.group(1), int(m.group(2))
+    lo, hi = steps
+    if hi == last and lo > 0 and head.endswith(str(lo)):
+        return lo, 0, head[: -len(str(lo))]
+    if int(head) < last and abs(last - hi - int(head)) <= 1:
+        return last - hi, last - hi, ""
+    return None
 
 
 def _map_id(scenario) -> str:
@@ -345,53 +395,66 @@ def _map_id(scenario) -> str:
     return f"{sid.country_id}_{sid.map_name}-{sid.map_id}"
 
 
-def _recording_on_map(items, main_lanes, report: CommonRoadReport | None = None):
+def _from_files(items, report: CommonRoadReport | None = None) -> Recording:
+    """A recording of CommonRoad files: one file, or consecutive windows of one map (``items``:
+    (path, scenario, first step)), their vehicles' states merged by id; a time step that the
+    motion contradicts (:func:`time_step_from_motion`) replaced, and reported."""
+    path0, sc0, _ = items[0]
+    where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
+    samples = merge_samples([obstacle_samples(sc, str(p), off) for p, sc, off in items])
+    name = path0.name if len(items) == 1 else f"{path0.name}..{items[-1][0].name}"
+    sid, dt = str(sc0.scenario_id), float(sc0.dt)
+    step = time_step_from_motion(samples, dt)
+    if step is not None:  # the declared step contradicts the motion: the motion's
+        for r in samples.values():
+            r["t"] = r["t"] * (step / dt)
+        if report is not None:
+            report.time_steps_corrected[sid] = [dt, step]
+        dt = step
+    return Recording(sc0.lanelet_network, samples, dt, sid, _map_id(sc0), name, where,
+                     _site(sid), len(items) > 1, len(items))  # fmt: skip
+
+
+def _recording_on_map(rec: Recording, main_lanes, report: CommonRoadReport | None = None):
     """A recording's roads (:func:`_road`), its vehicles' states (orientations turned to the
     motion where they are off it, :func:`orientation_offset`), their tracks on the map
     (:func:`tracks_on_map`), and each track's road and lanes (:func:`owners`)."""
-    path0, sc0, _ = items[0]
-    where = str(path0) if len(items) == 1 else f"{path0} .. {items[-1][0].name}"
-    roads = _road(sc0, main_lanes, where)
-    samples = merge_samples([obstacle_samples(sc, str(p), off) for p, sc, off in items])
+    roads = _road(rec.network, rec.site, main_lanes, rec.where)
+    samples = rec.samples
     offset = orientation_offset(samples)
     if abs(offset) > np.radians(ORIENTATION_TOLERANCE_DEG):  # orientations turned to the motion
         for r in samples.values():
             r["theta"] = r["theta"] + offset
         if report is not None:
-            deg = round(float(np.degrees(offset)), 3)
-            report.orientation_offsets_deg[str(sc0.scenario_id)] = deg
-    tracks = tracks_on_map(samples, sc0.lanelet_network, float(sc0.dt))
+            report.orientation_offsets_deg[rec.bench] = round(float(np.degrees(offset)), 3)
+    tracks = tracks_on_map(samples, rec.network, rec.dt)
     owner, lanes = owners(tracks, roads)
     return roads, samples, tracks, owner, lanes
 
 
-def _read_recording(items, main_lanes, min_track_s, min_stay_s, max_range, blocks, report,
-                    smooth=None):  # fmt: skip
-    """Tracks, scenario rows and velocity checks of one recording: one file, or consecutive
-    windows of one map stitched by vehicle id (``items``: (path, scenario, first step));
+def read_recording(rec: Recording, main_lanes, min_track_s, min_stay_s, max_range, blocks,
+                   report, smooth=None):  # fmt: skip
+    """Tracks, scenario rows and velocity checks of one recording (:class:`Recording`);
     ``blocks``: the split blocks' length and gap (s) of a stitched recording; ``smooth``: the
     lateral and longitudinal :class:`~arnp_pyro.data.smoothing.KalmanNoise` of the causal
     filter, or None (the recorded states)."""
-    path0, sc0, _ = items[0]
-    roads, samples, tracks_map, owner, lanes = _recording_on_map(items, main_lanes, report)
-    dt = float(sc0.dt)
-    report.files += len(items)
+    roads, samples, tracks_map, owner, lanes = _recording_on_map(rec, main_lanes, report)
+    report.files += rec.n_files
     report.vehicles += len(samples)
-    if len(items) > 1:
-        report.stitched_windows += len(items)
-    sid = sc0.scenario_id
+    if rec.n_files > 1:
+        report.stitched_windows += rec.n_files
     stay = int(round(min_stay_s / DT))
     min_len = int(round(min_track_s / DT)) + 1
     tracks, rows, checks = [], [], []
     for i, road in enumerate(roads):
-        tab = road_table(tracks_map, road, owner, lanes, i, smooth, dt)
+        tab = road_table(tracks_map, road, owner, lanes, i, smooth, rec.dt)
         if not len(tab):
             continue
         meta = {
-            "bench": f"{sid}{road.name}",
-            "file": path0.name if len(items) == 1 else f"{path0.name}..{items[-1][0].name}",
-            "map": _map_id(sc0) + road.name,
-            "block_frames": int(round(blocks[0] / DT)) if len(items) > 1 else None,
+            "bench": f"{rec.bench}{road.name}",
+            "file": rec.file,
+            "map": rec.map_id + road.name,
+            "block_frames": int(round(blocks[0] / DT)) if rec.stitched else None,
             "gap_frames": int(round(blocks[1] / DT)),
             "first_frame": int(min(t["frame"][0] for t in tracks_map)),
             "last_frame": int(max(t["frame"][-1] for t in tracks_map)),
@@ -416,9 +479,9 @@ def read_commonroad_file(
     stitching)."""
     path = Path(path)
     report = report if report is not None else CommonRoadReport()
-    items = [(path, _open(path), 0)]
-    tracks, rows, checks = _read_recording(
-        items, main_lanes, min_track_s, min_stay_s, max_range, (0.0, 0.0), report
+    rec = _from_files([(path, _open(path), 0)], report)
+    tracks, rows, checks = read_recording(
+        rec, main_lanes, min_track_s, min_stay_s, max_range, (0.0, 0.0), report
     )
     return (
         pd.concat(tracks, ignore_index=True) if tracks else pd.DataFrame(),
@@ -435,20 +498,21 @@ def _recordings(files: list[Path], stitch: bool, progress: bool) -> list[list]:
     alone, windows = [], {}
     for f in tqdm(files, disable=not progress, desc="commonroad files"):
         sc = _open(f)
-        n = _n_steps(sc) if stitch and sc.dynamic_obstacles else 0
-        start = _window(sc, n) if stitch else None
-        if start is None:
+        steps = _steps(sc) if stitch and sc.dynamic_obstacles else (0, -1)
+        where = _window(sc, steps) if stitch else None
+        if where is None:
             alone.append([(f, sc, 0)])
             continue
+        first, offset, recording = where
         net = tuple(sorted(ll.lanelet_id for ll in sc.lanelet_network.lanelets))
-        windows.setdefault((_map_id(sc), net, float(sc.dt)), []).append((f, sc, start, n))
+        key = (_map_id(sc), recording, net, float(sc.dt))
+        windows.setdefault(key, []).append((f, sc, offset, first, steps[1] - steps[0] + 1))
     out = []
     for items in windows.values():
-        items.sort(key=lambda it: it[2])
+        items.sort(key=lambda it: it[3])
         run = [items[0]]
         for it in items[1:]:
-            prev_last = run[-1][2] + run[-1][3] - 1
-            if it[2] == prev_last + 1:
+            if it[3] == run[-1][3] + run[-1][4]:  # starts on the frame after the last one's end
                 run.append(it)
             else:
                 out.append(run)
@@ -457,14 +521,15 @@ def _recordings(files: list[Path], stitch: bool, progress: bool) -> list[list]:
     return alone + [[it[:3] for it in run] for run in out]
 
 
-def _n_steps(scenario) -> int:
-    """Time steps of a file: one more than the last state's."""
-    last = 0
+def _steps(scenario) -> tuple[int, int]:
+    """The first and last time steps of a file's states."""
+    lo, hi = None, 0
     for ob in scenario.dynamic_obstacles:
         traj = getattr(getattr(ob, "prediction", None), "trajectory", None)
         states = [ob.initial_state, *(traj.state_list if traj is not None else [])]
-        last = max(last, *(int(st.time_step) for st in states))
-    return last + 1
+        ts = [int(st.time_step) for st in states]
+        lo, hi = min(ts) if lo is None else min(lo, *ts), max(hi, *ts)
+    return (lo or 0), hi
 
 
 def _sum_checks(checks: list[dict]) -> dict:
@@ -525,8 +590,8 @@ def read_commonroad(
     tracks, rows, checks = [], [], []
     noise = (kalman_noise or KALMAN_NOISE) if smooth else None
     for items in _recordings(files, stitch, progress):
-        tr, ro, ch = _read_recording(
-            items,
+        tr, ro, ch = read_recording(
+            _from_files(items, report),
             main_lanes,
             min_track_s,
             min_stay_s,
@@ -538,32 +603,31 @@ def read_commonroad(
         tracks += tr
         rows += ro
         checks += ch
+    settings = {"min_track_s": min_track_s, "min_stay_s": min_stay_s, "max_range": max_range,
+                "stitch": stitch, "block_s": block_s, "gap_s": gap_s,
+                "kalman_noise": [n.as_dict() for n in noise] if noise else None}  # fmt: skip
+    frame = _FRAME + ("; causal Kalman filter of the recorded states" if smooth else "")
+    meta = {"reader": "commonroad", "file": str(path), "road_frame": frame, "settings": settings}
+    return scenario_set_of(path, tracks, rows, checks, report, meta, split_seed, split_fractions)
+
+
+_FRAME = ("curvilinear along lane 1's left bound of each carriageway (0.5 m resampling, 2 m "
+          "Gaussian smoothing); x right of it, y arc length; front centres; frames resampled "
+          "causally to 0.1 s")  # fmt: skip
+
+
+def scenario_set_of(path, tracks, rows, checks, report, meta, split_seed, split_fractions):
+    """The scenario set of what :func:`read_recording` gave for every recording of ``path``:
+    its velocity check summed, split by block with vehicles kept apart (``split_seed`` None: no
+    split), the report in its meta; a clear error when nothing was kept."""
     if not rows:
         raise SchemaError(
-            f"{path}: no vehicle with a usable piece of at least {min_track_s} s on the lanes "
-            f"(vehicles {report.vehicles}, too short {report.pieces_too_short}, unstable changes "
-            f"{report.skipped_unstable})"
+            f"{path}: no vehicle with a usable piece of at least "
+            f"{meta['settings']['min_track_s']} s on the lanes (vehicles {report.vehicles}, "
+            f"off the lanes {report.vehicles_off_lanes}, too short {report.pieces_too_short}, "
+            f"unstable changes {report.skipped_unstable})"
         )
     report.velocity_check = _sum_checks(checks)
-    meta = {
-        "reader": "commonroad",
-        "file": str(path),
-        "road_frame": (
-            "curvilinear along lane 1's left bound of each carriageway (0.5 m resampling, 2 m "
-            "Gaussian smoothing); x right of it, y arc length; front centres; frames resampled "
-            "causally to 0.1 s"
-            + ("; causal Kalman filter of the recorded states" if smooth else "")
-        ),
-        "settings": {
-            "min_track_s": min_track_s,
-            "min_stay_s": min_stay_s,
-            "max_range": max_range,
-            "stitch": stitch,
-            "block_s": block_s,
-            "gap_s": gap_s,
-            "kalman_noise": [n.as_dict() for n in noise] if noise else None,
-        },
-    }
     sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta, str(path))
     if split_seed is not None:
         sset = sset.with_split(split_fractions, seed=split_seed, group="block", stratify=True)
@@ -588,7 +652,7 @@ def recorded_motion(path: str | os.PathLike, main_lanes=None) -> tuple[list, lis
     :func:`estimate_kalman_noise` fits. Windows of a recording are stitched."""
     lat, lon, dts = [], [], set()
     for items in _recordings(commonroad_files(path), True, False):
-        roads, _, tracks, owner, _ = _recording_on_map(items, main_lanes)
+        roads, _, tracks, owner, _ = _recording_on_map(_from_files(items), main_lanes)
         dts.add(round(float(items[0][1].dt), 9))
         for tr, own in zip(tracks, owner, strict=True):
             if len(tr["rec"]["t"]) < 10:

@@ -233,3 +233,39 @@ def carriageways(network) -> list[set[int]]:
         near = np.argmin(np.linalg.norm(p[:, None] - pts[None], axis=-1), axis=1)
         (same if float(np.mean(np.sum(d * dirs[near], axis=1))) > 0 else other).update(g)
     return [same, other] if other else [same]
+
+
+def ending_lanelets(network) -> frozenset:
+    """The lanelets of lanes that end beside a lane that goes on (an on-ramp's acceleration
+    lane, a lane dropped at a merge): from each, its successors lead to a lanelet that either
+    has no successor while the same-direction lanelet to its left has one, or whose successor
+    is also the successor of that left neighbour (the two lanes join). A change out of such a
+    lane is a merge (:func:`~arnp_pyro.data.readers.commonroad.read_commonroad` counts them
+    apart); a lane that runs to the map's edge beside others does not end."""
+    lanelets = {ll.lanelet_id: ll for ll in network.lanelets}
+
+    def left(ll):
+        adj = ll.adj_left
+        return lanelets.get(adj) if adj is not None and ll.adj_left_same_direction else None
+
+    def ends(ll) -> bool:
+        nb = left(ll)
+        if nb is None:
+            return False
+        succ = [s for s in ll.successor if s in lanelets]
+        if not succ:
+            return any(s in lanelets for s in nb.successor)
+        return bool(set(succ) & set(nb.successor))
+
+    end = {lid for lid, ll in lanelets.items() if ends(ll)}
+    # a lanelet whose successors (within the lane: successors that are not a left neighbour's
+    # successor) lead only to ending lanelets is on that ending lane too
+    changed = True
+    while changed:
+        changed = False
+        for lid, ll in lanelets.items():
+            succ = [s for s in ll.successor if s in lanelets]
+            if lid not in end and succ and all(s in end for s in succ):
+                end.add(lid)
+                changed = True
+    return frozenset(end)

@@ -126,6 +126,39 @@ def merge_samples(parts: list[dict]) -> dict[int, dict]:
     return out
 
 
+#: time steps a recording may have (s): a file whose positions move at its recorded speeds only
+#: on another step of this list has that step (:func:`time_step_from_motion`)
+COMMON_STEPS = (0.01, 0.02, 0.025, 0.04, 0.05, 0.1, 0.2, 0.25, 0.5, 1.0)
+
+
+def time_step_from_motion(samples: dict, dt: float, min_speed: float = 2.0):
+    """The time step at which a recording's positions move at its recorded speeds, when it is
+    not the declared ``dt``: the median over consecutive recorded states of moving vehicles of
+    distance / (speed x ``dt``), times ``dt``, if that median is off 1 by more than 10 %, the
+    middle half of the ratios within 10 % of it, and the step within 5 % of one of
+    :data:`COMMON_STEPS` (``commonroad-dataset-converter`` 2025.1 writes
+    ``timeStepSize="0.04"`` for INTERACTION's 10 Hz frames). None otherwise."""
+    ratios = []
+    for r in samples.values():
+        if len(r["t"]) < 2:
+            continue
+        d = np.hypot(np.diff(r["px"]), np.diff(r["py"]))
+        v = (r["v"][1:] + r["v"][:-1]) / 2
+        steps = np.diff(r["t"]) / dt
+        ok = (v > min_speed) & (steps > 0)
+        ratios.append(d[ok] / (v[ok] * np.diff(r["t"])[ok]))
+    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
+    if len(ratios) < 20:
+        return None
+    med = float(np.median(ratios))
+    q1, q3 = np.percentile(ratios, [25, 75])
+    if abs(med - 1) <= 0.1 or (q3 - q1) > 0.2 * med:
+        return None
+    step = dt * med
+    near = min(COMMON_STEPS, key=lambda c: abs(c - step))
+    return near if abs(near - step) <= 0.05 * near else None
+
+
 def orientation_offset(samples: dict, min_speed: float = 2.0) -> float:
     """The recording's constant offset (rad) of the direction of motion from the recorded
     orientation: the median over every pair of consecutive states of a vehicle moving faster
@@ -158,6 +191,8 @@ def tracks_on_map(samples: dict, network, dt: float) -> list[dict]:
             frames, st = resample_causal(
                 t[a:b], {k: r[k][a:b] for k in ("px", "py", "theta", "v", "acc")}
             )
+            if not len(frames):  # recorded between two of the project's frames only
+                continue
             length, width = float(r["length"][a]), float(r["width"][a])
             ahead = length / 2 - r["shift"]  # from the state's position to the front centre
             front = _front(st["px"], st["py"], st["theta"], ahead)
@@ -181,7 +216,9 @@ def _lanes_on(track: dict, road) -> np.ndarray:
     )
 
 
-_TABLE = ("vid", "frame", "x", "y", "vx", "vy", "ax", "ay", "length", "width", "lane")
+#: ``ending``: the frame's lanelet is on a lane that ends
+#: (:func:`~.commonroad_roads.ending_lanelets`)
+_TABLE = ("vid", "frame", "x", "y", "vx", "vy", "ax", "ay", "length", "width", "lane", "ending")
 
 
 def road_velocities(road, xy, theta, v):
@@ -241,10 +278,12 @@ def road_table(tracks: list[dict], road, owner: list[int], lanes: list, index: i
             x, y, vx, vy, dpsi = road_velocities(road, tr["front"], tr["theta"], tr["v"])
             states.append((x, y, vx, vy, causal_diff(vx), tr["acc"] * np.cos(dpsi)))
     parts = []
+    ending = getattr(road, "ending", frozenset())
     for (tr, lane), (x, y, vx, vy, ax, ay) in zip(mine, states, strict=True):
         n = len(x)
+        on_end = np.array([any(h in ending for h in hs) for hs in tr["hits"]], bool)
         cols = (tr["vid"], tr["frame"], x, y, vx, vy, ax, ay, np.full(n, tr["length"]),
-                np.full(n, tr["width"]), lane)  # fmt: skip
+                np.full(n, tr["width"]), lane, on_end)  # fmt: skip
         parts.append(pd.DataFrame(dict(zip(_TABLE, cols, strict=True))))
     return pd.concat(parts, ignore_index=True)
 
