@@ -200,7 +200,8 @@ def cmd_import_kinematics(a) -> int:
 
 #: ``arnp import --format``: a name of the command line for each of ``detect_format``'s
 IMPORT_FORMATS = {"ngsim": "ngsim", "lc-mat": "mat", "kinematics": "kinematics",
-                  "commonroad": "commonroad", "highd": "highd"}  # fmt: skip
+                  "commonroad": "commonroad", "highd": "highd",
+                  "interaction": "interaction"}  # fmt: skip
 
 
 def cmd_import(a) -> int:
@@ -208,13 +209,19 @@ def cmd_import(a) -> int:
     with the reader's report; the folder written whole or not at all."""
     from arnp_pyro.data import detect_format, load_any
 
-    found = detect_format(a.input)
+    if a.map is not None and not Path(a.map).is_file():
+        raise ValueError(f"--map {a.map}: no such file")
+    found = "interaction" if a.map is not None and a.format in ("auto", "interaction") else (
+        detect_format(a.input))  # fmt: skip
     fmt = found if a.format == "auto" else IMPORT_FORMATS[a.format]
     if found == "scenarios":
         raise ValueError(f"--input {a.input}: already a scenario-set folder")
     if a.format != "auto" and found != fmt:
         raise ValueError(f"--input {a.input}: --format {a.format}, but it reads as {found}")
-    sset = load_any(a.input, split_seed=a.seed)
+    if a.map is not None and fmt != "interaction":
+        raise ValueError(f"--map {a.map}: a map is read with INTERACTION recordings only")
+    kw = {"map_path": a.map} if a.map is not None else {}
+    sset = load_any(a.input, split_seed=a.seed, **kw)
     if "report" in sset.meta:
         print(json.dumps(sset.meta["report"], indent=2, default=str))
     sset.save(a.out)
@@ -399,6 +406,8 @@ def add_data_parsers(sub) -> None:
     im.add_argument("--format", choices=["auto", *IMPORT_FORMATS], default="auto",
                     help="the input's format (auto: detected from its layout)")  # fmt: skip
     im.add_argument("--seed", type=int, default=0, help="split seed where the set has none")
+    im.add_argument("--map", help="the Lanelet2 map (.osm) of INTERACTION recordings found "
+                    "elsewhere than ../../maps/<location>.osm")  # fmt: skip
     im.set_defaults(func=cmd_import)
 
     d = sub.add_parser("stats", help="lane-change statistics of any data set")

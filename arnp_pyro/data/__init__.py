@@ -8,6 +8,7 @@ from arnp_pyro.data.schema import KINDS, SchemaError
 from .neighbours import PAPER_ROLES, SLOTS
 from .readers.commonroad import is_commonroad_file, read_commonroad
 from .readers.highd import is_highd_folder, read_highd
+from .readers.interaction import is_interaction_folder, read_interaction
 from .readers.kinematics import read_kinematics_csv, read_kinematics_folder, real_i80_stats
 from .readers.lcmat import read_lc_mat, write_lc_mat
 from .readers.ngsim import read_ngsim
@@ -27,6 +28,7 @@ __all__ = [
     "read_ngsim",
     "read_commonroad",
     "read_highd",
+    "read_interaction",
     "read_lc_mat",
     "write_lc_mat",
     "read_kinematics_csv",
@@ -49,8 +51,9 @@ SPLITS = ("train", "val", "test")
 
 def detect_format(path) -> str:
     """'scenarios' (folder of Parquet), 'highd' (a folder of highD recordings, or one
-    ``NN_tracks.csv``), 'kinematics' (CSV folder or file), 'mat', 'ngsim' or 'commonroad' (a
-    CommonRoad XML file, or a folder of them)."""
+    ``NN_tracks.csv``), 'interaction' (INTERACTION's folder, a location's folder or one
+    ``vehicle_tracks_NNN.csv``, with its Lanelet2 map), 'kinematics' (CSV folder or file),
+    'mat', 'ngsim' or 'commonroad' (a CommonRoad XML file, or a folder of them)."""
     p = Path(path)
     if not p.exists():
         raise SchemaError(f"{p}: no such file or folder")
@@ -59,6 +62,8 @@ def detect_format(path) -> str:
             return "scenarios"
         if is_highd_folder(p):
             return "highd"
+        if is_interaction_folder(p):
+            return "interaction"
         if list(p.glob("*.csv")):
             return "kinematics"
         if any(is_commonroad_file(f) for f in p.rglob("*.xml")):
@@ -71,6 +76,8 @@ def detect_format(path) -> str:
         return "mat"
     if p.name.endswith("_tracks.csv") and is_highd_folder(p):
         return "highd"
+    if p.name.startswith("vehicle_tracks_") and is_interaction_folder(p):
+        return "interaction"
     if is_commonroad_file(p):
         return "commonroad"
     with open(p, encoding="utf-8", errors="replace") as fh:
@@ -104,6 +111,8 @@ def load_any(path, split_seed: int | None = 0, **kwargs) -> ScenarioSet:
         sset = read_commonroad(path, **kwargs)[0]
     elif fmt == "highd":
         sset = read_highd(path, **kwargs)[0]
+    elif fmt == "interaction":
+        sset = read_interaction(path, **kwargs)[0]
     else:
         p = Path(path)
         sset = read_kinematics_folder(p) if p.is_dir() else read_kinematics_csv(p)
