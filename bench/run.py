@@ -15,6 +15,9 @@ Sections (each a function returning its part of ``bench.json``; ``--only`` picks
 * ``extract``: ``arnp ngsim extract`` on a generated NGSIM-format file of ``--extract-rows``
   rows (default 10 million) and on one of a tenth of that: wall time and peak memory, each in
   its own process (bounded memory: the same peak for both);
+* ``highd``: ``arnp import`` of a generated highD recording of ``--highd-mb`` MB of tracks
+  (default 1024) and of one of a tenth of that: wall time and peak memory, each in its own
+  process (bounded memory: under 2 GB, and close to the tenth's);
 * ``data``: the data path against the number of simulated scenarios (``--data-sizes``, up to
   10 000): simulating into a folder part by part, building the task set from it part by part,
   fitting the normaliser and making 20 training batches of 16, each size in its own process
@@ -49,7 +52,7 @@ from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.tables import markdown_table  # noqa: E402
 
 SECTIONS = ("overhead", "throughput", "latency", "simulator", "memory", "scaling", "extract",
-            "data", "reproduce")  # fmt: skip
+            "highd", "data", "reproduce")  # fmt: skip
 TARGETS = {
     "step_ms": 60.0,
     "overhead_ratio": 1.05,
@@ -57,6 +60,7 @@ TARGETS = {
     "simulator_per_s": 50.0,
     "reproduce_quick_s": 180.0,
     "extract_peak_mb": 2048.0,
+    "highd_peak_mb": 2048.0,
 }
 
 
@@ -480,6 +484,35 @@ def extract(a, out: Path) -> dict:
     return {**_extract_one(a.extract_rows, a.seed, out), "tenth": small}
 
 
+def _highd_one(mb: float, out: Path) -> dict:
+    from highd_file import write_large_highd
+
+    src, dest = out / f"highd_{mb:g}mb", out / f"highd_{mb:g}mb_out"
+    t = time.perf_counter()
+    info = write_large_highd(src, mb)
+    gen_s = time.perf_counter() - t
+    try:
+        res = _child(
+            "from arnp_pyro.cli import main\n"
+            f"rc = main(['import', '--input', {str(src)!r}, '--out', {str(dest)!r}])\n"
+            "import pandas as pd\n"
+            f"sc = pd.read_parquet({str(dest / 'scenarios.parquet')!r})\n"
+            f"n = pd.read_parquet({str(dest / 'tracks.parquet')!r}, columns=['frame']).shape[0]\n"
+            "RESULT = {'rc': rc, 'scenarios': len(sc), 'track_rows': n}\n",
+            timeout=3600,
+        )
+    finally:
+        shutil.rmtree(src, ignore_errors=True)
+        shutil.rmtree(dest, ignore_errors=True)
+    return {**info, "generate_s": gen_s, **res}
+
+
+def highd(a, out: Path) -> dict:
+    """``arnp import`` of a highD recording of ``--highd-mb`` MB and of a tenth of it."""
+    small = _highd_one(a.highd_mb / 10, out)
+    return {**_highd_one(a.highd_mb, out), "tenth": small}
+
+
 def reproduce_time(a) -> dict:
     p = Path(a.reproduce_metrics)
     if not p.exists():
@@ -543,6 +576,17 @@ def _target_rows(res: dict) -> list[list[str]]:
                          f"{t10['wall_s']:.0f} s, peak {t10['peak_rss_mb']:.0f} MB",
                          "the same peak (bounded)",
                          _met(e["peak_rss_mb"], 1.25 * t10["peak_rss_mb"])])  # fmt: skip
+    h = res.get("highd")
+    if h:
+        rows.append([f"`arnp import` of a highD recording, {h['rows'] / 1e6:.1f} M rows "
+                     f"({h['file_mb']:.0f} MB)",
+                     f"{h['wall_s']:.0f} s, peak {h['peak_rss_mb']:.0f} MB",
+                     f"peak < {T['highd_peak_mb']:g} MB",
+                     _met(h["peak_rss_mb"], T["highd_peak_mb"])])  # fmt: skip
+        t10 = h["tenth"]
+        rows.append([f"the same, {t10['rows'] / 1e6:.1f} M rows ({t10['file_mb']:.0f} MB)",
+                     f"{t10['wall_s']:.0f} s, peak {t10['peak_rss_mb']:.0f} MB",
+                     "-", "for comparison"])  # fmt: skip
     return rows
 
 
@@ -618,6 +662,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data-sizes", default="300,1000,10000")
     ap.add_argument("--scaling-reps", type=int, default=3)
     ap.add_argument("--extract-rows", type=int, default=10_000_000)
+    ap.add_argument("--highd-mb", type=float, default=1024.0)
     ap.add_argument("--reproduce-metrics", default="demo_out/metrics.json")
     a = ap.parse_args(argv)
     only = [s for s in a.only.split(",") if s]
@@ -644,6 +689,7 @@ def main(argv=None) -> int:
         "memory": lambda: memory(a),
         "scaling": lambda: scaling(a, out),
         "extract": lambda: extract(a, out),
+        "highd": lambda: highd(a, out),
         "data": lambda: data_scale(a),
         "reproduce": lambda: reproduce_time(a),
     }

@@ -166,3 +166,37 @@ def test_import_train_and_evaluate_end_to_end(tmp_path):
                  "--split", "all", "--num-samples", "4"]) == 0  # fmt: skip
     m = json.loads((ev / "metrics.json").read_text())
     assert np.isfinite(m["protocols"]["causal"]["models"]["arnp"]["per_horizon"]["3"]["nll"])
+
+
+def test_chunked_and_streamed_reads_give_the_same_set(tmp_path):
+    """Tracks files read 37 rows at a time (vehicles cut across chunks) and the scenarios
+    written part by part (``import_highd``, two scenarios a part) give the set read at once;
+    an error in a later chunk still names its file row."""
+    from arnp_pyro.data import ScenarioSet
+    from arnp_pyro.data.readers.highd import import_highd
+
+    src = tmp_path / "highd"
+    for rid in ("01", "02", "03", "04"):
+        write_recording(src, rid)
+    whole, _ = read_highd(src)
+    chunked, _ = read_highd(src, chunk_rows=37)
+    import_highd(src, tmp_path / "set", chunk_rows=37, part_size=2)
+    streamed = ScenarioSet.load(tmp_path / "set")
+    for other in (chunked, streamed):
+        pd.testing.assert_frame_equal(whole.tracks.reset_index(drop=True),
+                                      other.tracks.reset_index(drop=True))  # fmt: skip
+        pd.testing.assert_frame_equal(whole.scenarios, other.scenarios, check_dtype=False)
+    assert streamed.meta["report"] == chunked.meta["report"]
+    bad = write_recording(
+        tmp_path / "bad", edit=lambda t: t.assign(x=t["x"].where(t.index != 1000))
+    )
+    with pytest.raises(SchemaError, match=r"01_tracks.csv: column 'x' row 1002:"):
+        read_highd(bad, chunk_rows=37)
+    order = [*range(36), 37, 36, *range(38, 2000)]  # rows 36 and 37 of vehicle 1 swapped
+    swap = write_recording(tmp_path / "swap", edit=lambda t: t.iloc[order])
+    with pytest.raises(SchemaError, match=r"row 39: frames of vehicle 1 out of order"):
+        read_highd(swap, chunk_rows=37)
+    assert not (tmp_path / "set2").exists()
+    with pytest.raises(SchemaError):
+        import_highd(bad, tmp_path / "set2", chunk_rows=37)
+    assert not (tmp_path / "set2").exists()  # nothing half-written

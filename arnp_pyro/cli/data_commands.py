@@ -220,6 +220,13 @@ def cmd_import(a) -> int:
         raise ValueError(f"--input {a.input}: --format {a.format}, but it reads as {found}")
     if a.map is not None and fmt != "interaction":
         raise ValueError(f"--map {a.map}: a map is read with INTERACTION recordings only")
+    if fmt == "highd":  # written part by part: a recording need not fit in memory as scenarios
+        from arnp_pyro.data.readers.highd import import_highd
+
+        counts, rep = import_highd(a.input, a.out, split_seed=a.seed)
+        print(json.dumps(rep.as_dict(), indent=2))
+        print(f"wrote {sum(counts.values())} scenarios {counts} ({fmt}) to {a.out}")
+        return 0
     kw = {"map_path": a.map} if a.map is not None else {}
     sset = load_any(a.input, split_seed=a.seed, **kw)
     if "report" in sset.meta:

@@ -25,7 +25,7 @@ from .schema import (
     where_prefix,
 )
 
-__all__ = ["ScenarioSet", "ScenarioFolder", "ScenarioWriter", "keep_vehicles_apart"]
+__all__ = ["ScenarioSet", "ScenarioFolder", "ScenarioWriter", "keep_vehicles_apart", "split_labels"]
 
 
 def _checked_folder(path: Path) -> dict:
@@ -164,27 +164,10 @@ class ScenarioSet:
         block, the scenarios that share a vehicle with another split are then left out
         (:func:`keep_vehicles_apart`; its counts in ``meta["vehicles_apart"]``).
         """
-        if len(fractions) != 3 or abs(sum(fractions) - 1) > 1e-6 or min(fractions) < 0:
-            raise ValueError(
-                f"fractions must be three non-negative numbers summing to 1: {fractions}"
-            )
         if group is None and "block" in self.scenarios.columns:
             group, stratify = "block", True
-        key = self.scenarios[group] if group else self.scenarios["scenario_id"]
-        ids = np.array(sorted(key.astype(str).unique()))
-        rng = np.random.default_rng(seed)
-        rng.shuffle(ids)
-        if stratify and group:
-            lab = self._stratified(key.astype(str), ids, fractions)
-        else:
-            n = len(ids)
-            n_tr = int(round(fractions[0] * n))
-            n_va = int(round(fractions[1] * n))
-            lab = {s: "train" for s in ids[:n_tr]}
-            lab.update({s: "val" for s in ids[n_tr : n_tr + n_va]})
-            lab.update({s: "test" for s in ids[n_tr + n_va :]})
         sc = self.scenarios.copy()
-        sc["split"] = key.astype(str).map(lab)
+        sc["split"] = split_labels(self.scenarios, fractions, seed, group, stratify)
         meta = dict(self.meta, split_seed=seed, split_fractions=list(fractions))
         meta.pop("split", None)  # a note of how an earlier split was made
         out = ScenarioSet._of_valid_tracks(self.tracks, sc, meta, self.source)
@@ -192,25 +175,6 @@ class ScenarioSet:
             out, counts = keep_vehicles_apart(out)
             out.meta["vehicles_apart"] = counts
         return out
-
-    def _stratified(self, key: pd.Series, ids: np.ndarray, fractions) -> dict:
-        change = (self.scenarios["kind"] != "keep").to_numpy()
-        n_change = pd.Series(change).groupby(key.to_numpy()).sum()
-        n_all = key.value_counts()
-        order = sorted(ids, key=lambda g: -int(n_change.get(g, 0)))  # stable: seed order kept
-        names = ("train", "val", "test")
-        frac = np.asarray(fractions, float)
-        have_c, have_n = np.zeros(3), np.zeros(3)
-        lab = {}
-        for g in order:
-            c, n = float(n_change.get(g, 0)), float(n_all[g])
-            tot_c, tot_n = have_c.sum() + c, have_n.sum() + n
-            deficit = (frac * tot_c - have_c, frac * tot_n - have_n)
-            j = max(range(3), key=lambda i: (deficit[0][i] if c else 0.0, deficit[1][i], frac[i]))
-            lab[g] = names[j]
-            have_c[j] += c
-            have_n[j] += n
-        return lab
 
     def ego_only(self) -> ScenarioSet:
         """The same scenarios with every other vehicle removed (an ego-only data set)."""
@@ -250,6 +214,55 @@ class ScenarioSet:
             pd.concat([s.scenarios for s in sets], ignore_index=True),
             {"parts": [s.meta for s in sets]},
         )
+
+
+def split_labels(
+    scenarios: pd.DataFrame,
+    fractions=(0.7, 0.15, 0.15),
+    seed: int = 0,
+    group=None,
+    stratify: bool = False,
+) -> pd.Series:
+    """The train/val/test label of each row of a scenarios table, as
+    :meth:`ScenarioSet.with_split` assigns them (``group`` kept together; ``stratify``: lane
+    changes shared out first), from the table alone: a reader that writes its tracks part by
+    part splits its scenarios at the end."""
+    if len(fractions) != 3 or abs(sum(fractions) - 1) > 1e-6 or min(fractions) < 0:
+        raise ValueError(f"fractions must be three non-negative numbers summing to 1: {fractions}")
+    key = scenarios[group] if group else scenarios["scenario_id"]
+    ids = np.array(sorted(key.astype(str).unique()))
+    rng = np.random.default_rng(seed)
+    rng.shuffle(ids)
+    if stratify and group:
+        lab = _stratified(scenarios, key.astype(str), ids, fractions)
+    else:
+        n = len(ids)
+        n_tr = int(round(fractions[0] * n))
+        n_va = int(round(fractions[1] * n))
+        lab = {s: "train" for s in ids[:n_tr]}
+        lab.update({s: "val" for s in ids[n_tr : n_tr + n_va]})
+        lab.update({s: "test" for s in ids[n_tr + n_va :]})
+    return key.astype(str).map(lab)
+
+
+def _stratified(scenarios: pd.DataFrame, key: pd.Series, ids: np.ndarray, fractions) -> dict:
+    change = (scenarios["kind"] != "keep").to_numpy()
+    n_change = pd.Series(change).groupby(key.to_numpy()).sum()
+    n_all = key.value_counts()
+    order = sorted(ids, key=lambda g: -int(n_change.get(g, 0)))  # stable: seed order kept
+    names = ("train", "val", "test")
+    frac = np.asarray(fractions, float)
+    have_c, have_n = np.zeros(3), np.zeros(3)
+    lab = {}
+    for g in order:
+        c, n = float(n_change.get(g, 0)), float(n_all[g])
+        tot_c, tot_n = have_c.sum() + c, have_n.sum() + n
+        deficit = (frac * tot_c - have_c, frac * tot_n - have_n)
+        j = max(range(3), key=lambda i: (deficit[0][i] if c else 0.0, deficit[1][i], frac[i]))
+        lab[g] = names[j]
+        have_c[j] += c
+        have_n[j] += n
+    return lab
 
 
 class ScenarioFolder:
@@ -368,12 +381,14 @@ def _holds(ids: list, bounds: tuple | None) -> bool:
 class ScenarioWriter:
     """Writes a scenario set part by part, in bounded memory: ``with ScenarioWriter(path, meta)
     as w: w.write(part)`` for each :class:`ScenarioSet` part, the tracks appended to one Parquet
-    file, the scenarios table and meta written at the end. Built under a temporary name and
+    file, the scenarios table and meta written at the end (``finish(scenarios) -> (scenarios,
+    meta updates)`` first: a split made from the whole table). Built under a temporary name and
     renamed into place on success (:class:`atomic_dir`): an interrupted write leaves nothing."""
 
-    def __init__(self, path: str | os.PathLike, meta: dict | None = None):
+    def __init__(self, path: str | os.PathLike, meta: dict | None = None, finish=None):
         self.path = Path(path)
         self.meta = dict(meta or {})
+        self.finish = finish  # scenarios table -> (table, meta updates), before it is written
         self._dir = atomic_dir(self.path)
         self._writer = None
         self._scenarios: list[pd.DataFrame] = []
@@ -410,8 +425,11 @@ class ScenarioWriter:
                 if not self._scenarios:
                     raise SchemaError(f"{self.path}: no part was written")
                 sc = pd.concat(self._scenarios, ignore_index=True)
+                more = {}
+                if self.finish is not None:
+                    sc, more = self.finish(sc)
                 sc.to_parquet(self._tmp / "scenarios.parquet", index=False)
-                meta = {**self.meta, "schema_version": SCHEMA_VERSION}
+                meta = {**self.meta, **more, "schema_version": SCHEMA_VERSION}
                 (self._tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str))
         except BaseException as e:
             self._dir.__exit__(type(e), e, e.__traceback__)

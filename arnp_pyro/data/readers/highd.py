@@ -34,10 +34,13 @@ What the reader does:
    those beside them.
 5. **Split by recording** (vehicles of one recording share traffic), stratified by changes.
 
-One recording is read at a time (its tracks' needed columns only), so the memory is that of a
-recording and of the scenarios kept. Errors name the file and the column: a missing column, a
-non-number, frames out of order within a vehicle, a vehicle moving against its driving
-direction (reported and dropped), markings that do not cover a carriageway's lanes.
+One recording is read at a time, its tracks file in chunks of whole vehicles (the needed
+columns only) turned into 10 Hz road tables, so memory is that of a recording's road tables;
+:func:`import_highd` writes the scenarios to a folder part by part, so that they need not fit
+in memory either (``make bench``: a 1 GB recording). Errors name the file and the column: a
+missing column, a non-number, frames out of order within a vehicle, a vehicle moving against
+its driving direction (reported and dropped), markings that do not cover a carriageway's
+lanes.
 """
 
 from __future__ import annotations
@@ -50,13 +53,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from arnp_pyro.data.scenario_set import ScenarioSet
+from arnp_pyro.data.scenario_set import ScenarioSet, ScenarioWriter, split_labels
 from arnp_pyro.data.schema import DT, SchemaError, scenario_row
 
 from .ngsim import event_tracks, rows_by_frame
 from .pieces import track_pieces
 
-__all__ = ["HighDReport", "read_highd", "highd_recordings", "is_highd_folder", "TRACK_COLUMNS"]
+__all__ = ["HighDReport", "read_highd", "import_highd", "highd_recordings", "is_highd_folder",
+           "TRACK_COLUMNS"]  # fmt: skip
 
 TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity",
                  "xAcceleration", "yAcceleration", "laneId")  # fmt: skip
@@ -113,25 +117,61 @@ def is_highd_folder(path) -> bool:
     return (folder / f"{rid}_tracksMeta.csv").exists()
 
 
-def _csv(path: Path, columns, dtype=None) -> pd.DataFrame:
-    """The ``columns`` of a CSV file, checked: present and, for ``dtype`` float, numbers."""
+def _head(path: Path, columns) -> None:
+    """The file exists and has ``columns``."""
     if not path.exists():
         raise SchemaError(f"{path}: no such file (each highD recording has three)")
     head = pd.read_csv(path, nrows=0).columns
     missing = [c for c in columns if c not in head]
     if missing:
         raise SchemaError(f"{path}: missing column(s) {missing}")
-    df = pd.read_csv(path, usecols=list(columns))
-    if dtype is not None:
-        for c in columns:
-            v = pd.to_numeric(df[c], errors="coerce")
-            bad = v.isna().to_numpy()
-            if bad.any():
-                row = int(np.flatnonzero(bad)[0])
-                raise SchemaError(f"{path}: column {c!r} row {row + 2}: {df[c].iloc[row]!r} is "
-                                  "not a number")  # fmt: skip
-            df[c] = v.astype(dtype)
+
+
+def _numbers(df: pd.DataFrame, path: Path, columns, dtype, first_row: int = 0) -> pd.DataFrame:
+    """``columns`` of ``df`` as numbers, or the error naming the file row (``first_row``: the
+    data row of ``df``'s first, from 0)."""
+    for c in columns:
+        v = pd.to_numeric(df[c], errors="coerce")
+        bad = v.isna().to_numpy()
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise SchemaError(f"{path}: column {c!r} row {first_row + row + 2}: "
+                              f"{df[c].iloc[row]!r} is not a number")  # fmt: skip
+        df[c] = v.astype(dtype)
     return df
+
+
+def _csv(path: Path, columns, dtype=None) -> pd.DataFrame:
+    """The ``columns`` of a (small) CSV file, checked: present and, for ``dtype`` float,
+    numbers."""
+    _head(path, columns)
+    df = pd.read_csv(path, usecols=list(columns))
+    return df if dtype is None else _numbers(df, path, columns, dtype)
+
+
+#: rows of a tracks file read at a time (memory: about 100 bytes a row, whatever the file)
+CHUNK_ROWS = 500_000
+
+
+def _vehicle_chunks(path: Path, chunk_rows: int = CHUNK_ROWS):
+    """A tracks file's needed columns, checked, in chunks of whole vehicles (a vehicle's rows
+    are together in highD's files; the last vehicle of a chunk waits for the next one)."""
+    _head(path, TRACK_COLUMNS)
+    carry, first = None, 0
+    for chunk in pd.read_csv(path, usecols=list(TRACK_COLUMNS), chunksize=chunk_rows):
+        chunk = _numbers(chunk.reset_index(drop=True), path, TRACK_COLUMNS, np.float64,
+                         first)  # fmt: skip
+        start = first - (len(carry) if carry is not None else 0)
+        first += len(chunk)
+        tr = chunk if carry is None else pd.concat([carry, chunk], ignore_index=True)
+        _check_order(tr, path, start)
+        ids = tr["id"].to_numpy()
+        last = np.flatnonzero(ids == ids[-1])[0]
+        carry = tr.iloc[last:]
+        if last:
+            yield tr.iloc[:last]
+    if carry is not None and len(carry):
+        yield carry
 
 
 def _markings(rec: pd.DataFrame, path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -149,14 +189,15 @@ def _markings(rec: pd.DataFrame, path: Path) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def _check_order(tr: pd.DataFrame, path: Path) -> None:
-    """Frames increasing within each vehicle's rows (the file's order)."""
+def _check_order(tr: pd.DataFrame, path: Path, first_row: int = 0) -> None:
+    """Frames increasing within each vehicle's rows (the file's order); ``first_row``: the data
+    row of ``tr``'s first."""
     vid, fr = tr["id"].to_numpy(), tr["frame"].to_numpy()
     same = vid[1:] == vid[:-1]
     bad = same & (fr[1:] <= fr[:-1])
     if bad.any():
         row = int(np.flatnonzero(bad)[0]) + 1
-        raise SchemaError(f"{path}: column 'frame' row {row + 2}: frames of vehicle "
+        raise SchemaError(f"{path}: column 'frame' row {first_row + row + 2}: frames of vehicle "
                           f"{int(vid[row])} out of order")  # fmt: skip
 
 
@@ -174,8 +215,10 @@ def _resampled(t: np.ndarray, cols: dict) -> tuple[np.ndarray, dict]:
 
 
 def _carriageway(tr: pd.DataFrame, direction: int, upper, lower, rate: float, report):
-    """The road table (vid, frame, lane, x, y, vx, vy, ax, ay, length, width) of one
-    carriageway at 10 Hz, and its number of lanes and median lane width."""
+    """The road table (vid, frame, lane, x, y, vx, vy, ax, ay, length, width) at 10 Hz of the
+    vehicles of ``tr`` on one carriageway (None when none is left)."""
+    if not len(tr):
+        return None
     marks = upper if direction == 1 else lower
     n_lanes = len(marks) - 1
     s = -1.0 if direction == 1 else 1.0  # driving towards smaller image x on the upper one
@@ -210,71 +253,101 @@ def _carriageway(tr: pd.DataFrame, direction: int, upper, lower, rate: float, re
         frames, st = _resampled(t[a:b], {k: v[a:b] for k, v in cols.items()})
         parts.append(pd.DataFrame({"vid": int(vid[a]), "frame": frames, **st}))
     if not parts:
-        return None, n_lanes, float(np.median(np.diff(edges)))
+        return None
     tab = pd.concat(parts, ignore_index=True)
     tab["lane"] = tab["lane"].astype(np.int64)
     on = tab["lane"] >= 1
     report.lane_id_disagreements += int((on & (tab["lane"] != tab["marking_lane"])).sum())
-    return tab, n_lanes, float(np.median(np.diff(edges)))
+    return tab
 
 
-def _recording_scenarios(rid: str, folder: Path, site: str, stay, min_len, max_range, report):
-    """The tracks and scenario rows of one recording, both carriageways."""
+def _recording_tables(rid: str, folder: Path, report, chunk_rows: int = CHUNK_ROWS):
+    """Each carriageway's 10 Hz road table of one recording (``(direction, table, lanes,
+    lane width)``), its tracks file read in chunks of whole vehicles."""
     rmeta = _csv(folder / f"{rid}_recordingMeta.csv", RECORDING_COLUMNS)
     rate = float(rmeta["frameRate"].iloc[0])
     if not rate > 0:
         raise SchemaError(f"{folder / f'{rid}_recordingMeta.csv'}: column 'frameRate': {rate}")
     upper, lower = _markings(rmeta, folder / f"{rid}_recordingMeta.csv")
     meta = _csv(folder / f"{rid}_tracksMeta.csv", META_COLUMNS, np.float64)
+    side = meta.set_index("id")["drivingDirection"]
     path = folder / f"{rid}_tracks.csv"
-    tr = _csv(path, TRACK_COLUMNS, np.float64)
-    _check_order(tr, path)
-    direction = tr["id"].map(meta.set_index("id")["drivingDirection"])
-    if direction.isna().any():
-        v = int(tr.loc[direction.isna(), "id"].iloc[0])
-        raise SchemaError(f"{folder / f'{rid}_tracksMeta.csv'}: no row for vehicle {v} of "
-                          f"{path.name}")  # fmt: skip
+    parts: dict[int, list] = {1: [], 2: []}
+    for tr in _vehicle_chunks(path, chunk_rows):
+        direction = tr["id"].map(side)
+        if direction.isna().any():
+            v = int(tr.loc[direction.isna(), "id"].iloc[0])
+            raise SchemaError(f"{folder / f'{rid}_tracksMeta.csv'}: no row for vehicle {v} of "
+                              f"{path.name}")  # fmt: skip
+        report.vehicles += int(tr["id"].nunique())
+        for d in (1, 2):
+            tab = _carriageway(tr[direction.to_numpy() == d], d, upper, lower, rate, report)
+            if tab is not None:
+                parts[d].append(tab)
     report.recordings += 1
-    report.vehicles += int(tr["id"].nunique())
-    tracks, rows = [], []
-    for d in (1, 2):
-        tab, n_lanes, width = _carriageway(tr[direction.to_numpy() == d], d, upper, lower, rate,
-                                           report)  # fmt: skip
-        if tab is None:
-            continue
-        got = _table_scenarios(tab, f"highd-{rid}-d{d}", rid, site, n_lanes, width, stay,
-                               min_len, max_range, report)  # fmt: skip
-        tracks += got[0]
-        rows += got[1]
-    return tracks, rows
+    for d, marks in ((1, upper), (2, lower)):
+        if parts[d]:
+            yield d, pd.concat(parts[d], ignore_index=True), len(marks) - 1, float(
+                np.median(np.diff(marks)))  # fmt: skip
+
+
+def _recording_scenarios(rid: str, folder: Path, site: str, stay, min_len, max_range, report,
+                         chunk_rows: int = CHUNK_ROWS):  # fmt: skip
+    """``(tracks, scenario row)`` of every scenario of one recording, both carriageways."""
+    for d, tab, n_lanes, width in _recording_tables(rid, folder, report, chunk_rows):
+        yield from _table_scenarios(tab, f"highd-{rid}-d{d}", rid, site, n_lanes, width, stay,
+                                    min_len, max_range, report)  # fmt: skip
 
 
 def _table_scenarios(tab, prefix, rid, site, n_lanes, width, stay, min_len, max_range, report):
-    """Every usable piece of every vehicle of one carriageway's road table."""
+    """``(tracks, scenario row)`` of every usable piece of every vehicle of one carriageway's
+    road table."""
     rec = {c: tab[c].to_numpy(np.int64) for c in ("vid", "frame", "lane")}
     vals = tab[["x", "y", "vx", "vy", "ax", "ay", "length", "width"]].to_numpy(np.float64)
     ok = np.ones(len(tab), bool)
     by_frame = rows_by_frame(rec["frame"])
     cut = np.flatnonzero(np.r_[True, rec["vid"][1:] != rec["vid"][:-1], True])
-    tracks, rows = [], []
     for a, b in zip(cut[:-1], cut[1:], strict=True):
         on = rec["lane"][a:b] >= 1
         for lo, hi, k, kind, la, lb in track_pieces(rec["lane"][a:b], on, stay, min_len, report):
             v, ref = int(rec["vid"][a]), int(rec["frame"][a + k])
             name = f"{prefix}-{v}-{ref}" + ("-keep" if kind == "keep" else "")
             near = np.arange(min(la, lb) - 1, max(la, lb) + 2)
-            tracks.append(event_tracks(rec, vals, ok, by_frame, np.arange(a + lo, a + hi), near,
-                                       name, ref, max_range))  # fmt: skip
+            tracks = event_tracks(rec, vals, ok, by_frame, np.arange(a + lo, a + hi), near, name,
+                                  ref, max_range)  # fmt: skip
             if kind == "keep":
                 report.keeps += 1
             else:
                 report.lane_changes_kept += 1
                 setattr(report, f"lane_changes_{kind}", getattr(report, f"lane_changes_{kind}") + 1)
-            rows.append(scenario_row(name, kind, "highd", site, origin_lane=la, target_lane=lb,
-                                     lane_x0=0.0, lane_width=width, n_lanes=n_lanes,
-                                     recording=rid, ego_vehicle_id=v,
-                                     reference_frame_id=ref))  # fmt: skip
-    return tracks, rows
+            yield tracks, scenario_row(name, kind, "highd", site, origin_lane=la, target_lane=lb,
+                                       lane_x0=0.0, lane_width=width, n_lanes=n_lanes,
+                                       recording=rid, ego_vehicle_id=v,
+                                       reference_frame_id=ref)  # fmt: skip
+
+
+def _scenarios_of(path, site, min_track_s, min_stay_s, max_range, progress, report, chunk_rows):
+    """``(tracks, scenario row)`` of every scenario of every recording under ``path``."""
+    from tqdm.auto import tqdm
+
+    recs = highd_recordings(path)
+    stay, min_len = int(round(min_stay_s / DT)), int(round(min_track_s / DT))
+    for rid, folder in tqdm(recs, desc="highD", disable=not progress):
+        yield from _recording_scenarios(rid, folder, site, stay, min_len, max_range, report,
+                                        chunk_rows)  # fmt: skip
+
+
+def _split(scenarios: pd.DataFrame, seed: int) -> tuple[pd.DataFrame, dict]:
+    """Train/val/test by recording, stratified by changes; by scenario where there are too
+    few recordings to give every split one (and the meta says so)."""
+    sc = scenarios.copy()
+    sc["split"] = split_labels(scenarios, seed=seed, group="recording", stratify=True)
+    meta = {"split_seed": seed, "split_fractions": [0.7, 0.15, 0.15]}
+    if set(sc["split"]) >= {"train", "val", "test"}:
+        return sc, meta
+    sc["split"] = split_labels(scenarios, seed=seed)
+    return sc, {**meta, "split": "assigned: by scenario (too few recordings to split by "
+                                 "recording)"}  # fmt: skip
 
 
 def read_highd(
@@ -285,28 +358,62 @@ def read_highd(
     max_range: float = 150.0,
     split_seed: int = 0,
     progress: bool = False,
+    chunk_rows: int = CHUNK_ROWS,
 ) -> tuple[ScenarioSet, HighDReport]:
     """Every recording under ``path`` (see the module's docstring) as one scenario set, split by
-    recording, and the report of what was kept and dropped."""
-    from tqdm.auto import tqdm
-
-    recs = highd_recordings(path)
+    recording, and the report of what was kept and dropped. :func:`import_highd` writes the
+    same set to a folder without holding it in memory."""
     report = HighDReport()
-    stay, min_len = int(round(min_stay_s / DT)), int(round(min_track_s / DT))
     tracks, rows = [], []
-    for rid, folder in tqdm(recs, desc="highD", disable=not progress):
-        t, r = _recording_scenarios(rid, folder, site, stay, min_len, max_range, report)
-        tracks += t
-        rows += r
+    for t, r in _scenarios_of(path, site, min_track_s, min_stay_s, max_range, progress, report,
+                              chunk_rows):  # fmt: skip
+        tracks.append(t)
+        rows.append(r)
     if not rows:
         raise SchemaError(f"{path}: no scenario kept ({report.as_dict()})")
-    meta = {"source": "highd", "report": report.as_dict()}
-    sset = ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta,
-                       source=str(path))  # fmt: skip
-    by_rec = sset.with_split(seed=split_seed, group="recording", stratify=True)
-    if set(by_rec.scenarios["split"]) >= {"train", "val", "test"}:
-        return by_rec, report
-    # too few recordings to give every split one: by scenario, and the set says so
-    sset = sset.with_split(seed=split_seed)
-    sset.meta["split"] = "assigned: by scenario (too few recordings to split by recording)"
+    sc, split_meta = _split(pd.DataFrame(rows), split_seed)
+    meta = {"source": "highd", "report": report.as_dict(), **split_meta}
+    sset = ScenarioSet(pd.concat(tracks, ignore_index=True), sc, meta, source=str(path))
     return sset, report
+
+
+def import_highd(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    site: str = "highd",
+    min_track_s: float = 6.0,
+    min_stay_s: float = 1.0,
+    max_range: float = 150.0,
+    split_seed: int = 0,
+    progress: bool = False,
+    chunk_rows: int = CHUNK_ROWS,
+    part_size: int = 256,
+) -> tuple[dict, HighDReport]:
+    """:func:`read_highd` written straight to the scenario-set folder ``out``, ``part_size``
+    scenarios at a time (:class:`~arnp_pyro.data.scenario_set.ScenarioWriter`): memory is that
+    of one recording's 10 Hz road tables and one part, whatever the number of scenarios; the
+    folder appears only when complete. Returns the kind counts and the report."""
+    report = HighDReport()
+    meta = {"source": "highd"}
+
+    def finish(sc):
+        sc, split_meta = _split(sc, split_seed)
+        return sc, {**split_meta, "report": report.as_dict()}
+
+    tracks, rows, counts = [], [], {}
+    with ScenarioWriter(out, meta, finish=finish) as w:
+        for t, r in _scenarios_of(path, site, min_track_s, min_stay_s, max_range, progress,
+                                  report, chunk_rows):  # fmt: skip
+            tracks.append(t)
+            rows.append(r)
+            counts[r["kind"]] = counts.get(r["kind"], 0) + 1
+            if len(rows) >= part_size:
+                w.write(ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows),
+                                    meta, str(path)))  # fmt: skip
+                tracks, rows = [], []
+        if rows:
+            w.write(ScenarioSet(pd.concat(tracks, ignore_index=True), pd.DataFrame(rows), meta,
+                                str(path)))  # fmt: skip
+        if not counts:
+            raise SchemaError(f"{path}: no scenario kept ({report.as_dict()})")
+    return counts, report
