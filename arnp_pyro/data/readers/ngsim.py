@@ -42,7 +42,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_coeffs
 
 from arnp_pyro.data.files import atomic_dir
 from arnp_pyro.data.scenario_set import ScenarioSet
@@ -122,6 +121,8 @@ def _dedupe(path: Path, rec: dict, core=None) -> tuple[dict, int]:
 def _trailing(x: np.ndarray, win: int, polyorder: int, deriv: int) -> np.ndarray:
     """Value (or derivative) at each frame of the polynomial fitted to the last ``win`` frames;
     the first ``win - 1`` frames get NaN (no full past window)."""
+    from scipy.signal import savgol_coeffs  # here: scipy.signal takes 0.7 s to import
+
     c = savgol_coeffs(win, polyorder, deriv=deriv, delta=DT, pos=win - 1, use="dot")
     out = np.full(len(x), np.nan)
     out[win - 1 :] = np.lib.stride_tricks.sliding_window_view(x, win) @ c

@@ -7,13 +7,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ..schema import (
     DT,
 )
 from .config import SimConfig
-from .motion import Lateral, idm1
+from .motion import Lateral, first_order_filter, idm1
 
 
 @dataclass
@@ -102,7 +101,7 @@ def lane_profiles(rng, reg, lanes: list, lane_v: dict, steps: int) -> dict:
         ph = rng.uniform(0, 2 * np.pi)
         e = rng.normal(size=steps) * 0.6 * np.sqrt(2 * DT / 8.0)
         e[0] = 0.0  # ou[0] = 0, ou[i] = ou[i - 1] (1 - DT / 8) + e[i]: a first-order filter
-        ou = lfilter([1.0], [1.0, -(1 - DT / 8.0)], e)
+        ou = first_order_filter(1 - DT / 8.0, e)
         prof[ln] = np.maximum(0.5, lane_v[ln] + amp * np.sin(2 * np.pi * t / per + ph) + ou)
     return prof
 

@@ -7,12 +7,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ..schema import (
     DT,
 )
 from .config import SimConfig
+
+
+def first_order_filter(a: float, e: np.ndarray) -> np.ndarray:
+    """``u[0] = e[0]``, ``u[i] = a u[i - 1] + e[i]`` (``scipy.signal.lfilter``, imported when
+    first used: ``scipy.signal`` takes 0.8 s to import, which every process that only reads a
+    saved set would pay)."""
+    from scipy.signal import lfilter
+
+    return lfilter([1.0], [1.0, -a], e)
 
 
 def idm_acc(v, v0, T, s0, amax, b, gap, dv, pow_square: bool = False):
@@ -94,7 +102,7 @@ class Lateral:
         a = np.exp(-DT / cfg.progress_rate_tau_s)
         e = rng.normal(size=steps) * np.sqrt(1 - a * a)
         e[0] = rng.normal()  # u[0], then u[i] = a u[i - 1] + e[i]: a first-order filter
-        u = lfilter([1.0], [1.0, -a], e)
+        u = first_order_filter(a, e)
         sd = cfg.progress_rate_sd
         rate = np.exp(sd * u - 0.5 * sd * sd)  # mean 1: the median duration stays the same
         self.clock = np.concatenate([[0.0], np.cumsum(rate[:-1]) * DT])  # [steps]
