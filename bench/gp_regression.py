@@ -18,7 +18,12 @@ import time
 from pathlib import Path
 
 import torch
-from reference import evaluate_reference, load_reference, train_reference  # noqa: E402
+from reference import (  # noqa: E402
+    REFERENCE_TRAIN_SAMPLES,
+    evaluate_reference,
+    load_reference,
+    train_reference,
+)
 from run import machine  # noqa: E402
 
 from arnp_pyro.data.files import atomic_write_bytes
@@ -83,7 +88,8 @@ def reference_results(a, ours: dict) -> dict:
         }
         for k, v in ours["kernels"].items()
     }
-    return {"config": {"reference": a.reference, "steps": a.steps, "seed": a.seed},
+    return {"config": {"reference": a.reference, "steps": a.steps, "seed": a.seed,
+                       "train_num_samples": REFERENCE_TRAIN_SAMPLES},
             "training": train, "kernels": kernels}  # fmt: skip
 
 

@@ -59,15 +59,23 @@ def reference_fields(batch) -> _Fields:
     return _Fields(xc=batch.xc[:, :, 0], yc=batch.yc, x=batch.xt[:, :, 0], y=batch.yt)
 
 
+#: z samples of the reference's training step: its GP script's default (``--train_num_samples
+#: 4``: the importance-weighted bound over four samples of z); its ``forward`` in training
+#: mode needs the number (``num_samples > 1`` fails on None)
+REFERENCE_TRAIN_SAMPLES = 4
+
+
 def train_reference(anp_cls, steps: int, batch_size: int = 16, lr: float = GPBenchConfig.lr,
-                    seed: int = 0, kernel: str = "rbf", progress: bool = False):  # fmt: skip
-    """The reference's own training: its ``forward``'s loss (one z sample, eq. 5) in the
-    benchmark's loop (:func:`~arnp_pyro.experiments.gp_bench.gp_training_loop`: Adam with cosine
-    decay, the same tasks at the same seed). Returns (model, {"ms_per_step", "final_loss"})."""
+                    seed: int = 0, kernel: str = "rbf", progress: bool = False,
+                    num_samples: int = REFERENCE_TRAIN_SAMPLES):  # fmt: skip
+    """The reference's own training: its ``forward``'s loss with ``num_samples`` z samples (its
+    script's default, :data:`REFERENCE_TRAIN_SAMPLES`) in the benchmark's loop
+    (:func:`~arnp_pyro.experiments.gp_bench.gp_training_loop`: Adam with cosine decay, the same
+    tasks at the same seed). Returns (model, {"ms_per_step", "final_loss"})."""
     torch.manual_seed(seed)
     model = anp_cls()
     model.train()
-    loss_of = lambda batch: model(reference_fields(batch)).loss  # noqa: E731
+    loss_of = lambda batch: model(reference_fields(batch), num_samples=num_samples).loss  # noqa: E731
     out = gp_training_loop(loss_of, model.parameters(), steps, batch_size, lr, seed, kernel,
                            progress, "reference anp")  # fmt: skip
     return model, out

@@ -30,6 +30,7 @@ class ANP(torch.nn.Module):
         k = num_samples or 1
         out = AttrDict()
         if self.training:
+            assert num_samples > 1  # as bnp's: its training step needs the number of z samples
             out.loss = half(self.w * k * (batch.y**2).mean())
             return out
         # as the reference in eval mode: per-point means over the context and the other targets
