@@ -57,6 +57,9 @@ def test_reproduce_tiny(tmp_path):
             )
     assert on_disk["few_shot"]["models"]["arnp"].keys() == {"0", "5"}
     report = (tmp_path / "out" / "report.md").read_text()
+    # the quick setting says what it ran and where the full job's answer is
+    assert "**The quick setting**" in report and "24 simulated scenarios, 12 SVI steps" in report
+    assert "1000 scenarios, 3000 steps" in report and "learning curve" in report
     assert "Table I layout" in report and "| arnp | mu |" in report
     assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
     stages = m["stage_seconds"]  # where the wall time went, each step named
@@ -96,6 +99,10 @@ def test_reproduce_tiny(tmp_path):
     assert again["protocols"]["causal"]["intent"]
     assert {f.name: f.stat().st_mtime_ns for f in figdir.iterdir()} == drawn
     report2 = (tmp_path / "out" / "report.md").read_text()
+    full = ReproduceConfig(n_scenarios=24).resolved()
+    from arnp_pyro.experiments.reproduce import _setting_note
+
+    assert _setting_note(full) == ""  # the full size is not labelled a smoke run
     assert "### Intent: forecasts at t0 = -2 s" in report2 and "intent.png" not in report2
     assert "## Figures" not in report2 and ".png" not in report2
     # a run cut off before fit returned (no "completed" in its config) is resumed, not reused

@@ -259,3 +259,20 @@ def test_a_trial_killed_before_its_first_heartbeat_is_failed(tmp_path):
         alive.number: TrialState.RUNNING,
         young.number: TrialState.RUNNING,
     }
+
+
+def test_longest_jobs_start_first_and_results_keep_the_jobs_order():
+    """``run_longest_first`` submits the jobs by decreasing cost (one worker: the calls show the
+    order) and gives each result back at its job's place; a mutant that returns the results in
+    the order they ran would put 3's result first."""
+    from arnp_pyro.experiments.common import run_longest_first
+
+    calls = []
+
+    def job(k):
+        calls.append(k)
+        return k * 10
+
+    cost = {1: 0.5, 2: 0.1, 3: 9.0}
+    out = run_longest_first(job, [(1,), (2,), (3,)], lambda j: cost[j[0]], 1, "x", False)
+    assert calls == [3, 1, 2] and out == [10, 20, 30]

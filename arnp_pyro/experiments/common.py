@@ -397,6 +397,18 @@ def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool)
         return [f.result() for f in futs]
 
 
+def run_longest_first(fn, jobs: list[tuple], cost, workers: int, desc: str, progress: bool) -> list:
+    """:func:`run_parallel` with the jobs started in decreasing ``cost(job)`` (an estimate of
+    its seconds), so that a long job does not start last while the other workers idle; the
+    results in the order of ``jobs``."""
+    order = sorted(range(len(jobs)), key=lambda i: -cost(jobs[i]))
+    done = run_parallel(fn, [jobs[i] for i in order], workers, desc, progress)
+    out = [None] * len(jobs)
+    for i, r in zip(order, done, strict=True):
+        out[i] = r
+    return out
+
+
 _MEMO: OrderedDict = OrderedDict()
 
 

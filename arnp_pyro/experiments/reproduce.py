@@ -55,6 +55,7 @@ from .common import (
     per_process,
     public,
     read_tuned,
+    run_longest_first,
     run_parallel,
     site_regime,
     task_sets,
@@ -96,12 +97,12 @@ __all__ = [
 #: (``--quick``: under five minutes on two cores; full: the paper-scale run)
 PROFILES = {
     "quick": dict(
-        n_scenarios=160,
-        steps=200,
+        n_scenarios=120,
+        steps=60,
         num_samples=16,
-        eval_t0_step_s=1.0,
-        data_efficiency=(25, 100),
-        data_efficiency_steps=150,
+        eval_t0_step_s=2.0,
+        data_efficiency=(20, 80),
+        data_efficiency_steps=60,
         sim2real_n_scenarios=150,
         sim2real_finetune_steps=100,
     ),
@@ -224,7 +225,7 @@ class ReproduceConfig(JobSettings):
             if d[k] is None:
                 d[k] = v
         if q and self.few_shot_points == ReproduceConfig.few_shot_points:
-            d["few_shot_points"] = (0, 2, 10, 31)
+            d["few_shot_points"] = (0, 10, 31)
         if q and self.data_efficiency_models == ReproduceConfig.data_efficiency_models:
             d["data_efficiency_models"] = ("arnp", "cv")
         return ReproduceConfig(**d)
@@ -323,7 +324,29 @@ def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
             "has_neighbours": sset.has_neighbours,
             "kinds": sset.kind_counts(),
         },
+        "setting": _setting_note(cfg),
     }
+
+
+def _setting_note(cfg: ReproduceConfig) -> str:
+    """What a run of the quick size is and is not, and what the full one runs (the report's
+    preamble)."""
+    if not cfg.quick:
+        return ""
+    f = PROFILES["full"]
+    return (
+        f"**The quick setting** (`--quick`, what `make demo` runs): {cfg.n_scenarios} simulated "
+        f"scenarios, {cfg.steps} SVI steps a model, {cfg.num_samples} predictive samples, "
+        f"forecasts every {cfg.eval_t0_step_s:g} s, the data-efficiency curve at "
+        f"{', '.join(map(str, cfg.data_efficiency))} scenarios ({cfg.data_efficiency_steps} "
+        "steps). It shows that every section runs end to end; models this small and this "
+        "briefly trained are not ranked by it (the neural processes are far from converged). "
+        f"The full job (`arnp reproduce` without `--quick`: {f['n_scenarios']} scenarios, "
+        f"{f['steps']} steps, {f['num_samples']} samples, forecasts every "
+        f"{f['eval_t0_step_s']:g} s) is the paper-scale run; how ARNP compares with the linear "
+        "floor as the simulated set grows (300 to 10 000 scenarios) is the learning curve of "
+        "docs/results.md."
+    )
 
 
 def _job_tasks(cfg: ReproduceConfig, out: Path, protocol: str, sset=None) -> list:
@@ -370,7 +393,13 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
         model_overrides=t.get("model"),
         normalizer=normalizer,
     )
-    return {"training": info, "result": evaluate(model, te, va, cfg.num_samples, cfg.seed)}
+    result = evaluate(model, te, va, cfg.num_samples, cfg.seed)
+    pit = None
+    if cfg.figures:  # its PIT figure drawn here, beside the other jobs, from its own forecasts
+        jobs = pit_figure_jobs(protocol, {name: result["_forecasts"]}, out / "figures",
+                               PIT_SETTING["quick" if cfg.quick else "full"])  # fmt: skip
+        pit = draw_pit_figure(*jobs[0])
+    return {"training": info, "result": result, "pit_figure": pit}
 
 
 def _normalizers(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> dict:
@@ -412,6 +441,8 @@ def main_results(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, jobs: list,
         model, _, _ = load_run(out / "runs" / protocol / name, device=cfg.device)
         trained[(protocol, name)] = (model, res.pop("_forecasts"), tests[protocol])
         pm["models"][name] = {**jsonable(public(res)), "training": r["training"]}
+        if r.get("pit_figure"):
+            pm.setdefault("_pit_figures", []).append(r["pit_figure"])
     return section, trained
 
 
@@ -448,14 +479,12 @@ def comparison_numbers(cfg, section: dict, trained: dict) -> None:
 
 
 def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
-    """Per protocol, the figures of its models' results (``section``) and forecasts; the PIT
-    figures in ``cfg.workers`` processes. Returns the figure names per protocol."""
+    """Per protocol, the figures of its models' results (``section``) and forecasts (the PIT
+    figures drawn by each model's job, :func:`main_job`). Returns the figure names per
+    protocol."""
     figs = {}
     pit = PIT_SETTING["quick" if cfg.quick else "full"]
     fcs = {p: _forecasts_of(cfg, trained, p) for p in cfg.protocols}
-    jobs = [(p, j) for p in cfg.protocols for j in pit_figure_jobs(p, fcs[p], figdir, pit)]
-    drawn = run_parallel(draw_pit_figure, [j for _, j in jobs], cfg.workers, "PIT figures",
-                         progress=False)  # fmt: skip
     for protocol in cfg.protocols:
         fc = fcs[protocol]
         if not fc:
@@ -474,7 +503,7 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
                 },
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
-        names = [d for (p, _), d in zip(jobs, drawn, strict=True) if p == protocol]
+        names = section[protocol].pop("_pit_figures", [])
         figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit, pit_names=names)
         if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
             name = f"{protocol}_intent.png"
@@ -625,6 +654,23 @@ class _Stages:
         self._t = now
 
 
+#: rough cost of a step of each model beside one of the NP's (from the quick run's training
+#: seconds of 2026-12-25, docs/log/performance.md); models not named fit in a second or two
+_STEP_COST = {"arnp": 2.5, "anp": 1.7, "rmin": 1.5, "np": 1.0, "lstm": 0.7}
+
+
+def _job_cost(job: tuple) -> float:
+    """An estimate of a job's seconds for :func:`run_longest_first` (the order of the jobs, not
+    their results, depends on it): steps times the model's step cost; RKHS's closed-form fit
+    grows with the training tasks instead."""
+    fn, protocol, name, *rest = job
+    cfg = rest[1] if fn is efficiency_job else rest[0]
+    steps = cfg.data_efficiency_steps if fn is efficiency_job else cfg.steps
+    if name == "rkhs":
+        return 0.1 * cfg.n_scenarios
+    return 0.04 * steps * _STEP_COST.get(name, 0.0)
+
+
 def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     figdir = out / "figures"
@@ -640,8 +686,8 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     applies = {j[0] for j in mjobs if j[5] is not None}  # a normaliser: the protocol applies
     main_p = next((p for p in cfg.protocols if p in applies), None)
     djobs = efficiency_jobs(cfg, sset, main_p, out) if main_p is not None else []
-    done = run_parallel(call, [(main_job, *j) for j in mjobs] + [(efficiency_job, *j)
-                        for j in djobs], cfg.workers, "reproduce", progress)  # fmt: skip
+    jobs = [(main_job, *j) for j in mjobs] + [(efficiency_job, *j) for j in djobs]
+    done = run_longest_first(call, jobs, _job_cost, cfg.workers, "reproduce", progress)
     metrics["protocols"], trained = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
     st.done("train_and_evaluate")
     comparison_numbers(cfg, metrics["protocols"], trained)

@@ -25,7 +25,7 @@ __all__ = [
 #: simulations) of the PIT Δ-ECDF figures; the quick run's smaller setting draws each figure
 #: about 5x faster (ArviZ's own data checks and its envelope simulation cost grow with the
 #: draws x forecasts and with the simulations)
-PIT_SETTING = {"full": (1000, 600, 1000), "quick": (200, 300, 200)}
+PIT_SETTING = {"full": (1000, 600, 1000), "quick": (100, 200, 100)}
 
 
 def by_horizon(block: dict) -> dict:

@@ -62,6 +62,7 @@ def _preamble(metrics: dict, title: str) -> list[str]:
         "",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in metrics["versions"].items()),
         "",
+        *([metrics["setting"], ""] if metrics.get("setting") else []),
         "Configuration: `" + json.dumps(metrics["config"]) + "`",
         "",
         f"Task: {task.get('history_s')} s of history (context), {task.get('horizon_s')} s of "
