@@ -8,7 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from end_to_end import train_and_evaluate
 from highd_fixtures import RATE, write_recording
+from task_mutants import LateInputs
 
 from arnp_pyro.cli import main
 from arnp_pyro.data import TaskSet, detect_format, load_any
@@ -72,15 +74,7 @@ def _pushed_after(seconds: float):
     return edit
 
 
-class _LateInputs(TaskSet):
-    """A mutant: the ego's state at t0 read from the frame 1 s later."""
-
-    def batch(self, pairs, with_targets=True, **kw):
-        return super().batch([(m, min(k + 10, int(self.tensors.length[m]) - 1))
-                              for m, k in pairs], with_targets, **kw)  # fmt: skip
-
-
-@pytest.mark.parametrize("cls", [TaskSet, _LateInputs])
+@pytest.mark.parametrize("cls", [TaskSet, LateInputs])
 def test_inputs_before_a_change_of_the_future_do_not_move(tmp_path, cls):
     """Counterfactual on the raw files: vehicle 1's recorded rows after 5.5 s moved; the inputs
     of every forecast made up to 5 s (before the 10 Hz frames the change reaches) are the
@@ -154,17 +148,11 @@ def test_import_train_and_evaluate_end_to_end(tmp_path):
     src = tmp_path / "highd"
     for rid in ("01", "02", "03", "04", "05", "06"):
         write_recording(src, rid)
-    data, run, ev = tmp_path / "set", tmp_path / "run", tmp_path / "ev"
+    data = tmp_path / "set"
     assert main(["import", "--input", str(src), "--out", str(data)]) == 0
     sc = pd.read_parquet(data / "scenarios.parquet")
     assert sc.groupby("recording")["split"].nunique().eq(1).all()  # a recording in one split
-    small = {"rnn_hidden": 8, "hidden": [16], "decoder_hidden": [16], "latent_dim": 4,
-             "n_heads": 2}  # fmt: skip
-    assert main(["train", "--model", "arnp", "--data", str(data), "--steps", "10", "--out",
-                 str(run), "--model-config", json.dumps(small), "--quiet"]) == 0  # fmt: skip
-    assert main(["evaluate", "--runs", str(run), "--data", str(data), "--out", str(ev),
-                 "--split", "all", "--num-samples", "4"]) == 0  # fmt: skip
-    m = json.loads((ev / "metrics.json").read_text())
+    m = train_and_evaluate(data, tmp_path)
     assert np.isfinite(m["protocols"]["causal"]["models"]["arnp"]["per_horizon"]["3"]["nll"])
 
 

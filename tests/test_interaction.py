@@ -13,7 +13,9 @@ import torch
 pytest.importorskip("lanelet2")
 pytest.importorskip("commonroad")
 
+from end_to_end import train_and_evaluate  # noqa: E402
 from interaction_fixtures import LOCATION, Y1, Y2, W, write_dataset  # noqa: E402
+from task_mutants import LateInputs  # noqa: E402
 
 from arnp_pyro.cli import main  # noqa: E402
 from arnp_pyro.data import TaskSet, detect_format, load_any  # noqa: E402
@@ -75,15 +77,7 @@ def _moved_after(seconds: float):
     return edit
 
 
-class _LateInputs(TaskSet):
-    """A mutant: the ego's state at t0 read from the frame 1 s later."""
-
-    def batch(self, pairs, with_targets=True, **kw):
-        return super().batch([(m, min(k + 10, int(self.tensors.length[m]) - 1))
-                              for m, k in pairs], with_targets, **kw)  # fmt: skip
-
-
-@pytest.mark.parametrize("cls", [TaskSet, _LateInputs])
+@pytest.mark.parametrize("cls", [TaskSet, LateInputs])
 def test_inputs_before_a_change_of_the_future_do_not_move(tmp_path, cls):
     """Counterfactual on the raw files: vehicle 2's rows after 9 s of its track moved (after
     its change; the project's clock runs 0.1 s ahead, frames from 1); the inputs of every
@@ -144,17 +138,11 @@ def test_import_train_and_evaluate_end_to_end(tmp_path):
     """A 320 s recording (20 repeats of the vehicles, split by 96 s blocks), imported, a model
     trained a few steps and evaluated on it."""
     src = write_dataset(tmp_path / "interaction", repeats=20)
-    data, run, ev = tmp_path / "set", tmp_path / "run", tmp_path / "ev"
+    data = tmp_path / "set"
     assert main(["import", "--input", str(src), "--out", str(data)]) == 0
     sc = pd.read_parquet(data / "scenarios.parquet")
     assert set(sc["split"]) == {"train", "val", "test"}
     assert sc.groupby("block")["split"].nunique().eq(1).all()  # a block in one split
     assert int(sc["merge"].sum()) > 0
-    small = {"rnn_hidden": 8, "hidden": [16], "decoder_hidden": [16], "latent_dim": 4,
-             "n_heads": 2}  # fmt: skip
-    assert main(["train", "--model", "arnp", "--data", str(data), "--steps", "10", "--out",
-                 str(run), "--model-config", json.dumps(small), "--quiet"]) == 0  # fmt: skip
-    assert main(["evaluate", "--runs", str(run), "--data", str(data), "--out", str(ev),
-                 "--split", "all", "--num-samples", "4"]) == 0  # fmt: skip
-    m = json.loads((ev / "metrics.json").read_text())
+    m = train_and_evaluate(data, tmp_path)
     assert np.isfinite(m["protocols"]["causal"]["models"]["arnp"]["per_horizon"]["3"]["nll"])

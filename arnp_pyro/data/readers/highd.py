@@ -56,6 +56,7 @@ import pandas as pd
 from arnp_pyro.data.scenario_set import ScenarioSet, ScenarioWriter, split_labels
 from arnp_pyro.data.schema import DT, SchemaError, scenario_row
 
+from .csv_checks import check_header, numeric_columns
 from .ngsim import event_tracks, rows_by_frame
 from .pieces import track_pieces
 
@@ -117,36 +118,12 @@ def is_highd_folder(path) -> bool:
     return (folder / f"{rid}_tracksMeta.csv").exists()
 
 
-def _head(path: Path, columns) -> None:
-    """The file exists and has ``columns``."""
-    if not path.exists():
-        raise SchemaError(f"{path}: no such file (each highD recording has three)")
-    head = pd.read_csv(path, nrows=0).columns
-    missing = [c for c in columns if c not in head]
-    if missing:
-        raise SchemaError(f"{path}: missing column(s) {missing}")
-
-
-def _numbers(df: pd.DataFrame, path: Path, columns, dtype, first_row: int = 0) -> pd.DataFrame:
-    """``columns`` of ``df`` as numbers, or the error naming the file row (``first_row``: the
-    data row of ``df``'s first, from 0)."""
-    for c in columns:
-        v = pd.to_numeric(df[c], errors="coerce")
-        bad = v.isna().to_numpy()
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{path}: column {c!r} row {first_row + row + 2}: "
-                              f"{df[c].iloc[row]!r} is not a number")  # fmt: skip
-        df[c] = v.astype(dtype)
-    return df
-
-
 def _csv(path: Path, columns, dtype=None) -> pd.DataFrame:
     """The ``columns`` of a (small) CSV file, checked: present and, for ``dtype`` float,
     numbers."""
-    _head(path, columns)
+    check_header(path, columns, "each highD recording")
     df = pd.read_csv(path, usecols=list(columns))
-    return df if dtype is None else _numbers(df, path, columns, dtype)
+    return df if dtype is None else numeric_columns(df, path, columns, dtype)
 
 
 #: rows of a tracks file read at a time (memory: about 100 bytes a row, whatever the file)
@@ -156,11 +133,11 @@ CHUNK_ROWS = 500_000
 def _vehicle_chunks(path: Path, chunk_rows: int = CHUNK_ROWS):
     """A tracks file's needed columns, checked, in chunks of whole vehicles (a vehicle's rows
     are together in highD's files; the last vehicle of a chunk waits for the next one)."""
-    _head(path, TRACK_COLUMNS)
+    check_header(path, TRACK_COLUMNS, "each highD recording")
     carry, first = None, 0
     for chunk in pd.read_csv(path, usecols=list(TRACK_COLUMNS), chunksize=chunk_rows):
-        chunk = _numbers(chunk.reset_index(drop=True), path, TRACK_COLUMNS, np.float64,
-                         first)  # fmt: skip
+        chunk = numeric_columns(chunk.reset_index(drop=True), path, TRACK_COLUMNS, np.float64,
+                                first)  # fmt: skip
         start = first - (len(carry) if carry is not None else 0)
         first += len(chunk)
         tr = chunk if carry is None else pd.concat([carry, chunk], ignore_index=True)

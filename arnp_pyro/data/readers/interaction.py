@@ -57,6 +57,7 @@ from .commonroad import (
     read_recording,
     scenario_set_of,
 )
+from .csv_checks import check_header, numeric_columns
 
 __all__ = [
     "TRACK_COLUMNS",
@@ -192,19 +193,8 @@ def lanelet2_network(osm: str | os.PathLike, origin=(0.0, 0.0)):
 
 def _tracks_table(path: Path) -> pd.DataFrame:
     """The needed columns of a tracks file, checked: present, numbers, frames in order."""
-    head = pd.read_csv(path, nrows=0).columns
-    missing = [c for c in TRACK_COLUMNS if c not in head]
-    if missing:
-        raise SchemaError(f"{path}: missing column(s) {missing}")
-    df = pd.read_csv(path, usecols=list(TRACK_COLUMNS))
-    for c in _NUMBERS:
-        v = pd.to_numeric(df[c], errors="coerce")
-        bad = v.isna().to_numpy()
-        if bad.any():
-            row = int(np.flatnonzero(bad)[0])
-            raise SchemaError(f"{path}: column {c!r} row {row + 2}: {df[c].iloc[row]!r} is not "
-                              "a number")  # fmt: skip
-        df[c] = v.astype(np.float64)
+    check_header(path, TRACK_COLUMNS, "an INTERACTION recording")
+    df = numeric_columns(pd.read_csv(path, usecols=list(TRACK_COLUMNS)), path, _NUMBERS)
     tid, ts = df["track_id"].to_numpy(), df["timestamp_ms"].to_numpy()
     bad = (tid[1:] == tid[:-1]) & (ts[1:] <= ts[:-1])
     if bad.any():
