@@ -22,6 +22,10 @@ Sections (each a function returning its part of ``bench.json``; ``--only`` picks
   10 000): simulating into a folder part by part, building the task set from it part by part,
   fitting the normaliser and making 20 training batches of 16, each size in its own process
   (wall time and peak memory: bounded by a part, whatever the size);
+* ``pretrain``: ARNP pretrained on ``--pretrain-scenarios`` simulated scenarios (default
+  10 000) to its early stop, in a fresh process on ``--threads`` cores: ``simulate_to`` a folder
+  in two processes, then ``arnp train --data FOLDER --steps --pretrain-max-steps --patience 3``
+  (a validation every 250 steps); wall time of each part and the peak memory;
 * ``reproduce``: the wall time of ``arnp reproduce --quick`` read from a finished run's
   ``metrics.json`` (``--reproduce-metrics``, default ``demo_out/metrics.json``; ``make demo``).
 
@@ -52,7 +56,7 @@ from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.tables import markdown_table  # noqa: E402
 
 SECTIONS = ("overhead", "throughput", "latency", "simulator", "memory", "scaling", "extract",
-            "highd", "data", "reproduce")  # fmt: skip
+            "highd", "data", "pretrain", "reproduce")  # fmt: skip
 TARGETS = {
     "step_ms": 60.0,
     "overhead_ratio": 1.05,
@@ -61,6 +65,7 @@ TARGETS = {
     "reproduce_quick_s": 180.0,
     "extract_peak_mb": 2048.0,
     "highd_peak_mb": 2048.0,
+    "pretrain_s": 1200.0,
 }
 
 
@@ -513,6 +518,40 @@ def highd(a, out: Path) -> dict:
     return {**_highd_one(a.highd_mb, out), "tenth": small}
 
 
+_PRETRAIN_CODE = """
+import json, shutil, tempfile, time
+from arnp_pyro.cli import main
+from arnp_pyro.data import simulate_to
+tmp = tempfile.mkdtemp(prefix="arnp-bench-pretrain-")
+try:
+    t = time.perf_counter()
+    simulate_to(tmp + "/sim", n_scenarios={n}, seed={seed}, workers={threads})
+    t_sim = time.perf_counter() - t
+    t = time.perf_counter()
+    rc = main(["train", "--model", "arnp", "--data", tmp + "/sim", "--steps", "{steps}",
+               "--patience", "3", "--seed", "{seed}", "--threads", "{threads}", "--out",
+               tmp + "/run", "--quiet"])
+    t_train = time.perf_counter() - t
+    log = [json.loads(x) for x in open(tmp + "/run/log.jsonl")]
+finally:
+    shutil.rmtree(tmp, ignore_errors=True)
+val = [r for r in log if r.get("val_nll") is not None]
+RESULT = dict(rc=rc, scenarios={n}, simulate_s=t_sim, train_s=t_train,
+              last_step=max(r.get("step", 0) for r in log), validations=len(val),
+              best_val_nll=min(r["val_nll"] for r in val) if val else None)
+"""
+
+
+def pretrain(a) -> dict:
+    """ARNP pretrained on ``--pretrain-scenarios`` simulated scenarios to its early stop."""
+    code = _PRETRAIN_CODE.format(n=a.pretrain_scenarios, seed=a.seed, threads=a.threads,
+                                 steps=a.pretrain_max_steps)  # fmt: skip
+    res = _child(code, timeout=4 * 3600)
+    res["total_s"] = res["simulate_s"] + res["train_s"]
+    res["stopped_early"] = res["last_step"] < a.pretrain_max_steps
+    return res
+
+
 def reproduce_time(a) -> dict:
     p = Path(a.reproduce_metrics)
     if not p.exists():
@@ -587,6 +626,14 @@ def _target_rows(res: dict) -> list[list[str]]:
         rows.append([f"the same, {t10['rows'] / 1e6:.1f} M rows ({t10['file_mb']:.0f} MB)",
                      f"{t10['wall_s']:.0f} s, peak {t10['peak_rss_mb']:.0f} MB",
                      "-", "for comparison"])  # fmt: skip
+    p = res.get("pretrain")
+    if p:
+        stop = "its early stop" if p["stopped_early"] else "the step limit (no early stop)"
+        rows.append([f"ARNP pretrained on {p['scenarios']} simulated scenarios to {stop} "
+                     f"(step {p['last_step']}; simulate {p['simulate_s']:.0f} s, train "
+                     f"{p['train_s']:.0f} s)",
+                     f"{p['total_s']:.0f} s, peak {p['peak_rss_mb']:.0f} MB",
+                     f"<= {T['pretrain_s']:g} s", _met(p["total_s"], T["pretrain_s"])])  # fmt: skip
     return rows
 
 
@@ -663,6 +710,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scaling-reps", type=int, default=3)
     ap.add_argument("--extract-rows", type=int, default=10_000_000)
     ap.add_argument("--highd-mb", type=float, default=1024.0)
+    ap.add_argument("--pretrain-scenarios", type=int, default=10_000)
+    ap.add_argument("--pretrain-max-steps", type=int, default=20_000)
     ap.add_argument("--reproduce-metrics", default="demo_out/metrics.json")
     a = ap.parse_args(argv)
     only = [s for s in a.only.split(",") if s]
@@ -690,6 +739,7 @@ def main(argv=None) -> int:
         "scaling": lambda: scaling(a, out),
         "extract": lambda: extract(a, out),
         "highd": lambda: highd(a, out),
+        "pretrain": lambda: pretrain(a),
         "data": lambda: data_scale(a),
         "reproduce": lambda: reproduce_time(a),
     }
