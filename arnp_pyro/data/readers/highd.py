@@ -1,5 +1,6 @@
-"""Reader of highD recordings (and exiD's, where the same columns serve): the drone recordings
-of German highways by ika, RWTH Aachen (Krajewski et al., ITSC 2018), read from a local copy.
+"""Reader of highD recordings, the drone recordings of German highways by ika, RWTH Aachen
+(Krajewski et al., ITSC 2018), read from a local copy (not exiD's: its tracks and lanes are
+another layout, docs/data.md).
 Nothing of them is in this repository (their licence forbids it): point the reader at yours.
 
 A recording ``NN`` is three CSV files, in a folder (or its ``data/`` subfolder):
