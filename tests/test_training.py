@@ -312,3 +312,31 @@ def test_one_factory_builds_every_runs_fit_config():
     assert (job.val_every, job.log_every, job.batch_size, job.lr) == (200, 100, 32, 2e-3)
     assert job_fit_config(150, 16, 1e-3, 0).log_every == 25  # 25 does not halve: every 25
     assert fit_config_for(30, 0).val_every == 10 and fit_config_for(10**6, 0).val_every == 250
+
+
+def test_a_saved_folder_is_read_part_by_part_and_split_as_in_memory(tmp_path, monkeypatch):
+    """A saved folder without a split (``simulate_to``) is split from its scenarios table as
+    ``split_where_missing`` splits the set in memory, and its train and val task sets are read
+    part by part (the folder is never loaded whole: ``ScenarioSet.load`` is a mutant here) and
+    equal the in-memory ones."""
+    import torch
+
+    from arnp_pyro.data import ScenarioSet, TaskConfig, TaskSet, simulate_to, split_where_missing
+    from arnp_pyro.experiments.train import TrainSettings, _task_sets
+
+    simulate_to(tmp_path / "sim", n_scenarios=30, seed=3, part=7)
+    tc = TaskConfig()
+    whole = split_where_missing(ScenarioSet.load(tmp_path / "sim"), 0, needs=("train", "val"))
+    want = {k: TaskSet(whole.split(k), tc) for k in ("train", "val")}
+
+    def refuse(*a, **k):
+        raise AssertionError("the folder was loaded whole")
+
+    monkeypatch.setattr(ScenarioSet, "load", refuse)
+    got = dict(zip(("train", "val"), _task_sets(TrainSettings(data=str(tmp_path / "sim")), tc),
+                   strict=True))  # fmt: skip
+    for k in ("train", "val"):
+        assert list(got[k].scenarios["scenario_id"]) == list(want[k].scenarios["scenario_id"])
+        assert got[k].train_pairs == want[k].train_pairs
+        b1, b2 = got[k].batch(got[k].train_pairs[:8]), want[k].batch(want[k].train_pairs[:8])
+        assert torch.equal(b1.xc, b2.xc) and torch.equal(b1.yt, b2.yt)

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 from dataclasses import dataclass, field
@@ -367,6 +368,20 @@ class ScenarioFolder:
     def load(self) -> ScenarioSet:
         """The whole set in memory (:meth:`ScenarioSet.load`)."""
         return ScenarioSet.load(self.path)
+
+    def with_scenarios(self, scenarios: pd.DataFrame) -> ScenarioFolder:
+        """The same folder read with another scenarios table (a split of it, or its rows with
+        a split assigned): :meth:`parts` then reads those scenarios' tracks only."""
+        out = copy.copy(self)
+        out.scenarios = scenarios.reset_index(drop=True)
+        return out
+
+    def split(self, name: str) -> ScenarioFolder:
+        """The scenarios of split ``name`` (read part by part, as the whole folder)."""
+        sc = self.scenarios[self.scenarios["split"] == name]
+        if not len(sc):
+            raise SchemaError(f"{self.path}: no scenario has split {name!r}")
+        return self.with_scenarios(sc)
 
 
 def _holds(ids: list, bounds: tuple | None) -> bool:

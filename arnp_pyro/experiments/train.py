@@ -9,7 +9,15 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from arnp_pyro.data import TaskConfig, TaskSet, load_or_simulate, split_where_missing
+from arnp_pyro.data import (
+    ScenarioFolder,
+    TaskConfig,
+    TaskSet,
+    detect_format,
+    load_or_simulate,
+    split_where_missing,
+)
+from arnp_pyro.data.scenario_set import split_labels
 from arnp_pyro.inference.svi import FitConfig, FitResult, check_ranges, fit, fit_config_for
 
 from .common import MAX_SCENARIOS, MAX_STEPS, THREADS_HELP, worker_threads
@@ -139,9 +147,28 @@ def build_model(s: TrainSettings, start):
 
 
 def _task_sets(s: TrainSettings, tc: TaskConfig) -> tuple[TaskSet, TaskSet]:
+    folder = _saved_folder(s.data, s.seed)
+    if folder is not None:  # read part by part: the tracks are never whole in memory
+        return TaskSet(folder.split("train"), tc), TaskSet(folder.split("val"), tc)
     sset = load_or_simulate(s.data, s.n_scenarios, s.seed, progress=True)
     sset = split_where_missing(sset, s.seed, needs=("train", "val"))
     return TaskSet(sset.split("train"), tc), TaskSet(sset.split("val"), tc)
+
+
+def _saved_folder(data, seed: int) -> ScenarioFolder | None:
+    """``data`` as a :class:`ScenarioFolder` where it is a saved scenario set that either has a
+    train and a val split or can be split from its scenarios table alone (by scenario, as
+    :func:`~arnp_pyro.data.split_where_missing` splits it: no ``block`` column, whose split
+    would also read the tracks); None otherwise (read in memory)."""
+    if not data or detect_format(data) != "scenarios":
+        return None
+    folder = ScenarioFolder(data)
+    sc = folder.scenarios
+    if set(sc["split"]) >= {"train", "val"}:
+        return folder
+    if "block" in sc.columns:
+        return None
+    return folder.with_scenarios(sc.assign(split=split_labels(sc, seed=seed)))
 
 
 def train_run(s: TrainSettings, tc: TaskConfig, out, resume: bool = False, force: bool = False,
