@@ -52,15 +52,19 @@ from arnp_pyro.inference.recalibration import fit_coverage_scaling
 MODES = {"n_modes": 3, "mode_weights": "trajectory", "manoeuvre_modes": True}
 
 
-def _tasks(transfer_out: Path):
+def _tasks(transfer_out: Path, eval_t0_step_s: float | None = None):
     """The site's (train, val, test) tasks, and the transfer's settings, as the transfer made
-    them (its defaults where its transfer.json is not written yet)."""
+    them (its defaults where its transfer.json is not written yet); ``eval_t0_step_s``: the
+    forecasts' spacing instead of the transfer's (the same trained runs, scored on more or fewer
+    forecasts)."""
     real = ScenarioSet.load(transfer_out / "data" / "real")
     done = transfer_out / "transfer.json"
     c = json.loads(done.read_text())["config"] if done.exists() else {}
     d = TransferConfig.__dataclass_fields__
     c = {k: c.get(k, d[k].default) for k in ("history_s", "horizon_s", "eval_t0_step_s",
                                              "steps", "batch_size", "lr")}  # fmt: skip
+    if eval_t0_step_s is not None:
+        c["eval_t0_step_s"] = eval_t0_step_s
     settings = JobSettings(history_s=c["history_s"], horizon_s=c["horizon_s"],
                            eval_t0_step_s=c["eval_t0_step_s"])  # fmt: skip
     protocol = "causal" if real.has_neighbours else "causal-ego"
@@ -88,12 +92,14 @@ def main(argv=None) -> int:
     p.add_argument("--num-samples", type=int, default=32, help="predictive samples a forecast")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--train-only", action="store_true", help="train the runs, score nothing")
+    p.add_argument("--eval-t0-step-s", type=float, default=None,
+                   help="seconds between scored forecasts (default: the transfer's)")  # fmt: skip
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     src, out = Path(a.transfer_out), Path(a.out)
     if not (src / "data" / "real").exists():
         sys.exit(f"error: {src}: no data/real (the output folder of `arnp transfer`)")
-    (tr, va, te), c = _tasks(src)
+    (tr, va, te), c = _tasks(src, a.eval_t0_step_s)
     seeds = [int(s) for s in a.seeds.split(",")]
     runs = {"arnp": [], "arnp-modes": [], "cv": [], "blr": []}
     for s in seeds:
@@ -118,7 +124,8 @@ def main(argv=None) -> int:
             gs += g
         pooled[name] = {k: concat_forecasts(v) for k, v in parts.items()}
         groups[name] = gs
-    res = {"site": str(src), "seeds": seeds, "steps": c["steps"], "models": {}}
+    res = {"site": str(src), "seeds": seeds, "steps": c["steps"],
+           "eval_t0_step_s": c["eval_t0_step_s"], "models": {}}  # fmt: skip
     for name, by in pooled.items():
         res["models"][name] = {
             "scores": {k: manoeuvre_scores(f, 3.0, 0) for k, f in by.items()},
