@@ -306,3 +306,16 @@ def test_a_vehicle_recorded_between_two_frames_only_is_skipped(tmp_path):
     path = write_scenario(tmp_path / "edge.xml", road, cars, dt=0.04)
     sset, rep = read_commonroad(path, split_seed=None)
     assert rep.vehicles == 2 and set(sset.scenarios["ego_vehicle_id"]) == {1}
+
+
+def test_every_parallel_lane_is_a_main_lane_outside_the_ngsim_sites(tmp_path):
+    """A map of another site with seven lanes: all seven are main lanes (NGSIM's numbering of
+    main lanes, 1-6 at I-80, 1-5 at US-101, is for those sites alone); a change 7 -> 6 is kept
+    as an ordinary change, not one onto an auxiliary lane."""
+    road = Road(n_lanes=7, length=400.0)
+    cars = [{"id": 1, "steps": np.arange(0, 101), "x": change_x(6.5 * W, 5.5 * W, 5.0),
+             "y": line(40.0, 20.0)}]  # fmt: skip
+    sset, rep = read_commonroad(write_scenario(tmp_path / "wide.xml", road, cars),
+                                split_seed=None)  # fmt: skip
+    assert rep.lanes["DEU_Test-1_1_T-1"]["main"] == [1, 2, 3, 4, 5, 6, 7]
+    assert rep.lanes["DEU_Test-1_1_T-1"]["auxiliary"] == [] and rep.lane_changes_auxiliary == 0

@@ -258,10 +258,10 @@ def _site(bench: str) -> str:
     return "us101" if "US101" in bench else "i80" if "I80" in bench else "default"
 
 
-def _road(network, site: str, main_lanes, where: str) -> list[_Road]:
-    """The carriageways of a map (:func:`carriageways`), the main one first."""
-    lanes_main = main_lanes or MAIN_LANES.get(site)
-    net = network
+def _road(net, site: str, main_lanes, where: str) -> list[_Road]:
+    """The carriageways of a lanelet network (:func:`carriageways`), the main one first."""
+    # NGSIM's sites number their main lanes; anywhere else every parallel lane is a main one
+    lanes_main = main_lanes or (MAIN_LANES.get(site) if site in ("us101", "i80") else None)
     if not net.lanelets:
         raise SchemaError(f"{where}: the lanelet network is empty (no <lanelet> element)")
     roads = []
