@@ -315,15 +315,19 @@ def _scenarios_of(path, site, min_track_s, min_stay_s, max_range, progress, repo
                                         chunk_rows)  # fmt: skip
 
 
+#: train, val and test shares of a highD import (by recording, else by scenario)
+_FRACTIONS = (0.7, 0.15, 0.15)
+
+
 def _split(scenarios: pd.DataFrame, seed: int) -> tuple[pd.DataFrame, dict]:
     """Train/val/test by recording, stratified by changes; by scenario where there are too
     few recordings to give every split one (and the meta says so)."""
     sc = scenarios.copy()
-    sc["split"] = split_labels(scenarios, seed=seed, group="recording", stratify=True)
-    meta = {"split_seed": seed, "split_fractions": [0.7, 0.15, 0.15]}
+    sc["split"] = split_labels(scenarios, _FRACTIONS, seed, group="recording", stratify=True)
+    meta = {"split_seed": seed, "split_fractions": list(_FRACTIONS)}
     if set(sc["split"]) >= {"train", "val", "test"}:
         return sc, meta
-    sc["split"] = split_labels(scenarios, seed=seed)
+    sc["split"] = split_labels(scenarios, _FRACTIONS, seed)
     return sc, {**meta, "split": "assigned: by scenario (too few recordings to split by "
                                  "recording)"}  # fmt: skip
 
