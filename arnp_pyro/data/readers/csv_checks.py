@@ -1,6 +1,6 @@
 """The checks every reader of a CSV recording makes before any work (highD, INTERACTION): the
-file and its columns are there, and the numeric columns hold numbers; each error one line
-naming the file, the column and the row."""
+file and its columns are there, the numeric columns hold numbers, and each vehicle's frames
+are in order; each error one line naming the file, the column and the row."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pandas as pd
 
 from arnp_pyro.data.schema import SchemaError
 
-__all__ = ["check_header", "numeric_columns"]
+__all__ = ["check_header", "check_order", "numeric_columns"]
 
 
 def check_header(path: Path, columns, what: str = "the recording") -> None:
@@ -37,3 +37,16 @@ def numeric_columns(df: pd.DataFrame, path: Path, columns, dtype=np.float64,
                               f"{df[c].iloc[row]!r} is not a number")  # fmt: skip
         df[c] = v.astype(dtype)
     return df
+
+
+def check_order(df: pd.DataFrame, path: Path, key: str, column: str, what: str,
+                first_row: int = 0) -> None:  # fmt: skip
+    """``column`` increasing within each run of rows of one ``key`` (the file's order), or the
+    error naming the file row (``first_row``: the data row of ``df``'s first) and the ``what``
+    (a vehicle, a track) whose frames are out of order."""
+    ids, v = df[key].to_numpy(), df[column].to_numpy()
+    bad = (ids[1:] == ids[:-1]) & (v[1:] <= v[:-1])
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0]) + 1
+        raise SchemaError(f"{path}: column {column!r} row {first_row + row + 2}: frames of "
+                          f"{what} {int(ids[row])} out of order")  # fmt: skip

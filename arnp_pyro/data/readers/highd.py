@@ -57,7 +57,7 @@ import pandas as pd
 from arnp_pyro.data.scenario_set import ScenarioSet, ScenarioWriter, split_labels
 from arnp_pyro.data.schema import DT, SchemaError, scenario_row
 
-from .csv_checks import check_header, numeric_columns
+from .csv_checks import check_header, check_order, numeric_columns
 from .ngsim import event_tracks, rows_by_frame
 from .pieces import track_pieces
 
@@ -142,7 +142,7 @@ def _vehicle_chunks(path: Path, chunk_rows: int = CHUNK_ROWS):
         start = first - (len(carry) if carry is not None else 0)
         first += len(chunk)
         tr = chunk if carry is None else pd.concat([carry, chunk], ignore_index=True)
-        _check_order(tr, path, start)
+        check_order(tr, path, "id", "frame", "vehicle", start)
         ids = tr["id"].to_numpy()
         last = np.flatnonzero(ids == ids[-1])[0]
         carry = tr.iloc[last:]
@@ -165,18 +165,6 @@ def _markings(rec: pd.DataFrame, path: Path) -> tuple[np.ndarray, np.ndarray]:
             raise SchemaError(f"{path}: column {c!r}: a carriageway needs two markings or more")
         out.append(m)
     return out[0], out[1]
-
-
-def _check_order(tr: pd.DataFrame, path: Path, first_row: int = 0) -> None:
-    """Frames increasing within each vehicle's rows (the file's order); ``first_row``: the data
-    row of ``tr``'s first."""
-    vid, fr = tr["id"].to_numpy(), tr["frame"].to_numpy()
-    same = vid[1:] == vid[:-1]
-    bad = same & (fr[1:] <= fr[:-1])
-    if bad.any():
-        row = int(np.flatnonzero(bad)[0]) + 1
-        raise SchemaError(f"{path}: column 'frame' row {first_row + row + 2}: frames of vehicle "
-                          f"{int(vid[row])} out of order")  # fmt: skip
 
 
 def _resampled(t: np.ndarray, cols: dict) -> tuple[np.ndarray, dict]:

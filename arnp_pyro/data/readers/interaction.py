@@ -57,7 +57,7 @@ from .commonroad import (
     read_recording,
     scenario_set_of,
 )
-from .csv_checks import check_header, numeric_columns
+from .csv_checks import check_header, check_order, numeric_columns
 
 __all__ = [
     "TRACK_COLUMNS",
@@ -195,12 +195,7 @@ def _tracks_table(path: Path) -> pd.DataFrame:
     """The needed columns of a tracks file, checked: present, numbers, frames in order."""
     check_header(path, TRACK_COLUMNS, "an INTERACTION recording")
     df = numeric_columns(pd.read_csv(path, usecols=list(TRACK_COLUMNS)), path, _NUMBERS)
-    tid, ts = df["track_id"].to_numpy(), df["timestamp_ms"].to_numpy()
-    bad = (tid[1:] == tid[:-1]) & (ts[1:] <= ts[:-1])
-    if bad.any():
-        row = int(np.flatnonzero(bad)[0]) + 1
-        raise SchemaError(f"{path}: column 'timestamp_ms' row {row + 2}: frames of track "
-                          f"{int(tid[row])} out of order")  # fmt: skip
+    check_order(df, path, "track_id", "timestamp_ms", "track")
     return df
 
 
