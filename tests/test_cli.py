@@ -151,6 +151,8 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     assert "causal_error_vs_horizon.png" in figs and all(
         (tmp_path / "ev" / "figures" / f).stat().st_size > 0 for f in figs
     )
+    # the PIT figures are drawn here too (in reproduce each model's job draws its own)
+    assert {"causal_pit_ecdf_arnp.png", "causal_pit_ecdf_cv.png"} <= set(figs)
     out = capsys.readouterr().out
     assert "# arnp-pyro" not in out and "figures in figures/" in out
     assert "variance_scaled" in m["protocols"]["causal"]["models"]["arnp"]["calibration"]

@@ -426,10 +426,11 @@ def main_jobs(cfg: ReproduceConfig, sset: ScenarioSet, out: Path) -> list[tuple]
 
 
 def main_results(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, jobs: list, done: list):
-    """The ``protocols`` section and ``trained``: ``(protocol, model) -> (model, forecasts,
-    test tasks)`` for the experiments that build on it, from :func:`main_job`'s results."""
+    """The ``protocols`` section, ``trained``: ``(protocol, model) -> (model, forecasts, test
+    tasks)`` for the experiments that build on it, and the PIT figures the jobs drew (protocol
+    -> names), from :func:`main_job`'s results."""
     section = {p: {"models": {}} for p in cfg.protocols}
-    trained, tests = {}, {}
+    trained, tests, pit = {}, {}, {}
     for (protocol, name, *_), r in zip(jobs, done, strict=True):
         pm = section[protocol]
         if "skipped" in r:
@@ -442,8 +443,8 @@ def main_results(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, jobs: list,
         trained[(protocol, name)] = (model, res.pop("_forecasts"), tests[protocol])
         pm["models"][name] = {**jsonable(public(res)), "training": r["training"]}
         if r.get("pit_figure"):
-            pm.setdefault("_pit_figures", []).append(r["pit_figure"])
-    return section, trained
+            pit.setdefault(protocol, []).append(r["pit_figure"])
+    return section, trained, pit
 
 
 def main_experiment(cfg: ReproduceConfig, sset: ScenarioSet, out: Path, progress: bool):
@@ -478,13 +479,22 @@ def comparison_numbers(cfg, section: dict, trained: dict) -> None:
                 section[protocol][key] = paired
 
 
-def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
-    """Per protocol, the figures of its models' results (``section``) and forecasts (the PIT
-    figures drawn by each model's job, :func:`main_job`). Returns the figure names per
-    protocol."""
+def comparison_figures(cfg, section: dict, trained: dict, figdir: Path,
+                       pit_drawn: dict | None = None) -> dict:  # fmt: skip
+    """Per protocol, the figures of its models' results (``section``) and forecasts; the PIT
+    figures those of ``pit_drawn`` (protocol -> names, drawn by each model's job,
+    :func:`main_job`), or, where None, drawn here in ``cfg.workers`` processes. Returns the
+    figure names per protocol."""
     figs = {}
     pit = PIT_SETTING["quick" if cfg.quick else "full"]
     fcs = {p: _forecasts_of(cfg, trained, p) for p in cfg.protocols}
+    if pit_drawn is None:
+        jobs = [(p, j) for p in cfg.protocols for j in pit_figure_jobs(p, fcs[p], figdir, pit)]
+        drawn = run_parallel(draw_pit_figure, [j for _, j in jobs], cfg.workers, "PIT figures",
+                             progress=False)  # fmt: skip
+        pit_drawn = {}
+        for (p, _), d in zip(jobs, drawn, strict=True):
+            pit_drawn.setdefault(p, []).append(d)
     for protocol in cfg.protocols:
         fc = fcs[protocol]
         if not fc:
@@ -503,7 +513,7 @@ def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
                 },
             }
         te = next(iter(trained[(protocol, n)][2] for n in fc))
-        names = section[protocol].pop("_pit_figures", [])
+        names = pit_drawn.get(protocol, [])
         figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit, pit_names=names)
         if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
             name = f"{protocol}_intent.png"
@@ -688,10 +698,12 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     djobs = efficiency_jobs(cfg, sset, main_p, out) if main_p is not None else []
     jobs = [(main_job, *j) for j in mjobs] + [(efficiency_job, *j) for j in djobs]
     done = run_longest_first(call, jobs, _job_cost, cfg.workers, "reproduce", progress)
-    metrics["protocols"], trained = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
+    metrics["protocols"], trained, pit = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
     st.done("train_and_evaluate")
     comparison_numbers(cfg, metrics["protocols"], trained)
-    figs = comparison_figures(cfg, metrics["protocols"], trained, figdir) if cfg.figures else {}
+    figs = (
+        comparison_figures(cfg, metrics["protocols"], trained, figdir, pit) if cfg.figures else {}
+    )
     nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
     if nb:
         metrics["neighbours_paired"] = nb
