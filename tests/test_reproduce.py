@@ -99,10 +99,11 @@ def test_reproduce_tiny(tmp_path):
     assert again["protocols"]["causal"]["intent"]
     assert {f.name: f.stat().st_mtime_ns for f in figdir.iterdir()} == drawn
     report2 = (tmp_path / "out" / "report.md").read_text()
-    full = ReproduceConfig(n_scenarios=24).resolved()
-    from arnp_pyro.experiments.reproduce import _setting_note
+    from arnp_pyro.experiments.reproduce import PROFILES
+    from arnp_pyro.experiments.reproduce_report import setting_note
 
-    assert _setting_note(full) == ""  # the full size is not labelled a smoke run
+    full = ReproduceConfig(n_scenarios=24).resolved()
+    assert setting_note(full, PROFILES["full"]) == ""  # the full size is no smoke run
     assert "### Intent: forecasts at t0 = -2 s" in report2 and "intent.png" not in report2
     assert "## Figures" not in report2 and ".png" not in report2
     # a run cut off before fit returned (no "completed" in its config) is resumed, not reused

@@ -73,7 +73,7 @@ from .reproduce_figures import (
     protocol_figures,
     sim_to_real_figures,
 )
-from .reproduce_report import write_report
+from .reproduce_report import setting_note, write_report
 
 __all__ = [
     "ReproduceConfig",
@@ -324,29 +324,8 @@ def _header(cfg: ReproduceConfig, sset: ScenarioSet) -> dict:
             "has_neighbours": sset.has_neighbours,
             "kinds": sset.kind_counts(),
         },
-        "setting": _setting_note(cfg),
+        "setting": setting_note(cfg, PROFILES["full"]),
     }
-
-
-def _setting_note(cfg: ReproduceConfig) -> str:
-    """What a run of the quick size is and is not, and what the full one runs (the report's
-    preamble)."""
-    if not cfg.quick:
-        return ""
-    f = PROFILES["full"]
-    return (
-        f"**The quick setting** (`--quick`, what `make demo` runs): {cfg.n_scenarios} simulated "
-        f"scenarios, {cfg.steps} SVI steps a model, {cfg.num_samples} predictive samples, "
-        f"forecasts every {cfg.eval_t0_step_s:g} s, the data-efficiency curve at "
-        f"{', '.join(map(str, cfg.data_efficiency))} scenarios ({cfg.data_efficiency_steps} "
-        "steps). It shows that every section runs end to end; models this small and this "
-        "briefly trained are not ranked by it (the neural processes are far from converged). "
-        f"The full job (`arnp reproduce` without `--quick`: {f['n_scenarios']} scenarios, "
-        f"{f['steps']} steps, {f['num_samples']} samples, forecasts every "
-        f"{f['eval_t0_step_s']:g} s) is the paper-scale run; how ARNP compares with the linear "
-        "floor as the simulated set grows (300 to 10 000 scenarios) is the learning curve of "
-        "docs/results.md."
-    )
 
 
 def _job_tasks(cfg: ReproduceConfig, out: Path, protocol: str, sset=None) -> list:

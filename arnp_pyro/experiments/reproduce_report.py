@@ -9,7 +9,7 @@ from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.inference.intent import intent_lines
 from arnp_pyro.tables import coverage_ci, diff_ci, interval, markdown_table, num, paired_table
 
-__all__ = ["write_report", "GROUP_TITLES"]
+__all__ = ["write_report", "setting_note", "GROUP_TITLES"]
 
 HORIZONS = ("1", "2", "3", "4")
 
@@ -48,6 +48,26 @@ def _stages(stages: dict | None) -> str:
     if not stages:
         return ""
     return " (" + ", ".join(f"{k.replace('_', ' ')} {v} s" for k, v in stages.items()) + ")"
+
+
+def setting_note(cfg, full: dict) -> str:
+    """What a run of the quick size (``cfg.quick``) is and is not, and what the full one runs
+    (``full``: its profile), for the report's preamble; "" for any other run."""
+    if not cfg.quick:
+        return ""
+    return (
+        f"**The quick setting** (`--quick`, what `make demo` runs): {cfg.n_scenarios} simulated "
+        f"scenarios, {cfg.steps} SVI steps a model, {cfg.num_samples} predictive samples, "
+        f"forecasts every {cfg.eval_t0_step_s:g} s, the data-efficiency curve at "
+        f"{', '.join(map(str, cfg.data_efficiency))} scenarios ({cfg.data_efficiency_steps} "
+        "steps). It shows that every section runs end to end; models this small and this "
+        "briefly trained are not ranked by it (the neural processes are far from converged). "
+        f"The full job (`arnp reproduce` without `--quick`: {full['n_scenarios']} scenarios, "
+        f"{full['steps']} steps, {full['num_samples']} samples, forecasts every "
+        f"{full['eval_t0_step_s']:g} s) is the paper-scale run; how ARNP compares with the "
+        "linear floor as the simulated set grows (300 to 10 000 scenarios) is the learning "
+        "curve of docs/results.md."
+    )
 
 
 def _preamble(metrics: dict, title: str) -> list[str]:
