@@ -69,7 +69,24 @@ def _cfg(site, **kw):
 
 def test_transfer_trains_each_variant_once_and_reports_them(site, tmp_path, monkeypatch):
     out = tmp_path / "t"
+    sim_cache = out / "data" / "sim-like-n12-s0"
+    seen = {"made before training": [], "read as": []}
+    real_parallel, real_task_sets = tj.run_parallel, tj.task_sets
+
+    def parallel(*a, **k):  # every simulated set made once, before any worker could race for it
+        seen["made before training"].append(sim_cache.exists())
+        return real_parallel(*a, **k)
+
+    def task_sets(sset, *a, **k):
+        seen["read as"].append(type(sset).__name__)
+        return real_task_sets(sset, *a, **k)
+
+    monkeypatch.setattr(tj, "run_parallel", parallel)
+    monkeypatch.setattr(tj, "task_sets", task_sets)
     doc = tj.transfer(_cfg(site), out, progress=False)
+    assert seen["made before training"] and all(seen["made before training"])
+    # the simulated set read a part at a time (a worker never holds 10 000 scenarios whole)
+    assert "ScenarioFolder" in seen["read as"]
     assert set(doc["results"]) == {"arnp:real", "arnp:sim12", "arnp:sim12+ft", "cv", "blr"}
     for k in ("arnp:real", "arnp:sim12+ft"):
         assert {"all", "keep"} <= set(doc["results"][k])

@@ -40,14 +40,15 @@ __all__ = ["sim_to_real", "sim_fit_config", "simulated_set", "settings_digest"]
 
 def simulated_set(
     cache: Path, n_scenarios: int, seed: int, regime: str, ego_only: bool, progress: bool = False,
-    **sim_config,
+    workers: int = 1, **sim_config,
 ) -> ScenarioSet:  # fmt: skip
     """The simulated training set of a sim-to-real run (scenarios drawn with ``seed + 1``,
-    split with ``seed``; ``sim_config``: SimConfig overrides), made once and kept in ``cache``."""
+    split with ``seed``; ``sim_config``: SimConfig overrides), made once (in ``workers``
+    processes: the same set whatever the count) and kept in ``cache``."""
     if cache.exists():
         return ScenarioSet.load(cache)
     sim = simulate(n_scenarios=n_scenarios, seed=seed + 1, regime=regime, progress=progress,
-                   **sim_config)  # fmt: skip
+                   workers=workers, **sim_config)  # fmt: skip
     sim = (sim.ego_only() if ego_only else sim).with_split(seed=seed)
     sim.save(cache)
     return sim

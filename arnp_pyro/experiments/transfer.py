@@ -32,7 +32,7 @@ from pathlib import Path
 
 import torch
 
-from arnp_pyro.data import ScenarioSet
+from arnp_pyro.data import ScenarioFolder, ScenarioSet
 from arnp_pyro.data.simulator.fit import fit_simulator
 from arnp_pyro.inference.checkpoint import load_run
 from arnp_pyro.inference.compare import paired_bootstrap
@@ -148,13 +148,18 @@ def _sim_fit(cfg: TransferConfig, out: Path, real: ScenarioSet, progress: bool) 
     return doc
 
 
-def _simulated(out: Path, config: dict, n: int, seed: int, ego_only: bool) -> ScenarioSet:
-    """``n`` scenarios of the fitted simulator (``config``: its saved settings), made once
-    (:func:`~arnp_pyro.experiments.sim2real.simulated_set`: drawn with ``seed + 1``, split with
-    ``seed``)."""
-    rest = {k: v for k, v in config.items() if k not in ("n_scenarios", "seed", "regime")}
-    cache = out / "data" / f"sim-like-n{n}-s{seed}"
-    return simulated_set(cache, n, seed, config["regime"], ego_only, **rest)
+def _simulated(cfg: TransferConfig, out: Path, n: int, workers: int = 1,
+               progress: bool = False) -> Path:  # fmt: skip
+    """The folder of ``n`` scenarios of the fitted simulator (its settings in ``sim_fit.json``),
+    made once (:func:`~arnp_pyro.experiments.sim2real.simulated_set`: drawn with ``seed + 1``,
+    split with ``seed``; ego-only where the site has no neighbours)."""
+    cache = out / "data" / f"sim-like-n{n}-s{cfg.seed}"
+    if not cache.exists():
+        config = json.loads((out / "sim_fit.json").read_text())["config"]
+        rest = {k: v for k, v in config.items() if k not in ("n_scenarios", "seed", "regime")}
+        ego_only = not _real(cfg, out).has_neighbours
+        simulated_set(cache, n, cfg.seed, config["regime"], ego_only, progress, workers, **rest)
+    return cache
 
 
 def _pooled(cfg: TransferConfig, out: Path, real: ScenarioSet) -> ScenarioSet:
@@ -178,9 +183,9 @@ POOLED_TASK = {"unobserved_neighbours": "unknown"}
 
 
 def _tasks(cfg: TransferConfig, out: Path, which: str):
-    """(train, val, test) task sets of the site (``real``), of a simulated set (``simN``) or
-    of the pooled sites (``pooled``: its test split this site's alone), made once per
-    process."""
+    """(train, val, test) task sets of the site (``real``), of a simulated set (``simN``: no
+    test split) or of the pooled sites (``pooled``: its test split this site's alone), made
+    once per process."""
 
     def make():
         real = _real(cfg, out)
@@ -192,9 +197,9 @@ def _tasks(cfg: TransferConfig, out: Path, which: str):
             pool = _pooled(cfg, out, real)
             tr, va = task_sets(pool, task, protocol, ("train", "val"), POOLED_TASK)
             return tr, va, task_sets(real, task, protocol, ("test",), POOLED_TASK)[0]
-        config = json.loads((out / "sim_fit.json").read_text())["config"]
-        sim = _simulated(out, config, int(which[3:]), cfg.seed, not real.has_neighbours)
-        return task_sets(sim, task, protocol)
+        # read a part at a time: 10 000 simulated scenarios are not held whole in each worker
+        sim = ScenarioFolder(_simulated(cfg, out, int(which[3:])))
+        return (*task_sets(sim, task, protocol, ("train", "val")), None)
 
     return per_process(("transfer", str(out), which, cfg.seed), make)
 
@@ -287,6 +292,8 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
     t_all = time.time()
     real = _real(cfg, out)
     sim_fit = _sim_fit(cfg, out, real, progress)
+    for n in cfg.pretrain_sizes:  # each simulated set made here, once, before a worker reads it
+        _simulated(cfg, out, n, cfg.workers, progress)
     threads = cfg.threads or worker_threads(cfg.workers)
     first = [v for v in _variants(cfg) if not v.endswith("+ft")]
     stages = (first, [v for v in _variants(cfg) if v.endswith("+ft")])
