@@ -109,6 +109,29 @@ def test_transfer_trains_each_variant_once_and_reports_them(site, tmp_path, monk
     assert again["results"] == doc["results"]
 
 
+def test_the_curve_trains_nested_real_subsets_and_pairs_each_with_its_own_size(site, tmp_path):
+    """``real_sizes``: each size trains the real-only run, the fine-tuning and BLR on the first
+    N of one nested order of the training split; validation and test stay whole; every result
+    of a size is paired with the real-only run and BLR of that size."""
+    out = tmp_path / "t"
+    cfg = _cfg(site, real_sizes=(5, 9), floors=("blr",), finetune_steps=2, steps=2)
+    doc = tj.transfer(cfg, out, progress=False)
+    ids = {w: [set(t.scenarios["scenario_id"]) for t in tj._tasks(cfg, out, w)]
+           for w in ("real", "real@5", "real@9")}  # fmt: skip
+    assert [len(s) for s in ids["real@5"][:1] + ids["real@9"][:1]] == [5, 9]
+    assert ids["real@5"][0] < ids["real@9"][0] < ids["real"][0]  # nested, in the training split
+    assert ids["real@5"][1:] == ids["real"][1:]  # validation and test untouched
+    assert {"arnp:real@5", "arnp:sim12+ft@9", "blr@5", "blr@9"} <= set(doc["results"])
+    assert set(doc["paired"]["arnp:sim12+ft@5"]) == {"blr@5", "arnp:real@5"}
+    run = json.loads((out / "runs" / "s0" / "arnp" / "sim12+ft@9" / "config.json").read_text())
+    assert run["init_from"].endswith("sim12")  # the pretraining shared with the whole split
+    cols, rows = tj.curve_table(doc)
+    assert [r[1] for r in rows] == [5, 9, len(ids["real"][0])]
+    assert "the curve" in (out / "transfer.md").read_text()
+    with pytest.raises(ValueError, match="real_sizes: 99 is more than"):
+        tj.transfer(_cfg(site, real_sizes=(99,)), out, progress=False)
+
+
 def test_transfer_refuses_bad_settings_before_work(site, tmp_path, capsys):
     with pytest.raises(ValueError, match="data"):
         TransferConfig()

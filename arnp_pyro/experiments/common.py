@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, fields, replace
 from multiprocessing import get_context
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from arnp_pyro.data import (
@@ -196,6 +197,14 @@ def task_sets(
         **(task_over or {}),
     )
     return [TaskSet(sset.split(s), tc) for s in splits]
+
+
+def nested_train_order(sset: ScenarioSet, seed: int) -> list:
+    """The training split's scenario ids in an order drawn with ``seed``: the first ``n`` of
+    it are a job's training set of ``n`` real scenarios, so the sets of a curve are nested (the
+    same sets in every job that draws them with the same seed)."""
+    ids = np.array(sset.split("train").scenarios["scenario_id"])
+    return list(np.random.default_rng(seed).permutation(ids))
 
 
 def read_tuned(path) -> dict:

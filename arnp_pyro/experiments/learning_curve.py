@@ -56,6 +56,7 @@ from .common import (
     fit_fields,
     jsonable,
     load_data,
+    nested_train_order,
     per_process,
     read_tuned,
     run_parallel,
@@ -200,8 +201,7 @@ def prepare_real_data(cfg: LearningCurveConfig, out: Path) -> LearningCurveConfi
     else:
         sset = load_data(cfg.data, 0, cfg.seed)
         cfg = with_task_seconds(cfg, sset)
-        order = list(np.random.default_rng(cfg.seed).permutation(
-            np.array(sset.split("train").scenarios["scenario_id"])))  # fmt: skip
+        order = nested_train_order(sset, cfg.seed)
         sset.split("val").save(folders["val"])
         sset.split("test").save(folders["test"])
         sset.split("train").save(folders["pool"])

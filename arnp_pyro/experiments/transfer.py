@@ -10,7 +10,9 @@ For one real site (``data``: any set :func:`arnp_pyro.data.load_any` reads) the 
    ``simN`` (the N simulated scenarios alone: zero-shot on the site) and ``simN+ft`` (``simN``
    fine-tuned on the site's training split, early-stopped on its validation split: the best
    validation checkpoint); each pretrained run is reused by every fine-tuning that starts
-   from it, and every run by a rerun (resumable);
+   from it, and every run by a rerun (resumable); with ``real_sizes``, the learning curve on
+   real data extended by simulation: ``real@N`` and ``simM+ft@N`` on N real training scenarios
+   (nested subsets; BLR on the same ones), the pretrainings shared with the whole split's;
 4. fits the floors (``floors``: BLR, RKHS, CV) on the site's training split with its validation
    split, as the neural models are;
 5. scores every variant on the site's test split: lateral RMSE, NLL and 90 % / 50 % coverage at
@@ -48,6 +50,7 @@ from .common import (
     job_fit_config,
     jsonable,
     load_data,
+    nested_train_order,
     per_process,
     run_parallel,
     task_sets,
@@ -58,7 +61,16 @@ from .common import (
 )
 from .sim2real import simulated_set
 
-__all__ = ["TransferConfig", "transfer", "concat_forecasts", "transfer_report", "HORIZON"]
+__all__ = [
+    "TransferConfig",
+    "transfer",
+    "concat_forecasts",
+    "transfer_report",
+    "paired_refs",
+    "curve_table",
+    "real_size",
+    "HORIZON",
+]
 
 HORIZON = 3.0  # s: the lead time of the tables
 
@@ -96,6 +108,12 @@ class TransferConfig(JobSettings):
         default=120,
         metadata={"help": "scenarios simulated a search trial", "range": (10, MAX_SCENARIOS)},
     )
+    real_sizes: tuple = field(
+        default=(),
+        metadata={"help": "real training scenarios of the learning curve: at each size a nested "
+                          "subset of the training split (drawn with --seed) trains the real-only "
+                          "runs, the fine-tunings of every pretraining and the BLR floor"},
+    )  # fmt: skip
     pool_with: tuple = field(
         default=(),
         metadata={"help": "other real sites (paths): a 'pooled' variant trains on the union of "
@@ -116,8 +134,9 @@ class TransferConfig(JobSettings):
             raise ValueError("tuned: the transfer job trains every model with its defaults")
         if not self.seeds or not self.models:
             raise ValueError("seeds and models: at least one each")
-        if any(n < 3 for n in self.pretrain_sizes):
-            raise ValueError(f"pretrain_sizes: at least 3 each, got {list(self.pretrain_sizes)}")
+        if any(n < 3 for n in (*self.pretrain_sizes, *self.real_sizes)):
+            raise ValueError(f"pretrain_sizes and real_sizes: at least 3 each, got "
+                             f"{list(self.pretrain_sizes)}, {list(self.real_sizes)}")  # fmt: skip
 
 
 def _site(path, cache: Path, seed: int) -> ScenarioSet:
@@ -183,7 +202,8 @@ POOLED_TASK = {"unobserved_neighbours": "unknown"}
 
 
 def _tasks(cfg: TransferConfig, out: Path, which: str):
-    """(train, val, test) task sets of the site (``real``), of a simulated set (``simN``: no
+    """(train, val, test) task sets of the site (``real``; ``real@N``: N of its training
+    scenarios, :func:`~.common.nested_train_order`), of a simulated set (``simN``: no
     test split) or of the pooled sites (``pooled``: its test split this site's alone), made
     once per process."""
 
@@ -193,6 +213,13 @@ def _tasks(cfg: TransferConfig, out: Path, which: str):
         task = with_task_seconds(cfg, real)
         if which == "real":
             return task_sets(real, task, protocol)
+        if which.startswith("real@"):  # the first n of the nested order; val and test whole
+            n = int(which[5:])
+            keep = [
+                *nested_train_order(real, cfg.seed)[:n],
+                *real.scenarios.loc[real.scenarios["split"] != "train", "scenario_id"],
+            ]
+            return task_sets(real.subset(keep), task, protocol)
         if which == "pooled":
             pool = _pooled(cfg, out, real)
             tr, va = task_sets(pool, task, protocol, ("train", "val"), POOLED_TASK)
@@ -208,22 +235,36 @@ def _run_dir(out: Path, seed: int, model: str, variant: str) -> Path:
     return out / "runs" / f"s{seed}" / model / variant
 
 
+def real_size(variant: str) -> int | None:
+    """The real training scenarios of a curve variant (``real@100``, ``sim1000+ft@100``: 100);
+    None for a variant trained on the whole split."""
+    return int(variant.rsplit("@", 1)[1]) if "@" in variant else None
+
+
+def _real_data(variant: str) -> str:
+    """The real data a variant trains (or fine-tunes) on: ``real`` or ``real@N``."""
+    n = real_size(variant)
+    return "real" if n is None else f"real@{n}"
+
+
 def train_job(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str,
               threads: int) -> dict:  # fmt: skip
     """One training of the job (in this process or a worker): ``real``, ``simN`` (from scratch)
-    or ``simN+ft`` (from the ``simN`` run's best checkpoint); reused where finished."""
+    or ``simN+ft`` (from the ``simN`` run's best checkpoint), each ``@N`` on N real training
+    scenarios; reused where finished."""
     torch.set_num_threads(threads)
     run = _run_dir(out, seed, model, variant)
-    tr, va, _ = _tasks(cfg, out, "real")
-    if variant.endswith("+ft"):
-        base, _, _ = load_run(_run_dir(out, seed, model, variant[:-3]), device=cfg.device)
+    tr, va, _ = _tasks(cfg, out, _real_data(variant))
+    if "+ft" in variant:
+        start = variant.split("+ft")[0]
+        base, _, _ = load_run(_run_dir(out, seed, model, start), device=cfg.device)
         fcfg = fit_config_for(cfg.finetune_steps, seed, logs_per_validation=2,
                               batch_size=cfg.batch_size, lr=cfg.finetune_lr)  # fmt: skip
         # a copy keeps the pretrained weights and the simulator's normaliser
         fit_or_reuse(copy.deepcopy(base), tr, va, fcfg, run,
-                     run_info={"init_from": str(run.parent / variant[:-3])})  # fmt: skip
+                     run_info={"init_from": str(run.parent / start)})  # fmt: skip
         return {"variant": variant, "run": str(run)}
-    if variant != "real":
+    if variant != _real_data(variant):
         tr, va, _ = _tasks(cfg, out, variant)
     fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, seed)
     train_or_reuse(model, run, tr, va, fcfg, seed=seed, device=cfg.device)
@@ -253,16 +294,29 @@ def _paired(fa: Forecasts, fb: Forecasts, seed: int) -> dict:
 
 
 def _variants(cfg: TransferConfig) -> list[str]:
+    """Every variant of every learned model: on the whole real split, then the curve's."""
     sims = [f"sim{n}" for n in cfg.pretrain_sizes]
-    return ["real", *(["pooled"] if cfg.pool_with else []), *sims, *(f"{s}+ft" for s in sims)]
+    fts = [f"{s}+ft" for s in sims]
+    curve = [f"{v}@{n}" for n in cfg.real_sizes for v in ("real", *fts)]
+    return ["real", *(["pooled"] if cfg.pool_with else []), *sims, *fts, *curve]
+
+
+def paired_refs(key: str) -> list[str]:
+    """What a result (``model:variant``, or a floor) is paired against: BLR and CV, and the
+    model's real-only run, each on the variant's real training set (``@N`` where a curve's)."""
+    model, _, variant = key.partition(":")
+    n = real_size(variant or model)
+    at = "" if n is None else f"@{n}"
+    return [f"blr{at}", "cv", *([f"{model}:real{at}"] if variant else [])]
 
 
 def _forecasts(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str):
     _, _, te = _tasks(cfg, out, "pooled" if variant == "pooled" else "real")
-    if variant == "floor":
-        tr, va, _ = _tasks(cfg, out, "real")
+    if variant.startswith("floor"):  # "floor" or "floor@N": fitted on the variant's real data
+        data = _real_data(variant)
+        tr, va, _ = _tasks(cfg, out, data)
         fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, seed)
-        m, _ = train_or_reuse(model, _run_dir(out, seed, model, "real"), tr, va, fcfg,
+        m, _ = train_or_reuse(model, _run_dir(out, seed, model, data), tr, va, fcfg,
                               seed=seed, device=cfg.device)  # fmt: skip
     else:
         m, _, _ = load_run(_run_dir(out, seed, model, variant), device=cfg.device)
@@ -291,12 +345,17 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
     _claim(out, cfg)
     t_all = time.time()
     real = _real(cfg, out)
+    n_train = int((real.scenarios["split"] == "train").sum())
+    big = [n for n in cfg.real_sizes if n > n_train]
+    if big:
+        raise ValueError(f"real_sizes: {big[0]} is more than the {n_train} training scenarios "
+                         f"of {cfg.data}")  # fmt: skip
     sim_fit = _sim_fit(cfg, out, real, progress)
     for n in cfg.pretrain_sizes:  # each simulated set made here, once, before a worker reads it
         _simulated(cfg, out, n, cfg.workers, progress)
     threads = cfg.threads or worker_threads(cfg.workers)
-    first = [v for v in _variants(cfg) if not v.endswith("+ft")]
-    stages = (first, [v for v in _variants(cfg) if v.endswith("+ft")])
+    stages = ([v for v in _variants(cfg) if "+ft" not in v],  # a fine-tuning after its start
+              [v for v in _variants(cfg) if "+ft" in v])  # fmt: skip
     for stage in stages:
         jobs = [(cfg, out, s, m, v, threads) for s in cfg.seeds for m in cfg.models for v in stage]
         run_parallel(train_job, jobs, cfg.workers, "transfer", progress)
@@ -307,10 +366,13 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
                                                    for s in cfg.seeds])  # fmt: skip
     for fl in cfg.floors:
         pooled[fl] = concat_forecasts([_forecasts(cfg, out, s, fl, "floor") for s in cfg.seeds])
+    for n in cfg.real_sizes:  # the curve's floor: BLR on the same real scenarios
+        if "blr" in cfg.floors:
+            pooled[f"blr@{n}"] = concat_forecasts([_forecasts(cfg, out, s, "blr", f"floor@{n}")
+                                                   for s in cfg.seeds])  # fmt: skip
     results = {k: manoeuvre_scores(f, HORIZON, cfg.seed) for k, f in pooled.items()}
-    refs = [r for r in ("blr", "cv") if r in pooled]
     paired = {
-        k: {ref: _paired(f, pooled[ref], cfg.seed) for ref in [*refs, f"{k.split(':')[0]}:real"]
+        k: {ref: _paired(f, pooled[ref], cfg.seed) for ref in paired_refs(k)
             if ref in pooled and ref != k}
         for k, f in pooled.items() if ":" in k
     }  # fmt: skip
@@ -332,6 +394,31 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
     write_json(out / "transfer.json", doc)
     (out / "transfer.md").write_text(transfer_report(doc))
     return doc
+
+
+def curve_table(doc: dict, group: str = "crossing") -> tuple[list, list]:
+    """(columns, rows) of the learning curve on real data extended by simulation: per learned
+    model and real training-set size (each of ``real_sizes`` and the whole split), the lateral
+    RMSE at :data:`HORIZON` on ``group`` of the real-only run, of BLR on the same scenarios, and
+    of each pretraining fine-tuned on them with its paired difference to the real-only run."""
+    from arnp_pyro.tables import diff_ci, num
+
+    c, res, paired = doc["config"], doc["results"], doc["paired"]
+    sims = [f"sim{n}" for n in c["pretrain_sizes"]]
+    sizes = [*sorted(c.get("real_sizes", ())), doc["site"]["scenarios"]["train"]]
+    rmse = lambda k: num((res.get(k, {}).get(group) or {}).get("lateral_rmse"), 2)  # noqa: E731
+    rows = []
+    for m in c["models"]:
+        for n in sizes:
+            at = "" if n == sizes[-1] else f"@{n}"
+            row = [m, n, rmse(f"{m}:real{at}"), rmse(f"blr{at}")]
+            for sim in sims:
+                k = f"{m}:{sim}+ft{at}"
+                row += [rmse(k), diff_ci(paired.get(k, {}).get(f"{m}:real{at}", {}).get(group))]
+            rows.append(row)
+    columns = ["model", "real scenarios", "real only", "BLR",
+               *(f"{h} {sim}+ft" for sim in sims for h in ("", "minus real-only,"))]  # fmt: skip
+    return [h.strip() for h in columns], rows
 
 
 def transfer_report(doc: dict) -> str:
@@ -356,13 +443,19 @@ def transfer_report(doc: dict) -> str:
             if r is None:
                 continue
             p = doc["paired"].get(k, {})
+            blr, cv, *own = paired_refs(k)
             rows.append([k, num(r["lateral_rmse"], 2), num(r["nll_lateral"], 2), coverage_ci(r, 90),
                          coverage_ci(r, 50), num(r["width_90"], 2), f"{r['n_forecasts']} / "
-                         f"{r['n_scenarios']}", diff_ci(p.get("blr", {}).get(g)),
-                         diff_ci(p.get("cv", {}).get(g)),
-                         diff_ci(p.get(f"{k.split(':')[0]}:real", {}).get(g))])  # fmt: skip
+                         f"{r['n_scenarios']}", diff_ci(p.get(blr, {}).get(g)),
+                         diff_ci(p.get(cv, {}).get(g)),
+                         diff_ci(p.get(own[0], {}).get(g)) if own else "—"])  # fmt: skip
         head = ("variant", "lateral RMSE (m)", "NLL", "90 % coverage", "50 % coverage",
                 "90 % width (m)", "forecasts / scenarios", "minus BLR", "minus CV",
                 "minus real-only")  # fmt: skip
         lines += [f"## {g}", "", *markdown_table(head, rows), ""]
+    if c.get("real_sizes"):
+        lines += ["## the curve: real scenarios, with and without pretraining", "",
+                  f"Lateral RMSE (m) at {doc['horizon_s']:g} s on the crossings; the training "
+                  "sets nested, the last row the whole split.", ""]  # fmt: skip
+        lines += markdown_table(*curve_table(doc))
     return "\n".join(lines)
