@@ -9,6 +9,12 @@ so the machine's drift hits every variant alike; the median over blocks is repor
 * ``residual+torch``: the fixed core, the benchmark's loop (``Trace_ELBO().differentiable_loss``
   and one ``torch.optim.Adam``, nothing registered with Pyro's param store, as in ``fit``);
 * ``residual+iwae4+torch``: the same with the importance-weighted bound over 4 samples;
+* ``residual+ml4+torch``, ``residual+ml1+torch``: the default objective (the predictive
+  objective, z from the conditional prior) at the GP benchmark's 4 particles and at one, the
+  benchmark's loop: issue 55's step against ``reference+iwae4`` (the reference's default);
+* with ``--compile``, ``residual+ml4+compiled``: the same with the decoder's and both encoders'
+  ``forward`` under ``torch.compile`` (automatic dynamic shapes; the tasks' sizes vary), its
+  compilation before the timed blocks (reported apart);
 * ``residual+eq5``: the fixed core's modules with eq. 5 written by hand in plain torch
   (``steps.torch_eq5_loss``, one sample), no Pyro at all: ``residual+torch`` against it is
   Pyro's share of the step, and it against ``reference+trace`` the modules' own cost.
@@ -28,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import pyro
@@ -43,7 +50,7 @@ from steps import block_ratios, interleaved_ms, torch_eq5_loss  # noqa: E402
 from arnp_pyro.data.files import atomic_write_bytes
 from arnp_pyro.data.gp import GPTaskConfig, sample_gp_batch
 from arnp_pyro.experiments.gp_bench import GP_MODEL_DEFAULTS, GPBenchConfig, identity_normalizer
-from arnp_pyro.inference.svi import FitConfig, PerPointELBO, make_elbo
+from arnp_pyro.inference.svi import FitConfig, PerPointELBO, guide_for, make_elbo
 from arnp_pyro.models import build
 from arnp_pyro.tables import markdown_table, num
 
@@ -52,6 +59,8 @@ VARIANTS = {
     "residual+svi": ({}, "trace", 1, "svi"),
     "residual+torch": ({}, "trace", 1, "torch"),
     "residual+iwae4+torch": ({}, "iwae", 4, "torch"),
+    "residual+ml4+torch": ({}, "ml", 4, "torch"),
+    "residual+ml1+torch": ({}, "ml", 1, "torch"),
     "residual+eq5": ({}, "trace", 1, "eq5"),
 }
 
@@ -61,7 +70,12 @@ def _stepper(overrides, objective, particles, loop, seed=0):
     model = build("anp", {**GP_MODEL_DEFAULTS, **cfg.model_config, **overrides}, seed=seed)
     model.normalizer = identity_normalizer()
     model.train()
-    loss_fn = PerPointELBO(make_elbo(FitConfig(objective=objective, num_particles=particles)))
+    fit_cfg = FitConfig(objective=objective, num_particles=particles)
+    loss_fn = PerPointELBO(make_elbo(fit_cfg))
+    guide = guide_for(model, fit_cfg)  # q(z | s_T) for eq. 5, the conditional prior for "ml"
+    if loop == "compiled":
+        for part in (model.decoder, model.det_encoder, model.latent_encoder):
+            part.forward = torch.compile(part.forward, dynamic=None)
     gen = torch.Generator().manual_seed(seed)
     task = GPTaskConfig()
     if loop == "svi":
@@ -92,7 +106,7 @@ def _stepper(overrides, objective, particles, loop, seed=0):
             for _ in range(n):
                 batch, _ = sample_gp_batch(task, 16, gen)
                 optim.zero_grad(set_to_none=True)
-                loss_fn(model.model, model.guide, batch, model.encode(batch)).backward()
+                loss_fn(model.model, guide, batch, model.encode(batch)).backward()
                 optim.step()
 
     return block
@@ -125,9 +139,18 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=6)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--reference", help="bnp's regression/ folder: time its ANP beside ours")
+    ap.add_argument("--compile", action="store_true", help="time residual+ml4+compiled too")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    blocks = {name: _stepper(*spec) for name, spec in VARIANTS.items()}
+    variants = {**VARIANTS, **({"residual+ml4+compiled": ({}, "ml", 4, "compiled")}
+                               if a.compile else {})}  # fmt: skip
+    blocks = {name: _stepper(*spec) for name, spec in variants.items()}
+    compile_s = None
+    if a.compile:  # compiled before the clock starts: the first steps of each shape compile
+        t = time.perf_counter()
+        blocks["residual+ml4+compiled"](20)
+        compile_s = round(time.perf_counter() - t, 1)
+        print(f"residual+ml4+compiled: 20 steps of compilation, {compile_s} s")
     if a.reference:
         anp_cls = load_reference(a.reference)
         blocks["reference+trace"] = reference_stepper(anp_cls, 1)
@@ -145,6 +168,7 @@ def main(argv=None) -> int:
                 "threads": a.threads,
                 "block": a.block,
                 "reference": a.reference,
+                "compile_s": compile_s,
                 "ms": ms,
                 "median": med,
             }
@@ -154,10 +178,14 @@ def main(argv=None) -> int:
     for ours, ref in (
         ("residual+torch", "reference+trace"),
         ("residual+iwae4+torch", "reference+iwae4"),
+        ("residual+ml4+torch", "reference+iwae4"),  # issue 55: at most 0.8
+        ("residual+ml1+torch", "reference+iwae4"),  # issue 55: at most 0.5
+        ("residual+ml4+compiled", "reference+iwae4"),
+        ("residual+ml4+compiled", "residual+ml4+torch"),
         ("residual+eq5", "reference+trace"),
         ("residual+torch", "residual+eq5"),
     ):
-        if ref in ms:  # each block of ours against the other's block of the same round
+        if ref in ms and ours in ms:  # each block of ours against the same round's other block
             r = block_ratios(ms[ours], ms[ref])
             print(f"{ours} / {ref}, block by block: median {r['median']:.2f} "
                   f"({r['min']:.2f}-{r['max']:.2f})")  # fmt: skip
