@@ -18,6 +18,7 @@ import platform
 import time
 from pathlib import Path
 
+from arnp_pyro.experiments.transfer import curve_table, paired_refs, real_size
 from arnp_pyro.tables import coverage_ci, diff_ci
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -46,9 +47,11 @@ def transfer_tables(doc: dict) -> dict:
     paired differences, and its coverage of the keeps) and ``sim_fit`` (the simulator's fit)."""
     rows, every = [], []
     for k, res in doc["results"].items():
+        if real_size(k.partition(":")[2] or k) is not None:
+            continue  # a learning curve's variant: in the curve table
         cr, kp, al = res.get("crossing"), res.get("keep"), res.get("all")
         p = doc["paired"].get(k, {})
-        refs = ("blr", "cv", f"{k.split(':')[0]}:real")
+        refs = paired_refs(k)  # a floor's third None: no real-only run
         diffs = [[diff_ci(p.get(ref, {}).get(g)) for ref in refs] for g in ("crossing", "all")]
         rows.append([k, _f((cr or {}).get("lateral_rmse")), *diffs[0],
                      _f((cr or {}).get("nll_lateral")), coverage_ci(cr), coverage_ci(kp),
@@ -90,6 +93,11 @@ def transfer_tables(doc: dict) -> dict:
             "note": f"all: {_n(next(iter(doc['results'].values())).get('all'))} forecasts / "
             "scenarios",
         },
+        **(
+            {"curve": dict(zip(("columns", "rows"), curve_table(doc), strict=True))}
+            if doc["config"].get("real_sizes")
+            else {}
+        ),
         "sim_fit": {
             "columns": ["statistic", "K-S default simulator", "K-S fitted"],
             "rows": [

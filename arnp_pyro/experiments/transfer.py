@@ -303,11 +303,12 @@ def _variants(cfg: TransferConfig) -> list[str]:
 
 def paired_refs(key: str) -> list[str]:
     """What a result (``model:variant``, or a floor) is paired against: BLR and CV, and the
-    model's real-only run, each on the variant's real training set (``@N`` where a curve's)."""
+    model's real-only run (None for a floor), each on the variant's real training set (``@N``
+    where a curve's)."""
     model, _, variant = key.partition(":")
     n = real_size(variant or model)
     at = "" if n is None else f"@{n}"
-    return [f"blr{at}", "cv", *([f"{model}:real{at}"] if variant else [])]
+    return [f"blr{at}", "cv", f"{model}:real{at}" if variant else None]
 
 
 def _forecasts(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str):
@@ -443,12 +444,12 @@ def transfer_report(doc: dict) -> str:
             if r is None:
                 continue
             p = doc["paired"].get(k, {})
-            blr, cv, *own = paired_refs(k)
+            blr, cv, own = paired_refs(k)
             rows.append([k, num(r["lateral_rmse"], 2), num(r["nll_lateral"], 2), coverage_ci(r, 90),
                          coverage_ci(r, 50), num(r["width_90"], 2), f"{r['n_forecasts']} / "
                          f"{r['n_scenarios']}", diff_ci(p.get(blr, {}).get(g)),
                          diff_ci(p.get(cv, {}).get(g)),
-                         diff_ci(p.get(own[0], {}).get(g)) if own else "—"])  # fmt: skip
+                         diff_ci(p.get(own, {}).get(g))])  # fmt: skip
         head = ("variant", "lateral RMSE (m)", "NLL", "90 % coverage", "50 % coverage",
                 "90 % width (m)", "forecasts / scenarios", "minus BLR", "minus CV",
                 "minus real-only")  # fmt: skip
