@@ -62,7 +62,7 @@ TARGETS = {
     "overhead_ratio": 1.05,
     "latency_p50_ms": 10.0,
     "simulator_per_s": 50.0,
-    "reproduce_quick_s": 180.0,
+    "reproduce_quick_s": 90.0,  # issue 55: make demo's job in ninety seconds
     "extract_peak_mb": 2048.0,
     "highd_peak_mb": 2048.0,
     "pretrain_s": 1200.0,
@@ -568,7 +568,7 @@ def _met(value, target, below=True) -> str:
     return "met" if ok else "not met"
 
 
-def _target_rows(res: dict) -> list[list[str]]:
+def target_rows(res: dict) -> list[list[str]]:
     """(target, measured, goal, met) of each measured performance target."""
     T, rows = TARGETS, []
     o = res.get("overhead")
@@ -640,7 +640,7 @@ def _target_rows(res: dict) -> list[list[str]]:
 def report(res: dict) -> list[str]:
     lines = ["# arnp-pyro benchmarks", "", f"Command: `{res['command']}`", "",
              f"Machine: {res['machine']}", ""]  # fmt: skip
-    lines += markdown_table(("target", "measured", "goal", ""), _target_rows(res))
+    lines += markdown_table(("target", "measured", "goal", ""), target_rows(res))
     o, la = res.get("overhead"), res.get("latency")
     lines.append("")
     if o:

@@ -1,13 +1,14 @@
-"""docs/results.md from its template and the result files beside it (``make docs``).
+"""docs/results.md and docs/performance.md from their templates and the result files beside
+them (``make docs``).
 
-The template, ``docs/results/results.md.in``, is the page's prose; each line of the form
+A template, ``docs/results/PAGE.md.in``, is the page's prose; each line of the form
 ``{{table FILE KEY}}`` becomes the table ``KEY`` of ``docs/results/FILE.json`` followed by the
 line naming its command, commit, machine and date, and each ``{{gp_bench FILE ...}}`` becomes
 the GP benchmark's table computed from the bench's own output files (``bench/gp_regression.py``
 writes them). ``tests/test_results_page.py`` fails when the page and its files disagree.
 
-    python docs/render_results.py           # write docs/results.md
-    python docs/render_results.py --check   # exit 1 if docs/results.md is not what it renders
+    python docs/render_results.py           # write the pages
+    python docs/render_results.py --check   # exit 1 if a page is not what it renders
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from arnp_pyro.tables import markdown_table, num
 
 DOCS = Path(__file__).resolve().parent
 RESULTS = DOCS / "results"
-PAGE = DOCS / "results.md"
+PAGES = ("results", "performance")  # docs/results/NAME.md.in renders docs/NAME.md
 DIRECTIVE = re.compile(r"^\{\{(\w+) ([^}]+)\}\}$")
 KERNEL_NAMES = {"rbf": "RBF", "matern52": "Matérn-5/2", "periodic": "periodic"}
 
@@ -79,7 +80,7 @@ def render(template: str, results: Path = RESULTS) -> str:
         elif kind == "gp_bench" and args:
             lines.extend(gp_bench_block(results, args))
         else:
-            raise SystemExit(f"results.md.in: unknown directive {line.strip()!r}")
+            raise SystemExit(f"template: unknown directive {line.strip()!r}")
     return "\n".join(lines) + "\n"
 
 
@@ -87,14 +88,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--check", action="store_true", help="compare, do not write")
     a = ap.parse_args(argv)
-    text = render((RESULTS / "results.md.in").read_text())
-    if a.check:
-        if PAGE.read_text() != text:
-            print(f"{PAGE} is not what its files render: run make docs", file=sys.stderr)
-            return 1
-        return 0
-    PAGE.write_text(text)
-    return 0
+    stale = []
+    for name in PAGES:
+        page, text = DOCS / f"{name}.md", render((RESULTS / f"{name}.md.in").read_text())
+        if not a.check:
+            page.write_text(text)
+        elif not page.exists() or page.read_text() != text:
+            stale.append(page)
+    for page in stale:
+        print(f"{page} is not what its files render: run make docs", file=sys.stderr)
+    return 1 if stale else 0
 
 
 if __name__ == "__main__":

@@ -2,9 +2,12 @@
 
     python docs/summarise.py transfer OUT NAME --command "arnp transfer ..." --commit C
     python docs/summarise.py modes OUT NAME --command "python studies/manoeuvre_modes.py ..."
+    python docs/summarise.py bench OUT NAME --command "python bench/run.py ..." --commit C
+    python docs/summarise.py step OUT NAME --command "python bench/gp_step_time.py ..." --commit C
 
 ``transfer`` reads ``OUT/transfer.json`` (and its ``sim_fit``), ``modes`` reads
-``OUT/manoeuvre_modes.json``; each writes ``docs/results/NAME.json`` (``{"source", "tables"}``,
+``OUT/manoeuvre_modes.json``, ``bench`` and ``step`` the ``bench.json`` and ``gp_step_time.json``
+of ``make bench``; each writes ``docs/results/NAME.json`` (``{"source", "tables"}``,
 every table with its columns, rows, command, commit, machine and date), which
 ``docs/render_results.py`` turns into the page's tables.
 """
@@ -15,6 +18,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -144,17 +148,67 @@ def modes_tables(doc: dict) -> dict:
     }
 
 
+#: issue 55's goals for the step: ours over the reference ANP at its default (4 z samples)
+STEP_GOALS = {"residual+ml4+torch": 0.8, "residual+ml1+torch": 0.5}
+
+
+def bench_tables(doc: dict) -> dict:
+    """The table of a ``make bench`` bench.json: ``targets`` (each measured target, the goal,
+    met or not; :func:`bench/run.py target_rows`)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from run import target_rows  # bench/run.py
+
+    return {"targets": {"columns": ["target", "measured", "goal", ""], "rows": target_rows(doc)}}
+
+
+def step_tables(doc: dict) -> dict:
+    """The tables of a gp_step_time.json: ``step`` (ms per step of each variant, median and
+    range over the interleaved blocks) and ``ratio`` (ours over the reference at its default,
+    block by block, against issue 55's goals)."""
+    from statistics import median
+
+    ms = doc["ms"]
+    rows = [[v, _f(median(x), 1), f"{min(x):.1f}-{max(x):.1f}"] for v, x in ms.items()]
+    ratios = []
+    for ours in ("residual+ml4+torch", "residual+ml1+torch", "residual+ml4+compiled"):
+        if ours in ms and "reference+iwae4" in ms:
+            r = [a / b for a, b in zip(ms[ours], ms["reference+iwae4"], strict=True)]
+            goal = STEP_GOALS.get(ours)
+            met = "" if goal is None else ("met" if median(r) <= goal else "not met")
+            ratios.append([f"{ours} / reference+iwae4", _f(median(r)),
+                           f"{min(r):.2f}-{max(r):.2f}", "" if goal is None else f"<= {goal}",
+                           met])  # fmt: skip
+    rounds = len(next(iter(ms.values())))
+    note = f"{doc['threads']} thread, {rounds} rounds of {doc['block']} steps each variant" + (
+        f"; compilation {doc['compile_s']} s" if doc.get("compile_s") else "")  # fmt: skip
+    return {
+        "step": {"columns": ["variant", "ms per step (median)", "range over blocks"],
+                 "rows": rows, "note": note},
+        "ratio": {"columns": ["step", "median ratio", "range", "goal", ""], "rows": ratios,
+                  "note": note},
+    }  # fmt: skip
+
+
+KINDS = {
+    "transfer": ("transfer.json", transfer_tables),
+    "modes": ("manoeuvre_modes.json", modes_tables),
+    "bench": ("bench.json", bench_tables),
+    "step": ("gp_step_time.json", step_tables),
+}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("kind", choices=["transfer", "modes"])
+    p.add_argument("kind", choices=list(KINDS))
     p.add_argument("out", help="the job's output folder")
     p.add_argument("name", help="docs/results/NAME.json to write")
     p.add_argument("--command", required=True, help="the command that made the output")
     p.add_argument("--commit", required=True, help="the commit it ran at")
     a = p.parse_args(argv)
-    src = Path(a.out) / ("transfer.json" if a.kind == "transfer" else "manoeuvre_modes.json")
+    name, make = KINDS[a.kind]
+    src = Path(a.out) / name
     doc = json.loads(src.read_text())
-    tables = transfer_tables(doc) if a.kind == "transfer" else modes_tables(doc)
+    tables = make(doc)
     meta = {"command": a.command, "commit": a.commit, "machine": _machine(),
             "date": time.strftime("%Y-%m-%d")}  # fmt: skip
     body = {"source": f"{a.kind} output {src.name}",

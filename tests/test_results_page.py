@@ -22,10 +22,11 @@ def renderer():
     return mod
 
 
-def test_the_page_is_what_its_files_render(renderer):
-    template = (RESULTS / "results.md.in").read_text()
-    assert (ROOT / "docs" / "results.md").read_text() == renderer.render(template), (
-        "docs/results.md differs from its result files: run make docs"
+@pytest.mark.parametrize("page", ["results", "performance"])
+def test_the_page_is_what_its_files_render(renderer, page):
+    template = (RESULTS / f"{page}.md.in").read_text()
+    assert (ROOT / "docs" / f"{page}.md").read_text() == renderer.render(template), (
+        f"docs/{page}.md differs from its result files: run make docs"
     )
 
 
