@@ -140,6 +140,11 @@ def test_transfer_refuses_bad_settings_before_work(site, tmp_path, capsys):
         _cfg(site, pretrain_sizes=(2,))
     assert main(["transfer", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert "the transfer job needs a real site" in capsys.readouterr().err
+    # sizes parse as numbers (an empty default gives no type to read off)
+    with pytest.raises(SystemExit):  # argparse's own refusal
+        main(["transfer", "--data", str(site), "--out", str(tmp_path / "x"), "--quiet",
+              "--real-sizes", "2"])  # fmt: skip
+    assert "--real-sizes: 2 is out of range" in capsys.readouterr().err
     assert not (tmp_path / "x" / "transfer.json").exists()
 
 

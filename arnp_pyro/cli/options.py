@@ -209,6 +209,7 @@ FIELD_TYPES = {
     "seeds": _comma(int),
     "sizes": _comma(in_range(int, 1, MAX_SCENARIOS)),
     "pretrain_sizes": _comma(in_range(int, 3, MAX_SCENARIOS)),
+    "real_sizes": _comma(in_range(int, 3, MAX_SCENARIOS)),
     "floors": _model_list,
     "data_efficiency": _comma(int),
     "few_shot_points": _comma(int),
