@@ -98,7 +98,13 @@ def transfer_tables(doc: dict) -> dict:
             "scenarios",
         },
         **(
-            {"curve": dict(zip(("columns", "rows"), curve_table(doc), strict=True))}
+            {
+                "curve": {
+                    **dict(zip(("columns", "rows"), curve_table(doc), strict=True)),
+                    "note": f"crossings: {_n(cr0)} forecasts / scenarios; all: "
+                    f"{_n(next(iter(doc['results'].values())).get('all'))}",
+                }
+            }
             if doc["config"].get("real_sizes")
             else {}
         ),
@@ -170,12 +176,14 @@ def step_tables(doc: dict) -> dict:
     ms = doc["ms"]
     rows = [[v, _f(median(x), 1), f"{min(x):.1f}-{max(x):.1f}"] for v, x in ms.items()]
     ratios = []
-    for ours in ("residual+ml4+torch", "residual+ml1+torch", "residual+ml4+compiled"):
-        if ours in ms and "reference+iwae4" in ms:
-            r = [a / b for a, b in zip(ms[ours], ms["reference+iwae4"], strict=True)]
-            goal = STEP_GOALS.get(ours)
+    pairs = [(v, "reference+iwae4") for v in ("residual+ml4+torch", "residual+ml1+torch",
+                                               "residual+ml4+compiled")]  # fmt: skip
+    for ours, ref in [*pairs, ("residual+ml4+compiled", "residual+ml4+torch")]:
+        if ours in ms and ref in ms:
+            r = [a / b for a, b in zip(ms[ours], ms[ref], strict=True)]
+            goal = STEP_GOALS.get(ours) if ref == "reference+iwae4" else None
             met = "" if goal is None else ("met" if median(r) <= goal else "not met")
-            ratios.append([f"{ours} / reference+iwae4", _f(median(r)),
+            ratios.append([f"{ours} / {ref}", _f(median(r)),
                            f"{min(r):.2f}-{max(r):.2f}", "" if goal is None else f"<= {goal}",
                            met])  # fmt: skip
     rounds = len(next(iter(ms.values())))

@@ -397,29 +397,37 @@ def transfer(cfg: TransferConfig, out_dir="transfer_out", progress: bool = True)
     return doc
 
 
-def curve_table(doc: dict, group: str = "crossing") -> tuple[list, list]:
+def curve_table(doc: dict) -> tuple[list, list]:
     """(columns, rows) of the learning curve on real data extended by simulation: per learned
     model and real training-set size (each of ``real_sizes`` and the whole split), the lateral
-    RMSE at :data:`HORIZON` on ``group`` of the real-only run, of BLR on the same scenarios, and
-    of each pretraining fine-tuned on them with its paired difference to the real-only run."""
+    RMSE at :data:`HORIZON` on the crossings of the real-only run, of BLR on the same scenarios
+    and of each pretraining fine-tuned on them, with its paired difference to the real-only
+    run; and the NLL over all forecasts of the real-only and the fine-tuned runs."""
     from arnp_pyro.tables import diff_ci, num
 
     c, res, paired = doc["config"], doc["results"], doc["paired"]
     sims = [f"sim{n}" for n in c["pretrain_sizes"]]
     sizes = [*sorted(c.get("real_sizes", ())), doc["site"]["scenarios"]["train"]]
-    rmse = lambda k: num((res.get(k, {}).get(group) or {}).get("lateral_rmse"), 2)  # noqa: E731
+
+    def cell(key, group, name):
+        return num((res.get(key, {}).get(group) or {}).get(name), 2)
+
     rows = []
     for m in c["models"]:
         for n in sizes:
             at = "" if n == sizes[-1] else f"@{n}"
-            row = [m, n, rmse(f"{m}:real{at}"), rmse(f"blr{at}")]
-            for sim in sims:
-                k = f"{m}:{sim}+ft{at}"
-                row += [rmse(k), diff_ci(paired.get(k, {}).get(f"{m}:real{at}", {}).get(group))]
+            real, fts = f"{m}:real{at}", [f"{m}:{sim}+ft{at}" for sim in sims]
+            row = [m, n, cell(real, "crossing", "lateral_rmse"), cell(f"blr{at}", "crossing",
+                   "lateral_rmse")]  # fmt: skip
+            for k in fts:
+                row += [cell(k, "crossing", "lateral_rmse"),
+                        diff_ci(paired.get(k, {}).get(real, {}).get("crossing"))]  # fmt: skip
+            row += [cell(k, "all", "nll_lateral") for k in (real, *fts)]
             rows.append(row)
-    columns = ["model", "real scenarios", "real only", "BLR",
-               *(f"{h} {sim}+ft" for sim in sims for h in ("", "minus real-only,"))]  # fmt: skip
-    return [h.strip() for h in columns], rows
+    columns = ["model", "real scenarios", "crossing RMSE: real only", "BLR",
+               *(h for sim in sims for h in (f"{sim}+ft", "minus real-only")),
+               "all NLL: real only", *(f"all NLL: {sim}+ft" for sim in sims)]  # fmt: skip
+    return columns, rows
 
 
 def transfer_report(doc: dict) -> str:
@@ -456,7 +464,8 @@ def transfer_report(doc: dict) -> str:
         lines += [f"## {g}", "", *markdown_table(head, rows), ""]
     if c.get("real_sizes"):
         lines += ["## the curve: real scenarios, with and without pretraining", "",
-                  f"Lateral RMSE (m) at {doc['horizon_s']:g} s on the crossings; the training "
-                  "sets nested, the last row the whole split.", ""]  # fmt: skip
-        lines += markdown_table(*curve_table(doc))
+                  f"At {doc['horizon_s']:g} s: lateral RMSE (m) on the crossings, lateral NLL "
+                  "over all forecasts; the training sets nested, the last row the whole "
+                  "split.", ""]  # fmt: skip
+        lines += [*markdown_table(*curve_table(doc)), ""]
     return "\n".join(lines)
