@@ -82,3 +82,19 @@ def test_a_directive_naming_a_missing_table_is_refused(renderer, tmp_path):
         renderer.render("{{table study nope}}\n", RESULTS)
     with pytest.raises(SystemExit, match="no such result file"):
         renderer.render("{{table missing main}}\n", tmp_path)
+
+
+def test_the_step_table_compares_each_block_with_the_references_of_its_round():
+    """``docs/summarise.py step``: each ratio pairs a block of ours with the reference's block
+    of the same round (not the medians), and the goal is judged on the median of those."""
+    spec = importlib.util.spec_from_file_location("summarise", ROOT / "docs" / "summarise.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    doc = {"threads": 1, "block": 50, "compile_s": None, "ms": {
+        "residual+ml4+torch": [40.0, 90.0, 40.0],  # rounds: 0.8, 0.8, 0.67
+        "residual+ml1+torch": [30.0, 60.0, 30.0],  # 0.6, 0.53, 0.5: the medians' ratio is 0.5
+        "reference+iwae4": [50.0, 112.5, 60.0],
+    }}  # fmt: skip
+    rows = {r[0].split(" / ")[0]: r for r in mod.step_tables(doc)["ratio"]["rows"]}
+    assert rows["residual+ml4+torch"][1:] == ["0.80", "0.67-0.80", "<= 0.8", "met"]
+    assert rows["residual+ml1+torch"][1:] == ["0.53", "0.50-0.60", "<= 0.5", "not met"]
