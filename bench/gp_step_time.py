@@ -65,6 +65,22 @@ VARIANTS = {
 }
 
 
+#: the ratios printed (and tabled by ``docs/summarise.py step``): ours over theirs, block by block
+RATIOS = (
+    ("residual+torch", "reference+trace"),
+    ("residual+iwae4+torch", "reference+iwae4"),
+    ("residual+ml4+torch", "reference+iwae4"),
+    ("residual+ml1+torch", "reference+iwae4"),
+    ("residual+ml4+compiled", "reference+iwae4"),
+    ("residual+ml4+compiled", "residual+ml4+torch"),
+    ("residual+eq5", "reference+trace"),
+    ("residual+torch", "residual+eq5"),
+)
+#: issue 55's goals: the default objective's step over the reference's at its default
+GOALS = {("residual+ml4+torch", "reference+iwae4"): 0.8,
+         ("residual+ml1+torch", "reference+iwae4"): 0.5}  # fmt: skip
+
+
 def _stepper(overrides, objective, particles, loop, seed=0):
     cfg = GPBenchConfig()
     model = build("anp", {**GP_MODEL_DEFAULTS, **cfg.model_config, **overrides}, seed=seed)
@@ -175,16 +191,7 @@ def main(argv=None) -> int:
         ).encode(),
     )
     print("\n".join(lines))
-    for ours, ref in (
-        ("residual+torch", "reference+trace"),
-        ("residual+iwae4+torch", "reference+iwae4"),
-        ("residual+ml4+torch", "reference+iwae4"),  # issue 55: at most 0.8
-        ("residual+ml1+torch", "reference+iwae4"),  # issue 55: at most 0.5
-        ("residual+ml4+compiled", "reference+iwae4"),
-        ("residual+ml4+compiled", "residual+ml4+torch"),
-        ("residual+eq5", "reference+trace"),
-        ("residual+torch", "residual+eq5"),
-    ):
+    for ours, ref in RATIOS:
         if ref in ms and ours in ms:  # each block of ours against the same round's other block
             r = block_ratios(ms[ours], ms[ref])
             print(f"{ours} / {ref}, block by block: median {r['median']:.2f} "

@@ -154,14 +154,13 @@ def modes_tables(doc: dict) -> dict:
     }
 
 
-#: issue 55's goals for the step: ours over the reference ANP at its default (4 z samples)
-STEP_GOALS = {"residual+ml4+torch": 0.8, "residual+ml1+torch": 0.5}
+BENCH = Path(__file__).resolve().parents[1] / "bench"
 
 
 def bench_tables(doc: dict) -> dict:
     """The table of a ``make bench`` bench.json: ``targets`` (each measured target, the goal,
     met or not; :func:`bench/run.py target_rows`)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    sys.path.insert(0, str(BENCH))
     from run import target_rows  # bench/run.py
 
     return {"targets": {"columns": ["target", "measured", "goal", ""], "rows": target_rows(doc)}}
@@ -170,22 +169,24 @@ def bench_tables(doc: dict) -> dict:
 def step_tables(doc: dict) -> dict:
     """The tables of a gp_step_time.json: ``step`` (ms per step of each variant, median and
     range over the interleaved blocks) and ``ratio`` (ours over the reference at its default,
-    block by block, against issue 55's goals)."""
+    block by block, against issue 55's goals): the bench's own ratios and goals
+    (``bench/gp_step_time.py`` RATIOS and GOALS, ``bench/steps.py`` block_ratios)."""
     from statistics import median
+
+    sys.path.insert(0, str(BENCH))
+    from gp_step_time import GOALS, RATIOS
+    from steps import block_ratios
 
     ms = doc["ms"]
     rows = [[v, _f(median(x), 1), f"{min(x):.1f}-{max(x):.1f}"] for v, x in ms.items()]
     ratios = []
-    pairs = [(v, "reference+iwae4") for v in ("residual+ml4+torch", "residual+ml1+torch",
-                                               "residual+ml4+compiled")]  # fmt: skip
-    for ours, ref in [*pairs, ("residual+ml4+compiled", "residual+ml4+torch")]:
-        if ours in ms and ref in ms:
-            r = [a / b for a, b in zip(ms[ours], ms[ref], strict=True)]
-            goal = STEP_GOALS.get(ours) if ref == "reference+iwae4" else None
-            met = "" if goal is None else ("met" if median(r) <= goal else "not met")
-            ratios.append([f"{ours} / {ref}", _f(median(r)),
-                           f"{min(r):.2f}-{max(r):.2f}", "" if goal is None else f"<= {goal}",
-                           met])  # fmt: skip
+    for ours, ref in RATIOS:
+        if ours.startswith("residual+ml") and ours in ms and ref in ms:  # the default objective
+            r = block_ratios(ms[ours], ms[ref])
+            goal = GOALS.get((ours, ref))
+            met = "" if goal is None else ("met" if r["median"] <= goal else "not met")
+            ratios.append([f"{ours} / {ref}", _f(r["median"]), f"{r['min']:.2f}-{r['max']:.2f}",
+                           "" if goal is None else f"<= {goal}", met])  # fmt: skip
     rounds = len(next(iter(ms.values())))
     note = f"{doc['threads']} thread, {rounds} rounds of {doc['block']} steps each variant" + (
         f"; compilation {doc['compile_s']} s" if doc.get("compile_s") else "")  # fmt: skip
