@@ -213,13 +213,14 @@ def _tasks(cfg: TransferConfig, out: Path, which: str):
         task = with_task_seconds(cfg, real)
         if which == "real":
             return task_sets(real, task, protocol)
-        if which.startswith("real@"):  # the first n of the nested order; val and test whole
-            n = int(which[5:])
+        if which.startswith("real@"):  # the first n of the nested order; val whole, and the
+            n = int(which[5:])  # test tasks those of the whole split (the same, not built again)
             keep = [
                 *nested_train_order(real, cfg.seed)[:n],
-                *real.scenarios.loc[real.scenarios["split"] != "train", "scenario_id"],
+                *real.scenarios.loc[real.scenarios["split"] == "val", "scenario_id"],
             ]
-            return task_sets(real.subset(keep), task, protocol)
+            tr, va = task_sets(real.subset(keep), task, protocol, ("train", "val"))
+            return tr, va, _tasks(cfg, out, "real")[2]
         if which == "pooled":
             pool = _pooled(cfg, out, real)
             tr, va = task_sets(pool, task, protocol, ("train", "val"), POOLED_TASK)
