@@ -97,6 +97,7 @@ def fit_distributed(
     if model.normalizer is None:
         model.normalizer = Normalizer.fit(train, seed=cfg.seed)
     norm = model.normalizer
+    model.fit_mean_function(train, norm)  # deterministic: the same on every rank
     model.to(device)
     loss_mod = ELBOLoss(model, make_elbo(cfg, model.has_latent), guide_for(model, cfg))
     ddp = DistributedDataParallel(

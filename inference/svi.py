@@ -620,6 +620,7 @@ def _fit(model, train, val, cfg: FitConfig, run_dir, resume, progress, run_info)
     t_start = time.time()
     if not model.trainable:
         return _fit_closed_form(model, train, val, cfg, run_dir, t_start)
+    model.fit_mean_function(train, model.normalizer)  # a fitted mean function's closed form
 
     optim = ClippedAdam(model.parameters(), lr=cfg.lr, lrd=cfg.lr_decay, clip_norm=cfg.clip_norm)
     loss_fn = PerPointELBO(make_elbo(cfg, model.has_latent))

@@ -6,7 +6,7 @@ from dataclasses import fields
 import torch
 
 from .anp import ANP, ANPConfig
-from .arnp import ARNP, ARNPConfig
+from .arnp import ARNP, ARNPBLR, ARNPBLRConfig, ARNPConfig
 from .base import ForecastModel, config_from_dict
 from .blr import BayesianLinearRegression, BLRConfig
 from .ca import CAConfig, ConstantAcceleration
@@ -20,6 +20,7 @@ REGISTRY = {
     m.name: m
     for m in (
         ARNP,
+        ARNPBLR,
         ANP,
         NP,
         RMIN,
@@ -62,6 +63,8 @@ __all__ = [
     "config_from_dict",
     "ARNP",
     "ARNPConfig",
+    "ARNPBLR",
+    "ARNPBLRConfig",
     "ANP",
     "ANPConfig",
     "NP",

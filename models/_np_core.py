@@ -28,6 +28,9 @@ constant-velocity extrapolation of the context points (the least-squares velocit
 0.5 s of y_C), so the networks learn the deviation from constant velocity. This is the one
 departure from the paper's equations (``mean_function='zero'`` restores them); every learned
 model (NP family, LSTM, RKHS) uses the same mean function, so comparisons stay like with like.
+``mean_function='linear'`` (registered as ``arnp-blr``) adds the decoder's output to the linear
+floor's mean instead (:mod:`arnp_pyro.models.blr`, fitted in closed form on the training tasks
+by ``fit_mean_function`` before the first step): the networks learn what the floor misses.
 Measured on 168 simulated training scenarios, 1500 steps, paper protocol: NLL 0.42 with it
 against 2.07 without, longitudinal RMSE at 4 s 1.7 m against 2.3 m, lateral RMSE at 4 s about
 the same (0.76 m against 0.73 m).
@@ -52,6 +55,7 @@ from arnp_pyro.nn import (
 )
 
 from .base import BetaNLLNormal, ForecastModel
+from .blr import BayesianLinearRegression, BLRConfig
 
 __all__ = ["NPFamilyConfig", "NeuralProcessFamily"]
 
@@ -81,7 +85,9 @@ class NPFamilyConfig:
     likelihood: str = "gaussian"
     # "cv": the decoder gives the deviation from the constant-velocity extrapolation of the
     # context (a fixed mean function, shared by every learned model); "zero": the decoder gives
-    # y itself, as written in the paper
+    # y itself, as written in the paper; "linear": the deviation from the linear floor's mean
+    # (models.blr, fitted in closed form on the training tasks before the first step;
+    # trajectory tasks only)
     mean_function: str = "cv"
     # K > 1: the decoder gives a mixture of K modes (a Gaussian per target point for each),
     # whose spread can differ between "keeps the lane" and "is changing"; 1 is the paper's
@@ -103,8 +109,10 @@ class NPFamilyConfig:
         self.decoder_hidden = tuple(self.decoder_hidden)
         if not self.latent and self.deterministic is None:
             raise ValueError("a neural process needs a latent path, a deterministic path or both")
-        if self.mean_function not in ("zero", "cv"):
-            raise ValueError(f"mean_function must be 'zero' or 'cv', got {self.mean_function!r}")
+        if self.mean_function not in ("zero", "cv", "linear"):
+            raise ValueError(
+                f"mean_function must be 'zero', 'cv' or 'linear', got {self.mean_function!r}"
+            )
         if self.likelihood not in ("gaussian", "mse", "beta-nll"):
             raise ValueError(
                 f"likelihood must be 'gaussian', 'mse' or 'beta-nll', got {self.likelihood!r}"
@@ -186,7 +194,42 @@ class NeuralProcessFamily(ForecastModel):
                 per_point=c.mode_weights == "point",
             )
         )
+        # mean_function="linear": the BLR floor whose mean the decoder's output is added to
+        self.linear_mean = (
+            BayesianLinearRegression(BLRConfig(y_dim=c.y_dim))
+            if c.mean_function == "linear"
+            else None
+        )
         self.kl_beta = 1.0  # KL annealing weight, set by fit
+
+    # -- the mean function ---------------------------------------------------------------------
+    def fit_mean_function(self, tasks, normalizer) -> None:
+        """``mean_function="linear"``: the BLR floor fitted on ``tasks`` (its own closed form)."""
+        if self.linear_mean is None:
+            return
+        if self.config.n_features != N_FEATURES:
+            raise ValueError(
+                f"{self.name}: mean_function='linear' needs trajectory tasks ({N_FEATURES} "
+                f"features), got n_features={self.config.n_features}"
+            )
+        self.linear_mean.fit_closed_form(tasks, normalizer)
+
+    def closed_form_state(self):
+        return None if self.linear_mean is None else self.linear_mean.closed_form_state()
+
+    def load_closed_form_state(self, state):
+        self.linear_mean.load_closed_form_state(state)
+
+    def mean(self, batch) -> torch.Tensor | None:
+        """The mean function at the targets, [B, Nt, d], or None (``"zero"``): the CV
+        extrapolation of the context, or the linear floor's mean (the CV extrapolation until
+        it is fitted: the floor with zero weights)."""
+        f = self.config.mean_function
+        if f == "zero":
+            return None
+        if f == "linear" and self.linear_mean.state is not None:
+            return self.linear_mean.predict_loc_scale(batch)[0]
+        return self.context_velocity_extrapolation(batch)
 
     # Φ (eq. 1), once per step, shared by model and guide
     def encode(self, batch):
@@ -226,8 +269,9 @@ class NeuralProcessFamily(ForecastModel):
         and scale [..., B, Nt, K, d]; the mean function is added to every mode."""
         parts = self._decoder_inputs(batch, hc, ht, z, r)
         logits, loc, scale = self.decoder(*parts, mask=batch.mask_t)
-        if self.config.mean_function == "cv":
-            loc = loc + self.context_velocity_extrapolation(batch)[..., None, :]  # [B, Nt, 1, d]
+        m = self.mean(batch)
+        if m is not None:
+            loc = loc + m[..., None, :]  # [B, Nt, 1, d]
         return logits, loc, scale
 
     def decode(self, batch, hc, ht, z, r=None):
@@ -237,8 +281,9 @@ class NeuralProcessFamily(ForecastModel):
         if self.config.n_modes > 1:
             raise ValueError(f"{self.name}: n_modes > 1 decodes with _decode_modes")
         loc, scale = self.decoder(*self._decoder_inputs(batch, hc, ht, z, r))  # [..., B, Nt, d]
-        if self.config.mean_function == "cv":
-            loc = loc + self.context_velocity_extrapolation(batch)  # [B, Nt, d] broadcast
+        m = self.mean(batch)
+        if m is not None:
+            loc = loc + m  # [B, Nt, d] broadcast
         if self.config.likelihood == "mse":
             scale = self.predictive_scale(loc)
         return loc, scale

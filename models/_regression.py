@@ -76,25 +76,30 @@ class FeatureRegressor(ForecastModel):
     def load_closed_form_state(self, state):
         self.state = dict(state)
 
-    def model(self, batch, enc=None):
-        self.register()
+    def predict_loc_scale(self, batch):
+        """The fitted Gaussian of every target point, loc and scale [B, Nt, d] (normalised
+        units, the mean function added); unfitted, the prior: zero mean, unit scale."""
         self.check_batch(batch)
         B, Nt = batch.mask_t.shape
         d = batch.yc.shape[-1]
-        if self.state is None:  # unfitted: the prior (zero mean, unit scale)
+        if self.state is None:
             loc = batch.yc.new_zeros(B, Nt, d)
-            scale = torch.ones_like(loc)
-        else:
-            st = {k: v.to(batch.yc.device) for k, v in self.state.items()}
-            n_fit = int(st["n_out"]) // d  # target frames it was fitted for
-            mean, var = self._predict_state(self.features(batch), st)
-            loc = mean.to(batch.yc.dtype).view(B, n_fit, d)
-            scale = var.sqrt().to(batch.yc.dtype).view(B, n_fit, d)
-            if Nt > n_fit:  # padded targets past the fitted horizon: repeat the last frame
-                loc = torch.cat([loc, loc[:, -1:].expand(B, Nt - n_fit, d)], 1)
-                scale = torch.cat([scale, scale[:, -1:].expand(B, Nt - n_fit, d)], 1)
-            loc, scale = loc[:, :Nt], scale[:, :Nt]
-            if self.config.mean_function == "cv":
-                loc = loc + self.context_velocity_extrapolation(batch)
-        with pyro.plate("tasks", B, dim=-2):
+            return loc, torch.ones_like(loc)
+        st = {k: v.to(batch.yc.device) for k, v in self.state.items()}
+        n_fit = int(st["n_out"]) // d  # target frames it was fitted for
+        mean, var = self._predict_state(self.features(batch), st)
+        loc = mean.to(batch.yc.dtype).view(B, n_fit, d)
+        scale = var.sqrt().to(batch.yc.dtype).view(B, n_fit, d)
+        if Nt > n_fit:  # padded targets past the fitted horizon: repeat the last frame
+            loc = torch.cat([loc, loc[:, -1:].expand(B, Nt - n_fit, d)], 1)
+            scale = torch.cat([scale, scale[:, -1:].expand(B, Nt - n_fit, d)], 1)
+        loc, scale = loc[:, :Nt], scale[:, :Nt]
+        if self.config.mean_function == "cv":
+            loc = loc + self.context_velocity_extrapolation(batch)
+        return loc, scale
+
+    def model(self, batch, enc=None):
+        self.register()
+        loc, scale = self.predict_loc_scale(batch)
+        with pyro.plate("tasks", loc.shape[0], dim=-2):
             self.emit(batch, loc, scale)

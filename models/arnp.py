@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from ._np_core import NeuralProcessFamily, NPFamilyConfig
 
-__all__ = ["ARNPConfig", "ARNP"]
+__all__ = ["ARNPConfig", "ARNP", "ARNPBLRConfig", "ARNPBLR"]
 
 
 @dataclass
@@ -24,3 +24,19 @@ class ARNPConfig(NPFamilyConfig):
 class ARNP(NeuralProcessFamily):
     name = "arnp"
     config_cls = ARNPConfig
+
+
+@dataclass
+class ARNPBLRConfig(ARNPConfig):
+    mean_function: str = "linear"
+
+
+class ARNPBLR(ARNP):
+    """ARNP whose decoder gives the deviation from the linear floor's mean (BLR, fitted on the
+    training tasks before the first step) instead of from the constant-velocity extrapolation:
+    where the floor already leads (the real sites' lane changes), the networks learn only what
+    it misses."""
+
+    name = "arnp-blr"
+    config_cls = ARNPBLRConfig
+    variant_of = "arnp"

@@ -64,6 +64,9 @@ class ForecastModel(nn.Module):
     residual_predictive = False
     #: the Normal of the likelihood block (BetaNLLNormal for the beta-NLL training loss)
     obs_dist = dist.Normal
+    #: the registered model this one varies in one setting (None: a model of its own); the
+    #: jobs' "every model" leaves variants out
+    variant_of: str | None = None
 
     def __init__(self, config):
         super().__init__()
@@ -114,6 +117,11 @@ class ForecastModel(nn.Module):
 
     def fit_closed_form(self, tasks, normalizer) -> None:  # pragma: no cover - closed form only
         raise NotImplementedError
+
+    def fit_mean_function(self, tasks, normalizer) -> None:
+        """Fit the closed-form part of a trained model's mean function on its training tasks,
+        before the first step (``fit`` calls it; a fine-tuning fits it again on its own data).
+        Nothing to fit by default."""
 
     def config_dict(self) -> dict:
         return asdict(self.config)

@@ -21,6 +21,13 @@ SMALL = {
         "latent_dim": 8,
         "n_heads": 2,
     },
+    "arnp-blr": {
+        "rnn_hidden": 16,
+        "hidden": [32, 32],
+        "decoder_hidden": [32],
+        "latent_dim": 8,
+        "n_heads": 2,
+    },
     "anp": {"hidden": [32, 32], "decoder_hidden": [32], "latent_dim": 8, "n_heads": 2},
     "np": {"hidden": [16, 32], "decoder_hidden": [32], "latent_dim": 8},
     "rmin": {"rnn_hidden": 16, "hidden": [32, 32], "decoder_hidden": [32]},
@@ -34,7 +41,7 @@ ALL = sorted(REGISTRY)
 
 
 def test_registry_is_complete():
-    assert set(ALL) == {"arnp", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv", "ca"}
+    assert set(ALL) == {"arnp", "arnp-blr", "anp", "np", "rmin", "lstm", "rkhs", "blr", "cv", "ca"}
     assert set(SMALL) == set(ALL)
 
 

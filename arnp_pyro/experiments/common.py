@@ -70,11 +70,13 @@ __all__ = [
 
 
 def all_models() -> tuple:
-    """Every registered model, the paper's first and the floors last."""
+    """Every registered model but the variants of another (``variant_of``: ``arnp-blr``), the
+    paper's first and the floors last."""
     from arnp_pyro.models import REGISTRY
 
+    names = {n for n, m in REGISTRY.items() if m.variant_of is None}
     order = ["arnp", "anp", "np", "rmin", "lstm", "rkhs", "cv", "ca"]
-    return tuple([m for m in order if m in REGISTRY] + sorted(set(REGISTRY) - set(order)))
+    return tuple([m for m in order if m in names] + sorted(names - set(order)))
 
 
 #: the learned models and the floors a study or a cross-site comparison trains by default
