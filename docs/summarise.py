@@ -55,7 +55,7 @@ def transfer_tables(doc: dict) -> dict:
             continue  # a learning curve's variant: in the curve table
         cr, kp, al = res.get("crossing"), res.get("keep"), res.get("all")
         p = doc["paired"].get(k, {})
-        refs = paired_refs(k)  # a floor's third None: no real-only run
+        refs = paired_refs(k)  # a floor's third None: no real-only run; the fourth the base
         diffs = [[diff_ci(p.get(ref, {}).get(g)) for ref in refs] for g in ("crossing", "all")]
         rows.append([k, _f((cr or {}).get("lateral_rmse")), *diffs[0],
                      _f((cr or {}).get("nll_lateral")), coverage_ci(cr), coverage_ci(kp),
@@ -74,6 +74,7 @@ def transfer_tables(doc: dict) -> dict:
                 "minus BLR",
                 "minus CV",
                 "minus real-only",
+                "minus the model it varies",
                 "crossing NLL lat",
                 "crossing cov90",
                 "keep cov90",
@@ -89,6 +90,7 @@ def transfer_tables(doc: dict) -> dict:
                 "minus BLR",
                 "minus CV",
                 "minus real-only",
+                "minus the model it varies",
                 "all NLL lat",
                 "all cov90",
                 "keep cov90",

@@ -79,7 +79,6 @@ class FeatureRegressor(ForecastModel):
     def predict_loc_scale(self, batch):
         """The fitted Gaussian of every target point, loc and scale [B, Nt, d] (normalised
         units, the mean function added); unfitted, the prior: zero mean, unit scale."""
-        self.check_batch(batch)
         B, Nt = batch.mask_t.shape
         d = batch.yc.shape[-1]
         if self.state is None:
@@ -100,6 +99,7 @@ class FeatureRegressor(ForecastModel):
 
     def model(self, batch, enc=None):
         self.register()
+        self.check_batch(batch)
         loc, scale = self.predict_loc_scale(batch)
         with pyro.plate("tasks", loc.shape[0], dim=-2):
             self.emit(batch, loc, scale)

@@ -123,7 +123,10 @@ def test_the_curve_trains_nested_real_subsets_and_pairs_each_with_its_own_size(s
     assert ids["real@5"][1:] == ids["real"][1:]  # validation and test untouched
     assert {"arnp:real@5", "arnp:sim12+ft@9", "blr@5", "blr@9"} <= set(doc["results"])
     assert set(doc["paired"]["arnp:sim12+ft@5"]) == {"blr@5", "arnp:real@5"}
-    assert tj.paired_refs("blr@5") == ["blr@5", "cv", None]
+    assert tj.paired_refs("blr@5") == ["blr@5", "cv", None, None]
+    assert tj.paired_refs("arnp:real@5") == ["blr@5", "cv", "arnp:real@5", None]
+    # a variant of another model is paired with that model's same variant too
+    assert tj.paired_refs("arnp-blr:sim12+ft") == ["blr", "cv", "arnp-blr:real", "arnp:sim12+ft"]
     run = json.loads((out / "runs" / "s0" / "arnp" / "sim12+ft@9" / "config.json").read_text())
     assert run["init_from"].endswith("sim12")  # the pretraining shared with the whole split
     cols, rows = tj.curve_table(doc)

@@ -303,13 +303,18 @@ def _variants(cfg: TransferConfig) -> list[str]:
 
 
 def paired_refs(key: str) -> list[str]:
-    """What a result (``model:variant``, or a floor) is paired against: BLR and CV, and the
-    model's real-only run (None for a floor), each on the variant's real training set (``@N``
-    where a curve's)."""
+    """What a result (``model:variant``, or a floor) is paired against: BLR and CV, the model's
+    real-only run (None for a floor), each on the variant's real training set (``@N`` where a
+    curve's), and, for a variant of another registered model (``arnp-blr`` of ``arnp``), that
+    model's same variant (None otherwise)."""
+    from arnp_pyro.models import REGISTRY
+
     model, _, variant = key.partition(":")
     n = real_size(variant or model)
     at = "" if n is None else f"@{n}"
-    return [f"blr{at}", "cv", f"{model}:real{at}" if variant else None]
+    base = REGISTRY[model].variant_of if variant and model in REGISTRY else None
+    return [f"blr{at}", "cv", f"{model}:real{at}" if variant else None,
+            f"{base}:{variant}" if base else None]  # fmt: skip
 
 
 def _forecasts(cfg: TransferConfig, out: Path, seed: int, model: str, variant: str):
@@ -453,15 +458,16 @@ def transfer_report(doc: dict) -> str:
             if r is None:
                 continue
             p = doc["paired"].get(k, {})
-            blr, cv, own = paired_refs(k)
+            blr, cv, own, base = paired_refs(k)
             rows.append([k, num(r["lateral_rmse"], 2), num(r["nll_lateral"], 2), coverage_ci(r, 90),
                          coverage_ci(r, 50), num(r["width_90"], 2), f"{r['n_forecasts']} / "
                          f"{r['n_scenarios']}", diff_ci(p.get(blr, {}).get(g)),
                          diff_ci(p.get(cv, {}).get(g)),
-                         diff_ci(p.get(own, {}).get(g))])  # fmt: skip
+                         diff_ci(p.get(own, {}).get(g)),
+                         diff_ci(p.get(base, {}).get(g))])  # fmt: skip
         head = ("variant", "lateral RMSE (m)", "NLL", "90 % coverage", "50 % coverage",
                 "90 % width (m)", "forecasts / scenarios", "minus BLR", "minus CV",
-                "minus real-only")  # fmt: skip
+                "minus real-only", "minus the model it varies")  # fmt: skip
         lines += [f"## {g}", "", *markdown_table(head, rows), ""]
     if c.get("real_sizes"):
         lines += ["## the curve: real scenarios, with and without pretraining", "",
