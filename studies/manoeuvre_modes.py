@@ -13,7 +13,10 @@ transfer's CV and BLR floors, are scored on the site's test split, the seeds poo
 * the expected calibration error of the lane-change probabilities 3 s ahead;
 * paired differences of the crossing RMSE at 3 s (modes minus unimodal, minus CV).
 
-    python studies/manoeuvre_modes.py --transfer-out DIR --out DIR [--seeds 0,1,2]
+    python studies/manoeuvre_modes.py --transfer-out DIR --out DIR [--seeds 0,1,2] [--model M]
+
+``--model`` (default ``arnp``): the registered model given the decoder, against that model's own
+real-only runs of the transfer (``arnp-blr``: ARNP on the linear floor's mean).
 """
 
 from __future__ import annotations
@@ -91,6 +94,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0,1,2", help="training seeds (those of the transfer run)")
     p.add_argument("--num-samples", type=int, default=32, help="predictive samples a forecast")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--model", default="arnp",
+                   help="the model given the modes (its transfer runs: the ablation)")  # fmt: skip
     p.add_argument("--train-only", action="store_true", help="train the runs, score nothing")
     p.add_argument("--eval-t0-step-s", type=float, default=None,
                    help="seconds between scored forecasts (default: the transfer's)")  # fmt: skip
@@ -101,13 +106,17 @@ def main(argv=None) -> int:
         sys.exit(f"error: {src}: no data/real (the output folder of `arnp transfer`)")
     (tr, va, te), c = _tasks(src, a.eval_t0_step_s)
     seeds = [int(s) for s in a.seeds.split(",")]
-    runs = {"arnp": [], "arnp-modes": [], "cv": [], "blr": []}
+    base, modes = a.model, f"{a.model}-modes"
+    missing = [s for s in seeds if not (src / "runs" / f"s{s}" / base / "real").exists()]
+    if missing:
+        sys.exit(f"error: {src}: no real-only {base} run of seeds {missing} (--model, --seeds)")
+    runs = {base: [], modes: [], "cv": [], "blr": []}
     for s in seeds:
         fcfg = job_fit_config(c["steps"], c["batch_size"], c["lr"], s)
-        train_or_reuse("arnp", out / "runs" / f"s{s}" / "arnp-modes", tr, va, fcfg, seed=s,
+        train_or_reuse(base, out / "runs" / f"s{s}" / modes, tr, va, fcfg, seed=s,
                        model_overrides=MODES, progress=True)  # fmt: skip
-        runs["arnp-modes"].append(out / "runs" / f"s{s}" / "arnp-modes")
-        for m in ("arnp", "cv", "blr"):
+        runs[modes].append(out / "runs" / f"s{s}" / modes)
+        for m in (base, "cv", "blr"):
             runs[m].append(src / "runs" / f"s{s}" / m / "real")
     if a.train_only:
         return 0
@@ -135,12 +144,7 @@ def main(argv=None) -> int:
     cr = {k: forecast_group(v["none"], "crossing") for k, v in pooled.items()}
     res["paired_crossing_3s"] = {
         f"{a_} - {b_}": paired_bootstrap(cr[a_], cr[b_], 3.0)
-        for a_, b_ in (
-            ("arnp-modes", "arnp"),
-            ("arnp-modes", "cv"),
-            ("arnp", "cv"),
-            ("arnp-modes", "blr"),
-        )  # fmt: skip
+        for a_, b_ in ((modes, base), (modes, "cv"), (base, "cv"), (modes, "blr"))
     }
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "manoeuvre_modes.json", jsonable(res))
