@@ -86,3 +86,13 @@ def test_a_linear_mean_needs_trajectory_tasks():
     m = build("arnp-blr", {**SMALL, "n_features": 1, "y_dim": 1}, seed=0)
     with pytest.raises(ValueError, match="mean_function='linear' needs trajectory tasks"):
         m.fit_mean_function(None, None)
+
+
+def test_jobs_every_model_leaves_the_variant_out():
+    """``arnp reproduce``'s default (every registered model) does not train arnp-blr too: a
+    variant is asked for by name."""
+    from arnp_pyro.experiments.common import all_models
+    from arnp_pyro.experiments.reproduce import ReproduceConfig
+
+    assert "arnp" in all_models() and "arnp-blr" not in all_models()
+    assert "arnp-blr" not in ReproduceConfig().models
