@@ -63,8 +63,8 @@ def transfer_tables(doc: dict) -> dict:
         every.append([k, _f((al or {}).get("lateral_rmse")), *diffs[1],
                       _f((al or {}).get("nll_lateral")), coverage_ci(al),
                       coverage_ci(kp)])  # fmt: skip
-    cr0 = next(iter(doc["results"].values())).get("crossing")
-    kp0 = next(iter(doc["results"].values())).get("keep")
+    first = next(iter(doc["results"].values()))  # every variant scores the same forecasts
+    cr0, kp0, al0 = first.get("crossing"), first.get("keep"), first.get("all")
     fit = doc["sim_fit"]
     return {
         "summary": {
@@ -96,15 +96,13 @@ def transfer_tables(doc: dict) -> dict:
                 "keep cov90",
             ],  # fmt: skip
             "rows": every,
-            "note": f"all: {_n(next(iter(doc['results'].values())).get('all'))} forecasts / "
-            "scenarios",
+            "note": f"all: {_n(al0)} forecasts / scenarios",
         },
         **(
             {
                 "curve": {
                     **dict(zip(("columns", "rows"), curve_table(doc), strict=True)),
-                    "note": f"crossings: {_n(cr0)} forecasts / scenarios; all: "
-                    f"{_n(next(iter(doc['results'].values())).get('all'))}",
+                    "note": f"crossings: {_n(cr0)} forecasts / scenarios; all: {_n(al0)}",
                 }
             }
             if doc["config"].get("real_sizes")
