@@ -113,6 +113,11 @@ class NPFamilyConfig:
             raise ValueError(
                 f"mean_function must be 'zero', 'cv' or 'linear', got {self.mean_function!r}"
             )
+        if self.mean_function == "linear" and self.n_features != N_FEATURES:
+            raise ValueError(
+                f"mean_function='linear' needs trajectory tasks ({N_FEATURES} features), got "
+                f"n_features={self.n_features}"
+            )
         if self.likelihood not in ("gaussian", "mse", "beta-nll"):
             raise ValueError(
                 f"likelihood must be 'gaussian', 'mse' or 'beta-nll', got {self.likelihood!r}"
@@ -205,14 +210,8 @@ class NeuralProcessFamily(ForecastModel):
     # -- the mean function ---------------------------------------------------------------------
     def fit_mean_function(self, tasks, normalizer) -> None:
         """``mean_function="linear"``: the BLR floor fitted on ``tasks`` (its own closed form)."""
-        if self.linear_mean is None:
-            return
-        if self.config.n_features != N_FEATURES:
-            raise ValueError(
-                f"{self.name}: mean_function='linear' needs trajectory tasks ({N_FEATURES} "
-                f"features), got n_features={self.config.n_features}"
-            )
-        self.linear_mean.fit_closed_form(tasks, normalizer)
+        if self.linear_mean is not None:
+            self.linear_mean.fit_closed_form(tasks, normalizer)
 
     def closed_form_state(self):
         return None if self.linear_mean is None else self.linear_mean.closed_form_state()

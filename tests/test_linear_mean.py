@@ -83,9 +83,9 @@ def test_fit_fits_the_floor_saves_it_and_a_fine_tuning_fits_it_again(split, smal
 
 
 def test_a_linear_mean_needs_trajectory_tasks():
-    m = build("arnp-blr", {**SMALL, "n_features": 1, "y_dim": 1}, seed=0)
+    # refused with the config, before any work
     with pytest.raises(ValueError, match="mean_function='linear' needs trajectory tasks"):
-        m.fit_mean_function(None, None)
+        build("arnp-blr", {**SMALL, "n_features": 1, "y_dim": 1}, seed=0)
 
 
 def test_jobs_every_model_leaves_the_variant_out():
