@@ -21,13 +21,6 @@ SMALL = {
         "latent_dim": 8,
         "n_heads": 2,
     },
-    "arnp-blr": {
-        "rnn_hidden": 16,
-        "hidden": [32, 32],
-        "decoder_hidden": [32],
-        "latent_dim": 8,
-        "n_heads": 2,
-    },
     "anp": {"hidden": [32, 32], "decoder_hidden": [32], "latent_dim": 8, "n_heads": 2},
     "np": {"hidden": [16, 32], "decoder_hidden": [32], "latent_dim": 8},
     "rmin": {"rnn_hidden": 16, "hidden": [32, 32], "decoder_hidden": [32]},
@@ -37,6 +30,7 @@ SMALL = {
     "cv": {},
     "ca": {},
 }
+SMALL["arnp-blr"] = SMALL["arnp"]  # the same network on the linear floor's mean
 ALL = sorted(REGISTRY)
 
 
