@@ -111,12 +111,15 @@ def pit_ecdf_plot(dt, title: str | None = None, ci_prob: float = 0.99, n_simulat
     matplotlib.use("Agg")
     import arviz_plots as azp
 
-    pc = azp.plot_ppc_pit(
-        dt,
-        ci_prob=ci_prob,
-        backend="matplotlib",
-        stats={"ecdf_pit": {"n_simulations": n_simulations}},
-    )
+    # titles at a fixed height: matplotlib's automatic title position measures every panel's
+    # ticks and labels at each draw (a quarter of the figure's time); no panel has top ticks
+    with matplotlib.rc_context({"axes.titley": 1.0}):
+        pc = azp.plot_ppc_pit(
+            dt,
+            ci_prob=ci_prob,
+            backend="matplotlib",
+            stats={"ecdf_pit": {"n_simulations": n_simulations}},
+        )
     fig = pc.viz["figure"].item() if hasattr(pc.viz, "__getitem__") else None
     if fig is not None:
         _layout_panel_grid(fig, len(dt.posterior_predictive.data_vars), title)
