@@ -63,7 +63,7 @@ def test_reproduce_tiny(tmp_path):
     assert "Table I layout" in report and "| arnp | mu |" in report
     assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
     stages = m["stage_seconds"]  # where the wall time went, each step named
-    assert set(stages) >= {"data", "train_and_evaluate", "figures_and_paired", "few_shot"}
+    assert set(stages) >= {"data", "train_and_evaluate", "paired", "few_shot", "figures"}
     assert sum(stages.values()) <= m["seconds"] + 0.5 and "train and evaluate" in report
     assert report.index("**Protocol `causal`**") < report.index("**Protocol `paper`**")
     pb = on_disk["protocols"]["causal"]["paired_bootstrap"]
@@ -140,10 +140,17 @@ def test_two_workers_give_the_numbers_of_one(tmp_path):
               data_efficiency_steps=4, few_shot_points=(0,), few_shot_models=("arnp",),
               num_samples=4, eval_t0_step_s=2.0, threads=1, figures=False)  # fmt: skip
     one = reproduce(ReproduceConfig(**kw), tmp_path / "one", progress=False)
-    two = reproduce(ReproduceConfig(workers=2, **kw), tmp_path / "two", progress=False)
+    # the two workers draw the figures too (each protocol's in a worker, from its cache)
+    kw2 = {**kw, "figures": True, "workers": 2}
+    two = reproduce(ReproduceConfig(**kw2), tmp_path / "two", progress=False)
     assert two["config"]["workers"] == 2
+    figs = two["figures"]["causal"]
+    assert {"causal_error_by_phase.png", "causal_pit_ecdf_arnp.png", "causal_intent.png"} <= set(
+        figs
+    )
+    assert all((tmp_path / "two" / "figures" / f).stat().st_size > 5_000 for f in figs)
     a, b = _without_times(one), _without_times(two)
-    a["config"].pop("workers"), b["config"].pop("workers")
+    a["config"].pop("workers"), b["config"].pop("workers")  # (figures: a clock key, gone)
     assert a["data_efficiency"]["models"]["arnp"].keys() == {"6", "10"}
     assert a == b
 
@@ -164,3 +171,26 @@ def test_the_task_sets_are_built_once_per_protocol(tmp_path, monkeypatch):
     m = reproduce(ReproduceConfig(**kw), tmp_path, progress=False)
     assert sorted(calls) == ["causal", "causal-ego"]
     assert m["few_shot"]["models"]["arnp"]["0"]["ade"] > 0
+
+
+def test_the_profiles_model_settings_reach_the_fit_under_a_tuned_file(tmp_path):
+    """The quick profile's model settings (RKHS's inducing points) are those the run is fitted
+    with and the report names; a tuned.json's model settings go over them."""
+    from arnp_pyro.experiments.reproduce import PROFILES
+
+    assert PROFILES["quick"]["model_settings"] == {"rkhs": {"max_exact": 1000}}
+    tuned = tmp_path / "tuned.json"
+    tuned.write_text(json.dumps({"models": {"rkhs": {"model": {"lambdas": [0.1, 1.0]}}}}))
+    kw = dict(quick=True, n_scenarios=16, models=("rkhs",), protocols=("causal",),
+              data_efficiency=(6,), data_efficiency_models=("rkhs",), few_shot_points=(0,),
+              few_shot_models=(), num_samples=4, eval_t0_step_s=2.0, threads=1, figures=False,
+              model_settings={"rkhs": {"max_exact": 40, "lambdas": [1.0]}})  # fmt: skip
+    out = tmp_path / "out"
+    reproduce(ReproduceConfig(tuned=str(tuned), **kw), out, progress=False)
+    main = json.loads((out / "runs" / "causal" / "rkhs" / "config.json").read_text())
+    assert main["model_config"]["max_exact"] == 40  # the profile's setting
+    assert main["model_config"]["lambdas"] == [0.1, 1.0]  # the tuned file's, over it
+    curve = json.loads((out / "runs" / "data_efficiency" / "rkhs-6" / "config.json").read_text())
+    assert curve["model_config"]["max_exact"] == 40
+    report = (out / "report.md").read_text()
+    assert "model settings rkhs max_exact=40, rkhs lambdas=[1.0]" in report

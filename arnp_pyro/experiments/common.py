@@ -14,6 +14,7 @@ import threading
 import time
 from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields, replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -385,35 +386,66 @@ def call(fn, *args):
     return fn(*args)
 
 
-def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool) -> list:
-    """``fn(*job)`` for every job, in ``workers`` spawned processes; the results in the order
-    of the jobs. Each job must seed itself (its results then do not depend on the worker
-    count) and save what it makes; on the first failure the jobs not yet started are cancelled
-    and the error is raised."""
-    from tqdm.auto import tqdm
-
+@contextmanager
+def worker_pool(workers: int):
+    """``workers`` spawned processes for :func:`run_parallel`, kept for several of its calls
+    (a worker's imports and cached task sets serve every job it runs); None for one worker
+    (the jobs then run in this process)."""
     if workers == 1:
-        return [fn(*j) for j in tqdm(jobs, desc=desc, disable=not progress)]
+        yield None
+        return
     ctx = get_context("spawn")
     with ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),)
     ) as ex:
-        futs = [ex.submit(fn, *j) for j in jobs]
+        yield ex
+
+
+def start_parallel(fn, jobs: list[tuple], pool=None):
+    """``fn(*job)`` for every job, started in ``pool`` (a :func:`worker_pool`; None: run in
+    this process when waited for); a function ``wait(desc, progress)`` that returns the
+    results in the order of the jobs. On the first failure the jobs not yet started are
+    cancelled and the error is raised."""
+    from tqdm.auto import tqdm
+
+    if pool is None:
+        return lambda desc="", progress=False: [
+            fn(*j) for j in tqdm(jobs, desc=desc, disable=not progress)
+        ]
+    futs = [pool.submit(fn, *j) for j in jobs]
+
+    def wait(desc: str = "", progress: bool = False) -> list:
         try:
             for f in tqdm(futs, desc=desc, disable=not progress):
                 f.result()
         except BaseException:
-            ex.shutdown(wait=True, cancel_futures=True)
+            for f in futs:
+                f.cancel()
             raise
         return [f.result() for f in futs]
 
+    return wait
 
-def run_longest_first(fn, jobs: list[tuple], cost, workers: int, desc: str, progress: bool) -> list:
+
+def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool,
+                 pool=None) -> list:  # fmt: skip
+    """``fn(*job)`` for every job, in ``workers`` spawned processes (those of ``pool``, a
+    :func:`worker_pool`, where given); the results in the order of the jobs. Each job must
+    seed itself (its results then do not depend on the worker count) and save what it makes;
+    on the first failure the jobs not yet started are cancelled and the error is raised."""
+    if workers == 1 or pool is not None:
+        return start_parallel(fn, jobs, pool if workers > 1 else None)(desc, progress)
+    with worker_pool(workers) as ex:
+        return start_parallel(fn, jobs, ex)(desc, progress)
+
+
+def run_longest_first(fn, jobs: list[tuple], cost, workers: int, desc: str, progress: bool,
+                      pool=None) -> list:  # fmt: skip
     """:func:`run_parallel` with the jobs started in decreasing ``cost(job)`` (an estimate of
     its seconds), so that a long job does not start last while the other workers idle; the
     results in the order of ``jobs``."""
     order = sorted(range(len(jobs)), key=lambda i: -cost(jobs[i]))
-    done = run_parallel(fn, [jobs[i] for i in order], workers, desc, progress)
+    done = run_parallel(fn, [jobs[i] for i in order], workers, desc, progress, pool)
     out = [None] * len(jobs)
     for i, r in zip(order, done, strict=True):
         out[i] = r

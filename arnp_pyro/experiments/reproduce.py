@@ -27,6 +27,7 @@ import math
 import platform
 import time
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -39,6 +40,7 @@ from arnp_pyro.inference.diagnostics import arviz_versions
 from arnp_pyro.inference.evaluate import collect, evaluate
 from arnp_pyro.inference.intent import intent_summary, plot_intent_of
 from arnp_pyro.inference.svi import FitConfig, torch_threads
+from arnp_pyro.models.rkhs import RKHSConfig
 
 from .common import (
     MAX_SAMPLES,
@@ -58,9 +60,11 @@ from .common import (
     run_longest_first,
     run_parallel,
     site_regime,
+    start_parallel,
     task_sets,
     train_or_reuse,
     with_task_seconds,
+    worker_pool,
     worker_threads,
     write_json,
 )
@@ -105,6 +109,9 @@ PROFILES = {
         data_efficiency_steps=60,
         sim2real_n_scenarios=150,
         sim2real_finetune_steps=100,
+        # 1000 inducing points, not 1500: half the RKHS fit's time, and on the quick run's
+        # tasks its test lateral RMSE at 3 s moves by at most 0.004 m (docs/performance.md)
+        model_settings={"rkhs": {"max_exact": 1000}},
     ),
     "full": dict(
         n_scenarios=1000,
@@ -115,6 +122,7 @@ PROFILES = {
         data_efficiency_steps=1500,
         sim2real_n_scenarios=600,
         sim2real_finetune_steps=500,
+        model_settings={},
     ),
 }
 
@@ -167,6 +175,12 @@ class ReproduceConfig(JobSettings):
     data_efficiency_steps: int | None = field(
         default=None,
         metadata={**_sized("their SVI steps", "data_efficiency_steps"), "range": (1, MAX_STEPS)},
+    )
+    model_settings: dict | None = field(
+        default=None,
+        metadata=_sized(
+            "model settings by registry name (a tuned.json's over them)", "model_settings"
+        ),
     )
     few_shot_points: tuple = (0, 1, 2, 5, 10, 20, 31)
     few_shot_models: tuple = ("arnp", "anp", "rmin", "cv")
@@ -360,6 +374,7 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
         return {"skipped": str(e)}
     fcfg = job_fit_config(cfg.steps, cfg.batch_size, cfg.lr, cfg.seed)
     t = read_tuned(cfg.tuned).get(name, {})
+    overrides = {**cfg.model_settings.get(name, {}), **t.get("model", {})}
     model, info = train_or_reuse(
         name,
         out / "runs" / protocol / name,
@@ -369,7 +384,7 @@ def main_job(protocol: str, name: str, cfg: ReproduceConfig, out: Path, threads:
         seed=cfg.seed,
         device=cfg.device,
         reuse=cfg.reuse,
-        model_overrides=t.get("model"),
+        model_overrides=overrides,
         normalizer=normalizer,
     )
     result = evaluate(model, te, va, cfg.num_samples, cfg.seed)
@@ -458,48 +473,73 @@ def comparison_numbers(cfg, section: dict, trained: dict) -> None:
                 section[protocol][key] = paired
 
 
-def comparison_figures(cfg, section: dict, trained: dict, figdir: Path,
-                       pit_drawn: dict | None = None) -> dict:  # fmt: skip
-    """Per protocol, the figures of its models' results (``section``) and forecasts; the PIT
-    figures those of ``pit_drawn`` (protocol -> names, drawn by each model's job,
-    :func:`main_job`), or, where None, drawn here in ``cfg.workers`` processes. Returns the
-    figure names per protocol."""
-    figs = {}
+def _figure_results(section: dict, names) -> dict:
+    """The parts of each model's results (``section["models"]``) that its protocol's figures
+    draw, keyed by horizon as floats."""
+    res = {}
+    for n in names:
+        r = section["models"][n]
+        cal = r["calibration"]
+        res[n] = {
+            "per_horizon": by_horizon(r["per_horizon"]),
+            "calibration": {k: by_horizon(cal[k]) for k in ("before", "isotonic") if k in cal},
+            "intent_3s": r.get("intent_3s"),
+            "per_phase": {
+                g: {"per_horizon": by_horizon(v["per_horizon"])}
+                for g, v in r.get("per_phase", {}).items()
+            },
+        }
+    return res
+
+
+def _test_tasks(cfg: ReproduceConfig, out: Path, protocol: str):
+    """A protocol's test tasks, read in a worker from the job's cache."""
+    return _job_tasks(cfg, out, protocol, None)[2]
+
+
+def figure_job(protocol: str, res: dict, fc: dict, figdir: Path, pit: tuple, seed: int,
+               pit_names: list, tasks) -> list[str]:  # fmt: skip
+    """The figures of one protocol (:func:`protocol_figures` and, where all three outcomes are
+    open at t0, the intent figure) from its models' results ``res`` and forecasts ``fc`` on
+    the test ``tasks`` (or a function that reads them, in a worker); their names."""
+    tasks = tasks() if callable(tasks) else tasks
+    names = protocol_figures(protocol, res, fc, figdir, tasks, pit, pit_names=pit_names)
+    if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
+        name = f"{protocol}_intent.png"
+        title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"
+        if plot_intent_of(fc, figdir / name, title, seed=seed):
+            names.append(name)
+    return names
+
+
+def comparison_figure_jobs(cfg, section: dict, trained: dict, figdir: Path, pit_drawn: dict,
+                           out: Path | None = None) -> list[tuple]:  # fmt: skip
+    """The arguments of :func:`figure_job` for every protocol with forecasts: its models'
+    results (``section``) and forecasts, the PIT figures already drawn (``pit_drawn``,
+    protocol -> names) and its test tasks (where ``cfg.workers`` > 1, read by the worker from
+    the cache of the job writing to ``out``)."""
     pit = PIT_SETTING["quick" if cfg.quick else "full"]
-    fcs = {p: _forecasts_of(cfg, trained, p) for p in cfg.protocols}
-    if pit_drawn is None:
-        jobs = [(p, j) for p in cfg.protocols for j in pit_figure_jobs(p, fcs[p], figdir, pit)]
-        drawn = run_parallel(draw_pit_figure, [j for _, j in jobs], cfg.workers, "PIT figures",
-                             progress=False)  # fmt: skip
-        pit_drawn = {}
-        for (p, _), d in zip(jobs, drawn, strict=True):
-            pit_drawn.setdefault(p, []).append(d)
-    for protocol in cfg.protocols:
-        fc = fcs[protocol]
+    jobs = []
+    for p in cfg.protocols:
+        fc = _forecasts_of(cfg, trained, p)
         if not fc:
             continue
-        res = {}
-        for n in fc:
-            r = section[protocol]["models"][n]
-            cal = r["calibration"]
-            res[n] = {
-                "per_horizon": by_horizon(r["per_horizon"]),
-                "calibration": {k: by_horizon(cal[k]) for k in ("before", "isotonic") if k in cal},
-                "intent_3s": r.get("intent_3s"),
-                "per_phase": {
-                    g: {"per_horizon": by_horizon(v["per_horizon"])}
-                    for g, v in r.get("per_phase", {}).items()
-                },
-            }
-        te = next(iter(trained[(protocol, n)][2] for n in fc))
-        names = pit_drawn.get(protocol, [])
-        figs[protocol] = protocol_figures(protocol, res, fc, figdir, te, pit, pit_names=names)
-        if protocol != "paper":  # all three outcomes are open at t0 only without a target lane
-            name = f"{protocol}_intent.png"
-            title = f"predictive samples 3 s ahead from t0 = -2 s ({protocol})"
-            if plot_intent_of(fc, figdir / name, title, seed=cfg.seed):
-                figs[protocol].append(name)
-    return figs
+        tasks = (next(trained[(p, n)][2] for n in fc) if cfg.workers == 1
+                 else partial(_test_tasks, cfg, out, p))  # fmt: skip
+        jobs.append((p, _figure_results(section[p], fc), fc, figdir, pit, cfg.seed,
+                     pit_drawn.get(p, []), tasks))  # fmt: skip
+    return jobs
+
+
+def comparison_figures(cfg, section: dict, trained: dict, figdir: Path) -> dict:
+    """Per protocol, the figures of its models' results (``section``) and forecasts, the PIT
+    figures among them, drawn in this process. Returns the figure names per protocol."""
+    pit = PIT_SETTING["quick" if cfg.quick else "full"]
+    pit_drawn = {p: [draw_pit_figure(*j) for j in
+                     pit_figure_jobs(p, _forecasts_of(cfg, trained, p), figdir, pit)]
+                 for p in cfg.protocols}  # fmt: skip
+    jobs = comparison_figure_jobs(cfg, section, trained, figdir, pit_drawn)
+    return {j[0]: figure_job(*j) for j in jobs}
 
 
 def efficiency_job(protocol: str, name: str, n: int, cfg: ReproduceConfig, out: Path,
@@ -522,6 +562,7 @@ def efficiency_job(protocol: str, name: str, n: int, cfg: ReproduceConfig, out: 
         seed=cfg.seed,
         device=cfg.device,
         reuse=cfg.reuse,
+        model_overrides=cfg.model_settings.get(name),
     )
     return _curve_metrics(model, te, cfg)
 
@@ -655,8 +696,9 @@ def _job_cost(job: tuple) -> float:
     fn, protocol, name, *rest = job
     cfg = rest[1] if fn is efficiency_job else rest[0]
     steps = cfg.data_efficiency_steps if fn is efficiency_job else cfg.steps
-    if name == "rkhs":
-        return 0.1 * cfg.n_scenarios
+    if name == "rkhs":  # the Nystrom products grow with the square of the inducing points
+        m = cfg.model_settings.get("rkhs", {}).get("max_exact", RKHSConfig.max_exact)
+        return 0.1 * cfg.n_scenarios * min(1.0, m / RKHSConfig.max_exact) ** 2
     return 0.04 * steps * _STEP_COST.get(name, 0.0)
 
 
@@ -676,26 +718,32 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
     main_p = next((p for p in cfg.protocols if p in applies), None)
     djobs = efficiency_jobs(cfg, sset, main_p, out) if main_p is not None else []
     jobs = [(main_job, *j) for j in mjobs] + [(efficiency_job, *j) for j in djobs]
-    done = run_longest_first(call, jobs, _job_cost, cfg.workers, "reproduce", progress)
-    metrics["protocols"], trained, pit = main_results(cfg, sset, out, mjobs, done[: len(mjobs)])
-    st.done("train_and_evaluate")
-    comparison_numbers(cfg, metrics["protocols"], trained)
-    figs = (
-        comparison_figures(cfg, metrics["protocols"], trained, figdir, pit) if cfg.figures else {}
-    )
-    nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
-    if nb:
-        metrics["neighbours_paired"] = nb
-    st.done("figures_and_paired")
-    if main_p is not None:  # the paper's other claims, measured on the first protocol that ran
-        metrics["data_efficiency"] = efficiency_results(cfg, main_p, djobs, done[len(mjobs) :])
-        metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
-        st.done("few_shot")
+    with worker_pool(cfg.workers) as pool:  # one pool: its workers' imports and caches kept
+        done = run_longest_first(call, jobs, _job_cost, cfg.workers, "reproduce", progress, pool)
+        metrics["protocols"], trained, pit = main_results(cfg, sset, out, mjobs,
+                                                          done[: len(mjobs)])  # fmt: skip
+        st.done("train_and_evaluate")
+        # the protocols' figures drawn by the workers while this process does the numbers
+        fjobs = []
         if cfg.figures:
+            fjobs = comparison_figure_jobs(cfg, metrics["protocols"], trained, figdir, pit, out)
+        figures_done = start_parallel(figure_job, fjobs, pool)
+        comparison_numbers(cfg, metrics["protocols"], trained)
+        nb = _neighbour_bootstrap(trained, cfg.models, cfg.seed)
+        if nb:
+            metrics["neighbours_paired"] = nb
+        st.done("paired")
+        if main_p is not None:  # the paper's other claims, measured on the first protocol
+            metrics["data_efficiency"] = efficiency_results(cfg, main_p, djobs,
+                                                            done[len(mjobs) :])  # fmt: skip
+            metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
+            st.done("few_shot")
+        figs = dict(zip([j[0] for j in fjobs], figures_done(), strict=True))
+        if main_p is not None and cfg.figures:
             figs.setdefault("curves", []).extend(
                 curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
             )
-            st.done("figures_and_paired")
+        st.done("figures")
     if cfg.sim2real:
         metrics["sim_to_real"], names = sim2real_experiment(cfg, sset, out, figdir, progress)
         if names:

@@ -50,6 +50,13 @@ def _stages(stages: dict | None) -> str:
     return " (" + ", ".join(f"{k.replace('_', ' ')} {v} s" for k, v in stages.items()) + ")"
 
 
+def _settings_note(settings: dict) -> str:
+    """The profile's model settings for the report (", model settings rkhs max_exact=1000");
+    "" for none."""
+    parts = [f"{m} {k}={v}" for m, kv in settings.items() for k, v in kv.items()]
+    return f", model settings {', '.join(parts)}" if parts else ""
+
+
 def setting_note(cfg, full: dict) -> str:
     """What a run of the quick size (``cfg.quick``) is and is not, and what the full one runs
     (``full``: its profile), for the report's preamble; "" for any other run."""
@@ -60,7 +67,8 @@ def setting_note(cfg, full: dict) -> str:
         f"scenarios, {cfg.steps} SVI steps a model, {cfg.num_samples} predictive samples, "
         f"forecasts every {cfg.eval_t0_step_s:g} s, the data-efficiency curve at "
         f"{', '.join(map(str, cfg.data_efficiency))} scenarios ({cfg.data_efficiency_steps} "
-        "steps). It shows that every section runs end to end; models this small and this "
+        f"steps){_settings_note(cfg.model_settings)}. It shows that every section runs end "
+        "to end; models this small and this "
         "briefly trained are not ranked by it (the neural processes are far from converged). "
         f"The full job (`arnp reproduce` without `--quick`: {full['n_scenarios']} scenarios, "
         f"{full['steps']} steps, {full['num_samples']} samples, forecasts every "
