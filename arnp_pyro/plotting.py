@@ -4,6 +4,8 @@ horizon per manoeuvre phase, the paper's Fig. 4/5 and the intent histograms."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = [
@@ -20,7 +22,26 @@ __all__ = [
     "plot_lane_change_3d",
     "plot_trajectory_overlay",
     "plot_intent",
+    "FIXED_TITLES",
 ]
+
+#: matplotlib settings under which every figure here is drawn: titles at a fixed height above
+#: their panel (no figure here has ticks on top), where matplotlib's automatic title position
+#: measures every panel's ticks and labels at each draw (a quarter of a figure's time)
+FIXED_TITLES = {"axes.titley": 1.0}
+
+
+def _figure(fn):
+    """A figure function drawn under :data:`FIXED_TITLES` (the caller's settings restored)."""
+
+    @functools.wraps(fn)
+    def draw(*args, **kwargs):
+        import matplotlib
+
+        with matplotlib.rc_context(FIXED_TITLES):
+            return fn(*args, **kwargs)
+
+    return draw
 
 
 def _plt():
@@ -32,6 +53,7 @@ def _plt():
     return plt
 
 
+@_figure
 def plot_error_vs_horizon(metrics: dict, path, key="lateral_rmse", ylabel="lateral RMSE (m)"):
     """metrics: model -> horizon -> dict."""
     plt = _plt()
@@ -53,6 +75,7 @@ def plot_error_vs_horizon(metrics: dict, path, key="lateral_rmse", ylabel="later
     plt.close(fig)
 
 
+@_figure
 def plot_reliability(coverage: dict, path, title="lateral coverage, pooled over 1-4 s"):
     """coverage: model -> {nominal: observed}."""
     plt = _plt()
@@ -71,6 +94,7 @@ def plot_reliability(coverage: dict, path, title="lateral coverage, pooled over 
     plt.close(fig)
 
 
+@_figure
 def plot_reliability_diagram(curves: dict, levels, path, title: str | None = None):
     """Observed against nominal central-interval coverage, one panel per horizon, every model on
     each panel with the ideal line; ``curves``: model -> {"raw": {h: [observed per level]},
@@ -107,6 +131,7 @@ def plot_reliability_diagram(curves: dict, levels, path, title: str | None = Non
     plt.close(fig)
 
 
+@_figure
 def plot_intent_reliability(tables: dict, path, title: str | None = None):
     """Observed frequency against predicted probability of each manoeuvre (left, keep, right;
     one panel each), every model on each panel, points sized by their forecasts; ``tables``:
@@ -143,6 +168,7 @@ def plot_intent_reliability(tables: dict, path, title: str | None = None):
     plt.close(fig)
 
 
+@_figure
 def plot_sharpness_calibration(points: dict, path, horizon="3"):
     """points: model -> (quantile calibration error, 90 % interval width)."""
     plt = _plt()
@@ -158,6 +184,7 @@ def plot_sharpness_calibration(points: dict, path, horizon="3"):
     plt.close(fig)
 
 
+@_figure
 def plot_curve(curves: dict, path, xlabel: str, ylabel: str, logx: bool = False):
     """curves: label -> (xs, ys). The y axis turns symmetric-logarithmic when the values span
     more than two decades (an NLL of hundreds beside ones of order one hides the rest)."""
@@ -179,6 +206,7 @@ def plot_curve(curves: dict, path, xlabel: str, ylabel: str, logx: bool = False)
     plt.close(fig)
 
 
+@_figure
 def plot_curves_panel(panels: dict, path, xlabel: str, refs: dict | None = None):
     """One panel per metric, side by side: ``panels`` title -> {label: (xs, means, sds)}, sds
     drawn as error bars where given; a log x axis; ``refs`` title -> a dashed reference level
@@ -215,6 +243,7 @@ def plot_curves_panel(panels: dict, path, xlabel: str, refs: dict | None = None)
     plt.close(fig)
 
 
+@_figure
 def plot_fan_chart(history, truth, mean, std, path, title=""):
     """One forecast in the road plane: history [Nc, 2], truth/mean/std [Nt, 2] (lat, lon)."""
     plt = _plt()
@@ -268,6 +297,7 @@ def _fixed_grid(
     return fig, axes, ncol
 
 
+@_figure
 def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = None):
     """Lateral offset against time, ``grid``: row label -> model -> series (``t_hist``, ``hist``,
     ``t``, ``truth``, ``median``, ``bands``: level -> (lo, hi)); one row per forecast, one column
@@ -310,6 +340,7 @@ def plot_fan_charts(grid: dict, path, levels=(0.9, 0.5), title: str | None = Non
     plt.close(fig)
 
 
+@_figure
 def plot_error_by_phase(rows: dict, path, title: str | None = None):
     """Metrics against horizon, ``rows``: y label -> group -> model -> {horizon: value}; one row
     per metric, one column per group ("all" first, then the phases), every model on each panel
@@ -389,6 +420,7 @@ def lane_change_scene(tasks, pair, prediction=None, index: int = 0) -> dict:
     return scene
 
 
+@_figure
 def plot_lane_change_3d(scenes: list[dict], path, titles=None):
     """The paper's Fig. 5: one lane change per panel in (lateral, longitudinal, time).
 
@@ -443,6 +475,7 @@ def plot_lane_change_3d(scenes: list[dict], path, titles=None):
     plt.close(fig)
 
 
+@_figure
 def plot_trajectory_overlay(groups: dict, path, title="lane changes, lateral offset"):
     """The paper's Fig. 4: many lateral trajectories against time, one panel per group
     (``label -> list of (t [T], lateral offset [T])``), aligned at the crossing (t = 0)."""
@@ -463,6 +496,7 @@ def plot_trajectory_overlay(groups: dict, path, title="lane changes, lateral off
     plt.close(fig)
 
 
+@_figure
 def plot_intent(samples_by_outcome: dict, path, horizon_label="3 s ahead", title=None, ncols=4):
     """Predictive samples of the lateral offset at one horizon from forecasts at t0 = -2 s,
     split by the true outcome (``outcome -> {model: array of samples}``): one panel per model

@@ -111,9 +111,9 @@ def pit_ecdf_plot(dt, title: str | None = None, ci_prob: float = 0.99, n_simulat
     matplotlib.use("Agg")
     import arviz_plots as azp
 
-    # titles at a fixed height: matplotlib's automatic title position measures every panel's
-    # ticks and labels at each draw (a quarter of the figure's time); no panel has top ticks
-    with matplotlib.rc_context({"axes.titley": 1.0}):
+    from arnp_pyro.plotting import FIXED_TITLES
+
+    with matplotlib.rc_context(FIXED_TITLES):  # titles at a fixed height: a quarter faster
         pc = azp.plot_ppc_pit(
             dt,
             ci_prob=ci_prob,
