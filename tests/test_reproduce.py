@@ -63,7 +63,7 @@ def test_reproduce_tiny(tmp_path):
     assert "Table I layout" in report and "| arnp | mu |" in report
     assert "Main table: the manoeuvre" in report and "By manoeuvre phase" in report
     stages = m["stage_seconds"]  # where the wall time went, each step named
-    assert set(stages) >= {"data", "train_and_evaluate", "paired", "few_shot", "figures"}
+    assert set(stages) >= {"data", "train_and_evaluate", "paired", "few_shot_and_figures"}
     assert sum(stages.values()) <= m["seconds"] + 0.5 and "train and evaluate" in report
     assert report.index("**Protocol `causal`**") < report.index("**Protocol `paper`**")
     pb = on_disk["protocols"]["causal"]["paired_bootstrap"]

@@ -433,8 +433,8 @@ def run_parallel(fn, jobs: list[tuple], workers: int, desc: str, progress: bool,
     :func:`worker_pool`, where given); the results in the order of the jobs. Each job must
     seed itself (its results then do not depend on the worker count) and save what it makes;
     on the first failure the jobs not yet started are cancelled and the error is raised."""
-    if workers == 1 or pool is not None:
-        return start_parallel(fn, jobs, pool if workers > 1 else None)(desc, progress)
+    if workers == 1 or pool is not None:  # one worker: no pool (worker_pool(1) is None)
+        return start_parallel(fn, jobs, pool)(desc, progress)
     with worker_pool(workers) as ex:
         return start_parallel(fn, jobs, ex)(desc, progress)
 

@@ -737,13 +737,12 @@ def _reproduce(cfg: ReproduceConfig, out: Path, progress: bool) -> dict:
             metrics["data_efficiency"] = efficiency_results(cfg, main_p, djobs,
                                                             done[len(mjobs) :])  # fmt: skip
             metrics["few_shot"] = few_shot_experiment(cfg, sset, main_p, trained)
-            st.done("few_shot")
         figs = dict(zip([j[0] for j in fjobs], figures_done(), strict=True))
         if main_p is not None and cfg.figures:
             figs.setdefault("curves", []).extend(
                 curve_figures(metrics["data_efficiency"], metrics["few_shot"], figdir)
             )
-        st.done("figures")
+        st.done("few_shot_and_figures")  # one stage: the two run side by side
     if cfg.sim2real:
         metrics["sim_to_real"], names = sim2real_experiment(cfg, sset, out, figdir, progress)
         if names:
