@@ -157,7 +157,7 @@ def test_simulate_train_predict_evaluate(tmp_path, capsys):
     assert "# arnp-pyro" not in out and "figures in figures/" in out
     assert "variance_scaled" in m["protocols"]["causal"]["models"]["arnp"]["calibration"]
     # without figures: the same paired comparison and intent summaries, no figure
-    from arnp_pyro.experiments.reproduce import evaluate_runs
+    from arnp_pyro.experiments.evaluate_runs import evaluate_runs
 
     runs = [tmp_path / "arnp", tmp_path / "cv"]
     bare = evaluate_runs(runs, tmp_path / "data", tmp_path / "ev2", 4, figures=False)

@@ -126,7 +126,7 @@ def cmd_transfer(a) -> int:
 
 
 def cmd_evaluate(a) -> int:
-    from arnp_pyro.experiments.reproduce import evaluate_runs
+    from arnp_pyro.experiments.evaluate_runs import evaluate_runs
 
     m = evaluate_runs(a.runs, a.data, a.out, a.num_samples, a.seed, a.split, device=a.device)
     if a.print:
