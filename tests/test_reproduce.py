@@ -194,3 +194,14 @@ def test_the_profiles_model_settings_reach_the_fit_under_a_tuned_file(tmp_path):
     assert curve["model_config"]["max_exact"] == 40
     report = (out / "report.md").read_text()
     assert "model settings rkhs max_exact=40, rkhs lambdas=[1.0]" in report
+
+
+def test_model_settings_of_an_unknown_model_or_key_are_refused_before_any_work(tmp_path):
+    import pytest
+
+    for bad, msg in (({"nomodel": {}}, "'nomodel' is not a registered model"),
+                     ({"rkhs": {"bogus": 1}}, r"model_settings\['rkhs'\]: RKHSConfig: unknown"),
+                     ({"rkhs": 3}, "a JSON object of its settings")):  # fmt: skip
+        with pytest.raises(ValueError, match=msg):
+            reproduce(ReproduceConfig(quick=True, model_settings=bad), tmp_path / "o")
+    assert not (tmp_path / "o").exists()  # nothing simulated, nothing written

@@ -605,6 +605,24 @@ def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
     return fs
 
 
+def check_model_settings(settings: dict) -> None:
+    """Refuse model settings (``--model-settings``) of a model not registered, or that its
+    config refuses, before any work."""
+    from arnp_pyro.models import REGISTRY
+    from arnp_pyro.models.base import config_from_dict
+
+    for name, kv in settings.items():
+        if name not in REGISTRY:
+            raise ValueError(f"model_settings: {name!r} is not a registered model "
+                             f"(registered: {', '.join(sorted(REGISTRY))})")  # fmt: skip
+        if not isinstance(kv, dict):
+            raise ValueError(f"model_settings[{name!r}]: a JSON object of its settings, got {kv!r}")
+        try:
+            config_from_dict(REGISTRY[name].config_cls, kv)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"model_settings[{name!r}]: {e}") from None
+
+
 def check_sim2real_settings(cfg) -> None:
     """Refuse a bad sim-to-real model or simulator setting before anything trains (the
     experiment runs last, after the main comparison)."""
@@ -664,6 +682,7 @@ def reproduce(
     """The main job, a composition of the experiments above; returns the metrics dict also
     written to ``out_dir/metrics.json`` (and ``report.md``, ``figures/``)."""
     cfg = (cfg or ReproduceConfig()).resolved()
+    check_model_settings(cfg.model_settings)
     if cfg.sim2real:
         check_sim2real_settings(cfg)
     with torch_threads(cfg.threads or min(torch.get_num_threads(), 2)):
