@@ -3,6 +3,8 @@
 import json
 from dataclasses import replace
 
+import pytest
+
 from arnp_pyro.experiments.reproduce import ReproduceConfig, reproduce
 
 REQUIRED = (
@@ -197,8 +199,6 @@ def test_the_profiles_model_settings_reach_the_fit_under_a_tuned_file(tmp_path):
 
 
 def test_model_settings_of_an_unknown_model_or_key_are_refused_before_any_work(tmp_path):
-    import pytest
-
     for bad, msg in (({"nomodel": {}}, "'nomodel' is not a registered model"),
                      ({"rkhs": {"bogus": 1}}, r"model_settings\['rkhs'\]: RKHSConfig: unknown"),
                      ({"rkhs": 3}, "a JSON object of its settings")):  # fmt: skip

@@ -605,11 +605,22 @@ def few_shot_experiment(cfg, sset, protocol: str, trained: dict) -> dict:
     return fs
 
 
+def _refuse_model_config(name: str, settings: dict, label: str) -> None:
+    """``ValueError("LABEL: why")`` where the config of the registered model ``name`` refuses
+    ``settings``."""
+    from arnp_pyro.models import REGISTRY
+    from arnp_pyro.models.base import config_from_dict
+
+    try:
+        config_from_dict(REGISTRY[name].config_cls, settings)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{label}: {e}") from None
+
+
 def check_model_settings(settings: dict) -> None:
     """Refuse model settings (``--model-settings``) of a model not registered, or that its
     config refuses, before any work."""
     from arnp_pyro.models import REGISTRY
-    from arnp_pyro.models.base import config_from_dict
 
     for name, kv in settings.items():
         if name not in REGISTRY:
@@ -617,10 +628,7 @@ def check_model_settings(settings: dict) -> None:
                              f"(registered: {', '.join(sorted(REGISTRY))})")  # fmt: skip
         if not isinstance(kv, dict):
             raise ValueError(f"model_settings[{name!r}]: a JSON object of its settings, got {kv!r}")
-        try:
-            config_from_dict(REGISTRY[name].config_cls, kv)
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"model_settings[{name!r}]: {e}") from None
+        _refuse_model_config(name, kv, f"model_settings[{name!r}]")
 
 
 def check_sim2real_settings(cfg) -> None:
@@ -628,16 +636,13 @@ def check_sim2real_settings(cfg) -> None:
     experiment runs last, after the main comparison)."""
     from arnp_pyro.data.simulator import SimConfig
     from arnp_pyro.models import REGISTRY
-    from arnp_pyro.models.base import config_from_dict
 
     from .sim2real import sim_fit_config
 
     if cfg.sim2real_model not in REGISTRY:
         raise ValueError(f"sim2real_model {cfg.sim2real_model!r}: registered {sorted(REGISTRY)}")
-    try:
-        config_from_dict(REGISTRY[cfg.sim2real_model].config_cls, cfg.sim2real_model_config or {})
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"sim2real_model_config: {e}") from None
+    _refuse_model_config(cfg.sim2real_model, cfg.sim2real_model_config or {},
+                         "sim2real_model_config")  # fmt: skip
     try:
         SimConfig(**(cfg.sim2real_sim_config or {}))
     except (TypeError, ValueError) as e:
